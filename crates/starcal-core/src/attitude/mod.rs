@@ -1,0 +1,146 @@
+//! Attitude determination from star vector pairs: QUEST ([`quest`]) and the Davenport
+//! q-method ([`qmethod`]), Wahba's problem
+//!
+//! ```text
+//! minimise L(A) = ½ Σ a_i |W_i - A V_i|²,     W_i body, V_i inertial unit vectors,
+//! ```
+//!
+//! plus the attitude covariance of QUEST's measurement model ([`covariance`]).
+//! The quaternion returned is `q_body_from_inertial` (see [`crate::quat`]).
+
+pub mod qmethod;
+pub mod quest;
+
+pub use qmethod::qmethod;
+pub use quest::{quest, QuestSolution};
+
+use crate::{Error, Mat3, Vec3};
+
+/// Checks the inputs of an attitude solver and returns the normalised weights' sum.
+pub(crate) fn check_inputs(
+    body: &[Vec3],
+    inertial: &[Vec3],
+    weights: Option<&[f64]>,
+) -> Result<f64, Error> {
+    if body.len() != inertial.len() {
+        return Err(Error::LengthMismatch {
+            expected: body.len(),
+            got: inertial.len(),
+        });
+    }
+    if body.len() < 2 {
+        return Err(Error::TooFewStars {
+            needed: 2,
+            got: body.len(),
+        });
+    }
+    if let Some(w) = weights {
+        if w.len() != body.len() {
+            return Err(Error::LengthMismatch {
+                expected: body.len(),
+                got: w.len(),
+            });
+        }
+    }
+    let mut total = 0.0;
+    for i in 0..body.len() {
+        let a = weights.map_or(1.0, |w| w[i]);
+        if !a.is_finite() || a < 0.0 {
+            return Err(Error::InvalidParameter {
+                name: "weights",
+                reason: "must be finite and non-negative",
+            });
+        }
+        if !(body[i].iter().all(|x| x.is_finite()) && inertial[i].iter().all(|x| x.is_finite())) {
+            return Err(Error::NonFinite("star vectors"));
+        }
+        if body[i].norm() < 1e-12 || inertial[i].norm() < 1e-12 {
+            return Err(Error::Degenerate("zero-length star vector"));
+        }
+        total += a;
+    }
+    if !(total > 0.0) {
+        return Err(Error::InvalidParameter {
+            name: "weights",
+            reason: "sum must be positive",
+        });
+    }
+    // Observability: at least two non-parallel directions with weight (in each frame).
+    let cross_ok = |vs: &[Vec3]| {
+        let u0 = vs[0].normalize();
+        vs.iter()
+            .skip(1)
+            .any(|v| u0.cross(&v.normalize()).norm() > 1e-10)
+    };
+    if !cross_ok(body) || !cross_ok(inertial) {
+        return Err(Error::Degenerate("all star vectors are parallel"));
+    }
+    Ok(total)
+}
+
+/// The attitude profile matrix `B = Σ a_i W_i V_iᵀ` with weights normalised to sum 1.
+pub(crate) fn profile_matrix(
+    body: &[Vec3],
+    inertial: &[Vec3],
+    weights: Option<&[f64]>,
+    total: f64,
+) -> Mat3 {
+    let mut b = Mat3::zeros();
+    let inv = 1.0 / total;
+    for i in 0..body.len() {
+        let a = weights.map_or(1.0, |w| w[i]) * inv;
+        let w = body[i].normalize();
+        let v = inertial[i].normalize();
+        b += (w * a) * v.transpose();
+    }
+    b
+}
+
+/// Attitude error covariance of QUEST's measurement model (Shuster & Oh 1981):
+///
+/// ```text
+/// P_θθ = [ Σ_i σ_i⁻² (I - W_i W_iᵀ) ]⁻¹
+/// ```
+///
+/// for body vectors `W_i` with isotropic angular noise `σ_i` (radians). The result is the
+/// covariance of the body-frame error rotation vector (see [`crate::quat`]), rad².
+/// Singular (all vectors parallel) is an error.
+pub fn covariance(body: &[Vec3], sigma_rad: &[f64]) -> Result<Mat3, Error> {
+    if body.len() != sigma_rad.len() {
+        return Err(Error::LengthMismatch {
+            expected: body.len(),
+            got: sigma_rad.len(),
+        });
+    }
+    if body.len() < 2 {
+        return Err(Error::TooFewStars {
+            needed: 2,
+            got: body.len(),
+        });
+    }
+    let mut f = Mat3::zeros();
+    for (w, &s) in body.iter().zip(sigma_rad) {
+        if !(s > 0.0 && s.is_finite() && w.iter().all(|x| x.is_finite())) {
+            return Err(Error::InvalidParameter {
+                name: "sigma",
+                reason: "must be positive and finite",
+            });
+        }
+        let u = w.normalize();
+        f += (Mat3::identity() - u * u.transpose()) / (s * s);
+    }
+    let chol = f
+        .cholesky()
+        .ok_or(Error::NotPositiveDefinite("attitude information matrix"))?;
+    // Guard against near-singular geometry (parallel vectors): relative pivot test.
+    let l = chol.l();
+    let (dmax, dmin) = (0..3).fold((0.0f64, f64::INFINITY), |(a, b), i| {
+        (a.max(l[(i, i)]), b.min(l[(i, i)]))
+    });
+    if dmin < 1e-7 * dmax {
+        return Err(Error::Degenerate(
+            "star vectors do not determine the attitude",
+        ));
+    }
+    Ok(chol.inverse())
+}

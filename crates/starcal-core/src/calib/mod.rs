@@ -1,0 +1,1 @@
+//! Batch calibration (placeholder module, filled below).

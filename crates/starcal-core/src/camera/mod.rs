@@ -1,0 +1,631 @@
+//! Camera models: the pinhole projection and the lens-distortion models that sit on it.
+//!
+//! A [`Camera`] maps a pixel to a body-frame unit vector and back, following the conventions
+//! of the [crate docs](crate#conventions):
+//!
+//! ```text
+//! d = (x - x0, y - y0)            observed offset from the principal point, pixels
+//! e = undistort(d)                ideal (pinhole) offset, per distortion model
+//! S ∝ (-e_x / fx, -e_y / fy, 1)   body unit vector (seed 001 eq. 2 and 6)
+//! ```
+//!
+//! and in the other direction `e = (-fx X/Z, -fy Y/Z)`, `d = distort(e)`, `pixel = (x0, y0) + d`.
+//!
+//! Models ([`Model`]):
+//! - [`Model::Pinhole`]: `e = d`.
+//! - [`Model::Radial3`]: seed 001 eq. 3-6, written on the observed offsets ([`radial3`]).
+//! - [`Model::Brown`]: the conventional polynomial of seed 000 eq. 1-7, written on the ideal
+//!   offsets ([`brown`]).
+//!
+//! Each model has one closed-form direction; the other is solved by Newton's method, and its
+//! Jacobians follow from the implicit-function theorem. Every projection comes with analytic
+//! Jacobians with respect to the pixel (or vector) and to all [`Param`]s, checked against finite
+//! differences in the tests.
+//!
+//! Non-square pixels: `fy` is a separate parameter when [`Camera::square_pixels`] is false;
+//! otherwise `fy = fx = f` and derivatives with respect to `f` include both.
+
+pub mod brown;
+pub mod radial3;
+
+use crate::{math, Error, Vec2, Vec3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, SMatrix};
+
+/// Number of camera parameters in a [`Camera`]'s parameter vector.
+pub const N_PARAMS: usize = 11;
+
+/// Camera parameters, in the order of [`Camera::params`]. Names are those of the camera file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(usize)]
+pub enum Param {
+    /// Focal length in pixels (`fx`; also `fy` for square pixels). `f_px`.
+    F = 0,
+    /// Principal point x, pixels. `x0_px`.
+    X0 = 1,
+    /// Principal point y, pixels. `y0_px`.
+    Y0 = 2,
+    /// Focal length along y in pixels, for non-square pixels. `fy_px`.
+    Fy = 3,
+    /// Radial `k1` (px⁻²).
+    K1 = 4,
+    /// Radial `k2` (px⁻⁴).
+    K2 = 5,
+    /// Radial `k3` (px⁻⁶).
+    K3 = 6,
+    /// Decentering `p1` (px⁻¹).
+    P1 = 7,
+    /// Decentering `p2` (px⁻¹).
+    P2 = 8,
+    /// Thin prism `s1` (px⁻¹).
+    S1 = 9,
+    /// Thin prism `s2` (px⁻¹).
+    S2 = 10,
+}
+
+impl Param {
+    /// All parameters in vector order.
+    pub const ALL: [Param; N_PARAMS] = [
+        Param::F,
+        Param::X0,
+        Param::Y0,
+        Param::Fy,
+        Param::K1,
+        Param::K2,
+        Param::K3,
+        Param::P1,
+        Param::P2,
+        Param::S1,
+        Param::S2,
+    ];
+
+    /// Index in the parameter vector.
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
+    /// Name as used in the camera file and the JSON output.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Param::F => "f_px",
+            Param::X0 => "x0_px",
+            Param::Y0 => "y0_px",
+            Param::Fy => "fy_px",
+            Param::K1 => "k1",
+            Param::K2 => "k2",
+            Param::K3 => "k3",
+            Param::P1 => "p1",
+            Param::P2 => "p2",
+            Param::S1 => "s1",
+            Param::S2 => "s2",
+        }
+    }
+
+    /// Parameter of a name (as in [`Param::name`]).
+    pub fn from_name(name: &str) -> Option<Param> {
+        Param::ALL.iter().copied().find(|p| p.name() == name)
+    }
+}
+
+/// Lens-distortion model of a [`Camera`].
+#[non_exhaustive]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Model {
+    /// No distortion.
+    Pinhole,
+    /// Seed 001 radial model with `k1 k2 k3` on observed coordinates.
+    Radial3,
+    /// Seed 000 conventional polynomial: `k1 k2 k3 p1 p2 s1 s2` on ideal coordinates.
+    Brown,
+}
+
+impl Model {
+    /// All models.
+    pub const ALL: [Model; 3] = [Model::Pinhole, Model::Radial3, Model::Brown];
+
+    /// Name as in the camera file and `--model`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Model::Pinhole => "pinhole",
+            Model::Radial3 => "radial3",
+            Model::Brown => "brown",
+        }
+    }
+
+    /// Model of a name.
+    pub fn from_name(name: &str) -> Option<Model> {
+        Model::ALL.iter().copied().find(|m| m.name() == name)
+    }
+
+    /// Whether the model uses distortion parameter `p` (the pinhole parameters `f x0 y0 fy`
+    /// are used by all models).
+    pub const fn uses(self, p: Param) -> bool {
+        match p {
+            Param::F | Param::X0 | Param::Y0 | Param::Fy => true,
+            Param::K1 | Param::K2 | Param::K3 => !matches!(self, Model::Pinhole),
+            Param::P1 | Param::P2 | Param::S1 | Param::S2 => matches!(self, Model::Brown),
+        }
+    }
+}
+
+/// A star-sensor camera: detector size, pinhole parameters and a distortion model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    /// Detector width, pixels.
+    pub width: f64,
+    /// Detector height, pixels.
+    pub height: f64,
+    /// Distortion model.
+    pub model: Model,
+    /// Parameter vector, indexed by [`Param`]. Entries the model does not use are ignored.
+    pub params: [f64; N_PARAMS],
+    /// Square pixels: `fy` is tied to `f` and `params[Param::Fy]` is ignored.
+    pub square_pixels: bool,
+}
+
+/// Jacobians of [`Camera::pixel_to_vector_jac`].
+#[derive(Debug, Clone, Copy)]
+pub struct VectorJacobian {
+    /// Body unit vector.
+    pub s: Vec3,
+    /// `∂S/∂(x, y)`.
+    pub ds_dpx: Matrix3x2<f64>,
+    /// `∂S/∂params` (columns indexed by [`Param`]).
+    pub ds_dp: SMatrix<f64, 3, N_PARAMS>,
+}
+
+/// Jacobians of [`Camera::vector_to_pixel_jac`].
+#[derive(Debug, Clone, Copy)]
+pub struct PixelJacobian {
+    /// Pixel position.
+    pub px: Vec2,
+    /// `∂(x, y)/∂S` (for a general, not necessarily unit, direction `S`).
+    pub dpx_ds: Matrix2x3<f64>,
+    /// `∂(x, y)/∂params` (columns indexed by [`Param`]).
+    pub dpx_dp: SMatrix<f64, 2, N_PARAMS>,
+}
+
+impl Camera {
+    /// A square-pixel camera with no distortion coefficients set.
+    pub fn new(width: f64, height: f64, f: f64, x0: f64, y0: f64, model: Model) -> Self {
+        let mut params = [0.0; N_PARAMS];
+        params[Param::F.index()] = f;
+        params[Param::X0.index()] = x0;
+        params[Param::Y0.index()] = y0;
+        params[Param::Fy.index()] = f;
+        Self {
+            width,
+            height,
+            model,
+            params,
+            square_pixels: true,
+        }
+    }
+
+    /// Value of a parameter (`fy` reads as `f` for square pixels).
+    pub fn get(&self, p: Param) -> f64 {
+        if p == Param::Fy && self.square_pixels {
+            self.params[Param::F.index()]
+        } else {
+            self.params[p.index()]
+        }
+    }
+
+    /// Sets a parameter.
+    pub fn set(&mut self, p: Param, value: f64) {
+        self.params[p.index()] = value;
+    }
+
+    /// Builder form of [`Camera::set`].
+    #[must_use]
+    pub fn with(mut self, p: Param, value: f64) -> Self {
+        self.set(p, value);
+        self
+    }
+
+    /// Focal length along x, pixels.
+    pub fn fx(&self) -> f64 {
+        self.params[Param::F.index()]
+    }
+
+    /// Focal length along y, pixels.
+    pub fn fy(&self) -> f64 {
+        self.get(Param::Fy)
+    }
+
+    /// Principal point.
+    pub fn principal_point(&self) -> Vec2 {
+        Vec2::new(
+            self.params[Param::X0.index()],
+            self.params[Param::Y0.index()],
+        )
+    }
+
+    /// Whether parameter `p` is a free quantity of this camera (used by the model, and `fy`
+    /// only for non-square pixels).
+    pub fn has_param(&self, p: Param) -> bool {
+        self.model.uses(p) && !(p == Param::Fy && self.square_pixels)
+    }
+
+    /// Whether a pixel lies on the detector.
+    pub fn in_image(&self, px: &Vec2) -> bool {
+        px.x >= 0.0 && px.y >= 0.0 && px.x < self.width && px.y < self.height
+    }
+
+    /// Checks that the parameters are finite and the focal lengths and detector size positive.
+    pub fn validate(&self) -> Result<(), Error> {
+        for p in Param::ALL {
+            if self.has_param(p) && !self.params[p.index()].is_finite() {
+                return Err(Error::InvalidParameter {
+                    name: p.name(),
+                    reason: "must be finite",
+                });
+            }
+        }
+        if !(self.fx() > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "f_px",
+                reason: "must be positive",
+            });
+        }
+        if !(self.fy() > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "fy_px",
+                reason: "must be positive",
+            });
+        }
+        if !(self.width > 0.0 && self.width.is_finite()) {
+            return Err(Error::InvalidParameter {
+                name: "width",
+                reason: "must be positive",
+            });
+        }
+        if !(self.height > 0.0 && self.height.is_finite()) {
+            return Err(Error::InvalidParameter {
+                name: "height",
+                reason: "must be positive",
+            });
+        }
+        Ok(())
+    }
+
+    fn radial_k(&self) -> [f64; 3] {
+        [self.params[4], self.params[5], self.params[6]]
+    }
+
+    fn brown_c(&self) -> brown::Coeffs {
+        [
+            self.params[4],
+            self.params[5],
+            self.params[6],
+            self.params[7],
+            self.params[8],
+            self.params[9],
+            self.params[10],
+        ]
+    }
+
+    /// Ideal offset from an observed offset, with `∂e/∂d` and `∂e/∂(k1..s2)` (7 columns).
+    pub fn undistort_offset(
+        &self,
+        d: Vec2,
+    ) -> Result<(Vec2, Matrix2<f64>, SMatrix<f64, 2, 7>), Error> {
+        match self.model {
+            Model::Pinhole => Ok((d, Matrix2::identity(), SMatrix::zeros())),
+            Model::Radial3 => {
+                let (e, de_dd, de_dk) = radial3::undistort(d, &self.radial_k());
+                let mut dc = SMatrix::<f64, 2, 7>::zeros();
+                dc.fixed_view_mut::<2, 3>(0, 0).copy_from(&de_dk);
+                Ok((e, de_dd, dc))
+            }
+            Model::Brown => {
+                let c = self.brown_c();
+                let e = brown::undistort(d, &c)?;
+                let (_, j, dc) = brown::distort(e, &c);
+                let ji = j
+                    .try_inverse()
+                    .ok_or(Error::Degenerate("distortion Jacobian is singular"))?;
+                Ok((e, ji, -(ji * dc)))
+            }
+        }
+    }
+
+    /// Observed offset from an ideal offset, with `∂d/∂e` and `∂d/∂(k1..s2)` (7 columns).
+    pub fn distort_offset(
+        &self,
+        e: Vec2,
+    ) -> Result<(Vec2, Matrix2<f64>, SMatrix<f64, 2, 7>), Error> {
+        match self.model {
+            Model::Pinhole => Ok((e, Matrix2::identity(), SMatrix::zeros())),
+            Model::Radial3 => {
+                let k = self.radial_k();
+                let d = radial3::distort(e, &k)?;
+                let (_, de_dd, de_dk) = radial3::undistort(d, &k);
+                let ji = de_dd
+                    .try_inverse()
+                    .ok_or(Error::Degenerate("distortion Jacobian is singular"))?;
+                let mut dc = SMatrix::<f64, 2, 7>::zeros();
+                dc.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-(ji * de_dk)));
+                Ok((d, ji, dc))
+            }
+            Model::Brown => Ok(brown::distort(e, &self.brown_c())),
+        }
+    }
+
+    /// Body unit vector of a pixel.
+    pub fn pixel_to_vector(&self, px: &Vec2) -> Result<Vec3, Error> {
+        if !px.x.is_finite() || !px.y.is_finite() {
+            return Err(Error::NonFinite("pixel"));
+        }
+        let d = px - self.principal_point();
+        let e = match self.model {
+            Model::Pinhole => d,
+            Model::Radial3 => radial3::undistort(d, &self.radial_k()).0,
+            Model::Brown => brown::undistort(d, &self.brown_c())?,
+        };
+        let w = Vec3::new(-e.x / self.fx(), -e.y / self.fy(), 1.0);
+        Ok(w / w.norm())
+    }
+
+    /// Body unit vector of a pixel with its Jacobians.
+    pub fn pixel_to_vector_jac(&self, px: &Vec2) -> Result<VectorJacobian, Error> {
+        if !px.x.is_finite() || !px.y.is_finite() {
+            return Err(Error::NonFinite("pixel"));
+        }
+        let (fx, fy) = (self.fx(), self.fy());
+        let d = px - self.principal_point();
+        let (e, de_dd, de_dc) = self.undistort_offset(d)?;
+        let w = Vec3::new(-e.x / fx, -e.y / fy, 1.0);
+        let n = w.norm();
+        let s = w / n;
+        let ds_dw: Matrix3<f64> = (Matrix3::identity() - s * s.transpose()) / n;
+        let dw_de = Matrix3x2::new(-1.0 / fx, 0.0, 0.0, -1.0 / fy, 0.0, 0.0);
+        let ds_de = ds_dw * dw_de;
+        let ds_dpx = ds_de * de_dd;
+        let mut ds_dp = SMatrix::<f64, 3, N_PARAMS>::zeros();
+        let dfx = ds_dw.column(0) * (e.x / (fx * fx));
+        let dfy = ds_dw.column(1) * (e.y / (fy * fy));
+        if self.square_pixels {
+            ds_dp.set_column(Param::F.index(), &(dfx + dfy));
+        } else {
+            ds_dp.set_column(Param::F.index(), &dfx);
+            ds_dp.set_column(Param::Fy.index(), &dfy);
+        }
+        ds_dp.set_column(Param::X0.index(), &(-ds_dpx.column(0)));
+        ds_dp.set_column(Param::Y0.index(), &(-ds_dpx.column(1)));
+        if self.model != Model::Pinhole {
+            let dc = ds_de * de_dc;
+            ds_dp.fixed_view_mut::<3, 7>(0, 4).copy_from(&dc);
+        }
+        Ok(VectorJacobian { s, ds_dpx, ds_dp })
+    }
+
+    /// Pixel of a body direction (need not be unit length).
+    pub fn vector_to_pixel(&self, s: &Vec3) -> Result<Vec2, Error> {
+        Ok(self.vector_to_pixel_impl(s, false)?.px)
+    }
+
+    /// Pixel of a body direction with its Jacobians.
+    pub fn vector_to_pixel_jac(&self, s: &Vec3) -> Result<PixelJacobian, Error> {
+        self.vector_to_pixel_impl(s, true)
+    }
+
+    fn vector_to_pixel_impl(&self, s: &Vec3, jac: bool) -> Result<PixelJacobian, Error> {
+        if !s.x.is_finite() || !s.y.is_finite() || !s.z.is_finite() {
+            return Err(Error::NonFinite("direction"));
+        }
+        // A direction must lie in front of the image plane; 1e-6 of its length keeps e finite.
+        if s.z <= 1e-6 * s.norm() {
+            return Err(Error::BehindCamera);
+        }
+        let (fx, fy) = (self.fx(), self.fy());
+        let iz = 1.0 / s.z;
+        let e = Vec2::new(-fx * s.x * iz, -fy * s.y * iz);
+        let pp = self.principal_point();
+        let mut out = PixelJacobian {
+            px: Vec2::zeros(),
+            dpx_ds: Matrix2x3::zeros(),
+            dpx_dp: SMatrix::zeros(),
+        };
+        if !jac {
+            let d = match self.model {
+                Model::Pinhole => e,
+                Model::Radial3 => radial3::distort(e, &self.radial_k())?,
+                Model::Brown => brown::distort(e, &self.brown_c()).0,
+            };
+            out.px = pp + d;
+            return Ok(out);
+        }
+        let (d, dd_de, dd_dc) = self.distort_offset(e)?;
+        out.px = pp + d;
+        let de_ds = Matrix2x3::new(
+            -fx * iz,
+            0.0,
+            fx * s.x * iz * iz,
+            0.0,
+            -fy * iz,
+            fy * s.y * iz * iz,
+        );
+        out.dpx_ds = dd_de * de_ds;
+        let dfx = dd_de.column(0) * (e.x / fx);
+        let dfy = dd_de.column(1) * (e.y / fy);
+        if self.square_pixels {
+            out.dpx_dp.set_column(Param::F.index(), &(dfx + dfy));
+        } else {
+            out.dpx_dp.set_column(Param::F.index(), &dfx);
+            out.dpx_dp.set_column(Param::Fy.index(), &dfy);
+        }
+        out.dpx_dp[(0, Param::X0.index())] = 1.0;
+        out.dpx_dp[(1, Param::Y0.index())] = 1.0;
+        if self.model != Model::Pinhole {
+            out.dpx_dp.fixed_view_mut::<2, 7>(0, 4).copy_from(&dd_dc);
+        }
+        Ok(out)
+    }
+
+    /// Half-angle of the field of view along the detector diagonal, radians (pinhole estimate).
+    pub fn half_diagonal_fov(&self) -> f64 {
+        let hx = 0.5 * self.width / self.fx();
+        let hy = 0.5 * self.height / self.fy();
+        math::atan(math::sqrt(hx * hx + hy * hy))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use proptest::prelude::*;
+
+    fn zy3(model: Model) -> Camera {
+        let mut c = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, model);
+        c.set(Param::K1, 3e-8);
+        c.set(Param::K2, 1e-13);
+        c.set(Param::K3, 1e-20);
+        if model == Model::Brown {
+            c.set(Param::P1, 2e-7);
+            c.set(Param::P2, -3e-7);
+            c.set(Param::S1, 1e-7);
+            c.set(Param::S2, -2e-7);
+        }
+        c
+    }
+
+    #[test]
+    fn pinhole_follows_eq2() {
+        let c = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Pinhole);
+        let px = Vec2::new(100.0, 800.0);
+        let s = c.pixel_to_vector(&px).unwrap_or_else(|_| Vec3::zeros());
+        let n = ((px.x - 512.0f64).powi(2) + (px.y - 512.0f64).powi(2) + 2886.5f64.powi(2)).sqrt();
+        assert_relative_eq!(
+            s,
+            Vec3::new((512.0 - px.x) / n, (512.0 - px.y) / n, 2886.5 / n),
+            epsilon = 1e-15
+        );
+        // x_u = x0 - f X/Z
+        assert_relative_eq!(512.0 - 2886.5 * s.x / s.z, px.x, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn behind_camera_and_nan_are_errors() {
+        let c = zy3(Model::Radial3);
+        assert_eq!(
+            c.vector_to_pixel(&Vec3::new(0.0, 0.0, -1.0)),
+            Err(Error::BehindCamera)
+        );
+        assert!(matches!(
+            c.pixel_to_vector(&Vec2::new(f64::NAN, 1.0)),
+            Err(Error::NonFinite(_))
+        ));
+    }
+
+    fn random_camera(model: Model, k: [f64; 7], fy_scale: f64, pp: (f64, f64)) -> Camera {
+        let mut c = Camera::new(1024.0, 1024.0, 2886.5, 512.0 + pp.0, 512.0 + pp.1, model);
+        for (i, v) in k.iter().enumerate() {
+            c.params[4 + i] = *v;
+        }
+        if fy_scale != 1.0 {
+            c.square_pixels = false;
+            c.set(Param::Fy, 2886.5 * fy_scale);
+        }
+        c
+    }
+
+    fn coeffs() -> impl Strategy<Value = [f64; 7]> {
+        (
+            -5e-8..5e-8f64,
+            -2e-13..2e-13f64,
+            -1e-19..1e-19f64,
+            -5e-7..5e-7f64,
+            -5e-7..5e-7f64,
+            -5e-7..5e-7f64,
+            -5e-7..5e-7f64,
+        )
+            .prop_map(|(a, b, c, d, e, f, g)| [a, b, c, d, e, f, g])
+    }
+
+    proptest! {
+        #[test]
+        fn round_trip_whole_field(
+            k in coeffs(),
+            fys in prop_oneof![Just(1.0), 0.98..1.02f64],
+            ppx in -20.0..20.0f64, ppy in -20.0..20.0f64,
+            x in 0.0..1024.0f64, y in 0.0..1024.0f64,
+            mi in 0usize..3,
+        ) {
+            let model = Model::ALL[mi];
+            let cam = random_camera(model, k, fys, (ppx, ppy));
+            let px = Vec2::new(x, y);
+            let s = cam.pixel_to_vector(&px).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+            prop_assert!((s.norm() - 1.0).abs() < 1e-15);
+            let back = cam.vector_to_pixel(&s).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+            prop_assert!((back - px).norm() < 1e-9, "{:?} -> {:?}", px, back);
+            // and the other way round: vector -> pixel -> vector
+            let s2 = cam.pixel_to_vector(&back).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+            prop_assert!(crate::angle_between(&s, &s2) * cam.fx() < 1e-9);
+        }
+
+        #[test]
+        fn jacobians_match_finite_differences(
+            k in coeffs(),
+            fys in prop_oneof![Just(1.0), 0.98..1.02f64],
+            x in 0.0..1024.0f64, y in 0.0..1024.0f64,
+            mi in 0usize..3,
+        ) {
+            let model = Model::ALL[mi];
+            let cam = random_camera(model, k, fys, (3.0, -4.0));
+            let px = Vec2::new(x, y);
+            let j = cam.pixel_to_vector_jac(&px).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+            let f = |c: &Camera, p: &Vec2| c.pixel_to_vector(p).unwrap_or_else(|_| Vec3::zeros());
+            // pixel
+            for i in 0..2 {
+                let h = 1e-3;
+                let (mut a, mut b) = (px, px);
+                a[i] += h; b[i] -= h;
+                let fd = (f(&cam, &a) - f(&cam, &b)) / (2.0 * h);
+                prop_assert!((fd - j.ds_dpx.column(i)).norm() < 1e-10 * (1.0 + fd.norm()));
+            }
+            // parameters
+            let s = j.s;
+            let jp = cam.vector_to_pixel_jac(&s).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+            let g = |c: &Camera, v: &Vec3| c.vector_to_pixel(v).unwrap_or_else(|_| Vec2::zeros());
+            for p in Param::ALL {
+                if !cam.has_param(p) { continue; }
+                let v = cam.get(p);
+                // steps small enough that every term stays linear at the edge of the field
+                let floor = match p {
+                    Param::K1 => 1e-10,
+                    Param::K2 => 1e-16,
+                    Param::K3 => 1e-22,
+                    Param::P1 | Param::P2 | Param::S1 | Param::S2 => 1e-9,
+                    _ => 1e-6,
+                };
+                let h = (1e-5 * v.abs()).max(floor);
+                let (mut a, mut b) = (cam, cam);
+                a.set(p, v + h); b.set(p, v - h);
+                let fd = (f(&a, &px) - f(&b, &px)) / (2.0 * h);
+                let an = j.ds_dp.column(p.index()).into_owned();
+                // central differences carry a rounding noise of about ε|f|/h
+                prop_assert!((fd - an).norm() <= 1e-6 * an.norm() + 1e-15 / h, "{:?}: {} vs {}", p, fd, an);
+                let fd2 = (g(&a, &s) - g(&b, &s)) / (2.0 * h);
+                let an2 = jp.dpx_dp.column(p.index()).into_owned();
+                prop_assert!((fd2 - an2).norm() <= 1e-6 * an2.norm() + 1e-12 / h, "{:?}: {} vs {}", p, fd2, an2);
+            }
+            // direction
+            for i in 0..3 {
+                let h = 1e-7;
+                let (mut a, mut b) = (s, s);
+                a[i] += h; b[i] -= h;
+                let fd = (g(&cam, &a) - g(&cam, &b)) / (2.0 * h);
+                let an = jp.dpx_ds.column(i).into_owned();
+                prop_assert!((fd - an).norm() <= 1e-6 * an.norm() + 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn jacobian_tied_fy_for_square_pixels() {
+        let cam = zy3(Model::Radial3);
+        assert!(!cam.has_param(Param::Fy));
+        assert_eq!(cam.fy(), cam.fx());
+    }
+}

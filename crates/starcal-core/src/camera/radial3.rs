@@ -1,0 +1,125 @@
+//! The radial distortion model of seed 001 (Yuan & Zhang 2017, eq. 3-6).
+//!
+//! The model is written on the *observed* (distorted) pixel offsets `d = (x - x0, y - y0)`:
+//!
+//! ```text
+//! Δr = k1 r³ + k2 r⁵ + k3 r⁷                                   (eq. 3)
+//! Δx = (x - x0)(k1 r² + k2 r⁴ + k3 r⁶), Δy likewise            (eq. 4)
+//! x' = x - Δx,  y' = y - Δy                                    (eq. 5)
+//! r² = (x - x0)² + (y - y0)²   (observed coordinates, pixels)
+//! ```
+//!
+//! so the ideal offset is `e = d (1 - D(r²))` with `D = k1 r² + k2 r⁴ + k3 r⁶` and the body
+//! vector follows eq. 6 (`K = 1 - D`). Pixel → ideal is closed form ([`undistort`]); ideal → pixel
+//! ([`distort`]) solves the radial equation `ρ (1 - D(ρ²)) = |e|` by Newton's method, which
+//! converges quadratically wherever the mapping is monotonic; outside that range it is an error.
+//! Coefficients are in pixel units (`k1` in px⁻², `k2` in px⁻⁴, `k3` in px⁻⁶).
+
+use crate::{math, Error, Vec2};
+use nalgebra::{Matrix2, SMatrix};
+
+/// `D(r²)` and `dD/d(r²)`.
+#[inline]
+fn poly(k: &[f64; 3], r2: f64) -> (f64, f64) {
+    let d = r2 * (k[0] + r2 * (k[1] + r2 * k[2]));
+    let dd = k[0] + r2 * (2.0 * k[1] + 3.0 * r2 * k[2]);
+    (d, dd)
+}
+
+/// Ideal offset `e` from observed offset `d` (eq. 4-5), with `∂e/∂d` and `∂e/∂(k1,k2,k3)`.
+pub fn undistort(d: Vec2, k: &[f64; 3]) -> (Vec2, Matrix2<f64>, SMatrix<f64, 2, 3>) {
+    let r2 = d.x * d.x + d.y * d.y;
+    let (dr, ddr) = poly(k, r2);
+    let s = 1.0 - dr;
+    let e = d * s;
+    let de_dd = Matrix2::identity() * s - (d * d.transpose()) * (2.0 * ddr);
+    let r4 = r2 * r2;
+    let de_dk = SMatrix::<f64, 2, 3>::new(
+        -d.x * r2,
+        -d.x * r4,
+        -d.x * r4 * r2,
+        -d.y * r2,
+        -d.y * r4,
+        -d.y * r4 * r2,
+    );
+    (e, de_dd, de_dk)
+}
+
+/// Observed offset `d` whose ideal offset is `e` (inverse of [`undistort`]).
+pub fn distort(e: Vec2, k: &[f64; 3]) -> Result<Vec2, Error> {
+    let rho_u = math::sqrt(e.x * e.x + e.y * e.y);
+    if rho_u == 0.0 {
+        return Ok(Vec2::zeros());
+    }
+    let mut rho = rho_u;
+    let tol = 1e-14 * rho_u.max(1.0);
+    for _ in 0..60 {
+        let r2 = rho * rho;
+        let (dr, ddr) = poly(k, r2);
+        let g = rho * (1.0 - dr) - rho_u;
+        let dg = 1.0 - dr - 2.0 * r2 * ddr;
+        if dg <= 0.0 || !dg.is_finite() {
+            return Err(Error::Degenerate(
+                "radial distortion is not invertible at this field angle",
+            ));
+        }
+        let step = g / dg;
+        rho -= step;
+        if math::abs(step) <= tol {
+            return Ok(e * (rho / rho_u));
+        }
+    }
+    Err(Error::NoConvergence {
+        what: "radial3 inverse",
+        iterations: 60,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    const K: [f64; 3] = [3e-8, 1e-13, 1e-20];
+
+    #[test]
+    fn distort_inverts_undistort() {
+        for &(x, y) in &[(0.0, 0.0), (300.0, -200.0), (-511.0, 511.0), (1.0, 0.0)] {
+            let d = Vec2::new(x, y);
+            let (e, _, _) = undistort(d, &K);
+            let back = distort(e, &K).unwrap_or_else(|_| Vec2::new(f64::NAN, f64::NAN));
+            assert!((back - d).norm() < 1e-10, "{d:?} -> {back:?}");
+        }
+    }
+
+    #[test]
+    fn jacobians_match_finite_differences() {
+        let d = Vec2::new(321.0, -150.0);
+        let (_, jd, jk) = undistort(d, &K);
+        let h = 1e-4;
+        for i in 0..2 {
+            let mut dp = d;
+            let mut dm = d;
+            dp[i] += h;
+            dm[i] -= h;
+            let fd = (undistort(dp, &K).0 - undistort(dm, &K).0) / (2.0 * h);
+            assert_relative_eq!(fd, jd.column(i).into_owned(), epsilon = 1e-8);
+        }
+        let scale = [1e-9, 1e-15, 1e-21];
+        for i in 0..3 {
+            let mut kp = K;
+            let mut km = K;
+            kp[i] += scale[i];
+            km[i] -= scale[i];
+            let fd = (undistort(d, &kp).0 - undistort(d, &km).0) / (2.0 * scale[i]);
+            assert_relative_eq!(fd, jk.column(i).into_owned(), max_relative = 1e-6);
+        }
+    }
+
+    #[test]
+    fn non_monotonic_is_an_error() {
+        // Strong barrel distortion folds the image over at large radii.
+        let k = [1e-6, 0.0, 0.0];
+        assert!(distort(Vec2::new(2000.0, 0.0), &k).is_err());
+    }
+}

@@ -1,0 +1,105 @@
+//! The error type of starcal.
+//!
+//! Errors are values: degenerate geometry, a non-finite input, a fit that does not converge or a
+//! malformed input file are each an [`Error`], never a panic.
+
+#[cfg(feature = "alloc")]
+use alloc::string::String;
+use core::fmt;
+
+/// Everything that can go wrong in starcal-core.
+#[non_exhaustive]
+#[derive(Debug, Clone, PartialEq)]
+pub enum Error {
+    /// Fewer observations than the problem needs.
+    TooFewStars {
+        /// How many are needed.
+        needed: usize,
+        /// How many were given.
+        got: usize,
+    },
+    /// The geometry does not determine the answer (parallel vectors, all stars on a line, ...).
+    Degenerate(&'static str),
+    /// A NaN or infinite value where a finite number is required.
+    NonFinite(&'static str),
+    /// A direction that does not reach the detector (at or behind the image plane).
+    BehindCamera,
+    /// An iteration (a model inverse, a fit) did not converge.
+    NoConvergence {
+        /// What was being iterated.
+        what: &'static str,
+        /// Iterations spent.
+        iterations: usize,
+    },
+    /// A matrix that must be symmetric positive definite is not.
+    NotPositiveDefinite(&'static str),
+    /// A parameter is out of its valid range.
+    InvalidParameter {
+        /// Parameter name as in the camera file.
+        name: &'static str,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+    /// Two inputs that must have the same length do not.
+    LengthMismatch {
+        /// Expected length.
+        expected: usize,
+        /// Given length.
+        got: usize,
+    },
+    /// Bad content in an input file: names the file, the 1-based line and the field.
+    #[cfg(feature = "alloc")]
+    Input {
+        /// File name as given by the user.
+        file: String,
+        /// 1-based line number (0 when the problem is the whole file).
+        line: usize,
+        /// Column or key name (empty when none applies).
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::TooFewStars { needed, got } => {
+                write!(f, "too few stars: need at least {needed}, got {got}")
+            }
+            Error::Degenerate(what) => write!(f, "degenerate geometry: {what}"),
+            Error::NonFinite(what) => write!(f, "non-finite value in {what}"),
+            Error::BehindCamera => write!(f, "direction does not reach the detector"),
+            Error::NoConvergence { what, iterations } => {
+                write!(f, "{what} did not converge in {iterations} iterations")
+            }
+            Error::NotPositiveDefinite(what) => write!(f, "{what} is not positive definite"),
+            Error::InvalidParameter { name, reason } => write!(f, "invalid {name}: {reason}"),
+            Error::LengthMismatch { expected, got } => {
+                write!(f, "length mismatch: expected {expected}, got {got}")
+            }
+            #[cfg(feature = "alloc")]
+            Error::Input {
+                file,
+                line,
+                field,
+                message,
+            } => {
+                write!(f, "{file}")?;
+                if *line > 0 {
+                    write!(f, ":{line}")?;
+                }
+                if !field.is_empty() {
+                    write!(f, ": field '{field}'")?;
+                }
+                write!(f, ": {message}")
+            }
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for Error {}
+
+/// Result alias used across the crate.
+pub type Result<T> = core::result::Result<T, Error>;

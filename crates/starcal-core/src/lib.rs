@@ -1,0 +1,124 @@
+//! # starcal-core
+//!
+//! The numerical core of starcal, a star-sensor calibration toolkit: camera and lens-distortion
+//! models, attitude determination (QUEST and the Davenport q-method), batch least-squares
+//! calibration in the form of Yuan & Zhang (2017), a seeded star-field simulator and a bright-star
+//! catalog derived from Hipparcos-2.
+//!
+//! The papers the crate implements are referred to as
+//! - **seed 000**: Sun, Xiao, Geng, *On-orbit Calibration of Star Sensor Based on a New Lens
+//!   Distortion Model* (conventional distortion polynomial, QUEST, angle model, EKF);
+//! - **seed 001**: Yuan, Zhang, *An on-orbit calibration model for wide field of view star sensor
+//!   based on the vector observations*, Opto-Elec Eng 44(5), 2017 (Rodrigues batch calibration).
+//!
+//! Equation numbers in the docs refer to these papers.
+//!
+//! # Conventions
+//!
+//! These are stated once here and used by every module.
+//!
+//! **Pixel coordinates.** `x` to the right, `y` down, origin at the *top-left corner* of the
+//! image, so the centre of pixel `(i, j)` is at `(i + 0.5, j + 0.5)` and the centre of a
+//! `W x H` detector is at `(W/2, H/2)`. Units are pixels.
+//!
+//! **Body (sensor) frame.** The frame of seed 001 eq. 2: `+Z` is the boresight, pointing out of
+//! the sensor at the sky; an ideal (distortion-free) image point `(x_u, y_u)` of a star with body
+//! direction `S = (X, Y, Z)` is
+//!
+//! ```text
+//! x_u = x0 - fx X / Z,     y_u = y0 - fy Y / Z,
+//! ```
+//!
+//! with `fx = f` and `fy = f` for square pixels. The lens inverts the image, so `+X` is the
+//! direction of *decreasing* pixel `x` and `+Y` of decreasing pixel `y`. Conversely
+//! `S ∝ ((x0 - x_u)/fx, (y0 - y_u)/fy, 1)`.
+//!
+//! **Inertial frame.** The equatorial frame of the catalog (ICRS). A star at right ascension `ra`
+//! and declination `dec` has the unit vector `V = (cos ra cos dec, sin ra cos dec, sin dec)`
+//! (seed 001 eq. 1, seed 000 eq. 14).
+//!
+//! **Quaternions.** Scalar first, `q = (q0, q1, q2, q3)` with `q0 = cos(θ/2)`. A quaternion named
+//! `q_body_from_inertial` maps inertial vectors into the body frame through the attitude matrix of
+//! seed 000 eq. 18-19,
+//!
+//! ```text
+//! A(q) = (q0² - |q|²) I + 2 q qᵀ - 2 q0 [q×],      S = A(q) V,
+//! ```
+//!
+//! which is Shuster's attitude matrix (the transpose of the active Hamilton rotation matrix).
+//! Composition follows the matrices: [`Quaternion::compose`]`(q_c_b, q_b_a)` is `q_c_a` with
+//! `A(q_c_a) = A(q_c_b) A(q_b_a)`. See [`quat`] for the algebra.
+//!
+//! **Angles.** Radians inside the library; the file formats and CLI use degrees (`ra_deg`) and
+//! arc-seconds (`_arcsec`) where their names say so. Yaw, pitch and roll follow seed 000 eq. 31.
+//!
+//! # Features
+//!
+//! - `std` (default): file IO ([`io`]: OBS.csv and CAMERA.toml readers with file/line/field
+//!   errors) and `std::error::Error` for [`Error`]. Implies `alloc`.
+//! - `alloc`: batch calibration ([`calib`]), the bundled star catalog ([`catalog`]) and the
+//!   simulator ([`sim`]).
+//! - with neither: camera models, QUEST, the q-method and quaternion algebra, with no heap.
+//!
+//! All transcendental functions go through [`math`] (the pure-Rust `libm`), so results are
+//! bit-identical on every machine.
+#![cfg_attr(not(feature = "std"), no_std)]
+#![forbid(unsafe_code)]
+
+#[cfg(feature = "alloc")]
+extern crate alloc;
+
+pub mod attitude;
+pub mod camera;
+pub mod error;
+pub mod math;
+pub mod quat;
+
+#[cfg(feature = "alloc")]
+pub mod calib;
+#[cfg(feature = "alloc")]
+pub mod catalog;
+#[cfg(feature = "alloc")]
+pub mod sim;
+
+#[cfg(feature = "std")]
+pub mod io;
+
+pub use camera::{Camera, Model, Param};
+pub use error::Error;
+pub use quat::Quaternion;
+
+/// Arc-seconds per radian.
+pub const ARCSEC_PER_RAD: f64 = 180.0 * 3600.0 / core::f64::consts::PI;
+
+/// 3-vector used throughout (nalgebra, column vector).
+pub type Vec3 = nalgebra::Vector3<f64>;
+/// 2-vector (pixel coordinates or offsets).
+pub type Vec2 = nalgebra::Vector2<f64>;
+/// 3x3 matrix (attitude matrices, covariances).
+pub type Mat3 = nalgebra::Matrix3<f64>;
+
+/// Inertial unit vector of a star from right ascension and declination in radians
+/// (seed 001 eq. 1).
+pub fn radec_to_vec(ra: f64, dec: f64) -> Vec3 {
+    let (sr, cr) = math::sin_cos(ra);
+    let (sd, cd) = math::sin_cos(dec);
+    Vec3::new(cr * cd, sr * cd, sd)
+}
+
+/// Right ascension in `[0, 2π)` and declination of a (not necessarily unit) vector, radians.
+pub fn vec_to_radec(v: &Vec3) -> (f64, f64) {
+    let n = math::sqrt(v.x * v.x + v.y * v.y + v.z * v.z);
+    let mut ra = math::atan2(v.y, v.x);
+    if ra < 0.0 {
+        ra += 2.0 * core::f64::consts::PI;
+    }
+    (ra, math::asin((v.z / n).clamp(-1.0, 1.0)))
+}
+
+/// Angle between two unit vectors, radians, accurate for small and large angles
+/// (`atan2(|a×b|, a·b)` rather than `acos`).
+pub fn angle_between(a: &Vec3, b: &Vec3) -> f64 {
+    let c = a.cross(b);
+    math::atan2(math::sqrt(c.dot(&c)), a.dot(b))
+}
