@@ -1,1 +1,579 @@
-//! io
+//! File formats: observations (OBS.csv) and camera files (CAMERA.toml).
+//!
+//! Every problem in an input file is an [`Error::Input`] naming the file, the 1-based line and
+//! the field, never a panic.
+//!
+//! # OBS.csv
+//!
+//! Comma-separated, one identified star per row, a header row naming the columns. Lines starting
+//! with `#` (after optional blanks) and blank lines are ignored. Required columns:
+//! `frame, x_px, y_px, ra_deg, dec_deg`; optional: `star, mag, temp_c, time_s`; other columns
+//! are ignored. `frame` is any label; rows of one frame need not be contiguous. Pixels follow the
+//! crate's pixel convention; `ra_deg` must lie in `[0, 360)` and `dec_deg` in `[-90, 90]`
+//! (apparent places, degrees).
+//!
+//! # CAMERA.toml
+//!
+//! Required: `width`, `height`, `f_px`, `x0_px`, `y0_px`. Optional: `model`
+//! (`pinhole | radial3 | brown`, default `radial3`), `fy_px` (non-square pixels), `pixel_pitch_um`,
+//! `noise_px` (centroid noise, 1-sigma per axis), `t_ref_c`, the distortion coefficients
+//! `k1 k2 k3 p1 p2 s1 s2` (pixel units), and descriptive `name`/`description`. Unknown keys are
+//! reported back (the CLI prints them as warnings), so typos do not pass silently.
+
+use crate::calib::{Frame, StarObs};
+use crate::catalog::radec_deg_to_vec;
+use crate::{Camera, Error, Model, Param, Vec2};
+use std::string::{String, ToString};
+use std::vec::Vec;
+
+fn input_err(file: &str, line: usize, field: &str, message: impl Into<String>) -> Error {
+    Error::Input {
+        file: file.to_string(),
+        line,
+        field: field.to_string(),
+        message: message.into(),
+    }
+}
+
+/// One row of an OBS.csv file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObsRow {
+    /// 1-based line number in the file.
+    pub line: usize,
+    /// Frame label.
+    pub frame: String,
+    /// Star label (`star` column), if any.
+    pub star: Option<String>,
+    /// Observed pixel.
+    pub px: Vec2,
+    /// Right ascension, degrees.
+    pub ra_deg: f64,
+    /// Declination, degrees.
+    pub dec_deg: f64,
+    /// Magnitude, if given.
+    pub mag: Option<f64>,
+    /// Sensor temperature, °C, if given.
+    pub temp_c: Option<f64>,
+    /// Time, seconds, if given.
+    pub time_s: Option<f64>,
+}
+
+/// The contents of an OBS.csv file, grouped by frame in order of first appearance.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Observations {
+    /// All rows, in file order.
+    pub rows: Vec<ObsRow>,
+    /// Frame labels, in order of first appearance.
+    pub frame_labels: Vec<String>,
+    /// Row indices (into `rows`) of each frame.
+    pub frame_rows: Vec<Vec<usize>>,
+}
+
+impl Observations {
+    /// The frames as calibration input.
+    pub fn frames(&self) -> Vec<Frame> {
+        self.frame_rows
+            .iter()
+            .map(|idx| Frame {
+                stars: idx
+                    .iter()
+                    .map(|&i| {
+                        let r = &self.rows[i];
+                        StarObs {
+                            px: r.px,
+                            inertial: radec_deg_to_vec(r.ra_deg, r.dec_deg),
+                        }
+                    })
+                    .collect(),
+            })
+            .collect()
+    }
+
+    /// Checks every pixel against the detector of `camera`.
+    pub fn check_against(&self, camera: &Camera, file: &str) -> Result<(), Error> {
+        for r in &self.rows {
+            if r.px.x < 0.0 || r.px.x > camera.width {
+                return Err(input_err(
+                    file,
+                    r.line,
+                    "x_px",
+                    format!(
+                        "{} is outside the detector (width {})",
+                        r.px.x, camera.width
+                    ),
+                ));
+            }
+            if r.px.y < 0.0 || r.px.y > camera.height {
+                return Err(input_err(
+                    file,
+                    r.line,
+                    "y_px",
+                    format!(
+                        "{} is outside the detector (height {})",
+                        r.px.y, camera.height
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+const REQUIRED: [&str; 5] = ["frame", "x_px", "y_px", "ra_deg", "dec_deg"];
+
+/// Reads an OBS.csv file.
+pub fn read_obs(path: &std::path::Path) -> Result<Observations, Error> {
+    let name = path.display().to_string();
+    let bytes =
+        std::fs::read(path).map_err(|e| input_err(&name, 0, "", format!("cannot read: {e}")))?;
+    parse_obs(&bytes, &name)
+}
+
+/// Parses OBS.csv content; `name` is used in error messages.
+pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
+    let mut obs = Observations::default();
+    let mut header: Option<Vec<String>> = None;
+    let mut col = [usize::MAX; 9];
+    for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
+        let lineno = i + 1;
+        let text =
+            std::str::from_utf8(raw).map_err(|_| input_err(name, lineno, "", "not valid UTF-8"))?;
+        let text = text.strip_suffix('\r').unwrap_or(text);
+        let text = if lineno == 1 {
+            text.trim_start_matches('\u{feff}')
+        } else {
+            text
+        };
+        let trimmed = text.trim();
+        if trimmed.is_empty() || trimmed.starts_with('#') {
+            continue;
+        }
+        let fields: Vec<&str> = trimmed.split(',').map(str::trim).collect();
+        let Some(h) = &header else {
+            let h: Vec<String> = fields.iter().map(|s| s.to_ascii_lowercase()).collect();
+            for req in REQUIRED {
+                if !h.iter().any(|c| c == req) {
+                    return Err(input_err(
+                        name,
+                        lineno,
+                        req,
+                        format!(
+                            "missing required column '{req}' in the header (found: {})",
+                            h.join(",")
+                        ),
+                    ));
+                }
+            }
+            for (k, c) in [
+                "frame", "x_px", "y_px", "ra_deg", "dec_deg", "star", "mag", "temp_c", "time_s",
+            ]
+            .iter()
+            .enumerate()
+            {
+                let matches: Vec<usize> = h
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, x)| x == c)
+                    .map(|(j, _)| j)
+                    .collect();
+                if matches.len() > 1 {
+                    return Err(input_err(
+                        name,
+                        lineno,
+                        c,
+                        "column appears more than once in the header",
+                    ));
+                }
+                if let Some(&j) = matches.first() {
+                    col[k] = j;
+                }
+            }
+            header = Some(h);
+            continue;
+        };
+        if fields.len() != h.len() {
+            return Err(input_err(
+                name,
+                lineno,
+                "",
+                format!(
+                    "expected {} fields as in the header, found {}",
+                    h.len(),
+                    fields.len()
+                ),
+            ));
+        }
+        let num = |k: usize, label: &str| -> Result<Option<f64>, Error> {
+            if col[k] == usize::MAX {
+                return Ok(None);
+            }
+            let s = fields[col[k]];
+            if s.is_empty() {
+                return Ok(None);
+            }
+            let v: f64 = s
+                .parse()
+                .map_err(|_| input_err(name, lineno, label, format!("'{s}' is not a number")))?;
+            if !v.is_finite() {
+                return Err(input_err(
+                    name,
+                    lineno,
+                    label,
+                    format!("'{s}' is not a finite number"),
+                ));
+            }
+            Ok(Some(v))
+        };
+        let need = |k: usize, label: &str| -> Result<f64, Error> {
+            num(k, label)?.ok_or_else(|| input_err(name, lineno, label, "required value is empty"))
+        };
+        let frame = fields[col[0]].to_string();
+        if frame.is_empty() {
+            return Err(input_err(name, lineno, "frame", "required value is empty"));
+        }
+        let x = need(1, "x_px")?;
+        let y = need(2, "y_px")?;
+        let ra = need(3, "ra_deg")?;
+        let dec = need(4, "dec_deg")?;
+        if !(0.0..360.0).contains(&ra) {
+            return Err(input_err(
+                name,
+                lineno,
+                "ra_deg",
+                format!("{ra} is outside [0, 360) degrees"),
+            ));
+        }
+        if !(-90.0..=90.0).contains(&dec) {
+            return Err(input_err(
+                name,
+                lineno,
+                "dec_deg",
+                format!("{dec} is outside [-90, 90] degrees"),
+            ));
+        }
+        let star = (col[5] != usize::MAX && !fields[col[5]].is_empty())
+            .then(|| fields[col[5]].to_string());
+        let row = ObsRow {
+            line: lineno,
+            frame: frame.clone(),
+            star,
+            px: Vec2::new(x, y),
+            ra_deg: ra,
+            dec_deg: dec,
+            mag: num(6, "mag")?,
+            temp_c: num(7, "temp_c")?,
+            time_s: num(8, "time_s")?,
+        };
+        let fi = match obs.frame_labels.iter().position(|l| *l == frame) {
+            Some(fi) => fi,
+            None => {
+                obs.frame_labels.push(frame);
+                obs.frame_rows.push(Vec::new());
+                obs.frame_labels.len() - 1
+            }
+        };
+        obs.frame_rows[fi].push(obs.rows.len());
+        obs.rows.push(row);
+    }
+    if header.is_none() {
+        return Err(input_err(name, 0, "", "empty file: no header row"));
+    }
+    if obs.rows.is_empty() {
+        return Err(input_err(
+            name,
+            0,
+            "",
+            "no observation rows after the header",
+        ));
+    }
+    Ok(obs)
+}
+
+/// A parsed camera file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraFile {
+    /// The camera.
+    pub camera: Camera,
+    /// Centroid noise, pixels (1-sigma per axis), if given.
+    pub noise_px: Option<f64>,
+    /// Pixel pitch, micrometres, if given.
+    pub pixel_pitch_um: Option<f64>,
+    /// Reference temperature, °C, if given.
+    pub t_ref_c: Option<f64>,
+    /// Keys that starcal does not know (probably typos).
+    pub unknown_keys: Vec<String>,
+}
+
+/// Reads a CAMERA.toml file.
+pub fn read_camera(path: &std::path::Path) -> Result<CameraFile, Error> {
+    let name = path.display().to_string();
+    let bytes =
+        std::fs::read(path).map_err(|e| input_err(&name, 0, "", format!("cannot read: {e}")))?;
+    let text = std::str::from_utf8(&bytes).map_err(|e| {
+        let line = bytes[..e.valid_up_to()]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count()
+            + 1;
+        input_err(&name, line, "", "not valid UTF-8")
+    })?;
+    parse_camera(text, &name)
+}
+
+/// 1-based line of the first `key =` in a TOML text.
+fn key_line(text: &str, key: &str) -> usize {
+    for (i, l) in text.lines().enumerate() {
+        let t = l.trim_start();
+        if let Some(rest) = t.strip_prefix(key) {
+            if rest.trim_start().starts_with('=') {
+                return i + 1;
+            }
+        }
+    }
+    0
+}
+
+/// Parses CAMERA.toml content; `name` is used in error messages.
+pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        let line = e.span().map_or(0, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        });
+        input_err(name, line, "", e.message().to_string())
+    })?;
+    let get = |key: &str, required: bool| -> Result<Option<f64>, Error> {
+        match table.get(key) {
+            None if required => Err(input_err(name, 0, key, "required key is missing")),
+            None => Ok(None),
+            Some(v) => {
+                let x = match v {
+                    toml::Value::Float(f) => *f,
+                    toml::Value::Integer(i) => *i as f64,
+                    other => {
+                        return Err(input_err(
+                            name,
+                            key_line(text, key),
+                            key,
+                            format!("expected a number, found {}", other.type_str()),
+                        ))
+                    }
+                };
+                if !x.is_finite() {
+                    return Err(input_err(name, key_line(text, key), key, "must be finite"));
+                }
+                Ok(Some(x))
+            }
+        }
+    };
+    let positive = |key: &str, v: Option<f64>| -> Result<Option<f64>, Error> {
+        match v {
+            Some(x) if !(x > 0.0) => Err(input_err(
+                name,
+                key_line(text, key),
+                key,
+                format!("must be positive, found {x}"),
+            )),
+            _ => Ok(v),
+        }
+    };
+    let width = positive("width", get("width", true)?)?.unwrap_or(1.0);
+    let height = positive("height", get("height", true)?)?.unwrap_or(1.0);
+    let f = positive("f_px", get("f_px", true)?)?.unwrap_or(1.0);
+    let x0 = get("x0_px", true)?.unwrap_or(0.0);
+    let y0 = get("y0_px", true)?.unwrap_or(0.0);
+    let model = match table.get("model") {
+        None => Model::Radial3,
+        Some(toml::Value::String(s)) => Model::from_name(s).ok_or_else(|| {
+            input_err(
+                name,
+                key_line(text, "model"),
+                "model",
+                format!("unknown model '{s}' (known: pinhole, radial3, brown)"),
+            )
+        })?,
+        Some(other) => {
+            return Err(input_err(
+                name,
+                key_line(text, "model"),
+                "model",
+                format!("expected a string, found {}", other.type_str()),
+            ))
+        }
+    };
+    let mut camera = Camera::new(width, height, f, x0, y0, model);
+    if let Some(fy) = positive("fy_px", get("fy_px", false)?)? {
+        camera.square_pixels = false;
+        camera.set(Param::Fy, fy);
+    }
+    for p in [
+        Param::K1,
+        Param::K2,
+        Param::K3,
+        Param::P1,
+        Param::P2,
+        Param::S1,
+        Param::S2,
+    ] {
+        if let Some(v) = get(p.name(), false)? {
+            camera.set(p, v);
+        }
+    }
+    let noise_px = positive("noise_px", get("noise_px", false)?)?;
+    let pixel_pitch_um = positive("pixel_pitch_um", get("pixel_pitch_um", false)?)?;
+    let t_ref_c = get("t_ref_c", false)?;
+    const KNOWN: [&str; 20] = [
+        "width",
+        "height",
+        "f_px",
+        "x0_px",
+        "y0_px",
+        "fy_px",
+        "model",
+        "pixel_pitch_um",
+        "noise_px",
+        "t_ref_c",
+        "k1",
+        "k2",
+        "k3",
+        "p1",
+        "p2",
+        "s1",
+        "s2",
+        "name",
+        "description",
+        "focal_mm",
+    ];
+    let unknown_keys = table
+        .keys()
+        .filter(|k| !KNOWN.contains(&k.as_str()))
+        .cloned()
+        .collect();
+    Ok(CameraFile {
+        camera,
+        noise_px,
+        pixel_pitch_um,
+        t_ref_c,
+        unknown_keys,
+    })
+}
+
+/// Writes a camera as CAMERA.toml text.
+pub fn camera_to_toml(camera: &Camera, noise_px: Option<f64>) -> String {
+    let mut s = String::new();
+    s.push_str(&format!("model = \"{}\"\n", camera.model.name()));
+    s.push_str(&format!(
+        "width = {}\nheight = {}\n",
+        camera.width, camera.height
+    ));
+    for p in Param::ALL {
+        if camera.has_param(p) {
+            s.push_str(&format!("{} = {:e}\n", p.name(), camera.get(p)));
+        }
+    }
+    if let Some(n) = noise_px {
+        s.push_str(&format!("noise_px = {n}\n"));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn msg(r: Result<Observations, Error>) -> String {
+        match r {
+            Ok(_) => String::from("ok"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn parses_comments_extra_columns_and_order() {
+        let t = b"# comment\nframe,star,x_px,y_px,ra_deg,dec_deg,extra\n1,a,10,20,30,40,zz\n# mid\n2,b,11,21,31,41,q\n1,c,12,22,32,42,q\n";
+        let o = parse_obs(t, "t.csv").unwrap_or_default();
+        assert_eq!(o.rows.len(), 3);
+        assert_eq!(o.frame_labels, vec!["1", "2"]);
+        assert_eq!(o.frame_rows, vec![vec![0, 2], vec![1]]);
+        assert_eq!(o.rows[2].line, 6);
+    }
+
+    #[test]
+    fn errors_name_file_line_and_field() {
+        let m = msg(parse_obs(b"frame,x_px,y_px,ra_deg\n", "a.csv"));
+        assert!(m.contains("a.csv:1") && m.contains("dec_deg"), "{m}");
+        let m = msg(parse_obs(
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,1,abc,3,4\n",
+            "b.csv",
+        ));
+        assert!(
+            m.contains("b.csv:2") && m.contains("'y_px'") && m.contains("abc"),
+            "{m}"
+        );
+        let m = msg(parse_obs(
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,1,2,3,NaN\n",
+            "c.csv",
+        ));
+        assert!(m.contains("c.csv:2") && m.contains("dec_deg"), "{m}");
+        let m = msg(parse_obs(
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,1,2,400,4\n",
+            "d.csv",
+        ));
+        assert!(
+            m.contains("d.csv:2") && m.contains("ra_deg") && m.contains("360"),
+            "{m}"
+        );
+        let m = msg(parse_obs(b"", "e.csv"));
+        assert!(m.contains("e.csv") && m.contains("empty"), "{m}");
+        let m = msg(parse_obs(
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,1,\xff,3,4\n",
+            "f.csv",
+        ));
+        assert!(m.contains("f.csv:2") && m.contains("UTF-8"), "{m}");
+        let m = msg(parse_obs(
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,1,2\n",
+            "g.csv",
+        ));
+        assert!(
+            m.contains("g.csv:2") && m.contains("expected 5 fields"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn camera_file() {
+        let t = "width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\nk1 = -4e-9\nnoise_px = 0.1\nk_1 = 3\n";
+        let c = parse_camera(t, "cam.toml");
+        let c = c.unwrap_or_else(|_| CameraFile {
+            camera: Camera::new(1.0, 1.0, 1.0, 0.0, 0.0, Model::Pinhole),
+            noise_px: None,
+            pixel_pitch_um: None,
+            t_ref_c: None,
+            unknown_keys: Vec::new(),
+        });
+        assert_eq!(c.camera.model, Model::Radial3);
+        assert_eq!(c.camera.get(Param::K1), -4e-9);
+        assert_eq!(c.noise_px, Some(0.1));
+        assert_eq!(c.unknown_keys, vec!["k_1".to_string()]);
+        let e = parse_camera(
+            "width = 1\nheight = 1\nf_px = \"x\"\nx0_px = 0\ny0_px = 0\n",
+            "c.toml",
+        );
+        assert!(
+            matches!(&e, Err(Error::Input { line: 3, field, .. }) if field == "f_px"),
+            "{e:?}"
+        );
+        let e = parse_camera(
+            "width = 1\nheight = 1\nf_px = 1\nx0_px = 0\ny0_px = 0\nmodel = \"fisheye\"\n",
+            "c.toml",
+        );
+        assert!(
+            matches!(&e, Err(Error::Input { line: 6, field, .. }) if field == "model"),
+            "{e:?}"
+        );
+        let e = parse_camera("width = 1\nheight = 1\nx0_px = 0\ny0_px = 0\n", "c.toml");
+        assert!(
+            matches!(&e, Err(Error::Input { field, .. }) if field == "f_px"),
+            "{e:?}"
+        );
+    }
+}

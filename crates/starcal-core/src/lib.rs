@@ -64,6 +64,8 @@
 //! bit-identical on every machine.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![forbid(unsafe_code)]
+// Library code returns errors; tests may unwrap and panic.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
 #[cfg(feature = "alloc")]
 extern crate alloc;
@@ -86,6 +88,7 @@ pub mod io;
 
 pub use camera::{Camera, Model, Param};
 pub use error::Error;
+pub use nalgebra;
 pub use quat::Quaternion;
 
 /// Arc-seconds per radian.

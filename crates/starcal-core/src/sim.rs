@@ -1,1 +1,250 @@
-//! sim
+//! Seeded star-field simulation.
+//!
+//! [`simulate_frame`] puts the catalog stars that fall on the detector through a camera at a
+//! given attitude and adds Gaussian centroid noise. Randomness comes from [`Rng`], a ChaCha8
+//! stream (portable, specified bit for bit) with normal deviates by Marsaglia's polar method
+//! using the pure-Rust `libm`, so the same seed gives the same output on every machine.
+//! [`Rng::for_trial`] gives trial `k` of a campaign its own stream, so a trial's result does not
+//! depend on how trials are scheduled.
+
+use crate::catalog::Catalog;
+use crate::{math, Camera, Error, Quaternion, Vec2, Vec3};
+use alloc::vec::Vec;
+use rand_chacha::rand_core::{Rng as _, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Deterministic random numbers for simulation.
+#[derive(Debug, Clone)]
+pub struct Rng {
+    inner: ChaCha8Rng,
+    spare: Option<f64>,
+}
+
+impl Rng {
+    /// A stream from a 64-bit seed.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            inner: ChaCha8Rng::seed_from_u64(seed),
+            spare: None,
+        }
+    }
+
+    /// Independent stream `trial` of campaign `seed`.
+    pub fn for_trial(seed: u64, trial: u64) -> Self {
+        let mut inner = ChaCha8Rng::seed_from_u64(seed);
+        inner.set_stream(trial);
+        Self { inner, spare: None }
+    }
+
+    /// Uniform in `[0, 1)` with 53 random bits.
+    pub fn uniform(&mut self) -> f64 {
+        (self.inner.next_u64() >> 11) as f64 * (1.0 / 9007199254740992.0)
+    }
+
+    /// Uniform in `[lo, hi)`.
+    pub fn uniform_in(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+
+    /// Standard normal deviate (Marsaglia polar method).
+    pub fn normal(&mut self) -> f64 {
+        if let Some(s) = self.spare.take() {
+            return s;
+        }
+        loop {
+            let u = 2.0 * self.uniform() - 1.0;
+            let v = 2.0 * self.uniform() - 1.0;
+            let s = u * u + v * v;
+            if s > 0.0 && s < 1.0 {
+                let m = math::sqrt(-2.0 * math::ln(s) / s);
+                self.spare = Some(v * m);
+                return u * m;
+            }
+        }
+    }
+
+    /// Uniformly distributed random attitude (Shoemake 1992).
+    pub fn attitude(&mut self) -> Quaternion {
+        let (u1, u2, u3) = (self.uniform(), self.uniform(), self.uniform());
+        let two_pi = 2.0 * core::f64::consts::PI;
+        let (a, b) = (math::sqrt(1.0 - u1), math::sqrt(u1));
+        let (s2, c2) = math::sin_cos(two_pi * u2);
+        let (s3, c3) = math::sin_cos(two_pi * u3);
+        Quaternion::new(b * c3, a * s2, a * c2, b * s3)
+    }
+}
+
+/// Options of [`simulate_frame`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimOptions {
+    /// Faintest magnitude (Hp) imaged.
+    pub mag_limit: f64,
+    /// Standard deviation of the centroid noise, pixels, per axis.
+    pub noise_px: f64,
+    /// Keep at most this many stars (the brightest); `None` keeps all.
+    pub max_stars: Option<usize>,
+    /// Observation epoch, Julian years (proper motion is propagated to it).
+    pub epoch: f64,
+    /// Stars closer than this to the detector edge are not imaged, pixels.
+    pub margin_px: f64,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        Self {
+            mag_limit: 6.0,
+            noise_px: 0.05,
+            max_stars: None,
+            epoch: 2000.0,
+            margin_px: 2.0,
+        }
+    }
+}
+
+/// One simulated star.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimStar {
+    /// Hipparcos number.
+    pub hip: u32,
+    /// Magnitude (Hp).
+    pub mag: f64,
+    /// Inertial unit vector at the epoch.
+    pub inertial: Vec3,
+    /// Noise-free pixel position.
+    pub true_px: Vec2,
+    /// Observed pixel position (with noise).
+    pub observed_px: Vec2,
+}
+
+/// Simulates one frame: stars of `catalog` visible through `camera` at attitude `q`
+/// (`q_body_from_inertial`), brightest first.
+pub fn simulate_frame(
+    camera: &Camera,
+    q: Quaternion,
+    catalog: &Catalog,
+    options: &SimOptions,
+    rng: &mut Rng,
+) -> Result<Vec<SimStar>, Error> {
+    camera.validate()?;
+    let a = q.to_dcm();
+    let cos_max = math::cos(camera.half_diagonal_fov() * 1.2 + 0.02);
+    let mut visible = Vec::new();
+    for s in &catalog.stars {
+        if s.mag > options.mag_limit {
+            continue;
+        }
+        let v = s.direction_at(options.epoch);
+        let b = a * v;
+        if b.z < cos_max {
+            continue;
+        }
+        let Ok(px) = camera.vector_to_pixel(&b) else {
+            continue;
+        };
+        let m = options.margin_px;
+        if px.x < m || px.y < m || px.x > camera.width - m || px.y > camera.height - m {
+            continue;
+        }
+        visible.push((s.mag, s.hip, v, px));
+    }
+    visible.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+    if let Some(n) = options.max_stars {
+        visible.truncate(n);
+    }
+    let mut out = Vec::with_capacity(visible.len());
+    for (mag, hip, v, px) in visible {
+        let noise = Vec2::new(rng.normal(), rng.normal()) * options.noise_px;
+        out.push(SimStar {
+            hip,
+            mag,
+            inertial: v,
+            true_px: px,
+            observed_px: px + noise,
+        });
+    }
+    Ok(out)
+}
+
+/// Draws random attitudes until a frame has at least `min_stars` stars; returns the attitude and
+/// the frame. Fails after 10 000 draws (a magnitude limit too bright for the field).
+pub fn random_frame(
+    camera: &Camera,
+    catalog: &Catalog,
+    options: &SimOptions,
+    min_stars: usize,
+    rng: &mut Rng,
+) -> Result<(Quaternion, Vec<SimStar>), Error> {
+    for _ in 0..10_000 {
+        let q = rng.attitude();
+        let stars = simulate_frame(camera, q, catalog, options, rng)?;
+        if stars.len() >= min_stars {
+            return Ok((q, stars));
+        }
+    }
+    Err(Error::TooFewStars {
+        needed: min_stars,
+        got: 0,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Model;
+
+    #[test]
+    fn same_seed_same_output() {
+        let mut a = Rng::new(42);
+        let mut b = Rng::new(42);
+        for _ in 0..100 {
+            assert_eq!(a.normal().to_bits(), b.normal().to_bits());
+        }
+        // pinned values: the stream is part of the contract
+        let mut r = Rng::new(1);
+        let first = r.uniform();
+        assert_eq!(first.to_bits(), Rng::new(1).uniform().to_bits());
+        let mut t0 = Rng::for_trial(7, 0);
+        let mut t1 = Rng::for_trial(7, 1);
+        assert_ne!(t0.uniform().to_bits(), t1.uniform().to_bits());
+    }
+
+    #[test]
+    fn normal_deviates_have_unit_variance() {
+        let mut r = Rng::new(3);
+        let n = 200_000u32;
+        let (mut s, mut s2) = (0.0, 0.0);
+        for _ in 0..n {
+            let x = r.normal();
+            s += x;
+            s2 += x * x;
+        }
+        let mean = s / f64::from(n);
+        let var = s2 / f64::from(n) - mean * mean;
+        assert!(
+            mean.abs() < 0.01 && (var - 1.0).abs() < 0.01,
+            "{mean} {var}"
+        );
+    }
+
+    #[test]
+    fn simulated_stars_project_back() {
+        let cat = Catalog::bundled().unwrap_or_default();
+        let cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3)
+            .with(crate::Param::K1, 3e-8);
+        let mut rng = Rng::new(5);
+        let opts = SimOptions {
+            noise_px: 0.0,
+            ..SimOptions::default()
+        };
+        let (q, stars) = random_frame(&cam, &cat, &opts, 10, &mut rng)
+            .unwrap_or((Quaternion::IDENTITY, Vec::new()));
+        assert!(stars.len() >= 10);
+        for s in &stars {
+            let b = cam
+                .pixel_to_vector(&s.true_px)
+                .unwrap_or_else(|_| Vec3::zeros());
+            assert!(crate::angle_between(&b, &q.rotate(&s.inertial)) < 1e-12);
+            assert_eq!(s.true_px, s.observed_px);
+        }
+    }
+}

@@ -1,1 +1,589 @@
-//! Batch calibration (placeholder module, filled below).
+//! Batch least-squares calibration of a star sensor from identified stars (seed 001, Yuan &
+//! Zhang 2017, eq. 7-18), over one frame or many frames with shared intrinsics.
+//!
+//! # Model
+//!
+//! For star `i` of frame `f`, with observed pixel `p_i`, catalog direction `V_i` and the camera's
+//! body vector `S_i = S(p_i; θ)` (seed 001 eq. 6 for [`Model::Radial3`], and likewise for the other
+//! models), the attitude `C_f` should satisfy `S_i = C_f V_i` (eq. 7).
+//!
+//! **Rodrigues formulation** ([`Formulation::Rodrigues`], the paper's model). `C = (I + Q)(I - Q)⁻¹`
+//! with `Q(a, b, c)` of eq. 9, so `(I - Q) S = (I + Q) V` (eq. 11), and the error equation per star
+//! (3 components) is
+//!
+//! ```text
+//! v_i = (I - Q) S_i - (I + Q) U_i = (S_i - U_i) - Q (S_i + U_i),        (eq. 11-13)
+//! ```
+//!
+//! linear in `(a, b, c)`. Departures from the printed text:
+//! - eq. 12-13 print the right-hand side as `(X₁ - X_s, ...)`; expanding eq. 11 with eq. 9 gives
+//!   `Q (S + V) = S - V`, i.e. `(X_s - X₁, ...)`. We use the expansion.
+//! - Each frame's rotation is parameterised *relative to its QUEST attitude*: `U_i = C_f⁰ V_i`
+//!   and `C_f = C(a, b, c) C_f⁰`, with `(a, b, c)` folded into `C_f⁰` after every accepted step.
+//!   The fit so starts from a good attitude without initial values from the user, and never
+//!   meets the 180° singularity of the Rodrigues parameters.
+//!
+//! **Euler formulation** ([`Formulation::Euler`], the paper's "traditional model" comparator):
+//! `v_i = S_i - P(ψ, θ, φ) V_i` with yaw, pitch, roll as in seed 000 eq. 31, started from QUEST and
+//! updated additively (so it keeps the gimbal-lock singularity at roll = ±90°).
+//!
+//! # Solution
+//!
+//! Gauss-Newton (eq. 14-17) or Levenberg-Marquardt ([`Solver`]) on the stacked error equations
+//! with analytic Jacobians. The normal equations have one 3x3 block per frame and a dense block for
+//! the shared intrinsics; the frame blocks are eliminated (Schur complement), so the cost is linear
+//! in the number of frames. The columns of the reduced system are equilibrated before its Cholesky
+//! factorisation, since `f` and `k3` differ by twenty orders of magnitude. Any parameter can be
+//! held fixed ([`CalibOptions::free`]). Iteration stops when the unit-weight error of eq. 18,
+//! `μ = sqrt(vᵀv / (3n - u))` (`u` unknowns), changes by less than a relative `1e-5` between
+//! iterations (the paper's rule, [`CalibOptions::tolerance`]).
+//!
+//! # Uncertainty
+//!
+//! The three components of `v_i` carry only two degrees of freedom (the third is along the line
+//! of sight and is second order), so the paper's `3n - u` redundancy understates the noise by
+//! about `sqrt(2/3)`. [`CalibResult::sigma0_eq18`] reports the paper's `μ`; the parameter
+//! covariance uses `σ̂² = vᵀv / (2n - u)`, which is unbiased for isotropic centroid noise.
+
+mod metrics;
+
+pub use metrics::{interstar_errors, metrics, residuals, Metrics, Residual};
+
+use crate::attitude::quest;
+use crate::camera::N_PARAMS;
+use crate::quat::{ypr_matrix, ypr_matrix_partials};
+use crate::{math, Camera, Error, Mat3, Param, Quaternion, Vec2, Vec3};
+use alloc::vec::Vec;
+use nalgebra::{Matrix3, SMatrix, SVector};
+
+/// One identified star: its observed (distorted) pixel and its catalog unit vector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StarObs {
+    /// Observed pixel position (see the crate's pixel convention).
+    pub px: Vec2,
+    /// Catalog (apparent place) unit vector, inertial frame.
+    pub inertial: Vec3,
+}
+
+/// The stars of one image.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Frame {
+    /// Identified stars.
+    pub stars: Vec<StarObs>,
+}
+
+/// How each frame's attitude is parameterised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Formulation {
+    /// Three Rodrigues parameters relative to the QUEST attitude (seed 001).
+    #[default]
+    Rodrigues,
+    /// Yaw, pitch, roll (seed 000 eq. 31), the traditional comparator.
+    Euler,
+}
+
+/// Non-linear least-squares method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Solver {
+    /// Plain Gauss-Newton, as in the paper (eq. 16-17).
+    GaussNewton,
+    /// Levenberg-Marquardt with Marquardt's diagonal scaling.
+    #[default]
+    LevenbergMarquardt,
+}
+
+/// Options of [`calibrate`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibOptions {
+    /// Attitude parameterisation.
+    pub formulation: Formulation,
+    /// Least-squares method.
+    pub solver: Solver,
+    /// Which camera parameters are estimated (indexed by [`Param`]); parameters the camera does
+    /// not have are ignored.
+    pub free: [bool; N_PARAMS],
+    /// Maximum number of iterations.
+    pub max_iterations: usize,
+    /// Relative change of the unit-weight error that ends the iteration (paper: 1e-5).
+    pub tolerance: f64,
+}
+
+impl CalibOptions {
+    /// Estimate every parameter the camera has.
+    pub fn all_free(camera: &Camera) -> Self {
+        let mut free = [false; N_PARAMS];
+        for p in Param::ALL {
+            free[p.index()] = camera.has_param(p);
+        }
+        Self {
+            formulation: Formulation::Rodrigues,
+            solver: Solver::LevenbergMarquardt,
+            free,
+            max_iterations: 100,
+            tolerance: 1e-5,
+        }
+    }
+
+    /// Hold every camera parameter fixed (fit attitudes only).
+    pub fn attitude_only() -> Self {
+        Self {
+            formulation: Formulation::Rodrigues,
+            solver: Solver::LevenbergMarquardt,
+            free: [false; N_PARAMS],
+            max_iterations: 100,
+            tolerance: 1e-5,
+        }
+    }
+
+    /// Hold parameter `p` fixed.
+    #[must_use]
+    pub fn fix(mut self, p: Param) -> Self {
+        self.free[p.index()] = false;
+        self
+    }
+}
+
+/// Result of [`calibrate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibResult {
+    /// Calibrated camera.
+    pub camera: Camera,
+    /// Estimated parameters, in [`Param`] order.
+    pub free: Vec<Param>,
+    /// 1-sigma of each estimated parameter (same order as `free`).
+    pub sigma: Vec<f64>,
+    /// Correlation matrix of the estimated parameters, row-major `free.len()²`.
+    pub correlation: Vec<f64>,
+    /// Covariance matrix of the estimated parameters, row-major `free.len()²`.
+    pub covariance: Vec<f64>,
+    /// Per-frame attitude `q_body_from_inertial`.
+    pub attitudes: Vec<Quaternion>,
+    /// Per-frame 1-sigma of the attitude about the body x, y, z axes, arc-seconds.
+    pub attitude_sigma_arcsec: Vec<Vec3>,
+    /// Unit-weight error of eq. 18, `sqrt(vᵀv / (3n - u))`, in the units of the vector residual
+    /// (radians of arc, approximately).
+    pub sigma0_eq18: f64,
+    /// `sqrt(vᵀv / (2n - u))`, the noise estimate used for the covariance (radians).
+    pub sigma0: f64,
+    /// Degrees of freedom `2n - u`.
+    pub dof: usize,
+    /// Iterations performed.
+    pub iterations: usize,
+    /// Whether the stopping rule was met.
+    pub converged: bool,
+    /// `μ` (eq. 18) after each iteration, starting with the initial value.
+    pub history: Vec<f64>,
+}
+
+/// Initial attitude of each frame by QUEST with the given camera.
+pub fn initial_attitudes(camera: &Camera, frames: &[Frame]) -> Result<Vec<Quaternion>, Error> {
+    let mut out = Vec::with_capacity(frames.len());
+    let mut w = Vec::new();
+    let mut v = Vec::new();
+    for fr in frames {
+        w.clear();
+        v.clear();
+        for s in &fr.stars {
+            w.push(camera.pixel_to_vector(&s.px)?);
+            v.push(s.inertial);
+        }
+        out.push(quest(&w, &v, None)?.quaternion);
+    }
+    Ok(out)
+}
+
+/// Per-frame attitude state during the fit.
+#[derive(Clone, Copy)]
+enum AttState {
+    Rod(Quaternion),
+    Euler([f64; 3]),
+}
+
+impl AttState {
+    fn matrix(&self) -> Mat3 {
+        match self {
+            AttState::Rod(q) => q.to_dcm(),
+            AttState::Euler(a) => ypr_matrix(a[0], a[1], a[2]),
+        }
+    }
+    fn quaternion(&self) -> Quaternion {
+        match self {
+            AttState::Rod(q) => *q,
+            AttState::Euler(a) => Quaternion::from_ypr(a[0], a[1], a[2]),
+        }
+    }
+    fn apply(&self, d: &[f64; 3]) -> AttState {
+        match self {
+            AttState::Rod(q) => {
+                AttState::Rod(Quaternion::from_rodrigues(d[0], d[1], d[2]).compose(*q))
+            }
+            AttState::Euler(a) => AttState::Euler([a[0] + d[0], a[1] + d[1], a[2] + d[2]]),
+        }
+    }
+    /// Map from this frame's 3 parameters to the body-frame rotation vector (radians).
+    fn to_rotation_vector(&self) -> Mat3 {
+        match self {
+            // C(a,b,c) ≈ I + 2Q = I + 2[g×], g = (a,-b,c)  =>  δθ = -2g
+            AttState::Rod(_) => Mat3::from_diagonal(&Vec3::new(-2.0, 2.0, -2.0)),
+            AttState::Euler(a) => {
+                let p = ypr_matrix(a[0], a[1], a[2]);
+                let d = ypr_matrix_partials(a[0], a[1], a[2]);
+                let mut t = Mat3::zeros();
+                for k in 0..3 {
+                    // dP P^T = -[t×]
+                    let m = d[k] * p.transpose();
+                    t.set_column(k, &Vec3::new(m[(2, 1)], m[(0, 2)], m[(1, 0)]).scale(-1.0));
+                }
+                t
+            }
+        }
+    }
+}
+
+type MatP = SMatrix<f64, N_PARAMS, N_PARAMS>;
+type VecP = SVector<f64, N_PARAMS>;
+type MatP3 = SMatrix<f64, N_PARAMS, 3>;
+
+/// Normal equations in block form.
+struct Normal {
+    u: MatP,
+    gt: VecP,
+    v: Vec<Matrix3<f64>>,
+    w: Vec<MatP3>,
+    ga: Vec<Vec3>,
+    cost: f64,
+}
+
+struct Problem<'a> {
+    frames: &'a [Frame],
+    free: Vec<Param>,
+    formulation: Formulation,
+    n_stars: usize,
+}
+
+impl Problem<'_> {
+    /// Sum of squared residuals.
+    fn cost(&self, cam: &Camera, att: &[AttState]) -> Result<f64, Error> {
+        let mut c = 0.0;
+        for (fr, a) in self.frames.iter().zip(att) {
+            let m = a.matrix();
+            for s in &fr.stars {
+                let sb = cam.pixel_to_vector(&s.px)?;
+                let r = sb - m * s.inertial;
+                c += r.dot(&r);
+            }
+        }
+        if !c.is_finite() {
+            return Err(Error::NonFinite("calibration residuals"));
+        }
+        Ok(c)
+    }
+
+    /// Builds the normal equations at the current point (for Rodrigues, at `(a,b,c) = 0`).
+    fn normal(&self, cam: &Camera, att: &[AttState]) -> Result<Normal, Error> {
+        let np = self.free.len();
+        let mut n = Normal {
+            u: MatP::zeros(),
+            gt: VecP::zeros(),
+            v: Vec::with_capacity(att.len()),
+            w: Vec::with_capacity(att.len()),
+            ga: Vec::with_capacity(att.len()),
+            cost: 0.0,
+        };
+        let mut jt = [Vec3::zeros(); N_PARAMS];
+        for (fr, a) in self.frames.iter().zip(att) {
+            let m = a.matrix();
+            let partials = match a {
+                AttState::Euler(e) => Some(ypr_matrix_partials(e[0], e[1], e[2])),
+                AttState::Rod(_) => None,
+            };
+            let mut vf = Matrix3::zeros();
+            let mut wf = MatP3::zeros();
+            let mut gaf = Vec3::zeros();
+            for s in &fr.stars {
+                let jac = cam.pixel_to_vector_jac(&s.px)?;
+                let u = m * s.inertial;
+                let r = jac.s - u;
+                n.cost += r.dot(&r);
+                let ja = match (&self.formulation, partials) {
+                    (Formulation::Euler, Some(d)) => Matrix3::from_columns(&[
+                        -(d[0] * s.inertial),
+                        -(d[1] * s.inertial),
+                        -(d[2] * s.inertial),
+                    ]),
+                    _ => {
+                        let sg = jac.s + u;
+                        Matrix3::new(0.0, sg.z, sg.y, sg.z, 0.0, -sg.x, -sg.y, -sg.x, 0.0)
+                    }
+                };
+                for (k, p) in self.free.iter().enumerate() {
+                    jt[k] = jac.ds_dp.column(p.index()).into_owned();
+                }
+                for i in 0..np {
+                    for j in 0..=i {
+                        n.u[(i, j)] += jt[i].dot(&jt[j]);
+                    }
+                    n.gt[i] += jt[i].dot(&r);
+                    for c in 0..3 {
+                        wf[(i, c)] += jt[i].dot(&ja.column(c));
+                    }
+                }
+                vf += ja.transpose() * ja;
+                gaf += ja.transpose() * r;
+            }
+            n.v.push(vf);
+            n.w.push(wf);
+            n.ga.push(gaf);
+        }
+        for i in 0..np {
+            for j in 0..i {
+                n.u[(j, i)] = n.u[(i, j)];
+            }
+        }
+        Ok(n)
+    }
+
+    /// Solves the damped normal equations; returns the intrinsic step (in `free` order) and one
+    /// attitude step per frame. With `covariance`, also returns the reduced matrix inverse.
+    fn solve(&self, n: &Normal, lambda: f64) -> Result<(VecP, Vec<[f64; 3]>, MatP), Error> {
+        let np = self.free.len();
+        let mut s = n.u;
+        let mut b = -n.gt;
+        for i in 0..np {
+            s[(i, i)] *= 1.0 + lambda;
+        }
+        let mut vinv = Vec::with_capacity(n.v.len());
+        for f in 0..n.v.len() {
+            let mut vf = n.v[f];
+            for i in 0..3 {
+                vf[(i, i)] *= 1.0 + lambda;
+            }
+            let vi = vf.try_inverse().ok_or(Error::Degenerate(
+                "frame attitude is not determined by its stars",
+            ))?;
+            let wv = n.w[f] * vi;
+            s -= wv * n.w[f].transpose();
+            b += wv * n.ga[f];
+            vinv.push(vi);
+        }
+        // Equilibrate, pad unused rows with the identity, factor.
+        let mut d = VecP::repeat(1.0);
+        for i in 0..np {
+            if !(s[(i, i)] > 0.0) {
+                return Err(Error::NotPositiveDefinite(
+                    "normal equations (a free parameter has no influence)",
+                ));
+            }
+            d[i] = 1.0 / math::sqrt(s[(i, i)]);
+        }
+        let mut se = MatP::identity();
+        for i in 0..np {
+            for j in 0..np {
+                se[(i, j)] = s[(i, j)] * d[i] * d[j];
+            }
+        }
+        let chol = se.cholesky().ok_or(Error::NotPositiveDefinite(
+            "normal equations (parameters are not separable)",
+        ))?;
+        let be = b.component_mul(&d);
+        let mut dt = chol.solve(&be).component_mul(&d);
+        for i in np..N_PARAMS {
+            dt[i] = 0.0;
+        }
+        let mut sinv = chol.inverse();
+        for i in 0..N_PARAMS {
+            for j in 0..N_PARAMS {
+                sinv[(i, j)] = if i < np && j < np {
+                    sinv[(i, j)] * d[i] * d[j]
+                } else {
+                    0.0
+                };
+            }
+        }
+        let mut da = Vec::with_capacity(n.v.len());
+        for f in 0..n.v.len() {
+            let x = vinv[f] * (-n.ga[f] - n.w[f].transpose() * dt);
+            da.push([x.x, x.y, x.z]);
+        }
+        Ok((dt, da, sinv))
+    }
+
+    fn apply(
+        &self,
+        cam: &Camera,
+        att: &[AttState],
+        dt: &VecP,
+        da: &[[f64; 3]],
+    ) -> (Camera, Vec<AttState>) {
+        let mut c = *cam;
+        for (k, p) in self.free.iter().enumerate() {
+            c.params[p.index()] += dt[k];
+        }
+        let a = att.iter().zip(da).map(|(s, d)| s.apply(d)).collect();
+        (c, a)
+    }
+}
+
+/// Calibrates `camera` (its parameters are the starting point and hold the fixed values) on the
+/// identified stars of `frames`. Each frame gets its own attitude, started from QUEST.
+pub fn calibrate(
+    camera: &Camera,
+    frames: &[Frame],
+    options: &CalibOptions,
+) -> Result<CalibResult, Error> {
+    camera.validate()?;
+    if frames.is_empty() {
+        return Err(Error::TooFewStars { needed: 2, got: 0 });
+    }
+    let free: Vec<Param> = Param::ALL
+        .iter()
+        .copied()
+        .filter(|p| options.free[p.index()] && camera.has_param(*p))
+        .collect();
+    let n_stars: usize = frames.iter().map(|f| f.stars.len()).sum();
+    for fr in frames {
+        if fr.stars.len() < 2 {
+            return Err(Error::TooFewStars {
+                needed: 2,
+                got: fr.stars.len(),
+            });
+        }
+        for s in &fr.stars {
+            if !(s.px.iter().all(|x| x.is_finite()) && s.inertial.iter().all(|x| x.is_finite())) {
+                return Err(Error::NonFinite("observations"));
+            }
+        }
+    }
+    let unknowns = free.len() + 3 * frames.len();
+    if 2 * n_stars <= unknowns {
+        return Err(Error::TooFewStars {
+            needed: unknowns / 2 + 1,
+            got: n_stars,
+        });
+    }
+    let problem = Problem {
+        frames,
+        free,
+        formulation: options.formulation,
+        n_stars,
+    };
+    let q0 = initial_attitudes(camera, frames)?;
+    let mut att: Vec<AttState> = q0
+        .iter()
+        .map(|q| match options.formulation {
+            Formulation::Rodrigues => AttState::Rod(*q),
+            Formulation::Euler => {
+                let (y, p, r) = q.to_ypr();
+                AttState::Euler([y, p, r])
+            }
+        })
+        .collect();
+    let mut cam = *camera;
+    let dof_eq18 = (3 * n_stars).saturating_sub(unknowns).max(1);
+    let mu = |cost: f64| math::sqrt(cost / dof_eq18 as f64);
+    let mut cost = problem.cost(&cam, &att)?;
+    let mut history = alloc::vec![mu(cost)];
+    let mut lambda = match options.solver {
+        Solver::GaussNewton => 0.0,
+        Solver::LevenbergMarquardt => 1e-3,
+    };
+    let mut converged = false;
+    let mut iterations = 0;
+    while iterations < options.max_iterations {
+        iterations += 1;
+        let n = problem.normal(&cam, &att)?;
+        let prev_mu = mu(cost);
+        loop {
+            let (dt, da, _) = problem.solve(&n, lambda)?;
+            let (c2, a2) = problem.apply(&cam, &att, &dt, &da);
+            let cost2 = c2.validate().and_then(|()| problem.cost(&c2, &a2));
+            match (options.solver, cost2) {
+                (Solver::GaussNewton, Ok(c)) => {
+                    cam = c2;
+                    att = a2;
+                    cost = c;
+                    break;
+                }
+                (Solver::LevenbergMarquardt, Ok(c)) if c <= cost => {
+                    cam = c2;
+                    att = a2;
+                    cost = c;
+                    lambda = (lambda * 0.1).max(1e-12);
+                    break;
+                }
+                (Solver::GaussNewton, Err(e)) => return Err(e),
+                _ => {
+                    lambda *= 10.0;
+                    if lambda > 1e12 {
+                        // No downhill step exists: we are at the minimum to machine precision.
+                        converged = true;
+                        break;
+                    }
+                }
+            }
+        }
+        let m = mu(cost);
+        history.push(m);
+        // The paper's rule, plus a floor for exact data (μ at the rounding level of unit vectors).
+        if converged || math::abs(prev_mu - m) <= options.tolerance * m || m < 1e-13 {
+            converged = true;
+            break;
+        }
+    }
+    // Covariance at the solution (undamped).
+    let n = problem.normal(&cam, &att)?;
+    let (_, _, sinv) = problem.solve(&n, 0.0)?;
+    let dof = 2 * n_stars - unknowns;
+    let s2 = cost / dof as f64;
+    let np = problem.free.len();
+    let mut sigma = Vec::with_capacity(np);
+    let mut cov = Vec::with_capacity(np * np);
+    let mut corr = Vec::with_capacity(np * np);
+    for i in 0..np {
+        sigma.push(math::sqrt(sinv[(i, i)] * s2));
+    }
+    for i in 0..np {
+        for j in 0..np {
+            cov.push(sinv[(i, j)] * s2);
+            corr.push(sinv[(i, j)] / math::sqrt(sinv[(i, i)] * sinv[(j, j)]));
+        }
+    }
+    // Attitude covariance per frame: V⁻¹ + V⁻¹ Wᵀ S⁻¹ W V⁻¹.
+    let mut att_sigma = Vec::with_capacity(att.len());
+    for (f, a) in att.iter().enumerate() {
+        let vi = n.v[f].try_inverse().ok_or(Error::Degenerate(
+            "frame attitude is not determined by its stars",
+        ))?;
+        let wv = n.w[f] * vi;
+        let p = (vi + wv.transpose() * sinv * wv) * s2;
+        let t = a.to_rotation_vector();
+        let pr = t * p * t.transpose();
+        att_sigma.push(Vec3::new(
+            math::sqrt(pr[(0, 0)]) * crate::ARCSEC_PER_RAD,
+            math::sqrt(pr[(1, 1)]) * crate::ARCSEC_PER_RAD,
+            math::sqrt(pr[(2, 2)]) * crate::ARCSEC_PER_RAD,
+        ));
+    }
+    if cam.square_pixels {
+        cam.params[Param::Fy.index()] = cam.params[Param::F.index()];
+    }
+    let _ = problem.n_stars;
+    Ok(CalibResult {
+        camera: cam,
+        free: problem.free.clone(),
+        sigma,
+        correlation: corr,
+        covariance: cov,
+        attitudes: att.iter().map(AttState::quaternion).collect(),
+        attitude_sigma_arcsec: att_sigma,
+        sigma0_eq18: mu(cost),
+        sigma0: math::sqrt(s2),
+        dof,
+        iterations,
+        converged,
+        history,
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,163 @@
+//! Command-line arguments (clap derive): one [`Command`] per subcommand.
+
+use clap::{Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+/// starcal: star-sensor calibration from identified stars.
+#[derive(Debug, Parser)]
+#[command(name = "starcal", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Distortion model names for `--model`.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum ModelArg {
+    /// No distortion.
+    Pinhole,
+    /// Seed 001 radial k1 k2 k3.
+    Radial3,
+    /// Seed 000 conventional polynomial (k1 k2 k3 p1 p2 s1 s2).
+    Brown,
+}
+
+/// Attitude parameterisation for `--formulation`.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq, Default)]
+pub enum FormulationArg {
+    /// Rodrigues parameters relative to QUEST (seed 001).
+    #[default]
+    Rodrigues,
+    /// Yaw/pitch/roll (traditional comparator).
+    Euler,
+}
+
+/// Least-squares method for `--solver`.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq, Default)]
+pub enum SolverArg {
+    /// Levenberg-Marquardt.
+    #[default]
+    Lm,
+    /// Gauss-Newton.
+    Gn,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Calibrate a camera on identified stars (one or many frames).
+    Calibrate {
+        /// Observations (OBS.csv: frame,x_px,y_px,ra_deg,dec_deg[,star,mag,temp_c,time_s]).
+        obs: PathBuf,
+        /// Camera file (CAMERA.toml): nominal parameters, starting point of the fit.
+        #[arg(long)]
+        camera: PathBuf,
+        /// Distortion model (overrides the camera file's `model`).
+        #[arg(long, value_enum)]
+        model: Option<ModelArg>,
+        /// Attitude parameterisation.
+        #[arg(long, value_enum, default_value_t)]
+        formulation: FormulationArg,
+        /// Least-squares method.
+        #[arg(long, value_enum, default_value_t)]
+        solver: SolverArg,
+        /// Parameters held at their camera-file values, comma separated (e.g. `k3,fy_px`).
+        #[arg(long, value_delimiter = ',')]
+        fix: Vec<String>,
+        /// Print one JSON object instead of tables.
+        #[arg(long)]
+        json: bool,
+        /// Also write the calibrated camera as CAMERA.toml.
+        #[arg(long)]
+        write_camera: Option<PathBuf>,
+    },
+    /// QUEST attitude of every frame.
+    Attitude {
+        /// Observations (OBS.csv).
+        obs: PathBuf,
+        /// Camera file (CAMERA.toml).
+        #[arg(long)]
+        camera: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Simulate star observations from the bundled Hipparcos-2 catalog.
+    Simulate {
+        /// Camera file of the simulated sensor (its parameters are the truth).
+        #[arg(long)]
+        camera: PathBuf,
+        /// Output OBS.csv.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of frames (random attitudes).
+        #[arg(long, default_value_t = 1)]
+        frames: usize,
+        /// Stars per frame (the brightest in the field); frames with fewer are redrawn.
+        #[arg(long, default_value_t = 18)]
+        stars: usize,
+        /// Faintest magnitude (Hipparcos Hp).
+        #[arg(long, default_value_t = 6.5)]
+        mag_limit: f64,
+        /// Centroid noise, pixels, 1-sigma per axis (default: the camera's `noise_px`, else 0.05).
+        #[arg(long)]
+        noise_px: Option<f64>,
+        /// Random seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Observation epoch, Julian years.
+        #[arg(long, default_value_t = 2000.0)]
+        epoch: f64,
+        /// Also write the true attitudes and noise-free pixels (CSV).
+        #[arg(long)]
+        truth: Option<PathBuf>,
+    },
+    /// Reproduce the tables and figures of seed 001 (Yuan & Zhang 2017).
+    Reproduce {
+        /// Which result.
+        #[command(subcommand)]
+        what: Reproduce,
+    },
+}
+
+/// Reproductions of seed 001.
+#[derive(Debug, Subcommand)]
+pub enum Reproduce {
+    /// ZY-3 real frame: Table 1 -> Table 2 and the 12.246" / 2.376" figures.
+    Zy3 {
+        /// Observations (default: the bundled data/zy3/obs.csv).
+        #[arg(long)]
+        obs: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Simulation Tables 3-5: 18 stars, 0.05 px noise, the paper's truth.
+    Tables {
+        /// Seeded trials.
+        #[arg(long, default_value_t = 200)]
+        trials: usize,
+        /// Random seed.
+        #[arg(long, default_value_t = 2017)]
+        seed: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Fig. 2: noise sweep 0..1 px with the Cramér-Rao bound, CSV (and PNG).
+    Fig2 {
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Trials per noise level.
+        #[arg(long, default_value_t = 100)]
+        trials: usize,
+        /// Noise step, pixels.
+        #[arg(long, default_value_t = 0.01)]
+        step: f64,
+        /// Random seed.
+        #[arg(long, default_value_t = 2017)]
+        seed: u64,
+    },
+}

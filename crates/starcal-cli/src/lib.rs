@@ -1,0 +1,499 @@
+//! Library behind the `starcal` binary: argument types ([`args`]), the commands, and the
+//! reproductions of seed 001 ([`repro`]). `main.rs` only parses and dispatches to [`run`].
+
+pub mod args;
+pub mod repro;
+
+use args::{Cli, Command, FormulationArg, ModelArg, Reproduce, SolverArg};
+use serde_json::{json, Map, Value};
+use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Frame, Metrics, Solver};
+use starcal_core::catalog::Catalog;
+use starcal_core::io::{self, CameraFile, Observations};
+use starcal_core::sim::{random_frame, Rng, SimOptions};
+use starcal_core::{math, Camera, Error, Model, Param, Quaternion, ARCSEC_PER_RAD};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<(), Error> {
+    match cli.command {
+        Command::Calibrate {
+            obs,
+            camera,
+            model,
+            formulation,
+            solver,
+            fix,
+            json,
+            write_camera,
+        } => {
+            let (o, cf) = load(&obs, &camera, model)?;
+            let mut opts = CalibOptions::all_free(&cf.camera);
+            opts.formulation = match formulation {
+                FormulationArg::Rodrigues => Formulation::Rodrigues,
+                FormulationArg::Euler => Formulation::Euler,
+            };
+            opts.solver = match solver {
+                SolverArg::Lm => Solver::LevenbergMarquardt,
+                SolverArg::Gn => Solver::GaussNewton,
+            };
+            for name in &fix {
+                let p = Param::from_name(name.trim()).ok_or_else(|| Error::Input {
+                    file: "--fix".into(),
+                    line: 0,
+                    field: name.clone(),
+                    message: format!(
+                        "unknown parameter (known: {})",
+                        Param::ALL.map(Param::name).join(", ")
+                    ),
+                })?;
+                opts.free[p.index()] = false;
+            }
+            let rep = calibrate_report(&cf.camera, &o, &opts)?;
+            if let Some(path) = write_camera {
+                std::fs::write(&path, io::camera_to_toml(&rep.result.camera, cf.noise_px))
+                    .map_err(|e| Error::Input {
+                        file: path.display().to_string(),
+                        line: 0,
+                        field: String::new(),
+                        message: format!("cannot write: {e}"),
+                    })?;
+            }
+            if json {
+                println!("{}", pretty(&rep.to_json(&o)));
+            } else {
+                print!("{}", rep.to_text(&o));
+            }
+            Ok(())
+        }
+        Command::Attitude { obs, camera, json } => {
+            let (o, cf) = load(&obs, &camera, None)?;
+            let frames = o.frames();
+            let mut out = Vec::new();
+            let mut text = String::from("frame     n_stars   q0            q1            q2            q3            yaw_deg     pitch_deg   roll_deg    sigma_xyz_arcsec\n");
+            for (label, fr) in o.frame_labels.iter().zip(&frames) {
+                let (w, v): (Vec<_>, Vec<_>) = fr
+                    .stars
+                    .iter()
+                    .map(|s| cf.camera.pixel_to_vector(&s.px).map(|b| (b, s.inertial)))
+                    .collect::<Result<Vec<_>, _>>()?
+                    .into_iter()
+                    .unzip();
+                let sol = starcal_core::attitude::quest(&w, &v, None)
+                    .map_err(|e| frame_err(&obs, label, &e))?;
+                let noise = cf.noise_px.unwrap_or(0.05) / cf.camera.fx();
+                let cov = starcal_core::attitude::covariance(&w, &vec![noise; w.len()]).ok();
+                let sig = cov.map(|p| [0, 1, 2].map(|i| p[(i, i)].sqrt() * ARCSEC_PER_RAD));
+                let q = sol.quaternion;
+                let (y, p, r) = q.to_ypr();
+                let _ = writeln!(
+                    text,
+                    "{:<9} {:<9} {:<13.10} {:<13.10} {:<13.10} {:<13.10} {:<11.6} {:<11.6} {:<11.6} {}",
+                    label,
+                    fr.stars.len(),
+                    q.w,
+                    q.x,
+                    q.y,
+                    q.z,
+                    math::rad2deg(y),
+                    math::rad2deg(p),
+                    math::rad2deg(r),
+                    sig.map_or_else(|| "-".into(), |s| format!("{:.3} {:.3} {:.3}", s[0], s[1], s[2]))
+                );
+                out.push(json!({
+                    "frame": label_json(label),
+                    "n_stars": fr.stars.len(),
+                    "quaternion": q.to_array(),
+                    "yaw_deg": math::rad2deg(y),
+                    "pitch_deg": math::rad2deg(p),
+                    "roll_deg": math::rad2deg(r),
+                    "loss": sol.loss,
+                    "sigma_arcsec": sig,
+                }));
+            }
+            if json {
+                println!(
+                    "{}",
+                    pretty(
+                        &json!({ "quaternion_convention": "scalar-first q_body_from_inertial", "frames": out })
+                    )
+                );
+            } else {
+                print!("{text}");
+            }
+            Ok(())
+        }
+        Command::Simulate {
+            camera,
+            out,
+            frames,
+            stars,
+            mag_limit,
+            noise_px,
+            seed,
+            epoch,
+            truth,
+        } => {
+            let cf = io::read_camera(&camera)?;
+            warn_unknown(&camera, &cf);
+            let cat = Catalog::bundled()?;
+            let opts = SimOptions {
+                mag_limit,
+                noise_px: noise_px.or(cf.noise_px).unwrap_or(0.05),
+                max_stars: Some(stars),
+                epoch,
+                margin_px: 2.0,
+            };
+            let mut rng = Rng::new(seed);
+            let mut csv = format!(
+                "# simulated by starcal {} (seed {seed}, noise {} px, Hp <= {mag_limit}, epoch {epoch})\nframe,star,x_px,y_px,ra_deg,dec_deg,mag\n",
+                env!("CARGO_PKG_VERSION"),
+                opts.noise_px
+            );
+            let mut tcsv = String::from("frame,star,x_true_px,y_true_px,q0,q1,q2,q3\n");
+            for f in 0..frames {
+                let (q, st) = random_frame(&cf.camera, &cat, &opts, stars, &mut rng)?;
+                for s in &st {
+                    let (ra, dec) = starcal_core::vec_to_radec(&s.inertial);
+                    let _ = writeln!(
+                        csv,
+                        "{f},{},{:.6},{:.6},{:.9},{:.9},{:.3}",
+                        s.hip,
+                        s.observed_px.x,
+                        s.observed_px.y,
+                        math::rad2deg(ra),
+                        math::rad2deg(dec),
+                        s.mag
+                    );
+                    let _ = writeln!(
+                        tcsv,
+                        "{f},{},{:.9},{:.9},{:.15},{:.15},{:.15},{:.15}",
+                        s.hip, s.true_px.x, s.true_px.y, q.w, q.x, q.y, q.z
+                    );
+                }
+            }
+            write_file(&out, &csv)?;
+            if let Some(t) = truth {
+                write_file(&t, &tcsv)?;
+            }
+            eprintln!(
+                "wrote {frames} frames of {stars} stars to {}",
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Reproduce { what } => match what {
+            Reproduce::Zy3 { obs, json } => repro::zy3(obs.as_deref(), json),
+            Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
+            Reproduce::Fig2 {
+                out,
+                trials,
+                step,
+                seed,
+            } => repro::fig2(&out, trials, step, seed),
+        },
+    }
+}
+
+fn frame_err(obs: &Path, label: &str, e: &Error) -> Error {
+    Error::Input {
+        file: obs.display().to_string(),
+        line: 0,
+        field: format!("frame {label}"),
+        message: e.to_string(),
+    }
+}
+
+/// Writes a text file, with the path in the error.
+pub fn write_file(path: &Path, text: &str) -> Result<(), Error> {
+    if let Some(dir) = path.parent() {
+        if !dir.as_os_str().is_empty() {
+            std::fs::create_dir_all(dir).map_err(|e| Error::Input {
+                file: dir.display().to_string(),
+                line: 0,
+                field: String::new(),
+                message: format!("cannot create directory: {e}"),
+            })?;
+        }
+    }
+    std::fs::write(path, text).map_err(|e| Error::Input {
+        file: path.display().to_string(),
+        line: 0,
+        field: String::new(),
+        message: format!("cannot write: {e}"),
+    })
+}
+
+fn warn_unknown(path: &Path, cf: &CameraFile) {
+    for k in &cf.unknown_keys {
+        eprintln!("warning: {}: unknown key '{k}' ignored", path.display());
+    }
+}
+
+/// Loads observations and a camera, applies `--model`, and checks them against each other.
+pub fn load(
+    obs: &Path,
+    camera: &Path,
+    model: Option<ModelArg>,
+) -> Result<(Observations, CameraFile), Error> {
+    let mut cf = io::read_camera(camera)?;
+    warn_unknown(camera, &cf);
+    if let Some(m) = model {
+        cf.camera.model = match m {
+            ModelArg::Pinhole => Model::Pinhole,
+            ModelArg::Radial3 => Model::Radial3,
+            ModelArg::Brown => Model::Brown,
+        };
+    }
+    let o = io::read_obs(obs)?;
+    o.check_against(&cf.camera, &obs.display().to_string())?;
+    for (label, rows) in o.frame_labels.iter().zip(&o.frame_rows) {
+        if rows.len() < 2 {
+            return Err(Error::Input {
+                file: obs.display().to_string(),
+                line: o.rows[rows[0]].line,
+                field: "frame".into(),
+                message: format!(
+                    "frame '{label}' has {} star; at least 2 are needed",
+                    rows.len()
+                ),
+            });
+        }
+    }
+    Ok((o, cf))
+}
+
+/// JSON value of a frame label: a number when it is an integer.
+pub fn label_json(label: &str) -> Value {
+    label
+        .parse::<i64>()
+        .map_or_else(|_| Value::from(label), Value::from)
+}
+
+/// Pretty JSON text.
+pub fn pretty(v: &Value) -> String {
+    serde_json::to_string_pretty(v).unwrap_or_default()
+}
+
+/// A calibration with its before/after metrics.
+pub struct CalibReport {
+    /// Nominal camera.
+    pub nominal: Camera,
+    /// Best attitudes with the nominal camera.
+    pub before_attitudes: Vec<Quaternion>,
+    /// Metrics of the nominal camera.
+    pub before: Metrics,
+    /// The calibration.
+    pub result: CalibResult,
+    /// Metrics of the calibrated camera.
+    pub after: Metrics,
+    /// Options used.
+    pub options: CalibOptions,
+}
+
+/// Calibrates and evaluates before/after.
+pub fn calibrate_report(
+    nominal: &Camera,
+    o: &Observations,
+    opts: &CalibOptions,
+) -> Result<CalibReport, Error> {
+    let frames: Vec<Frame> = o.frames();
+    let before_fit = calib::calibrate(nominal, &frames, &CalibOptions::attitude_only())?;
+    let before = calib::metrics(nominal, &frames, &before_fit.attitudes, None)?;
+    let result = calib::calibrate(nominal, &frames, opts)?;
+    let after = calib::metrics(&result.camera, &frames, &result.attitudes, None)?;
+    Ok(CalibReport {
+        nominal: *nominal,
+        before_attitudes: before_fit.attitudes,
+        before,
+        result,
+        after,
+        options: *opts,
+    })
+}
+
+/// JSON object of metrics (names as in the CLI contract).
+pub fn metrics_json(m: &Metrics) -> Value {
+    json!({
+        "delta_r_arcsec": m.delta_r_arcsec,
+        "delta_r_eq19_arcsec": m.delta_r_eq19_arcsec,
+        "rms_px": m.rms_px,
+        "mean_abs_x_px": m.mean_abs_x_px,
+        "mean_abs_y_px": m.mean_abs_y_px,
+        "max_abs_x_px": m.max_abs_x_px,
+        "max_abs_y_px": m.max_abs_y_px,
+        "n_stars": m.n_stars,
+        "n_pairs": m.n_pairs,
+    })
+}
+
+/// Parameters of a camera as a JSON object keyed like the camera file.
+pub fn params_json(c: &Camera) -> Map<String, Value> {
+    let mut m = Map::new();
+    for p in Param::ALL {
+        if c.has_param(p) {
+            m.insert(p.name().into(), json!(c.get(p)));
+        }
+    }
+    m
+}
+
+impl CalibReport {
+    /// The `--json` object of `starcal calibrate`.
+    pub fn to_json(&self, o: &Observations) -> Value {
+        let r = &self.result;
+        let mut sigma = Map::new();
+        for p in Param::ALL {
+            if r.camera.has_param(p) {
+                let s = r
+                    .free
+                    .iter()
+                    .position(|q| *q == p)
+                    .map_or(0.0, |i| r.sigma[i]);
+                sigma.insert(p.name().into(), json!(s));
+            }
+        }
+        let n = r.free.len();
+        let corr: Vec<Vec<f64>> = (0..n)
+            .map(|i| r.correlation[i * n..(i + 1) * n].to_vec())
+            .collect();
+        let frames: Vec<Value> = o
+            .frame_labels
+            .iter()
+            .enumerate()
+            .map(|(i, label)| {
+                let q = r.attitudes[i];
+                let (y, p, rr) = q.to_ypr();
+                json!({
+                    "frame": label_json(label),
+                    "quaternion": q.to_array(),
+                    "n_stars": o.frame_rows[i].len(),
+                    "yaw_deg": math::rad2deg(y),
+                    "pitch_deg": math::rad2deg(p),
+                    "roll_deg": math::rad2deg(rr),
+                    "attitude_sigma_arcsec": [r.attitude_sigma_arcsec[i].x, r.attitude_sigma_arcsec[i].y, r.attitude_sigma_arcsec[i].z],
+                })
+            })
+            .collect();
+        json!({
+            "model": r.camera.model.name(),
+            "formulation": match self.options.formulation { Formulation::Rodrigues => "rodrigues", Formulation::Euler => "euler" },
+            "solver": match self.options.solver { Solver::LevenbergMarquardt => "lm", Solver::GaussNewton => "gn" },
+            "quaternion_convention": "scalar-first q_body_from_inertial",
+            "params": params_json(&r.camera),
+            "nominal": params_json(&self.nominal),
+            "sigma": sigma,
+            "free": r.free.iter().map(|p| p.name()).collect::<Vec<_>>(),
+            "correlation": { "names": r.free.iter().map(|p| p.name()).collect::<Vec<_>>(), "matrix": corr },
+            "frames": frames,
+            "metrics": { "before": metrics_json(&self.before), "after": metrics_json(&self.after) },
+            "sigma0_eq18_arcsec": r.sigma0_eq18 * ARCSEC_PER_RAD,
+            "sigma0_arcsec": r.sigma0 * ARCSEC_PER_RAD,
+            "noise_px_estimate": r.sigma0 * r.camera.fx(),
+            "dof": r.dof,
+            "n_stars": self.after.n_stars,
+            "iterations": r.iterations,
+            "converged": r.converged,
+        })
+    }
+
+    /// Human-readable tables.
+    pub fn to_text(&self, o: &Observations) -> String {
+        let r = &self.result;
+        let mut t = String::new();
+        let _ = writeln!(
+            t,
+            "starcal calibrate: {} frame(s), {} stars, model {}, {:?} / {:?}",
+            o.frame_labels.len(),
+            self.after.n_stars,
+            r.camera.model.name(),
+            self.options.formulation,
+            self.options.solver
+        );
+        let _ = writeln!(
+            t,
+            "{} after {} iterations; unit-weight error (eq. 18) {:.4}\"; centroid noise estimate {:.4} px\n",
+            if r.converged { "converged" } else { "NOT converged" },
+            r.iterations,
+            r.sigma0_eq18 * ARCSEC_PER_RAD,
+            r.sigma0 * r.camera.fx()
+        );
+        let _ = writeln!(
+            t,
+            "{:<10} {:>16} {:>18} {:>12}",
+            "parameter", "nominal", "calibrated", "1-sigma"
+        );
+        for p in Param::ALL {
+            if !r.camera.has_param(p) {
+                continue;
+            }
+            let s = r
+                .free
+                .iter()
+                .position(|q| *q == p)
+                .map_or_else(|| "fixed".to_string(), |i| format!("{:.4e}", r.sigma[i]));
+            let _ = writeln!(
+                t,
+                "{:<10} {:>16.6e} {:>18.9e} {:>12}",
+                p.name(),
+                self.nominal.get(p),
+                r.camera.get(p),
+                s
+            );
+        }
+        let _ = writeln!(t, "\n{:<36} {:>12} {:>12}", "metric", "before", "after");
+        type Pick = fn(&Metrics) -> f64;
+        let rows: [(&str, Pick); 7] = [
+            ("interstar RMS over pairs (\")", |m| m.delta_r_arcsec),
+            ("interstar eq. 19, i<j (\")", |m| m.delta_r_eq19_arcsec),
+            ("pixel residual RMS (px)", |m| m.rms_px),
+            ("mean |dx| (px)", |m| m.mean_abs_x_px),
+            ("mean |dy| (px)", |m| m.mean_abs_y_px),
+            ("max |dx| (px)", |m| m.max_abs_x_px),
+            ("max |dy| (px)", |m| m.max_abs_y_px),
+        ];
+        for (name, f) in rows {
+            let _ = writeln!(
+                t,
+                "{:<36} {:>12.4} {:>12.4}",
+                name,
+                f(&self.before),
+                f(&self.after)
+            );
+        }
+        let _ = writeln!(t, "\n{:<9} {:>7}  quaternion q_body_from_inertial (scalar first)          sigma x y z (\")", "frame", "stars");
+        for (i, label) in o.frame_labels.iter().enumerate() {
+            let q = r.attitudes[i];
+            let s = r.attitude_sigma_arcsec[i];
+            let _ = writeln!(
+                t,
+                "{:<9} {:>7}  {:>12.9} {:>12.9} {:>12.9} {:>12.9}   {:.2} {:.2} {:.2}",
+                label,
+                o.frame_rows[i].len(),
+                q.w,
+                q.x,
+                q.y,
+                q.z,
+                s.x,
+                s.y,
+                s.z
+            );
+        }
+        if r.free.len() > 1 {
+            let n = r.free.len();
+            let _ = write!(t, "\ncorrelation\n{:<8}", "");
+            for p in &r.free {
+                let _ = write!(t, "{:>8}", p.name());
+            }
+            let _ = writeln!(t);
+            for i in 0..n {
+                let _ = write!(t, "{:<8}", r.free[i].name());
+                for j in 0..n {
+                    let _ = write!(t, "{:>8.3}", r.correlation[i * n + j]);
+                }
+                let _ = writeln!(t);
+            }
+        }
+        t
+    }
+}

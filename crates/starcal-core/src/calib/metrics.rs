@@ -1,0 +1,159 @@
+//! Accuracy metrics of a calibration: the interstar-angle statistic (seed 001 eq. 19) and pixel
+//! residuals (eq. 20).
+//!
+//! **Interstar angles.** For stars `i, j` of one frame, `χ = ∠(S_i, S_j)` from the camera model and
+//! `γ = ∠(V_i, V_j)` from the catalog. Two statistics are reported:
+//! - `delta_r_arcsec`: the plain RMS of `χ - γ` over all pairs `i < j` (of all frames);
+//! - `delta_r_eq19_arcsec`: eq. 19 as printed, `ΔR = (1/√N) sqrt(2/(N(N+1)) ΣΣ (χ - γ)²)`,
+//!   with the double sum over pairs `i < j`. Read literally (all ordered `i, j`) the sum counts each
+//!   pair twice and `ΔR` is `√2` larger; the ZY-3 figures of the paper (2.376") are reproduced
+//!   only with `i < j` (see the README's validation section). For several frames the per-frame
+//!   values are combined as an RMS weighted by pairs.
+//!
+//! **Pixel residuals** (eq. 20): `Δ = x' - x`, where `x'` is the projection of the catalog
+//! direction through the attitude and camera, `x` the observed (or, in simulation, a reference)
+//! pixel.
+
+use super::Frame;
+use crate::{angle_between, math, Camera, Error, Quaternion, Vec2, ARCSEC_PER_RAD};
+use alloc::vec::Vec;
+
+/// Accuracy figures of a camera + attitudes on a set of frames.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Metrics {
+    /// RMS of the interstar-angle error over all star pairs, arc-seconds.
+    pub delta_r_arcsec: f64,
+    /// Seed 001 eq. 19 with the double sum over `i < j`, arc-seconds.
+    pub delta_r_eq19_arcsec: f64,
+    /// RMS length of the 2-D pixel residual, pixels.
+    pub rms_px: f64,
+    /// Mean `|Δx|`, pixels.
+    pub mean_abs_x_px: f64,
+    /// Mean `|Δy|`, pixels.
+    pub mean_abs_y_px: f64,
+    /// Max `|Δx|`, pixels.
+    pub max_abs_x_px: f64,
+    /// Max `|Δy|`, pixels.
+    pub max_abs_y_px: f64,
+    /// Stars used.
+    pub n_stars: usize,
+    /// Star pairs used.
+    pub n_pairs: usize,
+}
+
+/// One star's pixel residual (eq. 20).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Residual {
+    /// Frame index (position in the input).
+    pub frame: usize,
+    /// Star index within the frame.
+    pub star: usize,
+    /// Observed pixel.
+    pub observed: Vec2,
+    /// Predicted pixel `x'`.
+    pub predicted: Vec2,
+    /// `x' - x`.
+    pub delta: Vec2,
+}
+
+/// Interstar-angle errors `χ - γ` (radians) of every pair `i < j` of each frame.
+pub fn interstar_errors(camera: &Camera, frames: &[Frame]) -> Result<Vec<Vec<f64>>, Error> {
+    let mut out = Vec::with_capacity(frames.len());
+    for fr in frames {
+        let s: Vec<_> = fr
+            .stars
+            .iter()
+            .map(|o| camera.pixel_to_vector(&o.px))
+            .collect::<Result<_, _>>()?;
+        let mut e = Vec::with_capacity(s.len() * s.len().saturating_sub(1) / 2);
+        for i in 0..s.len() {
+            for j in i + 1..s.len() {
+                let chi = angle_between(&s[i], &s[j]);
+                let gamma = angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial);
+                e.push(chi - gamma);
+            }
+        }
+        out.push(e);
+    }
+    Ok(out)
+}
+
+/// Pixel residuals of every star: catalog directions projected through `attitudes` and `camera`,
+/// against `reference` pixels (`None`: the observed pixels of `frames`).
+pub fn residuals(
+    camera: &Camera,
+    frames: &[Frame],
+    attitudes: &[Quaternion],
+    reference: Option<&[Vec<Vec2>]>,
+) -> Result<Vec<Residual>, Error> {
+    if attitudes.len() != frames.len() {
+        return Err(Error::LengthMismatch {
+            expected: frames.len(),
+            got: attitudes.len(),
+        });
+    }
+    let mut out = Vec::new();
+    for (f, (fr, q)) in frames.iter().zip(attitudes).enumerate() {
+        let a = q.to_dcm();
+        for (i, s) in fr.stars.iter().enumerate() {
+            let obs = match reference {
+                Some(r) => *r
+                    .get(f)
+                    .and_then(|v| v.get(i))
+                    .ok_or(Error::LengthMismatch {
+                        expected: fr.stars.len(),
+                        got: r.get(f).map_or(0, Vec::len),
+                    })?,
+                None => s.px,
+            };
+            let pred = camera.vector_to_pixel(&(a * s.inertial))?;
+            out.push(Residual {
+                frame: f,
+                star: i,
+                observed: obs,
+                predicted: pred,
+                delta: pred - obs,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// All metrics of `camera` with `attitudes` on `frames`; pixel residuals against `reference`
+/// pixels when given (e.g. the noise-free positions of a simulation), else against the observed.
+pub fn metrics(
+    camera: &Camera,
+    frames: &[Frame],
+    attitudes: &[Quaternion],
+    reference: Option<&[Vec<Vec2>]>,
+) -> Result<Metrics, Error> {
+    let res = residuals(camera, frames, attitudes, reference)?;
+    let mut m = Metrics::default();
+    let n = res.len().max(1) as f64;
+    let mut ss = 0.0;
+    for r in &res {
+        let (dx, dy) = (math::abs(r.delta.x), math::abs(r.delta.y));
+        m.mean_abs_x_px += dx / n;
+        m.mean_abs_y_px += dy / n;
+        m.max_abs_x_px = m.max_abs_x_px.max(dx);
+        m.max_abs_y_px = m.max_abs_y_px.max(dy);
+        ss += r.delta.dot(&r.delta);
+    }
+    m.rms_px = math::sqrt(ss / n);
+    m.n_stars = res.len();
+    let errs = interstar_errors(camera, frames)?;
+    let (mut sum_all, mut eq19_w) = (0.0, 0.0);
+    for (fr, e) in frames.iter().zip(&errs) {
+        let nn = fr.stars.len() as f64;
+        let s: f64 = e.iter().map(|x| x * x).sum();
+        sum_all += s;
+        m.n_pairs += e.len();
+        let eq19 = (1.0 / math::sqrt(nn)) * math::sqrt(2.0 / (nn * (nn + 1.0)) * s);
+        eq19_w += eq19 * eq19 * e.len() as f64;
+    }
+    if m.n_pairs > 0 {
+        m.delta_r_arcsec = math::sqrt(sum_all / m.n_pairs as f64) * ARCSEC_PER_RAD;
+        m.delta_r_eq19_arcsec = math::sqrt(eq19_w / m.n_pairs as f64) * ARCSEC_PER_RAD;
+    }
+    Ok(m)
+}
