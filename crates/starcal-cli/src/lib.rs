@@ -1,5 +1,6 @@
 //! Library behind the `starcal` binary: argument types ([`args`]), the commands, and the
 //! reproductions of seed 001 ([`repro`]). `main.rs` only parses and dispatches to [`run`].
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
 pub mod args;
 pub mod repro;
@@ -49,7 +50,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 })?;
                 opts.free[p.index()] = false;
             }
-            let rep = calibrate_report(&cf.camera, &o, &opts)?;
+            let rep = calibrate_report(&cf.camera, &o, &opts).map_err(|e| in_file(&obs, e))?;
             if let Some(path) = write_camera {
                 std::fs::write(&path, io::camera_to_toml(&rep.result.camera, cf.noise_px))
                     .map_err(|e| Error::Input {
@@ -191,6 +192,19 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 step,
                 seed,
             } => repro::fig2(&out, trials, step, seed),
+        },
+    }
+}
+
+/// Attaches the observation file to an error of the numerical core.
+fn in_file(obs: &Path, e: Error) -> Error {
+    match e {
+        Error::Input { .. } => e,
+        other => Error::Input {
+            file: obs.display().to_string(),
+            line: 0,
+            field: String::new(),
+            message: other.to_string(),
         },
     }
 }

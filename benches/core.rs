@@ -1,0 +1,42 @@
+//! criterion benchmarks: `quest/3`, `quest/10`, `quest/50`, `calibrate/18`, `calibrate_multi/40x18`.
+//! Run: `cargo bench -p starcal-benches` (figures in target/criterion).
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use starcal_benches::{calib_frames, quest_input};
+use starcal_core::attitude::quest;
+use starcal_core::calib::{calibrate, CalibOptions};
+use starcal_core::{Camera, Model};
+use std::hint::black_box;
+
+fn bench_quest(c: &mut Criterion) {
+    let mut g = c.benchmark_group("quest");
+    for n in [3usize, 10, 50] {
+        let (b, v) = quest_input(n, 7);
+        assert_eq!(b.len(), n, "not enough stars for quest/{n}");
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |bch, _| {
+            bch.iter(|| quest(black_box(&b), black_box(&v), None));
+        });
+    }
+    g.finish();
+}
+
+fn bench_calibrate(c: &mut Criterion) {
+    let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
+    let opts = CalibOptions::all_free(&nominal);
+    let one = calib_frames(1, 18, 3);
+    let mut g = c.benchmark_group("calibrate");
+    g.bench_function("18", |b| {
+        b.iter(|| calibrate(black_box(&nominal), black_box(&one), &opts));
+    });
+    g.finish();
+    let many = calib_frames(40, 18, 4);
+    let mut g = c.benchmark_group("calibrate_multi");
+    g.bench_function("40x18", |b| {
+        b.iter(|| calibrate(black_box(&nominal), black_box(&many), &opts));
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench_quest, bench_calibrate);
+criterion_main!(benches);

@@ -1,0 +1,277 @@
+//! Runs the real `starcal` binary: bad input gives one clear error naming file, line and field,
+//! exit code 2 and no panic; good input gives the documented JSON.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_starcal"))
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn tmp(name: &str, content: &[u8]) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, content).unwrap();
+    p
+}
+
+const CAMERA: &str = "width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\n";
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let out = bin().args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Asserts a clean error: exit 2, no panic, stderr mentions every needle.
+fn expect_error(args: &[&str], needles: &[&str]) {
+    let (code, _, err) = run(args);
+    assert_eq!(code, 2, "args {args:?}: stderr {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "expected '{n}' in: {err}");
+    }
+    assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+}
+
+#[test]
+fn bad_observations() {
+    let cam = tmp("cam.toml", CAMERA.as_bytes());
+    let cam = cam.to_str().unwrap();
+    let cases: [(&str, &[u8], &[&str]); 7] = [
+        (
+            "missing.csv",
+            b"frame,x_px,y_px,ra_deg\n0,1,2,3\n",
+            &["missing.csv:1", "dec_deg", "missing required column"],
+        ),
+        (
+            "nonnum.csv",
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,100,200,30,40\n0,abc,200,31,40\n",
+            &["nonnum.csv:3", "x_px", "not a number"],
+        ),
+        (
+            "nan.csv",
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,100,200,30,40\n0,100,NaN,31,40\n",
+            &["nan.csv:3", "y_px", "finite"],
+        ),
+        (
+            "ra.csv",
+            b"# c\nframe,x_px,y_px,ra_deg,dec_deg\n0,100,200,361,40\n",
+            &["ra.csv:3", "ra_deg", "[0, 360)"],
+        ),
+        (
+            "dec.csv",
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,100,200,30,91\n",
+            &["dec.csv:2", "dec_deg"],
+        ),
+        ("empty.csv", b"", &["empty.csv", "empty"]),
+        (
+            "offchip.csv",
+            b"frame,x_px,y_px,ra_deg,dec_deg\n0,100,2000,30,40\n0,100,200,30,41\n",
+            &["offchip.csv:2", "y_px", "outside the detector"],
+        ),
+    ];
+    for (name, content, needles) in cases {
+        let p = tmp(name, content);
+        expect_error(
+            &["calibrate", p.to_str().unwrap(), "--camera", cam],
+            needles,
+        );
+    }
+}
+
+#[test]
+fn too_few_stars_and_bad_camera() {
+    let cam = tmp("cam2.toml", CAMERA.as_bytes());
+    let obs = tmp(
+        "few.csv",
+        b"frame,x_px,y_px,ra_deg,dec_deg\n0,100,200,30,40\n0,300,400,31,41\n0,500,600,32,42\n0,700,100,30.5,40\n",
+    );
+    expect_error(
+        &[
+            "calibrate",
+            obs.to_str().unwrap(),
+            "--camera",
+            cam.to_str().unwrap(),
+        ],
+        &["few.csv", "too few stars"],
+    );
+    let bad = tmp(
+        "badmodel.toml",
+        format!("{CAMERA}model = \"fisheye\"\n").as_bytes(),
+    );
+    expect_error(
+        &[
+            "calibrate",
+            obs.to_str().unwrap(),
+            "--camera",
+            bad.to_str().unwrap(),
+        ],
+        &["badmodel.toml:6", "model", "unknown model"],
+    );
+    let nof = tmp(
+        "nof.toml",
+        b"width = 1024\nheight = 1024\nx0_px = 512\ny0_px = 512\n",
+    );
+    expect_error(
+        &[
+            "calibrate",
+            obs.to_str().unwrap(),
+            "--camera",
+            nof.to_str().unwrap(),
+        ],
+        &["nof.toml", "f_px", "missing"],
+    );
+    // unknown --model value: clap's usage error, also exit 2
+    let (code, _, err) = run(&[
+        "calibrate",
+        obs.to_str().unwrap(),
+        "--camera",
+        cam.to_str().unwrap(),
+        "--model",
+        "fisheye",
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("fisheye") && !err.contains("panicked"));
+    expect_error(
+        &[
+            "calibrate",
+            "/nonexistent/obs.csv",
+            "--camera",
+            cam.to_str().unwrap(),
+        ],
+        &["/nonexistent/obs.csv", "cannot read"],
+    );
+}
+
+#[test]
+fn calibrate_zy3_json_contract() {
+    let r = root();
+    let (code, out, err) = run(&[
+        "calibrate",
+        r.join("data/zy3/obs.csv").to_str().unwrap(),
+        "--camera",
+        r.join("data/zy3/camera.toml").to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for k in ["f_px", "x0_px", "y0_px", "k1", "k2", "k3"] {
+        assert!(v["params"][k].is_f64(), "params.{k}");
+        assert!(v["sigma"][k].as_f64().unwrap() > 0.0, "sigma.{k}");
+    }
+    let f = &v["frames"][0];
+    assert_eq!(f["frame"], 0);
+    assert_eq!(f["n_stars"], 15);
+    let q: Vec<f64> = f["quaternion"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!((q.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() < 1e-12 && q[0] >= 0.0);
+    for when in ["before", "after"] {
+        for k in [
+            "delta_r_arcsec",
+            "delta_r_eq19_arcsec",
+            "rms_px",
+            "mean_abs_x_px",
+            "mean_abs_y_px",
+            "max_abs_x_px",
+            "max_abs_y_px",
+        ] {
+            assert!(v["metrics"][when][k].is_f64(), "metrics.{when}.{k}");
+        }
+    }
+    let after = v["metrics"]["after"]["delta_r_eq19_arcsec"]
+        .as_f64()
+        .unwrap();
+    assert!((after - 2.376).abs() < 0.05, "{after}");
+    assert!(v["converged"].as_bool().unwrap());
+    assert!(v["iterations"].as_u64().unwrap() >= 1);
+    // human tables too
+    let (code, out, _) = run(&[
+        "calibrate",
+        r.join("data/zy3/obs.csv").to_str().unwrap(),
+        "--camera",
+        r.join("data/zy3/camera.toml").to_str().unwrap(),
+        "--model",
+        "brown",
+    ]);
+    assert_eq!(code, 0);
+    assert!(out.contains("p1") && out.contains("s2") && out.contains("interstar"));
+}
+
+#[test]
+fn simulate_then_calibrate_and_attitude() {
+    let cam = tmp(
+        "simcam.toml",
+        format!("{CAMERA}k1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
+    );
+    let nominal = tmp("nominal.toml", CAMERA.as_bytes());
+    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let obs = dir.join("sim.csv");
+    let (code, _, err) = run(&[
+        "simulate",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--out",
+        obs.to_str().unwrap(),
+        "--frames",
+        "3",
+        "--stars",
+        "20",
+        "--seed",
+        "5",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let first = std::fs::read(&obs).unwrap();
+    run(&[
+        "simulate",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--out",
+        obs.to_str().unwrap(),
+        "--frames",
+        "3",
+        "--stars",
+        "20",
+        "--seed",
+        "5",
+    ]);
+    assert_eq!(
+        first,
+        std::fs::read(&obs).unwrap(),
+        "same seed, same output"
+    );
+    let (code, out, err) = run(&[
+        "calibrate",
+        obs.to_str().unwrap(),
+        "--camera",
+        nominal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!((v["params"]["k1"].as_f64().unwrap() - 3e-8).abs() < 3e-9);
+    assert_eq!(v["frames"].as_array().unwrap().len(), 3);
+    let (code, out, _) = run(&[
+        "attitude",
+        obs.to_str().unwrap(),
+        "--camera",
+        cam.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["frames"].as_array().unwrap().len(), 3);
+}

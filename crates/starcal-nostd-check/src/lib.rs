@@ -1,0 +1,23 @@
+//! Proves that `starcal-core` with default features off builds for a `no_std` target: this crate
+//! defines its own `#[panic_handler]`, so if anything in the dependency graph links `std`, the
+//! build fails with a duplicate `panic_impl` lang item.
+#![no_std]
+#![forbid(unsafe_code)]
+
+use starcal_core::attitude::quest;
+use starcal_core::{Camera, Model, Vec2, Vec3};
+
+/// Exercises the heap-free core API: camera projection and QUEST.
+pub fn attitude_of(pixels: &[Vec2; 3], inertial: &[Vec3; 3]) -> Option<[f64; 4]> {
+    let cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
+    let mut body = [Vec3::zeros(); 3];
+    for (b, p) in body.iter_mut().zip(pixels) {
+        *b = cam.pixel_to_vector(p).ok()?;
+    }
+    quest(&body, inertial, None).ok().map(|s| s.quaternion.to_array())
+}
+
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    loop {}
+}

@@ -1,0 +1,1 @@
+//! Workspace-level validation tests live in `seed001.rs` (run by `cargo test --workspace`).
