@@ -289,7 +289,7 @@ pub fn pretty(v: &Value) -> String {
     serde_json::to_string_pretty(v).unwrap_or_default()
 }
 
-/// A calibration with its before/after metrics.
+/// A calibration with its before/after metrics and the options used.
 pub struct CalibReport {
     /// Nominal camera.
     pub nominal: Camera,
@@ -305,23 +305,20 @@ pub struct CalibReport {
     pub options: CalibOptions,
 }
 
-/// Calibrates and evaluates before/after.
+/// Calibrates and evaluates before/after ([`calib::calibrate_report`]).
 pub fn calibrate_report(
     nominal: &Camera,
     o: &Observations,
     opts: &CalibOptions,
 ) -> Result<CalibReport, Error> {
     let frames: Vec<Frame> = o.frames();
-    let before_fit = calib::calibrate(nominal, &frames, &CalibOptions::attitude_only())?;
-    let before = calib::metrics(nominal, &frames, &before_fit.attitudes, None)?;
-    let result = calib::calibrate(nominal, &frames, opts)?;
-    let after = calib::metrics(&result.camera, &frames, &result.attitudes, None)?;
+    let r = calib::calibrate_report(nominal, &frames, opts)?;
     Ok(CalibReport {
         nominal: *nominal,
-        before_attitudes: before_fit.attitudes,
-        before,
-        result,
-        after,
+        before_attitudes: r.before_attitudes,
+        before: r.before,
+        result: r.result,
+        after: r.after,
         options: *opts,
     })
 }

@@ -585,5 +585,37 @@ pub fn calibrate(
     })
 }
 
+/// A calibration with the accuracy of the nominal camera ("before", attitudes fitted with every
+/// camera parameter held) and of the calibrated one ("after"), on the same frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    /// Best attitudes with the nominal camera.
+    pub before_attitudes: Vec<Quaternion>,
+    /// Metrics of the nominal camera.
+    pub before: Metrics,
+    /// The calibration.
+    pub result: CalibResult,
+    /// Metrics of the calibrated camera.
+    pub after: Metrics,
+}
+
+/// [`calibrate`] plus before/after [`metrics`] against the observed pixels.
+pub fn calibrate_report(
+    nominal: &Camera,
+    frames: &[Frame],
+    options: &CalibOptions,
+) -> Result<Report, Error> {
+    let before_fit = calibrate(nominal, frames, &CalibOptions::attitude_only())?;
+    let before = metrics(nominal, frames, &before_fit.attitudes, None)?;
+    let result = calibrate(nominal, frames, options)?;
+    let after = metrics(&result.camera, frames, &result.attitudes, None)?;
+    Ok(Report {
+        before_attitudes: before_fit.attitudes,
+        before,
+        result,
+        after,
+    })
+}
+
 #[cfg(test)]
 mod tests;

@@ -1,0 +1,152 @@
+"""starcal: star-sensor calibration toolkit (Python front end of the Rust core).
+
+Conventions (the same as the Rust crates): pixel coordinates x right, y down, origin at the
+top-left corner of the image (pixel centres at i + 0.5); body frame of Yuan & Zhang (2017) eq. 2
+(+Z boresight, ideal pixel x = x0 - f X/Z); inertial unit vector V = (cos ra cos dec,
+sin ra cos dec, sin dec); quaternions scalar first, ``q_body_from_inertial``.
+
+Arrays: ``body``/``inertial`` are (N, 3) float64, pixels (N, 2), quaternions (4,) or (F, 4).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from ._starcal import Camera, StarcalError
+from . import _starcal
+
+__all__ = [
+    "Camera",
+    "StarcalError",
+    "QuestResult",
+    "CalibrationResult",
+    "quest",
+    "qmethod",
+    "attitude_covariance",
+    "attitude_matrix",
+    "ypr_deg",
+    "calibrate",
+    "calibrate_file",
+    "simulate",
+    "read_obs",
+]
+
+
+def _f64_2d(name: str, a, cols: int) -> np.ndarray:
+    arr = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+    if arr.ndim != 2 or arr.shape[1] != cols:
+        raise ValueError(f"{name} must have shape (N, {cols}), got {arr.shape}")
+    return arr
+
+
+@dataclass(frozen=True)
+class QuestResult:
+    """Result of :func:`quest`."""
+
+    quaternion: np.ndarray
+    """Scalar-first ``q_body_from_inertial``, shape (4,), q0 >= 0."""
+    lambda_max: float
+    """Largest eigenvalue of Davenport's K (weights normalised to sum 1)."""
+    loss: float
+    """Wahba loss 1 - lambda_max."""
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """Attitude matrix A(q), (3, 3): ``body = A @ inertial``."""
+        return attitude_matrix(self.quaternion)
+
+
+def quest(body, inertial, weights: Optional[Sequence[float]] = None) -> QuestResult:
+    """Optimal attitude by QUEST from body (N, 3) and inertial (N, 3) unit vectors."""
+    b = _f64_2d("body", body, 3)
+    v = _f64_2d("inertial", inertial, 3)
+    w = None if weights is None else np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
+    q, lam, loss = _starcal.quest(b, v, w)
+    return QuestResult(quaternion=q, lambda_max=lam, loss=loss)
+
+
+def qmethod(body, inertial, weights: Optional[Sequence[float]] = None) -> np.ndarray:
+    """Optimal attitude by Davenport's q-method (the reference QUEST is tested against)."""
+    b = _f64_2d("body", body, 3)
+    v = _f64_2d("inertial", inertial, 3)
+    w = None if weights is None else np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
+    return _starcal.qmethod(b, v, w)
+
+
+def attitude_covariance(body, sigma_rad) -> np.ndarray:
+    """QUEST measurement-model covariance (3, 3) rad^2 of the body-frame attitude error."""
+    b = _f64_2d("body", body, 3)
+    s = np.ascontiguousarray(np.broadcast_to(np.asarray(sigma_rad, dtype=np.float64), (b.shape[0],)))
+    return _starcal.attitude_covariance(b, s)
+
+
+def attitude_matrix(q) -> np.ndarray:
+    """Attitude matrix A(q) of seed 000 eq. 18 for a scalar-first quaternion (4,)."""
+    return _starcal.attitude_matrix(np.ascontiguousarray(np.asarray(q, dtype=np.float64)))
+
+
+def ypr_deg(q) -> tuple:
+    """Yaw, pitch, roll in degrees (seed 000 eq. 31) of a scalar-first quaternion."""
+    return _starcal.ypr_deg(np.ascontiguousarray(np.asarray(q, dtype=np.float64)))
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Result of :func:`calibrate`; metric dicts have the keys of the CLI's ``metrics``."""
+
+    camera: Camera
+    params: Dict[str, float]
+    sigma: Dict[str, float]
+    free: List[str]
+    correlation: np.ndarray
+    covariance: np.ndarray
+    frames: List[int]
+    quaternions: np.ndarray
+    attitude_sigma_arcsec: np.ndarray
+    n_stars: List[int]
+    before: Dict[str, float]
+    after: Dict[str, float]
+    sigma0_eq18_arcsec: float
+    noise_px_estimate: float
+    iterations: int
+    converged: bool
+
+
+def calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera: Camera, fix: Sequence[str] = (),
+              formulation: str = "rodrigues", solver: str = "lm") -> CalibrationResult:
+    """Batch calibration (seed 001): one attitude per frame label, shared camera parameters.
+
+    ``frame`` (N,) integer labels; ``x_px``, ``y_px``, ``ra_deg``, ``dec_deg`` (N,) floats.
+    ``camera`` is the nominal camera (starting point; holds the fixed values).
+    """
+    arrs = [np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel()) for a in (x_px, y_px, ra_deg, dec_deg)]
+    f = np.ascontiguousarray(np.asarray(frame).ravel().astype(np.int64))
+    d = _starcal.calibrate(f, *arrs, camera, list(fix), formulation, solver)
+    return CalibrationResult(**d)
+
+
+def read_obs(path: str) -> dict:
+    """Reads an OBS.csv file into a dict of arrays (``frame`` labels as strings)."""
+    return _starcal.read_obs(str(path))
+
+
+def calibrate_file(obs_path: str, camera_path: str, **kw) -> CalibrationResult:
+    """Calibrates from an OBS.csv and a CAMERA.toml file (like ``starcal calibrate``)."""
+    o = read_obs(obs_path)
+    labels = {}
+    frame = np.array([labels.setdefault(l, len(labels)) for l in o["frame"]], dtype=np.int64)
+    return calibrate(frame, o["x_px"], o["y_px"], o["ra_deg"], o["dec_deg"], Camera.from_toml(str(camera_path)), **kw)
+
+
+def simulate(camera: Camera, n_frames: int = 1, n_stars: int = 18, mag_limit: float = 6.5,
+             noise_px: float = 0.05, seed: Optional[int] = None, epoch: float = 2000.0) -> dict:
+    """Seeded star fields at random attitudes from the bundled Hipparcos-2 catalog.
+
+    Returns a dict of (N,) arrays ``frame, star, x_px, y_px, x_true_px, y_true_px, ra_deg,
+    dec_deg, mag`` and ``quaternions`` (F, 4). ``seed=None`` draws a seed from the OS.
+    """
+    if seed is None:
+        seed = int(np.random.SeedSequence().entropy % (1 << 63))
+    return _starcal.simulate(camera, int(n_frames), int(n_stars), float(mag_limit), float(noise_px), int(seed), float(epoch))

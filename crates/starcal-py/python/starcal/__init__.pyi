@@ -1,0 +1,45 @@
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from ._starcal import Camera as Camera, StarcalError as StarcalError
+
+@dataclass(frozen=True)
+class QuestResult:
+    quaternion: np.ndarray
+    lambda_max: float
+    loss: float
+    @property
+    def matrix(self) -> np.ndarray: ...
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    camera: Camera
+    params: Dict[str, float]
+    sigma: Dict[str, float]
+    free: List[str]
+    correlation: np.ndarray
+    covariance: np.ndarray
+    frames: List[int]
+    quaternions: np.ndarray
+    attitude_sigma_arcsec: np.ndarray
+    n_stars: List[int]
+    before: Dict[str, float]
+    after: Dict[str, float]
+    sigma0_eq18_arcsec: float
+    noise_px_estimate: float
+    iterations: int
+    converged: bool
+
+def quest(body: np.ndarray, inertial: np.ndarray, weights: Optional[Sequence[float]] = ...) -> QuestResult: ...
+def qmethod(body: np.ndarray, inertial: np.ndarray, weights: Optional[Sequence[float]] = ...) -> np.ndarray: ...
+def attitude_covariance(body: np.ndarray, sigma_rad: np.ndarray | float) -> np.ndarray: ...
+def attitude_matrix(q: np.ndarray) -> np.ndarray: ...
+def ypr_deg(q: np.ndarray) -> tuple: ...
+def calibrate(frame: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, ra_deg: np.ndarray, dec_deg: np.ndarray,
+              camera: Camera, fix: Sequence[str] = ..., formulation: str = ..., solver: str = ...) -> CalibrationResult: ...
+def calibrate_file(obs_path: str, camera_path: str, **kw: object) -> CalibrationResult: ...
+def simulate(camera: Camera, n_frames: int = ..., n_stars: int = ..., mag_limit: float = ..., noise_px: float = ...,
+             seed: Optional[int] = ..., epoch: float = ...) -> dict: ...
+def read_obs(path: str) -> dict: ...

@@ -1,0 +1,558 @@
+//! Python bindings of starcal: thin `#[pyfunction]` wrappers over `starcal-core`, numpy arrays in
+//! and out. The Python package `starcal` (in `python/starcal`) re-exports these and adds typed
+//! result classes and stubs.
+//!
+//! Conventions are those of `starcal_core` (pixels top-left origin, scalar-first
+//! `q_body_from_inertial`). nalgebra is column-major and numpy row-major: every array crossing the
+//! boundary is converted element by element here, never by reinterpreting memory.
+#![allow(clippy::needless_pass_by_value)] // pyo3 extracts arguments by value
+
+use numpy::ndarray::{Array1, Array2};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::{PyException, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use starcal_core::calib::{self, CalibOptions, Formulation, Frame, Metrics, Solver, StarObs};
+use starcal_core::catalog::{radec_deg_to_vec, Catalog};
+use starcal_core::sim::{random_frame, Rng, SimOptions};
+use starcal_core::{
+    attitude, io, math, Camera as CoreCamera, Error, Model, Param, Quaternion, Vec2, Vec3,
+};
+
+pyo3::create_exception!(
+    _starcal,
+    StarcalError,
+    PyException,
+    "An error reported by starcal."
+);
+
+/// The one place where core errors become Python exceptions.
+fn err(e: Error) -> PyErr {
+    StarcalError::new_err(e.to_string())
+}
+
+fn shape_err(name: &str, expected: &str, got: &[usize]) -> PyErr {
+    PyValueError::new_err(format!("{name} must have shape {expected}, got {got:?}"))
+}
+
+fn vecs3(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<Vec3>> {
+    let v = a.as_array();
+    if v.ncols() != 3 {
+        return Err(shape_err(name, "(N, 3)", v.shape()));
+    }
+    Ok(v.rows()
+        .into_iter()
+        .map(|r| Vec3::new(r[0], r[1], r[2]))
+        .collect())
+}
+
+fn vecs2(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<Vec2>> {
+    let v = a.as_array();
+    if v.ncols() != 2 {
+        return Err(shape_err(name, "(N, 2)", v.shape()));
+    }
+    Ok(v.rows()
+        .into_iter()
+        .map(|r| Vec2::new(r[0], r[1]))
+        .collect())
+}
+
+fn quat_array(py: Python<'_>, q: Quaternion) -> Bound<'_, PyArray1<f64>> {
+    Array1::from(q.to_array().to_vec()).into_pyarray(py)
+}
+
+fn quat_from(name: &str, q: &PyReadonlyArray1<'_, f64>) -> PyResult<Quaternion> {
+    let v = q.as_array();
+    if v.len() != 4 {
+        return Err(shape_err(name, "(4,)", v.shape()));
+    }
+    Quaternion::try_new(v[0], v[1], v[2], v[3]).map_err(err)
+}
+
+/// A camera: detector, pinhole parameters and a distortion model.
+#[pyclass(module = "starcal._starcal", name = "Camera", from_py_object)]
+#[derive(Clone)]
+pub struct PyCamera {
+    inner: CoreCamera,
+}
+
+#[pymethods]
+impl PyCamera {
+    /// Camera(width, height, f_px, x0_px, y0_px, model="radial3", fy_px=None, **coefficients)
+    #[new]
+    #[pyo3(signature = (width, height, f_px, x0_px, y0_px, model="radial3", fy_px=None, **coefficients))]
+    fn new(
+        width: f64,
+        height: f64,
+        f_px: f64,
+        x0_px: f64,
+        y0_px: f64,
+        model: &str,
+        fy_px: Option<f64>,
+        coefficients: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let m = Model::from_name(model).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "unknown model '{model}' (known: pinhole, radial3, brown)"
+            ))
+        })?;
+        let mut c = CoreCamera::new(width, height, f_px, x0_px, y0_px, m);
+        if let Some(fy) = fy_px {
+            c.square_pixels = false;
+            c.set(Param::Fy, fy);
+        }
+        if let Some(d) = coefficients {
+            for (k, v) in d.iter() {
+                let key: String = k.extract()?;
+                let p = Param::from_name(&key)
+                    .filter(|p| p.index() >= Param::K1.index())
+                    .ok_or_else(|| PyValueError::new_err(format!("unknown coefficient '{key}'")))?;
+                c.set(p, v.extract()?);
+            }
+        }
+        c.validate().map_err(err)?;
+        Ok(Self { inner: c })
+    }
+
+    /// Reads a CAMERA.toml file.
+    #[staticmethod]
+    fn from_toml(path: &str) -> PyResult<Self> {
+        Ok(Self {
+            inner: io::read_camera(std::path::Path::new(path))
+                .map_err(err)?
+                .camera,
+        })
+    }
+
+    /// Distortion model name.
+    #[getter]
+    fn model(&self) -> &'static str {
+        self.inner.model.name()
+    }
+
+    /// Detector width, px.
+    #[getter]
+    fn width(&self) -> f64 {
+        self.inner.width
+    }
+
+    /// Detector height, px.
+    #[getter]
+    fn height(&self) -> f64 {
+        self.inner.height
+    }
+
+    /// Parameters keyed like the camera file.
+    #[getter]
+    fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for p in Param::ALL {
+            if self.inner.has_param(p) {
+                d.set_item(p.name(), self.inner.get(p))?;
+            }
+        }
+        Ok(d)
+    }
+
+    /// Body unit vectors (N, 3) of pixels (N, 2).
+    fn pixel_to_vector<'py>(
+        &self,
+        py: Python<'py>,
+        px: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let p = vecs2("px", &px)?;
+        let mut out = Array2::<f64>::zeros((p.len(), 3));
+        for (i, x) in p.iter().enumerate() {
+            let s = self.inner.pixel_to_vector(x).map_err(err)?;
+            for k in 0..3 {
+                out[(i, k)] = s[k];
+            }
+        }
+        Ok(out.into_pyarray(py))
+    }
+
+    /// Pixels (N, 2) of body directions (N, 3).
+    fn vector_to_pixel<'py>(
+        &self,
+        py: Python<'py>,
+        v: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let s = vecs3("v", &v)?;
+        let mut out = Array2::<f64>::zeros((s.len(), 2));
+        for (i, x) in s.iter().enumerate() {
+            let p = self.inner.vector_to_pixel(x).map_err(err)?;
+            out[(i, 0)] = p.x;
+            out[(i, 1)] = p.y;
+        }
+        Ok(out.into_pyarray(py))
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Camera(model='{}', width={}, height={}, f_px={}, x0_px={}, y0_px={})",
+            self.inner.model.name(),
+            self.inner.width,
+            self.inner.height,
+            self.inner.fx(),
+            self.inner.get(Param::X0),
+            self.inner.get(Param::Y0)
+        )
+    }
+}
+
+/// QUEST: returns (quaternion (4,), lambda_max, loss).
+#[pyfunction]
+#[pyo3(signature = (body, inertial, weights=None))]
+fn quest<'py>(
+    py: Python<'py>,
+    body: PyReadonlyArray2<'_, f64>,
+    inertial: PyReadonlyArray2<'_, f64>,
+    weights: Option<PyReadonlyArray1<'_, f64>>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, f64, f64)> {
+    let b = vecs3("body", &body)?;
+    let v = vecs3("inertial", &inertial)?;
+    let w: Option<Vec<f64>> = weights.map(|w| w.as_array().to_vec());
+    let s = py
+        .detach(|| attitude::quest(&b, &v, w.as_deref()))
+        .map_err(err)?;
+    Ok((quat_array(py, s.quaternion), s.lambda_max, s.loss))
+}
+
+/// Davenport q-method: quaternion (4,).
+#[pyfunction]
+#[pyo3(signature = (body, inertial, weights=None))]
+fn qmethod<'py>(
+    py: Python<'py>,
+    body: PyReadonlyArray2<'_, f64>,
+    inertial: PyReadonlyArray2<'_, f64>,
+    weights: Option<PyReadonlyArray1<'_, f64>>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let b = vecs3("body", &body)?;
+    let v = vecs3("inertial", &inertial)?;
+    let w: Option<Vec<f64>> = weights.map(|w| w.as_array().to_vec());
+    let q = attitude::qmethod(&b, &v, w.as_deref()).map_err(err)?;
+    Ok(quat_array(py, q))
+}
+
+/// Attitude covariance (3, 3) rad² of QUEST's measurement model for per-star sigmas (rad).
+#[pyfunction]
+fn attitude_covariance<'py>(
+    py: Python<'py>,
+    body: PyReadonlyArray2<'_, f64>,
+    sigma_rad: PyReadonlyArray1<'_, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let b = vecs3("body", &body)?;
+    let p = attitude::covariance(
+        &b,
+        sigma_rad
+            .as_array()
+            .as_slice()
+            .unwrap_or(&sigma_rad.as_array().to_vec()),
+    )
+    .map_err(err)?;
+    Ok(Array2::from_shape_fn((3, 3), |(i, j)| p[(i, j)]).into_pyarray(py))
+}
+
+/// Attitude matrix A(q) (3, 3) of seed 000 eq. 18.
+#[pyfunction]
+fn attitude_matrix<'py>(
+    py: Python<'py>,
+    q: PyReadonlyArray1<'_, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let a = quat_from("q", &q)?.to_dcm();
+    Ok(Array2::from_shape_fn((3, 3), |(i, j)| a[(i, j)]).into_pyarray(py))
+}
+
+/// Yaw, pitch, roll in degrees (seed 000 eq. 31).
+#[pyfunction]
+fn ypr_deg(q: PyReadonlyArray1<'_, f64>) -> PyResult<(f64, f64, f64)> {
+    let (y, p, r) = quat_from("q", &q)?.to_ypr();
+    Ok((math::rad2deg(y), math::rad2deg(p), math::rad2deg(r)))
+}
+
+fn group_frames(
+    frame: &[i64],
+    x: &[f64],
+    y: &[f64],
+    ra: &[f64],
+    dec: &[f64],
+) -> PyResult<(Vec<i64>, Vec<Frame>)> {
+    let n = frame.len();
+    if x.len() != n || y.len() != n || ra.len() != n || dec.len() != n {
+        return Err(PyValueError::new_err(
+            "frame, x_px, y_px, ra_deg, dec_deg must all have the same length",
+        ));
+    }
+    let mut labels: Vec<i64> = Vec::new();
+    let mut frames: Vec<Frame> = Vec::new();
+    for i in 0..n {
+        if !(0.0..360.0).contains(&ra[i]) || !(-90.0..=90.0).contains(&dec[i]) {
+            return Err(StarcalError::new_err(format!(
+                "row {i}: ra_deg {} / dec_deg {} outside [0, 360) / [-90, 90]",
+                ra[i], dec[i]
+            )));
+        }
+        let k = match labels.iter().position(|l| *l == frame[i]) {
+            Some(k) => k,
+            None => {
+                labels.push(frame[i]);
+                frames.push(Frame::default());
+                labels.len() - 1
+            }
+        };
+        frames[k].stars.push(StarObs {
+            px: Vec2::new(x[i], y[i]),
+            inertial: radec_deg_to_vec(ra[i], dec[i]),
+        });
+    }
+    Ok((labels, frames))
+}
+
+fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("delta_r_arcsec", m.delta_r_arcsec)?;
+    d.set_item("delta_r_eq19_arcsec", m.delta_r_eq19_arcsec)?;
+    d.set_item("rms_px", m.rms_px)?;
+    d.set_item("mean_abs_x_px", m.mean_abs_x_px)?;
+    d.set_item("mean_abs_y_px", m.mean_abs_y_px)?;
+    d.set_item("max_abs_x_px", m.max_abs_x_px)?;
+    d.set_item("max_abs_y_px", m.max_abs_y_px)?;
+    d.set_item("n_stars", m.n_stars)?;
+    d.set_item("n_pairs", m.n_pairs)?;
+    Ok(d)
+}
+
+/// Batch calibration; returns a dict (wrapped by `starcal.calibrate` into a typed result).
+#[pyfunction]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=Vec::new(), formulation="rodrigues", solver="lm"))]
+fn calibrate<'py>(
+    py: Python<'py>,
+    frame: PyReadonlyArray1<'_, i64>,
+    x_px: PyReadonlyArray1<'_, f64>,
+    y_px: PyReadonlyArray1<'_, f64>,
+    ra_deg: PyReadonlyArray1<'_, f64>,
+    dec_deg: PyReadonlyArray1<'_, f64>,
+    camera: &PyCamera,
+    fix: Vec<String>,
+    formulation: &str,
+    solver: &str,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (labels, frames) = group_frames(
+        &frame.as_array().to_vec(),
+        &x_px.as_array().to_vec(),
+        &y_px.as_array().to_vec(),
+        &ra_deg.as_array().to_vec(),
+        &dec_deg.as_array().to_vec(),
+    )?;
+    let nominal = camera.inner;
+    let mut opts = CalibOptions::all_free(&nominal);
+    opts.formulation = match formulation {
+        "rodrigues" => Formulation::Rodrigues,
+        "euler" => Formulation::Euler,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "formulation must be 'rodrigues' or 'euler', got '{other}'"
+            )))
+        }
+    };
+    opts.solver = match solver {
+        "lm" => Solver::LevenbergMarquardt,
+        "gn" => Solver::GaussNewton,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "solver must be 'lm' or 'gn', got '{other}'"
+            )))
+        }
+    };
+    for name in &fix {
+        let p = Param::from_name(name)
+            .ok_or_else(|| PyValueError::new_err(format!("unknown parameter '{name}'")))?;
+        opts.free[p.index()] = false;
+    }
+    let rep = py
+        .detach(|| calib::calibrate_report(&nominal, &frames, &opts))
+        .map_err(err)?;
+    let r = &rep.result;
+    let d = PyDict::new(py);
+    let params = PyDict::new(py);
+    let sigma = PyDict::new(py);
+    for p in Param::ALL {
+        if r.camera.has_param(p) {
+            params.set_item(p.name(), r.camera.get(p))?;
+            let s = r
+                .free
+                .iter()
+                .position(|q| *q == p)
+                .map_or(0.0, |i| r.sigma[i]);
+            sigma.set_item(p.name(), s)?;
+        }
+    }
+    let n = r.free.len();
+    d.set_item("params", params)?;
+    d.set_item("sigma", sigma)?;
+    d.set_item("free", r.free.iter().map(|p| p.name()).collect::<Vec<_>>())?;
+    d.set_item(
+        "correlation",
+        Array2::from_shape_fn((n, n), |(i, j)| r.correlation[i * n + j]).into_pyarray(py),
+    )?;
+    d.set_item(
+        "covariance",
+        Array2::from_shape_fn((n, n), |(i, j)| r.covariance[i * n + j]).into_pyarray(py),
+    )?;
+    d.set_item("frames", labels)?;
+    let nf = r.attitudes.len();
+    d.set_item(
+        "quaternions",
+        Array2::from_shape_fn((nf, 4), |(i, k)| r.attitudes[i].to_array()[k]).into_pyarray(py),
+    )?;
+    d.set_item(
+        "attitude_sigma_arcsec",
+        Array2::from_shape_fn((nf, 3), |(i, k)| r.attitude_sigma_arcsec[i][k]).into_pyarray(py),
+    )?;
+    d.set_item(
+        "n_stars",
+        frames.iter().map(|f| f.stars.len()).collect::<Vec<_>>(),
+    )?;
+    d.set_item("before", metrics_dict(py, &rep.before)?)?;
+    d.set_item("after", metrics_dict(py, &rep.after)?)?;
+    d.set_item(
+        "sigma0_eq18_arcsec",
+        r.sigma0_eq18 * starcal_core::ARCSEC_PER_RAD,
+    )?;
+    d.set_item("noise_px_estimate", r.sigma0 * r.camera.fx())?;
+    d.set_item("iterations", r.iterations)?;
+    d.set_item("converged", r.converged)?;
+    d.set_item("camera", PyCamera { inner: r.camera })?;
+    Ok(d)
+}
+
+/// Simulates frames at random attitudes from the bundled Hipparcos-2 catalog; returns a dict of
+/// arrays (one row per star) and the true quaternions (F, 4).
+#[pyfunction]
+#[pyo3(signature = (camera, n_frames=1, n_stars=18, mag_limit=6.5, noise_px=0.05, seed=0, epoch=2000.0))]
+fn simulate<'py>(
+    py: Python<'py>,
+    camera: &PyCamera,
+    n_frames: usize,
+    n_stars: usize,
+    mag_limit: f64,
+    noise_px: f64,
+    seed: u64,
+    epoch: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    if !(noise_px >= 0.0 && noise_px.is_finite()) {
+        return Err(PyValueError::new_err(
+            "noise_px must be finite and non-negative",
+        ));
+    }
+    let cam = camera.inner;
+    let result = py.detach(|| -> Result<_, Error> {
+        let cat = Catalog::bundled()?;
+        let opts = SimOptions {
+            mag_limit,
+            noise_px,
+            max_stars: Some(n_stars),
+            epoch,
+            margin_px: 2.0,
+        };
+        let mut rng = Rng::new(seed);
+        let mut out = Vec::with_capacity(n_frames);
+        for _ in 0..n_frames {
+            out.push(random_frame(&cam, &cat, &opts, n_stars, &mut rng)?);
+        }
+        Ok(out)
+    });
+    let frames = result.map_err(err)?;
+    let total: usize = frames.iter().map(|f| f.1.len()).sum();
+    let mut cols: Vec<Vec<f64>> = (0..8).map(|_| Vec::with_capacity(total)).collect();
+    let mut fidx = Vec::with_capacity(total);
+    let mut hip = Vec::with_capacity(total);
+    for (k, (_, stars)) in frames.iter().enumerate() {
+        for s in stars {
+            let (ra, dec) = starcal_core::vec_to_radec(&s.inertial);
+            fidx.push(k as i64);
+            hip.push(i64::from(s.hip));
+            for (c, v) in [
+                s.observed_px.x,
+                s.observed_px.y,
+                s.true_px.x,
+                s.true_px.y,
+                math::rad2deg(ra),
+                math::rad2deg(dec),
+                s.mag,
+                0.0,
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                cols[c].push(v);
+            }
+        }
+    }
+    let d = PyDict::new(py);
+    d.set_item("frame", Array1::from(fidx).into_pyarray(py))?;
+    d.set_item("star", Array1::from(hip).into_pyarray(py))?;
+    for (c, name) in [
+        "x_px",
+        "y_px",
+        "x_true_px",
+        "y_true_px",
+        "ra_deg",
+        "dec_deg",
+        "mag",
+    ]
+    .iter()
+    .enumerate()
+    {
+        d.set_item(*name, Array1::from(cols[c].clone()).into_pyarray(py))?;
+    }
+    let nf = frames.len();
+    d.set_item(
+        "quaternions",
+        Array2::from_shape_fn((nf, 4), |(i, k)| frames[i].0.to_array()[k]).into_pyarray(py),
+    )?;
+    Ok(d)
+}
+
+/// Reads an OBS.csv file into a dict of arrays (frame labels as given, as strings).
+#[pyfunction]
+fn read_obs<'py>(py: Python<'py>, path: &str) -> PyResult<Bound<'py, PyDict>> {
+    let o = io::read_obs(std::path::Path::new(path)).map_err(err)?;
+    let d = PyDict::new(py);
+    d.set_item(
+        "frame",
+        o.rows.iter().map(|r| r.frame.clone()).collect::<Vec<_>>(),
+    )?;
+    let col =
+        |f: &dyn Fn(&io::ObsRow) -> f64| Array1::from(o.rows.iter().map(f).collect::<Vec<_>>());
+    d.set_item("x_px", col(&|r| r.px.x).into_pyarray(py))?;
+    d.set_item("y_px", col(&|r| r.px.y).into_pyarray(py))?;
+    d.set_item("ra_deg", col(&|r| r.ra_deg).into_pyarray(py))?;
+    d.set_item("dec_deg", col(&|r| r.dec_deg).into_pyarray(py))?;
+    d.set_item("mag", col(&|r| r.mag.unwrap_or(f64::NAN)).into_pyarray(py))?;
+    d.set_item(
+        "temp_c",
+        col(&|r| r.temp_c.unwrap_or(f64::NAN)).into_pyarray(py),
+    )?;
+    d.set_item(
+        "time_s",
+        col(&|r| r.time_s.unwrap_or(f64::NAN)).into_pyarray(py),
+    )?;
+    Ok(d)
+}
+
+/// The native module `starcal._starcal`.
+#[pymodule]
+fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("StarcalError", m.py().get_type::<StarcalError>())?;
+    m.add_class::<PyCamera>()?;
+    m.add_function(wrap_pyfunction!(quest, m)?)?;
+    m.add_function(wrap_pyfunction!(qmethod, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude_covariance, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude_matrix, m)?)?;
+    m.add_function(wrap_pyfunction!(ypr_deg, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(read_obs, m)?)?;
+    Ok(())
+}
