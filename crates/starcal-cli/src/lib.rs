@@ -3,6 +3,7 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
 pub mod args;
+pub mod plot;
 pub mod repro;
 
 use args::{Cli, Command, FormulationArg, ModelArg, Reproduce, SolverArg};

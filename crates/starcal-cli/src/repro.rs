@@ -573,7 +573,71 @@ pub fn fig2(out: &Path, trials: usize, step: f64, seed: u64) -> Result<(), Error
     let path = out.join("fig2.csv");
     write_file(&path, &csv)?;
     eprintln!("wrote {}", path.display());
+    let png = out.join("fig2.png");
+    fig2_png(&png, &rows)?;
+    eprintln!("wrote {}", png.display());
     Ok(())
+}
+
+/// Draws Fig. 2: (a) interstar statistic, (b) mean |residual|, (c) parameter error against the
+/// Cramér-Rao bound, all against the centroid noise.
+pub fn fig2_png(path: &Path, rows: &[Fig2Row]) -> Result<(), Error> {
+    use crate::plot::{panels_png, Panel, Series};
+    let s = |label: &str, f: &dyn Fn(&Fig2Row) -> f64, markers: bool| Series {
+        label: label.into(),
+        points: rows.iter().map(|r| (r.noise, f(r))).collect(),
+        markers,
+    };
+    let panels = [
+        Panel {
+            title: "(a) interstar angle, eq. 19".into(),
+            x_label: "centroid noise (px)".into(),
+            y_label: "dR (arcsec)".into(),
+            series: vec![
+                s("vs noise-free positions", &|r| r.dr_clean, false),
+                s("vs observed positions", &|r| r.dr_obs, false),
+            ],
+        },
+        Panel {
+            title: "(b) mean |residual|".into(),
+            x_label: "centroid noise (px)".into(),
+            y_label: "px".into(),
+            series: vec![
+                s("x, noise-free", &|r| r.mx_clean, false),
+                s("y, noise-free", &|r| r.my_clean, false),
+                s("x, observed", &|r| r.mx_obs, false),
+                s("y, observed", &|r| r.my_obs, false),
+            ],
+        },
+        Panel {
+            title: "(c) empirical RMS error / Cramer-Rao bound".into(),
+            x_label: "centroid noise (px)".into(),
+            y_label: "ratio (1 = efficient)".into(),
+            series: FIG2_PARAMS
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    s(
+                        p.name(),
+                        &|r| {
+                            if r.crb[i] > 0.0 {
+                                r.rmse[i] / r.crb[i]
+                            } else {
+                                f64::NAN
+                            }
+                        },
+                        true,
+                    )
+                })
+                .chain(core::iter::once(Series {
+                    label: "bound".into(),
+                    points: vec![(0.0, 1.0), (1.0, 1.0)],
+                    markers: false,
+                }))
+                .collect(),
+        },
+    ];
+    panels_png(path, &panels, 1800, 560)
 }
 
 /// Parameters tracked in Fig. 2.

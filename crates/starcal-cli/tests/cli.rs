@@ -275,3 +275,36 @@ fn simulate_then_calibrate_and_attitude() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["frames"].as_array().unwrap().len(), 3);
 }
+
+#[test]
+fn fig2_writes_csv_and_png() {
+    let dir = std::env::temp_dir().join(format!("starcal-cli-fig2-{}", std::process::id()));
+    let (code, _, err) = run(&[
+        "reproduce",
+        "fig2",
+        "--out",
+        dir.to_str().unwrap(),
+        "--trials",
+        "5",
+        "--step",
+        "0.5",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let csv = std::fs::read_to_string(dir.join("fig2.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "header + 3 noise levels");
+    assert!(csv.starts_with("noise_px,trials,delta_r_eq19_clean_arcsec"));
+    let png = std::fs::read(dir.join("fig2.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 10_000);
+    expect_error(
+        &[
+            "reproduce",
+            "fig2",
+            "--out",
+            dir.to_str().unwrap(),
+            "--step",
+            "0",
+        ],
+        &["step"],
+    );
+}

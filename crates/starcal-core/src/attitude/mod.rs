@@ -16,12 +16,42 @@ pub use quest::{quest, QuestSolution};
 
 use crate::{Error, Mat3, Vec3};
 
-/// Checks the inputs of an attitude solver and returns the normalised weights' sum.
-pub(crate) fn check_inputs(
+/// `v` as a unit vector; inputs already of unit length (the common case) pass untouched.
+#[inline]
+fn unit(v: &Vec3) -> Result<Vec3, Error> {
+    let n2 = v.dot(v);
+    if !n2.is_finite() {
+        return Err(Error::NonFinite("star vectors"));
+    }
+    if crate::math::abs(n2 - 1.0) < 1e-12 {
+        return Ok(*v);
+    }
+    if !(n2 > 1e-24) {
+        return Err(Error::Degenerate("zero-length star vector"));
+    }
+    Ok(v / crate::math::sqrt(n2))
+}
+
+/// Whether some vector of `vs` is not parallel (or anti-parallel) to the first one.
+fn spans_two_directions(vs: &[Vec3]) -> bool {
+    let u0 = vs[0];
+    let n0 = u0.dot(&u0);
+    vs.iter().skip(1).any(|v| {
+        let c = u0.cross(v);
+        c.dot(&c) > 1e-20 * n0 * v.dot(v)
+    })
+}
+
+/// Checks the inputs of an attitude solver and returns the attitude profile matrix
+/// `B = Σ a_i W_i V_iᵀ` with the weights normalised to sum 1.
+///
+/// Errors: length mismatch, fewer than 2 stars, non-finite vectors or weights, negative weights,
+/// zero-length vectors, all vectors parallel.
+pub(crate) fn profile(
     body: &[Vec3],
     inertial: &[Vec3],
     weights: Option<&[f64]>,
-) -> Result<f64, Error> {
+) -> Result<Mat3, Error> {
     if body.len() != inertial.len() {
         return Err(Error::LengthMismatch {
             expected: body.len(),
@@ -42,21 +72,19 @@ pub(crate) fn check_inputs(
             });
         }
     }
+    let mut b = Mat3::zeros();
     let mut total = 0.0;
     for i in 0..body.len() {
         let a = weights.map_or(1.0, |w| w[i]);
-        if !a.is_finite() || a < 0.0 {
+        if !(a >= 0.0 && a.is_finite()) {
             return Err(Error::InvalidParameter {
                 name: "weights",
                 reason: "must be finite and non-negative",
             });
         }
-        if !(body[i].iter().all(|x| x.is_finite()) && inertial[i].iter().all(|x| x.is_finite())) {
-            return Err(Error::NonFinite("star vectors"));
-        }
-        if body[i].norm() < 1e-12 || inertial[i].norm() < 1e-12 {
-            return Err(Error::Degenerate("zero-length star vector"));
-        }
+        let w = unit(&body[i])? * a;
+        let v = unit(&inertial[i])?;
+        b += w * v.transpose();
         total += a;
     }
     if !(total > 0.0) {
@@ -65,35 +93,10 @@ pub(crate) fn check_inputs(
             reason: "sum must be positive",
         });
     }
-    // Observability: at least two non-parallel directions with weight (in each frame).
-    let cross_ok = |vs: &[Vec3]| {
-        let u0 = vs[0].normalize();
-        vs.iter()
-            .skip(1)
-            .any(|v| u0.cross(&v.normalize()).norm() > 1e-10)
-    };
-    if !cross_ok(body) || !cross_ok(inertial) {
+    if !spans_two_directions(body) || !spans_two_directions(inertial) {
         return Err(Error::Degenerate("all star vectors are parallel"));
     }
-    Ok(total)
-}
-
-/// The attitude profile matrix `B = Σ a_i W_i V_iᵀ` with weights normalised to sum 1.
-pub(crate) fn profile_matrix(
-    body: &[Vec3],
-    inertial: &[Vec3],
-    weights: Option<&[f64]>,
-    total: f64,
-) -> Mat3 {
-    let mut b = Mat3::zeros();
-    let inv = 1.0 / total;
-    for i in 0..body.len() {
-        let a = weights.map_or(1.0, |w| w[i]) * inv;
-        let w = body[i].normalize();
-        let v = inertial[i].normalize();
-        b += (w * a) * v.transpose();
-    }
-    b
+    Ok(b / total)
 }
 
 /// Attitude error covariance of QUEST's measurement model (Shuster & Oh 1981):

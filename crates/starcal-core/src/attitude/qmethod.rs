@@ -5,7 +5,7 @@
 //! without QUEST's characteristic-polynomial shortcut, and is the reference QUEST is tested
 //! against.
 
-use super::{check_inputs, profile_matrix};
+use super::profile;
 use crate::{Error, Quaternion, Vec3};
 use nalgebra::{Matrix4, SymmetricEigen};
 
@@ -37,8 +37,7 @@ pub fn qmethod(
     inertial: &[Vec3],
     weights: Option<&[f64]>,
 ) -> Result<Quaternion, Error> {
-    let total = check_inputs(body, inertial, weights)?;
-    let b = profile_matrix(body, inertial, weights, total);
+    let b = profile(body, inertial, weights)?;
     let k = davenport_k(&b);
     let eig = SymmetricEigen::new(k);
     let mut imax = 0;

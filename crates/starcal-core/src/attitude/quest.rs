@@ -19,7 +19,7 @@
 //! signs of two columns of `B`), choosing the axis that makes the rotation smallest, and turns
 //! the answer back. `λ_max` does not change under that rotation.
 
-use super::{check_inputs, profile_matrix};
+use super::profile;
 use crate::{math, Error, Mat3, Quaternion, Vec3};
 
 /// Result of [`quest`].
@@ -46,8 +46,7 @@ pub fn quest(
     inertial: &[Vec3],
     weights: Option<&[f64]>,
 ) -> Result<QuestSolution, Error> {
-    let total = check_inputs(body, inertial, weights)?;
-    let b = profile_matrix(body, inertial, weights, total);
+    let b = profile(body, inertial, weights)?;
     quest_from_profile(&b)
 }
 

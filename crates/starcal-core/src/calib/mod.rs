@@ -262,23 +262,6 @@ struct Problem<'a> {
 }
 
 impl Problem<'_> {
-    /// Sum of squared residuals.
-    fn cost(&self, cam: &Camera, att: &[AttState]) -> Result<f64, Error> {
-        let mut c = 0.0;
-        for (fr, a) in self.frames.iter().zip(att) {
-            let m = a.matrix();
-            for s in &fr.stars {
-                let sb = cam.pixel_to_vector(&s.px)?;
-                let r = sb - m * s.inertial;
-                c += r.dot(&r);
-            }
-        }
-        if !c.is_finite() {
-            return Err(Error::NonFinite("calibration residuals"));
-        }
-        Ok(c)
-    }
-
     /// Builds the normal equations at the current point (for Rodrigues, at `(a,b,c) = 0`).
     fn normal(&self, cam: &Camera, att: &[AttState]) -> Result<Normal, Error> {
         let np = self.free.len();
@@ -340,12 +323,20 @@ impl Problem<'_> {
                 n.u[(j, i)] = n.u[(i, j)];
             }
         }
+        if !n.cost.is_finite() {
+            return Err(Error::NonFinite("calibration residuals"));
+        }
         Ok(n)
     }
 
     /// Solves the damped normal equations; returns the intrinsic step (in `free` order) and one
     /// attitude step per frame. With `covariance`, also returns the reduced matrix inverse.
-    fn solve(&self, n: &Normal, lambda: f64) -> Result<(VecP, Vec<[f64; 3]>, MatP), Error> {
+    fn solve(
+        &self,
+        n: &Normal,
+        lambda: f64,
+        want_inverse: bool,
+    ) -> Result<(VecP, Vec<[f64; 3]>, MatP), Error> {
         let np = self.free.len();
         let mut s = n.u;
         let mut b = -n.gt;
@@ -390,7 +381,11 @@ impl Problem<'_> {
         for i in np..N_PARAMS {
             dt[i] = 0.0;
         }
-        let mut sinv = chol.inverse();
+        let mut sinv = if want_inverse {
+            chol.inverse()
+        } else {
+            MatP::zeros()
+        };
         for i in 0..N_PARAMS {
             for j in 0..N_PARAMS {
                 sinv[(i, j)] = if i < np && j < np {
@@ -481,8 +476,10 @@ pub fn calibrate(
     let mut cam = *camera;
     let dof_eq18 = (3 * n_stars).saturating_sub(unknowns).max(1);
     let mu = |cost: f64| math::sqrt(cost / dof_eq18 as f64);
-    let mut cost = problem.cost(&cam, &att)?;
-    let mut history = alloc::vec![mu(cost)];
+    // Every evaluation builds the normal equations with the cost, so an accepted trial point's
+    // equations serve the next iteration and, at the end, the covariance.
+    let mut n = problem.normal(&cam, &att)?;
+    let mut history = alloc::vec![mu(n.cost)];
     let mut lambda = match options.solver {
         Solver::GaussNewton => 0.0,
         Solver::LevenbergMarquardt => 1e-3,
@@ -491,23 +488,22 @@ pub fn calibrate(
     let mut iterations = 0;
     while iterations < options.max_iterations {
         iterations += 1;
-        let n = problem.normal(&cam, &att)?;
-        let prev_mu = mu(cost);
+        let prev_mu = mu(n.cost);
         loop {
-            let (dt, da, _) = problem.solve(&n, lambda)?;
+            let (dt, da, _) = problem.solve(&n, lambda, false)?;
             let (c2, a2) = problem.apply(&cam, &att, &dt, &da);
-            let cost2 = c2.validate().and_then(|()| problem.cost(&c2, &a2));
-            match (options.solver, cost2) {
-                (Solver::GaussNewton, Ok(c)) => {
+            let trial = c2.validate().and_then(|()| problem.normal(&c2, &a2));
+            match (options.solver, trial) {
+                (Solver::GaussNewton, Ok(n2)) => {
                     cam = c2;
                     att = a2;
-                    cost = c;
+                    n = n2;
                     break;
                 }
-                (Solver::LevenbergMarquardt, Ok(c)) if c <= cost => {
+                (Solver::LevenbergMarquardt, Ok(n2)) if n2.cost <= n.cost => {
                     cam = c2;
                     att = a2;
-                    cost = c;
+                    n = n2;
                     lambda = (lambda * 0.1).max(1e-12);
                     break;
                 }
@@ -522,7 +518,7 @@ pub fn calibrate(
                 }
             }
         }
-        let m = mu(cost);
+        let m = mu(n.cost);
         history.push(m);
         // The paper's rule, plus a floor for exact data (μ at the rounding level of unit vectors).
         if converged || math::abs(prev_mu - m) <= options.tolerance * m || m < 1e-13 {
@@ -530,9 +526,9 @@ pub fn calibrate(
             break;
         }
     }
+    let cost = n.cost;
     // Covariance at the solution (undamped).
-    let n = problem.normal(&cam, &att)?;
-    let (_, _, sinv) = problem.solve(&n, 0.0)?;
+    let (_, _, sinv) = problem.solve(&n, 0.0, true)?;
     let dof = 2 * n_stars - unknowns;
     let s2 = cost / dof as f64;
     let np = problem.free.len();
