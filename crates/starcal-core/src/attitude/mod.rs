@@ -96,7 +96,7 @@ pub(crate) fn profile(
     if !spans_two_directions(body) || !spans_two_directions(inertial) {
         return Err(Error::Degenerate("all star vectors are parallel"));
     }
-    Ok(b / total)
+    Ok(b * (1.0 / total))
 }
 
 /// Attitude error covariance of QUEST's measurement model (Shuster & Oh 1981):

@@ -81,14 +81,49 @@ fn invariants(b: &Mat3) -> Invariants {
     }
 }
 
-/// `(γ, X)` of the closed-form eigenvector for a given `λ`.
-fn eigvec(inv: &Invariants, lambda: f64) -> (f64, Vec3) {
+/// `(γ, X)` of the closed-form eigenvector for a given `λ`; `sz = S Z`.
+fn eigvec(inv: &Invariants, sz: &Vec3, lambda: f64) -> (f64, Vec3) {
     let alpha = lambda * lambda - inv.sigma * inv.sigma + inv.kappa;
     let beta = lambda - inv.sigma;
     let gamma = (lambda + inv.sigma) * alpha - inv.delta;
-    let sz = inv.s * inv.z;
     let x = inv.z * alpha + sz * beta + inv.s * sz;
     (gamma, x)
+}
+
+/// Shuster's method of sequential rotations: solves in the reference frame turned by 180° about
+/// the axis that makes the rotation smallest. Returns `(γ, X, axis)`.
+fn sequential_rotation(
+    b: &Mat3,
+    lambda: f64,
+    g: f64,
+    x: Vec3,
+    norm2: f64,
+) -> (f64, Vec3, Option<usize>) {
+    let mut best = (
+        g,
+        x,
+        None::<usize>,
+        if norm2 > 0.0 { g * g / norm2 } else { 0.0 },
+    );
+    for axis in 0..3 {
+        let mut br = *b;
+        for j in 0..3 {
+            if j != axis {
+                for i in 0..3 {
+                    br[(i, j)] = -br[(i, j)];
+                }
+            }
+        }
+        let invr = invariants(&br);
+        let szr = invr.s * invr.z;
+        let (g, x) = eigvec(&invr, &szr, lambda);
+        let n2 = g * g + x.dot(&x);
+        let score = if n2 > 0.0 { g * g / n2 } else { 0.0 };
+        if score > best.3 {
+            best = (g, x, Some(axis), score);
+        }
+    }
+    (best.0, best.1, best.2)
 }
 
 /// QUEST on a given attitude profile matrix `B = Σ a_i W_i V_iᵀ` (weights summing to 1).
@@ -117,7 +152,10 @@ pub fn quest_from_profile(b: &Mat3) -> Result<QuestSolution, Error> {
         }
         let step = f / fp;
         lambda -= step;
-        if math::abs(step) < 1e-15 {
+        // Newton converges quadratically from λ₀ = 1: after a step h the error is about
+        // h² / (λ_max - λ₂). A step below 1e-7 leaves an error of order 1e-14, which moves the
+        // quaternion by less than 1e-8 arc-seconds, so no confirming iteration is spent.
+        if math::abs(step) < 1e-7 {
             break;
         }
     }
@@ -127,35 +165,15 @@ pub fn quest_from_profile(b: &Mat3) -> Result<QuestSolution, Error> {
             iterations,
         });
     }
-    let (g, x) = eigvec(&inv, lambda);
+    let (g, x) = eigvec(&inv, &sz, lambda);
     let norm2 = g * g + x.dot(&x);
-    let mut best = (
-        g,
-        x,
-        None::<usize>,
-        if norm2 > 0.0 { g * g / norm2 } else { 0.0 },
-    );
-    // Sequential rotations when the rotation is within ~ 25° of 180° (|q0| < 0.2).
-    if best.3 < 0.04 {
-        for axis in 0..3 {
-            let mut br = *b;
-            for j in 0..3 {
-                if j != axis {
-                    for i in 0..3 {
-                        br[(i, j)] = -br[(i, j)];
-                    }
-                }
-            }
-            let invr = invariants(&br);
-            let (g, x) = eigvec(&invr, lambda);
-            let n2 = g * g + x.dot(&x);
-            let score = if n2 > 0.0 { g * g / n2 } else { 0.0 };
-            if score > best.3 {
-                best = (g, x, Some(axis), score);
-            }
-        }
-    }
-    let (g, x, axis, _) = best;
+    // Sequential rotations when the rotation is within ~ 25° of 180° (q0² < 0.04), tested
+    // without a division on the common path.
+    let (g, x, axis) = if g * g >= 0.04 * norm2 && norm2 > 0.0 {
+        (g, x, None)
+    } else {
+        sequential_rotation(b, lambda, g, x, norm2)
+    };
     let mut q = Quaternion::try_new(g, x.x, x.y, x.z)
         .map_err(|_| Error::Degenerate("star vectors do not determine the attitude"))?;
     if let Some(axis) = axis {
