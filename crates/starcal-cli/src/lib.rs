@@ -146,34 +146,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 epoch,
                 margin_px: 2.0,
             };
-            let mut rng = Rng::new(seed);
-            let mut csv = format!(
-                "# simulated by starcal {} (seed {seed}, noise {} px, Hp <= {mag_limit}, epoch {epoch})\nframe,star,x_px,y_px,ra_deg,dec_deg,mag\n",
-                env!("CARGO_PKG_VERSION"),
-                opts.noise_px
-            );
-            let mut tcsv = String::from("frame,star,x_true_px,y_true_px,q0,q1,q2,q3\n");
-            for f in 0..frames {
-                let (q, st) = random_frame(&cf.camera, &cat, &opts, stars, &mut rng)?;
-                for s in &st {
-                    let (ra, dec) = starcal_core::vec_to_radec(&s.inertial);
-                    let _ = writeln!(
-                        csv,
-                        "{f},{},{:.6},{:.6},{:.9},{:.9},{:.3}",
-                        s.hip,
-                        s.observed_px.x,
-                        s.observed_px.y,
-                        math::rad2deg(ra),
-                        math::rad2deg(dec),
-                        s.mag
-                    );
-                    let _ = writeln!(
-                        tcsv,
-                        "{f},{},{:.9},{:.9},{:.15},{:.15},{:.15},{:.15}",
-                        s.hip, s.true_px.x, s.true_px.y, q.w, q.x, q.y, q.z
-                    );
-                }
-            }
+            let (csv, tcsv) = simulate_csv(&cf.camera, &cat, &opts, frames, stars, seed)?;
             write_file(&out, &csv)?;
             if let Some(t) = truth {
                 write_file(&t, &tcsv)?;
@@ -208,6 +181,45 @@ fn in_file(obs: &Path, e: Error) -> Error {
             message: other.to_string(),
         },
     }
+}
+
+/// `starcal simulate` output: the OBS.csv text and the truth CSV text.
+pub fn simulate_csv(
+    camera: &Camera,
+    cat: &Catalog,
+    opts: &SimOptions,
+    frames: usize,
+    stars: usize,
+    seed: u64,
+) -> Result<(String, String), Error> {
+    let mut rng = Rng::new(seed);
+    let mut csv = format!(
+        "# simulated by starcal (seed {seed}, noise {} px, Hp <= {}, epoch {})\nframe,star,x_px,y_px,ra_deg,dec_deg,mag\n",
+        opts.noise_px, opts.mag_limit, opts.epoch
+    );
+    let mut tcsv = String::from("frame,star,x_true_px,y_true_px,q0,q1,q2,q3\n");
+    for f in 0..frames {
+        let (q, st) = random_frame(camera, cat, opts, stars, &mut rng)?;
+        for s in &st {
+            let (ra, dec) = starcal_core::vec_to_radec(&s.inertial);
+            let _ = writeln!(
+                csv,
+                "{f},{},{:.6},{:.6},{:.9},{:.9},{:.3}",
+                s.hip,
+                s.observed_px.x,
+                s.observed_px.y,
+                math::rad2deg(ra),
+                math::rad2deg(dec),
+                s.mag
+            );
+            let _ = writeln!(
+                tcsv,
+                "{f},{},{:.9},{:.9},{:.15},{:.15},{:.15},{:.15}",
+                s.hip, s.true_px.x, s.true_px.y, q.w, q.x, q.y, q.z
+            );
+        }
+    }
+    Ok((csv, tcsv))
 }
 
 fn frame_err(obs: &Path, label: &str, e: &Error) -> Error {

@@ -101,3 +101,16 @@ def test_calibrate_bad_input():
         starcal.calibrate([0, 0], [1.0, 2.0], [1.0, 2.0], [400.0, 1.0], [0.0, 0.0], zy3_camera())
     with pytest.raises(starcal.StarcalError, match="obs.csv"):
         starcal.read_obs("/nonexistent/obs.csv")
+
+
+def test_simulate_matches_rust_golden_data():
+    """The Python front end reproduces the Rust golden simulation (tests/golden)."""
+    cam = starcal.Camera.from_toml(str(ROOT / "tests/golden/camera.toml"))
+    sim = starcal.simulate(cam, n_frames=3, n_stars=12, mag_limit=6.5, noise_px=0.05, seed=1)
+    rows = [l.split(",") for l in (ROOT / "tests/golden/sim_seed1.csv").read_text().splitlines()
+            if l and not l.startswith("#")][1:]
+    assert len(rows) == len(sim["x_px"])
+    for i, r in enumerate(rows):
+        assert int(r[0]) == sim["frame"][i] and int(r[1]) == sim["star"][i]
+        assert f"{sim['x_px'][i]:.6f}" == r[2] and f"{sim['y_px'][i]:.6f}" == r[3]
+        assert f"{sim['ra_deg'][i]:.9f}" == r[4] and f"{sim['dec_deg'][i]:.9f}" == r[5]

@@ -284,6 +284,48 @@ mod tests {
         assert!(covariance(&[v[0], v[0]], &[1e-5, 1e-5]).is_err());
     }
 
+    #[test]
+    fn covariance_matches_monte_carlo() {
+        use crate::sim::Rng;
+        let q = Quaternion::new(0.4, 0.1, -0.8, 0.3);
+        let v: [Vec3; 6] = [
+            radec_to_vec(0.10, 0.20),
+            radec_to_vec(0.22, 0.25),
+            radec_to_vec(0.05, 0.30),
+            radec_to_vec(0.12, 0.10),
+            radec_to_vec(0.20, 0.16),
+            radec_to_vec(0.16, 0.33),
+        ];
+        let w: [Vec3; 6] = core::array::from_fn(|i| q.rotate(&v[i]));
+        let sigma = 1e-4;
+        let p = covariance(&w, &[sigma; 6]).unwrap();
+        let mut rng = Rng::new(21);
+        let n = 4000;
+        let mut acc = Mat3::zeros();
+        for _ in 0..n {
+            let wn: [Vec3; 6] = core::array::from_fn(|i| {
+                let e1 = w[i].cross(&Vec3::x()).normalize();
+                let e2 = w[i].cross(&e1);
+                (w[i] + (e1 * rng.normal() + e2 * rng.normal()) * sigma).normalize()
+            });
+            let est = quest(&wn, &v, None).unwrap().quaternion;
+            let e = est.error_angles(q);
+            acc += e * e.transpose();
+        }
+        let emp = acc / f64::from(n);
+        for i in 0..3 {
+            for j in 0..3 {
+                let scale = (p[(i, i)] * p[(j, j)]).sqrt();
+                assert!(
+                    (emp[(i, j)] - p[(i, j)]).abs() < 0.1 * scale,
+                    "({i},{j}): {} vs {}",
+                    emp[(i, j)],
+                    p[(i, j)]
+                );
+            }
+        }
+    }
+
     proptest! {
         #[test]
         fn quest_equals_qmethod_with_noise(
