@@ -122,3 +122,21 @@ fn fig2_sweep_follows_the_cramer_rao_bound() {
         );
     }
 }
+
+#[test]
+fn rodrigues_needs_no_initial_values_euler_does() {
+    // seed 001 sec. 4.2: the traditional (Euler) model needs accurate initial values, the
+    // Rodrigues model converges "even when the initial deviation is large".
+    let rows = starcal_cli::repro::start_compute(30, 5, &[0.0, 45.0, 135.0]).unwrap();
+    let get = |a: f64, m: &str| {
+        rows.iter()
+            .find(|r| r.start_error_deg == a && r.method == m)
+            .unwrap()
+            .success
+    };
+    for m in ["rodrigues/gn", "rodrigues/lm", "euler/gn", "euler/lm"] {
+        assert_eq!(get(0.0, m), 1.0, "{m} from the QUEST start");
+    }
+    assert!(get(45.0, "rodrigues/gn") >= 0.95 && get(135.0, "rodrigues/gn") >= 0.9);
+    assert!(get(45.0, "euler/gn") < 0.5, "{}", get(45.0, "euler/gn"));
+}

@@ -145,6 +145,18 @@ pub enum Reproduce {
         #[arg(long)]
         json: bool,
     },
+    /// Start-value study: every formulation and solver from poor initial attitudes.
+    Start {
+        /// Seeded trials per start error.
+        #[arg(long, default_value_t = 100)]
+        trials: usize,
+        /// Random seed.
+        #[arg(long, default_value_t = 2017)]
+        seed: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Fig. 2: noise sweep 0..1 px with the Cramér-Rao bound, CSV (and PNG).
     Fig2 {
         /// Output directory.

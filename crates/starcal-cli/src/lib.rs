@@ -160,6 +160,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         Command::Reproduce { what } => match what {
             Reproduce::Zy3 { obs, json } => repro::zy3(obs.as_deref(), json),
             Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
+            Reproduce::Start { trials, seed, json } => repro::start(trials, seed, json),
             Reproduce::Fig2 {
                 out,
                 trials,

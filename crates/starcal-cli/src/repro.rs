@@ -768,6 +768,128 @@ pub fn fig2_compute(trials: usize, step: f64, seed: u64) -> Result<Vec<Fig2Row>,
     Ok(rows)
 }
 
+/// Start-value study (seed 001 sec. 4.2: "the traditional model needs accurate initial values").
+#[derive(Debug, Clone)]
+pub struct StartRow {
+    /// Error of the starting attitude, degrees.
+    pub start_error_deg: f64,
+    /// `(formulation, solver)` name.
+    pub method: &'static str,
+    /// Fraction of trials that reached the reference solution.
+    pub success: f64,
+    /// Mean iterations of the successful trials.
+    pub iterations: f64,
+}
+
+/// Runs each formulation and solver from starting attitudes `angle` away from QUEST's (random
+/// axis), on the Table 3 setting; success = converged to the QUEST-started solution (attitude
+/// within 0.1", f within 5% of its standard error).
+pub fn start_compute(trials: usize, seed: u64, angles_deg: &[f64]) -> Result<Vec<StartRow>, Error> {
+    let cat = Catalog::bundled()?.brighter_than(7.0);
+    let truth = table3_truth();
+    let nominal = zy3_camera(2886.5);
+    let methods: [(&'static str, Formulation, calib::Solver); 4] = [
+        (
+            "rodrigues/gn",
+            Formulation::Rodrigues,
+            calib::Solver::GaussNewton,
+        ),
+        (
+            "rodrigues/lm",
+            Formulation::Rodrigues,
+            calib::Solver::LevenbergMarquardt,
+        ),
+        ("euler/gn", Formulation::Euler, calib::Solver::GaussNewton),
+        (
+            "euler/lm",
+            Formulation::Euler,
+            calib::Solver::LevenbergMarquardt,
+        ),
+    ];
+    let mut cases = Vec::with_capacity(trials);
+    for k in 0..trials {
+        let mut rng = Rng::for_trial(seed, k as u64);
+        let (_, stars) = random_frame(&truth, &cat, &sim_options(0.05), 18, &mut rng)?;
+        let fr = [frame_of(&stars, true)];
+        let reference = calib::calibrate(&nominal, &fr, &CalibOptions::all_free(&nominal))?;
+        let q0 = calib::initial_attitudes(&nominal, &fr)?[0];
+        let axis = Vec3::new(rng.normal(), rng.normal(), rng.normal()).normalize();
+        cases.push((fr, reference, q0, axis));
+    }
+    let mut rows = Vec::new();
+    for &a in angles_deg {
+        for (name, formulation, solver) in methods {
+            let (mut ok, mut it) = (0usize, 0usize);
+            for (fr, reference, q0, axis) in &cases {
+                let start = q0.perturb(&(axis * math::deg2rad(a)));
+                let mut o = CalibOptions::all_free(&nominal);
+                o.formulation = formulation;
+                o.solver = solver;
+                o.max_iterations = 50;
+                if let Ok(r) = calib::calibrate_from(&nominal, fr, &o, Some(&[start])) {
+                    // the same minimum, to a small fraction of the statistical uncertainty
+                    let sf = reference.sigma[reference
+                        .free
+                        .iter()
+                        .position(|p| *p == Param::F)
+                        .unwrap_or(0)];
+                    let same = r.attitudes[0].angle_to(reference.attitudes[0]) * ARCSEC_PER_RAD
+                        < 0.1
+                        && (r.camera.fx() - reference.camera.fx()).abs() < 0.05 * sf;
+                    if r.converged && same {
+                        ok += 1;
+                        it += r.iterations;
+                    }
+                }
+            }
+            rows.push(StartRow {
+                start_error_deg: a,
+                method: name,
+                success: ok as f64 / cases.len().max(1) as f64,
+                iterations: if ok > 0 {
+                    it as f64 / ok as f64
+                } else {
+                    f64::NAN
+                },
+            });
+        }
+    }
+    Ok(rows)
+}
+
+/// Start-error angles of `reproduce start`, degrees.
+pub const START_ANGLES_DEG: [f64; 9] = [0.0, 1.0, 5.0, 10.0, 20.0, 45.0, 90.0, 135.0, 170.0];
+
+/// `starcal reproduce start`.
+pub fn start(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
+    let rows = start_compute(trials, seed, &START_ANGLES_DEG)?;
+    if as_json {
+        let v: Vec<Value> = rows
+            .iter()
+            .map(|r| json!({"start_error_deg": r.start_error_deg, "method": r.method, "success": r.success, "iterations": r.iterations}))
+            .collect();
+        println!("{}", pretty(&json!({ "trials": trials, "rows": v })));
+        return Ok(());
+    }
+    let mut s = String::new();
+    let _ = writeln!(s, "Start-value study: {trials} trials (18 stars, 0.05 px), attitude started this far from QUEST's");
+    let _ = writeln!(s, "success rate (mean iterations of the successes)\n");
+    let _ = write!(s, "{:>10}", "start (deg)");
+    for m in ["rodrigues/gn", "rodrigues/lm", "euler/gn", "euler/lm"] {
+        let _ = write!(s, " {:>16}", m);
+    }
+    let _ = writeln!(s);
+    for a in START_ANGLES_DEG {
+        let _ = write!(s, "{:>10.0} ", a);
+        for r in rows.iter().filter(|r| r.start_error_deg == a) {
+            let _ = write!(s, " {:>8.0}% ({:>4.1})", 100.0 * r.success, r.iterations);
+        }
+        let _ = writeln!(s);
+    }
+    print!("{s}");
+    Ok(())
+}
+
 /// Simulates one field of the Table 3 camera at a given attitude (used by tests).
 pub fn field_at(q: Quaternion, noise: f64, seed: u64) -> Result<Vec<SimStar>, Error> {
     let cat = Catalog::bundled()?.brighter_than(7.0);

@@ -426,6 +426,17 @@ pub fn calibrate(
     frames: &[Frame],
     options: &CalibOptions,
 ) -> Result<CalibResult, Error> {
+    calibrate_from(camera, frames, options, None)
+}
+
+/// [`calibrate`] with given starting attitudes (one per frame) instead of QUEST's; used to study
+/// how each formulation copes with poor initial values (seed 001 sec. 4.2).
+pub fn calibrate_from(
+    camera: &Camera,
+    frames: &[Frame],
+    options: &CalibOptions,
+    initial: Option<&[Quaternion]>,
+) -> Result<CalibResult, Error> {
     camera.validate()?;
     if frames.is_empty() {
         return Err(Error::TooFewStars { needed: 2, got: 0 });
@@ -462,7 +473,16 @@ pub fn calibrate(
         formulation: options.formulation,
         n_stars,
     };
-    let q0 = initial_attitudes(camera, frames)?;
+    let q0 = match initial {
+        Some(q) if q.len() == frames.len() => q.to_vec(),
+        Some(q) => {
+            return Err(Error::LengthMismatch {
+                expected: frames.len(),
+                got: q.len(),
+            })
+        }
+        None => initial_attitudes(camera, frames)?,
+    };
     let mut att: Vec<AttState> = q0
         .iter()
         .map(|q| match options.formulation {
