@@ -1,4 +1,5 @@
-//! criterion benchmarks: `quest/3`, `quest/10`, `quest/50`, `calibrate/18`, `calibrate_multi/40x18`.
+//! criterion benchmarks: `quest/3`, `quest/10`, `quest/50`, `quest_from_profile/10`, `calibrate/18`,
+//! `calibrate_multi/40x18`.
 //! Run: `cargo bench -p starcal-benches` (figures in target/criterion).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -19,6 +20,15 @@ fn bench_quest(c: &mut Criterion) {
         });
     }
     g.finish();
+    // The solver alone, on a given attitude profile matrix (no input checks or accumulation).
+    let (b, v) = quest_input(10, 7);
+    let mut bm = starcal_core::Mat3::zeros();
+    for (w, x) in b.iter().zip(&v) {
+        bm += w * x.transpose() * 0.1;
+    }
+    c.bench_function("quest_from_profile/10", |bch| {
+        bch.iter(|| starcal_core::attitude::quest::quest_from_profile(black_box(&bm)));
+    });
 }
 
 fn bench_calibrate(c: &mut Criterion) {

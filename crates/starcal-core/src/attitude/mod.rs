@@ -72,7 +72,8 @@ pub(crate) fn profile(
             });
         }
     }
-    let mut b = Mat3::zeros();
+    // Plain scalar accumulation: the compiler keeps the nine sums in registers.
+    let mut m = [0.0f64; 9];
     let mut total = 0.0;
     for i in 0..body.len() {
         let a = weights.map_or(1.0, |w| w[i]);
@@ -84,9 +85,18 @@ pub(crate) fn profile(
         }
         let w = unit(&body[i])? * a;
         let v = unit(&inertial[i])?;
-        b += w * v.transpose();
+        m[0] += w.x * v.x;
+        m[1] += w.x * v.y;
+        m[2] += w.x * v.z;
+        m[3] += w.y * v.x;
+        m[4] += w.y * v.y;
+        m[5] += w.y * v.z;
+        m[6] += w.z * v.x;
+        m[7] += w.z * v.y;
+        m[8] += w.z * v.z;
         total += a;
     }
+    let b = Mat3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]);
     if !(total > 0.0) {
         return Err(Error::InvalidParameter {
             name: "weights",

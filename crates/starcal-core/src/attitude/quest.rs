@@ -167,9 +167,14 @@ pub fn quest_from_profile(b: &Mat3) -> Result<QuestSolution, Error> {
     }
     let (g, x) = eigvec(&inv, &sz, lambda);
     let norm2 = g * g + x.dot(&x);
-    // Sequential rotations when the rotation is within ~ 25° of 180° (q0² < 0.04), tested
-    // without a division on the common path.
-    let (g, x, axis) = if g * g >= 0.04 * norm2 && norm2 > 0.0 {
+    // (X, γ) is a column of adj(λ_max I - K) = P q qᵀ with P = Π_{i≠max} (λ_max - λ_i), the
+    // derivative of the characteristic polynomial at λ_max, so γ = P q0² exactly. Near 180° both
+    // γ and X vanish and rounding takes over (the closed form loses about 1.5e-12 / (π - θ) rad,
+    // measured in the tests); a relative test such as γ² / (γ² + |X|²) cannot see that, the
+    // absolute q0² = γ / P can. Sequential rotations when q0² < 1e-4 (within 1.1° of 180°).
+    let l2 = lambda * lambda;
+    let p_gap = 4.0 * l2 * lambda - 2.0 * (ca + cb) * lambda - cc;
+    let (g, x, axis) = if g >= 1e-4 * p_gap && p_gap > 0.0 && norm2 > 0.0 {
         (g, x, None)
     } else {
         sequential_rotation(b, lambda, g, x, norm2)
@@ -249,6 +254,30 @@ mod tests {
             let w: [Vec3; 5] = core::array::from_fn(|i| q.rotate(&v[i]));
             let sol = quest(&w, &v, None).unwrap_or_else(|_| unreachable_solution());
             assert!(sol.quaternion.angle_to(q) < 1e-10, "{axis:?}: {:?}", sol);
+        }
+    }
+
+    #[test]
+    fn accurate_everywhere_near_180_degrees() {
+        // from 90° to 180° - 1e-12, across the switch to sequential rotations at |q0| = 0.01
+        for d in [1.5, 0.5, 0.1, 0.03, 0.021, 0.019, 0.01, 1e-3, 1e-6, 1e-12] {
+            for axis in [
+                Vec3::x(),
+                Vec3::y(),
+                Vec3::z(),
+                Vec3::new(1.0, -2.0, 0.5).normalize(),
+            ] {
+                let (s, c) = libm::sincos((core::f64::consts::PI - d) / 2.0);
+                let q = Quaternion::new(c, axis.x * s, axis.y * s, axis.z * s);
+                let v = stars();
+                let w: [Vec3; 5] = core::array::from_fn(|i| q.rotate(&v[i]));
+                let sol = quest(&w, &v, None).unwrap_or_else(|_| unreachable_solution());
+                assert!(
+                    sol.quaternion.angle_to(q) < 1e-10,
+                    "d {d}: {:e}",
+                    sol.quaternion.angle_to(q)
+                );
+            }
         }
     }
 
