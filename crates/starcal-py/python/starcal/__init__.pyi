@@ -5,6 +5,9 @@ import numpy as np
 
 from ._starcal import Camera as Camera, StarcalError as StarcalError
 
+__all__ = ["Camera", "StarcalError", "QuestResult", "CalibrationResult", "quest", "qmethod", "attitude_covariance",
+           "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs"]
+
 @dataclass(frozen=True)
 class QuestResult:
     quaternion: np.ndarray

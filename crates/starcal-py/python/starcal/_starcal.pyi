@@ -1,12 +1,16 @@
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple, final
 
 import numpy as np
 
 class StarcalError(Exception): ...
 
+__all__ = ["StarcalError", "Camera", "quest", "qmethod", "attitude_covariance", "attitude_matrix", "ypr_deg",
+           "calibrate", "simulate", "read_obs"]
+
+@final
 class Camera:
-    def __init__(self, width: float, height: float, f_px: float, x0_px: float, y0_px: float,
-                 model: str = ..., fy_px: Optional[float] = ..., **coefficients: float) -> None: ...
+    def __new__(cls, width: float, height: float, f_px: float, x0_px: float, y0_px: float,
+                model: str = ..., fy_px: Optional[float] = ..., **coefficients: float) -> Camera: ...
     @staticmethod
     def from_toml(path: str) -> Camera: ...
     @property
