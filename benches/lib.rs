@@ -1,9 +1,9 @@
 //! Shared inputs of the starcal benchmarks (the benchmarks are in `core.rs`).
 //! Run them with `cargo bench -p starcal-benches`.
 
-use starcal_core::calib::{Frame, StarObs};
+use starcal_core::calib::Frame;
 use starcal_core::catalog::Catalog;
-use starcal_core::sim::{random_frame, Rng, SimOptions};
+use starcal_core::sim::{random_frame, to_frame, Rng, SimOptions};
 use starcal_core::{Camera, Model, Param, Vec3};
 
 /// The seed 001 simulation camera (Table 3 truth).
@@ -52,14 +52,6 @@ pub fn calib_frames(n_frames: usize, n: usize, seed: u64) -> Vec<Frame> {
     let mut rng = Rng::new(seed);
     (0..n_frames)
         .filter_map(|_| random_frame(&cam, &cat, &opts, n, &mut rng).ok())
-        .map(|(_, stars)| Frame {
-            stars: stars
-                .iter()
-                .map(|s| StarObs {
-                    px: s.observed_px,
-                    inertial: s.inertial,
-                })
-                .collect(),
-        })
+        .map(|(_, stars)| to_frame(&stars, true))
         .collect()
 }

@@ -10,7 +10,7 @@
 
 use crate::{metrics_json, params_json, pretty, write_file};
 use serde_json::{json, Value};
-use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Frame, Metrics, StarObs};
+use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Metrics};
 use starcal_core::catalog::Catalog;
 use starcal_core::io;
 use starcal_core::sim::{random_frame, simulate_frame, Rng, SimOptions, SimStar};
@@ -239,17 +239,7 @@ pub fn sim_options(noise_px: f64) -> SimOptions {
     }
 }
 
-fn frame_of(stars: &[SimStar], observed: bool) -> Frame {
-    Frame {
-        stars: stars
-            .iter()
-            .map(|s| StarObs {
-                px: if observed { s.observed_px } else { s.true_px },
-                inertial: s.inertial,
-            })
-            .collect(),
-    }
-}
+use starcal_core::sim::to_frame as frame_of;
 
 /// Metrics of one trial: against the noise-free positions and against the observed ones.
 #[derive(Debug, Clone, Copy, Default)]

@@ -405,15 +405,10 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
         camera.square_pixels = false;
         camera.set(Param::Fy, fy);
     }
-    for p in [
-        Param::K1,
-        Param::K2,
-        Param::K3,
-        Param::P1,
-        Param::P2,
-        Param::S1,
-        Param::S2,
-    ] {
+    for p in Param::ALL
+        .into_iter()
+        .filter(|p| p.index() >= Param::K1.index())
+    {
         if let Some(v) = get(p.name(), false)? {
             camera.set(p, v);
         }

@@ -165,6 +165,19 @@ pub fn simulate_frame(
     Ok(out)
 }
 
+/// The stars of a simulated frame as calibration input: observed pixels, or the noise-free ones.
+pub fn to_frame(stars: &[SimStar], observed: bool) -> crate::calib::Frame {
+    crate::calib::Frame {
+        stars: stars
+            .iter()
+            .map(|s| crate::calib::StarObs {
+                px: if observed { s.observed_px } else { s.true_px },
+                inertial: s.inertial,
+            })
+            .collect(),
+    }
+}
+
 /// Draws random attitudes until a frame has at least `min_stars` stars; returns the attitude and
 /// the frame. Fails after 10 000 draws (a magnitude limit too bright for the field).
 pub fn random_frame(

@@ -34,15 +34,7 @@ fn frames(
     for _ in 0..n_frames {
         let (q, stars) = random_frame(cam, &cat, &opts, n_stars, &mut rng)
             .unwrap_or((Quaternion::IDENTITY, Vec::new()));
-        out.push(Frame {
-            stars: stars
-                .iter()
-                .map(|s| StarObs {
-                    px: s.observed_px,
-                    inertial: s.inertial,
-                })
-                .collect(),
-        });
+        out.push(crate::sim::to_frame(&stars, true));
         qs.push(q);
     }
     (out, qs)
