@@ -56,8 +56,8 @@
 //!
 //! - `std` (default): file IO ([`io`]: OBS.csv and CAMERA.toml readers with file/line/field
 //!   errors) and `std::error::Error` for [`Error`]. Implies `alloc`.
-//! - `alloc`: batch calibration ([`calib`]), the bundled star catalog ([`catalog`]) and the
-//!   simulator ([`sim`]).
+//! - `alloc`: batch calibration ([`calib`]), the bundled star catalog ([`catalog`]), the
+//!   simulator ([`sim`]) and the thermal lens ray tracer ([`optics`]).
 //! - with neither: camera models, QUEST, the q-method and quaternion algebra, with no heap.
 //!
 //! All transcendental functions go through [`math`] (the pure-Rust `libm`), so results are
@@ -80,6 +80,8 @@ pub mod quat;
 pub mod calib;
 #[cfg(feature = "alloc")]
 pub mod catalog;
+#[cfg(feature = "alloc")]
+pub mod optics;
 #[cfg(feature = "alloc")]
 pub mod sim;
 

@@ -175,6 +175,7 @@ pub fn to_frame(stars: &[SimStar], observed: bool) -> crate::calib::Frame {
                 inertial: s.inertial,
             })
             .collect(),
+        temp_c: None,
     }
 }
 

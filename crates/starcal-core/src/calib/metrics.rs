@@ -60,10 +60,11 @@ pub struct Residual {
 pub fn interstar_errors(camera: &Camera, frames: &[Frame]) -> Result<Vec<Vec<f64>>, Error> {
     let mut out = Vec::with_capacity(frames.len());
     for fr in frames {
+        let cam = fr.camera(camera);
         let s: Vec<_> = fr
             .stars
             .iter()
-            .map(|o| camera.pixel_to_vector(&o.px))
+            .map(|o| cam.pixel_to_vector(&o.px))
             .collect::<Result<_, _>>()?;
         let mut e = Vec::with_capacity(s.len() * s.len().saturating_sub(1) / 2);
         for i in 0..s.len() {
@@ -94,6 +95,7 @@ pub fn residuals(
     }
     let mut out = Vec::new();
     for (f, (fr, q)) in frames.iter().zip(attitudes).enumerate() {
+        let cam = fr.camera(camera);
         let a = q.to_dcm();
         for (i, s) in fr.stars.iter().enumerate() {
             let obs = match reference {
@@ -106,7 +108,7 @@ pub fn residuals(
                     })?,
                 None => s.px,
             };
-            let pred = camera.vector_to_pixel(&(a * s.inertial))?;
+            let pred = cam.vector_to_pixel(&(a * s.inertial))?;
             out.push(Residual {
                 frame: f,
                 star: i,

@@ -70,6 +70,19 @@ pub struct StarObs {
 pub struct Frame {
     /// Identified stars.
     pub stars: Vec<StarObs>,
+    /// Sensor temperature of the frame, °C (`None`: the camera's [`Camera::temp_c`]). Used by
+    /// temperature-dependent models.
+    pub temp_c: Option<f64>,
+}
+
+impl Frame {
+    /// The camera as it is for this frame (at the frame's temperature, if given).
+    pub fn camera(&self, camera: &Camera) -> Camera {
+        match self.temp_c {
+            Some(t) => camera.at_temperature(t),
+            None => *camera,
+        }
+    }
 }
 
 /// How each frame's attitude is parameterised.
@@ -109,11 +122,19 @@ pub struct CalibOptions {
 }
 
 impl CalibOptions {
-    /// Estimate every parameter the camera has.
+    /// Estimate every parameter the camera has. For [`Model::AngleThermal`](crate::Model) that
+    /// is `x0, y0, a1, a2, a3, a7`: `f` is fixed (the angle model's `a3` carries the scale) and the
+    /// thermal terms `a4..a6` are only observable from frames at several temperatures, so they
+    /// are freed explicitly (`free[Param::A4.index()] = true`, CLI `--free a4,a5,a6`).
     pub fn all_free(camera: &Camera) -> Self {
         let mut free = [false; N_PARAMS];
         for p in Param::ALL {
             free[p.index()] = camera.has_param(p);
+        }
+        if camera.model == crate::Model::AngleThermal {
+            for p in [Param::F, Param::Fy, Param::A4, Param::A5, Param::A6] {
+                free[p.index()] = false;
+            }
         }
         Self {
             formulation: Formulation::Rodrigues,
@@ -183,8 +204,9 @@ pub fn initial_attitudes(camera: &Camera, frames: &[Frame]) -> Result<Vec<Quater
     for fr in frames {
         w.clear();
         v.clear();
+        let cam = fr.camera(camera);
         for s in &fr.stars {
-            w.push(camera.pixel_to_vector(&s.px)?);
+            w.push(cam.pixel_to_vector(&s.px)?);
             v.push(s.inertial);
         }
         out.push(quest(&w, &v, None)?.quaternion);
@@ -275,6 +297,7 @@ impl Problem<'_> {
         };
         let mut jt = [Vec3::zeros(); N_PARAMS];
         for (fr, a) in self.frames.iter().zip(att) {
+            let cam = &fr.camera(cam);
             let m = a.matrix();
             let partials = match a {
                 AttState::Euler(e) => Some(ypr_matrix_partials(e[0], e[1], e[2])),

@@ -16,6 +16,9 @@
 //! - [`Model::Radial3`]: seed 001 eq. 3-6, written on the observed offsets ([`radial3`]).
 //! - [`Model::Brown`]: the conventional polynomial of seed 000 eq. 1-7, written on the ideal
 //!   offsets ([`brown`]).
+//! - [`Model::AngleThermal`]: the angle-temperature model of seed 000 eq. 8-13 ([`angle`]),
+//!   which maps the emergent angle `β = atan(ρ / f)` to the field angle `α` at the camera's
+//!   [`Camera::temp_c`]; it does not go through an ideal offset.
 //!
 //! Each model has one closed-form direction; the other is solved by Newton's method, and its
 //! Jacobians follow from the implicit-function theorem. Every projection comes with analytic
@@ -25,6 +28,7 @@
 //! Non-square pixels: `fy` is a separate parameter when [`Camera::square_pixels`] is false;
 //! otherwise `fy = fx = f` and derivatives with respect to `f` include both.
 
+pub mod angle;
 pub mod brown;
 pub mod radial3;
 
@@ -32,7 +36,7 @@ use crate::{math, Error, Vec2, Vec3};
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, SMatrix};
 
 /// Number of camera parameters in a [`Camera`]'s parameter vector.
-pub const N_PARAMS: usize = 11;
+pub const N_PARAMS: usize = 18;
 
 /// Camera parameters, in the order of [`Camera::params`]. Names are those of the camera file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -60,6 +64,20 @@ pub enum Param {
     S1 = 9,
     /// Thin prism `s2` (px⁻¹).
     S2 = 10,
+    /// Angle model `a1` (rad⁻²), seed 000 eq. 11.
+    A1 = 11,
+    /// Angle model `a2` (rad⁻¹).
+    A2 = 12,
+    /// Angle model `a3` (1).
+    A3 = 13,
+    /// Angle model `a4` (rad °C⁻³).
+    A4 = 14,
+    /// Angle model `a5` (rad °C⁻²).
+    A5 = 15,
+    /// Angle model `a6` (rad °C⁻¹).
+    A6 = 16,
+    /// Angle model `a7` (rad).
+    A7 = 17,
 }
 
 impl Param {
@@ -76,6 +94,24 @@ impl Param {
         Param::P2,
         Param::S1,
         Param::S2,
+        Param::A1,
+        Param::A2,
+        Param::A3,
+        Param::A4,
+        Param::A5,
+        Param::A6,
+        Param::A7,
+    ];
+
+    /// The seven coefficients of the angle model, in order.
+    pub const ANGLE: [Param; 7] = [
+        Param::A1,
+        Param::A2,
+        Param::A3,
+        Param::A4,
+        Param::A5,
+        Param::A6,
+        Param::A7,
     ];
 
     /// Index in the parameter vector.
@@ -97,6 +133,13 @@ impl Param {
             Param::P2 => "p2",
             Param::S1 => "s1",
             Param::S2 => "s2",
+            Param::A1 => "a1",
+            Param::A2 => "a2",
+            Param::A3 => "a3",
+            Param::A4 => "a4",
+            Param::A5 => "a5",
+            Param::A6 => "a6",
+            Param::A7 => "a7",
         }
     }
 
@@ -116,11 +159,18 @@ pub enum Model {
     Radial3,
     /// Seed 000 conventional polynomial: `k1 k2 k3 p1 p2 s1 s2` on ideal coordinates.
     Brown,
+    /// Seed 000 angle-temperature model `a1..a7` (eq. 8-13), see [`angle`].
+    AngleThermal,
 }
 
 impl Model {
     /// All models.
-    pub const ALL: [Model; 3] = [Model::Pinhole, Model::Radial3, Model::Brown];
+    pub const ALL: [Model; 4] = [
+        Model::Pinhole,
+        Model::Radial3,
+        Model::Brown,
+        Model::AngleThermal,
+    ];
 
     /// Name as in the camera file and `--model`.
     pub const fn name(self) -> &'static str {
@@ -128,6 +178,7 @@ impl Model {
             Model::Pinhole => "pinhole",
             Model::Radial3 => "radial3",
             Model::Brown => "brown",
+            Model::AngleThermal => "angle_thermal",
         }
     }
 
@@ -141,8 +192,11 @@ impl Model {
     pub const fn uses(self, p: Param) -> bool {
         match p {
             Param::F | Param::X0 | Param::Y0 | Param::Fy => true,
-            Param::K1 | Param::K2 | Param::K3 => !matches!(self, Model::Pinhole),
+            Param::K1 | Param::K2 | Param::K3 => matches!(self, Model::Radial3 | Model::Brown),
             Param::P1 | Param::P2 | Param::S1 | Param::S2 => matches!(self, Model::Brown),
+            Param::A1 | Param::A2 | Param::A3 | Param::A4 | Param::A5 | Param::A6 | Param::A7 => {
+                matches!(self, Model::AngleThermal)
+            }
         }
     }
 }
@@ -160,6 +214,9 @@ pub struct Camera {
     pub params: [f64; N_PARAMS],
     /// Square pixels: `fy` is tied to `f` and `params[Param::Fy]` is ignored.
     pub square_pixels: bool,
+    /// Operating temperature, °C, for temperature-dependent models ([`Model::AngleThermal`]);
+    /// the other models ignore it.
+    pub temp_c: f64,
 }
 
 /// Jacobians of [`Camera::pixel_to_vector_jac`].
@@ -192,13 +249,27 @@ impl Camera {
         params[Param::X0.index()] = x0;
         params[Param::Y0.index()] = y0;
         params[Param::Fy.index()] = f;
+        // the angle model starts as the pinhole (α = β)
+        params[Param::A3.index()] = 1.0;
         Self {
             width,
             height,
             model,
             params,
             square_pixels: true,
+            temp_c: 0.0,
         }
+    }
+
+    /// The same camera at operating temperature `t_c` (°C).
+    #[must_use]
+    pub fn at_temperature(mut self, t_c: f64) -> Self {
+        self.temp_c = t_c;
+        self
+    }
+
+    fn angle_a(&self) -> [f64; 7] {
+        core::array::from_fn(|k| self.params[Param::A1.index() + k])
     }
 
     /// Value of a parameter (`fy` reads as `f` for square pixels).
@@ -305,12 +376,14 @@ impl Camera {
     }
 
     /// Ideal offset from an observed offset, with `∂e/∂d` and `∂e/∂(k1..s2)` (7 columns).
+    /// The angle model has no ideal offset: it is treated as the pinhole here (see
+    /// [`Camera::pixel_to_vector`]).
     pub fn undistort_offset(
         &self,
         d: Vec2,
     ) -> Result<(Vec2, Matrix2<f64>, SMatrix<f64, 2, 7>), Error> {
         match self.model {
-            Model::Pinhole => Ok((d, Matrix2::identity(), SMatrix::zeros())),
+            Model::Pinhole | Model::AngleThermal => Ok((d, Matrix2::identity(), SMatrix::zeros())),
             Model::Radial3 => {
                 let (e, de_dd, de_dk) = radial3::undistort(d, &self.radial_k());
                 let mut dc = SMatrix::<f64, 2, 7>::zeros();
@@ -335,7 +408,7 @@ impl Camera {
         e: Vec2,
     ) -> Result<(Vec2, Matrix2<f64>, SMatrix<f64, 2, 7>), Error> {
         match self.model {
-            Model::Pinhole => Ok((e, Matrix2::identity(), SMatrix::zeros())),
+            Model::Pinhole | Model::AngleThermal => Ok((e, Matrix2::identity(), SMatrix::zeros())),
             Model::Radial3 => {
                 let k = self.radial_k();
                 let d = radial3::distort(e, &k)?;
@@ -356,11 +429,14 @@ impl Camera {
         if !px.x.is_finite() || !px.y.is_finite() {
             return Err(Error::NonFinite("pixel"));
         }
+        if self.model == Model::AngleThermal {
+            return Ok(self.angle_pixel_to_vector(px, false).s);
+        }
         let d = px - self.principal_point();
         let e = match self.model {
-            Model::Pinhole => d,
             Model::Radial3 => radial3::undistort(d, &self.radial_k()).0,
             Model::Brown => brown::undistort(d, &self.brown_c())?,
+            _ => d,
         };
         let w = Vec3::new(-e.x / self.fx(), -e.y / self.fy(), 1.0);
         Ok(w / w.norm())
@@ -370,6 +446,9 @@ impl Camera {
     pub fn pixel_to_vector_jac(&self, px: &Vec2) -> Result<VectorJacobian, Error> {
         if !px.x.is_finite() || !px.y.is_finite() {
             return Err(Error::NonFinite("pixel"));
+        }
+        if self.model == Model::AngleThermal {
+            return Ok(self.angle_pixel_to_vector(px, true));
         }
         let (fx, fy) = (self.fx(), self.fy());
         let d = px - self.principal_point();
@@ -392,7 +471,7 @@ impl Camera {
         }
         ds_dp.set_column(Param::X0.index(), &(-ds_dpx.column(0)));
         ds_dp.set_column(Param::Y0.index(), &(-ds_dpx.column(1)));
-        if self.model != Model::Pinhole {
+        if matches!(self.model, Model::Radial3 | Model::Brown) {
             let dc = ds_de * de_dc;
             ds_dp.fixed_view_mut::<3, 7>(0, 4).copy_from(&dc);
         }
@@ -417,6 +496,9 @@ impl Camera {
         if s.z <= 1e-6 * s.norm() {
             return Err(Error::BehindCamera);
         }
+        if self.model == Model::AngleThermal {
+            return self.angle_vector_to_pixel(s, jac);
+        }
         let (fx, fy) = (self.fx(), self.fy());
         let iz = 1.0 / s.z;
         let e = Vec2::new(-fx * s.x * iz, -fy * s.y * iz);
@@ -428,9 +510,9 @@ impl Camera {
         };
         if !jac {
             let d = match self.model {
-                Model::Pinhole => e,
                 Model::Radial3 => radial3::distort(e, &self.radial_k())?,
                 Model::Brown => brown::distort(e, &self.brown_c()).0,
+                _ => e,
             };
             out.px = pp + d;
             return Ok(out);
@@ -456,8 +538,121 @@ impl Camera {
         }
         out.dpx_dp[(0, Param::X0.index())] = 1.0;
         out.dpx_dp[(1, Param::Y0.index())] = 1.0;
-        if self.model != Model::Pinhole {
+        if matches!(self.model, Model::Radial3 | Model::Brown) {
             out.dpx_dp.fixed_view_mut::<2, 7>(0, 4).copy_from(&dd_dc);
+        }
+        Ok(out)
+    }
+
+    /// Seed 000 eq. 11-13: pixel → body vector of the angle model (with Jacobians if `jac`).
+    fn angle_pixel_to_vector(&self, px: &Vec2, jac: bool) -> VectorJacobian {
+        let (fx, fy) = (self.fx(), self.fy());
+        let a = self.angle_a();
+        let t = self.temp_c;
+        let d = px - self.principal_point();
+        let m = Vec2::new(d.x / fx, d.y / fy);
+        let rho = m.norm();
+        let mut out = VectorJacobian {
+            s: Vec3::z(),
+            ds_dpx: Matrix3x2::zeros(),
+            ds_dp: SMatrix::zeros(),
+        };
+        if rho < 1e-15 {
+            // on the axis the azimuth is undefined; the model maps the centre to the boresight
+            return out;
+        }
+        let beta = math::atan(rho);
+        let al = angle::alpha(&a, beta, t);
+        let (sa, ca) = math::sin_cos(al);
+        let u = m / rho;
+        out.s = Vec3::new(-u.x * sa, -u.y * sa, ca);
+        if !jac {
+            return out;
+        }
+        let dw_dalpha = Vec3::new(-u.x * ca, -u.y * ca, -sa);
+        let dalpha_drho = angle::dalpha_dbeta(&a, beta) / (1.0 + rho * rho);
+        // ∂W/∂m = ∂W/∂u (I - u uᵀ)/ρ + ∂W/∂α α'(ρ) uᵀ
+        let du_dm = (Matrix2::identity() - u * u.transpose()) / rho;
+        let dw_du = Matrix3x2::new(-sa, 0.0, 0.0, -sa, 0.0, 0.0);
+        let dw_dm = dw_du * du_dm + dw_dalpha * (u.transpose() * dalpha_drho);
+        let dm_dpx = Matrix2::new(1.0 / fx, 0.0, 0.0, 1.0 / fy);
+        out.ds_dpx = dw_dm * dm_dpx;
+        out.ds_dp
+            .set_column(Param::X0.index(), &(-out.ds_dpx.column(0)));
+        out.ds_dp
+            .set_column(Param::Y0.index(), &(-out.ds_dpx.column(1)));
+        let dfx = dw_dm.column(0) * (-m.x / fx);
+        let dfy = dw_dm.column(1) * (-m.y / fy);
+        if self.square_pixels {
+            out.ds_dp.set_column(Param::F.index(), &(dfx + dfy));
+        } else {
+            out.ds_dp.set_column(Param::F.index(), &dfx);
+            out.ds_dp.set_column(Param::Fy.index(), &dfy);
+        }
+        let b = angle::basis(beta, t);
+        for k in 0..7 {
+            out.ds_dp
+                .set_column(Param::A1.index() + k, &(dw_dalpha * b[k]));
+        }
+        out
+    }
+
+    /// Inverse of [`Camera::angle_pixel_to_vector`]: body direction → pixel.
+    fn angle_vector_to_pixel(&self, s: &Vec3, jac: bool) -> Result<PixelJacobian, Error> {
+        let (fx, fy) = (self.fx(), self.fy());
+        let a = self.angle_a();
+        let t = self.temp_c;
+        let n2 = s.dot(s);
+        let r = math::sqrt(s.x * s.x + s.y * s.y);
+        let al = math::atan2(r, s.z);
+        let mut out = PixelJacobian {
+            px: self.principal_point(),
+            dpx_ds: Matrix2x3::zeros(),
+            dpx_dp: SMatrix::zeros(),
+        };
+        out.dpx_dp[(0, Param::X0.index())] = 1.0;
+        out.dpx_dp[(1, Param::Y0.index())] = 1.0;
+        if r < 1e-15 * math::sqrt(n2) {
+            return Ok(out);
+        }
+        let beta = angle::beta_of(&a, al, t)?;
+        if !(beta < 1.5) {
+            return Err(Error::BehindCamera);
+        }
+        let rho = math::tan(beta);
+        let u = Vec2::new(-s.x / r, -s.y / r);
+        let m = u * rho;
+        out.px = self.principal_point() + Vec2::new(fx * m.x, fy * m.y);
+        if !jac {
+            return Ok(out);
+        }
+        let dab = angle::dalpha_dbeta(&a, beta);
+        let drho_dalpha = (1.0 + rho * rho) / dab;
+        // ∂α/∂s and ∂u/∂s
+        let dalpha_ds =
+            nalgebra::RowVector3::new(s.x * s.z / (r * n2), s.y * s.z / (r * n2), -r / n2);
+        let proj = (Matrix2::identity() - u * u.transpose()) / r;
+        let mut du_ds = Matrix2x3::zeros();
+        du_ds.fixed_view_mut::<2, 2>(0, 0).copy_from(&(-proj));
+        let dm_ds = u * (dalpha_ds * drho_dalpha) + du_ds * rho;
+        let f = Matrix2::new(fx, 0.0, 0.0, fy);
+        out.dpx_ds = f * dm_ds;
+        if self.square_pixels {
+            out.dpx_dp
+                .set_column(Param::F.index(), &Vec2::new(m.x, m.y));
+        } else {
+            out.dpx_dp
+                .set_column(Param::F.index(), &Vec2::new(m.x, 0.0));
+            out.dpx_dp
+                .set_column(Param::Fy.index(), &Vec2::new(0.0, m.y));
+        }
+        let b = angle::basis(beta, t);
+        let dpx_drho = f * u;
+        for k in 0..7 {
+            // α fixed: ∂β/∂a_k = -b_k / α'(β)
+            let drho = (1.0 + rho * rho) * (-b[k] / dab);
+            out.dpx_dp
+                .set_column(Param::A1.index() + k, &(dpx_drho * drho));
         }
         Ok(out)
     }
@@ -523,6 +718,16 @@ mod tests {
         for (i, v) in k.iter().enumerate() {
             c.params[4 + i] = *v;
         }
+        // angle model: a pinhole plus a few per cent of cubic/quadratic terms and thermal terms
+        // scaled from the same random draws (k in ~1e-8 → a in ~1e-2)
+        c.params[Param::A1.index()] = k[0] * 2e6;
+        c.params[Param::A2.index()] = k[3] * 2e4;
+        c.params[Param::A3.index()] = 1.0 + k[4] * 1e4;
+        c.params[Param::A4.index()] = k[5] * 1e-3;
+        c.params[Param::A5.index()] = k[6] * 1e-2;
+        c.params[Param::A6.index()] = k[1] * 1e7;
+        c.params[Param::A7.index()] = k[2] * 1e14;
+        c.temp_c = -23.0;
         if fy_scale != 1.0 {
             c.square_pixels = false;
             c.set(Param::Fy, 2886.5 * fy_scale);
@@ -550,7 +755,7 @@ mod tests {
             fys in prop_oneof![Just(1.0), 0.98..1.02f64],
             ppx in -20.0..20.0f64, ppy in -20.0..20.0f64,
             x in 0.0..1024.0f64, y in 0.0..1024.0f64,
-            mi in 0usize..3,
+            mi in 0usize..4,
         ) {
             let model = Model::ALL[mi];
             let cam = random_camera(model, k, fys, (ppx, ppy));
@@ -569,7 +774,7 @@ mod tests {
             k in coeffs(),
             fys in prop_oneof![Just(1.0), 0.98..1.02f64],
             x in 0.0..1024.0f64, y in 0.0..1024.0f64,
-            mi in 0usize..3,
+            mi in 0usize..4,
         ) {
             let model = Model::ALL[mi];
             let cam = random_camera(model, k, fys, (3.0, -4.0));
@@ -596,7 +801,10 @@ mod tests {
                     Param::K1 => 1e-10,
                     Param::K2 => 1e-16,
                     Param::K3 => 1e-22,
-                    Param::P1 | Param::P2 | Param::S1 | Param::S2 => 1e-9,
+                    Param::P1 | Param::P2 | Param::S1 | Param::S2 | Param::A5 => 1e-9,
+                    Param::A4 => 1e-11,
+                    Param::A6 => 1e-8,
+                    Param::A1 | Param::A2 | Param::A3 | Param::A7 => 1e-7,
                     _ => 1e-6,
                 };
                 let h = (1e-5 * v.abs()).max(floor);
