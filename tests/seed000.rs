@@ -60,3 +60,32 @@ fn seed000_lens_is_45mm_at_0c_and_barrel() {
     let dbeta_arcsec = (l.beta(h0) - l.beta(h50)).abs() * 206264.806;
     assert!(dbeta_arcsec > 5.0, "{dbeta_arcsec}");
 }
+
+#[test]
+fn angle_model_fit_and_the_cost_of_ignoring_temperature() {
+    let l = lens("sxg_double_gauss_45.toml");
+    let s = starcal_cli::repro000::angle_study(&l, 60, 2000).unwrap();
+    // sec. 3: the model cuts the RMSE of alpha - beta by more than an order of magnitude
+    // (paper: 0.028 -> 0.0015 deg); ours: 0.091 -> 0.0012 deg
+    assert!(
+        s.rmse_after_deg < 0.02 * s.rmse_before_deg,
+        "{} {}",
+        s.rmse_before_deg,
+        s.rmse_after_deg
+    );
+    assert!(s.rmse_after_deg < 0.0015);
+    // Fig. 7: ignoring temperature costs more than 1" of attitude 20 C or more from the design point
+    for r in &s.rows {
+        if r.t_c <= -20.0 {
+            assert!(r.att_no_thermal > 1.0, "{}: {}", r.t_c, r.att_no_thermal);
+            assert!(r.att_thermal < r.att_no_thermal);
+            assert!(
+                r.att_brown > 1.0,
+                "the conventional model at 0 C degrades alike"
+            );
+        }
+        if r.t_c == 0.0 {
+            assert!(r.att_no_thermal < 1.0 && r.att_brown < 0.1);
+        }
+    }
+}

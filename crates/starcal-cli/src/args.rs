@@ -157,6 +157,21 @@ pub enum Reproduce {
         #[arg(long)]
         json: bool,
     },
+    /// Seed 000 sec. 3 and Fig. 7: the angle model fitted to the ray-traced thermal lens.
+    AngleModel {
+        /// Lens prescription.
+        #[arg(long, default_value = "data/lens/sxg_double_gauss_45.toml")]
+        lens: PathBuf,
+        /// Random star fields for the attitude errors.
+        #[arg(long, default_value_t = 200)]
+        fields: usize,
+        /// Random seed.
+        #[arg(long, default_value_t = 2000)]
+        seed: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Fig. 2: noise sweep 0..1 px with the Cramér-Rao bound, CSV (and PNG).
     Fig2 {
         /// Output directory.

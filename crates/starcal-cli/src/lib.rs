@@ -5,6 +5,7 @@
 pub mod args;
 pub mod plot;
 pub mod repro;
+pub mod repro000;
 
 use args::{Cli, Command, FormulationArg, ModelArg, Reproduce, SolverArg};
 use serde_json::{json, Map, Value};
@@ -161,6 +162,15 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             Reproduce::Zy3 { obs, json } => repro::zy3(obs.as_deref(), json),
             Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
             Reproduce::Start { trials, seed, json } => repro::start(trials, seed, json),
+            Reproduce::AngleModel {
+                lens,
+                fields,
+                seed,
+                json,
+            } => {
+                let l = io::load_lens(&lens)?;
+                repro000::angle_model(&l, fields, seed, json)
+            }
             Reproduce::Fig2 {
                 out,
                 trials,

@@ -514,3 +514,37 @@ mod tests {
         );
     }
 }
+
+/// One traced sample of the lens: field angle, image height and emergent angle at a temperature.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AngleSample {
+    /// Field angle α, rad.
+    pub alpha: f64,
+    /// Emergent angle β of eq. 12, rad.
+    pub beta: f64,
+    /// Temperature, °C.
+    pub t_c: f64,
+    /// Image height, mm.
+    pub h_mm: f64,
+}
+
+impl Lens {
+    /// Traces every field angle (rad) at every temperature (°C): the "imaging data" of seed 000
+    /// sec. 3 that the angle model is fitted to.
+    pub fn sample(&self, alphas: &[f64], temps: &[f64]) -> Result<Vec<AngleSample>, Error> {
+        let mut out = Vec::with_capacity(alphas.len() * temps.len());
+        for &t in temps {
+            let tl = self.at(t);
+            for &a in alphas {
+                let cr = tl.chief_ray(a)?;
+                out.push(AngleSample {
+                    alpha: a,
+                    beta: self.beta(cr.h_mm),
+                    t_c: t,
+                    h_mm: cr.h_mm,
+                });
+            }
+        }
+        Ok(out)
+    }
+}

@@ -40,4 +40,4 @@ pub mod glass;
 pub mod lens;
 
 pub use glass::{Glass, GlassCatalog};
-pub use lens::{ChiefRay, Lens, Medium, Prescription, SurfaceSpec, ThermalLens};
+pub use lens::{AngleSample, ChiefRay, Lens, Medium, Prescription, SurfaceSpec, ThermalLens};

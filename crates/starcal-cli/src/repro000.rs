@@ -1,0 +1,359 @@
+//! Reproductions of seed 000 (Sun, Xiao, Geng) on starcal's ray-traced thermal lens: the angle
+//! model's fit (sec. 3: RMSE of α - β before and after), the cost of ignoring temperature
+//! (Fig. 7) and the conventional polynomial fitted at one temperature.
+
+use crate::pretty;
+use serde_json::json;
+use starcal_core::attitude::quest;
+use starcal_core::calib::{self, CalibOptions, Frame, StarObs};
+use starcal_core::camera::angle;
+use starcal_core::catalog::Catalog;
+use starcal_core::optics::Lens;
+use starcal_core::sim::Rng;
+use starcal_core::{math, Camera, Error, Model, Param, Quaternion, Vec2, Vec3, ARCSEC_PER_RAD};
+use std::fmt::Write as _;
+
+/// Detector of the seed 000 sensor as starcal models it (the paper gives none): 1024 x 1024
+/// pixels of 15 µm, so with f = 45 mm the detector's half side is 9.7° and its half diagonal 13.6°.
+pub const DETECTOR_PX: f64 = 1024.0;
+/// Pixel pitch, mm.
+pub const PITCH_MM: f64 = 0.015;
+
+/// Field angles of the fit, rad: 0 to 12.5° (the 25° field) in 0.25° steps.
+pub fn fit_alphas() -> Vec<f64> {
+    (0..=50)
+        .map(|i| math::deg2rad(0.25 * f64::from(i)))
+        .collect()
+}
+
+/// Temperatures of the fit, °C: 0 to -50 in 5 °C steps (seed 000 sec. 5).
+pub fn fit_temps() -> Vec<f64> {
+    (0..=10).map(|i| -5.0 * f64::from(i)).collect()
+}
+
+/// The angle-model camera of a lens with coefficients `a` (principal point at the centre).
+pub fn angle_camera(lens: &Lens, a: &[f64; 7]) -> Camera {
+    let f_px = lens.focal_mm / PITCH_MM;
+    let mut c = Camera::new(
+        DETECTOR_PX,
+        DETECTOR_PX,
+        f_px,
+        DETECTOR_PX / 2.0,
+        DETECTOR_PX / 2.0,
+        Model::AngleThermal,
+    );
+    for (k, p) in Param::ANGLE.iter().enumerate() {
+        c.set(*p, a[k]);
+    }
+    c
+}
+
+/// Pixel of a star of body direction `w` imaged by the lens at temperature `t` (`None` when it
+/// falls off the detector or beyond the 25° field).
+pub fn lens_pixel(
+    lens: &Lens,
+    tl: &starcal_core::optics::ThermalLens,
+    w: &Vec3,
+) -> Result<Option<Vec2>, Error> {
+    let r = (w.x * w.x + w.y * w.y).sqrt();
+    let alpha = math::atan2(r, w.z);
+    if !(alpha < math::deg2rad(12.5)) || r == 0.0 {
+        return Ok(None);
+    }
+    let h = tl.chief_ray(alpha)?.h_mm;
+    let c = DETECTOR_PX / 2.0;
+    let px = Vec2::new(c - h * w.x / r / PITCH_MM, c - h * w.y / r / PITCH_MM);
+    let _ = lens;
+    Ok((px.x >= 0.0 && px.y >= 0.0 && px.x < DETECTOR_PX && px.y < DETECTOR_PX).then_some(px))
+}
+
+/// One temperature row of the study.
+#[derive(Debug, Clone, Copy)]
+pub struct TempRow {
+    /// Temperature, °C.
+    pub t_c: f64,
+    /// RMS field-angle error over the field, arcsec: angle model with thermal terms.
+    pub angle_thermal: f64,
+    /// Same, angle model fitted at 0 °C without thermal terms.
+    pub angle_no_thermal: f64,
+    /// Same, conventional polynomial (brown) fitted at 0 °C.
+    pub angle_brown: f64,
+    /// RMS attitude error over random star fields, arcsec, for the three models.
+    pub att_thermal: f64,
+    /// Attitude error, no thermal terms.
+    pub att_no_thermal: f64,
+    /// Attitude error, brown at 0 °C.
+    pub att_brown: f64,
+}
+
+/// Everything `reproduce angle-model` computes.
+pub struct AngleStudy {
+    /// Number of (α, t) samples of the fit.
+    pub n_samples: usize,
+    /// RMSE of α - β over the samples, degrees.
+    pub rmse_before_deg: f64,
+    /// RMSE of α - α̂(β, t) after the thermal angle model, degrees.
+    pub rmse_after_deg: f64,
+    /// Fitted a1..a7 (with thermal terms).
+    pub coefficients: [f64; 7],
+    /// Fitted a1..a7 at 0 °C without thermal terms.
+    pub coefficients_0c: [f64; 7],
+    /// Conventional model fitted at 0 °C.
+    pub brown: Camera,
+    /// Per-temperature errors.
+    pub rows: Vec<TempRow>,
+    /// Star fields used for the attitude errors.
+    pub fields: usize,
+}
+
+/// Runs the study on `lens` with `fields` random star fields (seeded).
+pub fn angle_study(lens: &Lens, fields: usize, seed: u64) -> Result<AngleStudy, Error> {
+    let alphas = fit_alphas();
+    let temps = fit_temps();
+    let samples = lens.sample(&alphas, &temps)?;
+    let a_s: Vec<f64> = samples.iter().map(|s| s.alpha).collect();
+    let b_s: Vec<f64> = samples.iter().map(|s| s.beta).collect();
+    let t_s: Vec<f64> = samples.iter().map(|s| s.t_c).collect();
+    let n = samples.len() as f64;
+    let rmse_before = (samples
+        .iter()
+        .map(|s| (s.alpha - s.beta).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let (coefficients, rmse_after) = angle::fit(&a_s, &b_s, &t_s, true)?;
+    let at0: Vec<usize> = (0..samples.len())
+        .filter(|&i| samples[i].t_c == 0.0)
+        .collect();
+    let pick = |v: &[f64]| at0.iter().map(|&i| v[i]).collect::<Vec<_>>();
+    let (coefficients_0c, _) = angle::fit(&pick(&a_s), &pick(&b_s), &pick(&t_s), false)?;
+
+    // Conventional model fitted at 0 °C: directions on a polar grid, their lens images.
+    let tl0 = lens.at(0.0);
+    let mut grid = Vec::new();
+    for &a in alphas.iter().skip(1) {
+        for k in 0..12 {
+            let (sp, cp) = math::sin_cos(f64::from(k) * std::f64::consts::PI / 6.0 + 0.1);
+            let (sa, ca) = math::sin_cos(a);
+            grid.push(Vec3::new(sa * cp, sa * sp, ca));
+        }
+    }
+    let mut stars = Vec::new();
+    for w in &grid {
+        if let Some(px) = lens_pixel(lens, &tl0, w)? {
+            stars.push(StarObs { px, inertial: *w });
+        }
+    }
+    let f_px = lens.focal_mm / PITCH_MM;
+    let nominal = Camera::new(
+        DETECTOR_PX,
+        DETECTOR_PX,
+        f_px,
+        DETECTOR_PX / 2.0,
+        DETECTOR_PX / 2.0,
+        Model::Brown,
+    );
+    let frame = [Frame {
+        stars,
+        temp_c: None,
+    }];
+    let brown = calib::calibrate_from(
+        &nominal,
+        &frame,
+        &CalibOptions::all_free(&nominal),
+        Some(&[Quaternion::IDENTITY]),
+    )?;
+    let brown_cam = brown.camera;
+    let brown_att = brown.attitudes[0];
+
+    let thermal_cam = angle_camera(lens, &coefficients);
+    let cold_cam = angle_camera(lens, &coefficients_0c);
+
+    // star fields for the attitude error
+    let cat = Catalog::bundled()?.brighter_than(6.0);
+    let mut rng = Rng::new(seed);
+    let mut field_q = Vec::with_capacity(fields);
+    while field_q.len() < fields {
+        let q = rng.attitude();
+        let n_in = cat
+            .stars
+            .iter()
+            .filter(|s| {
+                let w = q.rotate(&s.direction_at(2000.0));
+                w.z > math::cos(math::deg2rad(9.0))
+            })
+            .count();
+        if n_in >= 5 {
+            field_q.push(q);
+        }
+    }
+    let mut rows = Vec::with_capacity(temps.len());
+    for &t in &temps {
+        let tl = lens.at(t);
+        // field-angle errors on the fit grid (within the detector)
+        let (mut e_th, mut e_cold, mut e_br, mut cnt) = (0.0, 0.0, 0.0, 0.0);
+        for w in &grid {
+            let Some(px) = lens_pixel(lens, &tl, w)? else {
+                continue;
+            };
+            let alpha = math::atan2((w.x * w.x + w.y * w.y).sqrt(), w.z);
+            let ang = |c: &Camera| -> Result<f64, Error> {
+                let v = c.pixel_to_vector(&px)?;
+                Ok(math::atan2((v.x * v.x + v.y * v.y).sqrt(), v.z))
+            };
+            let th = ang(&thermal_cam.at_temperature(t))? - alpha;
+            let cold = ang(&cold_cam)? - alpha;
+            let br =
+                starcal_core::angle_between(&brown_cam.pixel_to_vector(&px)?, &brown_att.rotate(w));
+            e_th += th * th;
+            e_cold += cold * cold;
+            e_br += br * br;
+            cnt += 1.0;
+        }
+        // attitude errors over the star fields
+        let (mut a_th, mut a_cold, mut a_br, mut nf) = (0.0, 0.0, 0.0, 0.0);
+        for q in &field_q {
+            let (mut pxs, mut vs) = (Vec::new(), Vec::new());
+            for s in &cat.stars {
+                let v = s.direction_at(2000.0);
+                let w = q.rotate(&v);
+                if w.z < 0.9 {
+                    continue;
+                }
+                if let Some(px) = lens_pixel(lens, &tl, &w)? {
+                    pxs.push(px);
+                    vs.push(v);
+                }
+            }
+            if pxs.len() < 3 {
+                continue;
+            }
+            let err = |c: &Camera, rot: Quaternion| -> Result<f64, Error> {
+                let b: Vec<Vec3> = pxs
+                    .iter()
+                    .map(|p| c.pixel_to_vector(p))
+                    .collect::<Result<_, _>>()?;
+                let est = quest(&b, &vs, None)?.quaternion;
+                // the brown fit's frame is rotated by its fitted attitude: undo it
+                Ok(rot.conjugate().compose(est).angle_to(*q))
+            };
+            let x = err(&thermal_cam.at_temperature(t), Quaternion::IDENTITY)?;
+            let y = err(&cold_cam, Quaternion::IDENTITY)?;
+            let z = err(&brown_cam, brown_att)?;
+            a_th += x * x;
+            a_cold += y * y;
+            a_br += z * z;
+            nf += 1.0;
+        }
+        let rms = |s: f64, n: f64| (s / n.max(1.0)).sqrt() * ARCSEC_PER_RAD;
+        rows.push(TempRow {
+            t_c: t,
+            angle_thermal: rms(e_th, cnt),
+            angle_no_thermal: rms(e_cold, cnt),
+            angle_brown: rms(e_br, cnt),
+            att_thermal: rms(a_th, nf),
+            att_no_thermal: rms(a_cold, nf),
+            att_brown: rms(a_br, nf),
+        });
+    }
+    Ok(AngleStudy {
+        n_samples: samples.len(),
+        rmse_before_deg: math::rad2deg(rmse_before),
+        rmse_after_deg: math::rad2deg(rmse_after),
+        coefficients,
+        coefficients_0c,
+        brown: brown_cam,
+        rows,
+        fields: field_q.len(),
+    })
+}
+
+/// `starcal reproduce angle-model`.
+pub fn angle_model(lens: &Lens, fields: usize, seed: u64, as_json: bool) -> Result<(), Error> {
+    let s = angle_study(lens, fields, seed)?;
+    if as_json {
+        let rows: Vec<_> = s
+            .rows
+            .iter()
+            .map(|r| {
+                json!({"t_c": r.t_c,
+                    "angle_rms_arcsec": {"thermal": r.angle_thermal, "no_thermal": r.angle_no_thermal, "brown_0c": r.angle_brown},
+                    "attitude_rms_arcsec": {"thermal": r.att_thermal, "no_thermal": r.att_no_thermal, "brown_0c": r.att_brown}})
+            })
+            .collect();
+        let names = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
+        let co = |a: &[f64; 7]| {
+            names
+                .iter()
+                .zip(a)
+                .map(|(k, v)| ((*k).to_string(), json!(v)))
+                .collect::<serde_json::Map<_, _>>()
+        };
+        println!(
+            "{}",
+            pretty(&json!({
+                "lens": lens.prescription.name,
+                "samples": s.n_samples,
+                "rmse_alpha_minus_beta_deg": {"before": s.rmse_before_deg, "after": s.rmse_after_deg, "paper_before": 0.028, "paper_after": 0.0015},
+                "coefficients": co(&s.coefficients),
+                "coefficients_0c_no_thermal": co(&s.coefficients_0c),
+                "fields": s.fields,
+                "temperatures": rows,
+            }))
+        );
+        return Ok(());
+    }
+    let mut t = String::new();
+    let _ = writeln!(t, "Seed 000 angle model on {}", lens.prescription.name);
+    let _ = writeln!(
+        t,
+        "{} samples: field angle 0..12.5 deg every 0.25 deg x temperature 0..-50 C every 5 C\n",
+        s.n_samples
+    );
+    let _ = writeln!(
+        t,
+        "RMSE of (alpha - beta)           paper 0.028     starcal {:.4} deg  ({:.1}\")",
+        s.rmse_before_deg,
+        s.rmse_before_deg * 3600.0
+    );
+    let _ = writeln!(
+        t,
+        "RMSE after the angle model       paper 0.0015    starcal {:.6} deg ({:.3}\")",
+        s.rmse_after_deg,
+        s.rmse_after_deg * 3600.0
+    );
+    let _ = writeln!(
+        t,
+        "coefficients a1..a7: {}",
+        s.coefficients
+            .iter()
+            .map(|a| format!("{a:.6e}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    let _ = writeln!(
+        t,
+        "\nField-angle error (RMS over the field, \") and QUEST attitude error (RMS over {} star fields, \")",
+        s.fields
+    );
+    let _ = writeln!(
+        t,
+        "{:>6} | {:>10} {:>12} {:>10} | {:>10} {:>12} {:>10}",
+        "t (C)", "thermal", "no thermal", "brown 0C", "thermal", "no thermal", "brown 0C"
+    );
+    for r in &s.rows {
+        let _ = writeln!(
+            t,
+            "{:>6.0} | {:>10.3} {:>12.3} {:>10.3} | {:>10.3} {:>12.3} {:>10.3}",
+            r.t_c,
+            r.angle_thermal,
+            r.angle_no_thermal,
+            r.angle_brown,
+            r.att_thermal,
+            r.att_no_thermal,
+            r.att_brown
+        );
+    }
+    print!("{t}");
+    Ok(())
+}
