@@ -1,5 +1,6 @@
 //! criterion benchmarks: `quest/3`, `quest/10`, `quest/50`, `quest_from_profile/10`, `calibrate/18`,
-//! `calibrate_multi/40x18`.
+//! `calibrate_multi/40x18`, `ekf_update/3`, `ekf_update/45` (3 and 10 stars, sequential Joseph form) and
+//! `ekf_update_info/3`, `ekf_update_info/45` (information form).
 //! Run: `cargo bench -p starcal-benches` (figures in target/criterion).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -48,5 +49,48 @@ fn bench_calibrate(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_quest, bench_calibrate);
+fn bench_ekf(c: &mut Criterion) {
+    use starcal_core::ekf::{Ekf, EkfConfig, EkfStar, UpdateForm};
+    use starcal_core::{Param, Vec3};
+    let mut cam = Camera::new(1024.0, 1024.0, 3000.0, 512.0, 512.0, Model::AngleThermal);
+    cam.set(Param::A1, 0.49);
+    let stars: Vec<EkfStar> = (0..10)
+        .map(|k| {
+            let ph = f64::from(k) * 0.6;
+            let w = Vec3::new(0.1 * ph.cos(), 0.1 * ph.sin(), 1.0).normalize();
+            EkfStar {
+                px: cam.vector_to_pixel(&w).unwrap(),
+                inertial: w,
+            }
+        })
+        .collect();
+    let x0 = [0.49, -0.02, 1.0, 0.0, 0.0, 0.0, 0.0];
+    for (form, name) in [
+        (UpdateForm::SequentialJoseph, "ekf_update"),
+        (UpdateForm::Information, "ekf_update_info"),
+    ] {
+        let mut g = c.benchmark_group(name);
+        // named by the number of star pairs: 3 stars -> 3 pairs, 10 stars -> 45 pairs
+        for (n, pairs) in [(3usize, 3usize), (10, 45)] {
+            let f0 = Ekf::<10>::new(
+                x0,
+                EkfConfig {
+                    form,
+                    ..EkfConfig::default()
+                },
+            )
+            .unwrap();
+            g.bench_with_input(BenchmarkId::from_parameter(pairs), &n, |b, &n| {
+                b.iter_batched_ref(
+                    || f0.clone(),
+                    |f| f.update(&cam, black_box(&stars[..n]), -10.0),
+                    criterion::BatchSize::SmallInput,
+                );
+            });
+        }
+        g.finish();
+    }
+}
+
+criterion_group!(benches, bench_quest, bench_calibrate, bench_ekf);
 criterion_main!(benches);

@@ -58,7 +58,8 @@
 //!   errors) and `std::error::Error` for [`Error`]. Implies `alloc`.
 //! - `alloc`: batch calibration ([`calib`]), the bundled star catalog ([`catalog`]), the
 //!   simulator ([`sim`]) and the thermal lens ray tracer ([`optics`]).
-//! - with neither: camera models, QUEST, the q-method and quaternion algebra, with no heap.
+//! - with neither: camera models, QUEST, the q-method, quaternion algebra and the fixed-size
+//!   on-orbit EKF ([`ekf`]), with no heap.
 //!
 //! All transcendental functions go through [`math`] (the pure-Rust `libm`), so results are
 //! bit-identical on every machine.
@@ -72,6 +73,7 @@ extern crate alloc;
 
 pub mod attitude;
 pub mod camera;
+pub mod ekf;
 pub mod error;
 pub mod math;
 pub mod quat;

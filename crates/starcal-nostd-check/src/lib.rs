@@ -1,10 +1,11 @@
 //! Proves that `starcal-core` with default features off builds for a `no_std` target: this crate
-//! defines its own `#[panic_handler]`, so if anything in the dependency graph links `std`, the
+//! defines its own panic handler, so if anything in the dependency graph links `std`, the
 //! build fails with a duplicate `panic_impl` lang item.
 #![no_std]
 #![forbid(unsafe_code)]
 
 use starcal_core::attitude::quest;
+use starcal_core::ekf::{Ekf, EkfConfig, EkfStar};
 use starcal_core::{Camera, Model, Vec2, Vec3};
 
 /// Exercises the heap-free core API: camera projection and QUEST.
@@ -15,6 +16,14 @@ pub fn attitude_of(pixels: &[Vec2; 3], inertial: &[Vec3; 3]) -> Option<[f64; 4]>
         *b = cam.pixel_to_vector(p).ok()?;
     }
     quest(&body, inertial, None).ok().map(|s| s.quaternion.to_array())
+}
+
+/// One heap-free EKF update of the angle-model coefficients.
+pub fn ekf_step(stars: &[EkfStar], temp_c: f64) -> Option<[f64; 7]> {
+    let cam = Camera::new(1024.0, 1024.0, 3000.0, 512.0, 512.0, Model::AngleThermal);
+    let mut f = Ekf::<10>::new([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], EkfConfig::default()).ok()?;
+    f.update(&cam, stars, temp_c).ok()?;
+    Some(f.x)
 }
 
 #[panic_handler]

@@ -262,9 +262,12 @@ impl AttState {
     }
 }
 
-type MatP = SMatrix<f64, N_PARAMS, N_PARAMS>;
-type VecP = SVector<f64, N_PARAMS>;
-type MatP3 = SMatrix<f64, N_PARAMS, 3>;
+/// Most parameters one model can free at once (brown: f x0 y0 fy k1 k2 k3 p1 p2 s1 s2; the
+/// angle model: f x0 y0 fy a1..a7). The normal equations are sized by it, not by [`N_PARAMS`].
+const NFREE_MAX: usize = 11;
+type MatP = SMatrix<f64, NFREE_MAX, NFREE_MAX>;
+type VecP = SVector<f64, NFREE_MAX>;
+type MatP3 = SMatrix<f64, NFREE_MAX, 3>;
 
 /// Normal equations in block form.
 struct Normal {
@@ -295,7 +298,7 @@ impl Problem<'_> {
             ga: Vec::with_capacity(att.len()),
             cost: 0.0,
         };
-        let mut jt = [Vec3::zeros(); N_PARAMS];
+        let mut jt = [Vec3::zeros(); NFREE_MAX];
         for (fr, a) in self.frames.iter().zip(att) {
             let cam = &fr.camera(cam);
             let m = a.matrix();
@@ -401,7 +404,7 @@ impl Problem<'_> {
         ))?;
         let be = b.component_mul(&d);
         let mut dt = chol.solve(&be).component_mul(&d);
-        for i in np..N_PARAMS {
+        for i in np..NFREE_MAX {
             dt[i] = 0.0;
         }
         let mut sinv = if want_inverse {
@@ -409,8 +412,8 @@ impl Problem<'_> {
         } else {
             MatP::zeros()
         };
-        for i in 0..N_PARAMS {
-            for j in 0..N_PARAMS {
+        for i in 0..NFREE_MAX {
+            for j in 0..NFREE_MAX {
                 sinv[(i, j)] = if i < np && j < np {
                     sinv[(i, j)] * d[i] * d[j]
                 } else {
@@ -469,6 +472,12 @@ pub fn calibrate_from(
         .copied()
         .filter(|p| options.free[p.index()] && camera.has_param(*p))
         .collect();
+    if free.len() > NFREE_MAX {
+        return Err(Error::InvalidParameter {
+            name: "free",
+            reason: "too many free parameters for one model",
+        });
+    }
     let n_stars: usize = frames.iter().map(|f| f.stars.len()).sum();
     for fr in frames {
         if fr.stars.len() < 2 {

@@ -1,0 +1,576 @@
+//! On-orbit EKF of seed 000 sec. 4.2 (eq. 20-29): estimates the angle-model coefficients
+//! `a1..a7` of [`Model::AngleThermal`](crate::Model) from the equality of interstar angles.
+//!
+//! # Model
+//!
+//! ```text
+//! state      x = (a1, ..., a7)                 (seed 000 writes ξ = Δa, the error of the estimate;
+//!                                               an EKF on x with its estimate re-centred is the same filter)
+//! transition x(k+1) = x(k) + w,  F = I, E[w wᵀ] = Q^w                        (eq. 21, 24, 27)
+//! measurement for each star pair i < j of a frame:
+//!            z_ij = V_iᵀ V_j  (catalog),   h_ij(x) = W_i(x)ᵀ W_j(x)   (camera)  (eq. 20, 23)
+//! ```
+//!
+//! with `W` of eq. 13 (corrected, see [`crate::camera::angle`]). Writing `cos φ_ij` for the cosine
+//! of the angle between the two image points' azimuths,
+//! `W_iᵀ W_j = cos φ_ij sin α_i sin α_j + cos α_i cos α_j`, and
+//!
+//! ```text
+//! ∂h_ij/∂a = (cos φ_ij cos α_i sin α_j - sin α_i cos α_j) ∂α_i/∂a
+//!          + (cos φ_ij sin α_i cos α_j - cos α_i sin α_j) ∂α_j/∂a,   ∂α/∂a = (β³, β², β, t³, t², t, 1)
+//! ```
+//!
+//! which is eq. 29 (re-derived here and checked against finite differences in the tests).
+//!
+//! The measurement noise is diagonal: a pair of stars of angular centroid noise `σ` (rad, each
+//! star, each axis) separated by `θ_ij` has `var(h_ij) ≈ 2 σ² sin² θ_ij` (+ a floor). Pairs
+//! sharing a star are correlated in truth; like the paper we neglect it.
+//!
+//! # Update
+//!
+//! All pairs of a frame are linearised at the predicted state. Two algebraically equivalent forms
+//! ([`UpdateForm`]):
+//! - [`UpdateForm::SequentialJoseph`]: one scalar update per pair, innovations corrected for the
+//!   state change of the previous pairs (`ν_k = z_k - h_k(x̄) - H_k (x - x̄)`), covariance in
+//!   Joseph form `P = (I - K H) P (I - K H)ᵀ + K R Kᵀ`;
+//! - [`UpdateForm::Information`]: `P⁺⁻¹ = P̄⁻¹ + Σ Hᵀ R⁻¹ H`, `x⁺ = x̄ + P⁺ Σ Hᵀ R⁻¹ ν`.
+//!
+//! Both work in coordinates scaled by the initial standard deviations, because the
+//! coefficients span twelve orders of magnitude (`a3 ≈ 1`, `a4 ≈ 1e-12 rad/°C³`).
+//!
+//! **Gating.** A pair whose normalised innovation squared `ν² / S` exceeds [`EkfConfig::gate`] is
+//! not used (a misidentified star); `S` is the predicted one in the information form and the
+//! current one (after the frame's earlier pairs) in the sequential form. The frame's NIS over the
+//! accepted pairs is returned for consistency checks (its mean is the number of pairs).
+//!
+//! The sequential form writes the Joseph update expanded into rank-one terms,
+//! `P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ`, which is the Joseph form term for term (valid for any gain)
+//! at `O(n²)` instead of two `n³` products; `P` is symmetrised after each frame.
+//!
+//! # Initial values (Fig. 4)
+//!
+//! The flow chart of Fig. 4 is not reproduced in the text; starcal starts, as an EKF on `ξ = Δa`
+//! does, from `ξ(0) = 0`, i.e. `x(0)` = the nominal coefficients (the ground calibration), with
+//! `P(0) = diag(σ_k²)` the expected size of their on-orbit change ([`EkfConfig::p0_sigma`]).
+//!
+//! # Memory
+//!
+//! `Ekf<N>` holds only static nalgebra matrices and per-star scratch arrays of length `N`, the
+//! compile-time maximum number of stars per frame: no heap, `no_std`, and the same input gives
+//! bit-identical output (all arithmetic is deterministic, transcendental functions from `libm`).
+
+use crate::camera::angle;
+use crate::{math, Camera, Error, Param, Vec2, Vec3};
+use nalgebra::{SMatrix, SVector};
+
+/// Number of states (`a1..a7`).
+pub const NX: usize = 7;
+type Mx = SMatrix<f64, NX, NX>;
+type Vx = SVector<f64, NX>;
+
+/// Covariance update form (both give the same filter; see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum UpdateForm {
+    /// Scalar sequential updates with the Joseph-form covariance.
+    #[default]
+    SequentialJoseph,
+    /// Information form, one 7x7 Cholesky per frame.
+    Information,
+}
+
+/// Filter settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EkfConfig {
+    /// Initial standard deviation of each coefficient (also the internal scaling).
+    pub p0_sigma: [f64; NX],
+    /// Process noise standard deviation per frame for each coefficient (`Q^w = diag(σ²)`).
+    pub q_sigma: [f64; NX],
+    /// Centroid noise of one star, radians (each axis).
+    pub centroid_sigma_rad: f64,
+    /// Gate on the normalised innovation squared of one pair (e.g. 16 = 4 sigma).
+    pub gate: f64,
+    /// Covariance update form.
+    pub form: UpdateForm,
+}
+
+impl Default for EkfConfig {
+    fn default() -> Self {
+        Self {
+            p0_sigma: [5e-2, 1e-2, 1e-3, 1e-12, 1e-9, 1e-6, 1e-4],
+            q_sigma: [0.0; NX],
+            centroid_sigma_rad: 1e-5,
+            gate: 25.0,
+            form: UpdateForm::SequentialJoseph,
+        }
+    }
+}
+
+/// A star of a frame: observed pixel and catalog unit vector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EkfStar {
+    /// Observed pixel.
+    pub px: Vec2,
+    /// Catalog unit vector.
+    pub inertial: Vec3,
+}
+
+/// What one update did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct UpdateReport {
+    /// Star pairs used.
+    pub pairs_used: usize,
+    /// Pairs rejected by the gate.
+    pub pairs_rejected: usize,
+    /// Sum of `ν² / S` over the used pairs (χ² with `pairs_used` degrees of freedom).
+    pub nis: f64,
+    /// RMS of the interstar-angle error before the update, rad (to first order,
+    /// `(V_iᵀV_j - W_iᵀW_j) / sin θ_ij`).
+    pub rms_before: f64,
+}
+
+/// The EKF of seed 000 with at most `N` stars per frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ekf<const N: usize> {
+    /// Current estimate `a1..a7`.
+    pub x: [f64; NX],
+    p: Mx,
+    scale: Vx,
+    config: EkfConfig,
+    /// Frames processed.
+    pub frames: usize,
+}
+
+/// Per-star quantities at the linearisation point.
+#[derive(Clone, Copy, Default)]
+struct StarLin {
+    u: Vec2,
+    basis: [f64; NX],
+    sin_a: f64,
+    cos_a: f64,
+    inertial: Vec3,
+}
+
+impl<const N: usize> Ekf<N> {
+    /// A filter started at `x0` with covariance `diag(config.p0_sigma²)`.
+    pub fn new(x0: [f64; NX], config: EkfConfig) -> Result<Self, Error> {
+        if N < 2 {
+            return Err(Error::InvalidParameter {
+                name: "N",
+                reason: "an EKF frame needs at least 2 stars",
+            });
+        }
+        let mut scale = Vx::zeros();
+        for k in 0..NX {
+            let s = config.p0_sigma[k];
+            if !(s > 0.0 && s.is_finite() && x0[k].is_finite() && config.q_sigma[k] >= 0.0) {
+                return Err(Error::InvalidParameter {
+                    name: "p0_sigma",
+                    reason:
+                        "initial sigmas must be positive and finite, process sigmas non-negative",
+                });
+            }
+            scale[k] = s;
+        }
+        if !(config.centroid_sigma_rad > 0.0 && config.gate > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "centroid_sigma_rad",
+                reason: "measurement noise and gate must be positive",
+            });
+        }
+        Ok(Self {
+            x: x0,
+            p: Mx::identity(),
+            scale,
+            config,
+            frames: 0,
+        })
+    }
+
+    /// Covariance of the estimate (unscaled).
+    pub fn covariance(&self) -> [[f64; NX]; NX] {
+        let mut c = [[0.0; NX]; NX];
+        for i in 0..NX {
+            for j in 0..NX {
+                c[i][j] = self.p[(i, j)] * self.scale[i] * self.scale[j];
+            }
+        }
+        c
+    }
+
+    /// 1-sigma of each coefficient.
+    pub fn sigma(&self) -> [f64; NX] {
+        core::array::from_fn(|i| math::sqrt(self.p[(i, i)].max(0.0)) * self.scale[i])
+    }
+
+    /// The filter's settings.
+    pub fn config(&self) -> &EkfConfig {
+        &self.config
+    }
+
+    /// The camera with the current coefficients (other parameters from `camera`).
+    pub fn camera(&self, camera: &Camera) -> Camera {
+        let mut c = *camera;
+        for (k, p) in Param::ANGLE.iter().enumerate() {
+            c.set(*p, self.x[k]);
+        }
+        c
+    }
+
+    /// Time update (`F = I`, `P += Q^w`) and measurement update with one frame at temperature
+    /// `temp_c`. `camera` supplies the principal point and focal length (its `a1..a7` are ignored).
+    pub fn update(
+        &mut self,
+        camera: &Camera,
+        stars: &[EkfStar],
+        temp_c: f64,
+    ) -> Result<UpdateReport, Error> {
+        if stars.len() < 2 {
+            return Err(Error::TooFewStars {
+                needed: 2,
+                got: stars.len(),
+            });
+        }
+        if stars.len() > N {
+            return Err(Error::InvalidParameter {
+                name: "stars",
+                reason: "more stars in the frame than the filter's compile-time maximum N",
+            });
+        }
+        if !temp_c.is_finite() {
+            return Err(Error::NonFinite("temperature"));
+        }
+        // time update
+        for k in 0..NX {
+            let q = self.config.q_sigma[k] / self.scale[k];
+            self.p[(k, k)] += q * q;
+        }
+        // linearisation point
+        let mut lin = [StarLin::default(); N];
+        let (fx, fy) = (camera.fx(), camera.fy());
+        let c = camera.principal_point();
+        for (s, l) in stars.iter().zip(lin.iter_mut()) {
+            if !(s.px.x.is_finite()
+                && s.px.y.is_finite()
+                && s.inertial.iter().all(|v| v.is_finite()))
+            {
+                return Err(Error::NonFinite("EKF star"));
+            }
+            let m = Vec2::new((s.px.x - c.x) / fx, (s.px.y - c.y) / fy);
+            let rho = m.norm();
+            if rho < 1e-12 {
+                return Err(Error::Degenerate(
+                    "a star on the optical axis has no azimuth",
+                ));
+            }
+            let beta = math::atan(rho);
+            let a = angle::alpha(&self.x, beta, temp_c);
+            let (sa, ca) = math::sin_cos(a);
+            *l = StarLin {
+                u: m / rho,
+                basis: angle::basis(beta, temp_c),
+                sin_a: sa,
+                cos_a: ca,
+                inertial: {
+                    let n2 = s.inertial.dot(&s.inertial);
+                    if math::abs(n2 - 1.0) < 1e-12 {
+                        s.inertial
+                    } else {
+                        s.inertial / math::sqrt(n2)
+                    }
+                },
+            };
+        }
+        let n = stars.len();
+        let x_bar = self.x_scaled();
+        let sig2 = self.config.centroid_sigma_rad * self.config.centroid_sigma_rad;
+        let mut rep = UpdateReport::default();
+        let mut sum_e2 = 0.0;
+        // information form accumulators
+        let mut info = Mx::zeros();
+        let mut info_b = Vx::zeros();
+        let p_bar = self.p;
+        let mut pm: [[f64; NX]; NX] =
+            core::array::from_fn(|a| core::array::from_fn(|b| p_bar[(a, b)]));
+        let mut x = x_bar;
+        for i in 0..n {
+            for j in i + 1..n {
+                let (li, lj) = (&lin[i], &lin[j]);
+                let cphi = li.u.dot(&lj.u);
+                let h = cphi * li.sin_a * lj.sin_a + li.cos_a * lj.cos_a;
+                let z = li.inertial.dot(&lj.inertial);
+                let gi = cphi * li.cos_a * lj.sin_a - li.sin_a * lj.cos_a;
+                let gj = cphi * li.sin_a * lj.cos_a - li.cos_a * lj.sin_a;
+                let mut hrow = Vx::zeros();
+                for k in 0..NX {
+                    hrow[k] = (gi * li.basis[k] + gj * lj.basis[k]) * self.scale[k];
+                }
+                let sin2 = (1.0 - z * z).max(0.0);
+                let r = 2.0 * sig2 * sin2 + 1e-24;
+                let nu0 = z - h;
+                // interstar-angle error, linearised: Δθ = -Δcos θ / sin θ (no acos in the loop)
+                sum_e2 += nu0 * nu0 / sin2.max(1e-30);
+                match self.config.form {
+                    UpdateForm::SequentialJoseph => {
+                        let mut nu = nu0;
+                        let mut pht = [0.0; NX];
+                        for a in 0..NX {
+                            nu -= hrow[a] * (x[a] - x_bar[a]);
+                            let mut acc = 0.0;
+                            for b in 0..NX {
+                                acc += pm[a][b] * hrow[b];
+                            }
+                            pht[a] = acc;
+                        }
+                        let mut s = r;
+                        for a in 0..NX {
+                            s += hrow[a] * pht[a];
+                        }
+                        // gate on this pair's NIS against the current covariance
+                        if nu * nu > self.config.gate * s {
+                            rep.pairs_rejected += 1;
+                            continue;
+                        }
+                        let inv_s = 1.0 / s;
+                        rep.pairs_used += 1;
+                        rep.nis += nu * nu * inv_s;
+                        let k: [f64; NX] = core::array::from_fn(|a| pht[a] * inv_s);
+                        for a in 0..NX {
+                            x[a] += k[a] * nu;
+                        }
+                        // Joseph form expanded to O(n²), upper triangle then mirrored so that P
+                        // stays exactly symmetric:
+                        // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
+                        for a in 0..NX {
+                            let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
+                            for b in a..NX {
+                                pm[a][b] += -ka * pht[b] - pa * k[b] + ska * k[b];
+                            }
+                        }
+                        for a in 1..NX {
+                            for b in 0..a {
+                                pm[a][b] = pm[b][a];
+                            }
+                        }
+                    }
+                    UpdateForm::Information => {
+                        let ph = p_bar * hrow;
+                        let s_pred = hrow.dot(&ph) + r;
+                        if nu0 * nu0 / s_pred > self.config.gate {
+                            rep.pairs_rejected += 1;
+                            continue;
+                        }
+                        rep.pairs_used += 1;
+                        rep.nis += nu0 * nu0 / s_pred;
+                        let w = 1.0 / r;
+                        // upper triangle only; mirrored after the loop
+                        for a in 0..NX {
+                            let ha = hrow[a] * w;
+                            for b in a..NX {
+                                info[(a, b)] += ha * hrow[b];
+                            }
+                            info_b[a] += ha * nu0;
+                        }
+                    }
+                }
+            }
+        }
+        for a in 0..NX {
+            for b in 0..a {
+                info[(a, b)] = info[(b, a)];
+            }
+        }
+        rep.rms_before = math::sqrt(sum_e2 / (n * (n - 1) / 2) as f64);
+        if self.config.form == UpdateForm::SequentialJoseph {
+            self.p = Mx::from_fn(|a, b| pm[a][b]);
+        }
+        if self.config.form == UpdateForm::Information && rep.pairs_used > 0 {
+            let prior_inv = p_bar
+                .cholesky()
+                .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
+                .inverse();
+            let post = (prior_inv + info)
+                .cholesky()
+                .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?;
+            let p_new = post.inverse();
+            x = x_bar + p_new * info_b;
+            self.p = p_new;
+        }
+        // keep P symmetric (the information form's inverse is symmetric only to rounding)
+        self.p = (self.p + self.p.transpose()) * 0.5;
+        for k in 0..NX {
+            self.x[k] = x[k] * self.scale[k];
+        }
+        if !self.x.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite("EKF state"));
+        }
+        self.frames += 1;
+        Ok(rep)
+    }
+
+    fn x_scaled(&self) -> Vx {
+        Vx::from_fn(|k, _| self.x[k] / self.scale[k])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::Rng;
+    use crate::{Model, Quaternion};
+
+    fn truth_a() -> [f64; NX] {
+        [0.49, -0.023, 1.0017, -5.7e-13, 2.3e-10, -2.06e-6, -6.5e-5]
+    }
+
+    fn camera(a: &[f64; NX]) -> Camera {
+        let mut c = Camera::new(1024.0, 1024.0, 3000.0, 512.0, 512.0, Model::AngleThermal);
+        for (k, p) in Param::ANGLE.iter().enumerate() {
+            c.set(*p, a[k]);
+        }
+        c
+    }
+
+    /// Stars in a ring around the boresight imaged through the true angle model.
+    fn frame(rng: &mut Rng, n: usize, t: f64, noise_px: f64) -> ([EkfStar; 10], usize) {
+        let cam = camera(&truth_a()).at_temperature(t);
+        let mut out = [EkfStar {
+            px: Vec2::zeros(),
+            inertial: Vec3::z(),
+        }; 10];
+        let q = rng.attitude();
+        for s in out.iter_mut().take(n) {
+            let r = rng.uniform_in(0.05, 0.16);
+            let ph = rng.uniform_in(0.0, core::f64::consts::TAU);
+            let w = Vec3::new(r * ph.cos(), r * ph.sin(), 1.0).normalize();
+            let px =
+                cam.vector_to_pixel(&w).unwrap() + Vec2::new(rng.normal(), rng.normal()) * noise_px;
+            *s = EkfStar {
+                px,
+                inertial: q.conjugate().rotate(&w),
+            };
+        }
+        let _ = Quaternion::IDENTITY;
+        (out, n)
+    }
+
+    #[test]
+    fn jacobian_of_eq29_matches_finite_differences() {
+        let a = truth_a();
+        let cam = camera(&a).at_temperature(-20.0);
+        let (p1, p2) = (Vec2::new(700.0, 300.0), Vec2::new(200.0, 650.0));
+        let h = |a: &[f64; NX]| {
+            let c = camera(a).at_temperature(-20.0);
+            c.pixel_to_vector(&p1)
+                .unwrap()
+                .dot(&c.pixel_to_vector(&p2).unwrap())
+        };
+        // analytic, as in the filter
+        let lin = |p: &Vec2| {
+            let m = (p - cam.principal_point()) / 3000.0;
+            let beta = m.norm().atan();
+            let al = angle::alpha(&a, beta, -20.0);
+            (m / m.norm(), angle::basis(beta, -20.0), al.sin(), al.cos())
+        };
+        let (u1, b1, s1, c1) = lin(&p1);
+        let (u2, b2, s2, c2) = lin(&p2);
+        let cphi = u1.dot(&u2);
+        let gi = cphi * c1 * s2 - s1 * c2;
+        let gj = cphi * s1 * c2 - c1 * s2;
+        for k in 0..NX {
+            let an = gi * b1[k] + gj * b2[k];
+            let step = EkfConfig::default().p0_sigma[k] * 1e-3;
+            let (mut ap, mut am) = (a, a);
+            ap[k] += step;
+            am[k] -= step;
+            let fd = (h(&ap) - h(&am)) / (2.0 * step);
+            // central differences carry a rounding noise of about ε / step
+            assert!(
+                (fd - an).abs() <= 1e-6 * an.abs() + 1e-15 / step,
+                "a{}: {fd} vs {an}",
+                k + 1
+            );
+        }
+    }
+
+    #[test]
+    fn converges_and_both_forms_agree() {
+        let truth = truth_a();
+        let mut x0 = truth;
+        // start off by a few sigma of the default P(0)
+        x0[0] += 0.03;
+        x0[2] -= 5e-4;
+        x0[6] += 5e-5;
+        x0[5] += 1e-6;
+        let mut rng = Rng::new(4);
+        let cfg = EkfConfig {
+            centroid_sigma_rad: 0.05 / 3000.0,
+            ..EkfConfig::default()
+        };
+        let mut a = Ekf::<10>::new(x0, cfg).unwrap();
+        let mut b = Ekf::<10>::new(
+            x0,
+            EkfConfig {
+                form: UpdateForm::Information,
+                ..cfg
+            },
+        )
+        .unwrap();
+        let mut nis = 0.0;
+        let mut dof = 0.0;
+        for k in 0..400 {
+            let t = -50.0 * f64::from(k) / 400.0;
+            let (fr, n) = frame(&mut rng, 6, t, 0.05);
+            let ra = a.update(&camera(&x0), &fr[..n], t).unwrap();
+            let _ = b.update(&camera(&x0), &fr[..n], t).unwrap();
+            nis += ra.nis;
+            dof += ra.pairs_used as f64;
+        }
+        let sa = a.sigma();
+        for k in 0..NX {
+            // the two forms are the same filter
+            assert!(
+                (a.x[k] - b.x[k]).abs() < 1e-6 * sa[k],
+                "a{}: {} vs {}",
+                k + 1,
+                a.x[k],
+                b.x[k]
+            );
+            // within 4 sigma of the truth
+            assert!(
+                (a.x[k] - truth[k]).abs() < 4.0 * sa[k],
+                "a{}: {} vs {} (sigma {})",
+                k + 1,
+                a.x[k],
+                truth[k],
+                sa[k]
+            );
+        }
+        // NIS: pairs of a frame share stars, so the diagonal R is approximate; the mean NIS stays O(1)
+        let m = nis / dof;
+        assert!(m > 0.3 && m < 3.0, "{m}");
+    }
+
+    #[test]
+    fn deterministic_and_errors() {
+        let x0 = truth_a();
+        let run = || {
+            let mut rng = Rng::new(9);
+            let mut f = Ekf::<10>::new(x0, EkfConfig::default()).unwrap();
+            for k in 0..20u32 {
+                let (fr, n) = frame(&mut rng, 3 + (k % 7) as usize, -f64::from(k), 0.1);
+                f.update(&camera(&x0), &fr[..n], -f64::from(k)).unwrap();
+            }
+            f.x.map(f64::to_bits)
+        };
+        assert_eq!(run(), run());
+        let mut f = Ekf::<3>::new(x0, EkfConfig::default()).unwrap();
+        let mut rng = Rng::new(1);
+        let (fr, _) = frame(&mut rng, 4, 0.0, 0.0);
+        assert!(f.update(&camera(&x0), &fr[..4], 0.0).is_err());
+        assert!(matches!(
+            f.update(&camera(&x0), &fr[..1], 0.0),
+            Err(Error::TooFewStars { .. })
+        ));
+        assert!(Ekf::<1>::new(x0, EkfConfig::default()).is_err());
+    }
+}
