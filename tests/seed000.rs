@@ -89,3 +89,58 @@ fn angle_model_fit_and_the_cost_of_ignoring_temperature() {
         }
     }
 }
+
+#[test]
+fn geo_scenario_ekf_converges() {
+    use starcal_cli::repro000::{attitude_errors, geo_scenario, run_ekf, GeoOptions};
+    use starcal_core::ekf::EkfConfig;
+    let l = lens("sxg_double_gauss_45.toml");
+    // every 4th frame (2 s) keeps the test quick; the CLI default is every 0.5 s
+    let o = GeoOptions {
+        stride: 4,
+        noise_px: 0.02,
+        ..GeoOptions::default()
+    };
+    let geo = geo_scenario(&l, &o).unwrap();
+    assert_eq!(geo.frames.len(), 721);
+    assert!(geo.frames.iter().all(|f| f.stars.len() == 3));
+    assert_eq!(geo.frames.last().unwrap().temp_c, -50.0);
+    // observations as the CLI would read them
+    let mut csv = String::from("frame,x_px,y_px,ra_deg,dec_deg,temp_c\n");
+    for (k, f) in geo.frames.iter().enumerate() {
+        for (_, px, v) in &f.stars {
+            let (ra, dec) = starcal_core::vec_to_radec(v);
+            csv.push_str(&format!(
+                "{k},{},{},{},{},{}\n",
+                px.x,
+                px.y,
+                ra.to_degrees(),
+                dec.to_degrees(),
+                f.temp_c
+            ));
+        }
+    }
+    let obs = starcal_core::io::parse_obs(csv.as_bytes(), "geo.csv").unwrap();
+    let f_px = geo.camera.fx();
+    let cfg = EkfConfig {
+        centroid_sigma_rad: o.noise_px / f_px,
+        ..EkfConfig::default()
+    };
+    let run = run_ekf(&geo.camera, &obs, &cfg).unwrap();
+    // the ground (0 C) model is ~20" off in interstar angles over the sweep; the filter fixes it
+    assert!(run.interstar_before > 10.0, "{}", run.interstar_before);
+    assert!(
+        run.interstar_after < 0.2 * run.interstar_before,
+        "{}",
+        run.interstar_after
+    );
+    // consistency: mean NIS per pair near 1
+    let nis: f64 = run.frames.iter().map(|f| f.report.nis).sum();
+    let pairs: usize = run.frames.iter().map(|f| f.report.pairs_used).sum();
+    let m = nis / pairs as f64;
+    assert!(m > 0.7 && m < 1.5, "{m}");
+    let truth: Vec<_> = geo.frames.iter().map(|f| f.q).collect();
+    let e = attitude_errors(&run, &truth).unwrap();
+    // cross-boresight axes near the 3-star noise floor (0.02 px = 1.4" per star)
+    assert!(e[2] < 2.5 && e[3] < 3.0, "{e:?}");
+}

@@ -113,11 +113,116 @@ pub enum Command {
         #[arg(long)]
         truth: Option<PathBuf>,
     },
+    /// Thermal lens: trace chief rays of a prescription.
+    Lens {
+        /// What to do with the lens.
+        #[command(subcommand)]
+        what: LensCmd,
+    },
+    /// Fit the angle-temperature model (seed 000 eq. 11) to a lens prescription or to (alpha,
+    /// beta, t) samples.
+    FitAngleModel {
+        /// Lens prescription (TOML) to trace, or a CSV with columns alpha_deg,beta_deg,temp_c.
+        input: PathBuf,
+        /// Field angles to trace, degrees: start:stop:step.
+        #[arg(long, default_value = "0:12.5:0.25")]
+        alpha_deg: String,
+        /// Temperatures to trace, °C: start:stop:step.
+        #[arg(long, default_value = "0:-50:-5")]
+        temp_c: String,
+        /// Fit without the thermal terms a4..a6.
+        #[arg(long)]
+        no_thermal: bool,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// On-orbit EKF of seed 000: estimate a1..a7 from interstar angles, frame by frame.
+    Ekf {
+        /// Observations (OBS.csv with temp_c).
+        obs: PathBuf,
+        /// Camera file with model angle_thermal (its a1..a7 are the filter's start).
+        #[arg(long)]
+        camera: PathBuf,
+        /// Truth file (from `starcal scenario`): adds attitude errors.
+        #[arg(long)]
+        truth: Option<PathBuf>,
+        /// Process noise, per frame, as a fraction of the initial sigmas.
+        #[arg(long, default_value_t = 0.0)]
+        q_frac: f64,
+        /// Covariance update form.
+        #[arg(long, value_enum, default_value_t)]
+        form: FormArg,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Simulated scenarios.
+    Scenario {
+        /// Which scenario.
+        #[command(subcommand)]
+        what: ScenarioCmd,
+    },
     /// Reproduce the tables and figures of seed 001 (Yuan & Zhang 2017).
     Reproduce {
         /// Which result.
         #[command(subcommand)]
         what: Reproduce,
+    },
+}
+
+/// EKF covariance update form.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq, Default)]
+pub enum FormArg {
+    /// Sequential scalar updates, Joseph form.
+    #[default]
+    Joseph,
+    /// Information form.
+    Information,
+}
+
+/// `starcal lens ...`
+#[derive(Debug, Subcommand)]
+pub enum LensCmd {
+    /// Chief-ray image points: alpha, t -> x, y (detector, mm), h and beta of eq. 12.
+    Trace {
+        /// Lens prescription (TOML).
+        prescription: PathBuf,
+        /// Field angles, degrees: start:stop:step or a comma list.
+        #[arg(long, default_value = "0:12.5:0.5")]
+        alpha_deg: String,
+        /// Temperatures, °C: start:stop:step or a comma list.
+        #[arg(long, default_value = "0")]
+        temp_c: String,
+        /// Print JSON instead of CSV.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// `starcal scenario ...`
+#[derive(Debug, Subcommand)]
+pub enum ScenarioCmd {
+    /// Seed 000 sec. 5: GEO satellite, pitch 10 -> 16 deg at 360 deg/day, 0 to -50 C.
+    Geo {
+        /// Output directory (obs.csv, camera.toml, truth.csv).
+        #[arg(long)]
+        out: PathBuf,
+        /// Lens prescription.
+        #[arg(long, default_value = "data/lens/sxg_double_gauss_45.toml")]
+        lens: PathBuf,
+        /// Target stars per frame (paper: 3).
+        #[arg(long, default_value_t = 3)]
+        stars: usize,
+        /// Centroid noise, pixels.
+        #[arg(long, default_value_t = 0.02)]
+        noise_px: f64,
+        /// Keep every n-th frame (1: a frame every 0.5 s, 2881 frames).
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+        /// Random seed.
+        #[arg(long, default_value_t = 2000)]
+        seed: u64,
     },
 }
 

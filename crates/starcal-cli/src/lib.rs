@@ -7,7 +7,9 @@ pub mod plot;
 pub mod repro;
 pub mod repro000;
 
-use args::{Cli, Command, FormulationArg, ModelArg, Reproduce, SolverArg};
+use args::{
+    Cli, Command, FormArg, FormulationArg, LensCmd, ModelArg, Reproduce, ScenarioCmd, SolverArg,
+};
 use serde_json::{json, Map, Value};
 use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Frame, Metrics, Solver};
 use starcal_core::catalog::Catalog;
@@ -158,6 +160,103 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             );
             Ok(())
         }
+        Command::Lens {
+            what:
+                LensCmd::Trace {
+                    prescription,
+                    alpha_deg,
+                    temp_c,
+                    json,
+                },
+        } => {
+            let lens = io::load_lens(&prescription)?;
+            let alphas = parse_range(&alpha_deg, "--alpha-deg")?;
+            let temps = parse_range(&temp_c, "--temp-c")?;
+            let mut rows = Vec::new();
+            let mut csv = String::from(
+                "alpha_deg,temp_c,x_mm,y_mm,h_mm,beta_deg,alpha_minus_beta_arcsec,exit_angle_deg\n",
+            );
+            for &t in &temps {
+                let tl = lens.at(t);
+                for &a in &alphas {
+                    let cr = tl.chief_ray(math::deg2rad(a)).map_err(|e| Error::Input {
+                        file: prescription.display().to_string(),
+                        line: 0,
+                        field: format!("alpha {a} deg"),
+                        message: e.to_string(),
+                    })?;
+                    let beta = lens.beta(cr.h_mm);
+                    // a field along +y images at -y on the detector (see the optics docs)
+                    let (x, y) = (0.0, -cr.h_mm);
+                    let _ = writeln!(
+                        csv,
+                        "{a},{t},{x:.9},{y:.9},{:.9},{:.9},{:.4},{:.9}",
+                        cr.h_mm,
+                        math::rad2deg(beta),
+                        (math::deg2rad(a) - beta) * ARCSEC_PER_RAD,
+                        math::rad2deg(cr.exit_angle)
+                    );
+                    rows.push(json!({"alpha_deg": a, "temp_c": t, "x_mm": x, "y_mm": y, "h_mm": cr.h_mm,
+                        "beta_deg": math::rad2deg(beta), "exit_angle_deg": math::rad2deg(cr.exit_angle)}));
+                }
+            }
+            if json {
+                let t0 = lens.at(lens.prescription.t_ref_c);
+                println!(
+                    "{}",
+                    pretty(
+                        &json!({"lens": lens.prescription.name, "focal_mm": lens.focal_mm,
+                    "paraxial_efl_mm": t0.paraxial_efl(), "paraxial_bfl_mm": t0.paraxial_bfl(), "rays": rows})
+                    )
+                );
+            } else {
+                print!("{csv}");
+            }
+            Ok(())
+        }
+        Command::FitAngleModel {
+            input,
+            alpha_deg,
+            temp_c,
+            no_thermal,
+            json,
+        } => fit_angle_model_cmd(&input, &alpha_deg, &temp_c, no_thermal, json),
+        Command::Ekf {
+            obs,
+            camera,
+            truth,
+            q_frac,
+            form,
+            json,
+        } => ekf_cmd(&obs, &camera, truth.as_deref(), q_frac, form, json),
+        Command::Scenario {
+            what:
+                ScenarioCmd::Geo {
+                    out,
+                    lens,
+                    stars,
+                    noise_px,
+                    stride,
+                    seed,
+                },
+        } => {
+            let l = io::load_lens(&lens)?;
+            let o = repro000::GeoOptions {
+                stars,
+                noise_px,
+                stride,
+                seed,
+                ..repro000::GeoOptions::default()
+            };
+            let geo = repro000::geo_scenario(&l, &o)?;
+            repro000::write_geo(&out, &geo, &o, &l)?;
+            eprintln!(
+                "wrote {} frames to {}/obs.csv, camera.toml, truth.csv",
+                geo.frames.len(),
+                out.display()
+            );
+            Ok(())
+        }
         Command::Reproduce { what } => match what {
             Reproduce::Zy3 { obs, json } => repro::zy3(obs.as_deref(), json),
             Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
@@ -179,6 +278,232 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             } => repro::fig2(&out, trials, step, seed),
         },
     }
+}
+
+/// Parses `start:stop:step` or a comma-separated list of numbers.
+pub fn parse_range(s: &str, what: &str) -> Result<Vec<f64>, Error> {
+    let bad = |m: &str| Error::Input {
+        file: what.into(),
+        line: 0,
+        field: s.into(),
+        message: m.into(),
+    };
+    let nums = |t: &str| t.trim().parse::<f64>().ok().filter(|v| v.is_finite());
+    if s.contains(':') {
+        let p: Vec<f64> = s
+            .split(':')
+            .map(nums)
+            .collect::<Option<_>>()
+            .ok_or_else(|| bad("expected start:stop:step"))?;
+        if p.len() != 3 || p[2] == 0.0 || (p[1] - p[0]) * p[2] < 0.0 {
+            return Err(bad("expected start:stop:step with a step towards stop"));
+        }
+        let n = ((p[1] - p[0]) / p[2] + 1e-9).floor() as usize;
+        if n > 100_000 {
+            return Err(bad("more than 100000 values"));
+        }
+        Ok((0..=n).map(|i| p[0] + i as f64 * p[2]).collect())
+    } else {
+        s.split(',')
+            .map(nums)
+            .collect::<Option<Vec<_>>>()
+            .ok_or_else(|| bad("expected numbers"))
+    }
+}
+
+fn fit_angle_model_cmd(
+    input: &Path,
+    alpha_deg: &str,
+    temp_c: &str,
+    no_thermal: bool,
+    json: bool,
+) -> Result<(), Error> {
+    let name = input.display().to_string();
+    let (al, be, te) = if input.extension().is_some_and(|e| e == "toml") {
+        let lens = io::load_lens(input)?;
+        let alphas: Vec<f64> = parse_range(alpha_deg, "--alpha-deg")?
+            .into_iter()
+            .map(math::deg2rad)
+            .collect();
+        let temps = parse_range(temp_c, "--temp-c")?;
+        let s = lens
+            .sample(&alphas, &temps)
+            .map_err(|e| in_file(input, e))?;
+        (
+            s.iter().map(|x| x.alpha).collect::<Vec<_>>(),
+            s.iter().map(|x| x.beta).collect::<Vec<_>>(),
+            s.iter().map(|x| x.t_c).collect::<Vec<_>>(),
+        )
+    } else {
+        let text = std::fs::read_to_string(input).map_err(|e| Error::Input {
+            file: name.clone(),
+            line: 0,
+            field: String::new(),
+            message: format!("cannot read: {e}"),
+        })?;
+        let (mut al, mut be, mut te) = (Vec::new(), Vec::new(), Vec::new());
+        let mut header: Option<[usize; 3]> = None;
+        for (i, line) in text.lines().enumerate() {
+            let l = line.trim();
+            if l.is_empty() || l.starts_with('#') {
+                continue;
+            }
+            let f: Vec<&str> = l.split(',').map(str::trim).collect();
+            let Some(h) = header else {
+                let col = |c: &str| {
+                    f.iter().position(|x| *x == c).ok_or_else(|| Error::Input {
+                        file: name.clone(),
+                        line: i + 1,
+                        field: c.into(),
+                        message: "missing required column".into(),
+                    })
+                };
+                header = Some([col("alpha_deg")?, col("beta_deg")?, col("temp_c")?]);
+                continue;
+            };
+            let mut v = [0.0; 3];
+            for (k, c) in ["alpha_deg", "beta_deg", "temp_c"].iter().enumerate() {
+                v[k] = f
+                    .get(h[k])
+                    .and_then(|s| s.parse::<f64>().ok())
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| Error::Input {
+                        file: name.clone(),
+                        line: i + 1,
+                        field: (*c).into(),
+                        message: "not a finite number".into(),
+                    })?;
+            }
+            al.push(math::deg2rad(v[0]));
+            be.push(math::deg2rad(v[1]));
+            te.push(v[2]);
+        }
+        (al, be, te)
+    };
+    let (a, rms) = starcal_core::camera::angle::fit(&al, &be, &te, !no_thermal)
+        .map_err(|e| in_file(input, e))?;
+    let n = al.len() as f64;
+    let before = (al
+        .iter()
+        .zip(&be)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    if json {
+        let names = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
+        let co: Map<String, Value> = names
+            .iter()
+            .zip(a)
+            .map(|(k, v)| ((*k).to_string(), json!(v)))
+            .collect();
+        println!(
+            "{}",
+            pretty(&json!({"samples": al.len(), "coefficients": co,
+            "rmse_alpha_minus_beta_deg": {"before": math::rad2deg(before), "after": math::rad2deg(rms)}}))
+        );
+    } else {
+        println!(
+            "{} samples; RMSE of alpha - beta: {:.6} deg before, {:.6} deg after the model",
+            al.len(),
+            math::rad2deg(before),
+            math::rad2deg(rms)
+        );
+        for (k, v) in a.iter().enumerate() {
+            println!("a{} = {v:.15e}", k + 1);
+        }
+    }
+    Ok(())
+}
+
+fn ekf_cmd(
+    obs: &Path,
+    camera: &Path,
+    truth: Option<&Path>,
+    q_frac: f64,
+    form: FormArg,
+    json: bool,
+) -> Result<(), Error> {
+    use starcal_core::ekf::{EkfConfig, UpdateForm};
+    let (o, cf) = load(obs, camera, None)?;
+    let mut cfg = EkfConfig {
+        centroid_sigma_rad: cf.noise_px.unwrap_or(0.05) / cf.camera.fx(),
+        form: match form {
+            FormArg::Joseph => UpdateForm::SequentialJoseph,
+            FormArg::Information => UpdateForm::Information,
+        },
+        ..EkfConfig::default()
+    };
+    if !(q_frac >= 0.0 && q_frac.is_finite()) {
+        return Err(Error::Input {
+            file: "--q-frac".into(),
+            line: 0,
+            field: q_frac.to_string(),
+            message: "must be a non-negative number".into(),
+        });
+    }
+    cfg.q_sigma = core::array::from_fn(|k| cfg.p0_sigma[k] * q_frac);
+    let run = repro000::run_ekf(&cf.camera, &o, &cfg).map_err(|e| in_file(obs, e))?;
+    let names = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
+    let errs = match truth {
+        Some(t) => Some(
+            repro000::attitude_errors(&run, &repro000::read_truth(t)?)
+                .map_err(|e| in_file(t, e))?,
+        ),
+        None => None,
+    };
+    let nis: f64 = run.frames.iter().map(|f| f.report.nis).sum();
+    let pairs: usize = run.frames.iter().map(|f| f.report.pairs_used).sum();
+    if json {
+        let co: Map<String, Value> = names
+            .iter()
+            .zip(run.a)
+            .map(|(k, v)| ((*k).to_string(), json!(v)))
+            .collect();
+        let sg: Map<String, Value> = names
+            .iter()
+            .zip(run.sigma)
+            .map(|(k, v)| ((*k).to_string(), json!(v)))
+            .collect();
+        let frames: Vec<Value> = run
+            .frames
+            .iter()
+            .map(|f| {
+                let (y, p, r) = f.q.to_ypr();
+                json!({"frame": label_json(&f.label), "quaternion": f.q.to_array(), "yaw_deg": math::rad2deg(y),
+                    "pitch_deg": math::rad2deg(p), "roll_deg": math::rad2deg(r), "temp_c": f.temp_c,
+                    "nis": f.report.nis, "pairs_used": f.report.pairs_used, "pairs_rejected": f.report.pairs_rejected})
+            })
+            .collect();
+        let mut v = json!({
+            "coefficients": co, "sigma": sg, "frames": frames,
+            "interstar_rms_arcsec": {"before": run.interstar_before, "after": run.interstar_after},
+            "nis_mean_per_pair": nis / pairs.max(1) as f64,
+        });
+        if let Some(e) = errs {
+            v["attitude_error_arcsec"] = json!({"total": e[0], "yaw": e[1], "pitch": e[2], "roll": e[3],
+                "frames": "RMS over the last 80% of the frames"});
+        }
+        println!("{}", pretty(&v));
+    } else {
+        println!(
+            "starcal ekf: {} frames, {} pairs used; mean NIS per pair {:.3}",
+            run.frames.len(),
+            pairs,
+            nis / pairs.max(1) as f64
+        );
+        println!(
+            "interstar RMS: {:.4}\" with the initial coefficients, {:.4}\" with the final ones",
+            run.interstar_before, run.interstar_after
+        );
+        for (k, n) in names.iter().enumerate() {
+            println!("{n} = {:>22.12e}  ± {:.3e}", run.a[k], run.sigma[k]);
+        }
+        if let Some(e) = errs {
+            println!("attitude error (RMS over the last 80% of frames): total {:.4}\", yaw {:.4}\", pitch {:.4}\", roll {:.4}\"", e[0], e[1], e[2], e[3]);
+        }
+    }
+    Ok(())
 }
 
 /// Attaches the observation file to an error of the numerical core.

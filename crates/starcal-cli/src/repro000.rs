@@ -357,3 +357,368 @@ pub fn angle_model(lens: &Lens, fields: usize, seed: u64, as_json: bool) -> Resu
     print!("{t}");
     Ok(())
 }
+
+/// Settings of the GEO scenario of seed 000 sec. 5.
+#[derive(Debug, Clone, Copy)]
+pub struct GeoOptions {
+    /// Target stars per frame (the paper: 3).
+    pub stars: usize,
+    /// Centroid noise, pixels (1-sigma per axis).
+    pub noise_px: f64,
+    /// Faintest magnitude (Hp).
+    pub mag_limit: f64,
+    /// Seconds between frames (the paper: 0.5 s).
+    pub dt_s: f64,
+    /// Keep every `stride`-th frame.
+    pub stride: usize,
+    /// Random seed of the noise.
+    pub seed: u64,
+}
+
+impl Default for GeoOptions {
+    fn default() -> Self {
+        Self {
+            stars: 3,
+            noise_px: 0.02,
+            mag_limit: 6.5,
+            dt_s: 0.5,
+            stride: 1,
+            seed: 2000,
+        }
+    }
+}
+
+/// One frame of the scenario.
+#[derive(Debug, Clone)]
+pub struct GeoFrame {
+    /// Time since the start, s.
+    pub time_s: f64,
+    /// Lens temperature, °C.
+    pub temp_c: f64,
+    /// True attitude `q_body_from_inertial`.
+    pub q: Quaternion,
+    /// `(hip, observed pixel, inertial unit vector)` of the target stars.
+    pub stars: Vec<(u32, Vec2, Vec3)>,
+}
+
+/// The scenario: frames, the true angle-model coefficients and the ground (0 °C) coefficients the
+/// filter starts from.
+pub struct Geo {
+    /// Frames.
+    pub frames: Vec<GeoFrame>,
+    /// a1..a7 fitted to the lens over 0..-50 °C (the truth the EKF should find).
+    pub truth_a: [f64; 7],
+    /// a1..a7 fitted at 0 °C without thermal terms (the ground calibration, `x(0)`).
+    pub ground_a: [f64; 7],
+    /// The angle-model camera with the ground coefficients.
+    pub camera: Camera,
+}
+
+/// Seed 000 sec. 5: a GEO satellite pitching at 360°/24 h from 10° to 16° with yaw = roll = 10°,
+/// a frame every 0.5 s, temperature falling linearly from 0 to -50 °C, the target stars between 3°
+/// and 9° from the boresight imaged through the ray-traced lens at the frame's temperature.
+pub fn geo_scenario(lens: &Lens, o: &GeoOptions) -> Result<Geo, Error> {
+    let samples = lens.sample(&fit_alphas(), &fit_temps())?;
+    let col = |f: fn(&starcal_core::optics::AngleSample) -> f64| {
+        samples.iter().map(f).collect::<Vec<_>>()
+    };
+    let (truth_a, _) = angle::fit(&col(|s| s.alpha), &col(|s| s.beta), &col(|s| s.t_c), true)?;
+    let s0: Vec<_> = samples.iter().filter(|s| s.t_c == 0.0).collect();
+    let (ground_a, _) = angle::fit(
+        &s0.iter().map(|s| s.alpha).collect::<Vec<_>>(),
+        &s0.iter().map(|s| s.beta).collect::<Vec<_>>(),
+        &s0.iter().map(|s| s.t_c).collect::<Vec<_>>(),
+        false,
+    )?;
+    let cat = Catalog::bundled()?.brighter_than(o.mag_limit);
+    let rate = math::deg2rad(360.0 / 86400.0);
+    let span = math::deg2rad(6.0);
+    let n_frames = (span / (rate * o.dt_s)).round() as usize + 1;
+    let (lo, hi) = (math::cos(math::deg2rad(9.0)), math::cos(math::deg2rad(3.0)));
+    let mut rng = Rng::new(o.seed);
+    let mut frames = Vec::new();
+    for k in (0..n_frames).step_by(o.stride.max(1)) {
+        let time_s = k as f64 * o.dt_s;
+        // + 0.0 turns the -0.0 of the first frame into 0.0
+        let temp_c = -50.0 * k as f64 / (n_frames - 1).max(1) as f64 + 0.0;
+        let pitch = math::deg2rad(10.0) + rate * time_s;
+        let q = Quaternion::from_ypr(math::deg2rad(10.0), pitch, math::deg2rad(10.0));
+        let tl = lens.at(temp_c);
+        let a = q.to_dcm();
+        let mut cand: Vec<(f64, u32, Vec3, Vec3)> = cat
+            .stars
+            .iter()
+            .filter_map(|s| {
+                let v = s.direction_at(2000.0);
+                let w = a * v;
+                (w.z >= lo && w.z <= hi).then_some((s.mag, s.hip, v, w))
+            })
+            .collect();
+        cand.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+        let mut stars = Vec::with_capacity(o.stars);
+        for (_, hip, v, w) in cand {
+            if stars.len() == o.stars {
+                break;
+            }
+            if let Some(px) = lens_pixel(lens, &tl, &w)? {
+                let noise = Vec2::new(rng.normal(), rng.normal()) * o.noise_px;
+                stars.push((hip, px + noise, v));
+            }
+        }
+        if stars.len() < 2 {
+            return Err(Error::TooFewStars {
+                needed: 2,
+                got: stars.len(),
+            });
+        }
+        frames.push(GeoFrame {
+            time_s,
+            temp_c,
+            q,
+            stars,
+        });
+    }
+    Ok(Geo {
+        frames,
+        truth_a,
+        ground_a,
+        camera: angle_camera(lens, &ground_a),
+    })
+}
+
+/// Writes the scenario: `DIR/obs.csv` (with `temp_c`, `time_s`), `DIR/camera.toml` (the angle
+/// model with the ground coefficients) and `DIR/truth.csv` (true quaternion and a1..a7 per frame).
+pub fn write_geo(
+    dir: &std::path::Path,
+    geo: &Geo,
+    o: &GeoOptions,
+    lens: &Lens,
+) -> Result<(), Error> {
+    let mut obs = format!(
+        "# seed 000 GEO scenario: {} frames, {} target stars, centroid noise {} px, lens '{}'\nframe,star,x_px,y_px,ra_deg,dec_deg,temp_c,time_s\n",
+        geo.frames.len(),
+        o.stars,
+        o.noise_px,
+        lens.prescription.name
+    );
+    let mut truth = String::from("frame,time_s,temp_c,q0,q1,q2,q3,a1,a2,a3,a4,a5,a6,a7\n");
+    for (k, f) in geo.frames.iter().enumerate() {
+        for (hip, px, v) in &f.stars {
+            let (ra, dec) = starcal_core::vec_to_radec(v);
+            let _ = writeln!(
+                obs,
+                "{k},{hip},{:.6},{:.6},{:.9},{:.9},{:.4},{:.3}",
+                px.x,
+                px.y,
+                math::rad2deg(ra),
+                math::rad2deg(dec),
+                f.temp_c,
+                f.time_s
+            );
+        }
+        let q = f.q.to_array();
+        let _ = write!(
+            truth,
+            "{k},{:.3},{:.4},{:.15},{:.15},{:.15},{:.15}",
+            f.time_s, f.temp_c, q[0], q[1], q[2], q[3]
+        );
+        for a in geo.truth_a {
+            let _ = write!(truth, ",{a:.15e}");
+        }
+        truth.push('\n');
+    }
+    let mut cam = format!(
+        "# seed 000 star sensor: angle-temperature model, ground coefficients (0 C fit, no thermal terms)\nmodel = \"angle_thermal\"\nwidth = {DETECTOR_PX}\nheight = {DETECTOR_PX}\nfocal_mm = {}\npixel_pitch_um = {}\nx0_px = {}\ny0_px = {}\nnoise_px = {}\nt_ref_c = 0.0\n",
+        lens.focal_mm,
+        PITCH_MM * 1000.0,
+        DETECTOR_PX / 2.0,
+        DETECTOR_PX / 2.0,
+        o.noise_px.max(0.01)
+    );
+    for (k, a) in geo.ground_a.iter().enumerate() {
+        let _ = writeln!(cam, "a{} = {a:.15e}", k + 1);
+    }
+    crate::write_file(&dir.join("obs.csv"), &obs)?;
+    crate::write_file(&dir.join("truth.csv"), &truth)?;
+    crate::write_file(&dir.join("camera.toml"), &cam)?;
+    Ok(())
+}
+
+/// Per-frame result of [`run_ekf`].
+#[derive(Debug, Clone)]
+pub struct EkfFrame {
+    /// Frame label.
+    pub label: String,
+    /// Temperature used, °C.
+    pub temp_c: f64,
+    /// QUEST attitude with the estimate after this frame's update.
+    pub q: Quaternion,
+    /// NIS of the update and pairs used / rejected.
+    pub report: starcal_core::ekf::UpdateReport,
+    /// Estimate after the update.
+    pub a: [f64; 7],
+    /// Its 1-sigma.
+    pub sigma: [f64; 7],
+}
+
+/// Result of [`run_ekf`].
+pub struct EkfRun {
+    /// Final coefficients.
+    pub a: [f64; 7],
+    /// Final 1-sigma.
+    pub sigma: [f64; 7],
+    /// Frames.
+    pub frames: Vec<EkfFrame>,
+    /// Interstar-angle RMS over all frames with the initial coefficients, arcsec.
+    pub interstar_before: f64,
+    /// Same with the final coefficients, arcsec.
+    pub interstar_after: f64,
+}
+
+/// Compile-time maximum of stars per frame of the CLI's filter.
+pub const EKF_MAX_STARS: usize = 32;
+
+/// Runs the EKF over the frames of `obs` in file order.
+pub fn run_ekf(
+    camera: &Camera,
+    obs: &starcal_core::io::Observations,
+    cfg: &starcal_core::ekf::EkfConfig,
+) -> Result<EkfRun, Error> {
+    use starcal_core::ekf::{Ekf, EkfStar};
+    if camera.model != Model::AngleThermal {
+        return Err(Error::InvalidParameter {
+            name: "model",
+            reason: "the EKF estimates the angle_thermal model's a1..a7",
+        });
+    }
+    let x0: [f64; 7] = core::array::from_fn(|k| camera.get(Param::ANGLE[k]));
+    let mut f = Ekf::<EKF_MAX_STARS>::new(x0, *cfg)?;
+    let frames = obs.frames();
+    let mut out = Vec::with_capacity(frames.len());
+    let mut buf = Vec::with_capacity(EKF_MAX_STARS);
+    for (label, fr) in obs.frame_labels.iter().zip(&frames) {
+        let t = fr.temp_c.unwrap_or(camera.temp_c);
+        buf.clear();
+        buf.extend(fr.stars.iter().map(|s| EkfStar {
+            px: s.px,
+            inertial: s.inertial,
+        }));
+        let report = f.update(camera, &buf, t).map_err(|e| Error::Input {
+            file: String::from("observations"),
+            line: 0,
+            field: format!("frame {label}"),
+            message: e.to_string(),
+        })?;
+        let cam = f.camera(camera).at_temperature(t);
+        let w: Vec<Vec3> = fr
+            .stars
+            .iter()
+            .map(|s| cam.pixel_to_vector(&s.px))
+            .collect::<Result<_, _>>()?;
+        let v: Vec<Vec3> = fr.stars.iter().map(|s| s.inertial).collect();
+        let q = quest(&w, &v, None)?.quaternion;
+        out.push(EkfFrame {
+            label: label.clone(),
+            temp_c: t,
+            q,
+            report,
+            a: f.x,
+            sigma: f.sigma(),
+        });
+    }
+    let rms = |c: &Camera| -> Result<f64, Error> {
+        let e = calib::interstar_errors(c, &frames)?;
+        let (s, n) = e
+            .iter()
+            .flatten()
+            .fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+        Ok((s / n.max(1) as f64).sqrt() * ARCSEC_PER_RAD)
+    };
+    Ok(EkfRun {
+        a: f.x,
+        sigma: f.sigma(),
+        interstar_before: rms(camera)?,
+        interstar_after: rms(&f.camera(camera))?,
+        frames: out,
+    })
+}
+
+/// Attitude error of an EKF run against a truth file's quaternions: RMS over the frames after
+/// convergence (the last 80 % of the sequence), total angle and per yaw/pitch/roll, arcsec.
+pub fn attitude_errors(run: &EkfRun, truth: &[Quaternion]) -> Result<[f64; 4], Error> {
+    if truth.len() != run.frames.len() {
+        return Err(Error::LengthMismatch {
+            expected: run.frames.len(),
+            got: truth.len(),
+        });
+    }
+    let start = run.frames.len() / 5;
+    let mut acc = [0.0f64; 4];
+    let mut n = 0.0f64;
+    let wrap = |x: f64| {
+        (x + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
+    };
+    for (f, qt) in run.frames.iter().zip(truth).skip(start) {
+        let (y, p, r) = f.q.to_ypr();
+        let (yt, pt, rt) = qt.to_ypr();
+        let e = [f.q.angle_to(*qt), wrap(y - yt), wrap(p - pt), wrap(r - rt)];
+        for k in 0..4 {
+            acc[k] += e[k] * e[k];
+        }
+        n += 1.0;
+    }
+    Ok(acc.map(|s| (s / n.max(1.0)).sqrt() * ARCSEC_PER_RAD))
+}
+
+/// Reads the quaternions of a truth.csv written by [`write_geo`].
+pub fn read_truth(path: &std::path::Path) -> Result<Vec<Quaternion>, Error> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| Error::Input {
+        file: name.clone(),
+        line: 0,
+        field: String::new(),
+        message: format!("cannot read: {e}"),
+    })?;
+    let mut out = Vec::new();
+    let mut cols: Option<[usize; 4]> = None;
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim();
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let f: Vec<&str> = l.split(',').map(str::trim).collect();
+        let Some(c) = cols else {
+            let find = |n: &str| {
+                f.iter().position(|x| *x == n).ok_or_else(|| Error::Input {
+                    file: name.clone(),
+                    line: i + 1,
+                    field: n.into(),
+                    message: "missing required column".into(),
+                })
+            };
+            cols = Some([find("q0")?, find("q1")?, find("q2")?, find("q3")?]);
+            continue;
+        };
+        let mut q = [0.0; 4];
+        for k in 0..4 {
+            q[k] = f
+                .get(c[k])
+                .and_then(|s| s.parse::<f64>().ok())
+                .ok_or_else(|| Error::Input {
+                    file: name.clone(),
+                    line: i + 1,
+                    field: format!("q{k}"),
+                    message: "not a number".into(),
+                })?;
+        }
+        out.push(
+            Quaternion::try_new(q[0], q[1], q[2], q[3]).map_err(|e| Error::Input {
+                file: name.clone(),
+                line: i + 1,
+                field: "q0".into(),
+                message: e.to_string(),
+            })?,
+        );
+    }
+    Ok(out)
+}

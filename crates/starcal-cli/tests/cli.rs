@@ -308,3 +308,76 @@ fn fig2_writes_csv_and_png() {
         &["step"],
     );
 }
+
+#[test]
+fn lens_trace_fit_scenario_and_ekf() {
+    let r = root();
+    let lens = r.join("data/lens/sxg_double_gauss_45.toml");
+    let (code, out, err) = run(&[
+        "lens",
+        "trace",
+        lens.to_str().unwrap(),
+        "--alpha-deg",
+        "0,5,10",
+        "--temp-c",
+        "0,-50",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(out.lines().count(), 7, "{out}");
+    assert!(out.starts_with("alpha_deg,temp_c,x_mm,y_mm,h_mm,beta_deg"));
+    let (code, out, _) = run(&["fit-angle-model", lens.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(v["coefficients"]["a3"].as_f64().unwrap() > 0.9);
+    let dir = std::env::temp_dir().join(format!("starcal-cli-geo-{}", std::process::id()));
+    let (code, _, err) = run(&[
+        "scenario",
+        "geo",
+        "--out",
+        dir.to_str().unwrap(),
+        "--lens",
+        lens.to_str().unwrap(),
+        "--stride",
+        "20",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = run(&[
+        "ekf",
+        dir.join("obs.csv").to_str().unwrap(),
+        "--camera",
+        dir.join("camera.toml").to_str().unwrap(),
+        "--truth",
+        dir.join("truth.csv").to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for k in ["a1", "a2", "a3", "a4", "a5", "a6", "a7"] {
+        assert!(
+            v["coefficients"][k].is_f64() && v["sigma"][k].as_f64().unwrap() > 0.0,
+            "{k}"
+        );
+    }
+    let f0 = &v["frames"][0];
+    for k in ["frame", "quaternion", "yaw_deg", "pitch_deg", "roll_deg"] {
+        assert!(!f0[k].is_null(), "{k}");
+    }
+    assert!(
+        v["interstar_rms_arcsec"]["after"].as_f64().unwrap()
+            < v["interstar_rms_arcsec"]["before"].as_f64().unwrap()
+    );
+    for k in ["total", "yaw", "pitch", "roll"] {
+        assert!(v["attitude_error_arcsec"][k].as_f64().unwrap() > 0.0, "{k}");
+    }
+    // the EKF needs the angle model
+    let cam = tmp("radial.toml", CAMERA.as_bytes());
+    expect_error(
+        &[
+            "ekf",
+            dir.join("obs.csv").to_str().unwrap(),
+            "--camera",
+            cam.to_str().unwrap(),
+        ],
+        &["angle_thermal"],
+    );
+}

@@ -384,7 +384,23 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
     };
     let width = positive("width", get("width", true)?)?.unwrap_or(1.0);
     let height = positive("height", get("height", true)?)?.unwrap_or(1.0);
-    let f = positive("f_px", get("f_px", true)?)?.unwrap_or(1.0);
+    // f_px, or focal_mm with pixel_pitch_um (the angle model's camera files give those)
+    let f = match (
+        get("f_px", false)?,
+        get("focal_mm", false)?,
+        get("pixel_pitch_um", false)?,
+    ) {
+        (Some(f), _, _) => positive("f_px", Some(f))?.unwrap_or(1.0),
+        (None, Some(fmm), Some(pitch)) if fmm > 0.0 && pitch > 0.0 => fmm * 1000.0 / pitch,
+        _ => {
+            return Err(input_err(
+                name,
+                0,
+                "f_px",
+                "required key is missing (or give focal_mm and pixel_pitch_um)",
+            ))
+        }
+    };
     let x0 = get("x0_px", true)?.unwrap_or(0.0);
     let y0 = get("y0_px", true)?.unwrap_or(0.0);
     let model = match table.get("model") {
@@ -394,7 +410,7 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
                 name,
                 key_line(text, "model"),
                 "model",
-                format!("unknown model '{s}' (known: pinhole, radial3, brown)"),
+                format!("unknown model '{s}' (known: pinhole, radial3, brown, angle_thermal)"),
             )
         })?,
         Some(other) => {
@@ -422,7 +438,17 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
     let noise_px = positive("noise_px", get("noise_px", false)?)?;
     let pixel_pitch_um = positive("pixel_pitch_um", get("pixel_pitch_um", false)?)?;
     let t_ref_c = get("t_ref_c", false)?;
-    const KNOWN: [&str; 20] = [
+    if let Some(t) = t_ref_c {
+        camera.temp_c = t;
+    }
+    const KNOWN: [&str; 27] = [
+        "a1",
+        "a2",
+        "a3",
+        "a4",
+        "a5",
+        "a6",
+        "a7",
         "width",
         "height",
         "f_px",
