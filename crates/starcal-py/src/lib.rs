@@ -124,6 +124,13 @@ impl PyCamera {
         })
     }
 
+    /// The same camera at operating temperature `temp_c` (°C; used by angle_thermal).
+    fn at_temperature(&self, temp_c: f64) -> Self {
+        Self {
+            inner: self.inner.at_temperature(temp_c),
+        }
+    }
+
     /// Distortion model name.
     #[getter]
     fn model(&self) -> &'static str {
@@ -541,11 +548,239 @@ fn read_obs<'py>(py: Python<'py>, path: &str) -> PyResult<Bound<'py, PyDict>> {
     Ok(d)
 }
 
+/// Two 1-D arrays returned together.
+type ArrayPair<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
+
+/// A lens prescription with its thermal model (the ray tracer of seed 000's ZEMAX stand-in).
+#[pyclass(module = "starcal._starcal", name = "Lens", from_py_object)]
+#[derive(Clone)]
+pub struct PyLens {
+    inner: starcal_core::optics::Lens,
+}
+
+#[pymethods]
+impl PyLens {
+    /// Lens(path): reads a prescription TOML (glasses from the bundled SCHOTT data).
+    #[new]
+    fn new(path: &str) -> PyResult<Self> {
+        Ok(Self {
+            inner: io::load_lens(std::path::Path::new(path)).map_err(err)?,
+        })
+    }
+
+    /// Nominal focal length of eq. 12, mm.
+    #[getter]
+    fn focal_mm(&self) -> f64 {
+        self.inner.focal_mm
+    }
+
+    /// Paraxial focal length at temperature `temp_c`, mm.
+    fn paraxial_efl(&self, temp_c: f64) -> f64 {
+        self.inner.at(temp_c).paraxial_efl()
+    }
+
+    /// Chief rays: image height h_mm (N,) and emergent angle beta_rad (N,) of eq. 12 for field
+    /// angles alpha_deg (N,) at temperature temp_c.
+    fn trace<'py>(
+        &self,
+        py: Python<'py>,
+        alpha_deg: PyReadonlyArray1<'_, f64>,
+        temp_c: f64,
+    ) -> PyResult<ArrayPair<'py>> {
+        let tl = self.inner.at(temp_c);
+        let a = alpha_deg.as_array();
+        let mut h = Vec::with_capacity(a.len());
+        let mut b = Vec::with_capacity(a.len());
+        for &x in a {
+            let cr = tl.chief_ray(math::deg2rad(x)).map_err(err)?;
+            h.push(cr.h_mm);
+            b.push(self.inner.beta(cr.h_mm));
+        }
+        Ok((
+            Array1::from(h).into_pyarray(py),
+            Array1::from(b).into_pyarray(py),
+        ))
+    }
+}
+
+/// Least-squares fit of the angle model (seed 000 eq. 11): returns (a (7,), rms_rad).
+#[pyfunction]
+#[pyo3(signature = (alpha_rad, beta_rad, temp_c, thermal=true))]
+fn fit_angle_model<'py>(
+    py: Python<'py>,
+    alpha_rad: PyReadonlyArray1<'_, f64>,
+    beta_rad: PyReadonlyArray1<'_, f64>,
+    temp_c: PyReadonlyArray1<'_, f64>,
+    thermal: bool,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, f64)> {
+    let (a, rms) = starcal_core::camera::angle::fit(
+        &alpha_rad.as_array().to_vec(),
+        &beta_rad.as_array().to_vec(),
+        &temp_c.as_array().to_vec(),
+        thermal,
+    )
+    .map_err(err)?;
+    Ok((Array1::from(a.to_vec()).into_pyarray(py), rms))
+}
+
+/// Maximum stars per frame of the Python EKF.
+const PY_EKF_MAX: usize = 32;
+
+/// The on-orbit EKF of seed 000 (fixed size, at most 32 stars per frame).
+#[pyclass(module = "starcal._starcal", name = "Ekf", from_py_object)]
+#[derive(Clone)]
+pub struct PyEkf {
+    inner: starcal_core::ekf::Ekf<PY_EKF_MAX>,
+    camera: CoreCamera,
+}
+
+#[pymethods]
+impl PyEkf {
+    /// Ekf(camera, centroid_sigma_rad, p0_sigma=None, q_sigma=None, form="joseph", gate=25):
+    /// starts at the camera's a1..a7.
+    #[new]
+    #[pyo3(signature = (camera, centroid_sigma_rad, p0_sigma=None, q_sigma=None, form="joseph", gate=25.0))]
+    fn new(
+        camera: &PyCamera,
+        centroid_sigma_rad: f64,
+        p0_sigma: Option<PyReadonlyArray1<'_, f64>>,
+        q_sigma: Option<PyReadonlyArray1<'_, f64>>,
+        form: &str,
+        gate: f64,
+    ) -> PyResult<Self> {
+        use starcal_core::ekf::{Ekf, EkfConfig, UpdateForm};
+        if camera.inner.model != Model::AngleThermal {
+            return Err(PyValueError::new_err(
+                "the EKF needs a camera with model='angle_thermal'",
+            ));
+        }
+        let mut cfg = EkfConfig {
+            centroid_sigma_rad,
+            gate,
+            ..EkfConfig::default()
+        };
+        cfg.form = match form {
+            "joseph" => UpdateForm::SequentialJoseph,
+            "information" => UpdateForm::Information,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "form must be 'joseph' or 'information', got '{other}'"
+                )))
+            }
+        };
+        let seven = |name: &str, a: &PyReadonlyArray1<'_, f64>| -> PyResult<[f64; 7]> {
+            let v = a.as_array();
+            if v.len() != 7 {
+                return Err(shape_err(name, "(7,)", v.shape()));
+            }
+            Ok(core::array::from_fn(|k| v[k]))
+        };
+        if let Some(p) = &p0_sigma {
+            cfg.p0_sigma = seven("p0_sigma", p)?;
+        }
+        if let Some(q) = &q_sigma {
+            cfg.q_sigma = seven("q_sigma", q)?;
+        }
+        let x0: [f64; 7] = core::array::from_fn(|k| camera.inner.get(Param::ANGLE[k]));
+        Ok(Self {
+            inner: Ekf::new(x0, cfg).map_err(err)?,
+            camera: camera.inner,
+        })
+    }
+
+    /// Processes one frame: pixels x_px, y_px (N,), catalog ra_deg, dec_deg (N,), temperature.
+    /// Returns a dict with pairs_used, pairs_rejected, nis, rms_before_arcsec.
+    fn update<'py>(
+        &mut self,
+        py: Python<'py>,
+        x_px: PyReadonlyArray1<'_, f64>,
+        y_px: PyReadonlyArray1<'_, f64>,
+        ra_deg: PyReadonlyArray1<'_, f64>,
+        dec_deg: PyReadonlyArray1<'_, f64>,
+        temp_c: f64,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        use starcal_core::ekf::EkfStar;
+        let (x, y, r, d) = (
+            x_px.as_array(),
+            y_px.as_array(),
+            ra_deg.as_array(),
+            dec_deg.as_array(),
+        );
+        let n = x.len();
+        if y.len() != n || r.len() != n || d.len() != n {
+            return Err(PyValueError::new_err(
+                "x_px, y_px, ra_deg, dec_deg must have the same length",
+            ));
+        }
+        if n > PY_EKF_MAX {
+            return Err(PyValueError::new_err(format!(
+                "at most {PY_EKF_MAX} stars per frame, got {n}"
+            )));
+        }
+        let mut stars = [EkfStar {
+            px: Vec2::zeros(),
+            inertial: Vec3::z(),
+        }; PY_EKF_MAX];
+        for i in 0..n {
+            stars[i] = EkfStar {
+                px: Vec2::new(x[i], y[i]),
+                inertial: radec_deg_to_vec(r[i], d[i]),
+            };
+        }
+        let cam = self.camera;
+        let rep = self.inner.update(&cam, &stars[..n], temp_c).map_err(err)?;
+        let out = PyDict::new(py);
+        out.set_item("pairs_used", rep.pairs_used)?;
+        out.set_item("pairs_rejected", rep.pairs_rejected)?;
+        out.set_item("nis", rep.nis)?;
+        out.set_item(
+            "rms_before_arcsec",
+            rep.rms_before * starcal_core::ARCSEC_PER_RAD,
+        )?;
+        Ok(out)
+    }
+
+    /// Current estimate a1..a7, shape (7,).
+    #[getter]
+    fn x<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        Array1::from(self.inner.x.to_vec()).into_pyarray(py)
+    }
+
+    /// 1-sigma of a1..a7, shape (7,).
+    #[getter]
+    fn sigma<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        Array1::from(self.inner.sigma().to_vec()).into_pyarray(py)
+    }
+
+    /// Covariance of a1..a7, shape (7, 7).
+    #[getter]
+    fn covariance<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let c = self.inner.covariance();
+        Array2::from_shape_fn((7, 7), |(i, j)| c[i][j]).into_pyarray(py)
+    }
+
+    /// Frames processed.
+    #[getter]
+    fn frames(&self) -> usize {
+        self.inner.frames
+    }
+
+    /// The camera with the current coefficients.
+    fn camera(&self) -> PyCamera {
+        PyCamera {
+            inner: self.inner.camera(&self.camera),
+        }
+    }
+}
+
 /// The native module `starcal._starcal`.
 #[pymodule]
 fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("StarcalError", m.py().get_type::<StarcalError>())?;
     m.add_class::<PyCamera>()?;
+    m.add_class::<PyLens>()?;
+    m.add_class::<PyEkf>()?;
+    m.add_function(wrap_pyfunction!(fit_angle_model, m)?)?;
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(qmethod, m)?)?;
     m.add_function(wrap_pyfunction!(attitude_covariance, m)?)?;

@@ -114,3 +114,60 @@ def test_simulate_matches_rust_golden_data():
         assert int(r[0]) == sim["frame"][i] and int(r[1]) == sim["star"][i]
         assert f"{sim['x_px'][i]:.6f}" == r[2] and f"{sim['y_px'][i]:.6f}" == r[3]
         assert f"{sim['ra_deg'][i]:.9f}" == r[4] and f"{sim['dec_deg'][i]:.9f}" == r[5]
+
+
+LENS = ROOT / "data/lens/sxg_double_gauss_45.toml"
+
+
+def test_lens_trace_and_angle_model_fit():
+    lens = starcal.Lens(str(LENS))
+    assert abs(lens.paraxial_efl(0.0) - 45.0) < 1e-9
+    alphas = np.arange(0.0, 12.51, 0.25)
+    al, be, te = [], [], []
+    for t in (0.0, -25.0, -50.0):
+        h, beta = lens.trace(alphas, t)
+        assert h.shape == alphas.shape and np.all(np.diff(h) > 0)
+        al.append(np.radians(alphas)); be.append(beta); te.append(np.full_like(beta, t))
+    a, rms = starcal.fit_angle_model(np.concatenate(al), np.concatenate(be), np.concatenate(te))
+    assert a.shape == (7,) and abs(a[2] - 1.0) < 0.01
+    assert np.degrees(rms) < 0.0015
+
+
+def test_ekf_object_step_by_step():
+    truth = np.array([0.45, -0.02, 1.001, 0.0, 2e-10, -2e-6, -5e-5])
+    cam = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal",
+                         **{f"a{k + 1}": v for k, v in enumerate(truth)})
+    start = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal", a1=0.47, a3=1.0005)
+    ekf = starcal.Ekf(start, centroid_sigma_rad=0.02 / 3000.0)
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        t = -50.0 * k / 300
+        w = rng.normal(size=(6, 3)) * [0.08, 0.08, 0.0] + [0, 0, 1]
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        px = cam.at_temperature(t).vector_to_pixel(w) + rng.normal(scale=0.02, size=(6, 2))
+        ra = np.degrees(np.arctan2(w[:, 1], w[:, 0])) % 360.0
+        dec = np.degrees(np.arcsin(w[:, 2]))
+        rep = ekf.update(px[:, 0], px[:, 1], ra, dec, t)
+        assert rep["pairs_used"] + rep["pairs_rejected"] == 15
+    assert ekf.frames == 300
+    assert ekf.covariance.shape == (7, 7)
+    assert np.all(np.abs(ekf.x - truth) < 5 * ekf.sigma), (ekf.x, truth, ekf.sigma)
+    with pytest.raises(ValueError, match="angle_thermal"):
+        starcal.Ekf(starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0), 1e-5)
+
+
+def test_chief_rays_match_optiland():
+    """Optional cross-check against the optiland ray tracer (skipped when it is not installed)."""
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # optiland's numba emits internal warnings
+        optiland = pytest.importorskip("optiland.samples.objectives")
+        lens = starcal.Lens(str(ROOT / "data/lens/double_gauss_28.toml"))
+        ref = optiland.DoubleGauss()
+        ref.ray_tracer.set_aiming("iterative")  # real chief ray through the stop centre, as starcal
+        alphas = np.array([1.0, 5.0, 10.0, 14.0])
+        h, _ = lens.trace(alphas, 20.0)
+        for a, hs in zip(alphas, h):
+            ref.trace_generic(Hx=0.0, Hy=a / 14.0, Px=0.0, Py=0.0, wavelength=0.5876)
+            # agreement to 1e-9 mm was seen; 1e-6 mm (1 nm) leaves room for library versions
+            assert abs(float(ref.surface_group.y[-1].ravel()[0]) - hs) < 1e-6

@@ -14,12 +14,15 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from ._starcal import Camera, StarcalError
+from ._starcal import Camera, Ekf, Lens, StarcalError
 from . import _starcal
 
 __all__ = [
     "Camera",
+    "Ekf",
+    "Lens",
     "StarcalError",
+    "fit_angle_model",
     "QuestResult",
     "CalibrationResult",
     "quest",
@@ -150,3 +153,13 @@ def simulate(camera: Camera, n_frames: int = 1, n_stars: int = 18, mag_limit: fl
     if seed is None:
         seed = int(np.random.SeedSequence().entropy % (1 << 63))
     return _starcal.simulate(camera, int(n_frames), int(n_stars), float(mag_limit), float(noise_px), int(seed), float(epoch))
+
+
+def fit_angle_model(alpha_rad, beta_rad, temp_c, thermal: bool = True):
+    """Fits seed 000 eq. 11, alpha = a1 b^3 + a2 b^2 + a3 b + a4 t^3 + a5 t^2 + a6 t + a7.
+
+    ``alpha_rad``, ``beta_rad``, ``temp_c``: (N,) arrays. Returns ``(a, rms_rad)`` with ``a`` of
+    shape (7,); ``thermal=False`` fits only a1, a2, a3, a7.
+    """
+    f = lambda x: np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel())
+    return _starcal.fit_angle_model(f(alpha_rad), f(beta_rad), f(temp_c), bool(thermal))

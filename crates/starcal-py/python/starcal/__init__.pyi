@@ -1,11 +1,11 @@
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ._starcal import Camera as Camera, StarcalError as StarcalError
+from ._starcal import Camera as Camera, Ekf as Ekf, Lens as Lens, StarcalError as StarcalError
 
-__all__ = ["Camera", "StarcalError", "QuestResult", "CalibrationResult", "quest", "qmethod", "attitude_covariance",
+__all__ = ["Camera", "Ekf", "Lens", "StarcalError", "fit_angle_model", "QuestResult", "CalibrationResult", "quest", "qmethod", "attitude_covariance",
            "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs"]
 
 @dataclass(frozen=True)
@@ -46,3 +46,4 @@ def calibrate_file(obs_path: str, camera_path: str, **kw: object) -> Calibration
 def simulate(camera: Camera, n_frames: int = ..., n_stars: int = ..., mag_limit: float = ..., noise_px: float = ...,
              seed: Optional[int] = ..., epoch: float = ...) -> dict: ...
 def read_obs(path: str) -> dict: ...
+def fit_angle_model(alpha_rad: np.ndarray, beta_rad: np.ndarray, temp_c: np.ndarray, thermal: bool = ...) -> Tuple[np.ndarray, float]: ...
