@@ -144,3 +144,31 @@ fn geo_scenario_ekf_converges() {
     // cross-boresight axes near the 3-star noise floor (0.02 px = 1.4" per star)
     assert!(e[2] < 2.5 && e[3] < 3.0, "{e:?}");
 }
+
+#[test]
+fn geo_reproduction_is_consistent_on_model_data() {
+    use starcal_cli::repro000::{reproduce_geo, GeoOptions};
+    let l = lens("sxg_double_gauss_45.toml");
+    let dir = std::env::temp_dir().join(format!("starcal-geo-{}", std::process::id()));
+    let o = GeoOptions {
+        stride: 8,
+        ..GeoOptions::default()
+    };
+    let v = reproduce_geo(&l, &dir, &o, 0.0, true).unwrap();
+    // data generated through the angle model itself: the filter must be consistent
+    let nees = v["model"]["nees_mean"].as_f64().unwrap();
+    let nis = v["model"]["nis_mean_per_pair"].as_f64().unwrap();
+    assert!(nees > 3.0 && nees < 14.0, "NEES {nees} (7 expected)");
+    assert!(nis > 0.8 && nis < 1.25, "NIS {nis}");
+    // lens data: the model cannot represent the lens exactly, NEES is far above 7
+    assert!(v["lens"]["nees_mean"].as_f64().unwrap() > 50.0);
+    for f in [
+        "fig5_lens.png",
+        "fig6_lens.png",
+        "fig7.png",
+        "coefficients_model.png",
+        "ekf_lens.csv",
+    ] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
+}

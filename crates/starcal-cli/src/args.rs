@@ -277,6 +277,30 @@ pub enum Reproduce {
         #[arg(long)]
         json: bool,
     },
+    /// Seed 000 sec. 5: GEO scenario, EKF, attitude errors, Figs. 5-7, NEES/NIS.
+    Geo {
+        /// Output directory for the figures and CSV.
+        #[arg(long, default_value = "out/geo")]
+        out: PathBuf,
+        /// Lens prescription.
+        #[arg(long, default_value = "data/lens/sxg_double_gauss_45.toml")]
+        lens: PathBuf,
+        /// Target stars per frame (paper: 3).
+        #[arg(long, default_value_t = 3)]
+        stars: usize,
+        /// Centroid noise, pixels.
+        #[arg(long, default_value_t = 0.02)]
+        noise_px: f64,
+        /// Keep every n-th frame.
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+        /// Process noise per frame as a fraction of the initial sigmas.
+        #[arg(long, default_value_t = 0.0)]
+        q_frac: f64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Fig. 2: noise sweep 0..1 px with the Cramér-Rao bound, CSV (and PNG).
     Fig2 {
         /// Output directory.

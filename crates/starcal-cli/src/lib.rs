@@ -261,6 +261,24 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             Reproduce::Zy3 { obs, json } => repro::zy3(obs.as_deref(), json),
             Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
             Reproduce::Start { trials, seed, json } => repro::start(trials, seed, json),
+            Reproduce::Geo {
+                out,
+                lens,
+                stars,
+                noise_px,
+                stride,
+                q_frac,
+                json,
+            } => {
+                let l = io::load_lens(&lens)?;
+                let o = repro000::GeoOptions {
+                    stars,
+                    noise_px,
+                    stride,
+                    ..repro000::GeoOptions::default()
+                };
+                repro000::reproduce_geo(&l, &out, &o, q_frac, json).map(|_| ())
+            }
             Reproduce::AngleModel {
                 lens,
                 fields,

@@ -373,6 +373,9 @@ pub struct GeoOptions {
     pub stride: usize,
     /// Random seed of the noise.
     pub seed: u64,
+    /// Image the stars through the fitted angle model (exact truth a1..a7, for NEES) instead
+    /// of the ray-traced lens.
+    pub through_model: bool,
 }
 
 impl Default for GeoOptions {
@@ -384,6 +387,7 @@ impl Default for GeoOptions {
             dt_s: 0.5,
             stride: 1,
             seed: 2000,
+            through_model: false,
         }
     }
 }
@@ -444,6 +448,7 @@ pub fn geo_scenario(lens: &Lens, o: &GeoOptions) -> Result<Geo, Error> {
         let pitch = math::deg2rad(10.0) + rate * time_s;
         let q = Quaternion::from_ypr(math::deg2rad(10.0), pitch, math::deg2rad(10.0));
         let tl = lens.at(temp_c);
+        let model_cam = angle_camera(lens, &truth_a).at_temperature(temp_c);
         let a = q.to_dcm();
         let mut cand: Vec<(f64, u32, Vec3, Vec3)> = cat
             .stars
@@ -460,7 +465,12 @@ pub fn geo_scenario(lens: &Lens, o: &GeoOptions) -> Result<Geo, Error> {
             if stars.len() == o.stars {
                 break;
             }
-            if let Some(px) = lens_pixel(lens, &tl, &w)? {
+            let px = if o.through_model {
+                Some(model_cam.vector_to_pixel(&w)?).filter(|p| model_cam.in_image(p))
+            } else {
+                lens_pixel(lens, &tl, &w)?
+            };
+            if let Some(px) = px {
                 let noise = Vec2::new(rng.normal(), rng.normal()) * o.noise_px;
                 stars.push((hip, px + noise, v));
             }
@@ -559,6 +569,8 @@ pub struct EkfFrame {
     pub a: [f64; 7],
     /// Its 1-sigma.
     pub sigma: [f64; 7],
+    /// Its covariance.
+    pub cov: [[f64; 7]; 7],
 }
 
 /// Result of [`run_ekf`].
@@ -624,6 +636,7 @@ pub fn run_ekf(
             report,
             a: f.x,
             sigma: f.sigma(),
+            cov: f.covariance(),
         });
     }
     let rms = |c: &Camera| -> Result<f64, Error> {
@@ -721,4 +734,245 @@ pub fn read_truth(path: &std::path::Path) -> Result<Vec<Quaternion>, Error> {
         );
     }
     Ok(out)
+}
+
+/// `starcal reproduce geo`: the scenario, the EKF, figures like seed 000 Figs. 5-7 and the
+/// coefficient convergence with 3-sigma bounds, and NEES on a run whose data follow the model.
+pub fn reproduce_geo(
+    lens: &Lens,
+    out: &std::path::Path,
+    o: &GeoOptions,
+    q_frac: f64,
+    as_json: bool,
+) -> Result<serde_json::Value, Error> {
+    use crate::plot::{panels_png, Panel, Series};
+    use starcal_core::ekf::EkfConfig;
+    let mut summary = serde_json::Map::new();
+    let mut text = String::new();
+    let cfg_for = |geo: &Geo| {
+        let mut c = EkfConfig {
+            centroid_sigma_rad: o.noise_px.max(1e-3) / geo.camera.fx(),
+            ..EkfConfig::default()
+        };
+        c.q_sigma = core::array::from_fn(|k| c.p0_sigma[k] * q_frac);
+        c
+    };
+    let to_obs = |geo: &Geo| -> Result<starcal_core::io::Observations, Error> {
+        let mut csv = String::from("frame,x_px,y_px,ra_deg,dec_deg,temp_c\n");
+        for (k, f) in geo.frames.iter().enumerate() {
+            for (_, px, v) in &f.stars {
+                let (ra, dec) = starcal_core::vec_to_radec(v);
+                let _ = writeln!(
+                    csv,
+                    "{k},{},{},{},{},{}",
+                    px.x,
+                    px.y,
+                    math::rad2deg(ra),
+                    math::rad2deg(dec),
+                    f.temp_c
+                );
+            }
+        }
+        starcal_core::io::parse_obs(csv.as_bytes(), "scenario")
+    };
+    for (tag, through_model) in [("lens", false), ("model", true)] {
+        let oo = GeoOptions {
+            through_model,
+            ..*o
+        };
+        let geo = geo_scenario(lens, &oo)?;
+        let obs = to_obs(&geo)?;
+        let run = run_ekf(&geo.camera, &obs, &cfg_for(&geo))?;
+        let truth: Vec<Quaternion> = geo.frames.iter().map(|f| f.q).collect();
+        let e = attitude_errors(&run, &truth)?;
+        // NEES against the exact truth (meaningful when the data follow the model)
+        let start = run.frames.len() / 5;
+        let mut nees = 0.0;
+        let mut cnt = 0.0f64;
+        let mut csv = String::from("frame,time_s,temp_c,err_total_arcsec,err_yaw_arcsec,err_pitch_arcsec,err_roll_arcsec,nis,pairs");
+        for k in 1..=7 {
+            let _ = write!(csv, ",a{k},sigma_a{k}");
+        }
+        csv.push('\n');
+        let wrap = |x: f64| {
+            (x + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
+        };
+        let mut series_err = Vec::new();
+        let mut series_ypr: [Vec<(f64, f64)>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        let mut coef: Vec<[Vec<(f64, f64)>; 3]> = (0..7)
+            .map(|_| [Vec::new(), Vec::new(), Vec::new()])
+            .collect();
+        for (k, (f, g)) in run.frames.iter().zip(&geo.frames).enumerate() {
+            let (y, p, r) = f.q.to_ypr();
+            let (yt, pt, rt) = g.q.to_ypr();
+            let ex = [f.q.angle_to(g.q), wrap(y - yt), wrap(p - pt), wrap(r - rt)]
+                .map(|v| v * ARCSEC_PER_RAD);
+            let _ = write!(
+                csv,
+                "{k},{},{},{:.6},{:.6},{:.6},{:.6},{:.4},{}",
+                g.time_s, g.temp_c, ex[0], ex[1], ex[2], ex[3], f.report.nis, f.report.pairs_used
+            );
+            for j in 0..7 {
+                let _ = write!(csv, ",{:.12e},{:.4e}", f.a[j], f.sigma[j]);
+            }
+            csv.push('\n');
+            series_err.push((g.time_s, ex[0]));
+            for j in 0..3 {
+                series_ypr[j].push((g.time_s, ex[j + 1]));
+            }
+            for j in 0..7 {
+                let s = f.sigma[j];
+                let d = f.a[j] - geo.truth_a[j];
+                // in units of the initial sigma, so the seven panels share a scale
+                let s0 = cfg_for(&geo).p0_sigma[j];
+                coef[j][0].push((g.time_s, d / s0));
+                coef[j][1].push((g.time_s, 3.0 * s / s0));
+                coef[j][2].push((g.time_s, -3.0 * s / s0));
+            }
+            if k >= start {
+                let c = run_cov(f);
+                // scaled inverse: the coefficients span twelve orders of magnitude
+                let sc = starcal_core::nalgebra::SVector::<f64, 7>::from_fn(|i, _| {
+                    f.sigma[i].max(1e-300)
+                });
+                let cs = starcal_core::nalgebra::SMatrix::<f64, 7, 7>::from_fn(|i, j| {
+                    c[(i, j)] / (sc[i] * sc[j])
+                });
+                if let Some(inv) = cs.try_inverse() {
+                    let inv = starcal_core::nalgebra::SMatrix::<f64, 7, 7>::from_fn(|i, j| {
+                        inv[(i, j)] / (sc[i] * sc[j])
+                    });
+                    let d = nalgebra_vec(&f.a, &geo.truth_a);
+                    nees += (d.transpose() * inv * d)[0];
+                    cnt += 1.0;
+                }
+            }
+        }
+        let nees_mean = nees / cnt.max(1.0);
+        crate::write_file(&out.join(format!("ekf_{tag}.csv")), &csv)?;
+        let fig5 = [Panel {
+            title: format!("attitude error of QUEST with the calibrated model ({tag} data)"),
+            x_label: "time (s)".into(),
+            y_label: "arcsec".into(),
+            series: vec![Series {
+                label: "total".into(),
+                points: series_err,
+                markers: false,
+            }],
+        }];
+        panels_png(&out.join(format!("fig5_{tag}.png")), &fig5, 1200, 500)?;
+        let names = ["yaw", "pitch", "roll"];
+        let fig6: Vec<Panel> = (0..3)
+            .map(|j| Panel {
+                title: format!("{} error ({tag} data)", names[j]),
+                x_label: "time (s)".into(),
+                y_label: "arcsec".into(),
+                series: vec![Series {
+                    label: names[j].into(),
+                    points: std::mem::take(&mut series_ypr[j]),
+                    markers: false,
+                }],
+            })
+            .collect();
+        panels_png(&out.join(format!("fig6_{tag}.png")), &fig6, 1800, 500)?;
+        let coef_panels: Vec<Panel> = coef
+            .into_iter()
+            .enumerate()
+            .map(|(j, [d, up, lo])| Panel {
+                title: format!("a{} - truth", j + 1),
+                x_label: "time (s)".into(),
+                y_label: "units of sigma0".into(),
+                series: vec![
+                    Series {
+                        label: "error".into(),
+                        points: d,
+                        markers: false,
+                    },
+                    Series {
+                        label: "+3 sigma".into(),
+                        points: up,
+                        markers: false,
+                    },
+                    Series {
+                        label: "-3 sigma".into(),
+                        points: lo,
+                        markers: false,
+                    },
+                ],
+            })
+            .collect();
+        panels_png(
+            &out.join(format!("coefficients_{tag}.png")),
+            &coef_panels,
+            3500,
+            500,
+        )?;
+        let nis: f64 = run.frames.iter().map(|f| f.report.nis).sum();
+        let pairs: usize = run.frames.iter().map(|f| f.report.pairs_used).sum();
+        summary.insert(tag.into(), json!({
+            "frames": run.frames.len(),
+            "attitude_error_arcsec": {"total": e[0], "yaw": e[1], "pitch": e[2], "roll": e[3]},
+            "interstar_rms_arcsec": {"before": run.interstar_before, "after": run.interstar_after},
+            "nis_mean_per_pair": nis / pairs.max(1) as f64,
+            "nees_mean": nees_mean,
+        }));
+        let _ = writeln!(
+            text,
+            "{tag:>5} data: attitude error total {:.3}\" (yaw {:.3}, pitch {:.3}, roll {:.3}); interstar {:.3}\" -> {:.3}\"; NIS/pair {:.3}; NEES {:.2} (7 expected when the data follow the model)",
+            e[0], e[1], e[2], e[3], run.interstar_before, run.interstar_after, nis / pairs.max(1) as f64, nees_mean
+        );
+    }
+    // Fig. 7: the cost of ignoring temperature
+    let study = angle_study(lens, 200, o.seed)?;
+    let fig7 = [Panel {
+        title: "attitude error caused by thermal change (Fig. 7)".into(),
+        x_label: "temperature (C)".into(),
+        y_label: "arcsec".into(),
+        series: vec![
+            Series {
+                label: "angle model without thermal terms".into(),
+                points: study
+                    .rows
+                    .iter()
+                    .map(|r| (r.t_c, r.att_no_thermal))
+                    .collect(),
+                markers: false,
+            },
+            Series {
+                label: "conventional polynomial at 0 C".into(),
+                points: study.rows.iter().map(|r| (r.t_c, r.att_brown)).collect(),
+                markers: false,
+            },
+            Series {
+                label: "angle model with thermal terms".into(),
+                points: study.rows.iter().map(|r| (r.t_c, r.att_thermal)).collect(),
+                markers: false,
+            },
+        ],
+    }];
+    panels_png(&out.join("fig7.png"), &fig7, 1200, 500)?;
+    summary.insert(
+        "paper".into(),
+        json!({"total": 0.279, "yaw": 0.208, "pitch": 0.186, "roll": 0.197}),
+    );
+    summary.insert("stars_per_frame".into(), json!(o.stars));
+    summary.insert("noise_px".into(), json!(o.noise_px));
+    summary.insert("q_frac".into(), json!(q_frac));
+    let v = serde_json::Value::Object(summary);
+    if as_json {
+        println!("{}", pretty(&v));
+    } else {
+        println!("seed 000 GEO scenario: {} stars per frame, {} px noise, q_frac {q_frac} (paper: 0.279\" total; yaw 0.208, pitch 0.186, roll 0.197)", o.stars, o.noise_px);
+        print!("{text}");
+        println!("figures and per-frame CSV in {}", out.display());
+    }
+    Ok(v)
+}
+
+fn run_cov(f: &EkfFrame) -> starcal_core::nalgebra::SMatrix<f64, 7, 7> {
+    starcal_core::nalgebra::SMatrix::<f64, 7, 7>::from_fn(|i, j| f.cov[i][j])
+}
+
+fn nalgebra_vec(a: &[f64; 7], b: &[f64; 7]) -> starcal_core::nalgebra::SVector<f64, 7> {
+    starcal_core::nalgebra::SVector::<f64, 7>::from_fn(|k, _| a[k] - b[k])
 }
