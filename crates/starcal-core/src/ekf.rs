@@ -289,6 +289,18 @@ impl<const N: usize> Ekf<N> {
         let mut info = Mx::zeros();
         let mut info_b = Vx::zeros();
         let p_bar = self.p;
+        let chol_bar = if self.config.form == UpdateForm::Information {
+            Some(
+                p_bar
+                    .cholesky()
+                    .ok_or(Error::NotPositiveDefinite("EKF covariance"))?,
+            )
+        } else {
+            None
+        };
+        let l_bar = chol_bar
+            .as_ref()
+            .map_or_else(Mx::zeros, nalgebra::Cholesky::l);
         let mut pm: [[f64; NX]; NX] =
             core::array::from_fn(|a| core::array::from_fn(|b| p_bar[(a, b)]));
         let mut x = x_bar;
@@ -353,8 +365,15 @@ impl<const N: usize> Ekf<N> {
                         }
                     }
                     UpdateForm::Information => {
-                        let ph = p_bar * hrow;
-                        let s_pred = hrow.dot(&ph) + r;
+                        // S = hᵀ P̄ h = |Lᵀ h|² with P̄ = L Lᵀ
+                        let mut s_pred = r;
+                        for c in 0..NX {
+                            let mut acc = 0.0;
+                            for a in c..NX {
+                                acc += l_bar[(a, c)] * hrow[a];
+                            }
+                            s_pred += acc * acc;
+                        }
                         if nu0 * nu0 / s_pred > self.config.gate {
                             rep.pairs_rejected += 1;
                             continue;
@@ -384,8 +403,8 @@ impl<const N: usize> Ekf<N> {
             self.p = Mx::from_fn(|a, b| pm[a][b]);
         }
         if self.config.form == UpdateForm::Information && rep.pairs_used > 0 {
-            let prior_inv = p_bar
-                .cholesky()
+            let prior_inv = chol_bar
+                .as_ref()
                 .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
                 .inverse();
             let post = (prior_inv + info)
@@ -395,8 +414,11 @@ impl<const N: usize> Ekf<N> {
             x = x_bar + p_new * info_b;
             self.p = p_new;
         }
-        // keep P symmetric (the information form's inverse is symmetric only to rounding)
-        self.p = (self.p + self.p.transpose()) * 0.5;
+        if self.config.form == UpdateForm::Information {
+            // keep P symmetric (the inverse is symmetric only to rounding; the sequential form
+            // updates the upper triangle and mirrors it, so it is exactly symmetric already)
+            self.p = (self.p + self.p.transpose()) * 0.5;
+        }
         for k in 0..NX {
             self.x[k] = x[k] * self.scale[k];
         }
