@@ -65,6 +65,10 @@ pub enum Command {
         /// Parameters held at their camera-file values, comma separated (e.g. `k3,fy_px`).
         #[arg(long, value_delimiter = ',')]
         fix: Vec<String>,
+        /// Parameters to estimate beyond the model's default set, comma separated (e.g. the
+        /// angle model's thermal terms `a4,a5,a6`, which need frames at several temperatures).
+        #[arg(long, value_delimiter = ',')]
+        free: Vec<String>,
         /// Print one JSON object instead of tables.
         #[arg(long)]
         json: bool,

@@ -29,6 +29,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             formulation,
             solver,
             fix,
+            free,
             json,
             write_camera,
         } => {
@@ -42,17 +43,31 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 SolverArg::Lm => Solver::LevenbergMarquardt,
                 SolverArg::Gn => Solver::GaussNewton,
             };
-            for name in &fix {
-                let p = Param::from_name(name.trim()).ok_or_else(|| Error::Input {
-                    file: "--fix".into(),
-                    line: 0,
-                    field: name.clone(),
-                    message: format!(
-                        "unknown parameter (known: {})",
-                        Param::ALL.map(Param::name).join(", ")
-                    ),
-                })?;
-                opts.free[p.index()] = false;
+            for (list, flag, value) in [(&free, "--free", true), (&fix, "--fix", false)] {
+                for name in list {
+                    let p = Param::from_name(name.trim()).ok_or_else(|| Error::Input {
+                        file: flag.into(),
+                        line: 0,
+                        field: name.clone(),
+                        message: format!(
+                            "unknown parameter (known: {})",
+                            Param::ALL.map(Param::name).join(", ")
+                        ),
+                    })?;
+                    if value && !cf.camera.has_param(p) {
+                        return Err(Error::Input {
+                            file: flag.into(),
+                            line: 0,
+                            field: name.clone(),
+                            message: format!(
+                                "the {} model has no parameter {}",
+                                cf.camera.model.name(),
+                                p.name()
+                            ),
+                        });
+                    }
+                    opts.free[p.index()] = value;
+                }
             }
             let rep = calibrate_report(&cf.camera, &o, &opts).map_err(|e| in_file(&obs, e))?;
             if let Some(path) = write_camera {

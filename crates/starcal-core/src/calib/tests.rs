@@ -164,3 +164,48 @@ fn works_near_180_degree_rotations() {
         assert!(q.angle_to(*qt) < 1e-8);
     }
 }
+
+#[test]
+fn angle_thermal_model_plugs_into_calibration() {
+    let a_true = [0.45, -0.02, 1.0012, 3e-12, 2e-10, -2e-6, -5e-5];
+    let mut truth = Camera::new(1024.0, 1024.0, 3000.0, 512.0, 512.0, Model::AngleThermal);
+    for (k, p) in Param::ANGLE.iter().enumerate() {
+        truth.set(*p, a_true[k]);
+    }
+    let cat = Catalog::bundled().unwrap();
+    let mut rng = Rng::new(31);
+    let opts = SimOptions {
+        mag_limit: 7.0,
+        noise_px: 0.02,
+        max_stars: Some(25),
+        ..SimOptions::default()
+    };
+    let mut frames = Vec::new();
+    for k in 0..24 {
+        let t = -50.0 * f64::from(k) / 23.0;
+        let (_, stars) = random_frame(&truth.at_temperature(t), &cat, &opts, 25, &mut rng).unwrap();
+        let mut f = crate::sim::to_frame(&stars, true);
+        f.temp_c = Some(t);
+        frames.push(f);
+    }
+    let nominal = Camera::new(1024.0, 1024.0, 3000.0, 512.0, 512.0, Model::AngleThermal);
+    let mut o = CalibOptions::all_free(&nominal);
+    assert!(!o.free[Param::A4.index()] && o.free[Param::A1.index()] && !o.free[Param::F.index()]);
+    for p in [Param::A4, Param::A5, Param::A6] {
+        o.free[p.index()] = true;
+    }
+    let r = ok(calibrate(&nominal, &frames, &o));
+    assert!(r.converged);
+    for (i, p) in r.free.iter().enumerate() {
+        let err = r.camera.get(*p) - truth.get(*p);
+        assert!(
+            err.abs() < 5.0 * r.sigma[i],
+            "{p:?}: {} vs {} (sigma {})",
+            r.camera.get(*p),
+            truth.get(*p),
+            r.sigma[i]
+        );
+    }
+    let m = ok(metrics(&r.camera, &frames, &r.attitudes, None));
+    assert!(m.rms_px < 0.04, "{m:?}");
+}
