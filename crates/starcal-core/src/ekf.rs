@@ -133,7 +133,11 @@ pub struct UpdateReport {
 pub struct Ekf<const N: usize> {
     /// Current estimate `a1..a7`.
     pub x: [f64; NX],
+    /// Covariance (scaled): the state of the sequential form.
     p: Mx,
+    /// Lower Cholesky factor of the information matrix `P⁻¹` (scaled): the state of the
+    /// information form, which so needs no inverse per frame.
+    l_info: Mx,
     scale: Vx,
     config: EkfConfig,
     /// Frames processed.
@@ -180,18 +184,28 @@ impl<const N: usize> Ekf<N> {
         Ok(Self {
             x: x0,
             p: Mx::identity(),
+            l_info: Mx::identity(),
             scale,
             config,
             frames: 0,
         })
     }
 
+    /// Scaled covariance, whichever form holds the state.
+    fn p_scaled(&self) -> Mx {
+        match self.config.form {
+            UpdateForm::SequentialJoseph => self.p,
+            UpdateForm::Information => info_to_cov(&self.l_info),
+        }
+    }
+
     /// Covariance of the estimate (unscaled).
     pub fn covariance(&self) -> [[f64; NX]; NX] {
+        let p = self.p_scaled();
         let mut c = [[0.0; NX]; NX];
         for i in 0..NX {
             for j in 0..NX {
-                c[i][j] = self.p[(i, j)] * self.scale[i] * self.scale[j];
+                c[i][j] = p[(i, j)] * self.scale[i] * self.scale[j];
             }
         }
         c
@@ -199,7 +213,8 @@ impl<const N: usize> Ekf<N> {
 
     /// 1-sigma of each coefficient.
     pub fn sigma(&self) -> [f64; NX] {
-        core::array::from_fn(|i| math::sqrt(self.p[(i, i)].max(0.0)) * self.scale[i])
+        let p = self.p_scaled();
+        core::array::from_fn(|i| math::sqrt(p[(i, i)].max(0.0)) * self.scale[i])
     }
 
     /// The filter's settings.
@@ -239,10 +254,31 @@ impl<const N: usize> Ekf<N> {
         if !temp_c.is_finite() {
             return Err(Error::NonFinite("temperature"));
         }
-        // time update
-        for k in 0..NX {
-            let q = self.config.q_sigma[k] / self.scale[k];
-            self.p[(k, k)] += q * q;
+        // time update (F = I): P += Q
+        let has_q = self.config.q_sigma.iter().any(|q| *q > 0.0);
+        match self.config.form {
+            UpdateForm::SequentialJoseph => {
+                for k in 0..NX {
+                    let q = self.config.q_sigma[k] / self.scale[k];
+                    self.p[(k, k)] += q * q;
+                }
+            }
+            UpdateForm::Information if has_q => {
+                let mut p = info_to_cov(&self.l_info);
+                for k in 0..NX {
+                    let q = self.config.q_sigma[k] / self.scale[k];
+                    p[(k, k)] += q * q;
+                }
+                let y = p
+                    .cholesky()
+                    .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
+                    .inverse();
+                self.l_info = y
+                    .cholesky()
+                    .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?
+                    .l();
+            }
+            UpdateForm::Information => {}
         }
         // linearisation point
         let mut lin = [StarLin::default(); N];
@@ -289,18 +325,9 @@ impl<const N: usize> Ekf<N> {
         let mut info = Mx::zeros();
         let mut info_b = Vx::zeros();
         let p_bar = self.p;
-        let chol_bar = if self.config.form == UpdateForm::Information {
-            Some(
-                p_bar
-                    .cholesky()
-                    .ok_or(Error::NotPositiveDefinite("EKF covariance"))?,
-            )
-        } else {
-            None
-        };
-        let l_bar = chol_bar
-            .as_ref()
-            .map_or_else(Mx::zeros, nalgebra::Cholesky::l);
+        // information form: Ȳ = L Lᵀ and the reciprocal diagonal for the forward substitutions
+        let l_bar = self.l_info;
+        let inv_diag: [f64; NX] = core::array::from_fn(|k| 1.0 / l_bar[(k, k)]);
         let mut pm: [[f64; NX]; NX] =
             core::array::from_fn(|a| core::array::from_fn(|b| p_bar[(a, b)]));
         let mut x = x_bar;
@@ -365,14 +392,16 @@ impl<const N: usize> Ekf<N> {
                         }
                     }
                     UpdateForm::Information => {
-                        // S = hᵀ P̄ h = |Lᵀ h|² with P̄ = L Lᵀ
+                        // S = hᵀ P̄ h = hᵀ Ȳ⁻¹ h = |L⁻¹ h|² (forward substitution, Ȳ = L Lᵀ)
+                        let mut v = [0.0; NX];
                         let mut s_pred = r;
                         for c in 0..NX {
-                            let mut acc = 0.0;
-                            for a in c..NX {
-                                acc += l_bar[(a, c)] * hrow[a];
+                            let mut acc = hrow[c];
+                            for a in 0..c {
+                                acc -= l_bar[(c, a)] * v[a];
                             }
-                            s_pred += acc * acc;
+                            v[c] = acc * inv_diag[c];
+                            s_pred += v[c] * v[c];
                         }
                         if nu0 * nu0 / s_pred > self.config.gate {
                             rep.pairs_rejected += 1;
@@ -403,21 +432,13 @@ impl<const N: usize> Ekf<N> {
             self.p = Mx::from_fn(|a, b| pm[a][b]);
         }
         if self.config.form == UpdateForm::Information && rep.pairs_used > 0 {
-            let prior_inv = chol_bar
-                .as_ref()
-                .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
-                .inverse();
-            let post = (prior_inv + info)
+            // Y⁺ = Ȳ + Σ Hᵀ R⁻¹ H, x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν: one Cholesky, no inverse
+            let y_post = l_bar * l_bar.transpose() + info;
+            let chol = y_post
                 .cholesky()
                 .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?;
-            let p_new = post.inverse();
-            x = x_bar + p_new * info_b;
-            self.p = p_new;
-        }
-        if self.config.form == UpdateForm::Information {
-            // keep P symmetric (the inverse is symmetric only to rounding; the sequential form
-            // updates the upper triangle and mirrors it, so it is exactly symmetric already)
-            self.p = (self.p + self.p.transpose()) * 0.5;
+            x = x_bar + chol.solve(&info_b);
+            self.l_info = chol.l();
         }
         for k in 0..NX {
             self.x[k] = x[k] * self.scale[k];
@@ -432,6 +453,22 @@ impl<const N: usize> Ekf<N> {
     fn x_scaled(&self) -> Vx {
         Vx::from_fn(|k, _| self.x[k] / self.scale[k])
     }
+}
+
+/// Covariance `(L Lᵀ)⁻¹` from the Cholesky factor `L` of an information matrix.
+fn info_to_cov(l: &Mx) -> Mx {
+    // L⁻¹ by forward substitution, then P = L⁻ᵀ L⁻¹
+    let mut li = Mx::zeros();
+    for j in 0..NX {
+        for i in j..NX {
+            let mut acc = if i == j { 1.0 } else { 0.0 };
+            for k in j..i {
+                acc -= l[(i, k)] * li[(k, j)];
+            }
+            li[(i, j)] = acc / l[(i, i)];
+        }
+    }
+    li.transpose() * li
 }
 
 #[cfg(test)]

@@ -283,11 +283,17 @@ fn group_frames(
     y: &[f64],
     ra: &[f64],
     dec: &[f64],
+    temp: Option<&[f64]>,
 ) -> PyResult<(Vec<i64>, Vec<Frame>)> {
     let n = frame.len();
-    if x.len() != n || y.len() != n || ra.len() != n || dec.len() != n {
+    if x.len() != n
+        || y.len() != n
+        || ra.len() != n
+        || dec.len() != n
+        || temp.is_some_and(|t| t.len() != n)
+    {
         return Err(PyValueError::new_err(
-            "frame, x_px, y_px, ra_deg, dec_deg must all have the same length",
+            "frame, x_px, y_px, ra_deg, dec_deg (and temp_c) must all have the same length",
         ));
     }
     let mut labels: Vec<i64> = Vec::new();
@@ -311,6 +317,12 @@ fn group_frames(
             px: Vec2::new(x[i], y[i]),
             inertial: radec_deg_to_vec(ra[i], dec[i]),
         });
+        if let Some(t) = temp {
+            // one temperature per frame: the frame's first row
+            if frames[k].temp_c.is_none() && t[i].is_finite() {
+                frames[k].temp_c = Some(t[i]);
+            }
+        }
     }
     Ok((labels, frames))
 }
@@ -331,7 +343,7 @@ fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict
 
 /// Batch calibration; returns a dict (wrapped by `starcal.calibrate` into a typed result).
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=Vec::new(), formulation="rodrigues", solver="lm"))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=Vec::new(), formulation="rodrigues", solver="lm", temp_c=None, free=Vec::new()))]
 fn calibrate<'py>(
     py: Python<'py>,
     frame: PyReadonlyArray1<'_, i64>,
@@ -343,13 +355,17 @@ fn calibrate<'py>(
     fix: Vec<String>,
     formulation: &str,
     solver: &str,
+    temp_c: Option<PyReadonlyArray1<'_, f64>>,
+    free: Vec<String>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let temps = temp_c.map(|t| t.as_array().to_vec());
     let (labels, frames) = group_frames(
         &frame.as_array().to_vec(),
         &x_px.as_array().to_vec(),
         &y_px.as_array().to_vec(),
         &ra_deg.as_array().to_vec(),
         &dec_deg.as_array().to_vec(),
+        temps.as_deref(),
     )?;
     let nominal = camera.inner;
     let mut opts = CalibOptions::all_free(&nominal);
@@ -371,10 +387,18 @@ fn calibrate<'py>(
             )))
         }
     };
-    for name in &fix {
-        let p = Param::from_name(name)
-            .ok_or_else(|| PyValueError::new_err(format!("unknown parameter '{name}'")))?;
-        opts.free[p.index()] = false;
+    for (list, value) in [(&free, true), (&fix, false)] {
+        for name in list {
+            let p = Param::from_name(name)
+                .ok_or_else(|| PyValueError::new_err(format!("unknown parameter '{name}'")))?;
+            if value && !nominal.has_param(p) {
+                return Err(PyValueError::new_err(format!(
+                    "the {} model has no parameter {name}",
+                    nominal.model.name()
+                )));
+            }
+            opts.free[p.index()] = value;
+        }
     }
     let rep = py
         .detach(|| calib::calibrate_report(&nominal, &frames, &opts))

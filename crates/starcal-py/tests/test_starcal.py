@@ -171,3 +171,25 @@ def test_chief_rays_match_optiland():
             ref.trace_generic(Hx=0.0, Hy=a / 14.0, Px=0.0, Py=0.0, wavelength=0.5876)
             # agreement to 1e-9 mm was seen; 1e-6 mm (1 nm) leaves room for library versions
             assert abs(float(ref.surface_group.y[-1].ravel()[0]) - hs) < 1e-6
+
+
+def test_calibrate_angle_model_with_temperatures():
+    truth = dict(a1=0.45, a2=-0.02, a3=1.0012, a4=3e-12, a5=2e-10, a6=-2e-6, a7=-5e-5)
+    true_cam = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal", **truth)
+    cols = {k: [] for k in ("frame", "x_px", "y_px", "ra_deg", "dec_deg", "temp_c")}
+    for k in range(16):
+        t = -50.0 * k / 15
+        sim = starcal.simulate(true_cam.at_temperature(t), n_frames=1, n_stars=25, mag_limit=7.0, noise_px=0.02, seed=k)
+        for c in ("x_px", "y_px", "ra_deg", "dec_deg"):
+            cols[c].append(sim[c])
+        cols["frame"].append(np.full(len(sim["x_px"]), k))
+        cols["temp_c"].append(np.full(len(sim["x_px"]), t))
+    c = {k: np.concatenate(v) for k, v in cols.items()}
+    nominal = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal")
+    r = starcal.calibrate(c["frame"], c["x_px"], c["y_px"], c["ra_deg"], c["dec_deg"], nominal,
+                          temp_c=c["temp_c"], free=["a4", "a5", "a6"])
+    assert r.converged and "a6" in r.free and "f_px" not in r.free
+    for k, v in truth.items():
+        assert abs(r.params[k] - v) < 5 * r.sigma[k], (k, r.params[k], v, r.sigma[k])
+    with pytest.raises(ValueError, match="no parameter"):
+        starcal.calibrate(c["frame"], c["x_px"], c["y_px"], c["ra_deg"], c["dec_deg"], nominal, free=["k1"])
