@@ -172,3 +172,21 @@ fn geo_reproduction_is_consistent_on_model_data() {
         assert!(dir.join(f).exists(), "{f}");
     }
 }
+
+#[test]
+fn dense_frames_stay_consistent_with_inflated_r() {
+    use starcal_cli::repro000::{reproduce_geo, GeoOptions};
+    let l = lens("sxg_double_gauss_45.toml");
+    let dir = std::env::temp_dir().join(format!("starcal-geo10-{}", std::process::id()));
+    let o = GeoOptions {
+        stride: 8,
+        stars: 10,
+        ..GeoOptions::default()
+    };
+    let v = reproduce_geo(&l, &dir, &o, 0.0, true).unwrap();
+    let nees = v["model"]["nees_mean"].as_f64().unwrap();
+    assert!(nees > 3.5 && nees < 12.0, "NEES {nees}");
+    // NIS per pair: (2n - 3) / M = 17 / 45 for ten stars
+    let nis = v["model"]["nis_mean_per_pair"].as_f64().unwrap();
+    assert!((nis - 17.0 / 45.0).abs() < 0.08, "{nis}");
+}

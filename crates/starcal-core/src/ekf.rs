@@ -24,7 +24,10 @@
 //!
 //! The measurement noise is diagonal: a pair of stars of angular centroid noise `σ` (rad, each
 //! star, each axis) separated by `θ_ij` has `var(h_ij) ≈ 2 σ² sin² θ_ij` (+ a floor). Pairs
-//! sharing a star are correlated in truth; like the paper we neglect it.
+//! sharing a star are correlated in truth; the paper neglects it. starcal keeps `R` diagonal but,
+//! by default, inflates it by `M / (2n - 3)` for frames of `n > 3` stars
+//! ([`EkfConfig::inflate_dense`]), so a dense frame carries the information of its `2n - 3`
+//! independent angles and the filter stays consistent (NEES near 7).
 //!
 //! # Update
 //!
@@ -91,6 +94,12 @@ pub struct EkfConfig {
     pub gate: f64,
     /// Covariance update form.
     pub form: UpdateForm,
+    /// Inflate each pair's variance by `M / (2n - 3)` for a frame of `n` stars and `M = n(n-1)/2`
+    /// pairs: the pairs share stars, and only `2n - 3` interstar angles of a frame are independent.
+    /// With the paper's plain diagonal `R` (false) a dense frame is counted as `M / (2n - 3)`
+    /// times more informative than it is (NEES 19 instead of 7 with 10 stars); for 3 stars the
+    /// factor is 1.
+    pub inflate_dense: bool,
 }
 
 impl Default for EkfConfig {
@@ -101,6 +110,7 @@ impl Default for EkfConfig {
             centroid_sigma_rad: 1e-5,
             gate: 25.0,
             form: UpdateForm::SequentialJoseph,
+            inflate_dense: true,
         }
     }
 }
@@ -318,7 +328,10 @@ impl<const N: usize> Ekf<N> {
         }
         let n = stars.len();
         let x_bar = self.x_scaled();
-        let sig2 = self.config.centroid_sigma_rad * self.config.centroid_sigma_rad;
+        let mut sig2 = self.config.centroid_sigma_rad * self.config.centroid_sigma_rad;
+        if self.config.inflate_dense && n > 3 {
+            sig2 *= (n * (n - 1) / 2) as f64 / (2 * n - 3) as f64;
+        }
         let mut rep = UpdateReport::default();
         let mut sum_e2 = 0.0;
         // information form accumulators
