@@ -149,6 +149,7 @@ pub struct Ekf<const N: usize> {
     /// information form, which so needs no inverse per frame.
     l_info: Mx,
     scale: Vx,
+    inv_scale: Vx,
     config: EkfConfig,
     /// Frames processed.
     pub frames: usize,
@@ -195,6 +196,7 @@ impl<const N: usize> Ekf<N> {
             x: x0,
             p: Mx::identity(),
             l_info: Mx::identity(),
+            inv_scale: scale.map(|s| 1.0 / s),
             scale,
             config,
             frames: 0,
@@ -267,7 +269,7 @@ impl<const N: usize> Ekf<N> {
         // time update (F = I): P += Q
         let has_q = self.config.q_sigma.iter().any(|q| *q > 0.0);
         match self.config.form {
-            UpdateForm::SequentialJoseph => {
+            UpdateForm::SequentialJoseph if has_q => {
                 for k in 0..NX {
                     let q = self.config.q_sigma[k] / self.scale[k];
                     self.p[(k, k)] += q * q;
@@ -288,11 +290,12 @@ impl<const N: usize> Ekf<N> {
                     .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?
                     .l();
             }
-            UpdateForm::Information => {}
+            // no process noise: nothing to add
+            UpdateForm::SequentialJoseph | UpdateForm::Information => {}
         }
         // linearisation point
         let mut lin = [StarLin::default(); N];
-        let (fx, fy) = (camera.fx(), camera.fy());
+        let (inv_fx, inv_fy) = (1.0 / camera.fx(), 1.0 / camera.fy());
         let c = camera.principal_point();
         for (s, l) in stars.iter().zip(lin.iter_mut()) {
             if !(s.px.x.is_finite()
@@ -301,7 +304,7 @@ impl<const N: usize> Ekf<N> {
             {
                 return Err(Error::NonFinite("EKF star"));
             }
-            let m = Vec2::new((s.px.x - c.x) / fx, (s.px.y - c.y) / fy);
+            let m = Vec2::new((s.px.x - c.x) * inv_fx, (s.px.y - c.y) * inv_fy);
             let rho = m.norm();
             if rho < 1e-12 {
                 return Err(Error::Degenerate(
@@ -311,18 +314,16 @@ impl<const N: usize> Ekf<N> {
             let beta = math::atan(rho);
             let a = angle::alpha(&self.x, beta, temp_c);
             let (sa, ca) = math::sin_cos(a);
+            let n2 = s.inertial.dot(&s.inertial);
             *l = StarLin {
-                u: m / rho,
+                u: m * (1.0 / rho),
                 basis: angle::basis(beta, temp_c),
                 sin_a: sa,
                 cos_a: ca,
-                inertial: {
-                    let n2 = s.inertial.dot(&s.inertial);
-                    if math::abs(n2 - 1.0) < 1e-12 {
-                        s.inertial
-                    } else {
-                        s.inertial / math::sqrt(n2)
-                    }
+                inertial: if math::abs(n2 - 1.0) < 1e-12 {
+                    s.inertial
+                } else {
+                    s.inertial / math::sqrt(n2)
                 },
             };
         }
@@ -464,7 +465,7 @@ impl<const N: usize> Ekf<N> {
     }
 
     fn x_scaled(&self) -> Vx {
-        Vx::from_fn(|k, _| self.x[k] / self.scale[k])
+        Vx::from_fn(|k, _| self.x[k] * self.inv_scale[k])
     }
 }
 
