@@ -105,22 +105,8 @@ fn geo_scenario_ekf_converges() {
     assert_eq!(geo.frames.len(), 721);
     assert!(geo.frames.iter().all(|f| f.stars.len() == 3));
     assert_eq!(geo.frames.last().unwrap().temp_c, -50.0);
-    // observations as the CLI would read them
-    let mut csv = String::from("frame,x_px,y_px,ra_deg,dec_deg,temp_c\n");
-    for (k, f) in geo.frames.iter().enumerate() {
-        for (_, px, v) in &f.stars {
-            let (ra, dec) = starcal_core::vec_to_radec(v);
-            csv.push_str(&format!(
-                "{k},{},{},{},{},{}\n",
-                px.x,
-                px.y,
-                ra.to_degrees(),
-                dec.to_degrees(),
-                f.temp_c
-            ));
-        }
-    }
-    let obs = starcal_core::io::parse_obs(csv.as_bytes(), "geo.csv").unwrap();
+    // observations as the CLI reads them from obs.csv
+    let obs = geo.observations().unwrap();
     let f_px = geo.camera.fx();
     let cfg = EkfConfig {
         centroid_sigma_rad: o.noise_px / f_px,

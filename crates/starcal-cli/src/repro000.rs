@@ -418,6 +418,34 @@ pub struct Geo {
     pub camera: Camera,
 }
 
+impl Geo {
+    /// The frames as OBS.csv rows (`frame,star,x_px,y_px,ra_deg,dec_deg,temp_c,time_s`).
+    pub fn obs_csv(&self) -> String {
+        let mut obs = String::from("frame,star,x_px,y_px,ra_deg,dec_deg,temp_c,time_s\n");
+        for (k, f) in self.frames.iter().enumerate() {
+            for (hip, px, v) in &f.stars {
+                let (ra, dec) = starcal_core::vec_to_radec(v);
+                let _ = writeln!(
+                    obs,
+                    "{k},{hip},{:.6},{:.6},{:.9},{:.9},{:.4},{:.3}",
+                    px.x,
+                    px.y,
+                    math::rad2deg(ra),
+                    math::rad2deg(dec),
+                    f.temp_c,
+                    f.time_s
+                );
+            }
+        }
+        obs
+    }
+
+    /// The frames as observations, exactly as `starcal ekf` reads them from `obs.csv`.
+    pub fn observations(&self) -> Result<starcal_core::io::Observations, Error> {
+        starcal_core::io::parse_obs(self.obs_csv().as_bytes(), "scenario obs.csv")
+    }
+}
+
 /// Seed 000 sec. 5: a GEO satellite pitching at 360°/24 h from 10° to 16° with yaw = roll = 10°,
 /// a frame every 0.5 s, temperature falling linearly from 0 to -50 °C, the target stars between 3°
 /// and 9° from the boresight imaged through the ray-traced lens at the frame's temperature.
@@ -504,28 +532,16 @@ pub fn write_geo(
     o: &GeoOptions,
     lens: &Lens,
 ) -> Result<(), Error> {
-    let mut obs = format!(
-        "# seed 000 GEO scenario: {} frames, {} target stars, centroid noise {} px, lens '{}'\nframe,star,x_px,y_px,ra_deg,dec_deg,temp_c,time_s\n",
+    let obs = format!(
+        "# seed 000 GEO scenario: {} frames, {} target stars, centroid noise {} px, lens '{}'\n{}",
         geo.frames.len(),
         o.stars,
         o.noise_px,
-        lens.prescription.name
+        lens.prescription.name,
+        geo.obs_csv()
     );
     let mut truth = String::from("frame,time_s,temp_c,q0,q1,q2,q3,a1,a2,a3,a4,a5,a6,a7\n");
     for (k, f) in geo.frames.iter().enumerate() {
-        for (hip, px, v) in &f.stars {
-            let (ra, dec) = starcal_core::vec_to_radec(v);
-            let _ = writeln!(
-                obs,
-                "{k},{hip},{:.6},{:.6},{:.9},{:.9},{:.4},{:.3}",
-                px.x,
-                px.y,
-                math::rad2deg(ra),
-                math::rad2deg(dec),
-                f.temp_c,
-                f.time_s
-            );
-        }
         let q = f.q.to_array();
         let _ = write!(
             truth,
@@ -757,31 +773,13 @@ pub fn reproduce_geo(
         c.q_sigma = core::array::from_fn(|k| c.p0_sigma[k] * q_frac);
         c
     };
-    let to_obs = |geo: &Geo| -> Result<starcal_core::io::Observations, Error> {
-        let mut csv = String::from("frame,x_px,y_px,ra_deg,dec_deg,temp_c\n");
-        for (k, f) in geo.frames.iter().enumerate() {
-            for (_, px, v) in &f.stars {
-                let (ra, dec) = starcal_core::vec_to_radec(v);
-                let _ = writeln!(
-                    csv,
-                    "{k},{},{},{},{},{}",
-                    px.x,
-                    px.y,
-                    math::rad2deg(ra),
-                    math::rad2deg(dec),
-                    f.temp_c
-                );
-            }
-        }
-        starcal_core::io::parse_obs(csv.as_bytes(), "scenario")
-    };
     for (tag, through_model) in [("lens", false), ("model", true)] {
         let oo = GeoOptions {
             through_model,
             ..*o
         };
         let geo = geo_scenario(lens, &oo)?;
-        let obs = to_obs(&geo)?;
+        let obs = geo.observations()?;
         let run = run_ekf(&geo.camera, &obs, &cfg_for(&geo))?;
         let truth: Vec<Quaternion> = geo.frames.iter().map(|f| f.q).collect();
         let e = attitude_errors(&run, &truth)?;
