@@ -147,7 +147,10 @@ def test_ekf_object_step_by_step():
         px = cam.at_temperature(t).vector_to_pixel(w) + rng.normal(scale=0.02, size=(6, 2))
         ra = np.degrees(np.arctan2(w[:, 1], w[:, 0])) % 360.0
         dec = np.degrees(np.arcsin(w[:, 2]))
-        rep = ekf.update(px[:, 0], px[:, 1], ra, dec, t)
+        if k % 2:
+            rep = ekf.update(px[:, 0], px[:, 1], ra, dec, t)
+        else:  # a frame as a mapping, e.g. one frame's rows of read_obs
+            rep = ekf.update({"x_px": px[:, 0], "y_px": px[:, 1], "ra_deg": ra, "dec_deg": dec, "temp_c": t})
         assert rep["pairs_used"] + rep["pairs_rejected"] == 15
     assert ekf.frames == 300
     assert ekf.covariance.shape == (7, 7)

@@ -14,7 +14,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from ._starcal import Camera, Ekf, Lens, StarcalError
+from ._starcal import Camera, Lens, StarcalError
 from . import _starcal
 
 __all__ = [
@@ -167,3 +167,58 @@ def fit_angle_model(alpha_rad, beta_rad, temp_c, thermal: bool = True):
     """
     f = lambda x: np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel())
     return _starcal.fit_angle_model(f(alpha_rad), f(beta_rad), f(temp_c), bool(thermal))
+
+
+class Ekf:
+    """The on-orbit EKF of seed 000 (sec. 4.2) for step-by-step use.
+
+    ``camera`` must have ``model="angle_thermal"``; its a1..a7 are the filter's start ``x(0)``.
+    ``p0_sigma`` / ``q_sigma``: (7,) initial and per-frame process standard deviations.
+    ``form``: ``"joseph"`` (sequential scalar updates) or ``"information"``.
+    """
+
+    def __init__(self, camera: Camera, centroid_sigma_rad: float, p0_sigma=None, q_sigma=None,
+                 form: str = "joseph", gate: float = 25.0) -> None:
+        f = lambda a: None if a is None else np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel())
+        self._f = _starcal.Ekf(camera, float(centroid_sigma_rad), f(p0_sigma), f(q_sigma), form, float(gate))
+
+    def update(self, frame, y_px=None, ra_deg=None, dec_deg=None, temp_c=None) -> dict:
+        """Processes one frame and returns ``pairs_used, pairs_rejected, nis, rms_before_arcsec``.
+
+        Either ``update(frame)`` with a mapping holding ``x_px, y_px, ra_deg, dec_deg`` (N,) and
+        ``temp_c`` (scalar or (N,)), or ``update(x_px, y_px, ra_deg, dec_deg, temp_c)``.
+        """
+        if y_px is None:
+            x_px, y_px, ra_deg, dec_deg = (frame[k] for k in ("x_px", "y_px", "ra_deg", "dec_deg"))
+            temp_c = frame["temp_c"]
+        else:
+            x_px = frame
+        if temp_c is None:
+            raise ValueError("temp_c is required")
+        t = float(np.ravel(np.asarray(temp_c, dtype=np.float64))[0])
+        f = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel())
+        return self._f.update(f(x_px), f(y_px), f(ra_deg), f(dec_deg), t)
+
+    @property
+    def x(self) -> np.ndarray:
+        """Current estimate a1..a7, (7,)."""
+        return self._f.x
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """1-sigma of a1..a7, (7,)."""
+        return self._f.sigma
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Covariance of a1..a7, (7, 7)."""
+        return self._f.covariance
+
+    @property
+    def frames(self) -> int:
+        """Frames processed."""
+        return self._f.frames
+
+    def camera(self) -> Camera:
+        """The camera with the current coefficients."""
+        return self._f.camera()
