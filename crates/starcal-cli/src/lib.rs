@@ -476,7 +476,31 @@ fn ekf_cmd(
         });
     }
     cfg.q_sigma = core::array::from_fn(|k| cfg.p0_sigma[k] * q_frac);
-    let run = repro000::run_ekf(&cf.camera, &o, &cfg).map_err(|e| in_file(obs, e))?;
+    if cf.camera.model != Model::AngleThermal {
+        return Err(Error::Input {
+            file: camera.display().to_string(),
+            line: 0,
+            field: "model".into(),
+            message: format!(
+                "is '{}'; the EKF estimates the a1..a7 of model = \"angle_thermal\"",
+                cf.camera.model.name()
+            ),
+        });
+    }
+    let run = repro000::run_ekf(&cf.camera, &o, &cfg).map_err(|e| match e {
+        Error::Input {
+            file,
+            line,
+            field,
+            message,
+        } if file.is_empty() => Error::Input {
+            file: obs.display().to_string(),
+            line,
+            field,
+            message,
+        },
+        other => in_file(obs, other),
+    })?;
     let names = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
     let errs = match truth {
         Some(t) => Some(

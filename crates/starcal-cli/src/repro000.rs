@@ -624,16 +624,18 @@ pub fn run_ekf(
     let frames = obs.frames();
     let mut out = Vec::with_capacity(frames.len());
     let mut buf = Vec::with_capacity(EKF_MAX_STARS);
-    for (label, fr) in obs.frame_labels.iter().zip(&frames) {
+    for ((label, fr), rows) in obs.frame_labels.iter().zip(&frames).zip(&obs.frame_rows) {
         let t = fr.temp_c.unwrap_or(camera.temp_c);
+        let line = rows.first().map_or(0, |&i| obs.rows[i].line);
         buf.clear();
         buf.extend(fr.stars.iter().map(|s| EkfStar {
             px: s.px,
             inertial: s.inertial,
         }));
+        // the caller names the file (an empty name here)
         let report = f.update(camera, &buf, t).map_err(|e| Error::Input {
-            file: String::from("observations"),
-            line: 0,
+            file: String::new(),
+            line,
             field: format!("frame {label}"),
             message: e.to_string(),
         })?;
