@@ -83,6 +83,8 @@ pub mod calib;
 #[cfg(feature = "alloc")]
 pub mod catalog;
 #[cfg(feature = "alloc")]
+pub mod diagnose;
+#[cfg(feature = "alloc")]
 pub mod optics;
 #[cfg(feature = "alloc")]
 pub mod sim;
