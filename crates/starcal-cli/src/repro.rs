@@ -13,7 +13,7 @@ use serde_json::{json, Value};
 use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Metrics};
 use starcal_core::catalog::Catalog;
 use starcal_core::io;
-use starcal_core::sim::{random_frame, simulate_frame, Rng, SimOptions, SimStar};
+use starcal_core::sim::{random_frame, Rng, SimOptions, SimStar};
 use starcal_core::{math, Camera, Error, Model, Param, Quaternion, Vec2, Vec3, ARCSEC_PER_RAD};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -878,21 +878,4 @@ pub fn start(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
     }
     print!("{s}");
     Ok(())
-}
-
-/// Simulates one field of the Table 3 camera at a given attitude (used by tests).
-pub fn field_at(q: Quaternion, noise: f64, seed: u64) -> Result<Vec<SimStar>, Error> {
-    let cat = Catalog::bundled()?.brighter_than(7.0);
-    let mut rng = Rng::new(seed);
-    simulate_frame(&table3_truth(), q, &cat, &sim_options(noise), &mut rng)
-}
-
-/// Attitude error of a fit in arc-seconds (helper for tests).
-pub fn att_err_arcsec(a: Quaternion, b: Quaternion) -> f64 {
-    a.angle_to(b) * ARCSEC_PER_RAD
-}
-
-/// Degrees to a catalog vector (helper for tests).
-pub fn radec(ra_deg: f64, dec_deg: f64) -> Vec3 {
-    starcal_core::radec_to_vec(math::deg2rad(ra_deg), math::deg2rad(dec_deg))
 }

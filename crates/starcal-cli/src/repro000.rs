@@ -50,11 +50,7 @@ pub fn angle_camera(lens: &Lens, a: &[f64; 7]) -> Camera {
 
 /// Pixel of a star of body direction `w` imaged by the lens at temperature `t` (`None` when it
 /// falls off the detector or beyond the 25° field).
-pub fn lens_pixel(
-    lens: &Lens,
-    tl: &starcal_core::optics::ThermalLens,
-    w: &Vec3,
-) -> Result<Option<Vec2>, Error> {
+pub fn lens_pixel(tl: &starcal_core::optics::ThermalLens, w: &Vec3) -> Result<Option<Vec2>, Error> {
     let r = (w.x * w.x + w.y * w.y).sqrt();
     let alpha = math::atan2(r, w.z);
     if !(alpha < math::deg2rad(12.5)) || r == 0.0 {
@@ -63,7 +59,6 @@ pub fn lens_pixel(
     let h = tl.chief_ray(alpha)?.h_mm;
     let c = DETECTOR_PX / 2.0;
     let px = Vec2::new(c - h * w.x / r / PITCH_MM, c - h * w.y / r / PITCH_MM);
-    let _ = lens;
     Ok((px.x >= 0.0 && px.y >= 0.0 && px.x < DETECTOR_PX && px.y < DETECTOR_PX).then_some(px))
 }
 
@@ -140,7 +135,7 @@ pub fn angle_study(lens: &Lens, fields: usize, seed: u64) -> Result<AngleStudy, 
     }
     let mut stars = Vec::new();
     for w in &grid {
-        if let Some(px) = lens_pixel(lens, &tl0, w)? {
+        if let Some(px) = lens_pixel(&tl0, w)? {
             stars.push(StarObs { px, inertial: *w });
         }
     }
@@ -193,7 +188,7 @@ pub fn angle_study(lens: &Lens, fields: usize, seed: u64) -> Result<AngleStudy, 
         // field-angle errors on the fit grid (within the detector)
         let (mut e_th, mut e_cold, mut e_br, mut cnt) = (0.0, 0.0, 0.0, 0.0);
         for w in &grid {
-            let Some(px) = lens_pixel(lens, &tl, w)? else {
+            let Some(px) = lens_pixel(&tl, w)? else {
                 continue;
             };
             let alpha = math::atan2((w.x * w.x + w.y * w.y).sqrt(), w.z);
@@ -220,7 +215,7 @@ pub fn angle_study(lens: &Lens, fields: usize, seed: u64) -> Result<AngleStudy, 
                 if w.z < 0.9 {
                     continue;
                 }
-                if let Some(px) = lens_pixel(lens, &tl, &w)? {
+                if let Some(px) = lens_pixel(&tl, &w)? {
                     pxs.push(px);
                     vs.push(v);
                 }
@@ -496,7 +491,7 @@ pub fn geo_scenario(lens: &Lens, o: &GeoOptions) -> Result<Geo, Error> {
             let px = if o.through_model {
                 Some(model_cam.vector_to_pixel(&w)?).filter(|p| model_cam.in_image(p))
             } else {
-                lens_pixel(lens, &tl, &w)?
+                lens_pixel(&tl, &w)?
             };
             if let Some(px) = px {
                 let noise = Vec2::new(rng.normal(), rng.normal()) * o.noise_px;

@@ -489,7 +489,7 @@ fn info_to_cov(l: &Mx) -> Mx {
 mod tests {
     use super::*;
     use crate::sim::Rng;
-    use crate::{Model, Quaternion};
+    use crate::Model;
 
     fn truth_a() -> [f64; NX] {
         [0.49, -0.023, 1.0017, -5.7e-13, 2.3e-10, -2.06e-6, -6.5e-5]
@@ -522,7 +522,6 @@ mod tests {
                 inertial: q.conjugate().rotate(&w),
             };
         }
-        let _ = Quaternion::IDENTITY;
         (out, n)
     }
 

@@ -92,19 +92,11 @@ fn eigvec(inv: &Invariants, sz: &Vec3, lambda: f64) -> (f64, Vec3) {
 
 /// Shuster's method of sequential rotations: solves in the reference frame turned by 180° about
 /// the axis that makes the rotation smallest. Returns `(γ, X, axis)`.
-fn sequential_rotation(
-    b: &Mat3,
-    lambda: f64,
-    g: f64,
-    x: Vec3,
-    norm2: f64,
-) -> (f64, Vec3, Option<usize>) {
-    let mut best = (
-        g,
-        x,
-        None::<usize>,
-        if norm2 > 0.0 { g * g / norm2 } else { 0.0 },
-    );
+fn sequential_rotation(b: &Mat3, lambda: f64) -> (f64, Vec3, Option<usize>) {
+    // The unrotated (γ, X) is no candidate: this path is taken because γ / P says q0² < 1e-4,
+    // so a large γ² / (γ² + |X|²) there is rounding noise. One of the three rotated frames has
+    // q0'² >= 1/3.
+    let mut best = (0.0, Vec3::zeros(), None::<usize>, -1.0);
     for axis in 0..3 {
         let mut br = *b;
         for j in 0..3 {
@@ -177,7 +169,7 @@ pub fn quest_from_profile(b: &Mat3) -> Result<QuestSolution, Error> {
     let (g, x, axis) = if g >= 1e-4 * p_gap && p_gap > 0.0 && norm2 > 0.0 {
         (g, x, None)
     } else {
-        sequential_rotation(b, lambda, g, x, norm2)
+        sequential_rotation(b, lambda)
     };
     let mut q = Quaternion::try_new(g, x.x, x.y, x.z)
         .map_err(|_| Error::Degenerate("star vectors do not determine the attitude"))?;

@@ -283,7 +283,6 @@ struct Problem<'a> {
     frames: &'a [Frame],
     free: Vec<Param>,
     formulation: Formulation,
-    n_stars: usize,
 }
 
 impl Problem<'_> {
@@ -503,7 +502,6 @@ pub fn calibrate_from(
         frames,
         free,
         formulation: options.formulation,
-        n_stars,
     };
     let q0 = match initial {
         Some(q) if q.len() == frames.len() => q.to_vec(),
@@ -615,7 +613,6 @@ pub fn calibrate_from(
     if cam.square_pixels {
         cam.params[Param::Fy.index()] = cam.params[Param::F.index()];
     }
-    let _ = problem.n_stars;
     Ok(CalibResult {
         camera: cam,
         free: problem.free.clone(),

@@ -237,22 +237,20 @@ impl ThermalLens {
 
     /// Paraxial effective focal length (y-nu trace of a ray parallel to the axis), mm.
     pub fn paraxial_efl(&self) -> f64 {
-        let (y1, _, nu) = self.ynu();
-        let n_img = self.n_after.last().copied().unwrap_or(1.0);
-        // power = -n' u' / y1 with n' u' the reduced angle in image space
-        let _ = n_img;
-        -y1 / nu
+        // power = -n'u' / y1 with n'u' the reduced angle in image space and y1 = 1
+        let (_, nu) = self.ynu();
+        -1.0 / nu
     }
 
     /// Paraxial back focal length: last vertex to the paraxial focus, mm.
     pub fn paraxial_bfl(&self) -> f64 {
-        let (_, y, nu) = self.ynu();
+        let (y, nu) = self.ynu();
         let n_img = self.n_after.last().copied().unwrap_or(1.0);
         -y * n_img / nu
     }
 
-    /// `(y1, y_last, n'u'_last)` of a paraxial ray entering at height 1 parallel to the axis.
-    fn ynu(&self) -> (f64, f64, f64) {
+    /// `(y_last, n'u'_last)` of a paraxial ray entering at height 1 parallel to the axis.
+    fn ynu(&self) -> (f64, f64) {
         let mut y = 1.0;
         let mut nu = 0.0;
         let nsurf = self.c.len();
@@ -263,7 +261,7 @@ impl ThermalLens {
                 y += nu / n2 * (self.z[k + 1] - self.z[k]);
             }
         }
-        (1.0, y, nu)
+        (y, nu)
     }
 
     /// Effective focal length from the 2x2 ray-transfer matrix `[y, nu]` of the system
