@@ -46,6 +46,47 @@ pub enum SolverArg {
 /// Subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Diagnose the gap between real observations and the trusted simulation: is there one,
+    /// where it lies, which unmodelled effect causes it, and how far it shrinks on held-out
+    /// frames once the effect is modelled.
+    Diagnose {
+        /// Observations (OBS.csv, many frames; `mag`, `temp_c`, `time_s` used when present).
+        obs: PathBuf,
+        /// The trusted simulation (CAMERA.toml: model, nominal parameters, `noise_px`, `free`).
+        #[arg(long)]
+        camera: PathBuf,
+        /// Trusted centroid noise, pixels (overrides the camera file's `noise_px`).
+        #[arg(long)]
+        noise_px: Option<f64>,
+        /// Parameters the trusted model calibrates (overrides the camera file's `free`).
+        #[arg(long, value_delimiter = ',')]
+        free: Vec<String>,
+        /// Candidate effects (default: the whole library), comma separated.
+        #[arg(long, value_delimiter = ',')]
+        effects: Vec<String>,
+        /// Cross-validation folds.
+        #[arg(long, default_value_t = 5)]
+        folds: usize,
+        /// Family-wise significance level (of the gap test, of each family of findings, and of
+        /// the selection, Bonferroni-corrected over the candidates).
+        #[arg(long, default_value_t = 1e-4)]
+        alpha: f64,
+        /// Worker threads (0: all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// Write an HTML report with PNG figures into this directory.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// The blind suite of the diagnosis: datasets with one hidden effect each.
+    Blind {
+        /// What to do.
+        #[command(subcommand)]
+        what: BlindCmd,
+    },
     /// Calibrate a camera on identified stars (one or many frames).
     Calibrate {
         /// Observations (OBS.csv: frame,x_px,y_px,ra_deg,dec_deg[,star,mag,temp_c,time_s]).
@@ -227,6 +268,32 @@ pub enum ScenarioCmd {
         /// Random seed.
         #[arg(long, default_value_t = 2000)]
         seed: u64,
+    },
+}
+
+/// Blind-suite subcommands.
+#[derive(Debug, Subcommand)]
+pub enum BlindCmd {
+    /// Write every dataset (DIR/NAME/obs.csv, camera.toml) and the answer key (DIR/key.json).
+    Generate {
+        /// Output directory.
+        dir: PathBuf,
+    },
+    /// Diagnose every dataset of DIR without reading the key (writes DIR/NAME/diagnosis.json).
+    Run {
+        /// Suite directory.
+        dir: PathBuf,
+        /// Worker threads per diagnosis (0: all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+    },
+    /// Compare the diagnoses with the key: the confusion matrix.
+    Score {
+        /// Suite directory.
+        dir: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
     },
 }
 

@@ -3,7 +3,9 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
 pub mod args;
+pub mod diag;
 pub mod plot;
+pub mod report;
 pub mod repro;
 pub mod repro000;
 
@@ -22,6 +24,34 @@ use std::path::Path;
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<(), Error> {
     match cli.command {
+        Command::Diagnose {
+            obs,
+            camera,
+            noise_px,
+            free,
+            effects,
+            folds,
+            alpha,
+            threads,
+            json,
+            report,
+        } => diag::diagnose_cmd(&diag::DiagnoseArgs {
+            obs: &obs,
+            camera: &camera,
+            noise_px,
+            free: &free,
+            effects: &effects,
+            folds,
+            alpha,
+            threads,
+            json,
+            report: report.as_deref(),
+        }),
+        Command::Blind { what } => match what {
+            args::BlindCmd::Generate { dir } => diag::blind_generate(&dir),
+            args::BlindCmd::Run { dir, threads } => diag::blind_run(&dir, threads),
+            args::BlindCmd::Score { dir, json } => diag::blind_score(&dir, json),
+        },
         Command::Calibrate {
             obs,
             camera,
@@ -564,7 +594,7 @@ fn ekf_cmd(
 }
 
 /// Attaches the observation file to an error of the numerical core.
-fn in_file(obs: &Path, e: Error) -> Error {
+pub(crate) fn in_file(obs: &Path, e: Error) -> Error {
     match e {
         Error::Input { .. } => e,
         other => Error::Input {

@@ -9,7 +9,7 @@ use std::sync::Once;
 
 static FONT: Once = Once::new();
 
-fn ensure_font() {
+pub(crate) fn ensure_font() {
     FONT.call_once(|| {
         // A failure here only means text is not drawn; the plot itself is still written.
         let _ = register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
@@ -38,7 +38,7 @@ pub struct Panel {
     pub series: Vec<Series>,
 }
 
-fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
+pub(crate) fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::Input {
         file: path.display().to_string(),
         line: 0,

@@ -17,8 +17,12 @@
 //! Required: `width`, `height`, `f_px`, `x0_px`, `y0_px`. Optional: `model`
 //! (`pinhole | radial3 | brown`, default `radial3`), `fy_px` (non-square pixels), `pixel_pitch_um`,
 //! `noise_px` (centroid noise, 1-sigma per axis), `t_ref_c`, the distortion coefficients
-//! `k1 k2 k3 p1 p2 s1 s2` (pixel units), and descriptive `name`/`description`. Unknown keys are
-//! reported back (the CLI prints them as warnings), so typos do not pass silently.
+//! `k1 k2 k3 p1 p2 s1 s2` (pixel units), and descriptive `name`/`description`. For the
+//! diagnosis: `free` (the parameters the trusted model calibrates, a list of names such as
+//! `["f_px", "x0_px", "y0_px", "k1"]`; default: all the model has) and the site of a ground test,
+//! `site_lat_deg` with `site_lon_deg` (then `time_s` in OBS.csv is seconds since J2000.0 UT1).
+//! Unknown keys are reported back (the CLI prints them as warnings), so typos do not pass
+//! silently.
 
 use crate::calib::{Frame, StarObs};
 use crate::catalog::radec_deg_to_vec;
@@ -93,6 +97,36 @@ impl Observations {
                 }
             })
             .collect()
+    }
+
+    /// The observations as a diagnosis dataset (one temperature and time per frame: the mean of
+    /// the rows that give one).
+    pub fn dataset(&self) -> crate::diagnose::Dataset {
+        let mean = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        crate::diagnose::Dataset {
+            frames: self
+                .frame_rows
+                .iter()
+                .zip(&self.frame_labels)
+                .map(|(idx, label)| crate::diagnose::DataFrame {
+                    label: label.clone(),
+                    stars: idx
+                        .iter()
+                        .map(|&i| {
+                            let r = &self.rows[i];
+                            crate::diagnose::Star {
+                                px: r.px,
+                                inertial: radec_deg_to_vec(r.ra_deg, r.dec_deg),
+                                mag: r.mag,
+                                label: r.star.clone().unwrap_or_else(|| format!("line{}", r.line)),
+                            }
+                        })
+                        .collect(),
+                    temp_c: mean(idx.iter().filter_map(|&i| self.rows[i].temp_c).collect()),
+                    time_s: mean(idx.iter().filter_map(|&i| self.rows[i].time_s).collect()),
+                })
+                .collect(),
+        }
     }
 
     /// Checks every pixel against the detector of `camera`.
@@ -306,8 +340,18 @@ pub struct CameraFile {
     pub pixel_pitch_um: Option<f64>,
     /// Reference temperature, °C, if given.
     pub t_ref_c: Option<f64>,
+    /// The trusted model's free parameters, if listed.
+    pub free: Option<Vec<Param>>,
+    /// Site of a ground test (latitude, east longitude; degrees), if given.
+    pub site_deg: Option<(f64, f64)>,
     /// Keys that starcal does not know (probably typos).
     pub unknown_keys: Vec<String>,
+}
+
+/// The parameter of a name as written in files and on the command line: [`Param::name`], or the
+/// same without `_px` (`f`, `x0`, `y0`, `fy`).
+pub fn param_from_name(name: &str) -> Option<Param> {
+    Param::from_name(name).or_else(|| Param::from_name(&format!("{name}_px")))
 }
 
 /// Reads a CAMERA.toml file.
@@ -441,7 +485,72 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
     if let Some(t) = t_ref_c {
         camera.temp_c = t;
     }
-    const KNOWN: [&str; 27] = [
+    let free = match table.get("free") {
+        None => None,
+        Some(toml::Value::Array(a)) => {
+            let mut v = Vec::new();
+            for x in a {
+                let p = x.as_str().and_then(param_from_name).ok_or_else(|| {
+                    input_err(
+                        name,
+                        key_line(text, "free"),
+                        "free",
+                        format!("{x} is not a camera parameter name (f_px, x0_px, k1, ...)"),
+                    )
+                })?;
+                if !camera.has_param(p) {
+                    return Err(input_err(
+                        name,
+                        key_line(text, "free"),
+                        "free",
+                        format!("the {} model has no parameter {}", model.name(), p.name()),
+                    ));
+                }
+                v.push(p);
+            }
+            Some(v)
+        }
+        Some(other) => {
+            return Err(input_err(
+                name,
+                key_line(text, "free"),
+                "free",
+                format!("expected a list of names, found {}", other.type_str()),
+            ))
+        }
+    };
+    let site_deg = match (get("site_lat_deg", false)?, get("site_lon_deg", false)?) {
+        (None, None) => None,
+        (Some(lat), Some(lon)) if (-90.0..=90.0).contains(&lat) => Some((lat, lon)),
+        (Some(lat), Some(_)) => {
+            return Err(input_err(
+                name,
+                key_line(text, "site_lat_deg"),
+                "site_lat_deg",
+                format!("{lat} is not a latitude in [-90, 90]"),
+            ))
+        }
+        (Some(_), None) => {
+            return Err(input_err(
+                name,
+                0,
+                "site_lon_deg",
+                "site_lat_deg needs site_lon_deg",
+            ))
+        }
+        (None, Some(_)) => {
+            return Err(input_err(
+                name,
+                0,
+                "site_lat_deg",
+                "site_lon_deg needs site_lat_deg",
+            ))
+        }
+    };
+    const KNOWN: [&str; 30] = [
+        "free",
+        "site_lat_deg",
+        "site_lon_deg",
         "a1",
         "a2",
         "a3",
@@ -480,6 +589,8 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
         noise_px,
         pixel_pitch_um,
         t_ref_c,
+        free,
+        site_deg,
         unknown_keys,
     })
 }
@@ -690,6 +801,38 @@ pub fn camera_to_toml(camera: &Camera, noise_px: Option<f64>) -> String {
     s
 }
 
+/// A diagnosis dataset as OBS.csv text (all optional columns that any frame has).
+pub fn dataset_to_obs_csv(data: &crate::diagnose::Dataset, header_comment: &str) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    for l in header_comment.lines() {
+        let _ = writeln!(s, "# {l}");
+    }
+    s.push_str("frame,star,x_px,y_px,ra_deg,dec_deg,mag,temp_c,time_s\n");
+    let opt = |v: Option<f64>, prec: usize| v.map_or(String::new(), |x| format!("{x:.prec$}"));
+    for f in &data.frames {
+        for st in &f.stars {
+            let (ra, dec) = crate::vec_to_radec(&st.inertial);
+            let ra = crate::math::rad2deg(ra).rem_euclid(360.0);
+            let ra = if ra >= 360.0 { 0.0 } else { ra };
+            let _ = writeln!(
+                s,
+                "{},{},{:.6},{:.6},{:.9},{:.9},{},{},{}",
+                f.label,
+                st.label,
+                st.px.x,
+                st.px.y,
+                ra,
+                crate::math::rad2deg(dec),
+                opt(st.mag, 3),
+                opt(f.temp_c, 3),
+                opt(f.time_s, 3)
+            );
+        }
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -754,6 +897,45 @@ mod tests {
     }
 
     #[test]
+    fn camera_file_free_list_and_site() {
+        let base = "width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\n";
+        let c = parse_camera(
+            &format!(
+                "{base}free = [\"f\", \"k1\", \"x0_px\"]\nsite_lat_deg = 40\nsite_lon_deg = -105\n"
+            ),
+            "c.toml",
+        )
+        .unwrap();
+        assert_eq!(c.free, Some(vec![Param::F, Param::K1, Param::X0]));
+        assert_eq!(c.site_deg, Some((40.0, -105.0)));
+        let m = parse_camera(&format!("{base}\nfree = [\"f\", \"q9\"]\n"), "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("c.toml:7") && m.contains("free") && m.contains("q9"),
+            "{m}"
+        );
+        let m = parse_camera(
+            &format!("model = \"pinhole\"\n{base}free = [\"k1\"]\n"),
+            "c.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(m.contains("no parameter k1"), "{m}");
+        let m = parse_camera(
+            &format!("{base}site_lat_deg = 95\nsite_lon_deg = 0\n"),
+            "c.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(m.contains("c.toml:6") && m.contains("site_lat_deg"), "{m}");
+        let m = parse_camera(&format!("{base}site_lat_deg = 45\n"), "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("site_lon_deg"), "{m}");
+    }
+
+    #[test]
     fn camera_file() {
         let t = "width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\nk1 = -4e-9\nnoise_px = 0.1\nk_1 = 3\n";
         let c = parse_camera(t, "cam.toml");
@@ -762,6 +944,8 @@ mod tests {
             noise_px: None,
             pixel_pitch_um: None,
             t_ref_c: None,
+            free: None,
+            site_deg: None,
             unknown_keys: Vec::new(),
         });
         assert_eq!(c.camera.model, Model::Radial3);

@@ -17,12 +17,125 @@
 //! Later parts of the diagnosis (where the gap lies, which effect causes it, how far it shrinks)
 //! build on this.
 
+pub mod effects;
+pub mod engine;
+pub mod findings;
+pub mod inject;
+pub mod select;
 pub mod stats;
+
+pub use effects::{Effect, Site};
+pub use select::{diagnose, DiagnoseOptions, Diagnosis};
 
 use crate::calib::{self, CalibOptions, CalibResult, Frame, Residual, StarObs};
 use crate::sim::Rng;
-use crate::{Camera, Error, Vec2};
+use crate::{Camera, Error, Param, Vec2, Vec3};
+use alloc::string::String;
 use alloc::vec::Vec;
+
+/// One observed star with what is known about it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Star {
+    /// Observed pixel.
+    pub px: Vec2,
+    /// Catalog unit vector (inertial).
+    pub inertial: Vec3,
+    /// Magnitude, if known.
+    pub mag: Option<f64>,
+    /// Label for reports (the star column or the file line).
+    pub label: String,
+}
+
+/// One frame of observations.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DataFrame {
+    /// Frame label.
+    pub label: String,
+    /// Its stars.
+    pub stars: Vec<Star>,
+    /// Sensor temperature, °C, if known.
+    pub temp_c: Option<f64>,
+    /// Time, seconds, if known (seconds since J2000.0 UT1 when a [`Site`] is given).
+    pub time_s: Option<f64>,
+}
+
+/// The observations a diagnosis works on.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Dataset {
+    /// Frames.
+    pub frames: Vec<DataFrame>,
+}
+
+impl Dataset {
+    /// Total number of stars.
+    pub fn n_stars(&self) -> usize {
+        self.frames.iter().map(|f| f.stars.len()).sum()
+    }
+
+    /// The frames as calibration input.
+    pub fn calib_frames(&self) -> Vec<Frame> {
+        self.frames
+            .iter()
+            .map(|f| Frame {
+                stars: f
+                    .stars
+                    .iter()
+                    .map(|s| StarObs {
+                        px: s.px,
+                        inertial: s.inertial,
+                    })
+                    .collect(),
+                temp_c: f.temp_c,
+            })
+            .collect()
+    }
+
+    /// The constants of the effect library for this dataset and trusted model.
+    pub fn context(
+        &self,
+        nominal: &Camera,
+        free: &[Param],
+        site: Option<Site>,
+    ) -> effects::Context {
+        let temps: Vec<f64> = self.frames.iter().filter_map(|f| f.temp_c).collect();
+        let mags: Vec<f64> = self
+            .frames
+            .iter()
+            .flat_map(|f| f.stars.iter().filter_map(|s| s.mag))
+            .collect();
+        let mean = |v: &[f64]| {
+            if v.is_empty() {
+                0.0
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
+        let spread = |v: &[f64]| {
+            if v.is_empty() {
+                0.0
+            } else {
+                v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                    - v.iter().copied().fold(f64::INFINITY, f64::min)
+            }
+        };
+        effects::Context {
+            x0: nominal.get(Param::X0),
+            y0: nominal.get(Param::Y0),
+            f: nominal.get(Param::F),
+            width: nominal.width,
+            height: nominal.height,
+            t_mean: mean(&temps),
+            t_spread: spread(&temps),
+            n_temp: temps.len(),
+            m_mean: mean(&mags),
+            m_spread: spread(&mags),
+            n_mag: mags.len(),
+            t0: self.frames.iter().find_map(|f| f.time_s).unwrap_or(0.0),
+            radial_power: effects::next_radial_power(nominal, free),
+            site,
+        }
+    }
+}
 
 /// Options of [`measure_gap`].
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,0 +1,642 @@
+//! `starcal diagnose` and the blind suite (`starcal blind generate | run | score`).
+
+use crate::{in_file, load, write_file};
+use serde_json::{json, Value};
+use starcal_core::catalog::Catalog;
+use starcal_core::diagnose::inject::{self, Scenario};
+use starcal_core::diagnose::select::{Diagnosis, ParamEstimate, Score};
+use starcal_core::diagnose::{self, DiagnoseOptions, Effect, Site};
+use starcal_core::io;
+use starcal_core::{math, Error, Param};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Arguments of `starcal diagnose`.
+pub struct DiagnoseArgs<'a> {
+    /// OBS.csv.
+    pub obs: &'a Path,
+    /// CAMERA.toml.
+    pub camera: &'a Path,
+    /// `--noise-px`.
+    pub noise_px: Option<f64>,
+    /// `--free`.
+    pub free: &'a [String],
+    /// `--effects`.
+    pub effects: &'a [String],
+    /// `--folds`.
+    pub folds: usize,
+    /// `--alpha`.
+    pub alpha: f64,
+    /// `--threads`.
+    pub threads: usize,
+    /// `--json`.
+    pub json: bool,
+    /// `--report`.
+    pub report: Option<&'a Path>,
+}
+
+fn arg_err(field: &str, message: String) -> Error {
+    Error::Input {
+        file: String::from("(command line)"),
+        line: 0,
+        field: field.to_string(),
+        message,
+    }
+}
+
+/// Runs the diagnosis of files; the options it used are returned with the result.
+pub fn diagnose_files(
+    obs: &Path,
+    camera: &Path,
+    noise_px: Option<f64>,
+    free: &[String],
+    effects: &[String],
+    folds: usize,
+    alpha: f64,
+    threads: usize,
+) -> Result<(Diagnosis, DiagnoseOptions, diagnose::Dataset), Error> {
+    let (o, cf) = load(obs, camera, None)?;
+    let noise = noise_px.or(cf.noise_px).ok_or_else(|| Error::Input {
+        file: camera.display().to_string(),
+        line: 0,
+        field: String::from("noise_px"),
+        message: String::from(
+            "the trusted simulation needs its centroid noise: give noise_px in the camera file or --noise-px",
+        ),
+    })?;
+    if !(noise > 0.0 && noise.is_finite()) {
+        return Err(arg_err("--noise-px", format!("{noise} must be positive")));
+    }
+    let free: Vec<Param> = if free.is_empty() {
+        cf.free.clone().unwrap_or_else(|| {
+            let o = starcal_core::calib::CalibOptions::all_free(&cf.camera);
+            Param::ALL
+                .into_iter()
+                .filter(|p| o.free[p.index()] && cf.camera.has_param(*p))
+                .filter(|p| *p != Param::Fy || !cf.camera.square_pixels)
+                .collect()
+        })
+    } else {
+        free.iter()
+            .map(|n| {
+                io::param_from_name(n)
+                    .ok_or_else(|| arg_err("--free", format!("'{n}' is not a camera parameter")))
+            })
+            .collect::<Result<_, _>>()?
+    };
+    let mut opts = DiagnoseOptions::new(noise, free);
+    if !effects.is_empty() {
+        opts.candidates = effects
+            .iter()
+            .map(|n| {
+                Effect::from_name(n).ok_or_else(|| {
+                    arg_err(
+                        "--effects",
+                        format!(
+                            "unknown effect '{n}' (known: {})",
+                            Effect::ALL.map(Effect::name).join(", ")
+                        ),
+                    )
+                })
+            })
+            .collect::<Result<_, _>>()?;
+    }
+    if folds < 2 {
+        return Err(arg_err(
+            "--folds",
+            format!("{folds}: at least 2 folds are needed"),
+        ));
+    }
+    if !(alpha > 0.0 && alpha < 1.0) {
+        return Err(arg_err("--alpha", format!("{alpha} must lie in (0, 1)")));
+    }
+    opts.folds = folds;
+    opts.alpha = alpha;
+    opts.threads = threads;
+    opts.site = cf.site_deg.map(|(lat, lon)| Site {
+        lat: math::deg2rad(lat),
+        lon: math::deg2rad(lon),
+    });
+    let data = o.dataset();
+    let d = diagnose::diagnose(&cf.camera, &data, &opts).map_err(|e| in_file(obs, e))?;
+    Ok((d, opts, data))
+}
+
+/// `starcal diagnose`.
+pub fn diagnose_cmd(a: &DiagnoseArgs) -> Result<(), Error> {
+    let (d, opts, data) = diagnose_files(
+        a.obs, a.camera, a.noise_px, a.free, a.effects, a.folds, a.alpha, a.threads,
+    )?;
+    let v = diagnosis_json(&d, &opts);
+    if let Some(dir) = a.report {
+        crate::report::write_report(dir, &d, &data, &v, a.obs)?;
+    }
+    if a.json {
+        println!("{v}");
+    } else {
+        print!("{}", diagnosis_text(&d));
+        if let Some(dir) = a.report {
+            println!("report: {}", dir.join("index.html").display());
+        }
+    }
+    Ok(())
+}
+
+fn params_json(ps: &[ParamEstimate]) -> Value {
+    Value::Array(
+        ps.iter()
+            .map(|p| json!({"name": p.name, "value": p.value, "sigma": p.sigma}))
+            .collect(),
+    )
+}
+
+fn num(x: f64) -> Value {
+    if x.is_finite() {
+        json!(x)
+    } else {
+        Value::Null
+    }
+}
+
+fn score_json(s: &Score) -> Value {
+    let ho = s.held_out.as_ref();
+    json!({
+        "name": s.effect.name(),
+        "description": s.effect.description(),
+        "fitted": s.skipped.is_none(),
+        "skipped": s.skipped,
+        "k": s.k,
+        "params": params_json(&s.params),
+        "lrt": num(s.lrt),
+        "lrt_p": num(s.lrt_p),
+        "delta_bic": if s.skipped.is_none() { num(s.delta_bic) } else { Value::Null },
+        "held_out_rms_px": ho.map(|h| num(h.rms_px)),
+        "held_out_gap": ho.map(|h| num(h.gap)),
+        "held_out_improvement": if s.skipped.is_none() { num(s.held_out_improvement) } else { Value::Null },
+        "held_out_z": if s.skipped.is_none() { num(s.held_out_z) } else { Value::Null },
+        "passes": s.passes,
+    })
+}
+
+/// The JSON object of `starcal diagnose --json`.
+pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
+    let g = &d.gap;
+    let v = &d.verdict;
+    let mut where_: Vec<&diagnose::findings::Finding> = d
+        .breakdown
+        .findings
+        .iter()
+        .filter(|f| f.significant)
+        .collect();
+    where_.sort_by(|a, b| a.p_value.total_cmp(&b.p_value));
+    json!({
+        "n_frames": d.n_frames,
+        "n_stars": d.n_stars,
+        "trusted": {
+            "noise_px": opts.noise_px,
+            "free": opts.free.iter().map(|p| p.name()).collect::<Vec<_>>(),
+            "model": d.trusted_camera.model.name(),
+        },
+        "held_out": {"by": d.folds_by, "folds": d.folds},
+        "gap": {
+            "significant": g.significant,
+            "omnibus_significant": g.omnibus_significant,
+            "chi2_dof_real": g.chi2_dof_real,
+            "chi2_dof_sim": g.chi2_dof_sim,
+            "chi2_dof_sim_std": g.chi2_dof_sim_std,
+            "chi2_real": g.chi2_real,
+            "dof": g.dof,
+            "p_value": g.p_value,
+            "p_value_sim": g.p_value_sim,
+            "rms_real_px": g.rms_real_px,
+            "rms_sim_px": g.rms_sim_px,
+            "interstar_real_arcsec": g.interstar_real_arcsec,
+            "interstar_sim_arcsec": g.interstar_sim_arcsec,
+        },
+        "where": where_.iter().map(|f| json!({
+            "kind": f.kind, "what": f.what, "value": f.value, "z": f.z, "p_value": f.p_value,
+        })).collect::<Vec<_>>(),
+        "effects": d.effects.iter().map(score_json).collect::<Vec<_>>(),
+        "rounds": d.rounds.iter().map(|r| r.iter().map(score_json).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "verdict": {
+            "effects": v.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
+            "gap_before": v.gap_before,
+            "gap_after_held_out": v.gap_after_held_out,
+            "gap_noise": v.gap_noise,
+            "shrink_fraction": if v.effects.is_empty() { Value::Null } else { num(v.shrink_fraction) },
+            "held_out_rms_before_px": v.rms_before_px,
+            "held_out_rms_after_px": v.rms_after_px,
+            "noise_px": v.noise_px,
+            "steps": v.steps.iter().map(|s| json!({
+                "effect": s.effect.name(),
+                "gap_after_held_out": s.gap_after,
+                "shrink_fraction": num(s.shrink_fraction),
+                "held_out_rms_px": s.held_out_rms_px,
+                "alternatives": s.alternatives.iter().map(|e| e.name()).collect::<Vec<_>>(),
+            })).collect::<Vec<_>>(),
+            "params": v.params.iter().map(|(e, ps)| json!({"effect": e.name(), "params": params_json(ps)})).collect::<Vec<_>>(),
+            "outliers": v.outliers,
+        },
+        "trusted_camera": Param::ALL.iter().filter(|p| d.trusted_camera.has_param(**p))
+            .map(|p| (p.name().to_string(), json!(d.trusted_camera.get(*p)))).collect::<serde_json::Map<_, _>>(),
+    })
+}
+
+/// The text report of `starcal diagnose`.
+pub fn diagnosis_text(d: &Diagnosis) -> String {
+    let mut t = String::new();
+    let g = &d.gap;
+    let _ = writeln!(
+        t,
+        "{} frames, {} stars; held out by {} ({} folds)",
+        d.n_frames, d.n_stars, d.folds_by, d.folds
+    );
+    let _ = writeln!(
+        t,
+        "gap: chi2/dof real {:.3}, simulated {:.3} +- {:.3} (p = {:.2e}, empirical {:.3}); rms {:.4} px vs {:.4} px; interstar {:.3}\" vs {:.3}\"",
+        g.chi2_dof_real, g.chi2_dof_sim, g.chi2_dof_sim_std, g.p_value, g.p_value_sim,
+        g.rms_real_px, g.rms_sim_px, g.interstar_real_arcsec, g.interstar_sim_arcsec
+    );
+    let _ = writeln!(
+        t,
+        "  -> {}",
+        if g.significant {
+            "significant gap"
+        } else {
+            "no significant gap"
+        }
+    );
+    let mut w: Vec<_> = d
+        .breakdown
+        .findings
+        .iter()
+        .filter(|f| f.significant)
+        .collect();
+    w.sort_by(|a, b| a.p_value.total_cmp(&b.p_value));
+    let _ = writeln!(t, "where ({} flagged findings):", w.len());
+    for f in w.iter().take(12) {
+        let _ = writeln!(
+            t,
+            "  [{}] {} (z = {:.1}, p = {:.1e})",
+            f.kind, f.what, f.z, f.p_value
+        );
+    }
+    if w.len() > 12 {
+        let _ = writeln!(t, "  ... {} more (see --json)", w.len() - 12);
+    }
+    let _ = writeln!(t, "effects added to the trusted model (round 1):");
+    let _ = writeln!(
+        t,
+        "  {:<26} {:>3} {:>10} {:>9} {:>10} {:>10} {:>9}  pass",
+        "effect", "k", "LRT", "dBIC", "held-out", "ho rms px", "ho gap"
+    );
+    for s in &d.effects {
+        if let Some(why) = &s.skipped {
+            let _ = writeln!(t, "  {:<26} skipped: {why}", s.effect.name());
+            continue;
+        }
+        let ho = s.held_out.as_ref();
+        let _ = writeln!(
+            t,
+            "  {:<26} {:>3} {:>10.1} {:>9.1} {:>10.1} {:>10.4} {:>9.4}  {}",
+            s.effect.name(),
+            s.k,
+            s.lrt,
+            s.delta_bic,
+            s.held_out_improvement,
+            ho.map_or(f64::NAN, |h| h.rms_px),
+            ho.map_or(f64::NAN, |h| h.gap),
+            if s.passes { "yes" } else { "" }
+        );
+    }
+    let v = &d.verdict;
+    if v.effects.is_empty() {
+        let _ = writeln!(
+            t,
+            "verdict: {}",
+            if g.significant {
+                "a significant gap no effect of the library explains"
+            } else {
+                "no significant gap"
+            }
+        );
+    } else {
+        let _ = writeln!(
+            t,
+            "verdict: {}",
+            v.effects
+                .iter()
+                .map(|e| e.name())
+                .collect::<Vec<_>>()
+                .join(" + ")
+        );
+        let _ = writeln!(
+            t,
+            "  held-out gap (chi2/dof - 1) {:.4} -> {:.4}: shrinks by {:.1} %; held-out rms {:.4} -> {:.4} px",
+            v.gap_before,
+            v.gap_after_held_out,
+            100.0 * v.shrink_fraction,
+            v.rms_before_px,
+            v.rms_after_px
+        );
+        for s in &v.steps {
+            let _ = writeln!(
+                t,
+                "  + {:<24} gap {:.4} ({:.1} % of the original closed){}",
+                s.effect.name(),
+                s.gap_after,
+                100.0 * s.shrink_fraction,
+                if s.alternatives.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        "; as well explained by {} (not separable on these data)",
+                        s.alternatives
+                            .iter()
+                            .map(|e| e.name())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                }
+            );
+        }
+        for (e, ps) in &v.params {
+            let list: Vec<String> = ps
+                .iter()
+                .map(|p| format!("{} = {:.4e} +- {:.1e}", p.name, p.value, p.sigma))
+                .collect();
+            let _ = writeln!(t, "  {}: {}", e.name(), list.join(", "));
+        }
+    }
+    t
+}
+
+// ---------------------------------------------------------------- blind suite
+
+fn key_json(s: &Scenario) -> Value {
+    json!({
+        "name": s.name,
+        "effects": s.effects.iter().map(|(e, v)| json!({"name": e.name(), "strength": v, "unit": inject::strength_unit(*e)})).collect::<Vec<_>>(),
+        "seed": s.seed,
+        "n_frames": s.n_frames,
+        "noise_px": s.noise_px,
+    })
+}
+
+/// `starcal blind generate DIR`.
+pub fn blind_generate(dir: &Path) -> Result<(), Error> {
+    let cat = Catalog::bundled()?;
+    let cam = inject::suite_camera();
+    let mut toml = io::camera_to_toml(&cam, None);
+    let free: Vec<String> = inject::SUITE_FREE
+        .iter()
+        .map(|p| format!("\"{}\"", p.name()))
+        .collect();
+    let _ = writeln!(toml, "free = [{}]", free.join(", "));
+    let mut key = Vec::new();
+    for s in inject::suite() {
+        let data = inject::generate(&s, &cat)?;
+        let sub = dir.join(&s.name);
+        write_file(
+            &sub.join("obs.csv"),
+            &io::dataset_to_obs_csv(&data, "blind-suite dataset made by starcal blind generate"),
+        )?;
+        write_file(
+            &sub.join("camera.toml"),
+            &format!(
+                "# the trusted simulation\n{toml}noise_px = {}\n",
+                s.noise_px
+            ),
+        )?;
+        key.push(key_json(&s));
+        eprintln!(
+            "{}: {} frames, {} stars",
+            s.name,
+            data.frames.len(),
+            data.n_stars()
+        );
+    }
+    write_file(
+        &dir.join("key.json"),
+        &serde_json::to_string_pretty(&Value::Array(key)).unwrap_or_default(),
+    )?;
+    Ok(())
+}
+
+fn datasets(dir: &Path) -> Result<Vec<std::path::PathBuf>, Error> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::Input {
+        file: dir.display().to_string(),
+        line: 0,
+        field: String::new(),
+        message: format!("cannot list: {e}"),
+    })?;
+    let mut v: Vec<_> = rd
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.join("obs.csv").is_file())
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// `starcal blind run DIR`: diagnoses each dataset from its obs.csv and camera.toml only.
+pub fn blind_run(dir: &Path, threads: usize) -> Result<(), Error> {
+    for sub in datasets(dir)? {
+        let t = std::time::Instant::now();
+        let (d, opts, _) = diagnose_files(
+            &sub.join("obs.csv"),
+            &sub.join("camera.toml"),
+            None,
+            &[],
+            &[],
+            5,
+            1e-4,
+            threads,
+        )?;
+        let v = diagnosis_json(&d, &opts);
+        write_file(&sub.join("diagnosis.json"), &v.to_string())?;
+        eprintln!(
+            "{}: {} ({:.1} s)",
+            sub.file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+            if d.verdict.effects.is_empty() {
+                String::from("-")
+            } else {
+                d.verdict
+                    .effects
+                    .iter()
+                    .map(|e| e.name())
+                    .collect::<Vec<_>>()
+                    .join("+")
+            },
+            t.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+fn read_json(path: &Path) -> Result<Value, Error> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::Input {
+        file: path.display().to_string(),
+        line: 0,
+        field: String::new(),
+        message: format!("cannot read: {e}"),
+    })?;
+    serde_json::from_str(&text).map_err(|e| Error::Input {
+        file: path.display().to_string(),
+        line: e.line(),
+        field: String::new(),
+        message: format!("not JSON: {e}"),
+    })
+}
+
+/// Outcome of one blind dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Every injected effect named, nothing else.
+    Right,
+    /// An effect named that was not injected.
+    Wrong,
+    /// An injected effect not named (and nothing wrong named).
+    Missed,
+    /// Null data: an effect named or a significant gap.
+    FalseAlarm,
+    /// No significant gap, on null data or where no injected effect lowers -2 ln L by 50.
+    Quiet,
+}
+
+/// `starcal blind score DIR` as data: per dataset the outcome and its figures.
+pub fn blind_table(dir: &Path) -> Result<Vec<Value>, Error> {
+    let key = read_json(&dir.join("key.json"))?;
+    let empty = Vec::new();
+    let mut rows = Vec::new();
+    for k in key.as_array().unwrap_or(&empty) {
+        let name = k["name"].as_str().unwrap_or("");
+        let d = read_json(&dir.join(name).join("diagnosis.json"))?;
+        let injected: Vec<&str> = k["effects"]
+            .as_array()
+            .unwrap_or(&empty)
+            .iter()
+            .filter_map(|e| e["name"].as_str())
+            .collect();
+        let named: Vec<&str> = d["verdict"]["effects"]
+            .as_array()
+            .unwrap_or(&empty)
+            .iter()
+            .filter_map(Value::as_str)
+            .collect();
+        // the likelihood-ratio gain of each injected effect alone, from the diagnosis itself
+        let gains: Vec<f64> = injected
+            .iter()
+            .map(|n| {
+                d["effects"]
+                    .as_array()
+                    .unwrap_or(&empty)
+                    .iter()
+                    .find(|e| e["name"] == *n)
+                    .and_then(|e| e["lrt"].as_f64())
+                    .unwrap_or(0.0)
+            })
+            .collect();
+        let wrong = named.iter().any(|n| !injected.contains(n));
+        let all = injected.iter().all(|n| named.contains(n));
+        let outcome = if injected.is_empty() {
+            if named.is_empty() && d["gap"]["significant"] == false {
+                Outcome::Quiet
+            } else {
+                Outcome::FalseAlarm
+            }
+        } else if wrong {
+            Outcome::Wrong
+        } else if all {
+            Outcome::Right
+        } else if gains.iter().all(|&g| g < 50.0) && d["gap"]["significant"] == false {
+            Outcome::Quiet
+        } else {
+            Outcome::Missed
+        };
+        // detectable: every injected effect lowers -2 ln L by 50 or more on its own
+        let detectable = !injected.is_empty() && gains.iter().all(|&g| g >= 50.0);
+        rows.push(json!({
+            "name": name,
+            "injected": injected,
+            "named": named,
+            "lrt_of_injected": gains,
+            "detectable": detectable,
+            "outcome": format!("{outcome:?}").to_lowercase(),
+            "gap_significant": d["gap"]["significant"],
+            "chi2_dof_real": d["gap"]["chi2_dof_real"],
+            "shrink_fraction": d["verdict"]["shrink_fraction"],
+            "gap_before": d["verdict"]["gap_before"],
+            "gap_after_held_out": d["verdict"]["gap_after_held_out"],
+            "gap_noise": d["verdict"]["gap_noise"],
+            "shrink_measurable": d["verdict"]["gap_before"].as_f64().unwrap_or(0.0)
+                > 3.0 * d["verdict"]["gap_noise"].as_f64().unwrap_or(1.0),
+        }));
+    }
+    Ok(rows)
+}
+
+/// `starcal blind score DIR`.
+pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
+    let rows = blind_table(dir)?;
+    let count = |f: &dyn Fn(&Value) -> bool| rows.iter().filter(|r| f(r)).count();
+    let summary = json!({
+        "datasets": rows.len(),
+        "right": count(&|r| r["outcome"] == "right"),
+        "wrong": count(&|r| r["outcome"] == "wrong"),
+        "missed": count(&|r| r["outcome"] == "missed"),
+        "false_alarm": count(&|r| r["outcome"] == "falsealarm"),
+        "quiet_null": count(&|r| r["outcome"] == "quiet" && r["injected"].as_array().is_some_and(Vec::is_empty)),
+        "quiet_weak": count(&|r| r["outcome"] == "quiet" && r["injected"].as_array().is_some_and(|a| !a.is_empty())),
+        "detectable": count(&|r| r["detectable"] == true),
+        "detectable_right": count(&|r| r["detectable"] == true && r["outcome"] == "right"),
+        "undetectable_wrong": count(&|r| r["detectable"] == false && r["outcome"] == "wrong"),
+        "shrink_measurable_right": count(&|r| r["outcome"] == "right" && r["shrink_measurable"] == true),
+        "min_shrink_right": rows.iter().filter(|r| r["outcome"] == "right" && r["shrink_measurable"] == true)
+            .filter_map(|r| r["shrink_fraction"].as_f64()).fold(f64::INFINITY, f64::min),
+    });
+    if json_out {
+        println!("{}", json!({"summary": summary, "datasets": rows}));
+        return Ok(());
+    }
+    println!(
+        "{:<40} {:<44} {:<44} {:>9} {:>8} {:>7}",
+        "dataset", "injected", "named", "LRT", "shrink", "outcome"
+    );
+    for r in &rows {
+        let list = |v: &Value| {
+            v.as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(Value::as_str)
+                        .collect::<Vec<_>>()
+                        .join("+")
+                })
+                .unwrap_or_default()
+        };
+        let gains = r["lrt_of_injected"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(Value::as_f64)
+                    .map(|g| format!("{g:.0}"))
+                    .collect::<Vec<_>>()
+                    .join("/")
+            })
+            .unwrap_or_default();
+        println!(
+            "{:<40} {:<44} {:<44} {:>9} {:>8} {:>7}",
+            r["name"].as_str().unwrap_or(""),
+            list(&r["injected"]),
+            list(&r["named"]),
+            gains,
+            r["shrink_fraction"]
+                .as_f64()
+                .map_or(String::from("-"), |s| format!("{:.1}%", 100.0 * s)),
+            r["outcome"].as_str().unwrap_or("")
+        );
+    }
+    println!("{summary}");
+    Ok(())
+}

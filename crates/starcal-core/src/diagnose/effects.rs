@@ -1,0 +1,495 @@
+//! The library of candidate effects: small extensions of the trusted model, each with its own
+//! parameters.
+//!
+//! Most effects are *correction terms* added to the predicted pixel, linear in their parameters,
+//! with the basis evaluated at the observed pixel `x` (the phase: at the predicted one) relative to the nominal principal point,
+//! `d = x - (x0, y0)`, `r² = |d|²` (pixels), `ΔT = T - T̄` (frame temperature minus the mean over
+//! frames, °C) and `Δm = m - m̄` (magnitude minus the mean):
+//!
+//! | effect | parameters | displacement of the observed pixel |
+//! |---|---|---|
+//! | `decentering` | `p1, p2` (px⁻¹) | `(p1 (3dx² + dy²) + 2 p2 dx dy, p2 (dx² + 3dy²) + 2 p1 dx dy)`, seed 000 eq. 3 |
+//! | `thin_prism` | `s1, s2` (px⁻¹) | `(s1 r², s2 r²)`, seed 000 eq. 4 |
+//! | `radial_high_order` | `k` | `d r^(2m)`, `m` one above the highest radial term the trusted model frees (seed 001 eq. 4) |
+//! | `detector_tilt` | `tau_x, tau_y` (rad) | `d (tau_x dx + tau_y dy) / f`: first order of a tilted image plane |
+//! | `pixel_scale_asymmetry` | `e` | `(0, e dy)`: `fy = f (1 + e)` |
+//! | `thermal_focal` | `c` (1/°C) | `c ΔT d`: focal length `f (1 + c ΔT)` |
+//! | `thermal_principal_point` | `ax, ay` (px/°C) | `(ax, ay) ΔT` |
+//! | `thermal_distortion` | `c` (px⁻²/°C) | `c ΔT r² d`: `k1 + c ΔT` |
+//! | `centroid_magnitude_bias` | `bx, by` (px/mag), `br` (1/mag) | `(bx, by) Δm + br Δm d` |
+//! | `pixel_phase_bias` | `ax, ay, bx, by` (px) | `(ax sin 2πφx + bx sin 4πφx, ay sin 2πφy + by sin 4πφy)`, `φ = x - ⌊x⌋` |
+//!
+//! Three effects are not pixel corrections:
+//! - `atmospheric_refraction` moves the catalog direction `v` toward the zenith `ẑ` by the
+//!   refraction `R = A tan z` (Smart, *Textbook on Spherical Astronomy*, §52), to first order in
+//!   `A`: `v' ∝ v + A (ẑ / cos z - v)` with `cos z = v·ẑ`. The zenith is at declination `φ` (the
+//!   site latitude) and right ascension `λ0 + ω⊕ (t - t0)` (local sidereal time, `ω⊕` the sidereal
+//!   rate), so parameters are `A` (rad), `lat` and `lst0` (rad); with the site and absolute times
+//!   given (see [`Site`]) only `A` is fitted.
+//! - `misidentified_stars`: the observations are a mixture of correctly identified stars
+//!   (Gaussian, `σ`) and wrong identifications, uniform over the detector:
+//!   `p(r) = (1 - ε) N(r; σ) + ε / (W H)`; the parameter is `ε`.
+//! - `centroid_noise`: the centroid noise `σ` is estimated (`σ̂² = χ²σ0² / ν`) instead of taken
+//!   from the camera file.
+//!
+//! Evaluating the bases at the observed instead of the true pixel changes them by `σ ∂g/∂x`, far
+//! below the noise for every effect but the pixel phase: `sin 2πφ` of a noisy phase would add
+//! `2π a σ` of noise to the residuals and dilute `a` by `exp(-(2πσ)²/2)`, so that basis is taken
+//! at the *predicted* pixel of the camera model (and its Jacobian carries the chain factor
+//! `I + ∂correction/∂x`, [`phase_gradient`]).
+
+use crate::{math, Camera, Param, Vec2, Vec3};
+use core::f64::consts::PI;
+
+/// Sidereal rotation rate of the Earth, rad/s (IERS Conventions 2010, `ω = 7.292115e-5`).
+pub const EARTH_RATE: f64 = 7.292_115_146_706_979e-5;
+
+/// A candidate effect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[non_exhaustive]
+pub enum Effect {
+    /// Decentering distortion `p1, p2`.
+    Decentering,
+    /// Thin-prism distortion `s1, s2`.
+    ThinPrism,
+    /// The next radial term.
+    RadialHighOrder,
+    /// Detector tilted about its x and y axes.
+    DetectorTilt,
+    /// Different pixel scale in y than in x.
+    PixelScaleAsymmetry,
+    /// Focal length changing with temperature.
+    ThermalFocal,
+    /// Principal point moving with temperature.
+    ThermalPrincipalPoint,
+    /// Radial distortion changing with temperature.
+    ThermalDistortion,
+    /// Centroid bias growing with magnitude.
+    CentroidMagnitudeBias,
+    /// Sub-pixel (S-curve) centroid bias.
+    PixelPhaseBias,
+    /// Some stars wrongly identified.
+    MisidentifiedStars,
+    /// The centroid noise is not the camera file's.
+    CentroidNoise,
+    /// Atmospheric refraction (ground tests).
+    AtmosphericRefraction,
+}
+
+/// How an effect enters the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// Pixel correction linear in the parameters.
+    Linear,
+    /// Refraction of the catalog directions.
+    Refraction,
+    /// Outlier mixture.
+    Mixture,
+    /// Estimated noise.
+    Noise,
+}
+
+/// Site of a ground test: the zenith is then known from the times.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Site {
+    /// Geodetic latitude, radians.
+    pub lat: f64,
+    /// East longitude, radians.
+    pub lon: f64,
+}
+
+impl Site {
+    /// Zenith unit vector (ICRS, neglecting precession, nutation and polar motion, well below
+    /// the arc-minute that matters for refraction) at `t` seconds since J2000.0 (UT1):
+    /// Greenwich mean sidereal time `280.46061837° + 360.98564736629° d` (IAU 1982, Meeus
+    /// eq. 12.4 to first order, `d` days) plus the longitude.
+    pub fn zenith(&self, t: f64) -> Vec3 {
+        let gmst = math::deg2rad(280.460_618_37 + 360.985_647_366_29 * t / 86_400.0);
+        let lst = gmst + self.lon;
+        crate::radec_to_vec(lst, self.lat)
+    }
+}
+
+/// Dataset-wide constants the effects use (not fitted).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Context {
+    /// Nominal principal point, pixels.
+    pub x0: f64,
+    /// Nominal principal point, pixels.
+    pub y0: f64,
+    /// Nominal focal length, pixels.
+    pub f: f64,
+    /// Detector width, pixels.
+    pub width: f64,
+    /// Detector height, pixels.
+    pub height: f64,
+    /// Mean frame temperature, °C (0 when no frame has one).
+    pub t_mean: f64,
+    /// Spread (max - min) of the frame temperatures, °C.
+    pub t_spread: f64,
+    /// Number of frames with a temperature.
+    pub n_temp: usize,
+    /// Mean magnitude (0 when none is known).
+    pub m_mean: f64,
+    /// Spread of the magnitudes.
+    pub m_spread: f64,
+    /// Stars with a magnitude.
+    pub n_mag: usize,
+    /// Time of the first frame with one, seconds (0 when none).
+    pub t0: f64,
+    /// Power `m` of the `r^(2m)` term of `radial_high_order`.
+    pub radial_power: u32,
+    /// Site of a ground test, if known.
+    pub site: Option<Site>,
+}
+
+impl Effect {
+    /// Every effect of the library.
+    pub const ALL: [Effect; 13] = [
+        Effect::Decentering,
+        Effect::ThinPrism,
+        Effect::RadialHighOrder,
+        Effect::DetectorTilt,
+        Effect::PixelScaleAsymmetry,
+        Effect::ThermalFocal,
+        Effect::ThermalPrincipalPoint,
+        Effect::ThermalDistortion,
+        Effect::CentroidMagnitudeBias,
+        Effect::PixelPhaseBias,
+        Effect::MisidentifiedStars,
+        Effect::CentroidNoise,
+        Effect::AtmosphericRefraction,
+    ];
+
+    /// Name used in files, the CLI and JSON.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Effect::Decentering => "decentering",
+            Effect::ThinPrism => "thin_prism",
+            Effect::RadialHighOrder => "radial_high_order",
+            Effect::DetectorTilt => "detector_tilt",
+            Effect::PixelScaleAsymmetry => "pixel_scale_asymmetry",
+            Effect::ThermalFocal => "thermal_focal",
+            Effect::ThermalPrincipalPoint => "thermal_principal_point",
+            Effect::ThermalDistortion => "thermal_distortion",
+            Effect::CentroidMagnitudeBias => "centroid_magnitude_bias",
+            Effect::PixelPhaseBias => "pixel_phase_bias",
+            Effect::MisidentifiedStars => "misidentified_stars",
+            Effect::CentroidNoise => "centroid_noise",
+            Effect::AtmosphericRefraction => "atmospheric_refraction",
+        }
+    }
+
+    /// The effect of a name.
+    pub fn from_name(name: &str) -> Option<Effect> {
+        Effect::ALL.into_iter().find(|e| e.name() == name)
+    }
+
+    /// One-line description for reports.
+    pub const fn description(self) -> &'static str {
+        match self {
+            Effect::Decentering => "decentering distortion (lens elements off axis)",
+            Effect::ThinPrism => "thin-prism distortion (lens or detector wedge)",
+            Effect::RadialHighOrder => "a higher radial distortion term",
+            Effect::DetectorTilt => "detector plane tilted to the optical axis",
+            Effect::PixelScaleAsymmetry => "pixel scale differs between x and y",
+            Effect::ThermalFocal => "focal length changes with temperature",
+            Effect::ThermalPrincipalPoint => "principal point moves with temperature",
+            Effect::ThermalDistortion => "radial distortion changes with temperature",
+            Effect::CentroidMagnitudeBias => "centroid bias that grows with magnitude",
+            Effect::PixelPhaseBias => "sub-pixel (S-curve) centroid bias",
+            Effect::MisidentifiedStars => "some stars are wrongly identified",
+            Effect::CentroidNoise => "centroid noise larger than the camera file says",
+            Effect::AtmosphericRefraction => "atmospheric refraction (ground test)",
+        }
+    }
+
+    /// How the effect enters the model.
+    pub const fn kind(self) -> Kind {
+        match self {
+            Effect::MisidentifiedStars => Kind::Mixture,
+            Effect::CentroidNoise => Kind::Noise,
+            Effect::AtmosphericRefraction => Kind::Refraction,
+            _ => Kind::Linear,
+        }
+    }
+
+    /// Names of the least-squares parameters (empty for the mixture and the noise, whose single
+    /// parameter is not a least-squares unknown).
+    pub fn param_names(self, ctx: &Context) -> &'static [&'static str] {
+        match self {
+            Effect::Decentering => &["p1", "p2"],
+            Effect::ThinPrism => &["s1", "s2"],
+            Effect::RadialHighOrder => &["k"],
+            Effect::DetectorTilt => &["tau_x", "tau_y"],
+            Effect::PixelScaleAsymmetry => &["e"],
+            Effect::ThermalFocal | Effect::ThermalDistortion => &["c"],
+            Effect::ThermalPrincipalPoint => &["ax", "ay"],
+            Effect::PixelPhaseBias => &["ax", "ay", "bx", "by"],
+            Effect::CentroidMagnitudeBias => &["bx", "by", "br"],
+            Effect::MisidentifiedStars | Effect::CentroidNoise => &[],
+            Effect::AtmosphericRefraction => {
+                if ctx.site.is_some() {
+                    &["A"]
+                } else {
+                    &["A", "lat", "lst0"]
+                }
+            }
+        }
+    }
+
+    /// Number of least-squares parameters.
+    pub fn n_ls_params(self, ctx: &Context) -> usize {
+        self.param_names(ctx).len()
+    }
+
+    /// Number of parameters counted by the information criterion and the likelihood-ratio test.
+    pub fn n_params(self, ctx: &Context) -> usize {
+        match self.kind() {
+            Kind::Mixture | Kind::Noise => 1,
+            _ => self.n_ls_params(ctx),
+        }
+    }
+
+    /// Why the effect cannot be fitted to a dataset, if it cannot.
+    pub fn not_applicable(self, ctx: &Context, n_frames: usize) -> Option<&'static str> {
+        match self {
+            Effect::ThermalFocal | Effect::ThermalPrincipalPoint | Effect::ThermalDistortion => {
+                if ctx.n_temp < 2 || ctx.t_spread < 0.5 {
+                    Some("needs frames at two or more temperatures (temp_c spread >= 0.5 C)")
+                } else {
+                    None
+                }
+            }
+            Effect::CentroidMagnitudeBias => {
+                if ctx.n_mag < 10 || ctx.m_spread < 0.5 {
+                    Some("needs star magnitudes (mag) spanning >= 0.5 mag")
+                } else {
+                    None
+                }
+            }
+            Effect::AtmosphericRefraction => {
+                if ctx.site.is_none() && n_frames < 3 {
+                    Some(
+                        "needs three or more frames to fit a zenith (or a site in the camera file)",
+                    )
+                } else {
+                    None
+                }
+            }
+            _ => None,
+        }
+    }
+
+    /// Writes the displacement of the observed pixel per unit of each parameter (a linear
+    /// effect's basis) into `out`; returns the number of columns written.
+    pub fn basis(
+        self,
+        ctx: &Context,
+        px: &Vec2,
+        temp_c: Option<f64>,
+        mag: Option<f64>,
+        out: &mut [Vec2; 4],
+    ) -> usize {
+        let dx = px.x - ctx.x0;
+        let dy = px.y - ctx.y0;
+        let d = Vec2::new(dx, dy);
+        let r2 = dx * dx + dy * dy;
+        let dt = temp_c.map_or(0.0, |t| t - ctx.t_mean);
+        let dm = mag.map_or(0.0, |m| m - ctx.m_mean);
+        match self {
+            Effect::Decentering => {
+                out[0] = Vec2::new(3.0 * dx * dx + dy * dy, 2.0 * dx * dy);
+                out[1] = Vec2::new(2.0 * dx * dy, dx * dx + 3.0 * dy * dy);
+                2
+            }
+            Effect::ThinPrism => {
+                out[0] = Vec2::new(r2, 0.0);
+                out[1] = Vec2::new(0.0, r2);
+                2
+            }
+            Effect::RadialHighOrder => {
+                let mut p = 1.0;
+                for _ in 0..ctx.radial_power {
+                    p *= r2;
+                }
+                out[0] = d * p;
+                1
+            }
+            Effect::DetectorTilt => {
+                out[0] = d * (dx / ctx.f);
+                out[1] = d * (dy / ctx.f);
+                2
+            }
+            Effect::PixelScaleAsymmetry => {
+                out[0] = Vec2::new(0.0, dy);
+                1
+            }
+            Effect::ThermalFocal => {
+                out[0] = d * dt;
+                1
+            }
+            Effect::ThermalPrincipalPoint => {
+                out[0] = Vec2::new(dt, 0.0);
+                out[1] = Vec2::new(0.0, dt);
+                2
+            }
+            Effect::ThermalDistortion => {
+                out[0] = d * (r2 * dt);
+                1
+            }
+            Effect::CentroidMagnitudeBias => {
+                out[0] = Vec2::new(dm, 0.0);
+                out[1] = Vec2::new(0.0, dm);
+                out[2] = d * dm;
+                3
+            }
+            Effect::PixelPhaseBias => {
+                let fx = px.x - libm::floor(px.x);
+                let fy = px.y - libm::floor(px.y);
+                out[0] = Vec2::new(math::sin(2.0 * PI * fx), 0.0);
+                out[1] = Vec2::new(0.0, math::sin(2.0 * PI * fy));
+                out[2] = Vec2::new(math::sin(4.0 * PI * fx), 0.0);
+                out[3] = Vec2::new(0.0, math::sin(4.0 * PI * fy));
+                4
+            }
+            Effect::MisidentifiedStars | Effect::CentroidNoise | Effect::AtmosphericRefraction => 0,
+        }
+    }
+}
+
+/// Derivative of the `pixel_phase_bias` correction with respect to the pixel it is evaluated
+/// at (the diagonal of a diagonal 2 × 2 matrix), for parameters `th = [ax, ay, bx, by]`.
+pub fn phase_gradient(px: &Vec2, th: &[f64]) -> Vec2 {
+    if th.len() < 4 {
+        return Vec2::zeros();
+    }
+    let fx = 2.0 * PI * (px.x - libm::floor(px.x));
+    let fy = 2.0 * PI * (px.y - libm::floor(px.y));
+    Vec2::new(
+        2.0 * PI * (th[0] * math::cos(fx) + 2.0 * th[2] * math::cos(2.0 * fx)),
+        2.0 * PI * (th[1] * math::cos(fy) + 2.0 * th[3] * math::cos(2.0 * fy)),
+    )
+}
+
+/// The refracted (apparent) direction of `v` for refraction constant `a` (rad) and zenith `z`:
+/// `v' ∝ v + a (ẑ / cos z - v)` (first order of `R = a tan z`), `None` below 5° altitude.
+pub fn refract(v: &Vec3, a: f64, zenith: &Vec3) -> Option<Vec3> {
+    let c = v.dot(zenith);
+    if c < 0.087 {
+        return None;
+    }
+    let w = v + (zenith / c - v) * a;
+    Some(w / w.norm())
+}
+
+/// Zenith direction from the fitted latitude and sidereal time at `t0`, at time `dt` seconds
+/// after `t0`.
+pub fn fitted_zenith(lat: f64, lst0: f64, dt: f64) -> Vec3 {
+    crate::radec_to_vec(lst0 + EARTH_RATE * dt, lat)
+}
+
+/// The power `m` of the next radial term `r^(2m)` above the radial terms the trusted model frees.
+pub fn next_radial_power(camera: &Camera, free: &[Param]) -> u32 {
+    let mut m = 0;
+    for (p, k) in [(Param::K1, 1), (Param::K2, 2), (Param::K3, 3)] {
+        if camera.has_param(p) && free.contains(&p) {
+            m = k;
+        }
+    }
+    m + 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ctx() -> Context {
+        Context {
+            x0: 512.0,
+            y0: 512.0,
+            f: 2886.5,
+            width: 1024.0,
+            height: 1024.0,
+            t_mean: 20.0,
+            t_spread: 10.0,
+            n_temp: 5,
+            m_mean: 5.0,
+            m_spread: 3.0,
+            n_mag: 100,
+            t0: 0.0,
+            radial_power: 4,
+            site: None,
+        }
+    }
+
+    #[test]
+    fn names_round_trip_and_counts_match_bases() {
+        let c = ctx();
+        for e in Effect::ALL {
+            assert_eq!(Effect::from_name(e.name()), Some(e));
+            let mut out = [Vec2::zeros(); 4];
+            let n = e.basis(
+                &c,
+                &Vec2::new(700.3, 100.8),
+                Some(25.0),
+                Some(6.0),
+                &mut out,
+            );
+            if e.kind() == Kind::Linear {
+                assert_eq!(n, e.n_ls_params(&c), "{}", e.name());
+                assert!(out[..n].iter().all(|b| b.norm() > 0.0), "{}", e.name());
+            } else {
+                assert_eq!(n, 0);
+            }
+        }
+    }
+
+    #[test]
+    fn decentering_is_prism_plus_twice_tilt() {
+        // p2's field equals s1's plus 2 f tau_x's: the three quadratic effects share a space,
+        // which is why they are told apart by fit, not by construction
+        let c = ctx();
+        let px = Vec2::new(900.0, 300.0);
+        let mut a = [Vec2::zeros(); 4];
+        let mut b = [Vec2::zeros(); 4];
+        let mut t = [Vec2::zeros(); 4];
+        Effect::Decentering.basis(&c, &px, None, None, &mut a);
+        Effect::ThinPrism.basis(&c, &px, None, None, &mut b);
+        Effect::DetectorTilt.basis(&c, &px, None, None, &mut t);
+        approx::assert_relative_eq!(a[0], b[0] + t[0] * (2.0 * c.f), max_relative = 1e-12);
+    }
+
+    #[test]
+    fn refraction_lifts_toward_the_zenith_by_a_tan_z() {
+        let z = Vec3::new(0.0, 0.0, 1.0);
+        let zen = math::deg2rad(40.0);
+        let v = Vec3::new(math::sin(zen), 0.0, math::cos(zen));
+        let a = 58.3 / crate::ARCSEC_PER_RAD;
+        let w = refract(&v, a, &z).unwrap();
+        let lift = crate::angle_between(&v, &w);
+        approx::assert_relative_eq!(lift, a * math::tan(zen), max_relative = 1e-4);
+        assert!(w.dot(&z) > v.dot(&z));
+        assert!(refract(&Vec3::new(1.0, 0.0, 0.0), a, &z).is_none());
+    }
+
+    #[test]
+    fn site_zenith_turns_at_the_sidereal_rate() {
+        let s = Site {
+            lat: math::deg2rad(40.0),
+            lon: 0.0,
+        };
+        let a = s.zenith(0.0);
+        let b = s.zenith(3600.0);
+        let (ra_a, dec_a) = crate::vec_to_radec(&a);
+        let (ra_b, _) = crate::vec_to_radec(&b);
+        approx::assert_relative_eq!(dec_a, s.lat, epsilon = 1e-12);
+        // GMST at J2000.0 is 280.46 deg
+        approx::assert_relative_eq!(
+            math::rad2deg(ra_a).rem_euclid(360.0),
+            280.460_618_37,
+            epsilon = 1e-9
+        );
+        approx::assert_relative_eq!(ra_b - ra_a, EARTH_RATE * 3600.0, epsilon = 1e-7);
+    }
+}

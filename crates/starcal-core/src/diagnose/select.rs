@@ -1,0 +1,839 @@
+//! The diagnosis: the gap measured, where it lies, which effect causes it and how far it
+//! shrinks.
+//!
+//! **Gap.** The trusted model (camera file: model, nominal parameters, free parameters, centroid
+//! noise `σ0`) is fitted to the real frames ([`engine`]) and the real `χ²/ν` compared with that
+//! of seeded replicas of the same frames (same stars, the fitted attitudes and camera, Gaussian
+//! noise `σ0`) fitted the same way; `p = Q(ν/2, χ²/2)`.
+//!
+//! **Which effect.** Each candidate of the library ([`Effect`]) is added to the current model and
+//! scored three ways:
+//! - the likelihood-ratio statistic `Λ = -2 ln L(current) + 2 ln L(current + effect)` on all
+//!   frames, with `p = Q(k/2, Λ/2)` for the effect's `k` parameters (Wilks);
+//! - `ΔBIC = k ln N - Λ` (`N` = number of coordinates, `2 × stars`);
+//! - the same `-2 ln L` difference on held-out data: `K`-fold by frame (the model's globals
+//!   fitted on the other frames, each held-out frame's attitude fitted on the frame itself), or
+//!   by star when there are too few frames.
+//!
+//! An effect is *accepted* when `p < α / m` (Bonferroni over the `m` candidates), `ΔBIC < 0` and
+//! the held-out improvement exceeds `6 √k`, about three standard deviations of what fitting `k`
+//! spurious parameters can gain on held-out data by chance. The best accepted effect (largest
+//! held-out improvement) joins the model and the search repeats (greedy forward selection) until
+//! none is accepted.
+//!
+//! **How far it shrinks.** The held-out gap is `g = χ²_ho / ν_ho - 1`, the excess of the
+//! held-out residuals over the model's own noise (`ν_ho = 2n - 3` per held-out frame for the
+//! refitted attitude; wrong identifications excluded when the model has the mixture). The
+//! shrink fraction is `1 - max(g_after, 0) / g_before` (a gap below zero is residuals at the
+//! noise). Noise alone moves `g` by `√(2/ν_ho)` ([`Verdict::gap_noise`]), so the fraction is only
+//! meaningful for gaps several times that; smaller effects are still detected, by the far more
+//! sensitive likelihood-ratio test.
+//!
+//! The gap is *significant* when either the omnibus `χ²` test or the selection (whose
+//! likelihood-ratio tests are far more powerful against a specific effect: an effect lowering
+//! `χ²` by 50 on 5000 degrees of freedom is a 7-sigma detection but moves `χ²/ν` by 1 %) rejects
+//! the trusted model. The verdict's effects are empty when it is not.
+
+use super::effects::{Context, Effect, Site};
+use super::engine::{self, Fit, FitOptions, Problem, Spec, State, Subset};
+use super::findings::{self, Breakdown};
+use super::stats::chi2_sf;
+use super::Dataset;
+use crate::sim::Rng;
+use crate::{math, Camera, Error, Param, Vec2};
+use alloc::string::String;
+use alloc::vec;
+use alloc::vec::Vec;
+
+/// Options of [`diagnose`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DiagnoseOptions {
+    /// The trusted centroid noise, pixels (1-sigma per axis).
+    pub noise_px: f64,
+    /// The trusted model's free camera parameters.
+    pub free: Vec<Param>,
+    /// Folds of the cross-validation.
+    pub folds: usize,
+    /// Family-wise significance level.
+    pub alpha: f64,
+    /// Most effects accepted.
+    pub max_effects: usize,
+    /// Candidates (default: the whole library).
+    pub candidates: Vec<Effect>,
+    /// Simulated replicas of the gap test.
+    pub n_sim: usize,
+    /// Seed of the replicas.
+    pub seed: u64,
+    /// Worker threads (0: all cores; 1: none).
+    pub threads: usize,
+    /// Site of a ground test, if known.
+    pub site: Option<Site>,
+}
+
+impl DiagnoseOptions {
+    /// Defaults for a trusted noise and free-parameter set.
+    pub fn new(noise_px: f64, free: Vec<Param>) -> Self {
+        Self {
+            noise_px,
+            free,
+            folds: 5,
+            alpha: 1e-4,
+            max_effects: 4,
+            candidates: Effect::ALL.to_vec(),
+            n_sim: 20,
+            seed: 1,
+            threads: 0,
+            site: None,
+        }
+    }
+}
+
+/// One estimated parameter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamEstimate {
+    /// Name.
+    pub name: String,
+    /// Value.
+    pub value: f64,
+    /// 1-sigma.
+    pub sigma: f64,
+}
+
+/// Held-out evaluation of a model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeldOut {
+    /// `-2 ln L` of the held-out data.
+    pub nll: f64,
+    /// Per group (frame or fold) `-2 ln L`.
+    pub groups: Vec<f64>,
+    /// `χ²` of the held-out inliers in units of the model's noise.
+    pub chi2: f64,
+    /// Its degrees of freedom.
+    pub dof: f64,
+    /// RMS of the held-out inlier residuals, pixels (per axis).
+    pub rms_px: f64,
+    /// Held-out gap `χ²/ν - 1`.
+    pub gap: f64,
+}
+
+/// The score of one candidate effect added to a model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Score {
+    /// The effect.
+    pub effect: Effect,
+    /// Why it was not fitted, if it was not.
+    pub skipped: Option<String>,
+    /// Fitted parameters (all frames) with 1-sigma.
+    pub params: Vec<ParamEstimate>,
+    /// Likelihood-ratio statistic on all frames.
+    pub lrt: f64,
+    /// Its p-value.
+    pub lrt_p: f64,
+    /// `ΔBIC` (negative favours the effect).
+    pub delta_bic: f64,
+    /// Parameters counted.
+    pub k: usize,
+    /// Held-out evaluation of the model with the effect.
+    pub held_out: Option<HeldOut>,
+    /// Held-out `-2 ln L` decrease relative to the model without the effect.
+    pub held_out_improvement: f64,
+    /// Paired z of the per-group decreases.
+    pub held_out_z: f64,
+    /// Passed every test.
+    pub passes: bool,
+}
+
+/// One accepted effect and what it did to the held-out gap.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// The effect.
+    pub effect: Effect,
+    /// Held-out gap after it.
+    pub gap_after: f64,
+    /// `1 - gap_after / gap_before` (relative to the trusted model).
+    pub shrink_fraction: f64,
+    /// Held-out RMS after it, pixels.
+    pub held_out_rms_px: f64,
+    /// Other effects that pass too and explain the data as well (likelihood within a factor
+    /// `e`, `|ΔΛ| < 2`): these data cannot tell them from the chosen one.
+    pub alternatives: Vec<Effect>,
+}
+
+/// The verdict.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verdict {
+    /// Accepted effects, in order.
+    pub effects: Vec<Effect>,
+    /// Held-out gap of the trusted model.
+    pub gap_before: f64,
+    /// Held-out gap of the final model.
+    pub gap_after_held_out: f64,
+    /// `1 - max(after, 0) / before`.
+    pub shrink_fraction: f64,
+    /// 1-sigma of a held-out gap estimate from the noise alone, `√(2/ν_ho)`: a shrink fraction
+    /// is only meaningful for a gap several times this.
+    pub gap_noise: f64,
+    /// Held-out RMS of the trusted model, pixels.
+    pub rms_before_px: f64,
+    /// Held-out RMS of the final model, pixels.
+    pub rms_after_px: f64,
+    /// Each accepted step.
+    pub steps: Vec<Step>,
+    /// Final model's effect parameters (all frames), per accepted effect.
+    pub params: Vec<(Effect, Vec<ParamEstimate>)>,
+    /// The final model's noise, pixels.
+    pub noise_px: f64,
+    /// Stars the final model takes for wrong identifications (`frame/star` labels).
+    pub outliers: Vec<String>,
+}
+
+/// The gap test.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gap {
+    /// Significant (omnibus test or selection).
+    pub significant: bool,
+    /// The omnibus χ² test alone.
+    pub omnibus_significant: bool,
+    /// `χ²/ν` of the real frames.
+    pub chi2_dof_real: f64,
+    /// Mean `χ²/ν` of the replicas.
+    pub chi2_dof_sim: f64,
+    /// Standard deviation of the replicas' `χ²/ν`.
+    pub chi2_dof_sim_std: f64,
+    /// `χ²` of the real frames.
+    pub chi2_real: f64,
+    /// Degrees of freedom.
+    pub dof: usize,
+    /// `P(χ²(ν) >= χ²_real)`.
+    pub p_value: f64,
+    /// Empirical p-value from the replicas.
+    pub p_value_sim: f64,
+    /// RMS residual of the real frames, pixels (per axis).
+    pub rms_real_px: f64,
+    /// Mean RMS residual of the replicas, pixels.
+    pub rms_sim_px: f64,
+    /// Interstar-angle statistic of the real frames, arc-seconds (seed 001 eq. 19).
+    pub interstar_real_arcsec: f64,
+    /// Mean interstar-angle statistic of the replicas, arc-seconds.
+    pub interstar_sim_arcsec: f64,
+}
+
+/// Everything the diagnosis found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Diagnosis {
+    /// Frames.
+    pub n_frames: usize,
+    /// Stars.
+    pub n_stars: usize,
+    /// How the held-out data were chosen: `frames` or `stars`.
+    pub folds_by: &'static str,
+    /// Folds.
+    pub folds: usize,
+    /// The gap.
+    pub gap: Gap,
+    /// Where it lies (residuals of the trusted fit).
+    pub breakdown: Breakdown,
+    /// Each candidate added to the trusted model (first round of the selection).
+    pub effects: Vec<Score>,
+    /// Every round of the selection.
+    pub rounds: Vec<Vec<Score>>,
+    /// The verdict.
+    pub verdict: Verdict,
+    /// The trusted model fitted to all frames.
+    pub trusted_camera: Camera,
+    /// Per frame, per star: the trusted model's residual.
+    pub trusted_residuals: Vec<Vec<Vec2>>,
+    /// Per frame, per star: the final model's residual.
+    pub final_residuals: Vec<Vec<Vec2>>,
+    /// The constants the effects used.
+    pub context: Context,
+}
+
+/// Cross-validation plan.
+#[derive(Debug, Clone)]
+enum Folds {
+    /// Fold of each frame.
+    Frames(Vec<usize>, usize),
+    /// Fold of each star.
+    Stars(Vec<Vec<usize>>, usize),
+}
+
+fn plan(data: &Dataset, k: usize) -> Folds {
+    let nf = data.frames.len();
+    if nf >= 4 {
+        let k = k.clamp(2, nf);
+        Folds::Frames((0..nf).map(|i| i % k).collect(), k)
+    } else {
+        let k = k.max(2);
+        // stars dealt round-robin over all frames
+        let mut c = 0;
+        let fold = data
+            .frames
+            .iter()
+            .map(|f| {
+                f.stars
+                    .iter()
+                    .map(|_| {
+                        c += 1;
+                        (c - 1) % k
+                    })
+                    .collect()
+            })
+            .collect();
+        Folds::Stars(fold, k)
+    }
+}
+
+fn nll_of(p: &Problem, spec: &Spec, st: &State, subset: Subset) -> Result<f64, Error> {
+    let res = engine::residuals(p, spec, st)?;
+    let area = p.ctx.width * p.ctx.height;
+    let mut t = 0.0;
+    for (k, f) in res.iter().enumerate() {
+        for (i, r) in f.iter().enumerate() {
+            let used = match subset {
+                Subset::All => true,
+                Subset::Frames(m) => m[k],
+                Subset::Stars(m) => m[k][i],
+            };
+            if used {
+                t += engine::nll_star(r, st, area);
+            }
+        }
+    }
+    Ok(t)
+}
+
+/// Held-out evaluation of `spec` starting from its all-frames fit `full`.
+fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<HeldOut, Error> {
+    let area = p.ctx.width * p.ctx.height;
+    let mut ho = HeldOut {
+        nll: 0.0,
+        groups: Vec::new(),
+        chi2: 0.0,
+        dof: 0.0,
+        rms_px: 0.0,
+        gap: 0.0,
+    };
+    let mut sum_sq = 0.0;
+    let mut n_in = 0usize;
+    let nf = p.data.frames.len();
+    match folds {
+        Folds::Frames(fold, k) => {
+            let mut groups = vec![0.0; nf];
+            for f in 0..*k {
+                let train: Vec<bool> = fold.iter().map(|&x| x != f).collect();
+                let test: Vec<bool> = fold.iter().map(|&x| x == f).collect();
+                let tr = engine::fit(
+                    p,
+                    spec,
+                    Subset::Frames(&train),
+                    full,
+                    &FitOptions::default(),
+                )?;
+                let te = engine::fit(
+                    p,
+                    spec,
+                    Subset::Frames(&test),
+                    &tr.state,
+                    &FitOptions {
+                        globals: false,
+                        ..FitOptions::default()
+                    },
+                )?;
+                let st = &te.state;
+                let res = engine::residuals(p, spec, st)?;
+                for (kf, fr) in res.iter().enumerate() {
+                    if !test[kf] {
+                        continue;
+                    }
+                    let mut n_frame = 0usize;
+                    for (i, r) in fr.iter().enumerate() {
+                        let l = engine::nll_star(r, st, area);
+                        groups[kf] += l;
+                        if !st.outlier[kf][i] {
+                            ho.chi2 += r.dot(r) / (st.sigma * st.sigma);
+                            sum_sq += r.dot(r);
+                            n_frame += 1;
+                        }
+                    }
+                    n_in += n_frame;
+                    ho.dof += (2 * n_frame) as f64 - 3.0;
+                }
+            }
+            ho.groups = groups;
+        }
+        Folds::Stars(fold, k) => {
+            let mut groups = vec![0.0; *k];
+            for f in 0..*k {
+                let train: Vec<Vec<bool>> = fold
+                    .iter()
+                    .map(|fr| fr.iter().map(|&x| x != f).collect())
+                    .collect();
+                let tr = engine::fit(p, spec, Subset::Stars(&train), full, &FitOptions::default())?;
+                let st = &tr.state;
+                let res = engine::residuals(p, spec, st)?;
+                for (kf, fr) in res.iter().enumerate() {
+                    for (i, r) in fr.iter().enumerate() {
+                        if fold[kf][i] != f {
+                            continue;
+                        }
+                        groups[f] += engine::nll_star(r, st, area);
+                        let outlier = st.eps > 0.0 && {
+                            // classify the held-out star by the trained mixture
+                            let s2 = st.sigma * st.sigma;
+                            let lg = math::ln(1.0 - st.eps)
+                                - 0.5 * r.dot(r) / s2
+                                - math::ln(2.0 * core::f64::consts::PI * s2);
+                            math::ln(st.eps / area) > lg
+                        };
+                        if !outlier {
+                            ho.chi2 += r.dot(r) / (st.sigma * st.sigma);
+                            sum_sq += r.dot(r);
+                            n_in += 1;
+                            ho.dof += 2.0;
+                        }
+                    }
+                }
+            }
+            ho.groups = groups;
+        }
+    }
+    ho.nll = ho.groups.iter().sum();
+    ho.rms_px = math::sqrt(sum_sq / (2 * n_in.max(1)) as f64);
+    ho.gap = ho.chi2 / ho.dof.max(1.0) - 1.0;
+    Ok(ho)
+}
+
+/// A model fitted to all frames with its held-out evaluation.
+#[derive(Debug, Clone)]
+struct Evaluated {
+    spec: Spec,
+    fit: Fit,
+    nll: f64,
+    held_out: HeldOut,
+}
+
+fn evaluate(p: &Problem, spec: Spec, init: &State, folds: &Folds) -> Result<Evaluated, Error> {
+    let fit = engine::fit(p, &spec, Subset::All, init, &FitOptions::default())?;
+    let nll = nll_of(p, &spec, &fit.state, Subset::All)?;
+    let held_out = held_out(p, &spec, &fit.state, folds)?;
+    Ok(Evaluated {
+        spec,
+        fit,
+        nll,
+        held_out,
+    })
+}
+
+fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEstimate> {
+    let names = e.param_names(&p.ctx);
+    let mut off = p.free.len();
+    for x in &ev.spec.effects {
+        if *x == e {
+            break;
+        }
+        off += x.n_ls_params(&p.ctx);
+    }
+    let st = &ev.fit.state;
+    let mut out: Vec<ParamEstimate> = names
+        .iter()
+        .enumerate()
+        .map(|(c, n)| ParamEstimate {
+            name: String::from(*n),
+            value: st.theta[off - p.free.len() + c],
+            sigma: ev.fit.sigma_globals.get(off + c).copied().unwrap_or(0.0),
+        })
+        .collect();
+    match e {
+        Effect::MisidentifiedStars => {
+            let n_out: usize = st.outlier.iter().flatten().filter(|&&o| o).count();
+            let n = p.data.n_stars().max(1) as f64;
+            out.push(ParamEstimate {
+                name: String::from("epsilon"),
+                value: st.eps,
+                sigma: math::sqrt(st.eps * (1.0 - st.eps) / n),
+            });
+            out.push(ParamEstimate {
+                name: String::from("n_wrong"),
+                value: n_out as f64,
+                sigma: math::sqrt(n_out as f64),
+            });
+        }
+        Effect::CentroidNoise => {
+            let dof = (2 * ev.fit.n_inliers)
+                .saturating_sub(ev.fit.n_unknowns)
+                .max(1);
+            out.push(ParamEstimate {
+                name: String::from("sigma_px"),
+                value: st.sigma,
+                sigma: st.sigma / math::sqrt(2.0 * dof as f64),
+            });
+        }
+        Effect::AtmosphericRefraction => {
+            // report A in arc-seconds and the zenith in degrees
+            for pe in &mut out {
+                let k = if pe.name == "A" {
+                    crate::ARCSEC_PER_RAD
+                } else {
+                    180.0 / core::f64::consts::PI
+                };
+                if pe.name == "A" {
+                    pe.name = String::from("A_arcsec");
+                } else {
+                    pe.name.push_str("_deg");
+                }
+                pe.value *= k;
+                pe.sigma *= k;
+            }
+        }
+        _ => {}
+    }
+    out
+}
+
+fn score(
+    p: &Problem,
+    base: &Evaluated,
+    e: Effect,
+    folds: &Folds,
+    n_cand: usize,
+    alpha: f64,
+) -> Score {
+    let k = e.n_params(&p.ctx);
+    let mut sc = Score {
+        effect: e,
+        skipped: None,
+        params: Vec::new(),
+        lrt: 0.0,
+        lrt_p: 1.0,
+        delta_bic: 0.0,
+        k,
+        held_out: None,
+        held_out_improvement: 0.0,
+        held_out_z: 0.0,
+        passes: false,
+    };
+    if let Some(why) = e.not_applicable(&p.ctx, p.data.frames.len()) {
+        sc.skipped = Some(String::from(why));
+        return sc;
+    }
+    let spec = base.spec.with(e);
+    let init = State::extend(&base.fit.state, &base.spec, &spec, p);
+    let ev = match evaluate(p, spec, &init, folds) {
+        Ok(ev) => ev,
+        Err(err) => {
+            sc.skipped = Some(alloc::format!("fit failed: {err}"));
+            return sc;
+        }
+    };
+    let n_obs = 2.0 * p.data.n_stars() as f64;
+    sc.lrt = (base.nll - ev.nll).max(0.0);
+    sc.lrt_p = chi2_sf(sc.lrt, k as f64);
+    sc.delta_bic = k as f64 * math::ln(n_obs) - sc.lrt;
+    sc.held_out_improvement = base.held_out.nll - ev.held_out.nll;
+    let d: Vec<f64> = base
+        .held_out
+        .groups
+        .iter()
+        .zip(&ev.held_out.groups)
+        .map(|(a, b)| a - b)
+        .collect();
+    let n = d.len() as f64;
+    if n >= 2.0 {
+        let m = d.iter().sum::<f64>() / n;
+        let v = d.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1.0);
+        sc.held_out_z = if v > 0.0 { m / math::sqrt(v / n) } else { 0.0 };
+    }
+    sc.params = params_of(p, &ev, e);
+    sc.passes = sc.lrt_p < alpha / n_cand as f64
+        && sc.delta_bic < 0.0
+        && sc.held_out_improvement > 6.0 * math::sqrt(k as f64);
+    sc.held_out = Some(ev.held_out);
+    sc
+}
+
+/// Runs `f` over `items` on up to `threads` threads, keeping the order.
+fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    #[cfg(feature = "std")]
+    {
+        let n = if threads == 0 {
+            std::thread::available_parallelism().map_or(1, core::num::NonZeroUsize::get)
+        } else {
+            threads
+        };
+        if n > 1 && items.len() > 1 {
+            let chunk = items.len().div_ceil(n);
+            let f = &f;
+            let parts: Vec<Vec<R>> = std::thread::scope(|s| {
+                let hs: Vec<_> = items
+                    .chunks(chunk)
+                    .map(|c| s.spawn(move || c.iter().map(f).collect::<Vec<R>>()))
+                    .collect();
+                hs.into_iter()
+                    .map(|h| h.join().unwrap_or_default())
+                    .collect()
+            });
+            return parts.into_iter().flatten().collect();
+        }
+    }
+    let _ = threads;
+    items.iter().map(f).collect()
+}
+
+/// Replicas of the gap test: the same stars through the fitted model with noise `σ0`.
+fn replicas(
+    p: &Problem,
+    trusted: &Evaluated,
+    options: &DiagnoseOptions,
+) -> Result<Vec<(f64, f64, f64)>, Error> {
+    let res = engine::residuals(p, &trusted.spec, &trusted.fit.state)?;
+    let idx: Vec<usize> = (0..options.n_sim).collect();
+    let out = par_map(
+        &idx,
+        options.threads,
+        |&k| -> Result<(f64, f64, f64), Error> {
+            let mut rng = Rng::for_trial(options.seed, k as u64);
+            let mut data = p.data.clone();
+            for (fr, rf) in data.frames.iter_mut().zip(&res) {
+                for (s, r) in fr.stars.iter_mut().zip(rf) {
+                    let noise = Vec2::new(rng.normal(), rng.normal()) * p.sigma0;
+                    s.px = s.px - r + noise;
+                }
+            }
+            let q = Problem {
+                data: &data,
+                ..p.clone()
+            };
+            let fit = engine::fit(
+                &q,
+                &trusted.spec,
+                Subset::All,
+                &trusted.fit.state,
+                &FitOptions::default(),
+            )?;
+            let dof = (2 * fit.n_inliers).saturating_sub(fit.n_unknowns).max(1);
+            let rms = math::sqrt(fit.sum_sq / (2 * fit.n_inliers.max(1)) as f64);
+            let inter = interstar(&q, &trusted.spec, &fit.state)?;
+            Ok((fit.sum_sq / (p.sigma0 * p.sigma0) / dof as f64, rms, inter))
+        },
+    );
+    out.into_iter().collect()
+}
+
+/// The interstar-angle statistic (seed 001 eq. 19, pairs i<j, RMS over frames' pairs) of the
+/// fitted camera: observed pixels back to directions through the camera (ignoring the effects'
+/// corrections, which the trusted model does not have), compared with the catalog.
+fn interstar(p: &Problem, _spec: &Spec, st: &State) -> Result<f64, Error> {
+    let mut sum = 0.0;
+    let mut n = 0usize;
+    for fr in &p.data.frames {
+        let cam = match fr.temp_c {
+            Some(t) => st.camera.at_temperature(t),
+            None => st.camera,
+        };
+        let dirs: Vec<_> = fr
+            .stars
+            .iter()
+            .map(|s| cam.pixel_to_vector(&s.px))
+            .collect::<Result<_, _>>()?;
+        for i in 0..dirs.len() {
+            for j in i + 1..dirs.len() {
+                let a = crate::angle_between(&dirs[i], &dirs[j]);
+                let b = crate::angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial);
+                sum += (a - b) * (a - b);
+                n += 1;
+            }
+        }
+    }
+    Ok(math::sqrt(sum / n.max(1) as f64) * crate::ARCSEC_PER_RAD)
+}
+
+/// Diagnoses the gap between `data` and the trusted simulation (`nominal` camera, `options`).
+pub fn diagnose(
+    nominal: &Camera,
+    data: &Dataset,
+    options: &DiagnoseOptions,
+) -> Result<Diagnosis, Error> {
+    if !(options.noise_px > 0.0 && options.noise_px.is_finite()) {
+        return Err(Error::InvalidParameter {
+            name: "noise_px",
+            reason: "the trusted centroid noise must be positive",
+        });
+    }
+    nominal.validate()?;
+    if data.frames.is_empty() || data.n_stars() < 6 {
+        return Err(Error::TooFewStars {
+            needed: 6,
+            got: data.n_stars(),
+        });
+    }
+    let free: Vec<Param> = options
+        .free
+        .iter()
+        .copied()
+        .filter(|q| nominal.has_param(*q))
+        .collect();
+    let ctx = data.context(nominal, &free, options.site);
+    let p = Problem {
+        data,
+        nominal: *nominal,
+        free,
+        sigma0: options.noise_px,
+        ctx,
+    };
+    let folds = plan(data, options.folds);
+    let init = engine::initial_state(&p)?;
+    let trusted = evaluate(&p, Spec::trusted(), &init, &folds)?;
+
+    // the gap
+    let fit = &trusted.fit;
+    let dof = (2 * fit.n_inliers).saturating_sub(fit.n_unknowns).max(1);
+    let chi2_real = fit.sum_sq / (p.sigma0 * p.sigma0);
+    let sims = replicas(&p, &trusted, options)?;
+    let ns = sims.len().max(1) as f64;
+    let mean = sims.iter().map(|s| s.0).sum::<f64>() / ns;
+    let var = sims
+        .iter()
+        .map(|s| (s.0 - mean) * (s.0 - mean))
+        .sum::<f64>()
+        / (ns - 1.0).max(1.0);
+    let chi2_dof_real = chi2_real / dof as f64;
+    let p_value = chi2_sf(chi2_real, dof as f64);
+    let exceed = sims.iter().filter(|s| s.0 >= chi2_dof_real).count();
+    let mut gap = Gap {
+        significant: false,
+        omnibus_significant: p_value < options.alpha,
+        chi2_dof_real,
+        chi2_dof_sim: mean,
+        chi2_dof_sim_std: math::sqrt(var),
+        chi2_real,
+        dof,
+        p_value,
+        p_value_sim: (1 + exceed) as f64 / (sims.len() + 1) as f64,
+        rms_real_px: math::sqrt(fit.sum_sq / (2 * fit.n_inliers.max(1)) as f64),
+        rms_sim_px: sims.iter().map(|s| s.1).sum::<f64>() / ns,
+        interstar_real_arcsec: interstar(&p, &trusted.spec, &fit.state)?,
+        interstar_sim_arcsec: sims.iter().map(|s| s.2).sum::<f64>() / ns,
+    };
+
+    // where
+    let trusted_residuals = engine::residuals(&p, &trusted.spec, &fit.state)?;
+    let breakdown = findings::breakdown(
+        data,
+        &trusted_residuals
+            .iter()
+            .map(|f| f.iter().map(|r| Some(*r)).collect())
+            .collect::<Vec<_>>(),
+        p.sigma0,
+        fit.state.camera.get(Param::X0),
+        fit.state.camera.get(Param::Y0),
+        nominal.width,
+        nominal.height,
+        options.alpha,
+    );
+
+    // which effect: greedy forward selection
+    let mut current = trusted.clone();
+    let mut rounds: Vec<Vec<Score>> = Vec::new();
+    let mut steps: Vec<Step> = Vec::new();
+    let gap_before = trusted.held_out.gap;
+    // a held-out gap below zero is residuals at (or, by chance, under) the noise: closed
+    let shrink = |g: f64| {
+        if gap_before > 0.0 {
+            1.0 - g.max(0.0) / gap_before
+        } else {
+            0.0
+        }
+    };
+    let n_cand = options.candidates.len().max(1);
+    loop {
+        let cands: Vec<Effect> = options
+            .candidates
+            .iter()
+            .copied()
+            .filter(|e| !current.spec.effects.contains(e))
+            .collect();
+        if cands.is_empty() || current.spec.effects.len() >= options.max_effects {
+            break;
+        }
+        let scores = par_map(&cands, options.threads, |&e| {
+            score(&p, &current, e, &folds, n_cand, options.alpha)
+        });
+        let best = scores
+            .iter()
+            .filter(|s| s.passes)
+            .max_by(|a, b| a.held_out_improvement.total_cmp(&b.held_out_improvement));
+        let alternatives: Vec<Effect> = best.map_or_else(Vec::new, |b| {
+            scores
+                .iter()
+                .filter(|s| s.passes && s.effect != b.effect && (s.lrt - b.lrt).abs() < 2.0)
+                .map(|s| s.effect)
+                .collect()
+        });
+        let best = best.map(|s| s.effect);
+        rounds.push(scores);
+        let Some(e) = best else { break };
+        let spec = current.spec.with(e);
+        let init = State::extend(&current.fit.state, &current.spec, &spec, &p);
+        current = evaluate(&p, spec, &init, &folds)?;
+        steps.push(Step {
+            effect: e,
+            gap_after: current.held_out.gap,
+            shrink_fraction: shrink(current.held_out.gap),
+            held_out_rms_px: current.held_out.rms_px,
+            alternatives,
+        });
+    }
+    gap.significant = gap.omnibus_significant || !steps.is_empty();
+    let params = current
+        .spec
+        .effects
+        .iter()
+        .map(|&e| (e, params_of(&p, &current, e)))
+        .collect();
+    let outliers = data
+        .frames
+        .iter()
+        .zip(&current.fit.state.outlier)
+        .flat_map(|(fr, o)| {
+            fr.stars
+                .iter()
+                .zip(o)
+                .filter(|(_, &o)| o)
+                .map(|(s, _)| alloc::format!("{}/{}", fr.label, s.label))
+        })
+        .collect();
+    let final_residuals = engine::residuals(&p, &current.spec, &current.fit.state)?;
+    let verdict = Verdict {
+        effects: current.spec.effects.clone(),
+        gap_before,
+        gap_after_held_out: current.held_out.gap,
+        shrink_fraction: shrink(current.held_out.gap),
+        gap_noise: math::sqrt(2.0 / trusted.held_out.dof.max(1.0)),
+        rms_before_px: trusted.held_out.rms_px,
+        rms_after_px: current.held_out.rms_px,
+        steps,
+        params,
+        noise_px: current.fit.state.sigma,
+        outliers,
+    };
+    let (folds_by, nfold) = match &folds {
+        Folds::Frames(_, k) => ("frames", *k),
+        Folds::Stars(_, k) => ("stars", *k),
+    };
+    Ok(Diagnosis {
+        n_frames: data.frames.len(),
+        n_stars: data.n_stars(),
+        folds_by,
+        folds: nfold,
+        gap,
+        breakdown,
+        effects: rounds.first().cloned().unwrap_or_default(),
+        rounds,
+        verdict,
+        trusted_camera: trusted.fit.state.camera,
+        trusted_residuals,
+        final_residuals,
+        context: ctx,
+    })
+}
