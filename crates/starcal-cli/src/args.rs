@@ -372,6 +372,28 @@ pub enum Reproduce {
         #[arg(long)]
         json: bool,
     },
+    /// The diagnosis on the ray-traced thermal lens (as "real") against the conventional model
+    /// fitted at 0 °C without temperature (as "sim").
+    ThermalDiagnosis {
+        /// Lens prescription.
+        #[arg(long, default_value = "data/lens/sxg_double_gauss_45.toml")]
+        lens: PathBuf,
+        /// Frames (temperatures swept over -50..0 °C).
+        #[arg(long, default_value_t = 40)]
+        frames: usize,
+        /// Centroid noise, pixels.
+        #[arg(long, default_value_t = 0.02)]
+        noise_px: f64,
+        /// Random seed.
+        #[arg(long, default_value_t = 2000)]
+        seed: u64,
+        /// Also write obs.csv and camera.toml here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Fig. 2: noise sweep 0..1 px with the Cramér-Rao bound, CSV (and PNG).
     Fig2 {
         /// Output directory.

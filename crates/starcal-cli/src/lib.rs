@@ -304,6 +304,14 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         }
         Command::Reproduce { what } => match what {
             Reproduce::Zy3 { obs, json } => repro::zy3(obs.as_deref(), json),
+            Reproduce::ThermalDiagnosis {
+                lens,
+                frames,
+                noise_px,
+                seed,
+                out,
+                json,
+            } => repro000::thermal_diagnosis(&lens, frames, noise_px, seed, out.as_deref(), json),
             Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
             Reproduce::Start { trials, seed, json } => repro::start(trials, seed, json),
             Reproduce::Geo {

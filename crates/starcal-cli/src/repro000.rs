@@ -5,7 +5,7 @@
 use crate::pretty;
 use serde_json::json;
 use starcal_core::attitude::quest;
-use starcal_core::calib::{self, CalibOptions, Frame, StarObs};
+use starcal_core::calib::{self, CalibOptions, CalibResult, Frame, StarObs};
 use starcal_core::camera::angle;
 use starcal_core::catalog::Catalog;
 use starcal_core::optics::Lens;
@@ -101,30 +101,12 @@ pub struct AngleStudy {
     pub fields: usize,
 }
 
-/// Runs the study on `lens` with `fields` random star fields (seeded).
-pub fn angle_study(lens: &Lens, fields: usize, seed: u64) -> Result<AngleStudy, Error> {
+/// The conventional polynomial (seed 000 eq. 1-4, [`Model::Brown`]) fitted to the lens at
+/// temperature `t_c`: directions on a polar grid (the fit's field angles, 12 azimuths) and their
+/// ray-traced images, all parameters free. Returns the fit and the grid.
+pub fn conventional_fit(lens: &Lens, t_c: f64) -> Result<(CalibResult, Vec<Vec3>), Error> {
     let alphas = fit_alphas();
-    let temps = fit_temps();
-    let samples = lens.sample(&alphas, &temps)?;
-    let a_s: Vec<f64> = samples.iter().map(|s| s.alpha).collect();
-    let b_s: Vec<f64> = samples.iter().map(|s| s.beta).collect();
-    let t_s: Vec<f64> = samples.iter().map(|s| s.t_c).collect();
-    let n = samples.len() as f64;
-    let rmse_before = (samples
-        .iter()
-        .map(|s| (s.alpha - s.beta).powi(2))
-        .sum::<f64>()
-        / n)
-        .sqrt();
-    let (coefficients, rmse_after) = angle::fit(&a_s, &b_s, &t_s, true)?;
-    let at0: Vec<usize> = (0..samples.len())
-        .filter(|&i| samples[i].t_c == 0.0)
-        .collect();
-    let pick = |v: &[f64]| at0.iter().map(|&i| v[i]).collect::<Vec<_>>();
-    let (coefficients_0c, _) = angle::fit(&pick(&a_s), &pick(&b_s), &pick(&t_s), false)?;
-
-    // Conventional model fitted at 0 °C: directions on a polar grid, their lens images.
-    let tl0 = lens.at(0.0);
+    let tl0 = lens.at(t_c);
     let mut grid = Vec::new();
     for &a in alphas.iter().skip(1) {
         for k in 0..12 {
@@ -152,12 +134,39 @@ pub fn angle_study(lens: &Lens, fields: usize, seed: u64) -> Result<AngleStudy, 
         stars,
         temp_c: None,
     }];
-    let brown = calib::calibrate_from(
+    let fit = calib::calibrate_from(
         &nominal,
         &frame,
         &CalibOptions::all_free(&nominal),
         Some(&[Quaternion::IDENTITY]),
     )?;
+    Ok((fit, grid))
+}
+
+/// Runs the study on `lens` with `fields` random star fields (seeded).
+pub fn angle_study(lens: &Lens, fields: usize, seed: u64) -> Result<AngleStudy, Error> {
+    let alphas = fit_alphas();
+    let temps = fit_temps();
+    let samples = lens.sample(&alphas, &temps)?;
+    let a_s: Vec<f64> = samples.iter().map(|s| s.alpha).collect();
+    let b_s: Vec<f64> = samples.iter().map(|s| s.beta).collect();
+    let t_s: Vec<f64> = samples.iter().map(|s| s.t_c).collect();
+    let n = samples.len() as f64;
+    let rmse_before = (samples
+        .iter()
+        .map(|s| (s.alpha - s.beta).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let (coefficients, rmse_after) = angle::fit(&a_s, &b_s, &t_s, true)?;
+    let at0: Vec<usize> = (0..samples.len())
+        .filter(|&i| samples[i].t_c == 0.0)
+        .collect();
+    let pick = |v: &[f64]| at0.iter().map(|&i| v[i]).collect::<Vec<_>>();
+    let (coefficients_0c, _) = angle::fit(&pick(&a_s), &pick(&b_s), &pick(&t_s), false)?;
+
+    // Conventional model fitted at 0 °C: directions on a polar grid, their lens images.
+    let (brown, grid) = conventional_fit(lens, 0.0)?;
     let brown_cam = brown.camera;
     let brown_att = brown.attitudes[0];
 
@@ -970,4 +979,119 @@ fn run_cov(f: &EkfFrame) -> starcal_core::nalgebra::SMatrix<f64, 7, 7> {
 
 fn nalgebra_vec(a: &[f64; 7], b: &[f64; 7]) -> starcal_core::nalgebra::SVector<f64, 7> {
     starcal_core::nalgebra::SVector::<f64, 7>::from_fn(|k, _| a[k] - b[k])
+}
+
+/// The thermal-lens case of the sim-to-real diagnosis: "real" frames imaged through the
+/// ray-traced lens of seed 000 at temperatures swept evenly over -50..0 °C (the GEO range,
+/// shuffled), random attitudes, the brightest stars (Hp <= 6.5, at most 40) and Gaussian
+/// centroid noise; the trusted simulation is the conventional polynomial fitted to the lens at
+/// 0 °C (the ground calibration), without temperature. Returns the data and the trusted camera.
+pub fn thermal_lens_dataset(
+    lens: &Lens,
+    n_frames: usize,
+    noise_px: f64,
+    seed: u64,
+) -> Result<(starcal_core::diagnose::Dataset, Camera), Error> {
+    use starcal_core::diagnose::{DataFrame, Dataset, Star};
+    let (fit, _) = conventional_fit(lens, 0.0)?;
+    let cat = Catalog::bundled()?.brighter_than(6.5);
+    let mut rng = Rng::new(seed);
+    let mut temps: Vec<f64> = (0..n_frames)
+        .map(|k| -50.0 + 50.0 * (k as f64 + 0.5) / n_frames as f64)
+        .collect();
+    for i in (1..temps.len()).rev() {
+        let j = ((rng.uniform() * (i + 1) as f64) as usize).min(i);
+        temps.swap(i, j);
+    }
+    let mut frames = Vec::with_capacity(n_frames);
+    let mut tries = 0usize;
+    while frames.len() < n_frames {
+        tries += 1;
+        if tries > 1000 * n_frames.max(1) {
+            return Err(Error::TooFewStars { needed: 8, got: 0 });
+        }
+        let t = temps[frames.len()];
+        let tl = lens.at(t);
+        let q = rng.attitude();
+        let mut vis: Vec<(f64, u32, Vec3, Vec2)> = Vec::new();
+        for s in &cat.stars {
+            let v = s.direction_at(2020.0);
+            let w = q.rotate(&v);
+            if w.z < math::cos(math::deg2rad(13.0)) {
+                continue;
+            }
+            if let Some(px) = lens_pixel(&tl, &w)? {
+                vis.push((s.mag, s.hip, v, px));
+            }
+        }
+        if vis.len() < 8 {
+            continue;
+        }
+        vis.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        vis.truncate(40);
+        let stars = vis
+            .iter()
+            .map(|(mag, hip, v, px)| Star {
+                px: px + Vec2::new(rng.normal(), rng.normal()) * noise_px,
+                inertial: *v,
+                mag: Some(*mag),
+                label: hip.to_string(),
+            })
+            .collect();
+        frames.push(DataFrame {
+            label: format!("{}", frames.len() + 1),
+            stars,
+            temp_c: Some(t),
+            time_s: None,
+        });
+    }
+    Ok((Dataset { frames }, fit.camera))
+}
+
+/// The trusted model's free parameters in the thermal-lens case.
+pub const THERMAL_FREE: [Param; 5] = [Param::F, Param::X0, Param::Y0, Param::K1, Param::K2];
+
+/// `starcal reproduce thermal-diagnosis`.
+pub fn thermal_diagnosis(
+    lens_path: &std::path::Path,
+    n_frames: usize,
+    noise_px: f64,
+    seed: u64,
+    out: Option<&std::path::Path>,
+    as_json: bool,
+) -> Result<(), Error> {
+    let lens = starcal_core::io::load_lens(lens_path)?;
+    let (data, cam) = thermal_lens_dataset(&lens, n_frames, noise_px, seed)?;
+    if let Some(dir) = out {
+        crate::write_file(
+            &dir.join("obs.csv"),
+            &starcal_core::io::dataset_to_obs_csv(
+                &data,
+                &format!(
+                    "seed 000 lens {} ray-traced at -50..0 C, noise {noise_px} px, seed {seed}",
+                    lens_path.display()
+                ),
+            ),
+        )?;
+        let free: Vec<String> = THERMAL_FREE
+            .iter()
+            .map(|p| format!("\"{}\"", p.name()))
+            .collect();
+        crate::write_file(
+            &dir.join("camera.toml"),
+            &format!(
+                "# the conventional model fitted to the lens at 0 C, without temperature\n{}noise_px = {noise_px}\nfree = [{}]\n",
+                starcal_core::io::camera_to_toml(&cam, None),
+                free.join(", ")
+            ),
+        )?;
+    }
+    let opts = starcal_core::diagnose::DiagnoseOptions::new(noise_px, THERMAL_FREE.to_vec());
+    let d = starcal_core::diagnose::diagnose(&cam, &data, &opts)?;
+    if as_json {
+        println!("{}", crate::diag::diagnosis_json(&d, &opts));
+    } else {
+        print!("{}", crate::diag::diagnosis_text(&d));
+    }
+    Ok(())
 }

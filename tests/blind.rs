@@ -1,0 +1,82 @@
+//! The blind suite of the sim-to-real diagnosis (issue 4): datasets made by the simulator with
+//! one hidden effect each (every effect of the library, two seeds), null datasets, weak and
+//! moderate versions and combinations. The diagnosis runs on each dataset's `obs.csv` and
+//! `camera.toml` while the answer key is moved out of the suite directory; only the scoring reads
+//! it, and takes the "modelling it lowers -2 ln L by 50 or more" criterion from the diagnosis's
+//! own score of the injected effect.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use serde_json::Value;
+use starcal_cli::diag;
+use std::path::PathBuf;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("starcal-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn blind_suite_names_the_right_effect_and_raises_no_false_alarm() {
+    let dir = tmp("blind");
+    diag::blind_generate(&dir).unwrap();
+    // hide the key while the diagnosis runs
+    let key_dir = tmp("blind-key");
+    std::fs::create_dir_all(&key_dir).unwrap();
+    std::fs::rename(dir.join("key.json"), key_dir.join("key.json")).unwrap();
+    diag::blind_run(&dir, 0).unwrap();
+    std::fs::rename(key_dir.join("key.json"), dir.join("key.json")).unwrap();
+    let rows = diag::blind_table(&dir).unwrap();
+    let by = |o: &str| rows.iter().filter(|r| r["outcome"] == o).count();
+    eprintln!(
+        "confusion: right {} wrong {} missed {} false alarm {} quiet {} of {}",
+        by("right"),
+        by("wrong"),
+        by("missed"),
+        by("falsealarm"),
+        by("quiet"),
+        rows.len()
+    );
+    for r in &rows {
+        eprintln!(
+            "{:<40} {:<10} named {} lrt {} shrink {}",
+            r["name"].as_str().unwrap(),
+            r["outcome"].as_str().unwrap(),
+            r["named"],
+            r["lrt_of_injected"],
+            r["shrink_fraction"]
+        );
+    }
+    assert!(rows.len() >= 13 * 2 + 4, "the suite covers the library");
+    for r in &rows {
+        let name = r["name"].as_str().unwrap();
+        let o = r["outcome"].as_str().unwrap();
+        assert!(
+            o != "wrong" && o != "falsealarm",
+            "{name}: {o} {}",
+            r["named"]
+        );
+        if r["detectable"] == true {
+            assert_eq!(o, "right", "{name}: detectable but {o}");
+            if r["shrink_measurable"] == true {
+                let s = r["shrink_fraction"].as_f64().unwrap();
+                assert!(s >= 0.8, "{name}: held-out gap shrank by only {s}");
+            }
+        }
+        let injected = r["injected"].as_array().unwrap();
+        if injected.is_empty() {
+            assert_eq!(o, "quiet", "{name}");
+        }
+    }
+    // every effect of the library is detected in the suite
+    for e in starcal_core::diagnose::Effect::ALL {
+        assert!(
+            rows.iter()
+                .any(|r| r["outcome"] == "right" && r["injected"] == Value::from(vec![e.name()])),
+            "{} never named",
+            e.name()
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&key_dir);
+}
