@@ -80,3 +80,39 @@ fn blind_suite_names_the_right_effect_and_raises_no_false_alarm() {
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&key_dir);
 }
+
+#[test]
+fn the_ray_traced_thermal_lens_is_diagnosed_as_a_thermal_effect() {
+    let lens = starcal_core::io::load_lens(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../data/lens/sxg_double_gauss_45.toml"),
+    )
+    .unwrap();
+    let (data, cam) = starcal_cli::repro000::thermal_lens_dataset(&lens, 40, 0.02, 2000).unwrap();
+    let opts = starcal_core::diagnose::DiagnoseOptions::new(
+        0.02,
+        starcal_cli::repro000::THERMAL_FREE.to_vec(),
+    );
+    let d = starcal_core::diagnose::diagnose(&cam, &data, &opts).unwrap();
+    eprintln!("{}", diag::diagnosis_text(&d));
+    assert!(d.gap.significant && d.gap.chi2_dof_real > 5.0);
+    let first = d.verdict.effects[0];
+    assert!(
+        matches!(
+            first,
+            starcal_core::diagnose::Effect::ThermalFocal
+                | starcal_core::diagnose::Effect::ThermalDistortion
+        ),
+        "{first:?}"
+    );
+    assert!(d
+        .verdict
+        .effects
+        .iter()
+        .all(|e| e.name().starts_with("thermal_")));
+    assert!(
+        d.verdict.shrink_fraction > 0.9,
+        "{}",
+        d.verdict.shrink_fraction
+    );
+}

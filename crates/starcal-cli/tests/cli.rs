@@ -381,3 +381,105 @@ fn lens_trace_fit_scenario_and_ekf() {
         &["angle_thermal"],
     );
 }
+
+#[test]
+fn diagnose_json_contract_report_and_errors() {
+    let r = root();
+    let obs = r.join("data/zy3/obs.csv");
+    let cam = r.join("data/zy3/camera.toml");
+    let (o, c) = (obs.to_str().unwrap(), cam.to_str().unwrap());
+    // the trusted simulation needs a noise: the camera file has none
+    expect_error(
+        &["diagnose", o, "--camera", c],
+        &["camera.toml", "noise_px"],
+    );
+    expect_error(
+        &[
+            "diagnose",
+            o,
+            "--camera",
+            c,
+            "--noise-px",
+            "0.05",
+            "--effects",
+            "coma",
+        ],
+        &["--effects", "coma", "thin_prism"],
+    );
+    expect_error(
+        &["diagnose", o, "--camera", c, "--noise-px=-1"],
+        &["--noise-px"],
+    );
+    let bad_cam = tmp(
+        "diag_cam.toml",
+        format!("{CAMERA}noise_px = 0.05\nfree = [\"f_px\", \"zz\"]\n").as_bytes(),
+    );
+    expect_error(
+        &["diagnose", o, "--camera", bad_cam.to_str().unwrap()],
+        &["diag_cam.toml:7", "free", "zz"],
+    );
+    let dir = std::env::temp_dir().join(format!("starcal-cli-diag-{}", std::process::id()));
+    let (code, out, err) = run(&[
+        "diagnose",
+        o,
+        "--camera",
+        c,
+        "--noise-px",
+        "0.05",
+        "--json",
+        "--report",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for k in ["significant", "chi2_dof_real", "chi2_dof_sim", "p_value"] {
+        assert!(
+            v["gap"][k].is_boolean() || v["gap"][k].is_number(),
+            "gap.{k}"
+        );
+    }
+    assert!(v["where"].is_array());
+    let effects = v["effects"].as_array().unwrap();
+    assert_eq!(effects.len(), 13);
+    for e in effects {
+        for k in [
+            "name",
+            "held_out_rms_px",
+            "held_out_improvement",
+            "delta_bic",
+            "params",
+        ] {
+            assert!(e.get(k).is_some(), "effects[].{k}");
+        }
+    }
+    for k in [
+        "effects",
+        "gap_before",
+        "gap_after_held_out",
+        "shrink_fraction",
+    ] {
+        assert!(v["verdict"].get(k).is_some(), "verdict.{k}");
+    }
+    // 15 stars with 0.05 px assumed: the gap is the centroid noise (the paper's explanation)
+    assert_eq!(v["gap"]["significant"], true);
+    assert_eq!(
+        v["verdict"]["effects"],
+        serde_json::json!(["centroid_noise"])
+    );
+    let s = v["verdict"]["params"][0]["params"][0]["value"]
+        .as_f64()
+        .unwrap();
+    assert!((s - 0.125).abs() < 0.01, "{s}");
+    for f in [
+        "index.html",
+        "quiver.png",
+        "radial.png",
+        "ranking.png",
+        "diagnosis.json",
+    ] {
+        assert!(dir.join(f).is_file(), "{f}");
+    }
+    let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
+    assert!(html.contains("centroid_noise") && html.contains("<img src=\"quiver.png\""));
+    let _ = std::fs::remove_dir_all(&dir);
+}

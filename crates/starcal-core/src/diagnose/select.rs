@@ -837,3 +837,130 @@ pub fn diagnose(
         context: ctx,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::catalog::Catalog;
+    use crate::diagnose::inject::{self, Scenario};
+
+    fn data(effects: Vec<(Effect, f64)>, n_frames: usize, noise: f64, seed: u64) -> Dataset {
+        let cat = Catalog::bundled().unwrap();
+        let s = Scenario {
+            name: String::from("t"),
+            effects,
+            n_frames,
+            max_stars: 30,
+            noise_px: noise,
+            seed,
+        };
+        inject::generate(&s, &cat).unwrap()
+    }
+
+    fn opts(noise: f64) -> DiagnoseOptions {
+        let mut o = DiagnoseOptions::new(noise, inject::SUITE_FREE.to_vec());
+        o.n_sim = 5;
+        o.threads = 1;
+        o
+    }
+
+    #[test]
+    fn the_engine_recovers_an_effect_from_noise_free_data() {
+        let d = data(vec![(Effect::ThinPrism, 2.5e-7)], 8, 0.0, 11);
+        let cam = inject::suite_camera();
+        let free = inject::SUITE_FREE.to_vec();
+        let p = Problem {
+            data: &d,
+            nominal: cam,
+            free: free.clone(),
+            sigma0: 0.05,
+            ctx: d.context(&cam, &free, None),
+        };
+        let init = engine::initial_state(&p).unwrap();
+        let spec = Spec::trusted().with(Effect::ThinPrism);
+        let init = State::extend(&init, &Spec::trusted(), &spec, &p);
+        let fit = engine::fit(&p, &spec, Subset::All, &init, &FitOptions::default()).unwrap();
+        let rms = math::sqrt(fit.sum_sq / (2 * fit.n_inliers) as f64);
+        assert!(rms < 2e-3, "rms {rms}");
+        approx::assert_relative_eq!(fit.state.theta[0], 2.5e-7, max_relative = 0.02);
+        approx::assert_relative_eq!(fit.state.theta[1], 0.7 * 2.5e-7, max_relative = 0.02);
+        // the trusted model alone cannot fit it
+        let t = engine::fit(
+            &p,
+            &Spec::trusted(),
+            Subset::All,
+            &engine::initial_state(&p).unwrap(),
+            &FitOptions::default(),
+        )
+        .unwrap();
+        assert!(t.sum_sq > 100.0 * fit.sum_sq);
+    }
+
+    #[test]
+    fn null_data_show_no_gap_and_a_prism_is_named_with_its_parameters() {
+        let cam = inject::suite_camera();
+        let d = data(Vec::new(), 12, 0.05, 21);
+        let r = diagnose(&cam, &d, &opts(0.05)).unwrap();
+        assert!(!r.gap.significant, "{:?}", r.verdict.effects);
+        assert!(r.verdict.effects.is_empty());
+        assert!((r.gap.chi2_dof_real - 1.0).abs() < 0.15);
+        assert_eq!(r.folds_by, "frames");
+        assert_eq!(r.effects.len(), Effect::ALL.len());
+        let d = data(vec![(Effect::ThinPrism, 4e-7)], 12, 0.05, 22);
+        let r = diagnose(&cam, &d, &opts(0.05)).unwrap();
+        assert!(r.gap.significant);
+        assert_eq!(r.verdict.effects, vec![Effect::ThinPrism]);
+        let (_, ps) = &r.verdict.params[0];
+        assert!((ps[0].value - 4e-7).abs() < 4.0 * ps[0].sigma, "{ps:?}");
+        assert!((ps[1].value - 2.8e-7).abs() < 4.0 * ps[1].sigma, "{ps:?}");
+        assert!(
+            r.verdict.shrink_fraction > 0.8,
+            "{}",
+            r.verdict.shrink_fraction
+        );
+        assert!(r.breakdown.findings.iter().any(|f| f.significant));
+    }
+
+    #[test]
+    fn wrong_identifications_are_found_by_name() {
+        let cam = inject::suite_camera();
+        let mut d = data(Vec::new(), 10, 0.05, 31);
+        // three stars get the catalog direction of a neighbour half a degree away
+        let moved = [(1usize, 3usize), (4, 0), (7, 10)];
+        for &(k, i) in &moved {
+            let v = d.frames[k].stars[i].inertial;
+            let e = v.cross(&crate::Vec3::z()).normalize();
+            d.frames[k].stars[i].inertial = (v + e * 0.009).normalize();
+        }
+        let r = diagnose(&cam, &d, &opts(0.05)).unwrap();
+        assert_eq!(r.verdict.effects, vec![Effect::MisidentifiedStars]);
+        let mut want: Vec<String> = moved
+            .iter()
+            .map(|&(k, i)| alloc::format!("{}/{}", d.frames[k].label, d.frames[k].stars[i].label))
+            .collect();
+        want.sort();
+        let mut got = r.verdict.outliers.clone();
+        got.sort();
+        assert_eq!(got, want);
+    }
+
+    #[test]
+    fn a_single_frame_is_held_out_by_star_and_bad_options_are_errors() {
+        let cam = inject::suite_camera();
+        let d = data(Vec::new(), 1, 0.05, 41);
+        let r = diagnose(&cam, &d, &opts(0.05)).unwrap();
+        assert_eq!(r.folds_by, "stars");
+        assert!(r
+            .effects
+            .iter()
+            .any(|s| s.effect == Effect::ThermalFocal && s.skipped.is_some()));
+        assert!(matches!(
+            diagnose(&cam, &d, &opts(0.0)),
+            Err(Error::InvalidParameter { .. })
+        ));
+        assert!(matches!(
+            diagnose(&cam, &Dataset::default(), &opts(0.05)),
+            Err(Error::TooFewStars { .. })
+        ));
+    }
+}
