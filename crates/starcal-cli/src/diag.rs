@@ -35,7 +35,8 @@ pub struct DiagnoseArgs<'a> {
     pub report: Option<&'a Path>,
 }
 
-fn arg_err(field: &str, message: String) -> Error {
+/// An error in a command-line argument.
+pub fn arg_err(field: &str, message: String) -> Error {
     Error::Input {
         file: String::from("(command line)"),
         line: 0,
@@ -44,43 +45,48 @@ fn arg_err(field: &str, message: String) -> Error {
     }
 }
 
-/// Runs the diagnosis of files; the options it used are returned with the result.
-pub fn diagnose_files(
-    obs: &Path,
-    camera: &Path,
-    noise_px: Option<f64>,
+/// The diagnosis options from command-line style arguments: `free` overrides the camera file's
+/// list `file_free`, which defaults to everything the model calibrates.
+#[allow(clippy::too_many_arguments)]
+pub fn options(
+    camera: &starcal_core::Camera,
+    file_free: Option<&[Param]>,
+    noise: f64,
     free: &[String],
     effects: &[String],
     folds: usize,
     alpha: f64,
     threads: usize,
-) -> Result<(Diagnosis, DiagnoseOptions, diagnose::Dataset), Error> {
-    let (o, cf) = load(obs, camera, None)?;
-    let noise = noise_px.or(cf.noise_px).ok_or_else(|| Error::Input {
-        file: camera.display().to_string(),
-        line: 0,
-        field: String::from("noise_px"),
-        message: String::from(
-            "the trusted simulation needs its centroid noise: give noise_px in the camera file or --noise-px",
-        ),
-    })?;
+    site: Option<Site>,
+) -> Result<DiagnoseOptions, Error> {
     if !(noise > 0.0 && noise.is_finite()) {
         return Err(arg_err("--noise-px", format!("{noise} must be positive")));
     }
     let free: Vec<Param> = if free.is_empty() {
-        cf.free.clone().unwrap_or_else(|| {
-            let o = starcal_core::calib::CalibOptions::all_free(&cf.camera);
-            Param::ALL
-                .into_iter()
-                .filter(|p| o.free[p.index()] && cf.camera.has_param(*p))
-                .filter(|p| *p != Param::Fy || !cf.camera.square_pixels)
-                .collect()
-        })
+        file_free.map_or_else(
+            || {
+                let o = starcal_core::calib::CalibOptions::all_free(camera);
+                Param::ALL
+                    .into_iter()
+                    .filter(|p| o.free[p.index()] && camera.has_param(*p))
+                    .filter(|p| *p != Param::Fy || !camera.square_pixels)
+                    .collect()
+            },
+            <[Param]>::to_vec,
+        )
     } else {
         free.iter()
             .map(|n| {
-                io::param_from_name(n)
-                    .ok_or_else(|| arg_err("--free", format!("'{n}' is not a camera parameter")))
+                let p = io::param_from_name(n)
+                    .ok_or_else(|| arg_err("--free", format!("'{n}' is not a camera parameter")))?;
+                if camera.has_param(p) {
+                    Ok(p)
+                } else {
+                    Err(arg_err(
+                        "--free",
+                        format!("the {} model has no parameter {n}", camera.model.name()),
+                    ))
+                }
             })
             .collect::<Result<_, _>>()?
     };
@@ -113,10 +119,45 @@ pub fn diagnose_files(
     opts.folds = folds;
     opts.alpha = alpha;
     opts.threads = threads;
-    opts.site = cf.site_deg.map(|(lat, lon)| Site {
+    opts.site = site;
+    Ok(opts)
+}
+
+/// Runs the diagnosis of files; the options it used are returned with the result.
+pub fn diagnose_files(
+    obs: &Path,
+    camera: &Path,
+    noise_px: Option<f64>,
+    free: &[String],
+    effects: &[String],
+    folds: usize,
+    alpha: f64,
+    threads: usize,
+) -> Result<(Diagnosis, DiagnoseOptions, diagnose::Dataset), Error> {
+    let (o, cf) = load(obs, camera, None)?;
+    let noise = noise_px.or(cf.noise_px).ok_or_else(|| Error::Input {
+        file: camera.display().to_string(),
+        line: 0,
+        field: String::from("noise_px"),
+        message: String::from(
+            "the trusted simulation needs its centroid noise: give noise_px in the camera file or --noise-px",
+        ),
+    })?;
+    let site = cf.site_deg.map(|(lat, lon)| Site {
         lat: math::deg2rad(lat),
         lon: math::deg2rad(lon),
     });
+    let opts = options(
+        &cf.camera,
+        cf.free.as_deref(),
+        noise,
+        free,
+        effects,
+        folds,
+        alpha,
+        threads,
+        site,
+    )?;
     let data = o.dataset();
     let d = diagnose::diagnose(&cf.camera, &data, &opts).map_err(|e| in_file(obs, e))?;
     Ok((d, opts, data))

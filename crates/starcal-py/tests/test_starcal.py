@@ -196,3 +196,60 @@ def test_calibrate_angle_model_with_temperatures():
         assert abs(r.params[k] - v) < 5 * r.sigma[k], (k, r.params[k], v, r.sigma[k])
     with pytest.raises(ValueError, match="no parameter"):
         starcal.calibrate(c["frame"], c["x_px"], c["y_px"], c["ra_deg"], c["dec_deg"], nominal, free=["k1"])
+
+
+def _cli():
+    cli = ROOT / "target" / "release" / "starcal"
+    return cli if cli.exists() else ROOT / "target" / "debug" / "starcal"
+
+
+def test_diagnose_matches_cli_and_array_input(tmp_path):
+    obs, cam = ROOT / "data/zy3/obs.csv", ROOT / "data/zy3/camera.toml"
+    d = starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "rep"))
+    for k in ("gap", "where", "effects", "verdict"):
+        assert k in d
+    assert d["verdict"]["effects"] == ["centroid_noise"]
+    assert (tmp_path / "rep" / "index.html").exists()
+    a = d["arrays"]
+    assert a["residual_trusted_px"].shape == (15, 2) and a["x_px"].shape == (15,)
+    if _cli().exists():
+        out = subprocess.run([str(_cli()), "diagnose", str(obs), "--camera", str(cam), "--noise-px", "0.05",
+                              "--json"], capture_output=True, check=True, text=True)
+        j = json.loads(out.stdout)
+        assert j["verdict"] == d["verdict"]
+        assert j["gap"] == d["gap"]
+    # the same observations as arrays and a Camera object
+    o = starcal.read_obs(str(obs))
+    d2 = starcal.diagnose(o, starcal.Camera.from_toml(str(cam)), noise_px=0.05)
+    assert d2["verdict"]["effects"] == d["verdict"]["effects"]
+    assert d2["gap"]["chi2_dof_real"] == pytest.approx(d["gap"]["chi2_dof_real"], rel=1e-9)
+    np.testing.assert_allclose(d2["arrays"]["residual_final_px"], a["residual_final_px"], atol=1e-9)
+
+
+def test_diagnose_bad_input():
+    obs, cam = ROOT / "data/zy3/obs.csv", ROOT / "data/zy3/camera.toml"
+    with pytest.raises(starcal.StarcalError, match="noise_px"):
+        starcal.diagnose(obs, cam)
+    with pytest.raises(starcal.StarcalError, match="unknown effect"):
+        starcal.diagnose(obs, cam, noise_px=0.05, effects=["coma"])
+    o = starcal.read_obs(str(obs))
+    with pytest.raises(ValueError, match="noise_px"):
+        starcal.diagnose(o, starcal.Camera.from_toml(str(cam)))
+    o["ra_deg"] = o["ra_deg"][:-1]
+    with pytest.raises(ValueError, match="rows"):
+        starcal.diagnose(o, starcal.Camera.from_toml(str(cam)), noise_px=0.05)
+
+
+def test_plot_helpers_draw():
+    mpl = pytest.importorskip("matplotlib")
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+    d = starcal.diagnose(ROOT / "data/zy3/obs.csv", ROOT / "data/zy3/camera.toml", noise_px=0.05)
+    fig, axes = plt.subplots(1, 3)
+    starcal.plot_quiver(d, ax=axes[0], bins=3)
+    starcal.plot_radial_profile(d, ax=axes[1], bins=3)
+    starcal.plot_effects(d, ax=axes[2])
+    assert len(axes[2].patches) == sum(e["fitted"] for e in d["effects"])
+    with pytest.raises(ValueError, match="no mag"):
+        starcal.plot_trend(d, var="mag")
+    plt.close(fig)

@@ -9,8 +9,10 @@ Arrays: ``body``/``inertial`` are (N, 3) float64, pixels (N, 2), quaternions (4,
 """
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
@@ -34,6 +36,11 @@ __all__ = [
     "calibrate_file",
     "simulate",
     "read_obs",
+    "diagnose",
+    "plot_quiver",
+    "plot_radial_profile",
+    "plot_trend",
+    "plot_effects",
 ]
 
 
@@ -222,3 +229,139 @@ class Ekf:
     def camera(self) -> Camera:
         """The camera with the current coefficients."""
         return self._f.camera()
+
+
+def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
+             camera: Union[str, "os.PathLike[str]", Camera],
+             noise_px: Optional[float] = None, free: Sequence[str] = (),
+             effects: Sequence[str] = (), folds: int = 5, alpha: float = 1e-4,
+             threads: int = 0, report: Optional[str] = None) -> Dict[str, Any]:
+    """Sim-to-real gap diagnosis, the same as ``starcal diagnose --json``.
+
+    ``obs`` is an OBS.csv path, or a mapping of (N,) arrays with ``frame`` (labels),
+    ``x_px, y_px, ra_deg, dec_deg`` and optionally ``mag, temp_c, time_s`` (NaN: unknown), such
+    as :func:`read_obs` returns. ``camera`` is the trusted CAMERA.toml path (its ``noise_px``,
+    ``free`` and site are used) or, with array input, a :class:`Camera` (then ``noise_px`` is
+    required and ``free`` defaults to every parameter the model calibrates).
+
+    Returns the JSON object as a dict (``gap``, ``where``, ``effects``, ``verdict``, ...) plus
+    ``arrays``: per star ``frame`` (index into ``frame_labels``), ``x_px``, ``y_px``, ``mag``,
+    ``temp_c`` and the residuals ``residual_trusted_px`` / ``residual_final_px`` (N, 2).
+    ``report`` writes the HTML report there.
+    """
+    kw = dict(free=list(free), effects=list(effects), folds=int(folds), alpha=float(alpha),
+              threads=int(threads), report=None if report is None else str(report))
+    if isinstance(obs, Mapping):
+        if isinstance(camera, Camera):
+            cam = camera
+        else:
+            cam = Camera.from_toml(os.fspath(camera))
+        if noise_px is None:
+            raise ValueError("noise_px is required with array input (the trusted centroid noise)")
+        f = lambda k: np.ascontiguousarray(np.asarray(obs[k], dtype=np.float64).ravel())
+        opt = lambda k: f(k) if k in obs and obs[k] is not None else None
+        labels = [str(x) for x in np.asarray(obs["frame"]).ravel()]
+        text, arrays = _starcal.diagnose_arrays(labels, f("x_px"), f("y_px"), f("ra_deg"), f("dec_deg"),
+                                                cam, float(noise_px), opt("mag"), opt("temp_c"),
+                                                opt("time_s"), **kw)
+    else:
+        if isinstance(camera, Camera):
+            raise TypeError("with an OBS.csv path, camera must be a CAMERA.toml path")
+        text, arrays = _starcal.diagnose_files(os.fspath(obs), os.fspath(camera),
+                                               None if noise_px is None else float(noise_px), **kw)
+    out: Dict[str, Any] = json.loads(text)
+    out["arrays"] = arrays
+    return out
+
+
+def _axes(ax):
+    if ax is not None:
+        return ax
+    try:
+        import matplotlib.pyplot as plt
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError("the plotting helpers need matplotlib (pip install matplotlib)") from e
+    return plt.figure().add_subplot(1, 1, 1)
+
+
+def _residuals(diag: Mapping[str, Any], which: str) -> np.ndarray:
+    if which not in ("trusted", "final"):
+        raise ValueError("which must be 'trusted' or 'final'")
+    return np.asarray(diag["arrays"][f"residual_{which}_px"])
+
+
+def plot_quiver(diag: Mapping[str, Any], which: str = "trusted", bins: int = 10, ax=None):
+    """Binned mean residual vectors over the detector (``which``: trusted or final model)."""
+    ax = _axes(ax)
+    a = diag["arrays"]
+    r = _residuals(diag, which)
+    x, y = np.asarray(a["x_px"]), np.asarray(a["y_px"])
+    xe = np.linspace(x.min(), x.max(), bins + 1)
+    ye = np.linspace(y.min(), y.max(), bins + 1)
+    ix = np.clip(np.digitize(x, xe) - 1, 0, bins - 1)
+    iy = np.clip(np.digitize(y, ye) - 1, 0, bins - 1)
+    cx, cy, u, v = [], [], [], []
+    for i in range(bins):
+        for j in range(bins):
+            m = (ix == i) & (iy == j)
+            if m.any():
+                cx.append(x[m].mean()); cy.append(y[m].mean())
+                u.append(r[m, 0].mean()); v.append(r[m, 1].mean())
+    ax.quiver(cx, cy, u, v, angles="xy")
+    ax.set_xlabel("x (px)"); ax.set_ylabel("y (px)")
+    ax.invert_yaxis()
+    ax.set_title(f"mean residual per cell ({which} model)")
+    return ax
+
+
+def plot_radial_profile(diag: Mapping[str, Any], which: str = "trusted", bins: int = 8, ax=None):
+    """Mean radial and tangential residual in rings about the detector centre."""
+    ax = _axes(ax)
+    a = diag["arrays"]
+    r = _residuals(diag, which)
+    cam = diag.get("trusted_camera", {})
+    x0 = cam.get("x0_px", float(np.mean(a["x_px"])))
+    y0 = cam.get("y0_px", float(np.mean(a["y_px"])))
+    d = np.stack([np.asarray(a["x_px"]) - x0, np.asarray(a["y_px"]) - y0], axis=1)
+    rad = np.hypot(d[:, 0], d[:, 1])
+    e = d / np.maximum(rad, 1e-9)[:, None]
+    radial = (r * e).sum(axis=1)
+    tangential = r[:, 1] * e[:, 0] - r[:, 0] * e[:, 1]
+    order = np.argsort(rad)
+    chunks = np.array_split(order, bins)
+    ax.plot([rad[c].mean() for c in chunks], [radial[c].mean() for c in chunks], "o-", label="radial")
+    ax.plot([rad[c].mean() for c in chunks], [tangential[c].mean() for c in chunks], "s-", label="tangential")
+    ax.axhline(0.0, color="grey", lw=0.5)
+    ax.set_xlabel("r (px)"); ax.set_ylabel("mean residual (px)"); ax.legend()
+    return ax
+
+
+def plot_trend(diag: Mapping[str, Any], var: str = "mag", which: str = "trusted", ax=None):
+    """Residual length against ``var`` (``mag`` or ``temp_c``), with binned means."""
+    ax = _axes(ax)
+    a = diag["arrays"]
+    if var not in ("mag", "temp_c"):
+        raise ValueError("var must be 'mag' or 'temp_c'")
+    xv = np.asarray(a[var])
+    r = np.hypot(*_residuals(diag, which).T)
+    ok = np.isfinite(xv)
+    if not ok.any():
+        raise ValueError(f"the observations have no {var}")
+    ax.plot(xv[ok], r[ok], ".", alpha=0.3, color="grey")
+    order = np.argsort(xv[ok])
+    chunks = np.array_split(order, 8)
+    ax.plot([xv[ok][c].mean() for c in chunks], [r[ok][c].mean() for c in chunks], "o-", color="C3")
+    ax.set_xlabel(var); ax.set_ylabel("|residual| (px)")
+    return ax
+
+
+def plot_effects(diag: Mapping[str, Any], ax=None):
+    """Held-out improvement of each candidate effect (accepted ones highlighted)."""
+    ax = _axes(ax)
+    rows = [e for e in diag["effects"] if e["fitted"]]
+    names = [e["name"] for e in rows][::-1]
+    vals = [e["held_out_improvement"] for e in rows][::-1]
+    colors = ["C2" if e["passes"] else "0.6" for e in rows][::-1]
+    ax.barh(names, vals, color=colors)
+    ax.set_xlabel("held-out improvement of -2 ln L")
+    return ax

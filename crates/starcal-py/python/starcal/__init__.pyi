@@ -1,12 +1,14 @@
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+import os
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from ._starcal import Camera as Camera, Lens as Lens, StarcalError as StarcalError
 
 __all__ = ["Camera", "Ekf", "Lens", "StarcalError", "fit_angle_model", "QuestResult", "CalibrationResult", "quest", "qmethod", "attitude_covariance",
-           "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs"]
+           "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs",
+           "diagnose", "plot_quiver", "plot_radial_profile", "plot_trend", "plot_effects"]
 
 @dataclass(frozen=True)
 class QuestResult:
@@ -63,3 +65,11 @@ class Ekf:
     @property
     def frames(self) -> int: ...
     def camera(self) -> Camera: ...
+
+def diagnose(obs: Union[str, os.PathLike[str], Mapping[str, Any]], camera: Union[str, os.PathLike[str], Camera],
+             noise_px: Optional[float] = ..., free: Sequence[str] = ..., effects: Sequence[str] = ...,
+             folds: int = ..., alpha: float = ..., threads: int = ..., report: Optional[str] = ...) -> Dict[str, Any]: ...
+def plot_quiver(diag: Mapping[str, Any], which: str = ..., bins: int = ..., ax: Any = ...) -> Any: ...
+def plot_radial_profile(diag: Mapping[str, Any], which: str = ..., bins: int = ..., ax: Any = ...) -> Any: ...
+def plot_trend(diag: Mapping[str, Any], var: str = ..., which: str = ..., ax: Any = ...) -> Any: ...
+def plot_effects(diag: Mapping[str, Any], ax: Any = ...) -> Any: ...

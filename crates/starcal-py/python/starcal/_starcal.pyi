@@ -5,7 +5,7 @@ import numpy as np
 class StarcalError(Exception): ...
 
 __all__ = ["StarcalError", "Camera", "Lens", "Ekf", "fit_angle_model", "quest", "qmethod", "attitude_covariance", "attitude_matrix", "ypr_deg",
-           "calibrate", "simulate", "read_obs"]
+           "calibrate", "simulate", "read_obs", "diagnose_files", "diagnose_arrays"]
 
 @final
 class Camera:
@@ -61,3 +61,10 @@ class Ekf:
     def camera(self) -> Camera: ...
 
 def fit_angle_model(alpha_rad: np.ndarray, beta_rad: np.ndarray, temp_c: np.ndarray, thermal: bool = ...) -> Tuple[np.ndarray, float]: ...
+
+def diagnose_files(obs: str, camera: str, noise_px: Optional[float] = ..., free: List[str] = ..., effects: List[str] = ...,
+                   folds: int = ..., alpha: float = ..., threads: int = ..., report: Optional[str] = ...) -> Tuple[str, dict]: ...
+def diagnose_arrays(frame: List[str], x_px: np.ndarray, y_px: np.ndarray, ra_deg: np.ndarray, dec_deg: np.ndarray,
+                    camera: Camera, noise_px: float, mag: Optional[np.ndarray] = ..., temp_c: Optional[np.ndarray] = ...,
+                    time_s: Optional[np.ndarray] = ..., free: List[str] = ..., effects: List[str] = ..., folds: int = ...,
+                    alpha: float = ..., threads: int = ..., report: Optional[str] = ...) -> Tuple[str, dict]: ...
