@@ -13,11 +13,16 @@
 //! | `radial_high_order` | `k` | `d r^(2m)`, `m` one above the highest radial term the trusted model frees (seed 001 eq. 4) |
 //! | `detector_tilt` | `tau_x, tau_y` (rad) | `d (tau_x dx + tau_y dy) / f`: first order of a tilted image plane |
 //! | `pixel_scale_asymmetry` | `e` | `(0, e dy)`: `fy = f (1 + e)` |
-//! | `thermal_focal` | `c` (1/°C) | `c ΔT d`: focal length `f (1 + c ΔT)` |
-//! | `thermal_principal_point` | `ax, ay` (px/°C) | `(ax, ay) ΔT` |
-//! | `thermal_distortion` | `c` (px⁻²/°C) | `c ΔT r² d`: `k1 + c ΔT` |
+//! | `thermal_focal` | `c` (1/°C) [, `s0`] | `c ΔT d` [+ `s0 d`]: focal length `f (1 + s0 + c ΔT)` |
+//! | `thermal_principal_point` | `ax, ay` (px/°C) [, `dx0, dy0` (px)] | `(ax, ay) ΔT` [+ `(dx0, dy0)`] |
+//! | `thermal_distortion` | `c` (px⁻²/°C) [, `dk1`] | `c ΔT r² d` [+ `dk1 r² d`]: `k1 + dk1 + c ΔT` |
 //! | `centroid_magnitude_bias` | `bx, by` (px/mag), `br` (1/mag) | `(bx, by) Δm + br Δm d` |
 //! | `pixel_phase_bias` | `ax, ay, bx, by` (px) | `(ax sin 2πφx + bx sin 4πφx, ay sin 2πφy + by sin 4πφy)`, `φ = x - ⌊x⌋` |
+//!
+//! A thermal effect is "the parameter is off and drifts with temperature": when the trusted
+//! model holds that parameter fixed, the effect also has the static term in brackets (otherwise
+//! the calibration absorbs it, and a static term would duplicate a free parameter), so data whose
+//! reference temperature is not the mean of the frames are explained by one effect.
 //!
 //! Three effects are not pixel corrections:
 //! - `atmospheric_refraction` moves the catalog direction `v` toward the zenith `ẑ` by the
@@ -139,6 +144,13 @@ pub struct Context {
     pub t0: f64,
     /// Power `m` of the `r^(2m)` term of `radial_high_order`.
     pub radial_power: u32,
+    /// The trusted model holds `f` fixed: `thermal_focal` also has a static scale term.
+    pub static_f: bool,
+    /// The trusted model holds `x0, y0` fixed: `thermal_principal_point` also has a static
+    /// offset.
+    pub static_pp: bool,
+    /// The trusted model holds `k1` fixed: `thermal_distortion` also has a static term.
+    pub static_k1: bool,
     /// Site of a ground test, if known.
     pub site: Option<Site>,
 }
@@ -223,7 +235,10 @@ impl Effect {
             Effect::RadialHighOrder => &["k"],
             Effect::DetectorTilt => &["tau_x", "tau_y"],
             Effect::PixelScaleAsymmetry => &["e"],
+            Effect::ThermalFocal if ctx.static_f => &["c", "s0"],
+            Effect::ThermalDistortion if ctx.static_k1 => &["c", "dk1"],
             Effect::ThermalFocal | Effect::ThermalDistortion => &["c"],
+            Effect::ThermalPrincipalPoint if ctx.static_pp => &["ax", "ay", "dx0", "dy0"],
             Effect::ThermalPrincipalPoint => &["ax", "ay"],
             Effect::PixelPhaseBias => &["ax", "ay", "bx", "by"],
             Effect::CentroidMagnitudeBias => &["bx", "by", "br"],
@@ -251,9 +266,25 @@ impl Effect {
         }
     }
 
-    /// Why the effect cannot be fitted to a dataset, if it cannot.
-    pub fn not_applicable(self, ctx: &Context, n_frames: usize) -> Option<&'static str> {
+    /// Why the effect cannot be fitted to a dataset, if it cannot (`free`: the trusted model's
+    /// free parameters; an effect they already contain is not a candidate).
+    pub fn not_applicable(
+        self,
+        ctx: &Context,
+        n_frames: usize,
+        free: &[Param],
+    ) -> Option<&'static str> {
+        let has = |ps: &[Param]| ps.iter().any(|p| free.contains(p));
         match self {
+            Effect::Decentering if has(&[Param::P1, Param::P2]) => {
+                Some("the trusted model already calibrates p1, p2")
+            }
+            Effect::ThinPrism if has(&[Param::S1, Param::S2]) => {
+                Some("the trusted model already calibrates s1, s2")
+            }
+            Effect::PixelScaleAsymmetry if has(&[Param::Fy]) => {
+                Some("the trusted model already calibrates fy_px")
+            }
             Effect::ThermalFocal | Effect::ThermalPrincipalPoint | Effect::ThermalDistortion => {
                 if ctx.n_temp < 2 || ctx.t_spread < 0.5 {
                     Some("needs frames at two or more temperatures (temp_c spread >= 0.5 C)")
@@ -327,16 +358,32 @@ impl Effect {
             }
             Effect::ThermalFocal => {
                 out[0] = d * dt;
-                1
+                out[1] = d;
+                if ctx.static_f {
+                    2
+                } else {
+                    1
+                }
             }
             Effect::ThermalPrincipalPoint => {
                 out[0] = Vec2::new(dt, 0.0);
                 out[1] = Vec2::new(0.0, dt);
-                2
+                out[2] = Vec2::new(1.0, 0.0);
+                out[3] = Vec2::new(0.0, 1.0);
+                if ctx.static_pp {
+                    4
+                } else {
+                    2
+                }
             }
             Effect::ThermalDistortion => {
                 out[0] = d * (r2 * dt);
-                1
+                out[1] = d * r2;
+                if ctx.static_k1 {
+                    2
+                } else {
+                    1
+                }
             }
             Effect::CentroidMagnitudeBias => {
                 out[0] = Vec2::new(dm, 0.0);
@@ -419,6 +466,9 @@ mod tests {
             n_mag: 100,
             t0: 0.0,
             radial_power: 4,
+            static_f: false,
+            static_pp: true,
+            static_k1: false,
             site: None,
         }
     }

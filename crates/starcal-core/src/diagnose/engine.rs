@@ -540,7 +540,7 @@ fn search_zenith(p: &Problem, spec: &Spec, subset: Subset, st: &mut State) -> Re
     }
     if !best.0.is_finite() {
         return Err(Error::Degenerate(
-            "no zenith puts every star above the horizon (not ground-test data)",
+            "not ground-test data: no zenith puts every star above the horizon",
         ));
     }
     st.theta[off + 1] = best.1;

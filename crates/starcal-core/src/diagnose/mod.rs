@@ -132,6 +132,10 @@ impl Dataset {
             n_mag: mags.len(),
             t0: self.frames.iter().find_map(|f| f.time_s).unwrap_or(0.0),
             radial_power: effects::next_radial_power(nominal, free),
+            // the angle model's a3 is its scale
+            static_f: !free.contains(&Param::F) && !free.contains(&Param::A3),
+            static_pp: !(free.contains(&Param::X0) && free.contains(&Param::Y0)),
+            static_k1: nominal.has_param(Param::K1) && !free.contains(&Param::K1),
             site,
         }
     }

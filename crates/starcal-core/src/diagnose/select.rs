@@ -15,11 +15,11 @@
 //!   fitted on the other frames, each held-out frame's attitude fitted on the frame itself), or
 //!   by star when there are too few frames.
 //!
-//! An effect is *accepted* when `p < α / m` (Bonferroni over the `m` candidates), `ΔBIC < 0` and
+//! An effect *passes* when `p < α / m` (Bonferroni over the `m` candidates), `ΔBIC < 0` and
 //! the held-out improvement exceeds `6 √k`, about three standard deviations of what fitting `k`
-//! spurious parameters can gain on held-out data by chance. The best accepted effect (largest
-//! held-out improvement) joins the model and the search repeats (greedy forward selection) until
-//! none is accepted.
+//! spurious parameters can gain on held-out data by chance. Of those that pass, the one with the
+//! lowest BIC (the most probable model; with equal fits the one with fewer parameters) joins the
+//! model and the search repeats (greedy forward selection) until none passes.
 //!
 //! **How far it shrinks.** The held-out gap is `g = χ²_ho / ν_ho - 1`, the excess of the
 //! held-out residuals over the model's own noise (`ν_ho = 2n - 3` per held-out frame for the
@@ -154,8 +154,9 @@ pub struct Step {
     pub shrink_fraction: f64,
     /// Held-out RMS after it, pixels.
     pub held_out_rms_px: f64,
-    /// Other effects that pass too and explain the data as well (likelihood within a factor
-    /// `e`, `|ΔΛ| < 2`): these data cannot tell them from the chosen one.
+    /// Other effects that pass too and explain the data as well: BIC within 2 of the chosen
+    /// one's, a difference "not worth more than a bare mention" (Kass & Raftery, JASA 90, 1995):
+    /// these data cannot tell them from the chosen one.
     pub alternatives: Vec<Effect>,
 }
 
@@ -513,7 +514,7 @@ fn score(
         held_out_z: 0.0,
         passes: false,
     };
-    if let Some(why) = e.not_applicable(&p.ctx, p.data.frames.len()) {
+    if let Some(why) = e.not_applicable(&p.ctx, p.data.frames.len(), &p.free) {
         sc.skipped = Some(String::from(why));
         return sc;
     }
@@ -521,6 +522,10 @@ fn score(
     let init = State::extend(&base.fit.state, &base.spec, &spec, p);
     let ev = match evaluate(p, spec, &init, folds) {
         Ok(ev) => ev,
+        Err(Error::Degenerate(why)) => {
+            sc.skipped = Some(String::from(why));
+            return sc;
+        }
         Err(err) => {
             sc.skipped = Some(alloc::format!("fit failed: {err}"));
             return sc;
@@ -667,13 +672,37 @@ pub fn diagnose(
             got: data.n_stars(),
         });
     }
-    let free: Vec<Param> = options
-        .free
-        .iter()
-        .copied()
-        .filter(|q| nominal.has_param(*q))
-        .collect();
-    let ctx = data.context(nominal, &free, options.site);
+    let mut nominal = *nominal;
+    if options.free.contains(&Param::Fy) {
+        // calibrating fy means non-square pixels (starting at fy = f)
+        if nominal.square_pixels {
+            nominal.square_pixels = false;
+            nominal.set(Param::Fy, nominal.get(Param::F));
+        }
+    }
+    let mut free: Vec<Param> = Vec::new();
+    for q in &options.free {
+        if nominal.has_param(*q) && !free.contains(q) {
+            free.push(*q);
+        }
+    }
+    // every held-out training set must leave more coordinates than unknowns
+    let k = options.folds.max(2);
+    let nf = data.frames.len();
+    let unknowns = 3 * nf + free.len() + 4;
+    let needed = if nf >= 4 {
+        unknowns
+    } else {
+        (unknowns * k).div_ceil(k - 1)
+    };
+    if 2 * data.n_stars() < needed + 2 {
+        return Err(Error::TooFewStars {
+            needed: needed.div_ceil(2) + 1,
+            got: data.n_stars(),
+        });
+    }
+    let ctx = data.context(&nominal, &free, options.site);
+    let nominal = &nominal;
     let p = Problem {
         data,
         nominal: *nominal,
@@ -759,14 +788,16 @@ pub fn diagnose(
         let scores = par_map(&cands, options.threads, |&e| {
             score(&p, &current, e, &folds, n_cand, options.alpha)
         });
+        // the most probable model among those that pass: lowest BIC (fewer parameters win
+        // when two explain the data alike)
         let best = scores
             .iter()
             .filter(|s| s.passes)
-            .max_by(|a, b| a.held_out_improvement.total_cmp(&b.held_out_improvement));
+            .min_by(|a, b| a.delta_bic.total_cmp(&b.delta_bic));
         let alternatives: Vec<Effect> = best.map_or_else(Vec::new, |b| {
             scores
                 .iter()
-                .filter(|s| s.passes && s.effect != b.effect && (s.lrt - b.lrt).abs() < 2.0)
+                .filter(|s| s.passes && s.effect != b.effect && s.delta_bic - b.delta_bic < 2.0)
                 .map(|s| s.effect)
                 .collect()
         });
@@ -922,6 +953,27 @@ mod tests {
     }
 
     #[test]
+    fn a_drifting_principal_point_that_is_also_off_is_one_effect() {
+        // truth: the principal point moves 0.25 px/C about the nominal; the lab value the
+        // trusted model holds is also off by (+1, -0.5) px
+        let d = data(vec![(Effect::ThermalPrincipalPoint, 0.25)], 16, 0.05, 61);
+        let mut cam = inject::suite_camera();
+        cam.set(Param::X0, 513.0);
+        cam.set(Param::Y0, 511.5);
+        let r = diagnose(&cam, &d, &opts(0.05)).unwrap();
+        assert_eq!(r.verdict.effects, vec![Effect::ThermalPrincipalPoint]);
+        let ps = &r.verdict.params[0].1;
+        let names: Vec<&str> = ps.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, ["ax", "ay", "dx0", "dy0"]);
+        for (p, want) in ps.iter().zip([0.25, -0.125, -1.0, 0.5]) {
+            assert!(
+                (p.value - want).abs() < 5.0 * p.sigma + 0.02,
+                "{p:?} vs {want}"
+            );
+        }
+    }
+
+    #[test]
     fn wrong_identifications_are_found_by_name() {
         let cam = inject::suite_camera();
         let mut d = data(Vec::new(), 10, 0.05, 31);
@@ -962,5 +1014,52 @@ mod tests {
             diagnose(&cam, &Dataset::default(), &opts(0.05)),
             Err(Error::TooFewStars { .. })
         ));
+    }
+}
+
+#[cfg(test)]
+mod refraction_tests {
+    use super::*;
+    use crate::catalog::Catalog;
+    use crate::diagnose::inject::{self, Scenario};
+
+    #[test]
+    fn refraction_finds_the_site_latitude_and_a_known_site_fits_only_the_constant() {
+        let cat = Catalog::bundled().unwrap();
+        let s = Scenario {
+            name: String::from("r"),
+            effects: alloc::vec![(Effect::AtmosphericRefraction, 1.0)],
+            n_frames: 12,
+            max_stars: 40,
+            noise_px: 0.05,
+            seed: 51,
+        };
+        let d = inject::generate(&s, &cat).unwrap();
+        let cam = inject::suite_camera();
+        let mut o = DiagnoseOptions::new(0.05, inject::SUITE_FREE.to_vec());
+        o.n_sim = 3;
+        let r = diagnose(&cam, &d, &o).unwrap();
+        assert_eq!(r.verdict.effects, vec![Effect::AtmosphericRefraction]);
+        let ps = &r.verdict.params[0].1;
+        let get = |n: &str| ps.iter().find(|p| p.name == n).unwrap().clone();
+        // the generator's site is at 40 deg; Saemundsson's formula is ~58" tan z at these heights
+        let lat = get("lat_deg");
+        assert!((lat.value - 40.0).abs() < 1.0 + 4.0 * lat.sigma, "{lat:?}");
+        let a = get("A_arcsec");
+        assert!((a.value - 58.0).abs() < 4.0, "{a:?}");
+        // the same zenith from a site: GMST(0) + lon = lst0
+        let lst0 = math::deg2rad(get("lst0_deg").value);
+        o.site = Some(Site {
+            lat: math::deg2rad(lat.value),
+            lon: lst0 - math::deg2rad(280.460_618_37),
+        });
+        let r2 = diagnose(&cam, &d, &o).unwrap();
+        assert_eq!(r2.verdict.effects, vec![Effect::AtmosphericRefraction]);
+        let ps2 = &r2.verdict.params[0].1;
+        assert_eq!(ps2.len(), 1);
+        assert!(
+            (ps2[0].value - a.value).abs() < 3.0 * a.sigma + 0.5,
+            "{ps2:?} {a:?}"
+        );
     }
 }
