@@ -662,16 +662,21 @@ fn frame_err(obs: &Path, label: &str, e: &Error) -> Error {
     }
 }
 
+/// Creates a directory and its parents, with the path in the error.
+pub fn create_dir(dir: &Path) -> Result<(), Error> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::Input {
+        file: dir.display().to_string(),
+        line: 0,
+        field: String::new(),
+        message: format!("cannot create directory: {e}"),
+    })
+}
+
 /// Writes a text file, with the path in the error.
 pub fn write_file(path: &Path, text: &str) -> Result<(), Error> {
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {
-            std::fs::create_dir_all(dir).map_err(|e| Error::Input {
-                file: dir.display().to_string(),
-                line: 0,
-                field: String::new(),
-                message: format!("cannot create directory: {e}"),
-            })?;
+            create_dir(dir)?;
         }
     }
     std::fs::write(path, text).map_err(|e| Error::Input {

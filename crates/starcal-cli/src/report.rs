@@ -252,12 +252,7 @@ pub fn write_report(
     v: &Value,
     obs: &Path,
 ) -> Result<(), Error> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::Input {
-        file: dir.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot create directory: {e}"),
-    })?;
+    crate::create_dir(dir)?;
     quiver(&dir.join("quiver.png"), d, data)?;
     // radial profile
     let c = Vec2::new(

@@ -99,16 +99,26 @@ struct Item {
     time: Option<f64>,
 }
 
+/// The detector the breakdown works on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plane {
+    /// Principal point, pixels.
+    pub x0: f64,
+    /// Principal point, pixels.
+    pub y0: f64,
+    /// Detector width, pixels.
+    pub width: f64,
+    /// Detector height, pixels.
+    pub height: f64,
+}
+
 /// Breaks down `residuals` (`[frame][star]`, `None` for stars left out, e.g. outliers) of the
-/// trusted fit with noise `sigma`; `(x0, y0)` is the principal point.
+/// trusted fit with noise `sigma` on the detector `g`, at family-wise level `alpha`.
 pub fn breakdown(
     data: &Dataset,
     residuals: &[Vec<Option<Vec2>>],
     sigma: f64,
-    x0: f64,
-    y0: f64,
-    width: f64,
-    height: f64,
+    g: &Plane,
     alpha: f64,
 ) -> Breakdown {
     let mut items = Vec::new();
@@ -129,14 +139,15 @@ pub fn breakdown(
     if items.len() < 8 || !(sigma > 0.0) {
         return out;
     }
-    bins(&items, sigma, width, height, alpha, &mut out);
-    rings(&items, sigma, x0, y0, alpha, &mut out);
-    modes(&items, sigma, x0, y0, width, height, alpha, &mut out);
-    trends(&items, sigma, x0, y0, alpha, &mut out);
+    bins(&items, sigma, g, alpha, &mut out);
+    rings(&items, sigma, g, alpha, &mut out);
+    modes(&items, sigma, g, alpha, &mut out);
+    trends(&items, sigma, g, alpha, &mut out);
     out
 }
 
-fn bins(items: &[Item], sigma: f64, width: f64, height: f64, alpha: f64, out: &mut Breakdown) {
+fn bins(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown) {
+    let (width, height) = (g.width, g.height);
     // about 15 stars a cell, 2 to 8 cells a side
     let nb = (math::sqrt(items.len() as f64 / 15.0) as usize).clamp(2, 8);
     let mut sum = vec![Vec2::zeros(); nb * nb];
@@ -182,7 +193,8 @@ fn bins(items: &[Item], sigma: f64, width: f64, height: f64, alpha: f64, out: &m
     }
 }
 
-fn rings(items: &[Item], sigma: f64, x0: f64, y0: f64, alpha: f64, out: &mut Breakdown) {
+fn rings(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown) {
+    let (x0, y0) = (g.x0, g.y0);
     let mut rs: Vec<(f64, f64, f64)> = items
         .iter()
         .map(|it| {
@@ -263,17 +275,8 @@ fn monomial_name(a: u32, b: u32) -> String {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn modes(
-    items: &[Item],
-    sigma: f64,
-    x0: f64,
-    y0: f64,
-    width: f64,
-    height: f64,
-    alpha: f64,
-    out: &mut Breakdown,
-) {
+fn modes(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown) {
+    let (x0, y0, width, height) = (g.x0, g.y0, g.width, g.height);
     let m = MONOMIALS.len();
     if items.len() < 2 * m {
         return;
@@ -337,7 +340,8 @@ fn slope(pairs: &[(f64, f64)], sigma: f64) -> Option<(f64, f64)> {
     Some((sxy / sxx, sigma / math::sqrt(sxx)))
 }
 
-fn trends(items: &[Item], sigma: f64, x0: f64, y0: f64, alpha: f64, out: &mut Breakdown) {
+fn trends(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown) {
+    let (x0, y0) = (g.x0, g.y0);
     let mut tests: Vec<(String, f64, f64)> = Vec::new();
     let radial = |it: &Item| {
         let d = it.px - Vec2::new(x0, y0);
@@ -449,6 +453,13 @@ mod tests {
     use crate::sim::Rng;
     use crate::Vec3;
 
+    const PLANE: Plane = Plane {
+        x0: 512.0,
+        y0: 512.0,
+        width: 1024.0,
+        height: 1024.0,
+    };
+
     fn data(
         n: usize,
         field: impl Fn(Vec2) -> Vec2,
@@ -485,7 +496,7 @@ mod tests {
     fn pure_noise_flags_nothing() {
         for seed in 0..5 {
             let (d, r) = data(2000, |_| Vec2::zeros(), seed);
-            let b = breakdown(&d, &r, 0.05, 512.0, 512.0, 1024.0, 1024.0, 1e-3);
+            let b = breakdown(&d, &r, 0.05, &PLANE, 1e-3);
             let flagged: Vec<_> = b.findings.iter().filter(|f| f.significant).collect();
             assert!(flagged.is_empty(), "{flagged:?}");
         }
@@ -501,7 +512,7 @@ mod tests {
             },
             3,
         );
-        let b = breakdown(&d, &r, 0.05, 512.0, 512.0, 1024.0, 1024.0, 1e-3);
+        let b = breakdown(&d, &r, 0.05, &PLANE, 1e-3);
         let top = b
             .findings
             .iter()
@@ -522,7 +533,7 @@ mod tests {
         for (s, rr) in d.frames[0].stars.iter().zip(r[0].iter_mut()) {
             *rr = rr.map(|v| v + Vec2::new(0.01 * (s.mag.unwrap() - 5.0), 0.0));
         }
-        let b = breakdown(&d, &r, 0.05, 512.0, 512.0, 1024.0, 1024.0, 1e-3);
+        let b = breakdown(&d, &r, 0.05, &PLANE, 1e-3);
         assert!(b
             .findings
             .iter()

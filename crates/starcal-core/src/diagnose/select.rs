@@ -754,10 +754,12 @@ pub fn diagnose(
             .map(|f| f.iter().map(|r| Some(*r)).collect())
             .collect::<Vec<_>>(),
         p.sigma0,
-        fit.state.camera.get(Param::X0),
-        fit.state.camera.get(Param::Y0),
-        nominal.width,
-        nominal.height,
+        &findings::Plane {
+            x0: fit.state.camera.get(Param::X0),
+            y0: fit.state.camera.get(Param::Y0),
+            width: nominal.width,
+            height: nominal.height,
+        },
         options.alpha,
     );
 
