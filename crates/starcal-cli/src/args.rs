@@ -116,6 +116,9 @@ pub enum Command {
         /// Also write the calibrated camera as CAMERA.toml.
         #[arg(long)]
         write_camera: Option<PathBuf>,
+        /// Use every star as given: no screening or gating of wrong identifications.
+        #[arg(long)]
+        no_robust: bool,
     },
     /// QUEST attitude of every frame.
     Attitude {

@@ -62,6 +62,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             free,
             json,
             write_camera,
+            no_robust,
         } => {
             let (o, cf) = load(&obs, &camera, model)?;
             let mut opts = CalibOptions::all_free(&cf.camera);
@@ -99,7 +100,29 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     opts.free[p.index()] = value;
                 }
             }
-            let rep = calibrate_report(&cf.camera, &o, &opts).map_err(|e| in_file(&obs, e))?;
+            // wrong identifications: screened and gated, reported by frame, star and line
+            let (o, rejected) = if no_robust {
+                (o, Vec::new())
+            } else {
+                let rob = calib::calibrate_robust(
+                    &cf.camera,
+                    &o.frames(),
+                    &opts,
+                    &calib::RobustOptions::default(),
+                )
+                .map_err(|e| in_file(&obs, e))?;
+                let mut rejected = Vec::new();
+                for (k, flags) in rob.rejected.iter().enumerate() {
+                    for (i, &r) in flags.iter().enumerate() {
+                        if r {
+                            rejected.push(o.rows[o.frame_rows[k][i]].clone());
+                        }
+                    }
+                }
+                (o.without(&rob.rejected), rejected)
+            };
+            let mut rep = calibrate_report(&cf.camera, &o, &opts).map_err(|e| in_file(&obs, e))?;
+            rep.rejected = rejected;
             if let Some(path) = write_camera {
                 std::fs::write(&path, io::camera_to_toml(&rep.result.camera, cf.noise_px))
                     .map_err(|e| Error::Input {
@@ -129,10 +152,28 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     .collect::<Result<Vec<_>, _>>()?
                     .into_iter()
                     .unzip();
-                let sol = starcal_core::attitude::quest(&w, &v, None)
+                // wrong identifications are screened out by interstar-angle voting
+                let mut wrong = vec![false; w.len()];
+                let sol = starcal_core::attitude::quest_robust(&w, &v, None, &mut wrong)
                     .map_err(|e| frame_err(&obs, label, &e))?;
+                let used: Vec<_> = w
+                    .iter()
+                    .zip(&wrong)
+                    .filter(|(_, &x)| !x)
+                    .map(|(b, _)| *b)
+                    .collect();
                 let noise = cf.noise_px.unwrap_or(0.05) / cf.camera.fx();
-                let cov = starcal_core::attitude::covariance(&w, &vec![noise; w.len()]).ok();
+                let cov = starcal_core::attitude::covariance(&used, &vec![noise; used.len()]).ok();
+                let rows = &o.frame_rows[out.len()];
+                let rejected: Vec<Value> = wrong
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &x)| x)
+                    .map(|(i, _)| {
+                        let r = &o.rows[rows[i]];
+                        json!({"star": r.star, "line": r.line})
+                    })
+                    .collect();
                 let sig = cov.map(|p| [0, 1, 2].map(|i| p[(i, i)].sqrt() * ARCSEC_PER_RAD));
                 let q = sol.quaternion;
                 let (y, p, r) = q.to_ypr();
@@ -159,6 +200,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     "roll_deg": math::rad2deg(r),
                     "loss": sol.loss,
                     "sigma_arcsec": sig,
+                    "rejected": rejected,
                 }));
             }
             if json {
@@ -752,6 +794,8 @@ pub struct CalibReport {
     pub after: Metrics,
     /// Options used.
     pub options: CalibOptions,
+    /// Rows left out as wrong identifications.
+    pub rejected: Vec<io::ObsRow>,
 }
 
 /// Calibrates and evaluates before/after ([`calib::calibrate_report`]).
@@ -769,6 +813,7 @@ pub fn calibrate_report(
         result: r.result,
         after: r.after,
         options: *opts,
+        rejected: Vec::new(),
     })
 }
 
@@ -854,6 +899,9 @@ impl CalibReport {
             "n_stars": self.after.n_stars,
             "iterations": r.iterations,
             "converged": r.converged,
+            "rejected": self.rejected.iter().map(|row| json!({
+                "frame": label_json(&row.frame), "star": row.star, "line": row.line,
+            })).collect::<Vec<_>>(),
         })
     }
 
@@ -878,6 +926,26 @@ impl CalibReport {
             r.sigma0_eq18 * ARCSEC_PER_RAD,
             r.sigma0 * r.camera.fx()
         );
+        if !self.rejected.is_empty() {
+            let list: Vec<String> = self
+                .rejected
+                .iter()
+                .map(|r| {
+                    format!(
+                        "frame {} star {} (line {})",
+                        r.frame,
+                        r.star.as_deref().unwrap_or("-"),
+                        r.line
+                    )
+                })
+                .collect();
+            let _ = writeln!(
+                t,
+                "left out as wrong identifications ({}): {}\n",
+                list.len(),
+                list.join(", ")
+            );
+        }
         let _ = writeln!(
             t,
             "{:<10} {:>16} {:>18} {:>12}",

@@ -483,3 +483,99 @@ fn diagnose_json_contract_report_and_errors() {
     assert!(html.contains("centroid_noise") && html.contains("<img src=\"quiver.png\""));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn calibrate_leaves_out_wrong_identifications_by_line() {
+    let cam = tmp(
+        "robcam.toml",
+        format!("{CAMERA}k1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
+    );
+    let nominal = tmp("robnominal.toml", CAMERA.as_bytes());
+    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let obs = dir.join("rob.csv");
+    let (code, _, err) = run(&[
+        "simulate",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--out",
+        obs.to_str().unwrap(),
+        "--frames",
+        "4",
+        "--stars",
+        "20",
+        "--seed",
+        "8",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // move three stars' catalog positions by 0.4 deg in declination (wrong identifications)
+    let text = std::fs::read_to_string(&obs).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let header = lines.iter().position(|l| l.starts_with("frame")).unwrap();
+    let bad = [header + 3, header + 30, header + 61];
+    for &l in &bad {
+        let mut f: Vec<String> = lines[l].split(',').map(String::from).collect();
+        let dec: f64 = f[5].parse().unwrap();
+        f[5] = format!("{}", if dec > 80.0 { dec - 0.4 } else { dec + 0.4 });
+        lines[l] = f.join(",");
+    }
+    let dirty = dir.join("rob_dirty.csv");
+    std::fs::write(&dirty, lines.join("\n") + "\n").unwrap();
+    let (code, out, err) = run(&[
+        "calibrate",
+        dirty.to_str().unwrap(),
+        "--camera",
+        nominal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let mut got: Vec<u64> = v["rejected"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["line"].as_u64().unwrap())
+        .collect();
+    got.sort_unstable();
+    let want: Vec<u64> = bad.iter().map(|&l| (l + 1) as u64).collect();
+    assert_eq!(got, want);
+    assert!((v["params"]["k1"].as_f64().unwrap() - 3e-8).abs() < 3e-9);
+    // without the screening the wrong stars ruin the fit
+    let (_, out, _) = run(&[
+        "calibrate",
+        dirty.to_str().unwrap(),
+        "--camera",
+        nominal.to_str().unwrap(),
+        "--json",
+        "--no-robust",
+    ]);
+    let p: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(p["rejected"].as_array().unwrap().is_empty());
+    // QUEST per frame finds the same stars
+    let (code, out, _) = run(&[
+        "attitude",
+        dirty.to_str().unwrap(),
+        "--camera",
+        cam.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0);
+    let a: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let mut lines: Vec<u64> = a["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|f| {
+            f["rejected"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| r["line"].as_u64().unwrap())
+        })
+        .collect();
+    lines.sort_unstable();
+    assert_eq!(lines, want);
+    assert!(
+        p["metrics"]["after"]["rms_px"].as_f64().unwrap()
+            > 5.0 * v["metrics"]["after"]["rms_px"].as_f64().unwrap()
+    );
+}

@@ -100,6 +100,12 @@ pub struct EkfConfig {
     /// times more informative than it is (NEES 19 instead of 7 with 10 stars); for 3 stars the
     /// factor is 1.
     pub inflate_dense: bool,
+    /// Screen each frame of four or more stars for wrong identifications before the update
+    /// ([`crate::attitude::screen`] on the pairs' innovations normalised by the measurement
+    /// noise): a star whose median pair is more than `max(√gate, 5 × the frame's median)` off is
+    /// left out with all its pairs. The per-pair gate alone lets a wrong star through while the
+    /// covariance is large and then spends the pairs it shares with good stars.
+    pub screen_stars: bool,
 }
 
 impl Default for EkfConfig {
@@ -111,6 +117,7 @@ impl Default for EkfConfig {
             gate: 25.0,
             form: UpdateForm::SequentialJoseph,
             inflate_dense: true,
+            screen_stars: true,
         }
     }
 }
@@ -136,6 +143,10 @@ pub struct UpdateReport {
     /// RMS of the interstar-angle error before the update, rad (to first order,
     /// `(V_iᵀV_j - W_iᵀW_j) / sin θ_ij`).
     pub rms_before: f64,
+    /// Stars left out as wrong identifications by the screening.
+    pub stars_rejected: usize,
+    /// Bit `i` set: star `i` (of the first 64) was left out.
+    pub rejected_mask: u64,
 }
 
 /// The EKF of seed 000 with at most `N` stars per frame.
@@ -334,6 +345,51 @@ impl<const N: usize> Ekf<N> {
             sig2 *= (n * (n - 1) / 2) as f64 / (2 * n - 3) as f64;
         }
         let mut rep = UpdateReport::default();
+        // screening of wrong identifications on the predicted innovations
+        let mut wrong = [false; N];
+        if self.config.screen_stars && n >= 4 {
+            // squared normalised innovations of every pair, once (the median commutes with the
+            // square, so the screen runs on squares: floor = gate, factor squared)
+            let mut e = [[0.0; N]; N];
+            let mut e_max: f64 = 0.0;
+            for i in 0..n {
+                for j in i + 1..n {
+                    let (li, lj) = (&lin[i], &lin[j]);
+                    let cphi = li.u.dot(&lj.u);
+                    let h = cphi * li.sin_a * lj.sin_a + li.cos_a * lj.cos_a;
+                    let z = li.inertial.dot(&lj.inertial);
+                    let r = 2.0 * sig2 * (1.0 - z * z).max(0.0) + 1e-24;
+                    let v = (z - h) * (z - h) / r;
+                    e[i][j] = v;
+                    e[j][i] = v;
+                    e_max = e_max.max(v);
+                }
+            }
+            let err = |i: usize, j: usize| e[i][j];
+            let mut scratch = [0.0; N];
+            let mut scores = [0.0; N];
+            // a star is flagged only above the floor (the gate): with every pair within it,
+            // nothing can be (the common case costs no sorting); NaN pairs go to the screen
+            let all_within = e_max <= self.config.gate;
+            rep.stars_rejected = if all_within {
+                0
+            } else {
+                crate::attitude::screen::screen(
+                    n,
+                    err,
+                    self.config.gate,
+                    crate::attitude::SCREEN_FACTOR * crate::attitude::SCREEN_FACTOR,
+                    &mut scratch,
+                    &mut scores,
+                    &mut wrong,
+                )
+            };
+            for (i, w) in wrong.iter().enumerate().take(n.min(64)) {
+                if *w {
+                    rep.rejected_mask |= 1 << i;
+                }
+            }
+        }
         let mut sum_e2 = 0.0;
         // information form accumulators
         let mut info = Mx::zeros();
@@ -347,6 +403,10 @@ impl<const N: usize> Ekf<N> {
         let mut x = x_bar;
         for i in 0..n {
             for j in i + 1..n {
+                if wrong[i] || wrong[j] {
+                    rep.pairs_rejected += 1;
+                    continue;
+                }
                 let (li, lj) = (&lin[i], &lin[j]);
                 let cphi = li.u.dot(&lj.u);
                 let h = cphi * li.sin_a * lj.sin_a + li.cos_a * lj.cos_a;
@@ -523,6 +583,71 @@ mod tests {
             };
         }
         (out, n)
+    }
+
+    #[test]
+    fn wrong_identifications_are_screened_and_the_estimate_is_that_of_clean_data() {
+        let mut x0 = truth_a();
+        x0[0] += 0.03;
+        x0[2] -= 5e-4;
+        x0[6] += 5e-5;
+        let cfg = EkfConfig {
+            centroid_sigma_rad: 0.05 / 3000.0,
+            ..EkfConfig::default()
+        };
+        fn run(x0: [f64; NX], cfg: EkfConfig, wrong: bool, screen: bool) -> (f64, usize, usize) {
+            let mut rng = Rng::new(11);
+            let mut f = Ekf::<10>::new(
+                x0,
+                EkfConfig {
+                    screen_stars: screen,
+                    ..cfg
+                },
+            )
+            .unwrap();
+            let (mut found, mut planted) = (0usize, 0usize);
+            for k in 0..300usize {
+                let t = -50.0 * k as f64 / 300.0;
+                let (mut fr, n) = frame(&mut rng, 10, t, 0.05);
+                // one star in ten is a neighbour 0.3 deg away
+                let bad = k % 10;
+                let v = fr[bad].inertial;
+                let moved = (v + v.cross(&Vec3::z()).normalize() * 0.005).normalize();
+                if wrong {
+                    fr[bad].inertial = moved;
+                    planted += 1;
+                }
+                let rep = f.update(&camera(&x0), &fr[..n], t).unwrap();
+                if rep.rejected_mask == 1 << bad {
+                    found += 1;
+                }
+            }
+            // field-angle error of the final estimate over the field and the temperatures
+            let mut e2 = 0.0;
+            for t in [-50.0, -25.0, 0.0] {
+                for r in [0.05, 0.1, 0.15] {
+                    let w = Vec3::new(r, 0.0, 1.0).normalize();
+                    let px = camera(&truth_a())
+                        .at_temperature(t)
+                        .vector_to_pixel(&w)
+                        .unwrap();
+                    let est = f.x;
+                    let v = camera(&est).at_temperature(t).pixel_to_vector(&px).unwrap();
+                    e2 += crate::angle_between(&v, &w).powi(2);
+                }
+            }
+            (math::sqrt(e2 / 9.0), found, planted)
+        }
+        let (clean, found_clean, _) = run(x0, cfg, false, true);
+        let (robust, found, planted) = run(x0, cfg, true, true);
+        let (plain, found_plain, _) = run(x0, cfg, true, false);
+        assert_eq!(found_clean, 0);
+        assert_eq!(found, planted, "every wrong star found, by index");
+        assert!(robust < 1.5 * clean, "{robust} vs clean {clean}");
+        // the per-pair gate alone also keeps a 0.3 deg error out once P is small, but cannot
+        // say which star was wrong
+        assert!(plain < 2.0 * clean, "{plain} vs clean {clean}");
+        assert_eq!(found_plain, 0);
     }
 
     #[test]

@@ -129,6 +129,36 @@ impl Observations {
         }
     }
 
+    /// The observations without the rows flagged in `drop` (`[frame][star]`, as from
+    /// [`Observations::frames`]); frames left empty disappear.
+    pub fn without(&self, drop: &[Vec<bool>]) -> Observations {
+        let mut out = Observations::default();
+        for (k, (label, idx)) in self.frame_labels.iter().zip(&self.frame_rows).enumerate() {
+            let keep: Vec<usize> = idx
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| {
+                    !drop
+                        .get(k)
+                        .and_then(|d| d.get(*i))
+                        .copied()
+                        .unwrap_or(false)
+                })
+                .map(|(_, &r)| r)
+                .collect();
+            if keep.is_empty() {
+                continue;
+            }
+            out.frame_labels.push(label.clone());
+            let start = out.rows.len();
+            for &r in &keep {
+                out.rows.push(self.rows[r].clone());
+            }
+            out.frame_rows.push((start..out.rows.len()).collect());
+        }
+        out
+    }
+
     /// Checks every pixel against the detector of `camera`.
     pub fn check_against(&self, camera: &Camera, file: &str) -> Result<(), Error> {
         for r in &self.rows {

@@ -343,7 +343,7 @@ fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict
 
 /// Batch calibration; returns a dict (wrapped by `starcal.calibrate` into a typed result).
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=Vec::new(), formulation="rodrigues", solver="lm", temp_c=None, free=Vec::new()))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=Vec::new(), formulation="rodrigues", solver="lm", temp_c=None, free=Vec::new(), robust=true))]
 fn calibrate<'py>(
     py: Python<'py>,
     frame: PyReadonlyArray1<'_, i64>,
@@ -357,10 +357,12 @@ fn calibrate<'py>(
     solver: &str,
     temp_c: Option<PyReadonlyArray1<'_, f64>>,
     free: Vec<String>,
+    robust: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let temps = temp_c.map(|t| t.as_array().to_vec());
+    let frame_col = frame.as_array().to_vec();
     let (labels, frames) = group_frames(
-        &frame.as_array().to_vec(),
+        &frame_col,
         &x_px.as_array().to_vec(),
         &y_px.as_array().to_vec(),
         &ra_deg.as_array().to_vec(),
@@ -400,6 +402,28 @@ fn calibrate<'py>(
             opts.free[p.index()] = value;
         }
     }
+    // wrong identifications: screened and gated (calib::robust), reported as input rows
+    let (labels, frames, rejected_rows) = if robust {
+        let rob = py
+            .detach(|| {
+                calib::calibrate_robust(&nominal, &frames, &opts, &calib::RobustOptions::default())
+            })
+            .map_err(err)?;
+        let mut seen = vec![0usize; labels.len()];
+        let mut rows = Vec::new();
+        for (row, f) in frame_col.iter().enumerate() {
+            if let Some(k) = labels.iter().position(|l| l == f) {
+                if rob.rejected[k][seen[k]] {
+                    rows.push(row);
+                }
+                seen[k] += 1;
+            }
+        }
+        let used_labels: Vec<i64> = rob.frames_used.iter().map(|&k| labels[k]).collect();
+        (used_labels, rob.accepted_frames(&frames), rows)
+    } else {
+        (labels, frames, Vec::new())
+    };
     let rep = py
         .detach(|| calib::calibrate_report(&nominal, &frames, &opts))
         .map_err(err)?;
@@ -431,6 +455,7 @@ fn calibrate<'py>(
         Array2::from_shape_fn((n, n), |(i, j)| r.covariance[i * n + j]).into_pyarray(py),
     )?;
     d.set_item("frames", labels)?;
+    d.set_item("rejected", rejected_rows)?;
     let nf = r.attitudes.len();
     d.set_item(
         "quaternions",

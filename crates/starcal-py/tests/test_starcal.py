@@ -253,3 +253,21 @@ def test_plot_helpers_draw():
     with pytest.raises(ValueError, match="no mag"):
         starcal.plot_trend(d, var="mag")
     plt.close(fig)
+
+
+def test_calibrate_rejects_wrong_identifications_by_row():
+    truth = starcal.Camera(1024, 1024, 2886.5, 512.0, 512.0, model="radial3", k1=3e-8)
+    sim = starcal.simulate(truth, n_frames=4, n_stars=20, seed=3)
+    dec = np.array(sim["dec_deg"], dtype=float)
+    bad = [2, 25, 50, 71]
+    dec[bad] += np.where(dec[bad] > 80, -0.4, 0.4)
+    r = starcal.calibrate(sim["frame"], sim["x_px"], sim["y_px"], sim["ra_deg"], dec, zy3_camera())
+    assert sorted(r.rejected) == bad
+    # the same as calibrating without those rows
+    keep = np.setdiff1d(np.arange(len(dec)), bad)
+    c = starcal.calibrate(np.asarray(sim["frame"])[keep], np.asarray(sim["x_px"])[keep],
+                          np.asarray(sim["y_px"])[keep], np.asarray(sim["ra_deg"])[keep], dec[keep],
+                          zy3_camera(), robust=False)
+    assert r.params == c.params
+    p = starcal.calibrate(sim["frame"], sim["x_px"], sim["y_px"], sim["ra_deg"], dec, zy3_camera(), robust=False)
+    assert p.rejected == [] and p.after["rms_px"] > 5 * r.after["rms_px"]

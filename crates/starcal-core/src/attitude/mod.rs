@@ -10,9 +10,75 @@
 
 pub mod qmethod;
 pub mod quest;
+pub mod screen;
 
 pub use qmethod::qmethod;
 pub use quest::{quest, QuestSolution};
+
+/// Default floor of the interstar-angle screening, radians (4"): pair errors below it are noise
+/// however they compare with the frame's median.
+pub const SCREEN_FLOOR_RAD: f64 = 2e-5;
+/// Default factor of the screening: a star whose median pair error exceeds five times the
+/// frame's median is a wrong identification.
+pub const SCREEN_FACTOR: f64 = 5.0;
+
+/// Interstar-angle screening of wrong identifications ([`screen`]) with the absolute error
+/// `e_ij = |∠(W_i, W_j) - ∠(V_i, V_j)|`, radians; `out[i]` is set for the stars flagged.
+/// Returns the number flagged.
+#[cfg(feature = "alloc")]
+pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Result<usize, Error> {
+    if body.len() != inertial.len() || out.len() < body.len() {
+        return Err(Error::LengthMismatch {
+            expected: body.len(),
+            got: inertial.len().min(out.len()),
+        });
+    }
+    let n = body.len();
+    let w: alloc::vec::Vec<Vec3> = body.iter().map(unit).collect::<Result<_, _>>()?;
+    let v: alloc::vec::Vec<Vec3> = inertial.iter().map(unit).collect::<Result<_, _>>()?;
+    let mut scratch = alloc::vec![0.0; n.min(screen::MAX_PARTNERS + 1)];
+    let mut scores = alloc::vec![0.0; n];
+    let err = |i: usize, j: usize| {
+        crate::math::abs(crate::angle_between(&w[i], &w[j]) - crate::angle_between(&v[i], &v[j]))
+    };
+    Ok(screen::screen(
+        n,
+        err,
+        SCREEN_FLOOR_RAD,
+        SCREEN_FACTOR,
+        &mut scratch,
+        &mut scores,
+        out,
+    ))
+}
+
+/// QUEST that survives wrong identifications: the stars flagged by [`screen_pairs`] are left
+/// out (`outliers[i]` set for them) and QUEST runs on the rest.
+#[cfg(feature = "alloc")]
+pub fn quest_robust(
+    body: &[Vec3],
+    inertial: &[Vec3],
+    weights: Option<&[f64]>,
+    outliers: &mut [bool],
+) -> Result<QuestSolution, Error> {
+    if let Some(w) = weights {
+        if w.len() != body.len() {
+            return Err(Error::LengthMismatch {
+                expected: body.len(),
+                got: w.len(),
+            });
+        }
+    }
+    let k = screen_pairs(body, inertial, outliers)?;
+    if k == 0 {
+        return quest(body, inertial, weights);
+    }
+    let keep: alloc::vec::Vec<usize> = (0..body.len()).filter(|&i| !outliers[i]).collect();
+    let b: alloc::vec::Vec<Vec3> = keep.iter().map(|&i| body[i]).collect();
+    let v: alloc::vec::Vec<Vec3> = keep.iter().map(|&i| inertial[i]).collect();
+    let w: Option<alloc::vec::Vec<f64>> = weights.map(|w| keep.iter().map(|&i| w[i]).collect());
+    quest(&b, &v, w.as_deref())
+}
 
 use crate::{Error, Mat3, Vec3};
 
@@ -156,4 +222,68 @@ pub fn covariance(body: &[Vec3], sigma_rad: &[f64]) -> Result<Mat3, Error> {
         ));
     }
     Ok(chol.inverse())
+}
+
+#[cfg(all(test, feature = "alloc"))]
+mod robust_tests {
+    use super::*;
+    use crate::sim::Rng;
+    use crate::Quaternion;
+    use alloc::vec::Vec;
+
+    #[test]
+    fn quest_robust_survives_ten_percent_wrong_stars() {
+        let mut rng = Rng::new(3);
+        let mut worst_plain: f64 = 0.0;
+        let mut worst_robust: f64 = 0.0;
+        let mut worst_clean: f64 = 0.0;
+        for _ in 0..50 {
+            let q = rng.attitude();
+            let a = q.to_dcm();
+            let (mut body, mut inertial, mut bad) = (Vec::new(), Vec::new(), Vec::new());
+            for k in 0..20 {
+                // stars within 8 deg of the boresight, 5 arcsec noise
+                let b = Vec3::new(
+                    rng.uniform_in(-0.14, 0.14),
+                    rng.uniform_in(-0.14, 0.14),
+                    1.0,
+                )
+                .normalize();
+                let v = a.transpose() * b;
+                let noisy = (b + Vec3::new(rng.normal(), rng.normal(), 0.0) * 2.4e-5).normalize();
+                body.push(noisy);
+                if k % 10 == 3 {
+                    // a neighbour 0.3 deg away
+                    inertial.push((v + v.cross(&Vec3::z()).normalize() * 0.005).normalize());
+                    bad.push(true);
+                } else {
+                    inertial.push(v);
+                    bad.push(false);
+                }
+            }
+            let mut out = alloc::vec![false; 20];
+            let r = quest_robust(&body, &inertial, None, &mut out).unwrap();
+            assert_eq!(out, bad);
+            let p = quest(&body, &inertial, None).unwrap();
+            let keep: Vec<usize> = (0..20).filter(|&i| !bad[i]).collect();
+            let c = quest(
+                &keep.iter().map(|&i| body[i]).collect::<Vec<_>>(),
+                &keep.iter().map(|&i| inertial[i]).collect::<Vec<_>>(),
+                None,
+            )
+            .unwrap();
+            let ang = |s: Quaternion| s.angle_to(q);
+            worst_plain = worst_plain.max(ang(p.quaternion));
+            worst_robust = worst_robust.max(ang(r.quaternion));
+            worst_clean = worst_clean.max(ang(c.quaternion));
+        }
+        assert!(
+            worst_robust <= worst_clean * 1.0 + 1e-15,
+            "{worst_robust} {worst_clean}"
+        );
+        assert!(
+            worst_plain > 10.0 * worst_clean,
+            "{worst_plain} {worst_clean}"
+        );
+    }
 }

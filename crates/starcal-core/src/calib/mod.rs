@@ -46,8 +46,10 @@
 //! covariance uses `σ̂² = vᵀv / (2n - u)`, which is unbiased for isotropic centroid noise.
 
 mod metrics;
+pub mod robust;
 
 pub use metrics::{interstar_errors, metrics, residuals, Metrics, Residual};
+pub use robust::{calibrate_robust, RobustOptions, RobustResult};
 
 use crate::attitude::quest;
 use crate::camera::N_PARAMS;

@@ -122,22 +122,26 @@ class CalibrationResult:
     noise_px_estimate: float
     iterations: int
     converged: bool
+    rejected: List[int]
+    """Input rows left out as wrong identifications."""
 
 
 def calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera: Camera, fix: Sequence[str] = (),
               formulation: str = "rodrigues", solver: str = "lm", temp_c=None,
-              free: Sequence[str] = ()) -> CalibrationResult:
+              free: Sequence[str] = (), robust: bool = True) -> CalibrationResult:
     """Batch calibration (seed 001): one attitude per frame label, shared camera parameters.
 
     ``frame`` (N,) integer labels; ``x_px``, ``y_px``, ``ra_deg``, ``dec_deg`` (N,) floats;
     ``temp_c`` (N,) optional sensor temperatures (one per frame, for ``angle_thermal``).
     ``camera`` is the nominal camera (starting point; holds the fixed values). ``fix`` holds
     parameters, ``free`` adds ones beyond the model's default set (e.g. ``a4, a5, a6``).
+    ``robust`` (default) screens and gates wrong identifications; their input row indices are
+    in ``rejected`` (like ``starcal calibrate``; ``robust=False`` is ``--no-robust``).
     """
     arrs = [np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel()) for a in (x_px, y_px, ra_deg, dec_deg)]
     f = np.ascontiguousarray(np.asarray(frame).ravel().astype(np.int64))
     t = None if temp_c is None else np.ascontiguousarray(np.asarray(temp_c, dtype=np.float64).ravel())
-    d = _starcal.calibrate(f, *arrs, camera, list(fix), formulation, solver, t, list(free))
+    d = _starcal.calibrate(f, *arrs, camera, list(fix), formulation, solver, t, list(free), bool(robust))
     return CalibrationResult(**d)
 
 

@@ -1,0 +1,160 @@
+//! Screening of wrong identifications by interstar-angle voting, without heap.
+//!
+//! A rigid rotation preserves every angle between two stars, so a correctly identified star
+//! agrees with the catalog on its angles to (almost) every other correct star, while a wrongly
+//! identified one disagrees with all of them. With a pair error `e_ij ≥ 0` (for instance the
+//! relative interstar-angle error `|θ_body - θ_catalog| / θ_catalog`, or an EKF pair's normalised
+//! innovation), star `i` scores the median of its pair errors,
+//!
+//! ```text
+//! s_i = median_j e_ij,      outlier  ⇔  s_i > max(floor, factor · median_k s_k),
+//! ```
+//!
+//! which holds every correct star below the threshold as long as fewer than half of the stars
+//! are wrong (its median partner is then correct), whatever a common scale error of an
+//! uncalibrated camera adds to all pairs alike. This is the angle-consistency check of star
+//! identification (e.g. Liebe, IEEE AES Magazine 7(6), 1992) in a form that needs no tolerance
+//! tuned to the camera. Frames of fewer than four stars are not screened (two partners cannot
+//! outvote one). For very large frames each star votes with at most [`MAX_PARTNERS`] partners
+//! spread evenly over the frame, so the cost stays `O(n)`.
+
+/// Most partners a star is compared with.
+pub const MAX_PARTNERS: usize = 63;
+
+/// Median of `v` (sorted in place; the lower middle element for an even count).
+fn median(v: &mut [f64]) -> f64 {
+    // insertion sort: the slices are short
+    for i in 1..v.len() {
+        let x = v[i];
+        let mut j = i;
+        while j > 0 && v[j - 1] > x {
+            v[j] = v[j - 1];
+            j -= 1;
+        }
+        v[j] = x;
+    }
+    v[(v.len() - 1) / 2]
+}
+
+/// Flags the outliers among `n` stars from the pair errors `err(i, j)` (symmetric, finite, ≥ 0;
+/// a non-finite error counts as infinite). `scratch` and `scores` need at least
+/// `min(n, MAX_PARTNERS + 1)` and `n` elements, `out` at least `n`. Returns the number flagged.
+pub fn screen(
+    n: usize,
+    err: impl Fn(usize, usize) -> f64,
+    floor: f64,
+    factor: f64,
+    scratch: &mut [f64],
+    scores: &mut [f64],
+    out: &mut [bool],
+) -> usize {
+    for o in out.iter_mut().take(n) {
+        *o = false;
+    }
+    if n < 4 || scores.len() < n || out.len() < n || scratch.len() < n.min(MAX_PARTNERS + 1) {
+        return 0;
+    }
+    let stride = if n - 1 > MAX_PARTNERS {
+        (n - 1).div_ceil(MAX_PARTNERS)
+    } else {
+        1
+    };
+    for i in 0..n {
+        let mut m = 0;
+        let mut k = 1;
+        while k < n && m < MAX_PARTNERS {
+            // (i + k) mod n without a division
+            let j = if i + k >= n { i + k - n } else { i + k };
+            let e = err(i, j);
+            scratch[m] = if e.is_finite() { e.max(0.0) } else { f64::MAX };
+            m += 1;
+            k += stride;
+        }
+        scores[i] = median(&mut scratch[..m]);
+    }
+    let len = n.min(scratch.len());
+    scratch[..len].copy_from_slice(&scores[..len]);
+    let reference = if n <= scratch.len() {
+        median(&mut scratch[..n])
+    } else {
+        // more stars than scratch: the median of an even spread of the scores
+        let step = n.div_ceil(scratch.len());
+        let mut m = 0;
+        let mut i = 0;
+        while i < n && m < scratch.len() {
+            scratch[m] = scores[i];
+            m += 1;
+            i += step;
+        }
+        median(&mut scratch[..m])
+    };
+    let threshold = floor.max(factor * reference);
+    let mut count = 0;
+    for i in 0..n {
+        if scores[i] > threshold {
+            out[i] = true;
+            count += 1;
+        }
+    }
+    count
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [5.0]), 5.0);
+    }
+
+    #[test]
+    fn wrong_stars_are_outvoted_whatever_the_common_error() {
+        // 12 stars, 0, 5 and 9 wrong: their pairs are off by 1e-2, the others by a common 1e-4
+        let bad = [0usize, 5, 9];
+        let err = |i: usize, j: usize| {
+            if bad.contains(&i) || bad.contains(&j) {
+                1e-2 + 1e-4 * ((i + j) % 3) as f64
+            } else {
+                1e-4 * (1.0 + 0.1 * ((i * j) % 5) as f64)
+            }
+        };
+        let mut s = [0.0; 12];
+        let mut sc = [0.0; 12];
+        let mut out = [false; 12];
+        assert_eq!(screen(12, err, 0.0, 5.0, &mut s, &mut sc, &mut out), 3);
+        for (i, o) in out.iter().enumerate() {
+            assert_eq!(*o, bad.contains(&i), "{i}");
+        }
+        // nothing wrong: nothing flagged; three stars: not screened
+        let n = screen(12, |_, _| 1e-4, 0.0, 5.0, &mut s, &mut sc, &mut out);
+        assert_eq!(n, 0);
+        assert_eq!(
+            screen(3, |_, _| 1.0, 0.0, 5.0, &mut s, &mut sc, &mut out),
+            0
+        );
+        // a floor keeps noise-level scatter from being flagged
+        let noisy = |i: usize, j: usize| if i == 2 || j == 2 { 3e-6 } else { 1e-7 };
+        assert_eq!(screen(12, noisy, 1e-5, 5.0, &mut s, &mut sc, &mut out), 0);
+    }
+
+    #[test]
+    fn large_frames_vote_with_a_bounded_number_of_partners() {
+        let n = 1000;
+        let err = |i: usize, j: usize| {
+            if i % 10 == 0 || j % 10 == 0 {
+                1.0
+            } else {
+                1e-3
+            }
+        };
+        let mut s = [0.0; MAX_PARTNERS + 1];
+        let mut sc = [0.0; 1000];
+        let mut out = [false; 1000];
+        let k = screen(n, err, 0.0, 5.0, &mut s, &mut sc, &mut out);
+        assert_eq!(k, 100);
+        assert!(out.iter().enumerate().all(|(i, &o)| o == (i % 10 == 0)));
+    }
+}

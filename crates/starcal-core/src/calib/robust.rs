@@ -1,0 +1,271 @@
+//! Calibration that survives wrong identifications (misidentified stars are common on orbit).
+//!
+//! 1. **Screening.** Each frame's stars are voted on by interstar-angle consistency through the
+//!    nominal camera ([`crate::attitude::screen_pairs`]): a wrong star disagrees with the catalog
+//!    on its angles to every correct one.
+//! 2. **Gating.** The camera is calibrated on the remaining stars, every star's pixel residual is
+//!    recomputed (those left out too, so a good star wrongly screened by a poor nominal camera
+//!    comes back), the noise is estimated robustly from the median squared residual of the stars
+//!    in use, `σ̂² = median |r|² / (2 ln 2)` (for a 2-D Gaussian `|r|²/σ² ~ χ²(2)`), and a star is
+//!    rejected when `|r| > g σ̂` ([`RobustOptions::gate`], default 5: a correct star is rejected
+//!    with probability `exp(-g²/2) = 4e-6`). The fit is repeated until the set of rejected stars no
+//!    longer changes.
+//!
+//! A frame left with fewer than [`RobustOptions::min_stars`] accepted stars is dropped whole
+//! (its stars are all reported rejected).
+
+use super::{calibrate, residuals, CalibOptions, CalibResult, Frame};
+use crate::{attitude, math, Camera, Error};
+use alloc::vec;
+use alloc::vec::Vec;
+
+/// Options of [`calibrate_robust`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobustOptions {
+    /// Rejection threshold on `|r| / σ̂`.
+    pub gate: f64,
+    /// Most calibrate-and-gate rounds.
+    pub max_rounds: usize,
+    /// Fewest accepted stars a frame must keep.
+    pub min_stars: usize,
+    /// Smallest noise estimate used for the gate, pixels (noise-free data).
+    pub sigma_floor_px: f64,
+}
+
+impl Default for RobustOptions {
+    fn default() -> Self {
+        Self {
+            gate: 5.0,
+            max_rounds: 10,
+            min_stars: 3,
+            sigma_floor_px: 1e-4,
+        }
+    }
+}
+
+/// Result of [`calibrate_robust`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustResult {
+    /// The calibration on the accepted stars of the frames used.
+    pub result: CalibResult,
+    /// Indices (into the input) of the frames used; `result.attitudes` follows this order.
+    pub frames_used: Vec<usize>,
+    /// Per input frame, per star: rejected.
+    pub rejected: Vec<Vec<bool>>,
+    /// Robust noise estimate of the accepted stars, pixels (per axis).
+    pub sigma_px: f64,
+    /// Rounds performed.
+    pub rounds: usize,
+}
+
+impl RobustResult {
+    /// The accepted stars of the frames used (the input of `result`).
+    pub fn accepted_frames(&self, frames: &[Frame]) -> Vec<Frame> {
+        subset(frames, &self.frames_used, &self.rejected)
+    }
+
+    /// Number of rejected stars.
+    pub fn n_rejected(&self) -> usize {
+        self.rejected.iter().flatten().filter(|&&r| r).count()
+    }
+}
+
+fn subset(frames: &[Frame], used: &[usize], rejected: &[Vec<bool>]) -> Vec<Frame> {
+    used.iter()
+        .map(|&k| Frame {
+            stars: frames[k]
+                .stars
+                .iter()
+                .zip(&rejected[k])
+                .filter(|(_, &r)| !r)
+                .map(|(s, _)| *s)
+                .collect(),
+            temp_c: frames[k].temp_c,
+        })
+        .collect()
+}
+
+/// Calibrates like [`calibrate`] while screening and gating wrong identifications.
+pub fn calibrate_robust(
+    camera: &Camera,
+    frames: &[Frame],
+    options: &CalibOptions,
+    robust: &RobustOptions,
+) -> Result<RobustResult, Error> {
+    if !(robust.gate > 0.0 && robust.sigma_floor_px > 0.0) {
+        return Err(Error::InvalidParameter {
+            name: "gate",
+            reason: "the gate and the noise floor must be positive",
+        });
+    }
+    // 1. screening through the nominal camera
+    let mut rejected: Vec<Vec<bool>> = Vec::with_capacity(frames.len());
+    for fr in frames {
+        let cam = fr.camera(camera);
+        let body: Vec<_> = fr
+            .stars
+            .iter()
+            .map(|s| cam.pixel_to_vector(&s.px))
+            .collect::<Result<_, _>>()?;
+        let inertial: Vec<_> = fr.stars.iter().map(|s| s.inertial).collect();
+        let mut out = vec![false; fr.stars.len()];
+        attitude::screen_pairs(&body, &inertial, &mut out)?;
+        rejected.push(out);
+    }
+    let usable = |rej: &[Vec<bool>]| -> Vec<usize> {
+        (0..frames.len())
+            .filter(|&k| rej[k].iter().filter(|&&r| !r).count() >= robust.min_stars.max(2))
+            .collect()
+    };
+    let mut rounds = 0;
+    loop {
+        rounds += 1;
+        let used = usable(&rejected);
+        if used.is_empty() {
+            return Err(Error::TooFewStars {
+                needed: robust.min_stars.max(2),
+                got: 0,
+            });
+        }
+        let fit = calibrate(camera, &subset(frames, &used, &rejected), options)?;
+        // residuals of every star of the used frames under this fit
+        let all: Vec<Frame> = used.iter().map(|&k| frames[k].clone()).collect();
+        let res = residuals(&fit.camera, &all, &fit.attitudes, None)?;
+        let mut d2_in: Vec<f64> = res
+            .iter()
+            .filter(|r| !rejected[used[r.frame]][r.star])
+            .map(|r| r.delta.dot(&r.delta))
+            .collect();
+        d2_in.sort_by(f64::total_cmp);
+        let med = d2_in.get(d2_in.len() / 2).copied().unwrap_or(0.0);
+        let sigma = math::sqrt(med / (2.0 * core::f64::consts::LN_2)).max(robust.sigma_floor_px);
+        let limit = robust.gate * robust.gate * sigma * sigma;
+        let mut next: Vec<Vec<bool>> = frames.iter().map(|f| vec![true; f.stars.len()]).collect();
+        for r in &res {
+            next[used[r.frame]][r.star] = r.delta.dot(&r.delta) > limit;
+        }
+        // frames not used stay as they were (all or mostly rejected)
+        for k in 0..frames.len() {
+            if !used.contains(&k) {
+                next[k].clone_from(&rejected[k]);
+            }
+        }
+        let stable = next == rejected;
+        rejected = next;
+        if stable || rounds >= robust.max_rounds {
+            let used = usable(&rejected);
+            let result = if stable && used.len() == all.len() {
+                fit
+            } else {
+                calibrate(camera, &subset(frames, &used, &rejected), options)?
+            };
+            // frames dropped: report all their stars
+            for k in 0..frames.len() {
+                if !used.contains(&k) {
+                    rejected[k].iter_mut().for_each(|r| *r = true);
+                }
+            }
+            return Ok(RobustResult {
+                result,
+                frames_used: used,
+                rejected,
+                sigma_px: sigma,
+                rounds,
+            });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::catalog::Catalog;
+    use crate::sim::{random_frame, Rng, SimOptions};
+    use crate::{Model, Param, Vec3};
+
+    /// Frames with 10 % of the stars given a neighbour's catalog direction (0.2-0.6 deg away).
+    fn frames(seed: u64, wrong: f64) -> (Vec<Frame>, Vec<Vec<bool>>) {
+        let truth =
+            Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3).with(Param::K1, 3e-8);
+        let cat = Catalog::bundled().unwrap();
+        let mut rng = Rng::new(seed);
+        let opts = SimOptions {
+            noise_px: 0.05,
+            max_stars: Some(30),
+            ..SimOptions::default()
+        };
+        let mut out = Vec::new();
+        let mut bad = Vec::new();
+        for _ in 0..10 {
+            let (_, st) = random_frame(&truth, &cat, &opts, 20, &mut rng).unwrap();
+            let mut f = crate::sim::to_frame(&st, true);
+            let mut b = vec![false; f.stars.len()];
+            for (s, bb) in f.stars.iter_mut().zip(b.iter_mut()) {
+                if rng.uniform() < wrong {
+                    let v = s.inertial;
+                    let e1 = v.cross(&Vec3::z()).normalize();
+                    let e2 = v.cross(&e1);
+                    let d = math::deg2rad(rng.uniform_in(0.2, 0.6));
+                    let a = rng.uniform_in(0.0, core::f64::consts::TAU);
+                    s.inertial = (v * math::cos(d)
+                        + (e1 * math::cos(a) + e2 * math::sin(a)) * math::sin(d))
+                    .normalize();
+                    *bb = true;
+                }
+            }
+            out.push(f);
+            bad.push(b);
+        }
+        (out, bad)
+    }
+
+    #[test]
+    fn ten_percent_wrong_stars_are_found_and_the_accuracy_is_that_of_clean_data() {
+        let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
+        let opts = CalibOptions::all_free(&nominal);
+        let (dirty, bad) = frames(7, 0.1);
+        let n_bad: usize = bad.iter().flatten().filter(|&&b| b).count();
+        assert!(n_bad > 15, "{n_bad}");
+        let r = calibrate_robust(&nominal, &dirty, &opts, &RobustOptions::default()).unwrap();
+        assert_eq!(r.rejected, bad, "rejected stars are the wrong ones");
+        // the same frames without the wrong stars
+        let clean: Vec<Frame> = dirty
+            .iter()
+            .zip(&bad)
+            .map(|(f, b)| Frame {
+                stars: f
+                    .stars
+                    .iter()
+                    .zip(b)
+                    .filter(|(_, &x)| !x)
+                    .map(|(s, _)| *s)
+                    .collect(),
+                temp_c: None,
+            })
+            .collect();
+        let c = calibrate(&nominal, &clean, &opts).unwrap();
+        for p in [Param::F, Param::X0, Param::Y0, Param::K1] {
+            assert_eq!(r.result.camera.get(p), c.camera.get(p), "{p:?}");
+        }
+        assert!((r.sigma_px - 0.05).abs() < 0.01, "{}", r.sigma_px);
+        // the plain fit is ruined by them
+        let plain = calibrate(&nominal, &dirty, &opts).unwrap();
+        let err = |cam: &Camera| (cam.get(Param::F) - 2886.5).abs();
+        assert!(err(&plain.camera) > 5.0 * err(&r.result.camera) + 0.5);
+    }
+
+    #[test]
+    fn clean_data_lose_no_star() {
+        let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
+        let (clean, _) = frames(9, 0.0);
+        let r = calibrate_robust(
+            &nominal,
+            &clean,
+            &CalibOptions::all_free(&nominal),
+            &RobustOptions::default(),
+        )
+        .unwrap();
+        assert_eq!(r.n_rejected(), 0);
+        assert_eq!(r.frames_used.len(), clean.len());
+    }
+}
