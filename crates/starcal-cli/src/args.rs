@@ -201,6 +201,10 @@ pub enum Command {
         /// Covariance update form.
         #[arg(long, value_enum, default_value_t)]
         form: FormArg,
+        /// On a detected divergence (running NIS, or most pairs gated for 10 frames), reset the
+        /// covariance (escalating from the initial sigmas) and re-acquire.
+        #[arg(long)]
+        auto_reset: bool,
         /// Print JSON.
         #[arg(long)]
         json: bool,

@@ -314,8 +314,17 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             truth,
             q_frac,
             form,
+            auto_reset,
             json,
-        } => ekf_cmd(&obs, &camera, truth.as_deref(), q_frac, form, json),
+        } => ekf_cmd(
+            &obs,
+            &camera,
+            truth.as_deref(),
+            q_frac,
+            form,
+            auto_reset,
+            json,
+        ),
         Command::Scenario {
             what:
                 ScenarioCmd::Geo {
@@ -535,6 +544,7 @@ fn ekf_cmd(
     truth: Option<&Path>,
     q_frac: f64,
     form: FormArg,
+    auto_reset: bool,
     json: bool,
 ) -> Result<(), Error> {
     use starcal_core::ekf::{EkfConfig, UpdateForm};
@@ -545,6 +555,7 @@ fn ekf_cmd(
             FormArg::Joseph => UpdateForm::SequentialJoseph,
             FormArg::Information => UpdateForm::Information,
         },
+        auto_reset,
         ..EkfConfig::default()
     };
     if !(q_frac >= 0.0 && q_frac.is_finite()) {
@@ -609,13 +620,17 @@ fn ekf_cmd(
                 let (y, p, r) = f.q.to_ypr();
                 json!({"frame": label_json(&f.label), "quaternion": f.q.to_array(), "yaw_deg": math::rad2deg(y),
                     "pitch_deg": math::rad2deg(p), "roll_deg": math::rad2deg(r), "temp_c": f.temp_c,
-                    "nis": f.report.nis, "pairs_used": f.report.pairs_used, "pairs_rejected": f.report.pairs_rejected})
+                    "nis": f.report.nis, "pairs_used": f.report.pairs_used, "pairs_rejected": f.report.pairs_rejected,
+                    "stars_rejected": f.report.stars_rejected, "diverged": f.report.diverged, "reset": f.report.reset})
             })
             .collect();
         let mut v = json!({
             "coefficients": co, "sigma": sg, "frames": frames,
             "interstar_rms_arcsec": {"before": run.interstar_before, "after": run.interstar_after},
             "nis_mean_per_pair": nis / pairs.max(1) as f64,
+            "divergences": run.frames.iter().filter(|f| f.report.diverged).count(),
+            "resets": run.frames.iter().filter(|f| f.report.reset).count(),
+            "stars_rejected": run.frames.iter().map(|f| f.report.stars_rejected).sum::<usize>(),
         });
         if let Some(e) = errs {
             v["attitude_error_arcsec"] = json!({"total": e[0], "yaw": e[1], "pitch": e[2], "roll": e[3],

@@ -106,6 +106,19 @@ pub struct EkfConfig {
     /// left out with all its pairs. The per-pair gate alone lets a wrong star through while the
     /// covariance is large and then spends the pairs it shares with good stars.
     pub screen_stars: bool,
+    /// Divergence threshold on the running mean NIS per pair ([`Health`]); 0 disables.
+    pub divergence_nis: f64,
+    /// Frames in a row with more than half of the pairs gated that count as divergence (the
+    /// filter has locked itself out); 0 disables.
+    pub divergence_locked_frames: usize,
+    /// On divergence, reset the covariance to `diag(p0_sigma²)` (keeping the estimate) so the
+    /// filter can re-acquire. Off by default: on data the angle model cannot represent exactly
+    /// (the ray-traced lens without noise) the NIS is high without the filter having diverged,
+    /// and resetting trades the attitude accuracy against the interstar fit.
+    pub auto_reset: bool,
+    /// Each reset sets the standard deviations to `p0_sigma × reset_inflation^k` at the `k`-th
+    /// reset, so a filter started overconfident escalates until it covers its real error.
+    pub reset_inflation: f64,
 }
 
 impl Default for EkfConfig {
@@ -118,6 +131,10 @@ impl Default for EkfConfig {
             form: UpdateForm::SequentialJoseph,
             inflate_dense: true,
             screen_stars: true,
+            divergence_nis: 4.0,
+            divergence_locked_frames: 10,
+            auto_reset: false,
+            reset_inflation: 10.0,
         }
     }
 }
@@ -147,7 +164,32 @@ pub struct UpdateReport {
     pub stars_rejected: usize,
     /// Bit `i` set: star `i` (of the first 64) was left out.
     pub rejected_mask: u64,
+    /// The health check found the filter diverging at this frame.
+    pub diverged: bool,
+    /// The covariance was reset (see [`EkfConfig::auto_reset`]).
+    pub reset: bool,
 }
+
+/// Filter health: the exponentially weighted mean of the frames' NIS per used pair (weight
+/// [`HEALTH_WEIGHT`], a memory of about 20 frames) and the run of frames that gated more than
+/// half of their pairs. A consistent filter keeps the mean near 1 (each pair's NIS is `χ²(1)`);
+/// a filter whose covariance has collapsed below its real error sees it grow, and one that
+/// gates everything has lost lock. Either is a divergence ([`EkfConfig::divergence_nis`],
+/// [`EkfConfig::divergence_locked_frames`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Health {
+    /// Running mean NIS per pair.
+    pub nis_mean: f64,
+    /// Frames in a row with most pairs gated.
+    pub locked_frames: usize,
+    /// Divergences detected so far.
+    pub divergences: usize,
+    /// Covariance resets so far.
+    pub resets: usize,
+}
+
+/// Weight of the newest frame in [`Health::nis_mean`].
+pub const HEALTH_WEIGHT: f64 = 0.05;
 
 /// The EKF of seed 000 with at most `N` stars per frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -164,6 +206,8 @@ pub struct Ekf<const N: usize> {
     config: EkfConfig,
     /// Frames processed.
     pub frames: usize,
+    /// Health of the filter.
+    pub health: Health,
 }
 
 /// Per-star quantities at the linearisation point.
@@ -211,7 +255,26 @@ impl<const N: usize> Ekf<N> {
             scale,
             config,
             frames: 0,
+            health: Health {
+                nis_mean: 1.0,
+                ..Health::default()
+            },
         })
+    }
+
+    /// Resets the covariance, keeping the estimate (the re-acquisition path after a
+    /// divergence): standard deviations `p0_sigma × reset_inflation^k` at the `k`-th reset
+    /// (`k` from 1), and restarts the health statistics.
+    pub fn reset_covariance(&mut self) {
+        self.health.resets += 1;
+        let g = libm::pow(
+            self.config.reset_inflation.max(1.0),
+            self.health.resets.min(64) as f64,
+        );
+        self.p = Mx::identity() * (g * g);
+        self.l_info = Mx::identity() * (1.0 / g);
+        self.health.nis_mean = 1.0;
+        self.health.locked_frames = 0;
     }
 
     /// Scaled covariance, whichever form holds the state.
@@ -521,7 +584,32 @@ impl<const N: usize> Ekf<N> {
             return Err(Error::NonFinite("EKF state"));
         }
         self.frames += 1;
+        self.check_health(&mut rep);
         Ok(rep)
+    }
+
+    fn check_health(&mut self, rep: &mut UpdateReport) {
+        let h = &mut self.health;
+        if rep.pairs_used > 0 {
+            let m = rep.nis / rep.pairs_used as f64;
+            h.nis_mean += HEALTH_WEIGHT * (m - h.nis_mean);
+        }
+        let total = rep.pairs_used + rep.pairs_rejected;
+        if total > 0 && 2 * rep.pairs_rejected > total {
+            h.locked_frames += 1;
+        } else {
+            h.locked_frames = 0;
+        }
+        let c = &self.config;
+        rep.diverged = (c.divergence_nis > 0.0 && h.nis_mean > c.divergence_nis)
+            || (c.divergence_locked_frames > 0 && h.locked_frames >= c.divergence_locked_frames);
+        if rep.diverged {
+            h.divergences += 1;
+            if c.auto_reset {
+                self.reset_covariance();
+                rep.reset = true;
+            }
+        }
     }
 
     fn x_scaled(&self) -> Vx {
@@ -648,6 +736,120 @@ mod tests {
         // say which star was wrong
         assert!(plain < 2.0 * clean, "{plain} vs clean {clean}");
         assert_eq!(found_plain, 0);
+    }
+
+    #[test]
+    fn an_overconfident_filter_is_detected_and_reset_to_reacquire() {
+        // start 2e-3 off in a3 (about 20 px at the edge) while claiming 1e-4 of the usual
+        // uncertainty on every coefficient
+        let mut x0 = truth_a();
+        x0[2] += 2e-3;
+        let p0: [f64; NX] = core::array::from_fn(|k| EkfConfig::default().p0_sigma[k] * 1e-4);
+        let cfg = EkfConfig {
+            centroid_sigma_rad: 0.05 / 3000.0,
+            p0_sigma: p0,
+            ..EkfConfig::default()
+        };
+        fn run(x0: [f64; NX], cfg: EkfConfig) -> (Ekf<10>, usize) {
+            let mut rng = Rng::new(21);
+            let mut f = Ekf::<10>::new(x0, cfg).unwrap();
+            let mut first = usize::MAX;
+            for k in 0..400usize {
+                let t = -50.0 * k as f64 / 400.0;
+                let (fr, n) = frame(&mut rng, 6, t, 0.05);
+                let rep = f.update(&camera(&x0), &fr[..n], t).unwrap();
+                if rep.diverged && first == usize::MAX {
+                    first = k;
+                }
+            }
+            (f, first)
+        }
+        // field-angle error of an estimate over the field and the temperatures
+        fn field_error(a: &[f64; NX]) -> f64 {
+            let mut e2 = 0.0;
+            for t in [-50.0, -25.0, 0.0] {
+                for r in [0.05, 0.1, 0.15] {
+                    let w = Vec3::new(r, 0.0, 1.0).normalize();
+                    let px = camera(&truth_a())
+                        .at_temperature(t)
+                        .vector_to_pixel(&w)
+                        .unwrap();
+                    let v = camera(a).at_temperature(t).pixel_to_vector(&px).unwrap();
+                    e2 += crate::angle_between(&v, &w).powi(2);
+                }
+            }
+            math::sqrt(e2 / 9.0)
+        }
+        let (stuck, first) = run(x0, cfg);
+        assert!(first < 20, "divergence seen at frame {first}");
+        assert!(stuck.health.divergences > 0 && stuck.health.resets == 0);
+        let (fixed, _) = run(
+            x0,
+            EkfConfig {
+                auto_reset: true,
+                ..cfg
+            },
+        );
+        // a filter started with honest sigmas, for reference
+        let (honest, _) = run(
+            x0,
+            EkfConfig {
+                p0_sigma: EkfConfig::default().p0_sigma,
+                ..cfg
+            },
+        );
+        let (e_stuck, e_fixed, e_honest) = (
+            field_error(&stuck.x),
+            field_error(&fixed.x),
+            field_error(&honest.x),
+        );
+        assert!(fixed.health.resets >= 1);
+        // measured: stuck 2.1e-4 rad, reset 3.9e-6 (three resets, still 10x overconfident so
+        // slower to converge), honest start 1.0e-6
+        assert!(e_fixed < 5.0 * e_honest, "{e_fixed} vs honest {e_honest}");
+        assert!(e_stuck > 20.0 * e_fixed, "{e_stuck} vs {e_fixed}");
+        // healthy again at the end
+        assert!(fixed.health.nis_mean < 2.0, "{}", fixed.health.nis_mean);
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(6))]
+        /// Long random sequences (star counts, temperatures, noise, wrong stars, process
+        /// noise): the covariance stays exactly symmetric and positive definite in both forms.
+        #[test]
+        fn covariance_stays_symmetric_positive_definite(seed in 0u64..1_000_000) {
+            let mut rng = Rng::new(seed);
+            let q: [f64; NX] = core::array::from_fn(|k| EkfConfig::default().p0_sigma[k] * 1e-3);
+            for form in [UpdateForm::SequentialJoseph, UpdateForm::Information] {
+                let cfg = EkfConfig {
+                    centroid_sigma_rad: 0.05 / 3000.0,
+                    q_sigma: q,
+                    form,
+                    ..EkfConfig::default()
+                };
+                let x0 = truth_a();
+                let mut f = Ekf::<10>::new(x0, cfg).unwrap();
+                for k in 0..1500usize {
+                    let t = rng.uniform_in(-50.0, 10.0);
+                    let n = 2 + (rng.uniform() * 8.99) as usize;
+                    let noise = rng.uniform_in(0.0, 0.2);
+                    let (mut fr, n) = frame(&mut rng, n, t, noise);
+                    if k % 7 == 0 {
+                        let v = fr[0].inertial;
+                        fr[0].inertial = (v + v.cross(&Vec3::z()).normalize() * 0.01).normalize();
+                    }
+                    f.update(&camera(&x0), &fr[..n], t).unwrap();
+                    // the filter's own (scaled) covariance
+                    let pm = f.p_scaled();
+                    for i in 0..NX {
+                        for j in 0..NX {
+                            proptest::prop_assert_eq!(pm[(i, j)].to_bits(), pm[(j, i)].to_bits());
+                        }
+                    }
+                    proptest::prop_assert!(pm.cholesky().is_some(), "not SPD at frame {}", k);
+                }
+            }
+        }
     }
 
     #[test]
