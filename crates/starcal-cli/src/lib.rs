@@ -767,6 +767,7 @@ pub fn load(
     }
     let o = io::read_obs(obs)?;
     o.check_against(&cf.camera, &obs.display().to_string())?;
+    o.check_scale(&cf.camera, &obs.display().to_string())?;
     for (label, rows) in o.frame_labels.iter().zip(&o.frame_rows) {
         if rows.len() < 2 {
             return Err(Error::Input {

@@ -94,7 +94,7 @@ fn too_few_stars_and_bad_camera() {
     let cam = tmp("cam2.toml", CAMERA.as_bytes());
     let obs = tmp(
         "few.csv",
-        b"frame,x_px,y_px,ra_deg,dec_deg\n0,100,200,30,40\n0,300,400,31,41\n0,500,600,32,42\n0,700,100,30.5,40\n",
+        b"frame,x_px,y_px,ra_deg,dec_deg\n0,100,200,37.135975205,79.849185748\n0,300,400,27.847578260,85.251638210\n0,500,600,277.765166018,88.237628239\n0,700,100,114.527720480,81.083482294\n",
     );
     expect_error(
         &[
@@ -578,4 +578,153 @@ fn calibrate_leaves_out_wrong_identifications_by_line() {
         p["metrics"]["after"]["rms_px"].as_f64().unwrap()
             > 5.0 * v["metrics"]["after"]["rms_px"].as_f64().unwrap()
     );
+}
+
+/// The README's table of hostile inputs: every row is checked here.
+#[test]
+fn hostile_inputs_table() {
+    let r = root();
+    let cam = r.join("data/zy3/camera.toml");
+    let c = cam.to_str().unwrap();
+    let zy3 = std::fs::read_to_string(r.join("data/zy3/obs.csv")).unwrap();
+    let lines: Vec<&str> = zy3.lines().collect();
+    let h = lines.iter().position(|l| l.starts_with("frame")).unwrap();
+    let cols: Vec<&str> = lines[h].split(',').collect();
+    let body: Vec<Vec<String>> = lines[h + 1..]
+        .iter()
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    let write = |name: &str, rows: &[Vec<String>]| {
+        let mut t = lines[..=h].join("\n");
+        for row in rows {
+            t.push('\n');
+            t.push_str(&row.join(","));
+        }
+        t.push('\n');
+        tmp(name, t.as_bytes())
+    };
+    let col = |n: &str| cols.iter().position(|c| *c == n).unwrap();
+    let set = |k: usize, c: usize, v: &str| {
+        let mut b = body.clone();
+        b[k][c] = v.to_string();
+        b
+    };
+    // (file, expected fragments) for `starcal calibrate`
+    let mut dup = body.clone();
+    dup.push(body[3].clone());
+    let mut rad = body.clone();
+    for row in &mut rad {
+        for c in [col("ra_deg"), col("dec_deg")] {
+            let v: f64 = row[c].parse().unwrap();
+            row[c] = format!("{}", v.to_radians());
+        }
+    }
+    let cases: Vec<(PathBuf, Vec<&str>)> = vec![
+        (tmp("h_empty.csv", b""), vec!["h_empty.csv", "empty file"]),
+        (
+            tmp("h_header.csv", lines[h].as_bytes()),
+            vec!["no observation rows"],
+        ),
+        (
+            tmp(
+                "h_one.csv",
+                format!("{}\n{}\n", lines[h], lines[h + 1]).as_bytes(),
+            ),
+            vec!["h_one.csv:2", "frame", "at least 2"],
+        ),
+        (
+            write("h_dup.csv", &dup),
+            vec!["h_dup.csv:", "x_px", "already on line"],
+        ),
+        (
+            write("h_nan.csv", &set(2, col("x_px"), "NaN")),
+            vec!["x_px", "not a finite number"],
+        ),
+        (
+            write("h_inf.csv", &set(2, col("y_px"), "-inf")),
+            vec!["y_px", "not a finite number"],
+        ),
+        (
+            write("h_huge.csv", &set(2, col("x_px"), "1e300")),
+            vec!["1e300", "outside the detector"],
+        ),
+        (write("h_rad.csv", &rad), vec!["ra_deg", "radians"]),
+        (
+            tmp("h_trunc.csv", &zy3.as_bytes()[..zy3.len() - 25]),
+            vec!["h_trunc.csv:", "fields"],
+        ),
+        (
+            tmp(
+                "h_utf8.csv",
+                &[
+                    zy3.as_bytes()[..200].to_vec(),
+                    vec![0xff, 0xfe],
+                    zy3.as_bytes()[200..].to_vec(),
+                ]
+                .concat(),
+            ),
+            vec!["not valid UTF-8"],
+        ),
+    ];
+    for (path, needles) in &cases {
+        expect_error(
+            &["calibrate", path.to_str().unwrap(), "--camera", c],
+            needles,
+        );
+        expect_error(
+            &[
+                "diagnose",
+                path.to_str().unwrap(),
+                "--camera",
+                c,
+                "--noise-px",
+                "0.05",
+            ],
+            needles,
+        );
+    }
+    // stars on a line (a great circle through the boresight): QUEST still answers, the
+    // calibration says why it cannot
+    let mut t = String::from("frame,x_px,y_px,ra_deg,dec_deg\n");
+    for k in 0..15 {
+        let x = 100.0 + 55.0 * f64::from(k);
+        let v = [(512.0 - x) / 2886.5, 0.0, 1.0_f64];
+        let n = (v[0] * v[0] + 1.0).sqrt();
+        let ra = (v[1] / n).atan2(v[0] / n).to_degrees().rem_euclid(360.0);
+        let dec = (v[2] / n).asin().to_degrees();
+        t.push_str(&format!("0,{x},512,{ra},{dec}\n"));
+    }
+    let line = tmp("h_line.csv", t.as_bytes());
+    expect_error(
+        &["calibrate", line.to_str().unwrap(), "--camera", c],
+        &["stars on a line", "--fix"],
+    );
+    let (code, _, err) = run(&["attitude", line.to_str().unwrap(), "--camera", c]);
+    assert_eq!(code, 0, "{err}");
+    // a frame of 10^5 stars (pinhole images of random directions): calibrated and solved, the
+    // interstar statistic from a sample of the 5 x 10^9 pairs
+    let mut t = String::from("frame,x_px,y_px,ra_deg,dec_deg\n");
+    let mut state = 12345u64;
+    let mut uni = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for _ in 0..100_000 {
+        let (x, y) = (1.0 + 1022.0 * uni(), 1.0 + 1022.0 * uni());
+        let v = [(512.0 - x) / 2886.5, (512.0 - y) / 2886.5, 1.0_f64];
+        let n = (v[0] * v[0] + v[1] * v[1] + 1.0).sqrt();
+        let ra = (v[1] / n).atan2(v[0] / n).to_degrees().rem_euclid(360.0);
+        let dec = (v[2] / n).asin().to_degrees();
+        t.push_str(&format!("0,{x},{y},{ra},{dec}\n"));
+    }
+    let big = tmp("h_big.csv", t.as_bytes());
+    let (code, out, err) = run(&["calibrate", big.to_str().unwrap(), "--camera", c, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["n_stars"], 100_000);
+    assert!(v["metrics"]["after"]["delta_r_arcsec"].as_f64().unwrap() < 1e-3);
+    let (code, _, err) = run(&["attitude", big.to_str().unwrap(), "--camera", c]);
+    assert_eq!(code, 0, "{err}");
 }

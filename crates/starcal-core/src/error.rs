@@ -73,7 +73,7 @@ impl fmt::Display for Error {
             Error::NoConvergence { what, iterations } => {
                 write!(f, "{what} did not converge in {iterations} iterations")
             }
-            Error::NotPositiveDefinite(what) => write!(f, "{what} is not positive definite"),
+            Error::NotPositiveDefinite(what) => write!(f, "not positive definite: {what}"),
             Error::InvalidParameter { name, reason } => write!(f, "invalid {name}: {reason}"),
             Error::LengthMismatch { expected, got } => {
                 write!(f, "length mismatch: expected {expected}, got {got}")

@@ -159,6 +159,52 @@ impl Observations {
         out
     }
 
+    /// Checks that the catalog directions and the pixels of each frame agree in scale through
+    /// `camera` ([`crate::calib::scale_ratio`] within a factor 1.5). Wrong units (radians in `ra_deg`,
+    /// a catalog 57 times too compact), a focal length in the wrong unit or pixels of another
+    /// camera fail here instead of producing a silently wrong calibration.
+    pub fn check_scale(&self, camera: &Camera, file: &str) -> Result<(), Error> {
+        for (label, idx) in self.frame_labels.iter().zip(&self.frame_rows) {
+            if idx.len() < 3 {
+                continue;
+            }
+            let frame = Frame {
+                stars: idx
+                    .iter()
+                    .map(|&i| StarObs {
+                        px: self.rows[i].px,
+                        inertial: radec_deg_to_vec(self.rows[i].ra_deg, self.rows[i].dec_deg),
+                    })
+                    .collect(),
+                temp_c: None,
+            };
+            let Some(m) = crate::calib::scale_ratio(camera, &frame) else {
+                continue;
+            };
+            if !(m > 1.0 / 1.5 && m < 1.5) {
+                let radians = idx.iter().all(|&i| {
+                    let r = &self.rows[i];
+                    r.ra_deg <= core::f64::consts::TAU
+                        && r.dec_deg.abs() <= core::f64::consts::FRAC_PI_2
+                });
+                let hint = if radians && m < 1.0 / 1.5 {
+                    " (are ra_deg/dec_deg in radians?)"
+                } else {
+                    " (wrong units of ra_deg/dec_deg, or a camera file of another sensor?)"
+                };
+                return Err(input_err(
+                    file,
+                    self.rows[idx[0]].line,
+                    "ra_deg",
+                    format!(
+                        "frame '{label}': the catalog's interstar angles are {m:.3} times those of the image through the camera{hint}"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Checks every pixel against the detector of `camera`.
     pub fn check_against(&self, camera: &Camera, file: &str) -> Result<(), Error> {
         for r in &self.rows {
@@ -169,7 +215,8 @@ impl Observations {
                     "x_px",
                     format!(
                         "{} is outside the detector (width {})",
-                        r.px.x, camera.width
+                        num_text(r.px.x),
+                        camera.width
                     ),
                 ));
             }
@@ -180,7 +227,8 @@ impl Observations {
                     "y_px",
                     format!(
                         "{} is outside the detector (height {})",
-                        r.px.y, camera.height
+                        num_text(r.px.y),
+                        camera.height
                     ),
                 ));
             }
@@ -356,7 +404,71 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
             "no observation rows after the header",
         ));
     }
+    check_duplicates(&obs, name)?;
     Ok(obs)
+}
+
+/// A star twice in one frame: the same pixel, or the same catalog star (an identification
+/// cannot give two image points one star).
+fn check_duplicates(obs: &Observations, name: &str) -> Result<(), Error> {
+    for idx in &obs.frame_rows {
+        let mut px: Vec<(u64, u64, usize)> = idx
+            .iter()
+            .map(|&i| (obs.rows[i].px.x.to_bits(), obs.rows[i].px.y.to_bits(), i))
+            .collect();
+        px.sort_unstable();
+        for w in px.windows(2) {
+            if w[0].0 == w[1].0 && w[0].1 == w[1].1 {
+                let (a, b) = (&obs.rows[w[0].2], &obs.rows[w[1].2]);
+                let (first, second) = if a.line < b.line { (a, b) } else { (b, a) };
+                return Err(input_err(
+                    name,
+                    second.line,
+                    "x_px",
+                    format!(
+                        "frame '{}' has this pixel already on line {} (duplicated row?)",
+                        second.frame, first.line
+                    ),
+                ));
+            }
+        }
+        let mut sky: Vec<(u64, u64, usize)> = idx
+            .iter()
+            .map(|&i| {
+                (
+                    obs.rows[i].ra_deg.to_bits(),
+                    obs.rows[i].dec_deg.to_bits(),
+                    i,
+                )
+            })
+            .collect();
+        sky.sort_unstable();
+        for w in sky.windows(2) {
+            if w[0].0 == w[1].0 && w[0].1 == w[1].1 {
+                let (a, b) = (&obs.rows[w[0].2], &obs.rows[w[1].2]);
+                let (first, second) = if a.line < b.line { (a, b) } else { (b, a) };
+                return Err(input_err(
+                    name,
+                    second.line,
+                    "ra_deg",
+                    format!(
+                        "frame '{}' has this catalog star already on line {} (one star identified twice)",
+                        second.frame, first.line
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Shortest readable form of a number for messages (no 300-digit expansions).
+fn num_text(x: f64) -> String {
+    if x.abs() < 1e7 {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
 }
 
 /// A parsed camera file.

@@ -327,6 +327,20 @@ fn group_frames(
     Ok((labels, frames))
 }
 
+/// The units check of `starcal calibrate` (catalog and image interstar angles agree in scale).
+fn check_scale(camera: &CoreCamera, labels: &[i64], frames: &[Frame]) -> PyResult<()> {
+    for (l, f) in labels.iter().zip(frames) {
+        if let Some(m) = calib::scale_ratio(camera, f) {
+            if !(m > 1.0 / 1.5 && m < 1.5) {
+                return Err(StarcalError::new_err(format!(
+                    "frame {l}: the catalog's interstar angles are {m:.3} times those of the image through the camera (ra_deg/dec_deg in radians, or another sensor's camera?)"
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("delta_r_arcsec", m.delta_r_arcsec)?;
@@ -370,6 +384,7 @@ fn calibrate<'py>(
         temps.as_deref(),
     )?;
     let nominal = camera.inner;
+    check_scale(&nominal, &labels, &frames)?;
     let mut opts = CalibOptions::all_free(&nominal);
     opts.formulation = match formulation {
         "rodrigues" => Formulation::Rodrigues,

@@ -271,3 +271,62 @@ def test_calibrate_rejects_wrong_identifications_by_row():
     assert r.params == c.params
     p = starcal.calibrate(sim["frame"], sim["x_px"], sim["y_px"], sim["ra_deg"], dec, zy3_camera(), robust=False)
     assert p.rejected == [] and p.after["rms_px"] > 5 * r.after["rms_px"]
+
+
+def test_hostile_inputs_python(tmp_path):
+    """The README's hostile-input table through the Python API (files and arrays)."""
+    cam = ROOT / "data/zy3/camera.toml"
+    text = (ROOT / "data/zy3/obs.csv").read_text()
+    lines = text.splitlines()
+    h = next(i for i, l in enumerate(lines) if l.startswith("frame"))
+    cols = lines[h].split(",")
+
+    def write(name, body):
+        p = tmp_path / name
+        p.write_text("\n".join(lines[: h + 1] + body) + "\n")
+        return p
+
+    body = lines[h + 1:]
+
+    def setcol(k, c, v):
+        b = [r.split(",") for r in body]
+        b[k][cols.index(c)] = v
+        return [",".join(r) for r in b]
+
+    rad = []
+    for r in body:
+        f = r.split(",")
+        for c in ("ra_deg", "dec_deg"):
+            f[cols.index(c)] = repr(float(np.radians(float(f[cols.index(c)]))))
+        rad.append(",".join(f))
+    (tmp_path / "empty.csv").write_text("")
+    (tmp_path / "utf8.csv").write_bytes(text.encode()[:200] + b"\xff" + text.encode()[200:])
+    cases = {
+        tmp_path / "empty.csv": "empty file",
+        write("one.csv", body[:1]): "at least 2",
+        write("dup.csv", body + body[3:4]): "already on line",
+        write("nan.csv", setcol(2, "x_px", "NaN")): "not a finite number",
+        write("huge.csv", setcol(2, "x_px", "1e300")): "outside the detector",
+        write("rad.csv", rad): "radians",
+        tmp_path / "utf8.csv": "UTF-8",
+    }
+    (tmp_path / "trunc.csv").write_text(text[:-25])
+    cases[tmp_path / "trunc.csv"] = "fields"
+    for path, needle in cases.items():
+        with pytest.raises(starcal.StarcalError, match=needle):
+            starcal.diagnose(path, cam, noise_px=0.05)
+        if needle not in ("at least 2", "outside the detector", "radians"):
+            # the reader itself
+            with pytest.raises(starcal.StarcalError, match=needle):
+                starcal.read_obs(str(path))
+    # arrays: wrong units, NaN, mismatched lengths
+    o = starcal.read_obs(str(ROOT / "data/zy3/obs.csv"))
+    frame = np.zeros(len(o["x_px"]), dtype=np.int64)
+    with pytest.raises(starcal.StarcalError, match="radians"):
+        starcal.calibrate(frame, o["x_px"], o["y_px"], np.radians(o["ra_deg"]), np.radians(o["dec_deg"]), zy3_camera())
+    x = o["x_px"].copy()
+    x[3] = np.nan
+    with pytest.raises(starcal.StarcalError):
+        starcal.calibrate(frame, x, o["y_px"], o["ra_deg"], o["dec_deg"], zy3_camera())
+    with pytest.raises(ValueError):
+        starcal.calibrate(frame[:-1], o["x_px"], o["y_px"], o["ra_deg"], o["dec_deg"], zy3_camera())

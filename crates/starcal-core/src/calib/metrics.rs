@@ -56,7 +56,64 @@ pub struct Residual {
     pub delta: Vec2,
 }
 
-/// Interstar-angle errors `χ - γ` (radians) of every pair `i < j` of each frame.
+/// Frames with more stars than this use a sample of their pairs in [`interstar_errors`].
+pub const ALL_PAIRS_MAX_STARS: usize = 2000;
+/// Partners of each star in the pair sample of a large frame.
+pub const SAMPLED_PARTNERS: usize = 64;
+
+/// The pairs `(i, j)`, `i != j`, of a frame of `n` stars: every pair `i < j` up to
+/// [`ALL_PAIRS_MAX_STARS`] stars, else each star with [`SAMPLED_PARTNERS`] partners spread evenly
+/// over the frame (so a frame of 10⁵ stars costs 6.4 × 10⁶ pairs instead of 5 × 10⁹).
+pub fn pairs(n: usize) -> impl Iterator<Item = (usize, usize)> {
+    let sampled = n > ALL_PAIRS_MAX_STARS;
+    let stride = if sampled {
+        (n - 1) / SAMPLED_PARTNERS
+    } else {
+        1
+    };
+    (0..n).flat_map(move |i| {
+        let all = (i + 1..n).map(move |j| (i, j));
+        let some = (1..=SAMPLED_PARTNERS).map(move |k| (i, (i + k * stride) % n));
+        let (a, b): (Option<_>, Option<_>) = if sampled {
+            (None, Some(some))
+        } else {
+            (Some(all), None)
+        };
+        a.into_iter().flatten().chain(b.into_iter().flatten())
+    })
+}
+
+/// The median, over pairs of the frame's first 40 stars, of the catalog's interstar angle over
+/// the image's through `camera`: 1 for a consistent frame, 1/57.3 for a catalog given in radians
+/// where degrees were meant. `None` for frames of fewer than three stars.
+pub fn scale_ratio(camera: &Camera, frame: &Frame) -> Option<f64> {
+    if frame.stars.len() < 3 {
+        return None;
+    }
+    let cam = frame.camera(camera);
+    let take = &frame.stars[..frame.stars.len().min(40)];
+    let mut ratios = Vec::new();
+    for (a, si) in take.iter().enumerate() {
+        for sj in &take[a + 1..] {
+            let (Ok(bi), Ok(bj)) = (cam.pixel_to_vector(&si.px), cam.pixel_to_vector(&sj.px))
+            else {
+                continue;
+            };
+            let img = angle_between(&bi, &bj);
+            if img > 1e-9 {
+                ratios.push(angle_between(&si.inertial, &sj.inertial) / img);
+            }
+        }
+    }
+    if ratios.is_empty() {
+        return None;
+    }
+    ratios.sort_by(f64::total_cmp);
+    Some(ratios[ratios.len() / 2])
+}
+
+/// Interstar-angle errors `χ - γ` (radians) of every pair `i < j` of each frame (of a sample of
+/// pairs for frames of more than [`ALL_PAIRS_MAX_STARS`] stars, see [`pairs`]).
 pub fn interstar_errors(camera: &Camera, frames: &[Frame]) -> Result<Vec<Vec<f64>>, Error> {
     let mut out = Vec::with_capacity(frames.len());
     for fr in frames {
@@ -66,13 +123,11 @@ pub fn interstar_errors(camera: &Camera, frames: &[Frame]) -> Result<Vec<Vec<f64
             .iter()
             .map(|o| cam.pixel_to_vector(&o.px))
             .collect::<Result<_, _>>()?;
-        let mut e = Vec::with_capacity(s.len() * s.len().saturating_sub(1) / 2);
-        for i in 0..s.len() {
-            for j in i + 1..s.len() {
-                let chi = angle_between(&s[i], &s[j]);
-                let gamma = angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial);
-                e.push(chi - gamma);
-            }
+        let mut e = Vec::new();
+        for (i, j) in pairs(s.len()) {
+            let chi = angle_between(&s[i], &s[j]);
+            let gamma = angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial);
+            e.push(chi - gamma);
         }
         out.push(e);
     }
@@ -147,11 +202,17 @@ pub fn metrics(
     let (mut sum_all, mut eq19_w) = (0.0, 0.0);
     for (fr, e) in frames.iter().zip(&errs) {
         let nn = fr.stars.len() as f64;
-        let s: f64 = e.iter().map(|x| x * x).sum();
+        let mut s: f64 = e.iter().map(|x| x * x).sum();
+        let mut n_pairs = e.len();
+        if fr.stars.len() > ALL_PAIRS_MAX_STARS && !e.is_empty() {
+            // a sample of the pairs: scale its mean square to all of them
+            n_pairs = fr.stars.len() * (fr.stars.len() - 1) / 2;
+            s *= n_pairs as f64 / e.len() as f64;
+        }
         sum_all += s;
-        m.n_pairs += e.len();
+        m.n_pairs += n_pairs;
         let eq19 = (1.0 / math::sqrt(nn)) * math::sqrt(2.0 / (nn * (nn + 1.0)) * s);
-        eq19_w += eq19 * eq19 * e.len() as f64;
+        eq19_w += eq19 * eq19 * n_pairs as f64;
     }
     if m.n_pairs > 0 {
         m.delta_r_arcsec = math::sqrt(sum_all / m.n_pairs as f64) * ARCSEC_PER_RAD;

@@ -48,7 +48,7 @@
 mod metrics;
 pub mod robust;
 
-pub use metrics::{interstar_errors, metrics, residuals, Metrics, Residual};
+pub use metrics::{interstar_errors, metrics, pairs, residuals, scale_ratio, Metrics, Residual};
 pub use robust::{calibrate_robust, RobustOptions, RobustResult};
 
 use crate::attitude::quest;
@@ -389,7 +389,7 @@ impl Problem<'_> {
         for i in 0..np {
             if !(s[(i, i)] > 0.0) {
                 return Err(Error::NotPositiveDefinite(
-                    "normal equations (a free parameter has no influence)",
+                    "the normal equations: a free parameter has no influence on the residuals (stars on a line, or too few for the model? hold it fixed with --fix)",
                 ));
             }
             d[i] = 1.0 / math::sqrt(s[(i, i)]);
@@ -401,7 +401,7 @@ impl Problem<'_> {
             }
         }
         let chol = se.cholesky().ok_or(Error::NotPositiveDefinite(
-            "normal equations (parameters are not separable)",
+            "the normal equations: the stars cannot separate the free parameters (stars on a line, or too few for the model? hold some fixed with --fix)",
         ))?;
         let be = b.component_mul(&d);
         let mut dt = chol.solve(&be).component_mul(&d);

@@ -140,6 +140,9 @@ struct Row {
     jg: [Vec2; 32],
 }
 
+/// Smallest noise the `centroid_noise` effect estimates, pixels.
+pub const SIGMA_FLOOR_PX: f64 = 1e-4;
+
 /// Most globals a model may have.
 pub const MAX_GLOBALS: usize = 32;
 
@@ -433,7 +436,9 @@ pub fn fit(
     }
     if spec.has(Kind::Noise) && opts.globals {
         let dof = (2 * fit.n_inliers).saturating_sub(fit.n_unknowns).max(1);
-        fit.state.sigma = math::sqrt(fit.sum_sq / dof as f64);
+        // floored at 1e-4 px: below it the residuals of noise-free data are rounding, and a
+        // vanishing sigma would make rounding errors "significant" effects
+        fit.state.sigma = math::sqrt(fit.sum_sq / dof as f64).max(SIGMA_FLOOR_PX);
         // the parameter sigmas scale with the noise
         let k = fit.state.sigma / init.sigma.max(1e-300);
         fit.sigma_globals.iter_mut().for_each(|s| *s *= k);

@@ -641,13 +641,12 @@ fn interstar(p: &Problem, _spec: &Spec, st: &State) -> Result<f64, Error> {
             .iter()
             .map(|s| cam.pixel_to_vector(&s.px))
             .collect::<Result<_, _>>()?;
-        for i in 0..dirs.len() {
-            for j in i + 1..dirs.len() {
-                let a = crate::angle_between(&dirs[i], &dirs[j]);
-                let b = crate::angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial);
-                sum += (a - b) * (a - b);
-                n += 1;
-            }
+        // every pair i < j (a sample of them in very large frames)
+        for (i, j) in crate::calib::pairs(dirs.len()) {
+            let a = crate::angle_between(&dirs[i], &dirs[j]);
+            let b = crate::angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial);
+            sum += (a - b) * (a - b);
+            n += 1;
         }
     }
     Ok(math::sqrt(sum / n.max(1) as f64) * crate::ARCSEC_PER_RAD)
@@ -973,6 +972,20 @@ mod tests {
                 "{p:?} vs {want}"
             );
         }
+    }
+
+    #[test]
+    fn the_result_does_not_depend_on_the_thread_count() {
+        let cam = inject::suite_camera();
+        let d = data(vec![(Effect::ThermalFocal, 1e-5)], 8, 0.05, 71);
+        let mut o = opts(0.05);
+        let one = diagnose(&cam, &d, &o).unwrap();
+        for t in [2, 3, 0] {
+            o.threads = t;
+            let r = diagnose(&cam, &d, &o).unwrap();
+            assert!(r == one, "threads {t}");
+        }
+        assert_eq!(one.verdict.effects, vec![Effect::ThermalFocal]);
     }
 
     #[test]
