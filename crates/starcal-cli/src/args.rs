@@ -81,6 +81,39 @@ pub enum Command {
         #[arg(long)]
         report: Option<PathBuf>,
     },
+    /// Error budgets of the calibration over a grid of settings (parallel, seeded per trial).
+    Montecarlo {
+        /// Centroid noise levels, pixels, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "0.05")]
+        noise_px: Vec<f64>,
+        /// Stars per frame, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "18")]
+        stars: Vec<usize>,
+        /// Temperature ranges lo:hi (degrees C), comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "0:0")]
+        temps: Vec<String>,
+        /// Calibrated models, comma separated (pinhole, radial3, brown).
+        #[arg(long, value_delimiter = ',', default_value = "radial3")]
+        models: Vec<String>,
+        /// Frames per trial.
+        #[arg(long, default_value_t = 1)]
+        frames: usize,
+        /// Trials per cell.
+        #[arg(long, default_value_t = 100)]
+        trials: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 2017)]
+        seed: u64,
+        /// Focal-length drift of the truth, ppm per degree C.
+        #[arg(long, default_value_t = 19.0)]
+        thermal_ppm_per_c: f64,
+        /// Worker threads (0: all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Write every trial as CSV here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The blind suite of the diagnosis: datasets with one hidden effect each.
     Blind {
         /// What to do.

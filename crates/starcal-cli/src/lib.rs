@@ -4,6 +4,7 @@
 
 pub mod args;
 pub mod diag;
+pub mod montecarlo;
 pub mod plot;
 pub mod report;
 pub mod repro;
@@ -47,6 +48,44 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             json,
             report: report.as_deref(),
         }),
+        Command::Montecarlo {
+            noise_px,
+            stars,
+            temps,
+            models,
+            frames,
+            trials,
+            seed,
+            thermal_ppm_per_c,
+            threads,
+            out,
+        } => {
+            let grid = montecarlo::cells(
+                &noise_px,
+                &stars,
+                &montecarlo::parse_temps(&temps)?,
+                &montecarlo::parse_models(&models)?,
+            );
+            let s = montecarlo::Settings {
+                frames,
+                trials,
+                seed,
+                thermal_ppm_per_c,
+            };
+            let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+            let t0 = std::time::Instant::now();
+            let res = montecarlo::run(&grid, &s, None, threads, progress)?;
+            if let Some(path) = out {
+                write_file(&path, &montecarlo::to_csv(&grid, &s, &res))?;
+            }
+            print!("{}", montecarlo::summary(&grid, &res));
+            eprintln!(
+                "{} trials in {:.2} s",
+                res.len(),
+                t0.elapsed().as_secs_f64()
+            );
+            Ok(())
+        }
         Command::Blind { what } => match what {
             args::BlindCmd::Generate { dir } => diag::blind_generate(&dir),
             args::BlindCmd::Run { dir, threads } => diag::blind_run(&dir, threads),

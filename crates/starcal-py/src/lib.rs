@@ -816,6 +816,87 @@ fn diagnose_arrays<'py>(
     Ok((v.to_string(), diagnosis_arrays(py, &d, &data)?))
 }
 
+/// Monte Carlo error budget (`starcal montecarlo`): trials `trial_range` (default all) of every
+/// cell of the grid; returns a dict of (N,) arrays, one row per trial.
+#[pyfunction]
+#[pyo3(signature = (noise_px, stars, temps, models, frames=1, trials=100, seed=2017, thermal_ppm_per_c=19.0, threads=0, trial_range=None))]
+fn montecarlo(
+    py: Python<'_>,
+    noise_px: Vec<f64>,
+    stars: Vec<usize>,
+    temps: Vec<(f64, f64)>,
+    models: Vec<String>,
+    frames: usize,
+    trials: usize,
+    seed: u64,
+    thermal_ppm_per_c: f64,
+    threads: usize,
+    trial_range: Option<(usize, usize)>,
+) -> PyResult<Bound<'_, PyDict>> {
+    use starcal_cli::montecarlo as mc;
+    let temps_s: Vec<String> = temps.iter().map(|(a, b)| format!("{a}:{b}")).collect();
+    let grid = mc::cells(
+        &noise_px,
+        &stars,
+        &mc::parse_temps(&temps_s).map_err(err)?,
+        &mc::parse_models(&models).map_err(err)?,
+    );
+    let s = mc::Settings {
+        frames,
+        trials,
+        seed,
+        thermal_ppm_per_c,
+    };
+    let res = py
+        .detach(|| mc::run(&grid, &s, trial_range, threads, false))
+        .map_err(err)?;
+    let d = PyDict::new(py);
+    let col = |f: &dyn Fn(&mc::Trial) -> f64| Array1::from(res.iter().map(f).collect::<Vec<_>>());
+    d.set_item(
+        "cell",
+        Array1::from(res.iter().map(|r| r.cell as i64).collect::<Vec<_>>()).into_pyarray(py),
+    )?;
+    d.set_item(
+        "trial",
+        Array1::from(res.iter().map(|r| r.trial as i64).collect::<Vec<_>>()).into_pyarray(py),
+    )?;
+    d.set_item("noise_px", col(&|r| grid[r.cell].noise_px).into_pyarray(py))?;
+    d.set_item(
+        "stars",
+        Array1::from(
+            res.iter()
+                .map(|r| grid[r.cell].stars as i64)
+                .collect::<Vec<_>>(),
+        )
+        .into_pyarray(py),
+    )?;
+    d.set_item("t_min_c", col(&|r| grid[r.cell].t_min_c).into_pyarray(py))?;
+    d.set_item("t_max_c", col(&|r| grid[r.cell].t_max_c).into_pyarray(py))?;
+    d.set_item(
+        "model",
+        res.iter()
+            .map(|r| grid[r.cell].model.name())
+            .collect::<Vec<_>>(),
+    )?;
+    d.set_item(
+        "converged",
+        res.iter().map(|r| r.converged).collect::<Vec<_>>(),
+    )?;
+    d.set_item("f_err_px", col(&|r| r.f_err_px).into_pyarray(py))?;
+    d.set_item("x0_err_px", col(&|r| r.x0_err_px).into_pyarray(py))?;
+    d.set_item("y0_err_px", col(&|r| r.y0_err_px).into_pyarray(py))?;
+    d.set_item(
+        "interstar_arcsec",
+        col(&|r| r.interstar_arcsec).into_pyarray(py),
+    )?;
+    d.set_item("rms_px", col(&|r| r.rms_px).into_pyarray(py))?;
+    d.set_item(
+        "attitude_err_arcsec",
+        col(&|r| r.attitude_err_arcsec).into_pyarray(py),
+    )?;
+    Ok(d)
+}
+
 /// Two 1-D arrays returned together.
 type ArrayPair<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
 
@@ -1057,6 +1138,7 @@ fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(diagnose_files, m)?)?;
     m.add_function(wrap_pyfunction!(diagnose_arrays, m)?)?;
+    m.add_function(wrap_pyfunction!(montecarlo, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(read_obs, m)?)?;
     Ok(())

@@ -95,8 +95,15 @@ def test_simulate_is_seeded_and_calibrates():
 
 
 def test_calibrate_bad_input():
+    # four consistent stars (pinhole images) cannot determine nine unknowns
+    x = np.array([1.0, 500, 900, 300])
+    y = np.array([1.0, 500, 900, 700])
+    v = np.stack([(512 - x) / 2886.5, (512 - y) / 2886.5, np.ones(4)], axis=1)
+    v /= np.linalg.norm(v, axis=1)[:, None]
+    ra = np.degrees(np.arctan2(v[:, 1], v[:, 0])) % 360
+    dec = np.degrees(np.arcsin(v[:, 2]))
     with pytest.raises(starcal.StarcalError, match="too few stars"):
-        starcal.calibrate([0, 0, 0, 0], [1.0, 500, 900, 300], [1.0, 500, 900, 700], [10, 11, 12, 10.5], [5, 6, 5, 6.5], zy3_camera())
+        starcal.calibrate([0, 0, 0, 0], x, y, ra, dec, zy3_camera())
     with pytest.raises(starcal.StarcalError, match="ra_deg"):
         starcal.calibrate([0, 0], [1.0, 2.0], [1.0, 2.0], [400.0, 1.0], [0.0, 0.0], zy3_camera())
     with pytest.raises(starcal.StarcalError, match="obs.csv"):
@@ -330,3 +337,33 @@ def test_hostile_inputs_python(tmp_path):
         starcal.calibrate(frame, x, o["y_px"], o["ra_deg"], o["dec_deg"], zy3_camera())
     with pytest.raises(ValueError):
         starcal.calibrate(frame[:-1], o["x_px"], o["y_px"], o["ra_deg"], o["dec_deg"], zy3_camera())
+
+
+def test_montecarlo_is_seeded_per_trial_and_matches_the_cli(tmp_path):
+    kw = dict(noise_px=[0.05], stars=[12], temps=[(0.0, 0.0), (-50.0, 0.0)], models=["radial3"],
+              frames=2, trials=8, seed=5)
+    a = starcal.montecarlo(threads=1, **kw)
+    b = starcal.montecarlo(threads=2, **kw)
+    for k in a:
+        assert np.array_equal(np.asarray(a[k]), np.asarray(b[k])), k
+    assert len(a["trial"]) == 16 and all(a["converged"])
+    if _cli().exists():
+        out = tmp_path / "mc.csv"
+        subprocess.run([str(_cli()), "montecarlo", "--noise-px", "0.05", "--stars", "12", "--temps", "0:0,-50:0",
+                        "--frames", "2", "--trials", "8", "--seed", "5", "--out", str(out)],
+                       capture_output=True, check=True, text=True)
+        rows = out.read_text().splitlines()[1:]
+        f_cli = np.array([float(r.split(",")[9]) for r in rows])
+        np.testing.assert_allclose(f_cli, a["f_err_px"], rtol=1e-8)
+
+
+def test_montecarlo_on_a_dask_cluster_equals_one_process():
+    distributed = pytest.importorskip("dask.distributed")
+    kw = dict(noise_px=[0.02, 0.05], stars=[10], temps=[(0.0, 0.0)], models=["radial3"],
+              frames=1, trials=10, seed=3)
+    local = starcal.montecarlo(**kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        remote = starcal.montecarlo(client=client, chunk=4, **kw)
+    for k in local:
+        assert np.array_equal(np.asarray(local[k]), np.asarray(remote[k])), k

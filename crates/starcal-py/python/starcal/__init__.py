@@ -37,6 +37,7 @@ __all__ = [
     "simulate",
     "read_obs",
     "diagnose",
+    "montecarlo",
     "plot_quiver",
     "plot_radial_profile",
     "plot_trend",
@@ -369,3 +370,35 @@ def plot_effects(diag: Mapping[str, Any], ax=None):
     ax.barh(names, vals, color=colors)
     ax.set_xlabel("held-out improvement of -2 ln L")
     return ax
+
+
+def montecarlo(noise_px: Sequence[float] = (0.05,), stars: Sequence[int] = (18,),
+               temps: Sequence[Sequence[float]] = ((0.0, 0.0),), models: Sequence[str] = ("radial3",),
+               frames: int = 1, trials: int = 100, seed: int = 2017, thermal_ppm_per_c: float = 19.0,
+               threads: int = 0, client: Any = None, chunk: int = 25) -> Dict[str, Any]:
+    """Error budget of the calibration over a grid, like ``starcal montecarlo``.
+
+    Every cell (noise x stars x temperature range ``(lo, hi)`` x model) runs ``trials`` trials,
+    each seeded by (seed, cell, trial) alone, on all cores (the Rust call releases the GIL).
+    With a ``dask.distributed`` ``client`` the trials are split into chunks of ``chunk`` and run
+    on the cluster's workers; the result is the same, bit for bit. Returns a dict of (N,) arrays
+    ordered by cell then trial.
+    """
+    args = (list(map(float, noise_px)), list(map(int, stars)),
+            [(float(a), float(b)) for a, b in temps], [str(m) for m in models])
+    kw = dict(frames=int(frames), trials=int(trials), seed=int(seed),
+              thermal_ppm_per_c=float(thermal_ppm_per_c))
+    if client is None:
+        return _starcal.montecarlo(*args, threads=int(threads), **kw)
+    ranges = [(a, min(a + chunk, trials)) for a in range(0, trials, chunk)]
+    futures = client.map(_montecarlo_chunk, ranges, args=args, kw=kw, pure=True)
+    parts = client.gather(futures)
+    keys = parts[0].keys()
+    merged = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in keys}
+    order = np.lexsort((merged["trial"], merged["cell"]))
+    return {k: (v[order] if isinstance(v, np.ndarray) else v) for k, v in merged.items()}
+
+
+def _montecarlo_chunk(trial_range, args, kw):
+    """One chunk of trials on a worker (single-threaded there; the cluster parallelises)."""
+    return _starcal.montecarlo(*args, threads=1, trial_range=tuple(trial_range), **kw)

@@ -8,7 +8,7 @@ from ._starcal import Camera as Camera, Lens as Lens, StarcalError as StarcalErr
 
 __all__ = ["Camera", "Ekf", "Lens", "StarcalError", "fit_angle_model", "QuestResult", "CalibrationResult", "quest", "qmethod", "attitude_covariance",
            "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs",
-           "diagnose", "plot_quiver", "plot_radial_profile", "plot_trend", "plot_effects"]
+           "diagnose", "montecarlo", "plot_quiver", "plot_radial_profile", "plot_trend", "plot_effects"]
 
 @dataclass(frozen=True)
 class QuestResult:
@@ -74,3 +74,6 @@ def plot_quiver(diag: Mapping[str, Any], which: str = ..., bins: int = ..., ax: 
 def plot_radial_profile(diag: Mapping[str, Any], which: str = ..., bins: int = ..., ax: Any = ...) -> Any: ...
 def plot_trend(diag: Mapping[str, Any], var: str = ..., which: str = ..., ax: Any = ...) -> Any: ...
 def plot_effects(diag: Mapping[str, Any], ax: Any = ...) -> Any: ...
+def montecarlo(noise_px: Sequence[float] = ..., stars: Sequence[int] = ..., temps: Sequence[Sequence[float]] = ...,
+               models: Sequence[str] = ..., frames: int = ..., trials: int = ..., seed: int = ...,
+               thermal_ppm_per_c: float = ..., threads: int = ..., client: Any = ..., chunk: int = ...) -> Dict[str, Any]: ...

@@ -5,7 +5,7 @@ import numpy as np
 class StarcalError(Exception): ...
 
 __all__ = ["StarcalError", "Camera", "Lens", "Ekf", "fit_angle_model", "quest", "qmethod", "attitude_covariance", "attitude_matrix", "ypr_deg",
-           "calibrate", "simulate", "read_obs", "diagnose_files", "diagnose_arrays"]
+           "calibrate", "simulate", "read_obs", "diagnose_files", "diagnose_arrays", "montecarlo"]
 
 @final
 class Camera:
@@ -68,3 +68,6 @@ def diagnose_arrays(frame: List[str], x_px: np.ndarray, y_px: np.ndarray, ra_deg
                     camera: Camera, noise_px: float, mag: Optional[np.ndarray] = ..., temp_c: Optional[np.ndarray] = ...,
                     time_s: Optional[np.ndarray] = ..., free: List[str] = ..., effects: List[str] = ..., folds: int = ...,
                     alpha: float = ..., threads: int = ..., report: Optional[str] = ...) -> Tuple[str, dict]: ...
+def montecarlo(noise_px: List[float], stars: List[int], temps: List[Tuple[float, float]], models: List[str],
+               frames: int = ..., trials: int = ..., seed: int = ..., thermal_ppm_per_c: float = ...,
+               threads: int = ..., trial_range: Optional[Tuple[int, int]] = ...) -> dict: ...

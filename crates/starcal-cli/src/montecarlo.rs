@@ -1,0 +1,401 @@
+//! `starcal montecarlo`: error budgets of the batch calibration over a grid of settings.
+//!
+//! Each cell of the grid (centroid noise × stars per frame × temperature range × calibrated
+//! model) runs `trials` independent trials. A trial simulates `frames` frames at random
+//! attitudes from the bundled Hipparcos-2 catalog through the truth camera (seed 001's sensor:
+//! radial3, `f = 2886.5 px`, `k1 = 3e-8 px⁻²`, principal point at the centre), whose focal length
+//! drifts by `thermal_ppm_per_c` ppm/°C with the frame's temperature (drawn uniformly in the
+//! cell's range, about its middle; 19 ppm/°C is what the diagnosis measured on seed 000's
+//! ray-traced lens), calibrates the cell's model (all its parameters free, no temperature term)
+//! and records the errors against the truth.
+//!
+//! A trial's random stream is `Rng::for_trial(seed ⊕ cell hash, trial)`, so its result depends
+//! only on the seed, the cell and the trial number: not on the thread count, the order of the
+//! work, or which process runs it (the Python front end splits trials over Dask workers and
+//! gets the same numbers bit for bit).
+
+use rayon::prelude::*;
+use starcal_core::calib::{self, CalibOptions};
+use starcal_core::catalog::Catalog;
+use starcal_core::sim::{simulate_frame, Rng, SimOptions};
+use starcal_core::{math, Camera, Error, Model, Param, Quaternion, ARCSEC_PER_RAD};
+use std::fmt::Write as _;
+
+/// One cell of the grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cell {
+    /// Centroid noise, pixels (1-sigma per axis).
+    pub noise_px: f64,
+    /// Stars per frame (the brightest).
+    pub stars: usize,
+    /// Lowest temperature, °C.
+    pub t_min_c: f64,
+    /// Highest temperature, °C.
+    pub t_max_c: f64,
+    /// Calibrated model.
+    pub model: Model,
+}
+
+/// Settings shared by every cell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// Frames per trial.
+    pub frames: usize,
+    /// Trials per cell.
+    pub trials: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Focal-length drift of the truth, ppm per °C.
+    pub thermal_ppm_per_c: f64,
+}
+
+/// The result of one trial.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trial {
+    /// Index of the cell.
+    pub cell: usize,
+    /// Trial number within the cell.
+    pub trial: usize,
+    /// The calibration converged.
+    pub converged: bool,
+    /// Calibrated minus true focal length at the middle temperature, pixels.
+    pub f_err_px: f64,
+    /// Principal-point errors, pixels.
+    pub x0_err_px: f64,
+    /// Principal-point errors, pixels.
+    pub y0_err_px: f64,
+    /// Interstar statistic after calibration (seed 001 eq. 19), arc-seconds.
+    pub interstar_arcsec: f64,
+    /// Pixel residual RMS after calibration.
+    pub rms_px: f64,
+    /// RMS over the frames of the attitude error, arc-seconds.
+    pub attitude_err_arcsec: f64,
+}
+
+/// The truth camera of the campaign (seed 001's sensor).
+pub fn truth_camera() -> Camera {
+    Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3).with(Param::K1, 3e-8)
+}
+
+fn cell_hash(c: &Cell) -> u64 {
+    // FNV-1a over the cell's settings: the same cell always gets the same stream
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |x: u64| {
+        for b in x.to_le_bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    eat(c.noise_px.to_bits());
+    eat(c.stars as u64);
+    eat(c.t_min_c.to_bits());
+    eat(c.t_max_c.to_bits());
+    eat(c.model as u64);
+    h
+}
+
+/// Runs trial `trial` of `cell`.
+pub fn run_trial(cat: &Catalog, cell: &Cell, s: &Settings, index: usize, trial: usize) -> Trial {
+    let mut rng = Rng::for_trial(s.seed ^ cell_hash(cell), trial as u64);
+    let truth = truth_camera();
+    let t_mid = 0.5 * (cell.t_min_c + cell.t_max_c);
+    let opts = SimOptions {
+        mag_limit: 6.5,
+        noise_px: cell.noise_px,
+        max_stars: Some(cell.stars),
+        ..SimOptions::default()
+    };
+    let mut frames = Vec::with_capacity(s.frames);
+    let mut qs: Vec<Quaternion> = Vec::with_capacity(s.frames);
+    let mut tries = 0;
+    while frames.len() < s.frames && tries < 10_000 {
+        tries += 1;
+        let q = rng.attitude();
+        let t = rng.uniform_in(cell.t_min_c, cell.t_max_c.max(cell.t_min_c));
+        let mut cam = truth;
+        cam.set(
+            Param::F,
+            truth.get(Param::F) * (1.0 + s.thermal_ppm_per_c * 1e-6 * (t - t_mid)),
+        );
+        let Ok(st) = simulate_frame(&cam, q, cat, &opts, &mut rng) else {
+            continue;
+        };
+        if st.len() < cell.stars {
+            continue;
+        }
+        frames.push(starcal_core::sim::to_frame(&st, true));
+        qs.push(q);
+    }
+    let failed = Trial {
+        cell: index,
+        trial,
+        converged: false,
+        f_err_px: f64::NAN,
+        x0_err_px: f64::NAN,
+        y0_err_px: f64::NAN,
+        interstar_arcsec: f64::NAN,
+        rms_px: f64::NAN,
+        attitude_err_arcsec: f64::NAN,
+    };
+    if frames.len() < s.frames {
+        return failed;
+    }
+    let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, cell.model);
+    let Ok(r) = calib::calibrate(&nominal, &frames, &CalibOptions::all_free(&nominal)) else {
+        return failed;
+    };
+    let Ok(m) = calib::metrics(&r.camera, &frames, &r.attitudes, None) else {
+        return failed;
+    };
+    let att = (r
+        .attitudes
+        .iter()
+        .zip(&qs)
+        .map(|(a, q)| a.angle_to(*q).powi(2))
+        .sum::<f64>()
+        / qs.len().max(1) as f64)
+        .sqrt()
+        * ARCSEC_PER_RAD;
+    Trial {
+        cell: index,
+        trial,
+        converged: r.converged,
+        f_err_px: r.camera.get(Param::F) - truth.get(Param::F),
+        x0_err_px: r.camera.get(Param::X0) - truth.get(Param::X0),
+        y0_err_px: r.camera.get(Param::Y0) - truth.get(Param::Y0),
+        interstar_arcsec: m.delta_r_eq19_arcsec,
+        rms_px: m.rms_px,
+        attitude_err_arcsec: att,
+    }
+}
+
+fn grid_err(field: &str, message: String) -> Error {
+    Error::Input {
+        file: String::from("(command line)"),
+        line: 0,
+        field: field.to_string(),
+        message,
+    }
+}
+
+/// Temperature ranges `lo:hi` (or a single temperature).
+pub fn parse_temps(items: &[String]) -> Result<Vec<(f64, f64)>, Error> {
+    items
+        .iter()
+        .map(|t| {
+            let bad = || grid_err("--temps", format!("'{t}' is not lo:hi in degrees C"));
+            let (lo, hi) = match t.split_once(':') {
+                Some((a, b)) => (a.trim().parse::<f64>(), b.trim().parse::<f64>()),
+                None => (t.trim().parse::<f64>(), t.trim().parse::<f64>()),
+            };
+            match (lo, hi) {
+                (Ok(lo), Ok(hi)) if lo.is_finite() && hi.is_finite() && lo <= hi => Ok((lo, hi)),
+                _ => Err(bad()),
+            }
+        })
+        .collect()
+}
+
+/// Model names.
+pub fn parse_models(items: &[String]) -> Result<Vec<Model>, Error> {
+    items
+        .iter()
+        .map(|m| match Model::from_name(m.trim()) {
+            Some(Model::AngleThermal) | None => Err(grid_err(
+                "--models",
+                format!("'{m}': the campaign calibrates pinhole, radial3 or brown"),
+            )),
+            Some(x) => Ok(x),
+        })
+        .collect()
+}
+
+/// The cells of a grid, in the order noise, stars, temperature range, model (last fastest).
+pub fn cells(noise: &[f64], stars: &[usize], temps: &[(f64, f64)], models: &[Model]) -> Vec<Cell> {
+    let mut out = Vec::new();
+    for &n in noise {
+        for &k in stars {
+            for &(lo, hi) in temps {
+                for &m in models {
+                    out.push(Cell {
+                        noise_px: n,
+                        stars: k,
+                        t_min_c: lo,
+                        t_max_c: hi,
+                        model: m,
+                    });
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Runs trials `range` (default: all) of every cell on `threads` threads (0: all cores), with a
+/// progress bar on stderr when `progress`.
+pub fn run(
+    grid: &[Cell],
+    s: &Settings,
+    range: Option<(usize, usize)>,
+    threads: usize,
+    progress: bool,
+) -> Result<Vec<Trial>, Error> {
+    if s.frames == 0 || grid.is_empty() {
+        return Err(Error::InvalidParameter {
+            name: "frames",
+            reason: "a campaign needs at least one frame and one cell",
+        });
+    }
+    for c in grid {
+        if !(c.noise_px >= 0.0 && c.noise_px.is_finite() && c.stars >= 3 && c.t_max_c >= c.t_min_c)
+        {
+            return Err(Error::InvalidParameter {
+                name: "grid",
+                reason:
+                    "noise must be >= 0, stars >= 3 and each temperature range lo:hi with lo <= hi",
+            });
+        }
+    }
+    let cat = Catalog::bundled()?.brighter_than(6.5);
+    let (a, b) = range.unwrap_or((0, s.trials));
+    let work: Vec<(usize, usize)> = (0..grid.len())
+        .flat_map(|c| (a..b.min(s.trials)).map(move |t| (c, t)))
+        .collect();
+    let bar = if progress {
+        indicatif::ProgressBar::new(work.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|_| Error::InvalidParameter {
+            name: "threads",
+            reason: "cannot start the worker threads",
+        })?;
+    let out = pool.install(|| {
+        work.par_iter()
+            .map(|&(c, t)| {
+                let r = run_trial(&cat, &grid[c], s, c, t);
+                bar.inc(1);
+                r
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+/// The trials as CSV.
+pub fn to_csv(grid: &[Cell], s: &Settings, trials: &[Trial]) -> String {
+    let mut t = String::from("noise_px,stars,t_min_c,t_max_c,model,frames,seed,trial,converged,f_err_px,x0_err_px,y0_err_px,interstar_arcsec,rms_px,attitude_err_arcsec\n");
+    for r in trials {
+        let c = &grid[r.cell];
+        let _ = writeln!(
+            t,
+            "{},{},{},{},{},{},{},{},{},{:.9e},{:.9e},{:.9e},{:.9e},{:.9e},{:.9e}",
+            c.noise_px,
+            c.stars,
+            c.t_min_c,
+            c.t_max_c,
+            c.model.name(),
+            s.frames,
+            s.seed,
+            r.trial,
+            r.converged,
+            r.f_err_px,
+            r.x0_err_px,
+            r.y0_err_px,
+            r.interstar_arcsec,
+            r.rms_px,
+            r.attitude_err_arcsec
+        );
+    }
+    t
+}
+
+fn rms(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in v.filter(|x| x.is_finite()) {
+        s += x * x;
+        n += 1;
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        math::sqrt(s / n as f64)
+    }
+}
+
+/// Per-cell summary: RMS of each error over the trials.
+pub fn summary(grid: &[Cell], trials: &[Trial]) -> String {
+    let mut t = format!(
+        "{:>8} {:>5} {:>13} {:>8} {:>6} {:>10} {:>10} {:>12} {:>10} {:>12}\n",
+        "noise",
+        "stars",
+        "temp (C)",
+        "model",
+        "conv",
+        "f (px)",
+        "x0 (px)",
+        "interstar\"",
+        "rms px",
+        "attitude\""
+    );
+    for (i, c) in grid.iter().enumerate() {
+        let rs: Vec<&Trial> = trials.iter().filter(|r| r.cell == i).collect();
+        let conv = rs.iter().filter(|r| r.converged).count();
+        let _ = writeln!(
+            t,
+            "{:>8} {:>5} {:>13} {:>8} {:>6} {:>10.4} {:>10.4} {:>12.4} {:>10.4} {:>12.4}",
+            c.noise_px,
+            c.stars,
+            format!("{}..{}", c.t_min_c, c.t_max_c),
+            c.model.name(),
+            format!("{conv}/{}", rs.len()),
+            rms(rs.iter().map(|r| r.f_err_px)),
+            rms(rs.iter().map(|r| r.x0_err_px)),
+            rms(rs.iter().map(|r| r.interstar_arcsec)),
+            rms(rs.iter().map(|r| r.rms_px)),
+            rms(rs.iter().map(|r| r.attitude_err_arcsec)),
+        );
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trials_do_not_depend_on_threads_or_splitting() {
+        let grid = cells(
+            &[0.05],
+            &[12],
+            &[(0.0, 0.0), (-50.0, 0.0)],
+            &[Model::Radial3],
+        );
+        let s = Settings {
+            frames: 2,
+            trials: 6,
+            seed: 9,
+            thermal_ppm_per_c: 19.0,
+        };
+        let one = run(&grid, &s, None, 1, false).unwrap();
+        let two = run(&grid, &s, None, 2, false).unwrap();
+        assert_eq!(one, two);
+        let mut split = run(&grid, &s, Some((0, 4)), 2, false).unwrap();
+        split.extend(run(&grid, &s, Some((4, 6)), 1, false).unwrap());
+        split.sort_by_key(|r| (r.cell, r.trial));
+        assert_eq!(one, split);
+        assert!(one.iter().all(|r| r.converged));
+        // a 50 C range with 19 ppm/C costs interstar accuracy
+        let budget = |c: usize| {
+            rms(one
+                .iter()
+                .filter(|r| r.cell == c)
+                .map(|r| r.interstar_arcsec))
+        };
+        assert!(budget(1) > budget(0), "{} {}", budget(1), budget(0));
+    }
+}
