@@ -1117,3 +1117,77 @@ mod tests {
         );
     }
 }
+
+/// Fuzzing of the readers with random and mutated inputs (a fixed number of cases, so it runs
+/// in CI): they return a value or an `Error::Input` naming the file, never panic.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    const OBS: &str = "# c\nframe,star,x_px,y_px,ra_deg,dec_deg,mag,temp_c,time_s\n0,1,100.5,200.25,10.5,20.25,5.1,-10,0\n0,2,300,400,11,21,6,-10,0\n1,3,500,600,12,22,4.5,5,60\n";
+    const CAM: &str = "model = \"brown\"\nwidth = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\nk1 = 1e-9\nnoise_px = 0.05\nfree = [\"f_px\", \"k1\"]\n";
+
+    fn mutate(base: &[u8], edits: &[(usize, u8)], cut: usize) -> Vec<u8> {
+        let mut v = base.to_vec();
+        for &(i, b) in edits {
+            if !v.is_empty() {
+                let k = i % v.len();
+                v[k] = b;
+            }
+        }
+        v.truncate(cut.min(v.len()));
+        v
+    }
+
+    fn named(e: &Error) -> bool {
+        matches!(e, Error::Input { file, .. } if file == "fuzz")
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+        #[test]
+        fn obs_reader_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+            if let Err(e) = parse_obs(&bytes, "fuzz") { prop_assert!(named(&e), "{e:?}"); }
+        }
+
+        #[test]
+        fn mutated_obs_never_panics(edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..8), cut in 0usize..400) {
+            let b = mutate(OBS.as_bytes(), &edits, cut);
+            match parse_obs(&b, "fuzz") {
+                Ok(o) => {
+                    let cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
+                    let _ = o.check_against(&cam, "fuzz");
+                    let _ = o.check_scale(&cam, "fuzz");
+                    let _ = o.dataset();
+                }
+                Err(e) => prop_assert!(named(&e), "{e:?}"),
+            }
+        }
+
+        #[test]
+        fn mutated_camera_never_panics(edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..8), cut in 0usize..300) {
+            let b = mutate(CAM.as_bytes(), &edits, cut);
+            if let Ok(t) = std::str::from_utf8(&b) {
+                if let Err(e) = parse_camera(t, "fuzz") { prop_assert!(named(&e), "{e:?}"); }
+            }
+        }
+
+        /// The model inverses: any finite parameters and pixel give a value or an error, and a
+        /// value maps back.
+        #[test]
+        fn model_inverses_never_panic(
+            model in 0usize..3, k1 in -1e-7..1e-7f64, k2 in -1e-13..1e-13f64, p1 in -1e-6..1e-6f64,
+            s1 in -1e-6..1e-6f64, x in -2000.0..3000.0f64, y in -2000.0..3000.0f64,
+        ) {
+            let m = [Model::Pinhole, Model::Radial3, Model::Brown][model];
+            let cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, m)
+                .with(Param::K1, k1).with(Param::K2, k2).with(Param::P1, p1).with(Param::S1, s1);
+            if let Ok(v) = cam.pixel_to_vector(&Vec2::new(x, y)) {
+                if let Ok(px) = cam.vector_to_pixel(&v) {
+                    prop_assert!((px - Vec2::new(x, y)).norm() < 1e-6 * (1.0 + x.abs() + y.abs()));
+                }
+            }
+        }
+    }
+}

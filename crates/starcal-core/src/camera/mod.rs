@@ -385,7 +385,9 @@ impl Camera {
         match self.model {
             Model::Pinhole | Model::AngleThermal => Ok((d, Matrix2::identity(), SMatrix::zeros())),
             Model::Radial3 => {
-                let (e, de_dd, de_dk) = radial3::undistort(d, &self.radial_k());
+                let k = self.radial_k();
+                radial3::check_fold(&d, &k)?;
+                let (e, de_dd, de_dk) = radial3::undistort(d, &k);
                 let mut dc = SMatrix::<f64, 2, 7>::zeros();
                 dc.fixed_view_mut::<2, 3>(0, 0).copy_from(&de_dk);
                 Ok((e, de_dd, dc))
@@ -434,7 +436,11 @@ impl Camera {
         }
         let d = px - self.principal_point();
         let e = match self.model {
-            Model::Radial3 => radial3::undistort(d, &self.radial_k()).0,
+            Model::Radial3 => {
+                let k = self.radial_k();
+                radial3::check_fold(&d, &k)?;
+                radial3::undistort(d, &k).0
+            }
             Model::Brown => brown::undistort(d, &self.brown_c())?,
             _ => d,
         };

@@ -26,6 +26,23 @@ fn poly(k: &[f64; 3], r2: f64) -> (f64, f64) {
     (d, dd)
 }
 
+/// Checks that the observed offset `d` lies inside the fold of the model: the radial map
+/// `ρ ↦ ρ (1 - D(ρ²))` must be positive and increasing at `|d|`. Beyond the fold a pixel is the
+/// image of no direction of this model (its ideal radius is reached from a smaller observed
+/// radius too), and the inverse would silently answer for the other branch. (Found by fuzzing
+/// the model inverses.)
+pub fn check_fold(d: &Vec2, k: &[f64; 3]) -> Result<(), Error> {
+    let r2 = d.x * d.x + d.y * d.y;
+    let (dd, ddd) = poly(k, r2);
+    if 1.0 - dd > 0.0 && 1.0 - dd - 2.0 * r2 * ddd > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::Degenerate(
+            "the pixel lies beyond the fold of the radial distortion",
+        ))
+    }
+}
+
 /// Ideal offset `e` from observed offset `d` (eq. 4-5), with `∂e/∂d` and `∂e/∂(k1,k2,k3)`.
 pub fn undistort(d: Vec2, k: &[f64; 3]) -> (Vec2, Matrix2<f64>, SMatrix<f64, 2, 3>) {
     let r2 = d.x * d.x + d.y * d.y;
@@ -121,5 +138,31 @@ mod tests {
         // Strong barrel distortion folds the image over at large radii.
         let k = [1e-6, 0.0, 0.0];
         assert!(distort(Vec2::new(2000.0, 0.0), &k).is_err());
+    }
+}
+
+#[cfg(test)]
+mod fold_tests {
+    use super::*;
+    use crate::{Camera, Model, Param};
+
+    /// The fuzzer's find: a pixel beyond the fold of `k2` gave a direction that maps back to
+    /// another pixel; it is now an error, and inside the fold the round trip holds.
+    #[test]
+    fn beyond_the_fold_is_an_error() {
+        let cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3)
+            .with(Param::K2, 2.688_135_230_832_713e-14);
+        assert!(matches!(
+            cam.pixel_to_vector(&Vec2::new(0.0, -1_349.138_938_947_348_4)),
+            Err(Error::Degenerate(_))
+        ));
+        assert!(cam
+            .pixel_to_vector_jac(&Vec2::new(0.0, -1_349.138_938_947_348_4))
+            .is_err());
+        let px = Vec2::new(900.0, 100.0);
+        let back = cam
+            .vector_to_pixel(&cam.pixel_to_vector(&px).unwrap())
+            .unwrap();
+        assert!((back - px).norm() < 1e-9);
     }
 }
