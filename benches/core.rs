@@ -50,26 +50,9 @@ fn bench_calibrate(c: &mut Criterion) {
 }
 
 fn bench_ekf(c: &mut Criterion) {
-    use starcal_core::ekf::{Ekf, EkfConfig, EkfStar, UpdateForm};
-    use starcal_core::{Param, Vec3};
-    let x0 = [0.49, -0.02, 1.0, 0.0, 0.0, 0.0, 0.0];
-    // the stars are imaged through the filter's own starting model (plus 0.3 px of error on
-    // the first, within the gate): a consistent frame, as on orbit, where every pair is used
-    let mut cam = Camera::new(1024.0, 1024.0, 3000.0, 512.0, 512.0, Model::AngleThermal);
-    for (k, p) in Param::ANGLE.iter().enumerate() {
-        cam.set(*p, x0[k]);
-    }
-    let stars: Vec<EkfStar> = (0..10)
-        .map(|k| {
-            let ph = f64::from(k) * 0.6;
-            let w = Vec3::new(0.1 * ph.cos(), 0.1 * ph.sin(), 1.0).normalize();
-            let err = if k == 0 { 0.3 } else { 0.0 };
-            EkfStar {
-                px: cam.vector_to_pixel(&w).unwrap() + starcal_core::Vec2::new(err, 0.0),
-                inertial: w,
-            }
-        })
-        .collect();
+    use starcal_core::ekf::{Ekf, EkfConfig, UpdateForm};
+    let (cam, stars) = starcal_benches::ekf_input();
+    let x0 = starcal_benches::ekf_x0();
     for (form, name) in [
         (UpdateForm::SequentialJoseph, "ekf_update"),
         (UpdateForm::Information, "ekf_update_info"),

@@ -1,0 +1,65 @@
+//! `starcal-icount OP N`: runs one core operation `N` times on the benchmark inputs, for
+//! instruction counting under valgrind (`scripts/icount`): counts do not move with the load of
+//! the machine, so a regression shows without timing noise. `N = 0` runs only the setup, which
+//! the script subtracts.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use starcal_benches::{calib_frames, ekf_input, ekf_x0, quest_input};
+use starcal_core::attitude::quest;
+use starcal_core::calib::{calibrate, CalibOptions};
+use starcal_core::ekf::{Ekf, EkfConfig, UpdateForm};
+use starcal_core::{Camera, Model};
+use std::hint::black_box;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let (Some(op), Some(n)) = (
+        args.get(1),
+        args.get(2).and_then(|s| s.parse::<usize>().ok()),
+    ) else {
+        eprintln!("usage: starcal-icount OP N   (OP: quest/3 quest/10 quest/50 ekf_update/3 ekf_update/45 ekf_update_info/45 calibrate/18)");
+        std::process::exit(2);
+    };
+    match op.as_str() {
+        "quest/3" | "quest/10" | "quest/50" => {
+            let k: usize = op[6..].parse().unwrap();
+            let (b, v) = quest_input(k, 7);
+            for _ in 0..n {
+                black_box(quest(black_box(&b), black_box(&v), None).unwrap());
+            }
+        }
+        "ekf_update/3" | "ekf_update/45" | "ekf_update_info/45" => {
+            let (cam, stars) = ekf_input();
+            let k = if op.ends_with("/3") { 3 } else { 10 };
+            let form = if op.starts_with("ekf_update_info") {
+                UpdateForm::Information
+            } else {
+                UpdateForm::SequentialJoseph
+            };
+            let f0 = Ekf::<10>::new(
+                ekf_x0(),
+                EkfConfig {
+                    form,
+                    ..EkfConfig::default()
+                },
+            )
+            .unwrap();
+            for _ in 0..n {
+                let mut f = f0.clone();
+                black_box(f.update(&cam, black_box(&stars[..k]), -10.0).unwrap());
+            }
+        }
+        "calibrate/18" => {
+            let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
+            let opts = CalibOptions::all_free(&nominal);
+            let one = calib_frames(1, 18, 3);
+            for _ in 0..n {
+                black_box(calibrate(black_box(&nominal), black_box(&one), &opts).unwrap());
+            }
+        }
+        other => {
+            eprintln!("unknown operation {other}");
+            std::process::exit(2);
+        }
+    }
+}
