@@ -651,6 +651,24 @@ mod tests {
         c
     }
 
+    /// RMS field-angle error of the coefficients `a` against the truth, over three field
+    /// angles and three temperatures, rad.
+    fn field_error(a: &[f64; NX]) -> f64 {
+        let mut e2 = 0.0;
+        for t in [-50.0, -25.0, 0.0] {
+            for r in [0.05, 0.1, 0.15] {
+                let w = Vec3::new(r, 0.0, 1.0).normalize();
+                let px = camera(&truth_a())
+                    .at_temperature(t)
+                    .vector_to_pixel(&w)
+                    .unwrap();
+                let v = camera(a).at_temperature(t).pixel_to_vector(&px).unwrap();
+                e2 += crate::angle_between(&v, &w).powi(2);
+            }
+        }
+        math::sqrt(e2 / 9.0)
+    }
+
     /// Stars in a ring around the boresight imaged through the true angle model.
     fn frame(rng: &mut Rng, n: usize, t: f64, noise_px: f64) -> ([EkfStar; 10], usize) {
         let cam = camera(&truth_a()).at_temperature(t);
@@ -710,21 +728,7 @@ mod tests {
                     found += 1;
                 }
             }
-            // field-angle error of the final estimate over the field and the temperatures
-            let mut e2 = 0.0;
-            for t in [-50.0, -25.0, 0.0] {
-                for r in [0.05, 0.1, 0.15] {
-                    let w = Vec3::new(r, 0.0, 1.0).normalize();
-                    let px = camera(&truth_a())
-                        .at_temperature(t)
-                        .vector_to_pixel(&w)
-                        .unwrap();
-                    let est = f.x;
-                    let v = camera(&est).at_temperature(t).pixel_to_vector(&px).unwrap();
-                    e2 += crate::angle_between(&v, &w).powi(2);
-                }
-            }
-            (math::sqrt(e2 / 9.0), found, planted)
+            (field_error(&f.x), found, planted)
         }
         let (clean, found_clean, _) = run(x0, cfg, false, true);
         let (robust, found, planted) = run(x0, cfg, true, true);
@@ -763,22 +767,6 @@ mod tests {
                 }
             }
             (f, first)
-        }
-        // field-angle error of an estimate over the field and the temperatures
-        fn field_error(a: &[f64; NX]) -> f64 {
-            let mut e2 = 0.0;
-            for t in [-50.0, -25.0, 0.0] {
-                for r in [0.05, 0.1, 0.15] {
-                    let w = Vec3::new(r, 0.0, 1.0).normalize();
-                    let px = camera(&truth_a())
-                        .at_temperature(t)
-                        .vector_to_pixel(&w)
-                        .unwrap();
-                    let v = camera(a).at_temperature(t).pixel_to_vector(&px).unwrap();
-                    e2 += crate::angle_between(&v, &w).powi(2);
-                }
-            }
-            math::sqrt(e2 / 9.0)
         }
         let (stuck, first) = run(x0, cfg);
         assert!(first < 20, "divergence seen at frame {first}");

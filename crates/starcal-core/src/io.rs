@@ -408,55 +408,53 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
     Ok(obs)
 }
 
+/// The first two rows of `idx` (by line) that share `key`, if any.
+fn first_repeat<'a>(
+    obs: &'a Observations,
+    idx: &[usize],
+    key: impl Fn(&ObsRow) -> (u64, u64),
+) -> Option<(&'a ObsRow, &'a ObsRow)> {
+    let mut keyed: Vec<((u64, u64), usize)> = idx.iter().map(|&i| (key(&obs.rows[i]), i)).collect();
+    keyed.sort_unstable();
+    keyed.windows(2).find(|w| w[0].0 == w[1].0).map(|w| {
+        let (a, b) = (&obs.rows[w[0].1], &obs.rows[w[1].1]);
+        if a.line < b.line {
+            (a, b)
+        } else {
+            (b, a)
+        }
+    })
+}
+
 /// A star twice in one frame: the same pixel, or the same catalog star (an identification
 /// cannot give two image points one star).
 fn check_duplicates(obs: &Observations, name: &str) -> Result<(), Error> {
     for idx in &obs.frame_rows {
-        let mut px: Vec<(u64, u64, usize)> = idx
-            .iter()
-            .map(|&i| (obs.rows[i].px.x.to_bits(), obs.rows[i].px.y.to_bits(), i))
-            .collect();
-        px.sort_unstable();
-        for w in px.windows(2) {
-            if w[0].0 == w[1].0 && w[0].1 == w[1].1 {
-                let (a, b) = (&obs.rows[w[0].2], &obs.rows[w[1].2]);
-                let (first, second) = if a.line < b.line { (a, b) } else { (b, a) };
-                return Err(input_err(
-                    name,
-                    second.line,
-                    "x_px",
-                    format!(
-                        "frame '{}' has this pixel already on line {} (duplicated row?)",
-                        second.frame, first.line
-                    ),
-                ));
-            }
+        if let Some((first, second)) =
+            first_repeat(obs, idx, |r| (r.px.x.to_bits(), r.px.y.to_bits()))
+        {
+            return Err(input_err(
+                name,
+                second.line,
+                "x_px",
+                format!(
+                    "frame '{}' has this pixel already on line {} (duplicated row?)",
+                    second.frame, first.line
+                ),
+            ));
         }
-        let mut sky: Vec<(u64, u64, usize)> = idx
-            .iter()
-            .map(|&i| {
-                (
-                    obs.rows[i].ra_deg.to_bits(),
-                    obs.rows[i].dec_deg.to_bits(),
-                    i,
-                )
-            })
-            .collect();
-        sky.sort_unstable();
-        for w in sky.windows(2) {
-            if w[0].0 == w[1].0 && w[0].1 == w[1].1 {
-                let (a, b) = (&obs.rows[w[0].2], &obs.rows[w[1].2]);
-                let (first, second) = if a.line < b.line { (a, b) } else { (b, a) };
-                return Err(input_err(
-                    name,
-                    second.line,
-                    "ra_deg",
-                    format!(
-                        "frame '{}' has this catalog star already on line {} (one star identified twice)",
-                        second.frame, first.line
-                    ),
-                ));
-            }
+        if let Some((first, second)) =
+            first_repeat(obs, idx, |r| (r.ra_deg.to_bits(), r.dec_deg.to_bits()))
+        {
+            return Err(input_err(
+                name,
+                second.line,
+                "ra_deg",
+                format!(
+                    "frame '{}' has this catalog star already on line {} (one star identified twice)",
+                    second.frame, first.line
+                ),
+            ));
         }
     }
     Ok(())
