@@ -165,11 +165,12 @@ fn scatter_panels(path: &Path, panels: &[Scatter]) -> Result<(), Error> {
     Ok(())
 }
 
-/// Means of `y` in `nb` equal-count bins of `x`.
+/// Means of `y` in (at most) `nb` equal-count bins of `x`, at least three points a bin.
 fn bin_means(pts: &[(f64, f64)], nb: usize) -> Vec<(f64, f64)> {
     let mut p = pts.to_vec();
     p.sort_by(|a, b| a.0.total_cmp(&b.0));
-    if p.len() < 2 * nb {
+    let nb = nb.min(p.len() / 3);
+    if nb < 2 {
         return Vec::new();
     }
     let per = p.len() / nb;
