@@ -728,3 +728,60 @@ fn hostile_inputs_table() {
     let (code, _, err) = run(&["attitude", big.to_str().unwrap(), "--camera", c]);
     assert_eq!(code, 0, "{err}");
 }
+
+/// The diagnosis on another sensor: a 2048 x 1536 detector with an off-centre principal point
+/// and a 60 deg field, truth with a thin prism, trusted radial model with x0, y0 free. chi2/dof
+/// is only about 1.03, not significant by the omnibus test, but the prism is named (with
+/// decentering as the alternative that a free principal point cannot separate from it) and its
+/// parameters are recovered.
+#[test]
+fn diagnose_another_sensor() {
+    let truth = tmp(
+        "wide_truth.toml",
+        b"model = \"brown\"\nwidth = 2048\nheight = 1536\nf_px = 1800\nx0_px = 1030\ny0_px = 760\nk1 = -2e-8\ns1 = 8e-8\ns2 = -5e-8\nnoise_px = 0.08\n",
+    );
+    let trusted = tmp(
+        "wide_trusted.toml",
+        b"model = \"radial3\"\nwidth = 2048\nheight = 1536\nf_px = 1800\nx0_px = 1024\ny0_px = 768\nnoise_px = 0.08\n",
+    );
+    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let obs = dir.join("wide.csv");
+    let (code, _, err) = run(&[
+        "simulate",
+        "--camera",
+        truth.to_str().unwrap(),
+        "--out",
+        obs.to_str().unwrap(),
+        "--frames",
+        "30",
+        "--stars",
+        "40",
+        "--seed",
+        "11",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = run(&[
+        "diagnose",
+        obs.to_str().unwrap(),
+        "--camera",
+        trusted.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["gap"]["omnibus_significant"], false);
+    assert_eq!(v["gap"]["significant"], true);
+    assert_eq!(v["verdict"]["effects"], serde_json::json!(["thin_prism"]));
+    assert_eq!(
+        v["verdict"]["steps"][0]["alternatives"],
+        serde_json::json!(["decentering"])
+    );
+    let p = &v["verdict"]["params"][0]["params"];
+    for (k, want) in [(0usize, 8e-8), (1, -5e-8)] {
+        let (val, sig) = (
+            p[k]["value"].as_f64().unwrap(),
+            p[k]["sigma"].as_f64().unwrap(),
+        );
+        assert!((val - want).abs() < 4.0 * sig, "{val} +- {sig} vs {want}");
+    }
+}
