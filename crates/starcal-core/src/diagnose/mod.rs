@@ -1,21 +1,8 @@
-//! Sim-to-real gap diagnosis (first part): is there a gap at all?
-//!
-//! The analyst trusts a simulation: a camera model with its free parameters and a centroid noise
-//! `σ`. [`measure_gap`] calibrates that model on the real frames, then simulates the *same* frames
-//! (same stars, the calibrated attitudes and camera, Gaussian noise `σ`) and calibrates those the
-//! same way. If the trusted simulation explains the real data, the real residuals follow the
-//! simulated ones:
-//!
-//! ```text
-//! χ²_real = Σ |Δx_i|² / σ²  ~  χ²(ν),   ν = 2n - u   (n stars, u unknowns)
-//! ```
-//!
-//! The gap is significant when the χ² survival probability `p = Q(ν/2, χ²_real/2)` falls below
-//! [`GapOptions::alpha`]; the simulated replicas check the pipeline itself (their `χ²/ν` must be
-//! near 1) and give an empirical p-value that needs no distributional assumption.
-//!
-//! Later parts of the diagnosis (where the gap lies, which effect causes it, how far it shrinks)
-//! build on this.
+//! Sim-to-real gap diagnosis: is there a gap between the real frames and the simulation the
+//! analyst trusts, where does it lie, which unmodelled effect causes it, and how far does it
+//! shrink on held-out frames once that effect is modelled ([`select`] has the method: the gap
+//! test with seeded replicas, the selection, the held-out shrink; [`engine`] the least squares,
+//! [`effects`] the library, [`findings`] the breakdown, [`inject`] the blind-suite simulator).
 
 pub mod effects;
 pub mod engine;
@@ -27,9 +14,8 @@ pub mod stats;
 pub use effects::{Effect, Site};
 pub use select::{diagnose, DiagnoseOptions, Diagnosis};
 
-use crate::calib::{self, CalibOptions, CalibResult, Frame, Residual, StarObs};
-use crate::sim::Rng;
-use crate::{Camera, Error, Param, Vec2, Vec3};
+use crate::calib::{Frame, StarObs};
+use crate::{Camera, Param, Vec2, Vec3};
 use alloc::string::String;
 use alloc::vec::Vec;
 
@@ -141,131 +127,16 @@ impl Dataset {
     }
 }
 
-/// Options of [`measure_gap`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GapOptions {
-    /// Centroid noise the trusted simulation assumes, pixels (1-sigma per axis).
-    pub noise_px: f64,
-    /// Simulated replicas of the real frames.
-    pub n_sim: usize,
-    /// Seed of the replicas' noise.
-    pub seed: u64,
-    /// Significance level of the χ² test.
-    pub alpha: f64,
-}
-
-impl Default for GapOptions {
-    fn default() -> Self {
-        Self {
-            noise_px: 0.05,
-            n_sim: 20,
-            seed: 1,
-            alpha: 1e-3,
-        }
-    }
-}
-
-/// Result of [`measure_gap`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct GapResult {
-    /// χ² of the real residuals in units of the assumed noise.
-    pub chi2_real: f64,
-    /// Degrees of freedom `2n - u`.
-    pub dof: usize,
-    /// `χ²_real / ν`.
-    pub chi2_dof_real: f64,
-    /// Mean `χ² / ν` of the simulated replicas.
-    pub chi2_dof_sim: f64,
-    /// Standard deviation of the replicas' `χ² / ν`.
-    pub chi2_dof_sim_std: f64,
-    /// `P(χ²(ν) >= χ²_real)`.
-    pub p_value: f64,
-    /// Empirical p-value from the replicas, `(1 + #{sim >= real}) / (n_sim + 1)`.
-    pub p_value_sim: f64,
-    /// `p_value < alpha`.
-    pub significant: bool,
-    /// The calibration of the trusted model on the real frames.
-    pub calibration: CalibResult,
-    /// Its pixel residuals.
-    pub residuals: Vec<Residual>,
-}
-
-fn chi2(res: &[Residual], sigma: f64) -> f64 {
-    res.iter().map(|r| r.delta.dot(&r.delta)).sum::<f64>() / (sigma * sigma)
-}
-
-/// Measures the gap between real `frames` and the trusted simulation (`nominal` camera with
-/// `calib_options`, noise `options.noise_px`).
-pub fn measure_gap(
-    nominal: &Camera,
-    frames: &[Frame],
-    calib_options: &CalibOptions,
-    options: &GapOptions,
-) -> Result<GapResult, Error> {
-    if !(options.noise_px > 0.0 && options.noise_px.is_finite()) {
-        return Err(Error::InvalidParameter {
-            name: "noise_px",
-            reason: "the trusted centroid noise must be positive",
-        });
-    }
-    let real = calib::calibrate(nominal, frames, calib_options)?;
-    let residuals = calib::residuals(&real.camera, frames, &real.attitudes, None)?;
-    let chi2_real = chi2(&residuals, options.noise_px);
-    let dof = real.dof.max(1);
-    // replicas: the same stars through the calibrated camera and attitudes, fresh noise
-    let mut sims = Vec::with_capacity(options.n_sim);
-    for k in 0..options.n_sim {
-        let mut rng = Rng::for_trial(options.seed, k as u64);
-        let mut sim_frames = Vec::with_capacity(frames.len());
-        for (fr, q) in frames.iter().zip(&real.attitudes) {
-            let cam = fr.camera(&real.camera);
-            let a = q.to_dcm();
-            let mut stars = Vec::with_capacity(fr.stars.len());
-            for s in &fr.stars {
-                let px = cam.vector_to_pixel(&(a * s.inertial))?;
-                let noise = Vec2::new(rng.normal(), rng.normal()) * options.noise_px;
-                stars.push(StarObs {
-                    px: px + noise,
-                    inertial: s.inertial,
-                });
-            }
-            sim_frames.push(Frame {
-                stars,
-                temp_c: fr.temp_c,
-            });
-        }
-        let fit = calib::calibrate(nominal, &sim_frames, calib_options)?;
-        let res = calib::residuals(&fit.camera, &sim_frames, &fit.attitudes, None)?;
-        sims.push(chi2(&res, options.noise_px) / fit.dof.max(1) as f64);
-    }
-    let n = sims.len().max(1) as f64;
-    let mean = sims.iter().sum::<f64>() / n;
-    let var = sims.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0).max(1.0);
-    let chi2_dof_real = chi2_real / dof as f64;
-    let exceed = sims.iter().filter(|&&x| x >= chi2_dof_real).count();
-    let p_value = stats::chi2_sf(chi2_real, dof as f64);
-    Ok(GapResult {
-        chi2_real,
-        dof,
-        chi2_dof_real,
-        chi2_dof_sim: mean,
-        chi2_dof_sim_std: crate::math::sqrt(var),
-        p_value,
-        p_value_sim: (1 + exceed) as f64 / (sims.len() + 1) as f64,
-        significant: p_value < options.alpha,
-        calibration: real,
-        residuals,
-    })
-}
-
+/// The gap test of [`diagnose`] (trusted model against seeded replicas of the same frames).
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::calib::CalibOptions;
     use crate::catalog::Catalog;
-    use crate::sim::{random_frame, to_frame, SimOptions};
-    use crate::{Model, Param};
+    use crate::sim::{random_frame, Rng, SimOptions};
+    use crate::Model;
 
-    fn frames(truth: &Camera, n_frames: usize, noise: f64, seed: u64) -> Vec<Frame> {
+    fn frames(truth: &Camera, n_frames: usize, noise: f64, seed: u64) -> Dataset {
         let cat = Catalog::bundled().unwrap();
         let mut rng = Rng::new(seed);
         let opts = SimOptions {
@@ -274,33 +145,51 @@ mod tests {
             max_stars: Some(40),
             ..SimOptions::default()
         };
-        (0..n_frames)
-            .map(|_| {
-                to_frame(
-                    &random_frame(truth, &cat, &opts, 40, &mut rng).unwrap().1,
-                    true,
-                )
-            })
-            .collect()
+        Dataset {
+            frames: (0..n_frames)
+                .map(|k| DataFrame {
+                    label: alloc::format!("{k}"),
+                    stars: random_frame(truth, &cat, &opts, 40, &mut rng)
+                        .unwrap()
+                        .1
+                        .iter()
+                        .map(|s| Star {
+                            px: s.observed_px,
+                            inertial: s.inertial,
+                            mag: Some(s.mag),
+                            label: alloc::format!("{}", s.hip),
+                        })
+                        .collect(),
+                    ..DataFrame::default()
+                })
+                .collect(),
+        }
     }
 
     fn radial(k1: f64) -> Camera {
         Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3).with(Param::K1, k1)
     }
 
+    /// The gap of `data` against the trusted radial model (all free, noise 0.05 px) at the
+    /// omnibus level 1e-3, with 20 replicas.
+    fn gap(data: &Dataset) -> select::Gap {
+        let nominal = radial(0.0);
+        let o = CalibOptions::all_free(&nominal);
+        let free = Param::ALL
+            .into_iter()
+            .filter(|p| o.free[p.index()] && nominal.has_param(*p) && *p != Param::Fy)
+            .collect();
+        let mut opts = DiagnoseOptions::new(0.05, free);
+        opts.alpha = 1e-3;
+        opts.threads = 1;
+        diagnose(&nominal, data, &opts).unwrap().gap
+    }
+
     #[test]
     fn no_gap_when_the_simulation_is_right() {
-        let fr = frames(&radial(3e-8), 20, 0.05, 7);
-        let nominal = radial(0.0);
-        let g = measure_gap(
-            &nominal,
-            &fr,
-            &CalibOptions::all_free(&nominal),
-            &GapOptions::default(),
-        )
-        .unwrap();
+        let g = gap(&frames(&radial(3e-8), 20, 0.05, 7));
         assert!(
-            !g.significant,
+            !g.omnibus_significant,
             "chi2/dof {} p {}",
             g.chi2_dof_real, g.p_value
         );
@@ -317,33 +206,18 @@ mod tests {
             .with(Param::K1, 3e-8)
             .with(Param::P1, 4e-7)
             .with(Param::S2, -3e-7);
-        let fr = frames(&truth, 20, 0.05, 8);
-        let nominal = radial(0.0);
-        let g = measure_gap(
-            &nominal,
-            &fr,
-            &CalibOptions::all_free(&nominal),
-            &GapOptions::default(),
-        )
-        .unwrap();
+        let g = gap(&frames(&truth, 20, 0.05, 8));
         assert!(
-            g.significant,
+            g.omnibus_significant,
             "chi2/dof {} p {}",
             g.chi2_dof_real, g.p_value
         );
         assert!(g.chi2_dof_real > g.chi2_dof_sim + 5.0 * g.chi2_dof_sim_std);
         assert!(g.p_value < 1e-6 && g.p_value_sim <= 1.0 / 21.0 + 1e-12);
         // the trusted noise too small is a gap as well
-        let fr = frames(&radial(3e-8), 10, 0.08, 9);
-        let g = measure_gap(
-            &nominal,
-            &fr,
-            &CalibOptions::all_free(&nominal),
-            &GapOptions::default(),
-        )
-        .unwrap();
+        let g = gap(&frames(&radial(3e-8), 10, 0.08, 9));
         assert!(
-            g.significant && g.chi2_dof_real > 2.0,
+            g.omnibus_significant && g.chi2_dof_real > 2.0,
             "{}",
             g.chi2_dof_real
         );
