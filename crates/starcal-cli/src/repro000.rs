@@ -999,10 +999,7 @@ pub fn thermal_lens_dataset(
     let mut temps: Vec<f64> = (0..n_frames)
         .map(|k| -50.0 + 50.0 * (k as f64 + 0.5) / n_frames as f64)
         .collect();
-    for i in (1..temps.len()).rev() {
-        let j = ((rng.uniform() * (i + 1) as f64) as usize).min(i);
-        temps.swap(i, j);
-    }
+    rng.shuffle(&mut temps);
     let mut frames = Vec::with_capacity(n_frames);
     let mut tries = 0usize;
     while frames.len() < n_frames {

@@ -41,6 +41,14 @@ impl Rng {
         (self.inner.next_u64() >> 11) as f64 * (1.0 / 9007199254740992.0)
     }
 
+    /// Shuffles `v` in place (Fisher-Yates, one uniform deviate per element from the end).
+    pub fn shuffle<T>(&mut self, v: &mut [T]) {
+        for i in (1..v.len()).rev() {
+            let j = ((self.uniform() * (i + 1) as f64) as usize).min(i);
+            v.swap(i, j);
+        }
+    }
+
     /// Uniform in `[lo, hi)`.
     pub fn uniform_in(&mut self, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * self.uniform()

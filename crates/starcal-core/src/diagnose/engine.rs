@@ -335,8 +335,9 @@ pub fn nll_star(r: &Vec2, st: &State, area: f64) -> f64 {
     }
 }
 
-/// Whether a residual is more likely a wrong identification than a good star.
-fn is_outlier(r: &Vec2, st: &State, area: f64) -> bool {
+/// Whether a residual is more likely a wrong identification than a good star under the model's
+/// noise and mixture (never without the mixture).
+pub fn is_outlier(r: &Vec2, st: &State, area: f64) -> bool {
     if st.eps <= 0.0 {
         return false;
     }

@@ -171,10 +171,7 @@ pub fn generate(s: &Scenario, catalog: &Catalog) -> Result<Dataset, Error> {
     let mut temps: Vec<f64> = (0..s.n_frames)
         .map(|k| T_REF - 20.0 + 40.0 * (k as f64 + 0.5) / s.n_frames as f64)
         .collect();
-    for i in (1..temps.len()).rev() {
-        let j = (rng.uniform() * (i + 1) as f64) as usize;
-        temps.swap(i, j.min(i));
-    }
+    rng.shuffle(&mut temps);
     let mut frames = Vec::with_capacity(s.n_frames);
     let mut tries = 0;
     while frames.len() < s.n_frames {

@@ -379,15 +379,8 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                             continue;
                         }
                         groups[f] += engine::nll_star(r, st, area);
-                        let outlier = st.eps > 0.0 && {
-                            // classify the held-out star by the trained mixture
-                            let s2 = st.sigma * st.sigma;
-                            let lg = math::ln(1.0 - st.eps)
-                                - 0.5 * r.dot(r) / s2
-                                - math::ln(2.0 * core::f64::consts::PI * s2);
-                            math::ln(st.eps / area) > lg
-                        };
-                        if !outlier {
+                        // classify the held-out star by the trained mixture
+                        if !engine::is_outlier(r, st, area) {
                             ho.chi2 += r.dot(r) / (st.sigma * st.sigma);
                             sum_sq += r.dot(r);
                             n_in += 1;
