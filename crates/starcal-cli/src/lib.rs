@@ -140,8 +140,8 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 }
             }
             // wrong identifications: screened and gated, reported by frame, star and line
-            let (o, rejected) = if no_robust {
-                (o, Vec::new())
+            let (o, rejected, result) = if no_robust {
+                (o, Vec::new(), None)
             } else {
                 let rob = calib::calibrate_robust(
                     &cf.camera,
@@ -158,9 +158,14 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                         }
                     }
                 }
-                (o.without(&rob.rejected), rejected)
+                (o.without(&rob.rejected), rejected, Some(rob.result))
             };
-            let mut rep = calibrate_report(&cf.camera, &o, &opts).map_err(|e| in_file(&obs, e))?;
+            // the robust fit is the calibration of the accepted stars: report it, do not redo it
+            let mut rep = match result {
+                Some(r) => report_from(&cf.camera, &o, &opts, r),
+                None => calibrate_report(&cf.camera, &o, &opts),
+            }
+            .map_err(|e| in_file(&obs, e))?;
             rep.rejected = rejected;
             if let Some(path) = write_camera {
                 std::fs::write(&path, io::camera_to_toml(&rep.result.camera, cf.noise_px))
@@ -860,8 +865,30 @@ pub fn calibrate_report(
     opts: &CalibOptions,
 ) -> Result<CalibReport, Error> {
     let frames: Vec<Frame> = o.frames();
-    let r = calib::calibrate_report(nominal, &frames, opts)?;
-    Ok(CalibReport {
+    Ok(wrap_report(
+        nominal,
+        opts,
+        calib::calibrate_report(nominal, &frames, opts)?,
+    ))
+}
+
+/// The report of a calibration `result` already made on the frames of `o`
+/// ([`calib::report_from`]).
+pub fn report_from(
+    nominal: &Camera,
+    o: &Observations,
+    opts: &CalibOptions,
+    result: CalibResult,
+) -> Result<CalibReport, Error> {
+    Ok(wrap_report(
+        nominal,
+        opts,
+        calib::report_from(nominal, &o.frames(), result)?,
+    ))
+}
+
+fn wrap_report(nominal: &Camera, opts: &CalibOptions, r: calib::Report) -> CalibReport {
+    CalibReport {
         nominal: *nominal,
         before_attitudes: r.before_attitudes,
         before: r.before,
@@ -869,7 +896,7 @@ pub fn calibrate_report(
         after: r.after,
         options: *opts,
         rejected: Vec::new(),
-    })
+    }
 }
 
 /// JSON object of metrics (names as in the CLI contract).

@@ -418,7 +418,7 @@ fn calibrate<'py>(
         }
     }
     // wrong identifications: screened and gated (calib::robust), reported as input rows
-    let (labels, frames, rejected_rows) = if robust {
+    let (labels, frames, rejected_rows, robust_fit) = if robust {
         let rob = py
             .detach(|| {
                 calib::calibrate_robust(&nominal, &frames, &opts, &calib::RobustOptions::default())
@@ -435,12 +435,17 @@ fn calibrate<'py>(
             }
         }
         let used_labels: Vec<i64> = rob.frames_used.iter().map(|&k| labels[k]).collect();
-        (used_labels, rob.accepted_frames(&frames), rows)
+        let accepted = rob.accepted_frames(&frames);
+        (used_labels, accepted, rows, Some(rob.result))
     } else {
-        (labels, frames, Vec::new())
+        (labels, frames, Vec::new(), None)
     };
+    // the robust fit is the calibration of the accepted stars: report it, do not redo it
     let rep = py
-        .detach(|| calib::calibrate_report(&nominal, &frames, &opts))
+        .detach(|| match robust_fit {
+            Some(r) => calib::report_from(&nominal, &frames, r),
+            None => calib::calibrate_report(&nominal, &frames, &opts),
+        })
         .map_err(err)?;
     let r = &rep.result;
     let d = PyDict::new(py);

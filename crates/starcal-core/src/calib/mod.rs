@@ -652,9 +652,19 @@ pub fn calibrate_report(
     frames: &[Frame],
     options: &CalibOptions,
 ) -> Result<Report, Error> {
+    report_from(nominal, frames, calibrate(nominal, frames, options)?)
+}
+
+/// The report of a calibration `result` already made on `frames` (e.g. by
+/// [`calibrate_robust`] on its accepted stars): the nominal camera's metrics with its best
+/// attitudes, and the result's.
+pub fn report_from(
+    nominal: &Camera,
+    frames: &[Frame],
+    result: CalibResult,
+) -> Result<Report, Error> {
     let before_fit = calibrate(nominal, frames, &CalibOptions::attitude_only())?;
     let before = metrics(nominal, frames, &before_fit.attitudes, None)?;
-    let result = calibrate(nominal, frames, options)?;
     let after = metrics(&result.camera, frames, &result.attitudes, None)?;
     Ok(Report {
         before_attitudes: before_fit.attitudes,
