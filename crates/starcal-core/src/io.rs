@@ -74,29 +74,10 @@ pub struct Observations {
 }
 
 impl Observations {
-    /// The frames as calibration input.
+    /// The frames as calibration input (one temperature per frame: the mean of the rows that
+    /// give one).
     pub fn frames(&self) -> Vec<Frame> {
-        self.frame_rows
-            .iter()
-            .map(|idx| {
-                let temps: Vec<f64> = idx.iter().filter_map(|&i| self.rows[i].temp_c).collect();
-                Frame {
-                    stars: idx
-                        .iter()
-                        .map(|&i| {
-                            let r = &self.rows[i];
-                            StarObs {
-                                px: r.px,
-                                inertial: radec_deg_to_vec(r.ra_deg, r.dec_deg),
-                            }
-                        })
-                        .collect(),
-                    // one temperature per frame: the mean of the rows that give one
-                    temp_c: (!temps.is_empty())
-                        .then(|| temps.iter().sum::<f64>() / temps.len() as f64),
-                }
-            })
-            .collect()
+        self.dataset().calib_frames()
     }
 
     /// The observations as a diagnosis dataset (one temperature and time per frame: the mean of

@@ -663,8 +663,21 @@ fn diagnosis_arrays<'py>(
     Ok(out)
 }
 
-fn cli_err(e: Error) -> PyErr {
-    err(e)
+/// The JSON text of a diagnosis, its HTML report in `report` if asked, and its arrays.
+fn diagnosis_out<'py>(
+    py: Python<'py>,
+    d: &starcal_core::diagnose::Diagnosis,
+    opts: &starcal_core::diagnose::DiagnoseOptions,
+    data: &starcal_core::diagnose::Dataset,
+    report: Option<&str>,
+    source: &std::path::Path,
+) -> PyResult<(String, Bound<'py, PyDict>)> {
+    let v = starcal_cli::diag::diagnosis_json(d, opts);
+    if let Some(dir) = report {
+        starcal_cli::report::write_report(std::path::Path::new(dir), d, data, &v, source)
+            .map_err(err)?;
+    }
+    Ok((v.to_string(), diagnosis_arrays(py, d, data)?))
 }
 
 /// Sim-to-real diagnosis of an OBS.csv against a CAMERA.toml (exactly `starcal diagnose`);
@@ -690,13 +703,8 @@ fn diagnose_files<'py>(
                 obs_p, cam_p, noise_px, &free, &effects, folds, alpha, threads,
             )
         })
-        .map_err(cli_err)?;
-    let v = starcal_cli::diag::diagnosis_json(&d, &opts);
-    if let Some(dir) = report {
-        starcal_cli::report::write_report(std::path::Path::new(dir), &d, &data, &v, obs_p)
-            .map_err(cli_err)?;
-    }
-    Ok((v.to_string(), diagnosis_arrays(py, &d, &data)?))
+        .map_err(err)?;
+    diagnosis_out(py, &d, &opts, &data, report, obs_p)
 }
 
 /// Sim-to-real diagnosis of observations given as arrays (one row per star; NaN in `mag`,
@@ -803,22 +811,18 @@ fn diagnose_arrays<'py>(
     let opts = starcal_cli::diag::options(
         &cam, None, noise_px, &free, &effects, folds, alpha, threads, None,
     )
-    .map_err(cli_err)?;
+    .map_err(err)?;
     let d = py
         .detach(|| starcal_core::diagnose::diagnose(&cam, &data, &opts))
         .map_err(err)?;
-    let v = starcal_cli::diag::diagnosis_json(&d, &opts);
-    if let Some(dir) = report {
-        starcal_cli::report::write_report(
-            std::path::Path::new(dir),
-            &d,
-            &data,
-            &v,
-            std::path::Path::new("(arrays)"),
-        )
-        .map_err(cli_err)?;
-    }
-    Ok((v.to_string(), diagnosis_arrays(py, &d, &data)?))
+    diagnosis_out(
+        py,
+        &d,
+        &opts,
+        &data,
+        report,
+        std::path::Path::new("(arrays)"),
+    )
 }
 
 /// Monte Carlo error budget (`starcal montecarlo`): trials `trial_range` (default all) of every
