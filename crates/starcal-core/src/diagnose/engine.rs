@@ -184,7 +184,7 @@ impl State {
     }
 
     /// Offset of effect number `j` of `spec` in [`State::theta`].
-    fn theta_offset(spec: &Spec, p: &Problem, j: usize) -> usize {
+    pub fn theta_offset(spec: &Spec, p: &Problem, j: usize) -> usize {
         spec.effects[..j]
             .iter()
             .map(|e| e.n_ls_params(&p.ctx))

@@ -421,21 +421,23 @@ fn evaluate(p: &Problem, spec: Spec, init: &State, folds: &Folds) -> Result<Eval
 
 fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEstimate> {
     let names = e.param_names(&p.ctx);
-    let mut off = p.free.len();
-    for x in &ev.spec.effects {
-        if *x == e {
-            break;
-        }
-        off += x.n_ls_params(&p.ctx);
-    }
+    let j = ev.spec.effects.iter().position(|x| *x == e).unwrap_or(0);
+    let off = State::theta_offset(&ev.spec, p, j);
     let st = &ev.fit.state;
+    // the globals are the camera's free parameters, then the effects' (theta)
+    let nf = p.free.len();
     let mut out: Vec<ParamEstimate> = names
         .iter()
         .enumerate()
         .map(|(c, n)| ParamEstimate {
             name: String::from(*n),
-            value: st.theta[off - p.free.len() + c],
-            sigma: ev.fit.sigma_globals.get(off + c).copied().unwrap_or(0.0),
+            value: st.theta[off + c],
+            sigma: ev
+                .fit
+                .sigma_globals
+                .get(nf + off + c)
+                .copied()
+                .unwrap_or(0.0),
         })
         .collect();
     match e {
