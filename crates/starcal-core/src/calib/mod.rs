@@ -201,8 +201,9 @@ pub struct CalibResult {
 /// Initial attitude of each frame by QUEST with the given camera.
 pub fn initial_attitudes(camera: &Camera, frames: &[Frame]) -> Result<Vec<Quaternion>, Error> {
     let mut out = Vec::with_capacity(frames.len());
-    let mut w = Vec::new();
-    let mut v = Vec::new();
+    let most = frames.iter().map(|f| f.stars.len()).max().unwrap_or(0);
+    let mut w = Vec::with_capacity(most);
+    let mut v = Vec::with_capacity(most);
     for fr in frames {
         w.clear();
         v.clear();
@@ -271,7 +272,8 @@ type MatP = SMatrix<f64, NFREE_MAX, NFREE_MAX>;
 type VecP = SVector<f64, NFREE_MAX>;
 type MatP3 = SMatrix<f64, NFREE_MAX, 3>;
 
-/// Normal equations in block form.
+/// Normal equations in block form. The per-frame blocks are buffers reused from one
+/// evaluation to the next.
 struct Normal {
     u: MatP,
     gt: VecP,
@@ -281,6 +283,25 @@ struct Normal {
     cost: f64,
 }
 
+impl Normal {
+    fn with_capacity(frames: usize) -> Self {
+        Normal {
+            u: MatP::zeros(),
+            gt: VecP::zeros(),
+            v: Vec::with_capacity(frames),
+            w: Vec::with_capacity(frames),
+            ga: Vec::with_capacity(frames),
+            cost: 0.0,
+        }
+    }
+}
+
+/// Buffers of [`Problem::solve`]: the inverted frame blocks and the attitude steps.
+struct Steps {
+    vinv: Vec<Matrix3<f64>>,
+    da: Vec<[f64; 3]>,
+}
+
 struct Problem<'a> {
     frames: &'a [Frame],
     free: Vec<Param>,
@@ -288,18 +309,47 @@ struct Problem<'a> {
 }
 
 impl Problem<'_> {
-    /// Builds the normal equations at the current point (for Rodrigues, at `(a,b,c) = 0`).
-    fn normal(&self, cam: &Camera, att: &[AttState]) -> Result<Normal, Error> {
-        let np = self.free.len();
-        let mut n = Normal {
-            u: MatP::zeros(),
-            gt: VecP::zeros(),
-            v: Vec::with_capacity(att.len()),
-            w: Vec::with_capacity(att.len()),
-            ga: Vec::with_capacity(att.len()),
-            cost: 0.0,
-        };
-        let mut jt = [Vec3::zeros(); NFREE_MAX];
+    /// Builds the normal equations into `n` at the current point (for Rodrigues, at
+    /// `(a,b,c) = 0`).
+    fn normal(&self, cam: &Camera, att: &[AttState], n: &mut Normal) -> Result<(), Error> {
+        // One instance per number of free parameters, so that the per-star accumulation has
+        // fixed trip counts (unrolled, no bounds checks); this loop is most of a calibration.
+        match self.free.len() {
+            0 => self.normal_n::<0>(cam, att, n),
+            1 => self.normal_n::<1>(cam, att, n),
+            2 => self.normal_n::<2>(cam, att, n),
+            3 => self.normal_n::<3>(cam, att, n),
+            4 => self.normal_n::<4>(cam, att, n),
+            5 => self.normal_n::<5>(cam, att, n),
+            6 => self.normal_n::<6>(cam, att, n),
+            7 => self.normal_n::<7>(cam, att, n),
+            8 => self.normal_n::<8>(cam, att, n),
+            9 => self.normal_n::<9>(cam, att, n),
+            10 => self.normal_n::<10>(cam, att, n),
+            _ => self.normal_n::<NFREE_MAX>(cam, att, n),
+        }
+    }
+
+    /// [`Problem::normal`] with `NP = self.free.len()` free parameters.
+    fn normal_n<const NP: usize>(
+        &self,
+        cam: &Camera,
+        att: &[AttState],
+        n: &mut Normal,
+    ) -> Result<(), Error> {
+        n.u.fill(0.0);
+        n.gt.fill(0.0);
+        n.v.clear();
+        n.w.clear();
+        n.ga.clear();
+        n.cost = 0.0;
+        let mut free = [Param::F; NP];
+        for (slot, p) in free.iter_mut().zip(&self.free) {
+            *slot = *p;
+        }
+        // Per star, the Jacobian of its 3 residual components as columns: the free intrinsics
+        // `jt`, then the frame's 3 attitude parameters `ja`. Their Gram matrix (lower triangle)
+        // and gradient are summed over the frame's stars into the blocks of `Normal`.
         for (fr, a) in self.frames.iter().zip(att) {
             let cam = &fr.camera(cam);
             let m = a.matrix();
@@ -307,45 +357,74 @@ impl Problem<'_> {
                 AttState::Euler(e) => Some(ypr_matrix_partials(e[0], e[1], e[2])),
                 AttState::Rod(_) => None,
             };
-            let mut vf = Matrix3::zeros();
-            let mut wf = MatP3::zeros();
-            let mut gaf = Vec3::zeros();
+            let mut hu = [[0.0_f64; NP]; NP];
+            let mut hw = [[0.0_f64; 3]; NP];
+            let mut hv = [[0.0_f64; 3]; 3];
+            let mut gt = [0.0_f64; NP];
+            let mut ga = [0.0_f64; 3];
             for s in &fr.stars {
-                let jac = cam.pixel_to_vector_jac(&s.px)?;
+                // only the free columns of ∂S/∂params
+                let jac = cam.pixel_to_vector_partials(&s.px)?;
                 let u = m * s.inertial;
                 let r = jac.s - u;
                 n.cost += r.dot(&r);
+                let mut jt = [Vec3::zeros(); NP];
+                for (slot, p) in jt.iter_mut().zip(&free) {
+                    *slot = jac.column(*p);
+                }
                 let ja = match (&self.formulation, partials) {
-                    (Formulation::Euler, Some(d)) => Matrix3::from_columns(&[
+                    (Formulation::Euler, Some(d)) => [
                         -(d[0] * s.inertial),
                         -(d[1] * s.inertial),
                         -(d[2] * s.inertial),
-                    ]),
+                    ],
                     _ => {
                         let sg = jac.s + u;
-                        Matrix3::new(0.0, sg.z, sg.y, sg.z, 0.0, -sg.x, -sg.y, -sg.x, 0.0)
+                        [
+                            Vec3::new(0.0, sg.z, -sg.y),
+                            Vec3::new(sg.z, 0.0, -sg.x),
+                            Vec3::new(sg.y, -sg.x, 0.0),
+                        ]
                     }
                 };
-                for (k, p) in self.free.iter().enumerate() {
-                    jt[k] = jac.ds_dp.column(p.index()).into_owned();
-                }
-                for i in 0..np {
+                for i in 0..NP {
                     for j in 0..=i {
-                        n.u[(i, j)] += jt[i].dot(&jt[j]);
+                        hu[i][j] += jt[i].dot(&jt[j]);
                     }
-                    n.gt[i] += jt[i].dot(&r);
                     for c in 0..3 {
-                        wf[(i, c)] += jt[i].dot(&ja.column(c));
+                        hw[i][c] += jt[i].dot(&ja[c]);
                     }
+                    gt[i] += jt[i].dot(&r);
                 }
-                vf += ja.transpose() * ja;
-                gaf += ja.transpose() * r;
+                for c in 0..3 {
+                    for k in 0..=c {
+                        hv[c][k] += ja[c].dot(&ja[k]);
+                    }
+                    ga[c] += ja[c].dot(&r);
+                }
+            }
+            let mut wf = MatP3::zeros();
+            for i in 0..NP {
+                for j in 0..=i {
+                    n.u[(i, j)] += hu[i][j];
+                }
+                n.gt[i] += gt[i];
+                for c in 0..3 {
+                    wf[(i, c)] = hw[i][c];
+                }
+            }
+            let mut vf = Matrix3::zeros();
+            for c in 0..3 {
+                for k in 0..=c {
+                    vf[(c, k)] = hv[c][k];
+                    vf[(k, c)] = hv[c][k];
+                }
             }
             n.v.push(vf);
             n.w.push(wf);
-            n.ga.push(gaf);
+            n.ga.push(Vec3::from(ga));
         }
-        for i in 0..np {
+        for i in 0..NP {
             for j in 0..i {
                 n.u[(j, i)] = n.u[(i, j)];
             }
@@ -353,97 +432,129 @@ impl Problem<'_> {
         if !n.cost.is_finite() {
             return Err(Error::NonFinite("calibration residuals"));
         }
-        Ok(n)
+        Ok(())
     }
 
-    /// Solves the damped normal equations; returns the intrinsic step (in `free` order) and one
-    /// attitude step per frame. With `covariance`, also returns the reduced matrix inverse.
+    /// Solves the damped normal equations; returns the intrinsic step (in `free` order) and
+    /// leaves one attitude step per frame in `steps.da`. With `want_inverse`, also returns the
+    /// reduced matrix inverse (zero otherwise).
     fn solve(
         &self,
         n: &Normal,
         lambda: f64,
         want_inverse: bool,
-    ) -> Result<(VecP, Vec<[f64; 3]>, MatP), Error> {
-        let np = self.free.len();
-        let mut s = n.u;
-        let mut b = -n.gt;
-        for i in 0..np {
-            s[(i, i)] *= 1.0 + lambda;
+        steps: &mut Steps,
+    ) -> Result<(VecP, MatP), Error> {
+        // fixed sizes per number of free parameters, as in `normal`
+        match self.free.len() {
+            0 => solve_n::<0>(n, lambda, want_inverse, steps),
+            1 => solve_n::<1>(n, lambda, want_inverse, steps),
+            2 => solve_n::<2>(n, lambda, want_inverse, steps),
+            3 => solve_n::<3>(n, lambda, want_inverse, steps),
+            4 => solve_n::<4>(n, lambda, want_inverse, steps),
+            5 => solve_n::<5>(n, lambda, want_inverse, steps),
+            6 => solve_n::<6>(n, lambda, want_inverse, steps),
+            7 => solve_n::<7>(n, lambda, want_inverse, steps),
+            8 => solve_n::<8>(n, lambda, want_inverse, steps),
+            9 => solve_n::<9>(n, lambda, want_inverse, steps),
+            10 => solve_n::<10>(n, lambda, want_inverse, steps),
+            _ => solve_n::<NFREE_MAX>(n, lambda, want_inverse, steps),
         }
-        let mut vinv = Vec::with_capacity(n.v.len());
-        for f in 0..n.v.len() {
-            let mut vf = n.v[f];
-            for i in 0..3 {
-                vf[(i, i)] *= 1.0 + lambda;
-            }
-            let vi = vf.try_inverse().ok_or(Error::Degenerate(
-                "frame attitude is not determined by its stars",
-            ))?;
-            let wv = n.w[f] * vi;
-            s -= wv * n.w[f].transpose();
-            b += wv * n.ga[f];
-            vinv.push(vi);
-        }
-        // Equilibrate, pad unused rows with the identity, factor.
-        let mut d = VecP::repeat(1.0);
-        for i in 0..np {
-            if !(s[(i, i)] > 0.0) {
-                return Err(Error::NotPositiveDefinite(
-                    "the normal equations: a free parameter has no influence on the residuals (stars on a line, or too few for the model? hold it fixed with --fix)",
-                ));
-            }
-            d[i] = 1.0 / math::sqrt(s[(i, i)]);
-        }
-        let mut se = MatP::identity();
-        for i in 0..np {
-            for j in 0..np {
-                se[(i, j)] = s[(i, j)] * d[i] * d[j];
-            }
-        }
-        let chol = se.cholesky().ok_or(Error::NotPositiveDefinite(
-            "the normal equations: the stars cannot separate the free parameters (stars on a line, or too few for the model? hold some fixed with --fix)",
-        ))?;
-        let be = b.component_mul(&d);
-        let mut dt = chol.solve(&be).component_mul(&d);
-        for i in np..NFREE_MAX {
-            dt[i] = 0.0;
-        }
-        let mut sinv = if want_inverse {
-            chol.inverse()
-        } else {
-            MatP::zeros()
-        };
-        for i in 0..NFREE_MAX {
-            for j in 0..NFREE_MAX {
-                sinv[(i, j)] = if i < np && j < np {
-                    sinv[(i, j)] * d[i] * d[j]
-                } else {
-                    0.0
-                };
-            }
-        }
-        let mut da = Vec::with_capacity(n.v.len());
-        for f in 0..n.v.len() {
-            let x = vinv[f] * (-n.ga[f] - n.w[f].transpose() * dt);
-            da.push([x.x, x.y, x.z]);
-        }
-        Ok((dt, da, sinv))
     }
 
+    /// The camera after the intrinsic step `dt`; the attitudes after the steps `da` go to `out`.
     fn apply(
         &self,
         cam: &Camera,
         att: &[AttState],
         dt: &VecP,
         da: &[[f64; 3]],
-    ) -> (Camera, Vec<AttState>) {
+        out: &mut Vec<AttState>,
+    ) -> Camera {
         let mut c = *cam;
         for (k, p) in self.free.iter().enumerate() {
             c.params[p.index()] += dt[k];
         }
-        let a = att.iter().zip(da).map(|(s, d)| s.apply(d)).collect();
-        (c, a)
+        out.clear();
+        out.extend(att.iter().zip(da).map(|(s, d)| s.apply(d)));
+        c
     }
+}
+
+/// [`Problem::solve`] with `NP` free parameters: the frame blocks are eliminated (Schur
+/// complement), the reduced `NP x NP` system is equilibrated (its columns differ by twenty
+/// orders of magnitude, `f` against `k3`) and solved by Cholesky, then the attitude steps are
+/// recovered by back-substitution.
+fn solve_n<const NP: usize>(
+    n: &Normal,
+    lambda: f64,
+    want_inverse: bool,
+    steps: &mut Steps,
+) -> Result<(VecP, MatP), Error> {
+    let mut s: SMatrix<f64, NP, NP> = n.u.fixed_view::<NP, NP>(0, 0).into_owned();
+    let mut b: SVector<f64, NP> = -n.gt.fixed_rows::<NP>(0).into_owned();
+    for i in 0..NP {
+        s[(i, i)] *= 1.0 + lambda;
+    }
+    steps.vinv.clear();
+    for f in 0..n.v.len() {
+        let mut vf = n.v[f];
+        for i in 0..3 {
+            vf[(i, i)] *= 1.0 + lambda;
+        }
+        let vi = vf.try_inverse().ok_or(Error::Degenerate(
+            "frame attitude is not determined by its stars",
+        ))?;
+        let w: SMatrix<f64, NP, 3> = n.w[f].fixed_rows::<NP>(0).into_owned();
+        let wv = w * vi;
+        s -= wv * w.transpose();
+        b += wv * n.ga[f];
+        steps.vinv.push(vi);
+    }
+    // Equilibrate and factor.
+    let mut d = SVector::<f64, NP>::repeat(1.0);
+    for i in 0..NP {
+        if !(s[(i, i)] > 0.0) {
+            return Err(Error::NotPositiveDefinite(
+                "the normal equations: a free parameter has no influence on the residuals (stars on a line, or too few for the model? hold it fixed with --fix)",
+            ));
+        }
+        d[i] = 1.0 / math::sqrt(s[(i, i)]);
+    }
+    let mut l = SMatrix::<f64, NP, NP>::zeros();
+    for i in 0..NP {
+        for j in 0..=i {
+            l[(i, j)] = s[(i, j)] * d[i] * d[j];
+        }
+    }
+    if !math::cholesky_leading(&mut l, NP) {
+        return Err(Error::NotPositiveDefinite(
+            "the normal equations: the stars cannot separate the free parameters (stars on a line, or too few for the model? hold some fixed with --fix)",
+        ));
+    }
+    let mut x = b.component_mul(&d);
+    math::cholesky_solve_leading(&l, NP, &mut x);
+    let x = x.component_mul(&d);
+    let mut dt = VecP::zeros();
+    dt.fixed_rows_mut::<NP>(0).copy_from(&x);
+    let mut sinv = MatP::zeros();
+    if want_inverse {
+        for k in 0..NP {
+            let mut e = SVector::<f64, NP>::zeros();
+            e[k] = 1.0;
+            math::cholesky_solve_leading(&l, NP, &mut e);
+            for i in 0..NP {
+                sinv[(i, k)] = e[i] * d[i] * d[k];
+            }
+        }
+    }
+    steps.da.clear();
+    for f in 0..n.v.len() {
+        let w: SMatrix<f64, NP, 3> = n.w[f].fixed_rows::<NP>(0).into_owned();
+        let y = steps.vinv[f] * (-n.ga[f] - w.transpose() * x);
+        steps.da.push([y.x, y.y, y.z]);
+    }
+    Ok((dt, sinv))
 }
 
 /// Calibrates `camera` (its parameters are the starting point and hold the fixed values) on the
@@ -529,12 +640,20 @@ pub fn calibrate_from(
     let dof_eq18 = (3 * n_stars).saturating_sub(unknowns).max(1);
     let mu = |cost: f64| math::sqrt(cost / dof_eq18 as f64);
     // Every evaluation builds the normal equations with the cost, so an accepted trial point's
-    // equations serve the next iteration and, at the end, the covariance.
-    let mut n = problem.normal(&cam, &att)?;
+    // equations serve the next iteration and, at the end, the covariance. The trial point's
+    // equations, attitudes and steps live in buffers swapped with the current ones on acceptance.
+    let mut n = Normal::with_capacity(frames.len());
+    problem.normal(&cam, &att, &mut n)?;
+    let mut n2 = Normal::with_capacity(frames.len());
+    let mut a2 = Vec::with_capacity(frames.len());
+    let mut steps = Steps {
+        vinv: Vec::with_capacity(frames.len()),
+        da: Vec::with_capacity(frames.len()),
+    };
     let mut history = alloc::vec![mu(n.cost)];
     let mut lambda = match options.solver {
         Solver::GaussNewton => 0.0,
-        Solver::LevenbergMarquardt => 1e-3,
+        Solver::LevenbergMarquardt => 1e-6,
     };
     let mut converged = false;
     let mut iterations = 0;
@@ -542,20 +661,20 @@ pub fn calibrate_from(
         iterations += 1;
         let prev_mu = mu(n.cost);
         loop {
-            let (dt, da, _) = problem.solve(&n, lambda, false)?;
-            let (c2, a2) = problem.apply(&cam, &att, &dt, &da);
-            let trial = c2.validate().and_then(|()| problem.normal(&c2, &a2));
+            let (dt, _) = problem.solve(&n, lambda, false, &mut steps)?;
+            let c2 = problem.apply(&cam, &att, &dt, &steps.da, &mut a2);
+            let trial = c2.validate().and_then(|()| problem.normal(&c2, &a2, &mut n2));
             match (options.solver, trial) {
-                (Solver::GaussNewton, Ok(n2)) => {
+                (Solver::GaussNewton, Ok(())) => {
                     cam = c2;
-                    att = a2;
-                    n = n2;
+                    core::mem::swap(&mut att, &mut a2);
+                    core::mem::swap(&mut n, &mut n2);
                     break;
                 }
-                (Solver::LevenbergMarquardt, Ok(n2)) if n2.cost <= n.cost => {
+                (Solver::LevenbergMarquardt, Ok(())) if n2.cost <= n.cost => {
                     cam = c2;
-                    att = a2;
-                    n = n2;
+                    core::mem::swap(&mut att, &mut a2);
+                    core::mem::swap(&mut n, &mut n2);
                     lambda = (lambda * 0.1).max(1e-12);
                     break;
                 }
@@ -580,7 +699,7 @@ pub fn calibrate_from(
     }
     let cost = n.cost;
     // Covariance at the solution (undamped).
-    let (_, _, sinv) = problem.solve(&n, 0.0, true)?;
+    let (_, sinv) = problem.solve(&n, 0.0, true, &mut steps)?;
     let dof = 2 * n_stars - unknowns;
     let s2 = cost / dof as f64;
     let np = problem.free.len();

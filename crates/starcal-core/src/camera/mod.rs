@@ -33,7 +33,7 @@ pub mod brown;
 pub mod radial3;
 
 use crate::{math, Error, Vec2, Vec3};
-use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, SMatrix};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3x2, SMatrix};
 
 /// Number of camera parameters in a [`Camera`]'s parameter vector.
 pub const N_PARAMS: usize = 18;
@@ -219,6 +219,52 @@ pub struct Camera {
     pub temp_c: f64,
 }
 
+/// The derivatives of [`Camera::pixel_to_vector`] in factored form, from which any column of
+/// `∂S/∂params` is a few operations ([`VectorPartials::column`]): a fit that frees six of the
+/// eighteen parameters builds six columns instead of eighteen. [`Camera::pixel_to_vector_jac`]
+/// assembles the full matrix from it.
+///
+/// Every model's coefficients (`k1..s2` of the lens models, `a1..a7` of the angle model) act
+/// through a 2-vector: the ideal offset `e` for the lens models, `(α, 0)` for the angle model, so
+/// `∂S/∂c = G H` with `G = ∂S/∂e` (3x2) and `H = ∂e/∂c` (2x7).
+#[derive(Debug, Clone, Copy)]
+pub struct VectorPartials {
+    /// Body unit vector.
+    pub s: Vec3,
+    /// `∂S/∂(x, y)`.
+    pub ds_dpx: Matrix3x2<f64>,
+    /// `∂S/∂fx` and `∂S/∂fy`.
+    dfx: Vec3,
+    dfy: Vec3,
+    square: bool,
+    g: Matrix3x2<f64>,
+    h: SMatrix<f64, 2, 7>,
+    /// Index of the first of the seven coefficients ([`Param::K1`] or [`Param::A1`]);
+    /// [`N_PARAMS`] for a model without them.
+    coeff0: usize,
+}
+
+impl VectorPartials {
+    /// `∂S/∂p`.
+    #[inline]
+    pub fn column(&self, p: Param) -> Vec3 {
+        match p {
+            Param::F if self.square => self.dfx + self.dfy,
+            Param::F => self.dfx,
+            Param::Fy if self.square => Vec3::zeros(),
+            Param::Fy => self.dfy,
+            Param::X0 => -self.ds_dpx.column(0),
+            Param::Y0 => -self.ds_dpx.column(1),
+            _ => match p.index().checked_sub(self.coeff0) {
+                Some(k) if k < 7 => {
+                    self.g.column(0) * self.h[(0, k)] + self.g.column(1) * self.h[(1, k)]
+                }
+                _ => Vec3::zeros(),
+            },
+        }
+    }
+}
+
 /// Jacobians of [`Camera::pixel_to_vector_jac`].
 #[derive(Debug, Clone, Copy)]
 pub struct VectorJacobian {
@@ -378,6 +424,7 @@ impl Camera {
     /// Ideal offset from an observed offset, with `∂e/∂d` and `∂e/∂(k1..s2)` (7 columns).
     /// The angle model has no ideal offset: it is treated as the pinhole here (see
     /// [`Camera::pixel_to_vector`]).
+    #[inline(always)]
     pub fn undistort_offset(
         &self,
         d: Vec2,
@@ -450,6 +497,22 @@ impl Camera {
 
     /// Body unit vector of a pixel with its Jacobians.
     pub fn pixel_to_vector_jac(&self, px: &Vec2) -> Result<VectorJacobian, Error> {
+        let p = self.pixel_to_vector_partials(px)?;
+        let mut ds_dp = SMatrix::<f64, 3, N_PARAMS>::zeros();
+        for q in Param::ALL {
+            ds_dp.set_column(q.index(), &p.column(q));
+        }
+        Ok(VectorJacobian {
+            s: p.s,
+            ds_dpx: p.ds_dpx,
+            ds_dp,
+        })
+    }
+
+    /// Body unit vector of a pixel with its derivatives in factored form (the Jacobians of
+    /// [`Camera::pixel_to_vector_jac`], a column at a time).
+    #[inline(always)]
+    pub fn pixel_to_vector_partials(&self, px: &Vec2) -> Result<VectorPartials, Error> {
         if !px.x.is_finite() || !px.y.is_finite() {
             return Err(Error::NonFinite("pixel"));
         }
@@ -462,26 +525,25 @@ impl Camera {
         let w = Vec3::new(-e.x / fx, -e.y / fy, 1.0);
         let n = w.norm();
         let s = w / n;
-        let ds_dw: Matrix3<f64> = (Matrix3::identity() - s * s.transpose()) / n;
-        let dw_de = Matrix3x2::new(-1.0 / fx, 0.0, 0.0, -1.0 / fy, 0.0, 0.0);
-        let ds_de = ds_dw * dw_de;
-        let ds_dpx = ds_de * de_dd;
-        let mut ds_dp = SMatrix::<f64, 3, N_PARAMS>::zeros();
-        let dfx = ds_dw.column(0) * (e.x / (fx * fx));
-        let dfy = ds_dw.column(1) * (e.y / (fy * fy));
-        if self.square_pixels {
-            ds_dp.set_column(Param::F.index(), &(dfx + dfy));
-        } else {
-            ds_dp.set_column(Param::F.index(), &dfx);
-            ds_dp.set_column(Param::Fy.index(), &dfy);
-        }
-        ds_dp.set_column(Param::X0.index(), &(-ds_dpx.column(0)));
-        ds_dp.set_column(Param::Y0.index(), &(-ds_dpx.column(1)));
-        if matches!(self.model, Model::Radial3 | Model::Brown) {
-            let dc = ds_de * de_dc;
-            ds_dp.fixed_view_mut::<3, 7>(0, 4).copy_from(&dc);
-        }
-        Ok(VectorJacobian { s, ds_dpx, ds_dp })
+        // ∂S/∂W = (I - S Sᵀ) / |W|; W depends on e, fx, fy through its first two components
+        // only, so only the first two columns of ∂S/∂W are needed.
+        let c0 = (Vec3::x() - s * s.x) / n;
+        let c1 = (Vec3::y() - s * s.y) / n;
+        let ds_de = Matrix3x2::from_columns(&[c0 * (-1.0 / fx), c1 * (-1.0 / fy)]);
+        Ok(VectorPartials {
+            s,
+            ds_dpx: ds_de * de_dd,
+            dfx: c0 * (e.x / (fx * fx)),
+            dfy: c1 * (e.y / (fy * fy)),
+            square: self.square_pixels,
+            g: ds_de,
+            h: de_dc,
+            coeff0: if matches!(self.model, Model::Radial3 | Model::Brown) {
+                Param::K1.index()
+            } else {
+                N_PARAMS
+            },
+        })
     }
 
     /// Pixel of a body direction (need not be unit length).
@@ -550,18 +612,23 @@ impl Camera {
         Ok(out)
     }
 
-    /// Seed 000 eq. 11-13: pixel → body vector of the angle model (with Jacobians if `jac`).
-    fn angle_pixel_to_vector(&self, px: &Vec2, jac: bool) -> VectorJacobian {
+    /// Seed 000 eq. 11-13: pixel → body vector of the angle model (with derivatives if `jac`).
+    fn angle_pixel_to_vector(&self, px: &Vec2, jac: bool) -> VectorPartials {
         let (fx, fy) = (self.fx(), self.fy());
         let a = self.angle_a();
         let t = self.temp_c;
         let d = px - self.principal_point();
         let m = Vec2::new(d.x / fx, d.y / fy);
         let rho = m.norm();
-        let mut out = VectorJacobian {
+        let mut out = VectorPartials {
             s: Vec3::z(),
             ds_dpx: Matrix3x2::zeros(),
-            ds_dp: SMatrix::zeros(),
+            dfx: Vec3::zeros(),
+            dfy: Vec3::zeros(),
+            square: self.square_pixels,
+            g: Matrix3x2::zeros(),
+            h: SMatrix::zeros(),
+            coeff0: Param::A1.index(),
         };
         if rho < 1e-15 {
             // on the axis the azimuth is undefined; the model maps the centre to the boresight
@@ -583,22 +650,13 @@ impl Camera {
         let dw_dm = dw_du * du_dm + dw_dalpha * (u.transpose() * dalpha_drho);
         let dm_dpx = Matrix2::new(1.0 / fx, 0.0, 0.0, 1.0 / fy);
         out.ds_dpx = dw_dm * dm_dpx;
-        out.ds_dp
-            .set_column(Param::X0.index(), &(-out.ds_dpx.column(0)));
-        out.ds_dp
-            .set_column(Param::Y0.index(), &(-out.ds_dpx.column(1)));
-        let dfx = dw_dm.column(0) * (-m.x / fx);
-        let dfy = dw_dm.column(1) * (-m.y / fy);
-        if self.square_pixels {
-            out.ds_dp.set_column(Param::F.index(), &(dfx + dfy));
-        } else {
-            out.ds_dp.set_column(Param::F.index(), &dfx);
-            out.ds_dp.set_column(Param::Fy.index(), &dfy);
-        }
+        out.dfx = dw_dm.column(0) * (-m.x / fx);
+        out.dfy = dw_dm.column(1) * (-m.y / fy);
+        // ∂S/∂a_k = ∂W/∂α · basis_k: G = (∂W/∂α, 0), H = (basis; 0)
+        out.g.set_column(0, &dw_dalpha);
         let b = angle::basis(beta, t);
         for k in 0..7 {
-            out.ds_dp
-                .set_column(Param::A1.index() + k, &(dw_dalpha * b[k]));
+            out.h[(0, k)] = b[k];
         }
         out
     }

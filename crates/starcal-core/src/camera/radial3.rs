@@ -31,6 +31,7 @@ fn poly(k: &[f64; 3], r2: f64) -> (f64, f64) {
 /// image of no direction of this model (its ideal radius is reached from a smaller observed
 /// radius too), and the inverse would silently answer for the other branch. (Found by fuzzing
 /// the model inverses.)
+#[inline]
 pub fn check_fold(d: &Vec2, k: &[f64; 3]) -> Result<(), Error> {
     let r2 = d.x * d.x + d.y * d.y;
     let (dd, ddd) = poly(k, r2);
@@ -44,6 +45,7 @@ pub fn check_fold(d: &Vec2, k: &[f64; 3]) -> Result<(), Error> {
 }
 
 /// Ideal offset `e` from observed offset `d` (eq. 4-5), with `∂e/∂d` and `∂e/∂(k1,k2,k3)`.
+#[inline]
 pub fn undistort(d: Vec2, k: &[f64; 3]) -> (Vec2, Matrix2<f64>, SMatrix<f64, 2, 3>) {
     let r2 = d.x * d.x + d.y * d.y;
     let (dr, ddr) = poly(k, r2);
