@@ -69,11 +69,15 @@ fn bench_ekf(c: &mut Criterion) {
             )
             .unwrap();
             g.bench_with_input(BenchmarkId::from_parameter(pairs), &n, |b, &n| {
-                b.iter_batched_ref(
-                    || f0.clone(),
-                    |f| f.update(&cam, black_box(&stars[..n]), -10.0),
-                    criterion::BatchSize::SmallInput,
-                );
+                // each iteration updates a fresh copy of the same filter (a 1.6 kB copy, hot in
+                // L1, included in the time); a batch of copies made beforehand
+                // (`iter_batched_ref`) would time cache misses on them instead
+                b.iter(|| {
+                    let mut f = f0.clone();
+                    let r = f.update(&cam, black_box(&stars[..n]), -10.0);
+                    black_box(&f);
+                    r
+                });
             });
         }
         g.finish();

@@ -17,7 +17,7 @@ fn main() {
         args.get(1),
         args.get(2).and_then(|s| s.parse::<usize>().ok()),
     ) else {
-        eprintln!("usage: starcal-icount OP N   (OP: quest/3 quest/10 quest/50 ekf_update/3 ekf_update/45 ekf_update_info/45 calibrate/18)");
+        eprintln!("usage: starcal-icount OP N   (OP: quest/3 quest/10 quest/50 ekf_update/3 ekf_update/45 ekf_update_info/3 ekf_update_info/45 calibrate/18)");
         std::process::exit(2);
     };
     match op.as_str() {
@@ -28,7 +28,7 @@ fn main() {
                 black_box(quest(black_box(&b), black_box(&v), None).unwrap());
             }
         }
-        "ekf_update/3" | "ekf_update/45" | "ekf_update_info/45" => {
+        "ekf_update/3" | "ekf_update/45" | "ekf_update_info/3" | "ekf_update_info/45" => {
             let (cam, stars) = ekf_input();
             let k = if op.ends_with("/3") { 3 } else { 10 };
             let form = if op.starts_with("ekf_update_info") {

@@ -201,6 +201,9 @@ pub struct Ekf<const N: usize> {
     /// Lower Cholesky factor of the information matrix `P⁻¹` (scaled): the state of the
     /// information form, which so needs no inverse per frame.
     l_info: Mx,
+    /// The information matrix itself, `L Lᵀ`, kept beside its factor so that a frame adds its
+    /// information without forming the product.
+    y_info: Mx,
     scale: Vx,
     inv_scale: Vx,
     config: EkfConfig,
@@ -251,6 +254,7 @@ impl<const N: usize> Ekf<N> {
             x: x0,
             p: Mx::identity(),
             l_info: Mx::identity(),
+            y_info: Mx::identity(),
             inv_scale: scale.map(|s| 1.0 / s),
             scale,
             config,
@@ -273,6 +277,7 @@ impl<const N: usize> Ekf<N> {
         );
         self.p = Mx::identity() * (g * g);
         self.l_info = Mx::identity() * (1.0 / g);
+        self.y_info = Mx::identity() * (1.0 / (g * g));
         self.health.nis_mean = 1.0;
         self.health.locked_frames = 0;
     }
@@ -359,6 +364,7 @@ impl<const N: usize> Ekf<N> {
                     .cholesky()
                     .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
                     .inverse();
+                self.y_info = y;
                 self.l_info = y
                     .cholesky()
                     .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?
@@ -408,52 +414,6 @@ impl<const N: usize> Ekf<N> {
             sig2 *= (n * (n - 1) / 2) as f64 / (2 * n - 3) as f64;
         }
         let mut rep = UpdateReport::default();
-        // screening of wrong identifications on the predicted innovations
-        let mut wrong = [false; N];
-        if self.config.screen_stars && n >= 4 {
-            // squared normalised innovations of every pair, once (the median commutes with the
-            // square, so the screen runs on squares: floor = gate, factor squared)
-            let mut e = [[0.0; N]; N];
-            let mut e_max: f64 = 0.0;
-            for i in 0..n {
-                for j in i + 1..n {
-                    let (li, lj) = (&lin[i], &lin[j]);
-                    let cphi = li.u.dot(&lj.u);
-                    let h = cphi * li.sin_a * lj.sin_a + li.cos_a * lj.cos_a;
-                    let z = li.inertial.dot(&lj.inertial);
-                    let r = 2.0 * sig2 * (1.0 - z * z).max(0.0) + 1e-24;
-                    let v = (z - h) * (z - h) / r;
-                    e[i][j] = v;
-                    e[j][i] = v;
-                    e_max = e_max.max(v);
-                }
-            }
-            let err = |i: usize, j: usize| e[i][j];
-            let mut scratch = [0.0; N];
-            let mut scores = [0.0; N];
-            // a star is flagged only above the floor (the gate): with every pair within it,
-            // nothing can be (the common case costs no sorting); NaN pairs go to the screen
-            let all_within = e_max <= self.config.gate;
-            rep.stars_rejected = if all_within {
-                0
-            } else {
-                crate::attitude::screen::screen(
-                    n,
-                    err,
-                    self.config.gate,
-                    crate::attitude::SCREEN_FACTOR * crate::attitude::SCREEN_FACTOR,
-                    &mut scratch,
-                    &mut scores,
-                    &mut wrong,
-                )
-            };
-            for (i, w) in wrong.iter().enumerate().take(n.min(64)) {
-                if *w {
-                    rep.rejected_mask |= 1 << i;
-                }
-            }
-        }
-        let mut sum_e2 = 0.0;
         // information form accumulators
         let mut info = Mx::zeros();
         let mut info_b = Vx::zeros();
@@ -461,108 +421,212 @@ impl<const N: usize> Ekf<N> {
         // information form: Ȳ = L Lᵀ and the reciprocal diagonal for the forward substitutions
         let l_bar = self.l_info;
         let inv_diag: [f64; NX] = core::array::from_fn(|k| 1.0 / l_bar[(k, k)]);
-        let mut pm: [[f64; NX]; NX] =
+        let pm_bar: [[f64; NX]; NX] =
             core::array::from_fn(|a| core::array::from_fn(|b| p_bar[(a, b)]));
-        let mut x = x_bar;
-        for i in 0..n {
-            for j in i + 1..n {
-                if wrong[i] || wrong[j] {
-                    rep.pairs_rejected += 1;
-                    continue;
-                }
-                let (li, lj) = (&lin[i], &lin[j]);
-                let cphi = li.u.dot(&lj.u);
-                let h = cphi * li.sin_a * lj.sin_a + li.cos_a * lj.cos_a;
-                let z = li.inertial.dot(&lj.inertial);
-                let gi = cphi * li.cos_a * lj.sin_a - li.sin_a * lj.cos_a;
-                let gj = cphi * li.sin_a * lj.cos_a - li.cos_a * lj.sin_a;
-                let mut hrow = Vx::zeros();
-                for k in 0..NX {
-                    hrow[k] = (gi * li.basis[k] + gj * lj.basis[k]) * self.scale[k];
-                }
-                let sin2 = (1.0 - z * z).max(0.0);
-                let r = 2.0 * sig2 * sin2 + 1e-24;
-                let nu0 = z - h;
-                // interstar-angle error, linearised: Δθ = -Δcos θ / sin θ (no acos in the loop)
-                sum_e2 += nu0 * nu0 / sin2.max(1e-30);
-                match self.config.form {
-                    UpdateForm::SequentialJoseph => {
-                        let mut nu = nu0;
-                        let mut pht = [0.0; NX];
-                        for a in 0..NX {
-                            nu -= hrow[a] * (x[a] - x_bar[a]);
-                            let mut acc = 0.0;
-                            for b in 0..NX {
-                                acc += pm[a][b] * hrow[b];
-                            }
-                            pht[a] = acc;
-                        }
-                        let mut s = r;
-                        for a in 0..NX {
-                            s += hrow[a] * pht[a];
-                        }
-                        // gate on this pair's NIS against the current covariance
-                        if nu * nu > self.config.gate * s {
-                            rep.pairs_rejected += 1;
-                            continue;
-                        }
-                        let inv_s = 1.0 / s;
-                        rep.pairs_used += 1;
-                        rep.nis += nu * nu * inv_s;
-                        let k: [f64; NX] = core::array::from_fn(|a| pht[a] * inv_s);
-                        for a in 0..NX {
-                            x[a] += k[a] * nu;
-                        }
-                        // Joseph form expanded to O(n²), upper triangle then mirrored so that P
-                        // stays exactly symmetric:
-                        // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
-                        for a in 0..NX {
-                            let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
-                            for b in a..NX {
-                                pm[a][b] += -ka * pht[b] - pa * k[b] + ska * k[b];
-                            }
-                        }
-                        for a in 1..NX {
-                            for b in 0..a {
-                                pm[a][b] = pm[b][a];
-                            }
-                        }
+        // Information form: within a frame (one temperature t) the measurement depends on the
+        // state through four combinations only. ∂α/∂a = (β³, β², β, τ) with τ = (t³, t², t, 1)
+        // the same for every star, so a pair's (scaled) row is H = E q with
+        //   q = (g_i β_i³ + g_j β_j³, g_i β_i² + g_j β_j², g_i β_i + g_j β_j, g_i + g_j)
+        // and E the sparse 7x4 map below (row k has the single entry e_val[k] in column
+        // e_col[k]). Then S = r + qᵀ P₄ q with P₄ = Eᵀ P̄ E, and the frame's information
+        // Σ Hᵀ R⁻¹ H = E (Σ q qᵀ / r) Eᵀ: 4x4 sums per pair instead of 7x7.
+        let tau = [temp_c * temp_c * temp_c, temp_c * temp_c, temp_c, 1.0];
+        let e_col: [usize; NX] = [0, 1, 2, 3, 3, 3, 3];
+        let e_val: [f64; NX] =
+            core::array::from_fn(|k| self.scale[k] * if k < 3 { 1.0 } else { tau[k - 3] });
+        let mut p4 = [[0.0; 4]; 4];
+        if self.config.form == UpdateForm::Information {
+            // V = L⁻¹ E by forward substitution (Ȳ = L Lᵀ, P̄ = Ȳ⁻¹), P₄ = Vᵀ V
+            let mut v = [[0.0; 4]; NX];
+            for m in 0..4 {
+                for c in 0..NX {
+                    let mut acc = if e_col[c] == m { e_val[c] } else { 0.0 };
+                    for a in 0..c {
+                        acc -= l_bar[(c, a)] * v[a][m];
                     }
-                    UpdateForm::Information => {
-                        // S = hᵀ P̄ h = hᵀ Ȳ⁻¹ h = |L⁻¹ h|² (forward substitution, Ȳ = L Lᵀ)
-                        let mut v = [0.0; NX];
-                        let mut s_pred = r;
-                        for c in 0..NX {
-                            let mut acc = hrow[c];
-                            for a in 0..c {
-                                acc -= l_bar[(c, a)] * v[a];
-                            }
-                            v[c] = acc * inv_diag[c];
-                            s_pred += v[c] * v[c];
-                        }
-                        if nu0 * nu0 / s_pred > self.config.gate {
-                            rep.pairs_rejected += 1;
-                            continue;
-                        }
-                        rep.pairs_used += 1;
-                        rep.nis += nu0 * nu0 / s_pred;
-                        let w = 1.0 / r;
-                        // upper triangle only; mirrored after the loop
-                        for a in 0..NX {
-                            let ha = hrow[a] * w;
-                            for b in a..NX {
-                                info[(a, b)] += ha * hrow[b];
-                            }
-                            info_b[a] += ha * nu0;
-                        }
+                    v[c][m] = acc * inv_diag[c];
+                }
+            }
+            for m in 0..4 {
+                for k in m..4 {
+                    let mut acc = 0.0;
+                    for row in &v {
+                        acc += row[m] * row[k];
                     }
+                    p4[m][k] = acc;
+                    p4[k][m] = acc;
                 }
             }
         }
-        for a in 0..NX {
-            for b in 0..a {
-                info[(a, b)] = info[(b, a)];
+        // One pass over the pairs, leaving out the pairs of `wrong` stars: the sequential form's
+        // state, or the information form's sums, with the counts and the interstar error.
+        let pass = |wrong: &[bool; N]| {
+            let mut ps = Pass {
+                x: x_bar,
+                pm: pm_bar,
+                m4: [0.0; 10],
+                b4: [0.0; 4],
+                pairs_used: 0,
+                pairs_rejected: 0,
+                nis: 0.0,
+                sum_e2: 0.0,
+                beyond: false,
+            };
+            let (x, pm, m4, b4) = (&mut ps.x, &mut ps.pm, &mut ps.m4, &mut ps.b4);
+            for i in 0..n {
+                for j in i + 1..n {
+                    if wrong[i] || wrong[j] {
+                        ps.pairs_rejected += 1;
+                        continue;
+                    }
+                    let (li, lj) = (&lin[i], &lin[j]);
+                    let PairPred {
+                        cphi,
+                        nu: nu0,
+                        sin2,
+                        r,
+                    } = pair_pred(li, lj, sig2);
+                    // beyond the gate on the predicted noise alone: the frame is screened
+                    ps.beyond |= nu0 * nu0 > self.config.gate * r;
+                    let gi = cphi * li.cos_a * lj.sin_a - li.sin_a * lj.cos_a;
+                    let gj = cphi * li.sin_a * lj.cos_a - li.cos_a * lj.sin_a;
+                    // interstar-angle error, linearised: Δθ = -Δcos θ / sin θ (no acos in the loop)
+                    ps.sum_e2 += nu0 * nu0 / sin2.max(1e-30);
+                    match self.config.form {
+                        UpdateForm::SequentialJoseph => {
+                            let hrow: [f64; NX] = core::array::from_fn(|k| {
+                                (gi * li.basis[k] + gj * lj.basis[k]) * self.scale[k]
+                            });
+                            let mut nu = nu0;
+                            let mut pht = [0.0; NX];
+                            for a in 0..NX {
+                                nu -= hrow[a] * (x[a] - x_bar[a]);
+                                let mut acc = 0.0;
+                                for b in 0..NX {
+                                    acc += pm[a][b] * hrow[b];
+                                }
+                                pht[a] = acc;
+                            }
+                            let mut s = r;
+                            for a in 0..NX {
+                                s += hrow[a] * pht[a];
+                            }
+                            // gate on this pair's NIS against the current covariance
+                            if nu * nu > self.config.gate * s {
+                                ps.pairs_rejected += 1;
+                                continue;
+                            }
+                            let inv_s = 1.0 / s;
+                            ps.pairs_used += 1;
+                            ps.nis += nu * nu * inv_s;
+                            let k: [f64; NX] = core::array::from_fn(|a| pht[a] * inv_s);
+                            for a in 0..NX {
+                                x[a] += k[a] * nu;
+                            }
+                            // Joseph form expanded to O(n²), upper triangle then mirrored so that P
+                            // stays exactly symmetric:
+                            // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
+                            for a in 0..NX {
+                                let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
+                                for b in a..NX {
+                                    pm[a][b] += -ka * pht[b] - pa * k[b] + ska * k[b];
+                                }
+                            }
+                            for a in 1..NX {
+                                for b in 0..a {
+                                    pm[a][b] = pm[b][a];
+                                }
+                            }
+                        }
+                        UpdateForm::Information => {
+                            let q = [
+                                gi * li.basis[0] + gj * lj.basis[0],
+                                gi * li.basis[1] + gj * lj.basis[1],
+                                gi * li.basis[2] + gj * lj.basis[2],
+                                gi + gj,
+                            ];
+                            // S = hᵀ P̄ h = qᵀ P₄ q
+                            let pq: [f64; 4] = core::array::from_fn(|m| {
+                                p4[m][0] * q[0]
+                                    + p4[m][1] * q[1]
+                                    + p4[m][2] * q[2]
+                                    + p4[m][3] * q[3]
+                            });
+                            let s_pred =
+                                r + q[0] * pq[0] + q[1] * pq[1] + q[2] * pq[2] + q[3] * pq[3];
+                            if nu0 * nu0 > self.config.gate * s_pred {
+                                ps.pairs_rejected += 1;
+                                continue;
+                            }
+                            ps.pairs_used += 1;
+                            ps.nis += nu0 * nu0 / s_pred;
+                            let w = 1.0 / r;
+                            // upper triangle of Σ w q qᵀ (packed row by row), expanded after the loop
+                            let wq = [q[0] * w, q[1] * w, q[2] * w, q[3] * w];
+                            m4[0] += wq[0] * q[0];
+                            m4[1] += wq[0] * q[1];
+                            m4[2] += wq[0] * q[2];
+                            m4[3] += wq[0] * q[3];
+                            m4[4] += wq[1] * q[1];
+                            m4[5] += wq[1] * q[2];
+                            m4[6] += wq[1] * q[3];
+                            m4[7] += wq[2] * q[2];
+                            m4[8] += wq[2] * q[3];
+                            m4[9] += wq[3] * q[3];
+                            for m in 0..4 {
+                                b4[m] += wq[m] * nu0;
+                            }
+                        }
+                    }
+                }
             }
+            ps
+        };
+        let mut wrong = [false; N];
+        let mut ps = pass(&wrong);
+        // Screening of wrong identifications on the predicted innovations, only when some pair
+        // is beyond the gate (with every pair within it no star can be flagged, and the common
+        // case costs one pass); then the pass is redone without the flagged stars.
+        if self.config.screen_stars && n >= 4 && ps.beyond {
+            // squared normalised innovations (the median commutes with the square, so the
+            // screen runs on squares: floor = gate, factor squared); NaN pairs go to the screen
+            let err = |i: usize, j: usize| {
+                let p = pair_pred(&lin[i], &lin[j], sig2);
+                p.nu * p.nu / p.r
+            };
+            let mut scratch = [0.0; N];
+            let mut scores = [0.0; N];
+            rep.stars_rejected = crate::attitude::screen::screen(
+                n,
+                err,
+                self.config.gate,
+                crate::attitude::SCREEN_FACTOR * crate::attitude::SCREEN_FACTOR,
+                &mut scratch,
+                &mut scores,
+                &mut wrong,
+            );
+            for (i, w) in wrong.iter().enumerate().take(n.min(64)) {
+                if *w {
+                    rep.rejected_mask |= 1 << i;
+                }
+            }
+            if rep.stars_rejected > 0 {
+                ps = pass(&wrong);
+            }
+        }
+        rep.pairs_used = ps.pairs_used;
+        rep.pairs_rejected = ps.pairs_rejected;
+        rep.nis = ps.nis;
+        let (mut x, pm, m4, b4, sum_e2) = (ps.x, ps.pm, ps.m4, ps.b4, ps.sum_e2);
+        // Σ Hᵀ R⁻¹ H = E M₄ Eᵀ and Σ Hᵀ R⁻¹ ν = E b₄
+        for a in 0..NX {
+            for b in a..NX {
+                // e_col is non-decreasing, so (e_col[a], e_col[b]) is in m4's upper triangle
+                let v = e_val[a] * e_val[b] * m4[PACKED4[e_col[a]][e_col[b]]];
+                info[(a, b)] = v;
+                info[(b, a)] = v;
+            }
+            info_b[a] = e_val[a] * b4[e_col[a]];
         }
         rep.rms_before = math::sqrt(sum_e2 / (n * (n - 1) / 2) as f64);
         if self.config.form == UpdateForm::SequentialJoseph {
@@ -570,12 +634,21 @@ impl<const N: usize> Ekf<N> {
         }
         if self.config.form == UpdateForm::Information && rep.pairs_used > 0 {
             // Y⁺ = Ȳ + Σ Hᵀ R⁻¹ H, x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν: one Cholesky, no inverse
-            let y_post = l_bar * l_bar.transpose() + info;
-            let chol = y_post
-                .cholesky()
-                .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?;
-            x = x_bar + chol.solve(&info_b);
-            self.l_info = chol.l();
+            let y_post = self.y_info + info;
+            let mut l = y_post;
+            if !math::cholesky_leading(&mut l, NX) {
+                return Err(Error::NotPositiveDefinite("EKF information matrix"));
+            }
+            for a in 0..NX {
+                for b in a + 1..NX {
+                    l[(a, b)] = 0.0;
+                }
+            }
+            let mut dx = info_b;
+            math::cholesky_solve_leading(&l, NX, &mut dx);
+            x = x_bar + dx;
+            self.l_info = l;
+            self.y_info = y_post;
         }
         for k in 0..NX {
             self.x[k] = x[k] * self.scale[k];
@@ -616,6 +689,49 @@ impl<const N: usize> Ekf<N> {
         Vx::from_fn(|k, _| self.x[k] * self.inv_scale[k])
     }
 }
+
+/// A pair's measurement at the predicted state: `cos φ` of the azimuths, the innovation
+/// `ν = z - h`, `sin² θ` of the catalog angle and the variance `r = 2 σ² sin² θ` (+ a floor).
+struct PairPred {
+    cphi: f64,
+    nu: f64,
+    sin2: f64,
+    r: f64,
+}
+
+// always inlined: called once per pair in the update's inner loop (15 % of the update's
+// instructions when it is a call, scripts/icount)
+#[allow(clippy::inline_always)]
+#[inline(always)]
+fn pair_pred(li: &StarLin, lj: &StarLin, sig2: f64) -> PairPred {
+    let cphi = li.u.dot(&lj.u);
+    let h = cphi * li.sin_a * lj.sin_a + li.cos_a * lj.cos_a;
+    let z = li.inertial.dot(&lj.inertial);
+    let sin2 = (1.0 - z * z).max(0.0);
+    PairPred {
+        cphi,
+        nu: z - h,
+        sin2,
+        r: 2.0 * sig2 * sin2 + 1e-24,
+    }
+}
+
+/// The result of one pass over a frame's pairs ([`Ekf::update`]).
+struct Pass {
+    x: Vx,
+    pm: [[f64; NX]; NX],
+    m4: [f64; 10],
+    b4: [f64; 4],
+    pairs_used: usize,
+    pairs_rejected: usize,
+    nis: f64,
+    sum_e2: f64,
+    beyond: bool,
+}
+
+/// Index of entry `(m, k)`, `m <= k`, of a symmetric 4x4 matrix packed row by row (upper
+/// triangle).
+const PACKED4: [[usize; 4]; 4] = [[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 7, 8], [3, 6, 8, 9]];
 
 /// Covariance `(L Lᵀ)⁻¹` from the Cholesky factor `L` of an information matrix.
 fn info_to_cov(l: &Mx) -> Mx {

@@ -96,13 +96,14 @@ pub fn cholesky_leading<const N: usize>(a: &mut nalgebra::SMatrix<f64, N, N>, n:
             return false;
         }
         let d = sqrt(d);
+        let inv = 1.0 / d;
         a[(j, j)] = d;
         for i in j + 1..n {
             let mut v = a[(i, j)];
             for k in 0..j {
                 v -= a[(i, k)] * a[(j, k)];
             }
-            a[(i, j)] = v / d;
+            a[(i, j)] = v * inv;
         }
     }
     true
@@ -116,19 +117,25 @@ pub fn cholesky_solve_leading<const N: usize>(
     b: &mut nalgebra::SVector<f64, N>,
 ) {
     let n = n.min(N);
+    // the reciprocals first (independent divisions), so the substitutions are chains of
+    // multiplications only
+    let mut inv = [0.0; N];
+    for i in 0..n {
+        inv[i] = 1.0 / l[(i, i)];
+    }
     for i in 0..n {
         let mut v = b[i];
         for k in 0..i {
             v -= l[(i, k)] * b[k];
         }
-        b[i] = v / l[(i, i)];
+        b[i] = v * inv[i];
     }
     for i in (0..n).rev() {
         let mut v = b[i];
         for k in i + 1..n {
             v -= l[(k, i)] * b[k];
         }
-        b[i] = v / l[(i, i)];
+        b[i] = v * inv[i];
     }
 }
 

@@ -663,7 +663,9 @@ pub fn calibrate_from(
         loop {
             let (dt, _) = problem.solve(&n, lambda, false, &mut steps)?;
             let c2 = problem.apply(&cam, &att, &dt, &steps.da, &mut a2);
-            let trial = c2.validate().and_then(|()| problem.normal(&c2, &a2, &mut n2));
+            let trial = c2
+                .validate()
+                .and_then(|()| problem.normal(&c2, &a2, &mut n2));
             match (options.solver, trial) {
                 (Solver::GaussNewton, Ok(())) => {
                     cam = c2;

@@ -424,6 +424,9 @@ impl Camera {
     /// Ideal offset from an observed offset, with `∂e/∂d` and `∂e/∂(k1..s2)` (7 columns).
     /// The angle model has no ideal offset: it is treated as the pinhole here (see
     /// [`Camera::pixel_to_vector`]).
+    // always inlined: in the calibration's per-star loop the call and its 2x7 return copy cost
+    // about a tenth of the calibration (instruction counts, scripts/icount)
+    #[allow(clippy::inline_always)]
     #[inline(always)]
     pub fn undistort_offset(
         &self,
@@ -511,6 +514,7 @@ impl Camera {
 
     /// Body unit vector of a pixel with its derivatives in factored form (the Jacobians of
     /// [`Camera::pixel_to_vector_jac`], a column at a time).
+    #[allow(clippy::inline_always)] // as undistort_offset: the calibration's per-star loop
     #[inline(always)]
     pub fn pixel_to_vector_partials(&self, px: &Vec2) -> Result<VectorPartials, Error> {
         if !px.x.is_finite() || !px.y.is_finite() {
