@@ -8,7 +8,7 @@
 #![allow(clippy::needless_pass_by_value)] // pyo3 extracts arguments by value
 
 use numpy::ndarray::{Array1, Array2};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -223,6 +223,73 @@ fn quest<'py>(
         .detach(|| attitude::quest(&b, &v, w.as_deref()))
         .map_err(err)?;
     Ok((quat_array(py, s.quaternion), s.lambda_max, s.loss))
+}
+
+/// QUEST on many frames in one call (the batch form of `quest`, GIL released): body and
+/// inertial (F, N, 3), weights (F, N) or None; returns quaternions (F, 4), lambda_max (F,) and
+/// loss (F,). An error names the frame.
+#[pyfunction]
+#[pyo3(signature = (body, inertial, weights=None))]
+#[allow(clippy::type_complexity)]
+fn quest_batch<'py>(
+    py: Python<'py>,
+    body: PyReadonlyArray3<'_, f64>,
+    inertial: PyReadonlyArray3<'_, f64>,
+    weights: Option<PyReadonlyArray2<'_, f64>>,
+) -> PyResult<(
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+)> {
+    let (b, v) = (body.as_array(), inertial.as_array());
+    let (nf, ns) = (b.shape()[0], b.shape()[1]);
+    if b.shape()[2] != 3 {
+        return Err(shape_err("body", "(F, N, 3)", b.shape()));
+    }
+    if v.shape() != b.shape() {
+        return Err(shape_err("inertial", "that of body (F, N, 3)", v.shape()));
+    }
+    let bv: Vec<Vec3> = b
+        .rows()
+        .into_iter()
+        .map(|r| Vec3::new(r[0], r[1], r[2]))
+        .collect();
+    let vv: Vec<Vec3> = v
+        .rows()
+        .into_iter()
+        .map(|r| Vec3::new(r[0], r[1], r[2]))
+        .collect();
+    let wv: Option<Vec<f64>> = match &weights {
+        Some(w) => {
+            let w = w.as_array();
+            if w.shape() != [nf, ns] {
+                return Err(shape_err("weights", "(F, N)", w.shape()));
+            }
+            Some(w.iter().copied().collect())
+        }
+        None => None,
+    };
+    let res = py.detach(|| {
+        let mut q = Vec::with_capacity(nf);
+        for f in 0..nf {
+            let (lo, hi) = (f * ns, (f + 1) * ns);
+            let w = wv.as_ref().map(|w| &w[lo..hi]);
+            match attitude::quest(&bv[lo..hi], &vv[lo..hi], w) {
+                Ok(s) => q.push(s),
+                Err(e) => return Err((f, e)),
+            }
+        }
+        Ok(q)
+    });
+    let sols = res.map_err(|(f, e)| StarcalError::new_err(format!("frame {f}: {e}")))?;
+    let quat = Array2::from_shape_fn((nf, 4), |(f, k)| sols[f].quaternion.to_array()[k]);
+    let lam: Array1<f64> = sols.iter().map(|s| s.lambda_max).collect();
+    let loss: Array1<f64> = sols.iter().map(|s| s.loss).collect();
+    Ok((
+        quat.into_pyarray(py),
+        lam.into_pyarray(py),
+        loss.into_pyarray(py),
+    ))
 }
 
 /// Davenport q-method: quaternion (4,).
@@ -1098,6 +1165,107 @@ impl PyEkf {
         Ok(out)
     }
 
+    /// Processes many frames in one call (the batch form of `update`, GIL released): rows of
+    /// stars with their frame id (M,), pixels, catalog ra_deg, dec_deg (M,) and temp_c (M,);
+    /// the rows of a frame are consecutive and its temperature is that of its first row. Returns
+    /// a dict of arrays, one entry per frame: frame, pairs_used, pairs_rejected, nis,
+    /// rms_before_arcsec, and x, sigma (F, 7) after each frame. On an error the frames before it
+    /// stay applied and the error names the frame.
+    #[allow(clippy::too_many_arguments)]
+    fn update_batch<'py>(
+        &mut self,
+        py: Python<'py>,
+        frame: PyReadonlyArray1<'_, i64>,
+        x_px: PyReadonlyArray1<'_, f64>,
+        y_px: PyReadonlyArray1<'_, f64>,
+        ra_deg: PyReadonlyArray1<'_, f64>,
+        dec_deg: PyReadonlyArray1<'_, f64>,
+        temp_c: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        use starcal_core::ekf::{EkfStar, UpdateReport};
+        let (fr, x, y, r, d, t) = (
+            frame.as_array(),
+            x_px.as_array(),
+            y_px.as_array(),
+            ra_deg.as_array(),
+            dec_deg.as_array(),
+            temp_c.as_array(),
+        );
+        let m = fr.len();
+        if [x.len(), y.len(), r.len(), d.len(), t.len()] != [m; 5] {
+            return Err(PyValueError::new_err(
+                "frame, x_px, y_px, ra_deg, dec_deg, temp_c must have the same length",
+            ));
+        }
+        // frames as runs of equal ids; an id seen again later is an error (unsorted rows)
+        let mut runs: Vec<(i64, usize, usize)> = Vec::new();
+        for i in 0..m {
+            match runs.last_mut() {
+                Some(last) if last.0 == fr[i] => last.2 = i + 1,
+                _ => {
+                    if runs.iter().any(|run| run.0 == fr[i]) {
+                        return Err(PyValueError::new_err(format!(
+                            "row {i}: frame {} appears again after other frames (the rows of a frame must be consecutive)",
+                            fr[i]
+                        )));
+                    }
+                    runs.push((fr[i], i, i + 1));
+                }
+            }
+        }
+        let stars: Vec<EkfStar> = (0..m)
+            .map(|i| EkfStar {
+                px: Vec2::new(x[i], y[i]),
+                inertial: radec_deg_to_vec(r[i], d[i]),
+            })
+            .collect();
+        let temps: Vec<f64> = runs.iter().map(|run| t[run.1]).collect();
+        let cam = self.camera;
+        let ekf = &mut self.inner;
+        let (reps, xs, sig, failed) = py.detach(|| {
+            let mut reps: Vec<UpdateReport> = Vec::with_capacity(runs.len());
+            let mut xs = Vec::with_capacity(runs.len());
+            let mut sig = Vec::with_capacity(runs.len());
+            for (k, run) in runs.iter().enumerate() {
+                match ekf.update(&cam, &stars[run.1..run.2], temps[k]) {
+                    Ok(rep) => {
+                        reps.push(rep);
+                        xs.push(ekf.x);
+                        sig.push(ekf.sigma());
+                    }
+                    Err(e) => return (reps, xs, sig, Some((run.0, e))),
+                }
+            }
+            (reps, xs, sig, None)
+        });
+        if let Some((id, e)) = failed {
+            return Err(StarcalError::new_err(format!("frame {id}: {e}")));
+        }
+        let nf = reps.len();
+        let out = PyDict::new(py);
+        let ids: Array1<i64> = runs.iter().map(|run| run.0).collect();
+        out.set_item("frame", ids.into_pyarray(py))?;
+        let col = |f: &dyn Fn(&UpdateReport) -> f64| -> Array1<f64> { reps.iter().map(f).collect() };
+        let used: Array1<i64> = reps.iter().map(|r| r.pairs_used as i64).collect();
+        let rejected: Array1<i64> = reps.iter().map(|r| r.pairs_rejected as i64).collect();
+        out.set_item("pairs_used", used.into_pyarray(py))?;
+        out.set_item("pairs_rejected", rejected.into_pyarray(py))?;
+        out.set_item("nis", col(&|r| r.nis).into_pyarray(py))?;
+        out.set_item(
+            "rms_before_arcsec",
+            col(&|r| r.rms_before * starcal_core::ARCSEC_PER_RAD).into_pyarray(py),
+        )?;
+        out.set_item(
+            "x",
+            Array2::from_shape_fn((nf, 7), |(f, k)| xs[f][k]).into_pyarray(py),
+        )?;
+        out.set_item(
+            "sigma",
+            Array2::from_shape_fn((nf, 7), |(f, k)| sig[f][k]).into_pyarray(py),
+        )?;
+        Ok(out)
+    }
+
     /// Current estimate a1..a7, shape (7,).
     #[getter]
     fn x<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
@@ -1140,6 +1308,7 @@ fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEkf>()?;
     m.add_function(wrap_pyfunction!(fit_angle_model, m)?)?;
     m.add_function(wrap_pyfunction!(quest, m)?)?;
+    m.add_function(wrap_pyfunction!(quest_batch, m)?)?;
     m.add_function(wrap_pyfunction!(qmethod, m)?)?;
     m.add_function(wrap_pyfunction!(attitude_covariance, m)?)?;
     m.add_function(wrap_pyfunction!(attitude_matrix, m)?)?;

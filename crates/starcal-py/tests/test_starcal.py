@@ -140,6 +140,82 @@ def test_lens_trace_and_angle_model_fit():
     assert np.degrees(rms) < 0.0015
 
 
+def test_quest_batch_is_quest_frame_by_frame_bit_for_bit():
+    rng = np.random.default_rng(5)
+    nf, ns = 50, 8
+    v = rng.normal(size=(nf, ns, 3)) * [0.1, 0.1, 1.0]
+    v /= np.linalg.norm(v, axis=2, keepdims=True)
+    body = v + rng.normal(scale=1e-5, size=v.shape)
+    w = rng.uniform(0.5, 2.0, size=(nf, ns))
+    for weights in (None, w):
+        r = starcal.quest_batch(body, v, weights)
+        assert r.quaternion.shape == (nf, 4) and r.loss.shape == (nf,)
+        for f in range(nf):
+            one = starcal.quest(body[f], v[f], None if weights is None else weights[f])
+            assert np.array_equal(r.quaternion[f], one.quaternion)
+            assert r.lambda_max[f] == one.lambda_max and r.loss[f] == one.loss
+    bad = body.copy()
+    bad[7, 2, 0] = np.nan
+    with pytest.raises(starcal.StarcalError, match="frame 7"):
+        starcal.quest_batch(bad, v)
+    with pytest.raises(ValueError, match=r"\(F, N, 3\)"):
+        starcal.quest_batch(body[..., :2], v[..., :2])
+    with pytest.raises(ValueError, match="inertial"):
+        starcal.quest_batch(body, v[:, :5])
+    with pytest.raises(ValueError, match="weights"):
+        starcal.quest_batch(body, v, w[:, :3])
+
+
+def _ekf_frames(n_frames=60, n_stars=6, seed=3):
+    truth = np.array([0.45, -0.02, 1.001, 0.0, 2e-10, -2e-6, -5e-5])
+    cam = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal",
+                         **{f"a{k + 1}": v for k, v in enumerate(truth)})
+    rng = np.random.default_rng(seed)
+    rows = {k: [] for k in ("frame", "x_px", "y_px", "ra_deg", "dec_deg", "temp_c")}
+    for k in range(n_frames):
+        t = -50.0 * k / n_frames
+        w = rng.normal(size=(n_stars, 3)) * [0.08, 0.08, 0.0] + [0, 0, 1]
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        px = cam.at_temperature(t).vector_to_pixel(w) + rng.normal(scale=0.02, size=(n_stars, 2))
+        rows["frame"] += [k + 100] * n_stars
+        rows["x_px"] += list(px[:, 0])
+        rows["y_px"] += list(px[:, 1])
+        rows["ra_deg"] += list(np.degrees(np.arctan2(w[:, 1], w[:, 0])) % 360.0)
+        rows["dec_deg"] += list(np.degrees(np.arcsin(w[:, 2])))
+        rows["temp_c"] += [t] * n_stars
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+def test_ekf_update_batch_is_update_frame_by_frame_bit_for_bit():
+    start = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal", a1=0.47, a3=1.0005)
+    obs = _ekf_frames()
+    for form in ("joseph", "information"):
+        one = starcal.Ekf(start, centroid_sigma_rad=0.02 / 3000.0, form=form)
+        batch = starcal.Ekf(start, centroid_sigma_rad=0.02 / 3000.0, form=form)
+        out = batch.update_batch(obs)
+        ids = np.unique(obs["frame"])
+        assert np.array_equal(out["frame"], ids) and out["x"].shape == (len(ids), 7)
+        for k, fid in enumerate(ids):
+            m = obs["frame"] == fid
+            rep = one.update(obs["x_px"][m], obs["y_px"][m], obs["ra_deg"][m], obs["dec_deg"][m],
+                             obs["temp_c"][m][0])
+            assert np.array_equal(out["x"][k], one.x) and np.array_equal(out["sigma"][k], one.sigma)
+            assert out["nis"][k] == rep["nis"] and out["pairs_used"][k] == rep["pairs_used"]
+            assert out["rms_before_arcsec"][k] == rep["rms_before_arcsec"]
+        assert batch.frames == one.frames == len(ids)
+        assert np.array_equal(batch.covariance, one.covariance)
+    ekf = starcal.Ekf(start, centroid_sigma_rad=0.02 / 3000.0)
+    shuffled = {k: v[:18].copy() for k, v in obs.items()}
+    shuffled["frame"][12:18] = 100  # frames 100, 101, then 100 again
+    with pytest.raises(ValueError, match="row 12: frame 100 appears again"):
+        ekf.update_batch(shuffled)
+    bad = {k: v.copy() for k, v in obs.items()}
+    bad["x_px"][6 * 4 + 1] = np.inf
+    with pytest.raises(starcal.StarcalError, match="frame 104"):
+        ekf.update_batch(bad)
+    assert ekf.frames == 4  # the frames before the bad one are applied
+
+
 def test_ekf_object_step_by_step():
     truth = np.array([0.45, -0.02, 1.001, 0.0, 2e-10, -2e-6, -5e-5])
     cam = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal",

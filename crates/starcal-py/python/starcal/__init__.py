@@ -28,6 +28,8 @@ __all__ = [
     "QuestResult",
     "CalibrationResult",
     "quest",
+    "quest_batch",
+    "QuestBatchResult",
     "qmethod",
     "attitude_covariance",
     "attitude_matrix",
@@ -76,6 +78,33 @@ def quest(body, inertial, weights: Optional[Sequence[float]] = None) -> QuestRes
     w = None if weights is None else np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
     q, lam, loss = _starcal.quest(b, v, w)
     return QuestResult(quaternion=q, lambda_max=lam, loss=loss)
+
+
+@dataclass(frozen=True)
+class QuestBatchResult:
+    """Result of :func:`quest_batch`: one row per frame."""
+
+    quaternion: np.ndarray
+    """Scalar-first ``q_body_from_inertial`` per frame, shape (F, 4), q0 >= 0."""
+    lambda_max: np.ndarray
+    """Largest eigenvalue of Davenport's K per frame, (F,)."""
+    loss: np.ndarray
+    """Wahba loss 1 - lambda_max per frame, (F,)."""
+
+
+def quest_batch(body, inertial, weights=None) -> QuestBatchResult:
+    """QUEST on F frames of N stars in one call: body and inertial (F, N, 3), weights (F, N).
+
+    The same solution as :func:`quest` frame by frame, bit for bit, without a Python call per
+    frame (the GIL is released for the whole batch).
+    """
+    b = np.ascontiguousarray(np.asarray(body, dtype=np.float64))
+    v = np.ascontiguousarray(np.asarray(inertial, dtype=np.float64))
+    if b.ndim != 3 or b.shape[2] != 3:
+        raise ValueError(f"body must have shape (F, N, 3), got {b.shape}")
+    w = None if weights is None else np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
+    q, lam, loss = _starcal.quest_batch(b, v, w)
+    return QuestBatchResult(quaternion=q, lambda_max=lam, loss=loss)
 
 
 def qmethod(body, inertial, weights: Optional[Sequence[float]] = None) -> np.ndarray:
@@ -210,6 +239,29 @@ class Ekf:
         t = float(np.ravel(np.asarray(temp_c, dtype=np.float64))[0])
         f = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel())
         return self._f.update(f(x_px), f(y_px), f(ra_deg), f(dec_deg), t)
+
+    def update_batch(self, frame, x_px=None, y_px=None, ra_deg=None, dec_deg=None, temp_c=None) -> dict:
+        """Processes many frames in one call (no Python call per frame, GIL released).
+
+        Rows of stars as in an OBS file: ``update_batch(obs)`` with a mapping holding ``frame,
+        x_px, y_px, ra_deg, dec_deg, temp_c`` (M,), e.g. :func:`read_obs`, or the six arrays.
+        The rows of a frame are consecutive; its temperature is that of its first row. Returns
+        arrays with one entry per frame: ``frame, pairs_used, pairs_rejected, nis,
+        rms_before_arcsec`` and ``x``, ``sigma`` (F, 7) after each frame, the same as calling
+        :meth:`update` frame by frame.
+        """
+        if x_px is None:
+            cols = [frame[k] for k in ("frame", "x_px", "y_px", "ra_deg", "dec_deg", "temp_c")]
+        else:
+            cols = [frame, x_px, y_px, ra_deg, dec_deg, temp_c]
+        if any(c is None for c in cols):
+            raise ValueError("frame, x_px, y_px, ra_deg, dec_deg and temp_c are all required")
+        f = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel())
+        ids = np.ascontiguousarray(np.asarray(cols[0]).ravel().astype(np.int64))
+        n = ids.shape[0]
+        t = np.asarray(cols[5], dtype=np.float64)
+        t = np.broadcast_to(t, (n,)) if t.ndim == 0 else t
+        return self._f.update_batch(ids, f(cols[1]), f(cols[2]), f(cols[3]), f(cols[4]), f(t))
 
     @property
     def x(self) -> np.ndarray:

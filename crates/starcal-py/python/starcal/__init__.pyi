@@ -6,7 +6,7 @@ import numpy as np
 
 from ._starcal import Camera as Camera, Lens as Lens, StarcalError as StarcalError
 
-__all__ = ["Camera", "Ekf", "Lens", "StarcalError", "fit_angle_model", "QuestResult", "CalibrationResult", "quest", "qmethod", "attitude_covariance",
+__all__ = ["Camera", "Ekf", "Lens", "StarcalError", "fit_angle_model", "QuestResult", "QuestBatchResult", "CalibrationResult", "quest", "quest_batch", "qmethod", "attitude_covariance",
            "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs",
            "diagnose", "montecarlo", "plot_quiver", "plot_radial_profile", "plot_trend", "plot_effects"]
 
@@ -39,6 +39,13 @@ class CalibrationResult:
     rejected: List[int]
 
 def quest(body: np.ndarray, inertial: np.ndarray, weights: Optional[Sequence[float]] = ...) -> QuestResult: ...
+@dataclass(frozen=True)
+class QuestBatchResult:
+    quaternion: np.ndarray
+    lambda_max: np.ndarray
+    loss: np.ndarray
+
+def quest_batch(body: np.ndarray, inertial: np.ndarray, weights: Optional[np.ndarray] = ...) -> QuestBatchResult: ...
 def qmethod(body: np.ndarray, inertial: np.ndarray, weights: Optional[Sequence[float]] = ...) -> np.ndarray: ...
 def attitude_covariance(body: np.ndarray, sigma_rad: np.ndarray | float) -> np.ndarray: ...
 def attitude_matrix(q: np.ndarray) -> np.ndarray: ...
@@ -57,6 +64,9 @@ class Ekf:
                  q_sigma: Optional[np.ndarray] = ..., form: str = ..., gate: float = ...) -> None: ...
     def update(self, frame: object, y_px: Optional[np.ndarray] = ..., ra_deg: Optional[np.ndarray] = ...,
                dec_deg: Optional[np.ndarray] = ..., temp_c: Optional[object] = ...) -> dict: ...
+    def update_batch(self, frame: object, x_px: Optional[np.ndarray] = ..., y_px: Optional[np.ndarray] = ...,
+                     ra_deg: Optional[np.ndarray] = ..., dec_deg: Optional[np.ndarray] = ...,
+                     temp_c: Optional[object] = ...) -> dict: ...
     @property
     def x(self) -> np.ndarray: ...
     @property
