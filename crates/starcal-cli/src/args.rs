@@ -110,7 +110,7 @@ pub enum Command {
         /// Worker threads (0: all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        /// Write every trial as CSV here.
+        /// Write every trial here: Parquet if the name ends in .parquet, CSV otherwise.
         #[arg(long)]
         out: Option<PathBuf>,
     },

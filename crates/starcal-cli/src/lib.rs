@@ -76,7 +76,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             let t0 = std::time::Instant::now();
             let res = montecarlo::run(&grid, &s, None, threads, progress)?;
             if let Some(path) = out {
-                write_file(&path, &montecarlo::to_csv(&grid, &s, &res))?;
+                montecarlo::write(&path, &grid, &s, &res)?;
             }
             print!("{}", montecarlo::summary(&grid, &res));
             eprintln!(
@@ -775,12 +775,17 @@ pub fn create_dir(dir: &Path) -> Result<(), Error> {
 
 /// Writes a text file, with the path in the error.
 pub fn write_file(path: &Path, text: &str) -> Result<(), Error> {
+    write_bytes(path, text.as_bytes())
+}
+
+/// Writes `bytes` to `path`, creating its directory; an error names the file.
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {
             create_dir(dir)?;
         }
     }
-    std::fs::write(path, text).map_err(|e| Error::Input {
+    std::fs::write(path, bytes).map_err(|e| Error::Input {
         file: path.display().to_string(),
         line: 0,
         field: String::new(),

@@ -314,6 +314,137 @@ pub fn to_csv(grid: &[Cell], s: &Settings, trials: &[Trial]) -> String {
     t
 }
 
+/// The Parquet schema of [`to_parquet`]: the columns of [`to_csv`], typed.
+const PARQUET_SCHEMA: &str = "message montecarlo {
+    REQUIRED DOUBLE noise_px;
+    REQUIRED INT64 stars;
+    REQUIRED DOUBLE t_min_c;
+    REQUIRED DOUBLE t_max_c;
+    REQUIRED BYTE_ARRAY model (UTF8);
+    REQUIRED INT64 frames;
+    REQUIRED INT64 seed (INTEGER(64, false));
+    REQUIRED INT64 trial;
+    REQUIRED BOOLEAN converged;
+    REQUIRED DOUBLE f_err_px;
+    REQUIRED DOUBLE x0_err_px;
+    REQUIRED DOUBLE y0_err_px;
+    REQUIRED DOUBLE interstar_arcsec;
+    REQUIRED DOUBLE rms_px;
+    REQUIRED DOUBLE attitude_err_arcsec;
+}";
+
+/// The trials as a Parquet file (one row group, uncompressed, plain encoding; the columns and
+/// order of [`to_csv`], floats as full doubles rather than the CSV's ten digits).
+pub fn to_parquet(grid: &[Cell], s: &Settings, trials: &[Trial]) -> Result<Vec<u8>, Error> {
+    use parquet::data_type::{BoolType, ByteArray, ByteArrayType, DoubleType, Int64Type};
+    use parquet::file::properties::WriterProperties;
+    use parquet::file::writer::SerializedFileWriter;
+    use std::sync::Arc;
+    let fail = |e: parquet::errors::ParquetError| Error::Input {
+        file: "(parquet output)".into(),
+        line: 0,
+        field: String::new(),
+        message: e.to_string(),
+    };
+    let schema =
+        Arc::new(parquet::schema::parser::parse_message_type(PARQUET_SCHEMA).map_err(fail)?);
+    let props = Arc::new(WriterProperties::builder().build());
+    let mut buf = Vec::new();
+    let mut w = SerializedFileWriter::new(&mut buf, schema, props).map_err(fail)?;
+    let mut rg = w.next_row_group().map_err(fail)?;
+    let cell = |r: &Trial| &grid[r.cell];
+    let f64s: [&dyn Fn(&Trial) -> f64; 9] = [
+        &|r| cell(r).noise_px,
+        &|r| cell(r).t_min_c,
+        &|r| cell(r).t_max_c,
+        &|r| r.f_err_px,
+        &|r| r.x0_err_px,
+        &|r| r.y0_err_px,
+        &|r| r.interstar_arcsec,
+        &|r| r.rms_px,
+        &|r| r.attitude_err_arcsec,
+    ];
+    let i64s: [&dyn Fn(&Trial) -> i64; 4] = [
+        &|r| cell(r).stars as i64,
+        &|_| s.frames as i64,
+        &|_| s.seed as i64,
+        &|r| r.trial as i64,
+    ];
+    // schema order: which accessor feeds each column
+    let order = [
+        ('d', 0),
+        ('i', 0),
+        ('d', 1),
+        ('d', 2),
+        ('s', 0),
+        ('i', 1),
+        ('i', 2),
+        ('i', 3),
+        ('b', 0),
+        ('d', 3),
+        ('d', 4),
+        ('d', 5),
+        ('d', 6),
+        ('d', 7),
+        ('d', 8),
+    ];
+    for (kind, k) in order {
+        let Some(mut col) = rg.next_column().map_err(fail)? else {
+            break;
+        };
+        match kind {
+            'd' => {
+                let v: Vec<f64> = trials.iter().map(|r| f64s[k](r)).collect();
+                col.typed::<DoubleType>()
+                    .write_batch(&v, None, None)
+                    .map_err(fail)?;
+            }
+            'i' => {
+                let v: Vec<i64> = trials.iter().map(|r| i64s[k](r)).collect();
+                col.typed::<Int64Type>()
+                    .write_batch(&v, None, None)
+                    .map_err(fail)?;
+            }
+            'b' => {
+                let v: Vec<bool> = trials.iter().map(|r| r.converged).collect();
+                col.typed::<BoolType>()
+                    .write_batch(&v, None, None)
+                    .map_err(fail)?;
+            }
+            _ => {
+                let v: Vec<ByteArray> = trials
+                    .iter()
+                    .map(|r| ByteArray::from(cell(r).model.name()))
+                    .collect();
+                col.typed::<ByteArrayType>()
+                    .write_batch(&v, None, None)
+                    .map_err(fail)?;
+            }
+        }
+        col.close().map_err(fail)?;
+    }
+    rg.close().map_err(fail)?;
+    w.close().map_err(fail)?;
+    Ok(buf)
+}
+
+/// Writes the trials to `path`: Parquet if its name ends in `.parquet`, CSV otherwise.
+pub fn write(
+    path: &std::path::Path,
+    grid: &[Cell],
+    s: &Settings,
+    trials: &[Trial],
+) -> Result<(), Error> {
+    let parquet = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
+    if parquet {
+        crate::write_bytes(path, &to_parquet(grid, s, trials)?)
+    } else {
+        crate::write_bytes(path, to_csv(grid, s, trials).as_bytes())
+    }
+}
+
 fn rms(v: impl Iterator<Item = f64>) -> f64 {
     let (mut s, mut n) = (0.0, 0usize);
     for x in v.filter(|x| x.is_finite()) {
@@ -366,6 +497,48 @@ pub fn summary(grid: &[Cell], trials: &[Trial]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn parquet_holds_the_csv_rows_as_typed_columns() {
+        use parquet::file::reader::{FileReader, SerializedFileReader};
+        use parquet::record::Field;
+        let grid = cells(&[0.05, 0.2], &[10], &[(0.0, 0.0)], &[Model::Radial3]);
+        let s = Settings {
+            frames: 1,
+            trials: 3,
+            seed: 4,
+            thermal_ppm_per_c: 19.0,
+        };
+        let trials = run(&grid, &s, None, 1, false).unwrap();
+        let bytes = to_parquet(&grid, &s, &trials).unwrap();
+        assert_eq!(&bytes[..4], b"PAR1");
+        let reader = SerializedFileReader::new(bytes::Bytes::from(bytes)).unwrap();
+        assert_eq!(reader.metadata().file_metadata().num_rows(), 6);
+        let csv = to_csv(&grid, &s, &trials);
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let rows: Vec<_> = reader
+            .get_row_iter(None)
+            .unwrap()
+            .map(|r| r.unwrap())
+            .collect();
+        for (row, (t, line)) in rows.iter().zip(trials.iter().zip(csv.lines().skip(1))) {
+            let names: Vec<&str> = row.get_column_iter().map(|(n, _)| n.as_str()).collect();
+            assert_eq!(names, header);
+            let field = |name: &str| {
+                row.get_column_iter()
+                    .find(|(n, _)| *n == name)
+                    .unwrap()
+                    .1
+                    .clone()
+            };
+            assert_eq!(field("noise_px"), Field::Double(grid[t.cell].noise_px));
+            assert_eq!(field("model"), Field::Str("radial3".into()));
+            assert_eq!(field("trial"), Field::Long(t.trial as i64));
+            assert_eq!(field("converged"), Field::Bool(t.converged));
+            assert_eq!(field("rms_px"), Field::Double(t.rms_px));
+            assert!(line.contains(&format!("{:.9e}", t.rms_px)));
+        }
+    }
 
     #[test]
     fn trials_do_not_depend_on_threads_or_splitting() {

@@ -8,7 +8,9 @@
 #![allow(clippy::needless_pass_by_value)] // pyo3 extracts arguments by value
 
 use numpy::ndarray::{Array1, Array2};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+};
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -892,6 +894,92 @@ fn diagnose_arrays<'py>(
     )
 }
 
+/// Writes a Monte Carlo result (the dict of `montecarlo`, possibly merged from a cluster) to
+/// `path` with the CLI's writers: Parquet if the name ends in `.parquet`, CSV otherwise.
+#[pyfunction]
+fn write_montecarlo(
+    path: &str,
+    result: &Bound<'_, PyDict>,
+    frames: usize,
+    seed: u64,
+) -> PyResult<()> {
+    use starcal_cli::montecarlo as mc;
+    let get = |k: &str| -> PyResult<Bound<'_, PyAny>> {
+        result
+            .get_item(k)?
+            .ok_or_else(|| PyValueError::new_err(format!("the result has no column '{k}'")))
+    };
+    let f64s = |k: &str| -> PyResult<Vec<f64>> { get(k)?.extract() };
+    let i64s = |k: &str| -> PyResult<Vec<i64>> { get(k)?.extract() };
+    let (noise, stars, t0, t1) = (
+        f64s("noise_px")?,
+        i64s("stars")?,
+        f64s("t_min_c")?,
+        f64s("t_max_c")?,
+    );
+    let models: Vec<String> = get("model")?.extract()?;
+    let conv: Vec<bool> = get("converged")?.extract()?;
+    let trial = i64s("trial")?;
+    let cols = [
+        f64s("f_err_px")?,
+        f64s("x0_err_px")?,
+        f64s("y0_err_px")?,
+        f64s("interstar_arcsec")?,
+        f64s("rms_px")?,
+        f64s("attitude_err_arcsec")?,
+    ];
+    let n = trial.len();
+    let lens = [
+        noise.len(),
+        stars.len(),
+        t0.len(),
+        t1.len(),
+        models.len(),
+        conv.len(),
+    ];
+    if lens
+        .iter()
+        .chain(cols.iter().map(Vec::len).collect::<Vec<_>>().iter())
+        .any(|&l| l != n)
+    {
+        return Err(PyValueError::new_err(
+            "the result's columns differ in length",
+        ));
+    }
+    let mut grid = Vec::with_capacity(n);
+    let mut trials = Vec::with_capacity(n);
+    for i in 0..n {
+        let model = Model::from_name(&models[i]).ok_or_else(|| {
+            PyValueError::new_err(format!("row {i}: unknown model '{}'", models[i]))
+        })?;
+        grid.push(mc::Cell {
+            noise_px: noise[i],
+            stars: usize::try_from(stars[i]).unwrap_or(0),
+            t_min_c: t0[i],
+            t_max_c: t1[i],
+            model,
+        });
+        trials.push(mc::Trial {
+            cell: i,
+            trial: usize::try_from(trial[i]).unwrap_or(0),
+            converged: conv[i],
+            f_err_px: cols[0][i],
+            x0_err_px: cols[1][i],
+            y0_err_px: cols[2][i],
+            interstar_arcsec: cols[3][i],
+            rms_px: cols[4][i],
+            attitude_err_arcsec: cols[5][i],
+        });
+    }
+    let s = mc::Settings {
+        frames,
+        trials: n,
+        seed,
+        thermal_ppm_per_c: 0.0,
+    };
+    mc::write(std::path::Path::new(path), &grid, &s, &trials).map_err(err)
+}
+
 /// Monte Carlo error budget (`starcal montecarlo`): trials `trial_range` (default all) of every
 /// cell of the grid; returns a dict of (N,) arrays, one row per trial.
 #[pyfunction]
@@ -1245,7 +1333,8 @@ impl PyEkf {
         let out = PyDict::new(py);
         let ids: Array1<i64> = runs.iter().map(|run| run.0).collect();
         out.set_item("frame", ids.into_pyarray(py))?;
-        let col = |f: &dyn Fn(&UpdateReport) -> f64| -> Array1<f64> { reps.iter().map(f).collect() };
+        let col =
+            |f: &dyn Fn(&UpdateReport) -> f64| -> Array1<f64> { reps.iter().map(f).collect() };
         let used: Array1<i64> = reps.iter().map(|r| r.pairs_used as i64).collect();
         let rejected: Array1<i64> = reps.iter().map(|r| r.pairs_rejected as i64).collect();
         out.set_item("pairs_used", used.into_pyarray(py))?;
@@ -1309,6 +1398,7 @@ fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fit_angle_model, m)?)?;
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(quest_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(write_montecarlo, m)?)?;
     m.add_function(wrap_pyfunction!(qmethod, m)?)?;
     m.add_function(wrap_pyfunction!(attitude_covariance, m)?)?;
     m.add_function(wrap_pyfunction!(attitude_matrix, m)?)?;

@@ -431,15 +431,27 @@ def test_montecarlo_is_seeded_per_trial_and_matches_the_cli(tmp_path):
         rows = out.read_text().splitlines()[1:]
         f_cli = np.array([float(r.split(",")[9]) for r in rows])
         np.testing.assert_allclose(f_cli, a["f_err_px"], rtol=1e-8)
+        # the same files from Python (out=) and the CLI (--out), CSV and Parquet, byte for byte
+        starcal.montecarlo(threads=2, out=tmp_path / "py.csv", **kw)
+        assert (tmp_path / "py.csv").read_bytes() == out.read_bytes()
+        pq = tmp_path / "mc.parquet"
+        subprocess.run([str(_cli()), "montecarlo", "--noise-px", "0.05", "--stars", "12", "--temps", "0:0,-50:0",
+                        "--frames", "2", "--trials", "8", "--seed", "5", "--out", str(pq)],
+                       capture_output=True, check=True, text=True)
+        starcal.montecarlo(threads=1, out=str(tmp_path / "py.parquet"), **kw)
+        assert pq.read_bytes()[:4] == b"PAR1"
+        assert (tmp_path / "py.parquet").read_bytes() == pq.read_bytes()
 
 
-def test_montecarlo_on_a_dask_cluster_equals_one_process():
+def test_montecarlo_on_a_dask_cluster_equals_one_process(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     kw = dict(noise_px=[0.02, 0.05], stars=[10], temps=[(0.0, 0.0)], models=["radial3"],
               frames=1, trials=10, seed=3)
     local = starcal.montecarlo(**kw)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
-        remote = starcal.montecarlo(client=client, chunk=4, **kw)
+        remote = starcal.montecarlo(client=client, chunk=4, out=tmp_path / "remote.parquet", **kw)
     for k in local:
         assert np.array_equal(np.asarray(local[k]), np.asarray(remote[k])), k
+    starcal.montecarlo(out=tmp_path / "local.parquet", **kw)
+    assert (tmp_path / "remote.parquet").read_bytes() == (tmp_path / "local.parquet").read_bytes()

@@ -427,28 +427,34 @@ def plot_effects(diag: Mapping[str, Any], ax=None):
 def montecarlo(noise_px: Sequence[float] = (0.05,), stars: Sequence[int] = (18,),
                temps: Sequence[Sequence[float]] = ((0.0, 0.0),), models: Sequence[str] = ("radial3",),
                frames: int = 1, trials: int = 100, seed: int = 2017, thermal_ppm_per_c: float = 19.0,
-               threads: int = 0, client: Any = None, chunk: int = 25) -> Dict[str, Any]:
+               threads: int = 0, client: Any = None, chunk: int = 25,
+               out: Optional[Union[str, "os.PathLike[str]"]] = None) -> Dict[str, Any]:
     """Error budget of the calibration over a grid, like ``starcal montecarlo``.
 
     Every cell (noise x stars x temperature range ``(lo, hi)`` x model) runs ``trials`` trials,
     each seeded by (seed, cell, trial) alone, on all cores (the Rust call releases the GIL).
     With a ``dask.distributed`` ``client`` the trials are split into chunks of ``chunk`` and run
     on the cluster's workers; the result is the same, bit for bit. Returns a dict of (N,) arrays
-    ordered by cell then trial.
+    ordered by cell then trial. With ``out``, also writes every trial there like the CLI's
+    ``--out``: Parquet if the name ends in ``.parquet``, CSV otherwise.
     """
     args = (list(map(float, noise_px)), list(map(int, stars)),
             [(float(a), float(b)) for a, b in temps], [str(m) for m in models])
     kw = dict(frames=int(frames), trials=int(trials), seed=int(seed),
               thermal_ppm_per_c=float(thermal_ppm_per_c))
     if client is None:
-        return _starcal.montecarlo(*args, threads=int(threads), **kw)
-    ranges = [(a, min(a + chunk, trials)) for a in range(0, trials, chunk)]
-    futures = client.map(_montecarlo_chunk, ranges, args=args, kw=kw, pure=True)
-    parts = client.gather(futures)
-    keys = parts[0].keys()
-    merged = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in keys}
-    order = np.lexsort((merged["trial"], merged["cell"]))
-    return {k: (v[order] if isinstance(v, np.ndarray) else v) for k, v in merged.items()}
+        result = _starcal.montecarlo(*args, threads=int(threads), **kw)
+    else:
+        ranges = [(a, min(a + chunk, trials)) for a in range(0, trials, chunk)]
+        futures = client.map(_montecarlo_chunk, ranges, args=args, kw=kw, pure=True)
+        parts = client.gather(futures)
+        keys = parts[0].keys()
+        merged = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in keys}
+        order = np.lexsort((merged["trial"], merged["cell"]))
+        result = {k: (v[order] if isinstance(v, np.ndarray) else v) for k, v in merged.items()}
+    if out is not None:
+        _starcal.write_montecarlo(os.fspath(out), result, int(frames), int(seed))
+    return result
 
 
 def _montecarlo_chunk(trial_range, args, kw):
