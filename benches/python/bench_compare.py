@@ -11,6 +11,10 @@ Each pair solves the same problem from the same inputs:
   ``ExtendedKalmanFilter.update`` with the same measurement model written in numpy;
 - an 18-star single-frame calibration (3 attitude + f, x0, y0, k1, k2, k3): ``starcal.calibrate``
   vs scipy ``least_squares`` on the same pixel residuals in numpy.
+
+The batch APIs are timed per call on 1000 frames (divide by 1000 for the cost per frame):
+``starcal.quest_batch`` on the 10-star attitude problem repeated, and ``Ekf.update_batch`` on the
+EKF frame repeated (information form, as ``ekf_update_info/45`` in Rust).
 """
 import numpy as np
 import pytest
@@ -37,6 +41,15 @@ BODY10, INERTIAL10 = _stars(10)
 
 def test_attitude_starcal_quest(benchmark):
     benchmark(starcal.quest, BODY10, INERTIAL10)
+
+
+BODY_B = np.repeat(BODY10[None], 1000, axis=0)
+INERTIAL_B = np.repeat(INERTIAL10[None], 1000, axis=0)
+
+
+def test_attitude_starcal_quest_batch_1000(benchmark):
+    r = benchmark(starcal.quest_batch, BODY_B, INERTIAL_B)
+    assert np.array_equal(r.quaternion[999], starcal.quest(BODY10, INERTIAL10).quaternion)
 
 
 def test_attitude_scipy_align_vectors(benchmark):
@@ -89,6 +102,19 @@ def test_ekf_update_starcal(benchmark):
         f = starcal.Ekf(CAM_EKF, centroid_sigma_rad=1e-5)
         return f.update(PX_EKF[:, 0], PX_EKF[:, 1], RA_EKF, DEC_EKF, -10.0)
     benchmark(run)
+
+
+def test_ekf_update_batch_starcal_1000(benchmark):
+    n = 1000
+    obs = {"frame": np.repeat(np.arange(n), 10), "x_px": np.tile(PX_EKF[:, 0], n),
+           "y_px": np.tile(PX_EKF[:, 1], n), "ra_deg": np.tile(RA_EKF, n),
+           "dec_deg": np.tile(DEC_EKF, n), "temp_c": np.full(10 * n, -10.0)}
+
+    def run():
+        f = starcal.Ekf(CAM_EKF, centroid_sigma_rad=1e-5, form="information")
+        return f.update_batch(obs)
+    out = benchmark(run)
+    assert len(out["nis"]) == n
 
 
 def _hx_and_jacobian(a, px, t):

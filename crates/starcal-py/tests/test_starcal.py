@@ -214,6 +214,16 @@ def test_ekf_update_batch_is_update_frame_by_frame_bit_for_bit():
     with pytest.raises(starcal.StarcalError, match="frame 104"):
         ekf.update_batch(bad)
     assert ekf.frames == 4  # the frames before the bad one are applied
+    # string frame labels (as read_obs gives them) are kept in the output and in errors
+    labelled = {k: v.copy() for k, v in obs.items()}
+    labelled["frame"] = np.array([f"img{k}" for k in obs["frame"]])
+    a = starcal.Ekf(start, centroid_sigma_rad=0.02 / 3000.0).update_batch(labelled)
+    b = starcal.Ekf(start, centroid_sigma_rad=0.02 / 3000.0).update_batch(obs)
+    assert list(a["frame"]) == [f"img{k}" for k in np.unique(obs["frame"])]
+    assert np.array_equal(a["x"], b["x"])
+    labelled["x_px"][6 * 4 + 1] = np.inf
+    with pytest.raises(starcal.StarcalError, match="frame img104"):
+        starcal.Ekf(start, centroid_sigma_rad=0.02 / 3000.0).update_batch(labelled)
 
 
 def test_ekf_object_step_by_step():

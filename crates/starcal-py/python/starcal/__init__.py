@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
 
@@ -257,11 +258,31 @@ class Ekf:
         if any(c is None for c in cols):
             raise ValueError("frame, x_px, y_px, ra_deg, dec_deg and temp_c are all required")
         f = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel())
-        ids = np.ascontiguousarray(np.asarray(cols[0]).ravel().astype(np.int64))
+        labels = np.asarray(cols[0]).ravel()
+        names = None
+        if labels.dtype.kind in "iu":
+            ids = np.ascontiguousarray(labels.astype(np.int64))
+        else:  # labels such as read_obs's strings: numbered in order of first appearance
+            uniq, first, inv = np.unique(labels, return_index=True, return_inverse=True)
+            order = np.argsort(first, kind="stable")
+            rank = np.empty_like(order)
+            rank[order] = np.arange(len(order))
+            ids = np.ascontiguousarray(rank[inv].astype(np.int64))
+            names = uniq[order]
         n = ids.shape[0]
         t = np.asarray(cols[5], dtype=np.float64)
         t = np.broadcast_to(t, (n,)) if t.ndim == 0 else t
-        return self._f.update_batch(ids, f(cols[1]), f(cols[2]), f(cols[3]), f(cols[4]), f(t))
+        try:
+            out = self._f.update_batch(ids, f(cols[1]), f(cols[2]), f(cols[3]), f(cols[4]), f(t))
+        except (StarcalError, ValueError) as e:
+            if names is None:
+                raise
+            # name the frame by its label, not by its number
+            msg = re.sub(r"frame (\d+)", lambda m: f"frame {names[int(m.group(1))]}", str(e))
+            raise type(e)(msg) from None
+        if names is not None:
+            out["frame"] = names[out["frame"]]
+        return out
 
     @property
     def x(self) -> np.ndarray:
