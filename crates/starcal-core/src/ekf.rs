@@ -37,6 +37,12 @@
 //!   state change of the previous pairs (`ν_k = z_k - h_k(x̄) - H_k (x - x̄)`), covariance in
 //!   Joseph form `P = (I - K H) P (I - K H)ᵀ + K R Kᵀ`;
 //! - [`UpdateForm::Information`]: `P⁺⁻¹ = P̄⁻¹ + Σ Hᵀ R⁻¹ H`, `x⁺ = x̄ + P⁺ Σ Hᵀ R⁻¹ ν`.
+//!   In one frame (one temperature `t`) `∂α/∂a = (β³, β², β, t³, t², t, 1)` has the same last
+//!   four entries for every star, so every row is `H = E q` with a 4-vector
+//!   `q = g_i B_i + g_j B_j`, `B = (β³, β², β, 1)`, and a fixed sparse 7x4 map `E`: the pairs add
+//!   to 4x4 sums (`Σ q qᵀ / r`) and `S = r + qᵀ (Eᵀ P̄ E) q` costs a 4-dot with per-star
+//!   `P₄ B`. The pass over the pairs is elementwise per row (vectorised) and then summed in
+//!   pair order; the information matrix is kept beside its Cholesky factor.
 //!
 //! Both work in coordinates scaled by the initial standard deviations, because the
 //! coefficients span twelve orders of magnitude (`a3 ≈ 1`, `a4 ≈ 1e-12 rad/°C³`).
@@ -458,9 +464,14 @@ impl<const N: usize> Ekf<N> {
                 }
             }
         }
+        // the information form's pass works on per-star arrays (see `info_pass`)
+        let soa = (self.config.form == UpdateForm::Information).then(|| StarSoa::new(&lin, n, &p4));
         // One pass over the pairs, leaving out the pairs of `wrong` stars: the sequential form's
         // state, or the information form's sums, with the counts and the interstar error.
         let pass = |wrong: &[bool; N]| {
+            if let Some(soa) = &soa {
+                return info_pass(soa, n, wrong, sig2, self.config.gate, x_bar, &pm_bar);
+            }
             let mut ps = Pass {
                 x: x_bar,
                 pm: pm_bar,
@@ -472,7 +483,7 @@ impl<const N: usize> Ekf<N> {
                 sum_e2: 0.0,
                 beyond: false,
             };
-            let (x, pm, m4, b4) = (&mut ps.x, &mut ps.pm, &mut ps.m4, &mut ps.b4);
+            let (x, pm) = (&mut ps.x, &mut ps.pm);
             for i in 0..n {
                 for j in i + 1..n {
                     if wrong[i] || wrong[j] {
@@ -538,45 +549,8 @@ impl<const N: usize> Ekf<N> {
                                 }
                             }
                         }
-                        UpdateForm::Information => {
-                            let q = [
-                                gi * li.basis[0] + gj * lj.basis[0],
-                                gi * li.basis[1] + gj * lj.basis[1],
-                                gi * li.basis[2] + gj * lj.basis[2],
-                                gi + gj,
-                            ];
-                            // S = hᵀ P̄ h = qᵀ P₄ q
-                            let pq: [f64; 4] = core::array::from_fn(|m| {
-                                p4[m][0] * q[0]
-                                    + p4[m][1] * q[1]
-                                    + p4[m][2] * q[2]
-                                    + p4[m][3] * q[3]
-                            });
-                            let s_pred =
-                                r + q[0] * pq[0] + q[1] * pq[1] + q[2] * pq[2] + q[3] * pq[3];
-                            if nu0 * nu0 > self.config.gate * s_pred {
-                                ps.pairs_rejected += 1;
-                                continue;
-                            }
-                            ps.pairs_used += 1;
-                            ps.nis += nu0 * nu0 / s_pred;
-                            let w = 1.0 / r;
-                            // upper triangle of Σ w q qᵀ (packed row by row), expanded after the loop
-                            let wq = [q[0] * w, q[1] * w, q[2] * w, q[3] * w];
-                            m4[0] += wq[0] * q[0];
-                            m4[1] += wq[0] * q[1];
-                            m4[2] += wq[0] * q[2];
-                            m4[3] += wq[0] * q[3];
-                            m4[4] += wq[1] * q[1];
-                            m4[5] += wq[1] * q[2];
-                            m4[6] += wq[1] * q[3];
-                            m4[7] += wq[2] * q[2];
-                            m4[8] += wq[2] * q[3];
-                            m4[9] += wq[3] * q[3];
-                            for m in 0..4 {
-                                b4[m] += wq[m] * nu0;
-                            }
-                        }
+                        // the information form has its own pass (`info_pass`)
+                        UpdateForm::Information => {}
                     }
                 }
             }
@@ -619,7 +593,7 @@ impl<const N: usize> Ekf<N> {
         rep.nis = ps.nis;
         let (mut x, pm, m4, b4, sum_e2) = (ps.x, ps.pm, ps.m4, ps.b4, ps.sum_e2);
         // Σ Hᵀ R⁻¹ H = E M₄ Eᵀ and Σ Hᵀ R⁻¹ ν = E b₄
-        for a in 0..NX {
+        for a in (0..NX).filter(|_| soa.is_some()) {
             for b in a..NX {
                 // e_col is non-decreasing, so (e_col[a], e_col[b]) is in m4's upper triangle
                 let v = e_val[a] * e_val[b] * m4[PACKED4[e_col[a]][e_col[b]]];
@@ -688,6 +662,196 @@ impl<const N: usize> Ekf<N> {
     fn x_scaled(&self) -> Vx {
         Vx::from_fn(|k, _| self.x[k] * self.inv_scale[k])
     }
+}
+
+/// The per-star quantities of a frame as arrays (one entry per star), for the information
+/// form's pass over the pairs: `u` (azimuth unit vector), `sin α, cos α`, the catalog vector
+/// `v`, `B = (β³, β², β, 1)` and, with `P₄`, `P₄ B` and `Bᵀ P₄ B`.
+struct StarSoa<const N: usize> {
+    ux: [f64; N],
+    uy: [f64; N],
+    sa: [f64; N],
+    ca: [f64; N],
+    vx: [f64; N],
+    vy: [f64; N],
+    vz: [f64; N],
+    b: [[f64; N]; 3],
+    pb: [[f64; N]; 4],
+    bpb: [f64; N],
+}
+
+impl<const N: usize> Default for StarSoa<N> {
+    fn default() -> Self {
+        StarSoa {
+            ux: [0.0; N],
+            uy: [0.0; N],
+            sa: [0.0; N],
+            ca: [0.0; N],
+            vx: [0.0; N],
+            vy: [0.0; N],
+            vz: [0.0; N],
+            b: [[0.0; N]; 3],
+            pb: [[0.0; N]; 4],
+            bpb: [0.0; N],
+        }
+    }
+}
+
+impl<const N: usize> StarSoa<N> {
+    /// From the linearisation of the frame's `n` stars.
+    fn new(lin: &[StarLin; N], n: usize, p4: &[[f64; 4]; 4]) -> Self {
+        let mut s = Self::default();
+        for (k, l) in lin.iter().enumerate().take(n) {
+            s.ux[k] = l.u.x;
+            s.uy[k] = l.u.y;
+            s.sa[k] = l.sin_a;
+            s.ca[k] = l.cos_a;
+            s.vx[k] = l.inertial.x;
+            s.vy[k] = l.inertial.y;
+            s.vz[k] = l.inertial.z;
+            let bv = [l.basis[0], l.basis[1], l.basis[2], 1.0];
+            let mut bpb = 0.0;
+            for m in 0..4 {
+                let v = p4[m][0] * bv[0] + p4[m][1] * bv[1] + p4[m][2] * bv[2] + p4[m][3];
+                s.pb[m][k] = v;
+                bpb += bv[m] * v;
+            }
+            for m in 0..3 {
+                s.b[m][k] = bv[m];
+            }
+            s.bpb[k] = bpb;
+        }
+        s
+    }
+}
+
+/// The information form's pass over a frame's pairs (the same sums as the sequential pass's
+/// information branch would give): row by row, the pairs `(i, j > i)` are computed elementwise
+/// into arrays (a loop the compiler vectorises) and then summed in order. With `q = g_i B_i +
+/// g_j B_j`, `S = r + g_i² B_iᵀP₄B_i + 2 g_i g_j B_iᵀP₄B_j + g_j² B_jᵀP₄B_j`.
+#[allow(clippy::too_many_arguments, clippy::similar_names)]
+fn info_pass<const N: usize>(
+    st: &StarSoa<N>,
+    n: usize,
+    wrong: &[bool; N],
+    sig2: f64,
+    gate: f64,
+    x_bar: Vx,
+    pm_bar: &[[f64; NX]; NX],
+) -> Pass {
+    let mut ps = Pass {
+        x: x_bar,
+        pm: *pm_bar,
+        m4: [0.0; 10],
+        b4: [0.0; 4],
+        pairs_used: 0,
+        pairs_rejected: 0,
+        nis: 0.0,
+        sum_e2: 0.0,
+        beyond: false,
+    };
+    let ok: [f64; N] = core::array::from_fn(|k| if wrong[k] { 0.0 } else { 1.0 });
+    let mut q = [[0.0_f64; N]; 4];
+    let mut wq = [[0.0_f64; N]; 4];
+    let mut wnu = [0.0_f64; N];
+    let mut e2 = [0.0_f64; N];
+    let mut nis = [0.0_f64; N];
+    for i in 0..n {
+        let lo = i + 1;
+        if lo >= n {
+            break;
+        }
+        if wrong[i] {
+            ps.pairs_rejected += n - lo;
+            continue;
+        }
+        let (uxi, uyi, sai, cai) = (st.ux[i], st.uy[i], st.sa[i], st.ca[i]);
+        let (vxi, vyi, vzi) = (st.vx[i], st.vy[i], st.vz[i]);
+        let (b0i, b1i, b2i, bpbi) = (st.b[0][i], st.b[1][i], st.b[2][i], st.bpb[i]);
+        let ux = &st.ux[lo..n];
+        let m = ux.len();
+        let (uy, sa, ca) = (&st.uy[lo..lo + m], &st.sa[lo..lo + m], &st.ca[lo..lo + m]);
+        let (vx, vy, vz) = (&st.vx[lo..lo + m], &st.vy[lo..lo + m], &st.vz[lo..lo + m]);
+        let (b0, b1, b2) = (
+            &st.b[0][lo..lo + m],
+            &st.b[1][lo..lo + m],
+            &st.b[2][lo..lo + m],
+        );
+        let (p0, p1, p2, p3) = (
+            &st.pb[0][lo..lo + m],
+            &st.pb[1][lo..lo + m],
+            &st.pb[2][lo..lo + m],
+            &st.pb[3][lo..lo + m],
+        );
+        let (bpb, okj) = (&st.bpb[lo..lo + m], &ok[lo..lo + m]);
+        let [q0, q1, q2, q3] = &mut q;
+        let (q0, q1, q2, q3) = (&mut q0[..m], &mut q1[..m], &mut q2[..m], &mut q3[..m]);
+        let [w0, w1, w2, w3] = &mut wq;
+        let (w0, w1, w2, w3) = (&mut w0[..m], &mut w1[..m], &mut w2[..m], &mut w3[..m]);
+        let (wnu, e2, nis) = (&mut wnu[..m], &mut e2[..m], &mut nis[..m]);
+        // elementwise: no branches, so the loop vectorises (the counts are integer sums)
+        let (mut used, mut beyond) = (0_usize, 0_usize);
+        for k in 0..m {
+            let cphi = uxi * ux[k] + uyi * uy[k];
+            let h = cphi * (sai * sa[k]) + cai * ca[k];
+            let z = vxi * vx[k] + vyi * vy[k] + vzi * vz[k];
+            let sin2 = (1.0 - z * z).max(0.0);
+            let r = 2.0 * sig2 * sin2 + 1e-24;
+            let nu = z - h;
+            let gi = cphi * (cai * sa[k]) - sai * ca[k];
+            let gj = cphi * (sai * ca[k]) - cai * sa[k];
+            let cross = b0i * p0[k] + b1i * p1[k] + b2i * p2[k] + p3[k];
+            let s = r + gi * gi * bpbi + 2.0 * gi * gj * cross + gj * gj * bpb[k];
+            let nu2 = nu * nu;
+            let good = okj[k] > 0.0;
+            let accept = good && !(nu2 > gate * s);
+            let w = if accept { 1.0 / r } else { 0.0 };
+            let qk = [
+                gi * b0i + gj * b0[k],
+                gi * b1i + gj * b1[k],
+                gi * b2i + gj * b2[k],
+                gi + gj,
+            ];
+            q0[k] = qk[0];
+            q1[k] = qk[1];
+            q2[k] = qk[2];
+            q3[k] = qk[3];
+            w0[k] = qk[0] * w;
+            w1[k] = qk[1] * w;
+            w2[k] = qk[2] * w;
+            w3[k] = qk[3] * w;
+            wnu[k] = nu;
+            // interstar-angle error, linearised: Δθ = -Δcos θ / sin θ
+            e2[k] = if good { nu2 / sin2.max(1e-30) } else { 0.0 };
+            nis[k] = if accept { nu2 / s } else { 0.0 };
+            used += usize::from(accept);
+            beyond += usize::from(good && nu2 > gate * r);
+        }
+        // the sums, in pair order
+        for k in 0..m {
+            let m4 = &mut ps.m4;
+            m4[0] += w0[k] * q0[k];
+            m4[1] += w0[k] * q1[k];
+            m4[2] += w0[k] * q2[k];
+            m4[3] += w0[k] * q3[k];
+            m4[4] += w1[k] * q1[k];
+            m4[5] += w1[k] * q2[k];
+            m4[6] += w1[k] * q3[k];
+            m4[7] += w2[k] * q2[k];
+            m4[8] += w2[k] * q3[k];
+            m4[9] += w3[k] * q3[k];
+            ps.b4[0] += w0[k] * wnu[k];
+            ps.b4[1] += w1[k] * wnu[k];
+            ps.b4[2] += w2[k] * wnu[k];
+            ps.b4[3] += w3[k] * wnu[k];
+            ps.sum_e2 += e2[k];
+            ps.nis += nis[k];
+        }
+        ps.pairs_used += used;
+        ps.pairs_rejected += m - used;
+        ps.beyond |= beyond > 0;
+    }
+    ps
 }
 
 /// A pair's measurement at the predicted state: `cos φ` of the azimuths, the innovation
