@@ -50,38 +50,47 @@ fn bench_calibrate(c: &mut Criterion) {
 }
 
 fn bench_ekf(c: &mut Criterion) {
-    use starcal_core::ekf::{Ekf, EkfConfig, UpdateForm};
-    let (cam, stars) = starcal_benches::ekf_input();
-    let x0 = starcal_benches::ekf_x0();
+    use starcal_core::ekf::UpdateForm;
     for (form, name) in [
         (UpdateForm::SequentialJoseph, "ekf_update"),
         (UpdateForm::Information, "ekf_update_info"),
     ] {
         let mut g = c.benchmark_group(name);
-        // named by the number of star pairs: 3 stars -> 3 pairs, 10 stars -> 45 pairs
-        for (n, pairs) in [(3usize, 3usize), (10, 45)] {
-            let f0 = Ekf::<10>::new(
-                x0,
-                EkfConfig {
-                    form,
-                    ..EkfConfig::default()
-                },
-            )
-            .unwrap();
-            g.bench_with_input(BenchmarkId::from_parameter(pairs), &n, |b, &n| {
-                // each iteration updates a fresh copy of the same filter (a 1.6 kB copy, hot in
-                // L1, included in the time); a batch of copies made beforehand
-                // (`iter_batched_ref`) would time cache misses on them instead
-                b.iter(|| {
-                    let mut f = f0.clone();
-                    let r = f.update(&cam, black_box(&stars[..n]), -10.0);
-                    black_box(&f);
-                    r
-                });
-            });
-        }
+        // named by the number of star pairs: 3 stars -> 3 pairs (`Ekf<3>`, a filter sized for
+        // three-star frames), 10 stars -> 45 pairs (`Ekf<10>`)
+        ekf_case::<3>(&mut g, form, 3, 3);
+        ekf_case::<10>(&mut g, form, 10, 45);
         g.finish();
     }
+}
+
+fn ekf_case<const N: usize>(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    form: starcal_core::ekf::UpdateForm,
+    n: usize,
+    pairs: usize,
+) {
+    use starcal_core::ekf::{Ekf, EkfConfig};
+    let (cam, stars) = starcal_benches::ekf_input();
+    let f0 = Ekf::<N>::new(
+        starcal_benches::ekf_x0(),
+        EkfConfig {
+            form,
+            ..EkfConfig::default()
+        },
+    )
+    .unwrap();
+    g.bench_with_input(BenchmarkId::from_parameter(pairs), &n, |b, &n| {
+        // each iteration updates a fresh copy of the same filter (hot in L1, included in the
+        // time); a batch of copies made beforehand (`iter_batched_ref`) would time cache
+        // misses on them instead
+        b.iter(|| {
+            let mut f = f0.clone();
+            let r = f.update(&cam, black_box(&stars[..n]), -10.0);
+            black_box(&f);
+            r
+        });
+    });
 }
 
 criterion_group!(benches, bench_quest, bench_calibrate, bench_ekf);

@@ -29,24 +29,16 @@ fn main() {
             }
         }
         "ekf_update/3" | "ekf_update/45" | "ekf_update_info/3" | "ekf_update_info/45" => {
-            let (cam, stars) = ekf_input();
-            let k = if op.ends_with("/3") { 3 } else { 10 };
             let form = if op.starts_with("ekf_update_info") {
                 UpdateForm::Information
             } else {
                 UpdateForm::SequentialJoseph
             };
-            let f0 = Ekf::<10>::new(
-                ekf_x0(),
-                EkfConfig {
-                    form,
-                    ..EkfConfig::default()
-                },
-            )
-            .unwrap();
-            for _ in 0..n {
-                let mut f = f0.clone();
-                black_box(f.update(&cam, black_box(&stars[..k]), -10.0).unwrap());
+            // as the criterion benchmarks: `Ekf<3>` for 3 stars, `Ekf<10>` for 10
+            if op.ends_with("/3") {
+                ekf_runs::<3>(form, 3, n);
+            } else {
+                ekf_runs::<10>(form, 10, n);
             }
         }
         "calibrate/18" => {
@@ -61,5 +53,21 @@ fn main() {
             eprintln!("unknown operation {other}");
             std::process::exit(2);
         }
+    }
+}
+
+fn ekf_runs<const N: usize>(form: UpdateForm, k: usize, n: usize) {
+    let (cam, stars) = ekf_input();
+    let f0 = Ekf::<N>::new(
+        ekf_x0(),
+        EkfConfig {
+            form,
+            ..EkfConfig::default()
+        },
+    )
+    .unwrap();
+    for _ in 0..n {
+        let mut f = f0.clone();
+        black_box(f.update(&cam, black_box(&stars[..k]), -10.0).unwrap());
     }
 }

@@ -426,7 +426,12 @@ impl<const N: usize> Ekf<N> {
         let p_bar = self.p;
         // information form: Ȳ = L Lᵀ and the reciprocal diagonal for the forward substitutions
         let l_bar = self.l_info;
-        let inv_diag: [f64; NX] = core::array::from_fn(|k| 1.0 / l_bar[(k, k)]);
+        let info_form = self.config.form == UpdateForm::Information;
+        let inv_diag: [f64; NX] = if info_form {
+            core::array::from_fn(|k| 1.0 / l_bar[(k, k)])
+        } else {
+            [1.0; NX]
+        };
         let pm_bar: [[f64; NX]; NX] =
             core::array::from_fn(|a| core::array::from_fn(|b| p_bar[(a, b)]));
         // Information form: within a frame (one temperature t) the measurement depends on the
@@ -441,7 +446,7 @@ impl<const N: usize> Ekf<N> {
         let e_val: [f64; NX] =
             core::array::from_fn(|k| self.scale[k] * if k < 3 { 1.0 } else { tau[k - 3] });
         let mut p4 = [[0.0; 4]; 4];
-        if self.config.form == UpdateForm::Information {
+        if info_form {
             // V = L⁻¹ E by forward substitution (Ȳ = L Lᵀ, P̄ = Ȳ⁻¹), P₄ = Vᵀ V
             let mut v = [[0.0; 4]; NX];
             for m in 0..4 {
@@ -465,16 +470,15 @@ impl<const N: usize> Ekf<N> {
             }
         }
         // the information form's pass works on per-star arrays (see `info_pass`)
-        let soa = (self.config.form == UpdateForm::Information).then(|| StarSoa::new(&lin, n, &p4));
+        let soa = info_form.then(|| StarSoa::new(&lin, n, &p4));
         // One pass over the pairs, leaving out the pairs of `wrong` stars: the sequential form's
-        // state, or the information form's sums, with the counts and the interstar error.
-        let pass = |wrong: &[bool; N]| {
+        // state (in `x`, `pm`, which start at the prediction), or the information form's sums,
+        // with the counts and the interstar error.
+        let pass = |wrong: &[bool; N], x: &mut Vx, pm: &mut [[f64; NX]; NX]| {
             if let Some(soa) = &soa {
-                return info_pass(soa, n, wrong, sig2, self.config.gate, x_bar, &pm_bar);
+                return info_pass(soa, n, wrong, sig2, self.config.gate);
             }
             let mut ps = Pass {
-                x: x_bar,
-                pm: pm_bar,
                 m4: [0.0; 10],
                 b4: [0.0; 4],
                 pairs_used: 0,
@@ -483,7 +487,6 @@ impl<const N: usize> Ekf<N> {
                 sum_e2: 0.0,
                 beyond: false,
             };
-            let (x, pm) = (&mut ps.x, &mut ps.pm);
             for i in 0..n {
                 for j in i + 1..n {
                     if wrong[i] || wrong[j] {
@@ -557,11 +560,18 @@ impl<const N: usize> Ekf<N> {
             ps
         };
         let mut wrong = [false; N];
-        let mut ps = pass(&wrong);
         // Screening of wrong identifications on the predicted innovations, only when some pair
         // is beyond the gate (with every pair within it no star can be flagged, and the common
-        // case costs one pass); then the pass is redone without the flagged stars.
-        if self.config.screen_stars && n >= 4 && ps.beyond {
+        // case costs one pass); then the pass is redone without the flagged stars. (One call
+        // site of `pass`, in a loop of at most two rounds, so that it is inlined.)
+        let (mut x, mut pm) = (x_bar, pm_bar);
+        let mut screened = false;
+        let ps = loop {
+            let ps = pass(&wrong, &mut x, &mut pm);
+            if screened || !(self.config.screen_stars && n >= 4 && ps.beyond) {
+                break ps;
+            }
+            screened = true;
             // squared normalised innovations (the median commutes with the square, so the
             // screen runs on squares: floor = gate, factor squared); NaN pairs go to the screen
             let err = |i: usize, j: usize| {
@@ -584,16 +594,17 @@ impl<const N: usize> Ekf<N> {
                     rep.rejected_mask |= 1 << i;
                 }
             }
-            if rep.stars_rejected > 0 {
-                ps = pass(&wrong);
+            if rep.stars_rejected == 0 {
+                break ps;
             }
-        }
+            (x, pm) = (x_bar, pm_bar);
+        };
         rep.pairs_used = ps.pairs_used;
         rep.pairs_rejected = ps.pairs_rejected;
         rep.nis = ps.nis;
-        let (mut x, pm, m4, b4, sum_e2) = (ps.x, ps.pm, ps.m4, ps.b4, ps.sum_e2);
+        let (m4, b4, sum_e2) = (ps.m4, ps.b4, ps.sum_e2);
         // Σ Hᵀ R⁻¹ H = E M₄ Eᵀ and Σ Hᵀ R⁻¹ ν = E b₄
-        for a in (0..NX).filter(|_| soa.is_some()) {
+        for a in (0..NX).filter(|_| info_form) {
             for b in a..NX {
                 // e_col is non-decreasing, so (e_col[a], e_col[b]) is in m4's upper triangle
                 let v = e_val[a] * e_val[b] * m4[PACKED4[e_col[a]][e_col[b]]];
@@ -736,12 +747,8 @@ fn info_pass<const N: usize>(
     wrong: &[bool; N],
     sig2: f64,
     gate: f64,
-    x_bar: Vx,
-    pm_bar: &[[f64; NX]; NX],
 ) -> Pass {
     let mut ps = Pass {
-        x: x_bar,
-        pm: *pm_bar,
         m4: [0.0; 10],
         b4: [0.0; 4],
         pairs_used: 0,
@@ -882,8 +889,6 @@ fn pair_pred(li: &StarLin, lj: &StarLin, sig2: f64) -> PairPred {
 
 /// The result of one pass over a frame's pairs ([`Ekf::update`]).
 struct Pass {
-    x: Vx,
-    pm: [[f64; NX]; NX],
     m4: [f64; 10],
     b4: [f64; 4],
     pairs_used: usize,
