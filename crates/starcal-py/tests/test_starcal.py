@@ -45,6 +45,23 @@ def test_quest_errors():
         starcal.quest(par, par)
 
 
+def test_quest_takes_any_array_like_with_the_same_result():
+    rng = np.random.default_rng(4)
+    v = rng.normal(size=(6, 3)) * [0.1, 0.1, 1.0]
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    b = v + rng.normal(scale=1e-5, size=v.shape)
+    w = [1.0, 2.0, 1.0, 0.5, 1.0, 1.0]
+    ref = starcal.quest(b, v, np.array(w)).quaternion
+    wide = np.zeros((6, 6))
+    wide[:, ::2] = b  # a strided view
+    for bb, vv, ww in [(b.tolist(), v.tolist(), w), (b.astype(np.float32).astype(np.float64), v, w),
+                       (wide[:, ::2], v, np.array(w)), (np.asfortranarray(b), v, tuple(w))]:
+        q = starcal.quest(bb, vv, ww).quaternion
+        assert np.allclose(q, ref, atol=1e-6 if bb is not wide[:, ::2] else 0.0)
+    assert np.array_equal(starcal.quest(wide[:, ::2], v, np.array(w)).quaternion, ref)
+    assert np.array_equal(starcal.quest(b.tolist(), v.tolist(), w).quaternion, ref)
+
+
 def test_camera_round_trip_numpy():
     cam = starcal.Camera(1024, 1024, 2886.5, 510.0, 515.0, model="brown", k1=2e-8, p1=3e-7, s2=-1e-7)
     px = np.random.default_rng(2).uniform(0, 1024, size=(200, 2))

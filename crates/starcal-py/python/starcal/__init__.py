@@ -13,7 +13,7 @@ import json
 import os
 import re
 from dataclasses import dataclass
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
+from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Union
 
 import numpy as np
 
@@ -55,9 +55,9 @@ def _f64_2d(name: str, a, cols: int) -> np.ndarray:
     return arr
 
 
-@dataclass(frozen=True)
-class QuestResult:
-    """Result of :func:`quest`."""
+class QuestResult(NamedTuple):
+    """Result of :func:`quest` (a named tuple: ``q, lam, loss = starcal.quest(b, v)`` works too;
+    cheaper to make than a dataclass, which is most of the Python cost of one call)."""
 
     quaternion: np.ndarray
     """Scalar-first ``q_body_from_inertial``, shape (4,), q0 >= 0."""
@@ -74,11 +74,14 @@ class QuestResult:
 
 def quest(body, inertial, weights: Optional[Sequence[float]] = None) -> QuestResult:
     """Optimal attitude by QUEST from body (N, 3) and inertial (N, 3) unit vectors."""
-    b = _f64_2d("body", body, 3)
-    v = _f64_2d("inertial", inertial, 3)
-    w = None if weights is None else np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
-    q, lam, loss = _starcal.quest(b, v, w)
-    return QuestResult(quaternion=q, lambda_max=lam, loss=loss)
+    try:  # float64 arrays go straight through (the binding checks shapes and values)
+        q, lam, loss = _starcal.quest(body, inertial, weights)
+    except TypeError:  # lists, other dtypes: converted here
+        b = _f64_2d("body", body, 3)
+        v = _f64_2d("inertial", inertial, 3)
+        w = None if weights is None else np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
+        q, lam, loss = _starcal.quest(b, v, w)
+    return QuestResult(q, lam, loss)
 
 
 @dataclass(frozen=True)
@@ -230,6 +233,11 @@ class Ekf:
         Either ``update(frame)`` with a mapping holding ``x_px, y_px, ra_deg, dec_deg`` (N,) and
         ``temp_c`` (scalar or (N,)), or ``update(x_px, y_px, ra_deg, dec_deg, temp_c)``.
         """
+        if y_px is not None and isinstance(temp_c, float):
+            try:  # float64 (N,) arrays go straight through
+                return self._f.update(frame, y_px, ra_deg, dec_deg, temp_c)
+            except TypeError:  # lists, other dtypes or shapes: converted below
+                pass
         if y_px is None:
             x_px, y_px, ra_deg, dec_deg = (frame[k] for k in ("x_px", "y_px", "ra_deg", "dec_deg"))
             temp_c = frame["temp_c"]

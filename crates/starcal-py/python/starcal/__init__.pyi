@@ -1,6 +1,6 @@
 from dataclasses import dataclass
 import os
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -10,8 +10,7 @@ __all__ = ["Camera", "Ekf", "Lens", "StarcalError", "fit_angle_model", "QuestRes
            "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs",
            "diagnose", "montecarlo", "plot_quiver", "plot_radial_profile", "plot_trend", "plot_effects"]
 
-@dataclass(frozen=True)
-class QuestResult:
+class QuestResult(NamedTuple):
     quaternion: np.ndarray
     lambda_max: float
     loss: float
