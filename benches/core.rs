@@ -40,6 +40,13 @@ fn bench_calibrate(c: &mut Criterion) {
     g.bench_function("18", |b| {
         b.iter(|| calibrate(black_box(&nominal), black_box(&one), &opts));
     });
+    // what `starcal.calibrate(..., robust=False)` does in Rust: the calibration, the nominal
+    // camera's best attitudes and the before/after metrics
+    g.bench_function("report_18", |b| {
+        b.iter(|| {
+            starcal_core::calib::calibrate_report(black_box(&nominal), black_box(&one), &opts)
+        });
+    });
     g.finish();
     let many = calib_frames(40, 18, 4);
     let mut g = c.benchmark_group("calibrate_multi");
