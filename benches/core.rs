@@ -53,6 +53,11 @@ fn bench_calibrate(c: &mut Criterion) {
     g.bench_function("40x18", |b| {
         b.iter(|| calibrate(black_box(&nominal), black_box(&many), &opts));
     });
+    g.bench_function("report_40x18", |b| {
+        b.iter(|| {
+            starcal_core::calib::calibrate_report(black_box(&nominal), black_box(&many), &opts)
+        });
+    });
     g.finish();
 }
 

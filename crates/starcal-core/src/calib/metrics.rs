@@ -83,33 +83,44 @@ pub fn pairs(n: usize) -> impl Iterator<Item = (usize, usize)> {
     })
 }
 
-/// The median, over pairs of the frame's first 40 stars, of the catalog's interstar angle over
-/// the image's through `camera`: 1 for a consistent frame, 1/57.3 for a catalog given in radians
-/// where degrees were meant. `None` for frames of fewer than three stars.
+/// The median, over pairs of the frame's first 12 stars, of the catalog's interstar separation
+/// over the image's through `camera`: 1 for a consistent frame, 1/57.3 for a catalog given in
+/// radians where degrees were meant. Separations are chords `|a - b|` of the unit vectors, which
+/// differ from the angles by under 0.5 % up to 20 degrees, immaterial for a units check (and
+/// each star's direction is computed once, so the check costs well under a microsecond for a
+/// frame). `None` for frames of fewer than three stars.
 pub fn scale_ratio(camera: &Camera, frame: &Frame) -> Option<f64> {
+    const TAKE: usize = 12;
     if frame.stars.len() < 3 {
         return None;
     }
     let cam = frame.camera(camera);
-    let take = &frame.stars[..frame.stars.len().min(40)];
-    let mut ratios = Vec::new();
+    let mut body = [None; TAKE];
+    for (b, s) in body.iter_mut().zip(&frame.stars) {
+        *b = cam.pixel_to_vector(&s.px).ok();
+    }
+    let take = &frame.stars[..frame.stars.len().min(TAKE)];
+    let mut ratios = [0.0; TAKE * (TAKE - 1) / 2];
+    let mut n = 0;
     for (a, si) in take.iter().enumerate() {
-        for sj in &take[a + 1..] {
-            let (Ok(bi), Ok(bj)) = (cam.pixel_to_vector(&si.px), cam.pixel_to_vector(&sj.px))
-            else {
+        for (b, sj) in take.iter().enumerate().skip(a + 1) {
+            let (Some(bi), Some(bj)) = (body[a], body[b]) else {
                 continue;
             };
-            let img = angle_between(&bi, &bj);
-            if img > 1e-9 {
-                ratios.push(angle_between(&si.inertial, &sj.inertial) / img);
+            let img = (bi - bj).norm();
+            let cat = (si.inertial - sj.inertial).norm();
+            if img > 1e-9 && cat.is_finite() {
+                ratios[n] = cat / img;
+                n += 1;
             }
         }
     }
-    if ratios.is_empty() {
+    if n == 0 {
         return None;
     }
-    ratios.sort_by(f64::total_cmp);
-    Some(ratios[ratios.len() / 2])
+    let r = &mut ratios[..n];
+    let (_, m, _) = r.select_nth_unstable_by(n / 2, f64::total_cmp);
+    Some(*m)
 }
 
 /// Interstar-angle errors `χ - γ` (radians) of every pair `i < j` of each frame (of a sample of

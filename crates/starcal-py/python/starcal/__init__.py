@@ -172,11 +172,19 @@ def calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera: Camera, fix: Sequence[
     ``robust`` (default) screens and gates wrong identifications; their input row indices are
     in ``rejected`` (like ``starcal calibrate``; ``robust=False`` is ``--no-robust``).
     """
-    arrs = [np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel()) for a in (x_px, y_px, ra_deg, dec_deg)]
-    f = np.ascontiguousarray(np.asarray(frame).ravel().astype(np.int64))
-    t = None if temp_c is None else np.ascontiguousarray(np.asarray(temp_c, dtype=np.float64).ravel())
-    d = _starcal.calibrate(f, *arrs, camera, list(fix), formulation, solver, t, list(free), bool(robust))
-    return CalibrationResult(**d)
+    opts = (list(fix), formulation, solver)
+    try:  # int64 labels and float64 (N,) arrays go straight through
+        d = _starcal.calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera, *opts, temp_c, list(free), bool(robust))
+    except TypeError:  # lists, other dtypes or shapes: converted here
+        arrs = [np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel()) for a in (x_px, y_px, ra_deg, dec_deg)]
+        f = np.ascontiguousarray(np.asarray(frame).ravel().astype(np.int64))
+        t = None if temp_c is None else np.ascontiguousarray(np.asarray(temp_c, dtype=np.float64).ravel())
+        d = _starcal.calibrate(f, *arrs, camera, *opts, t, list(free), bool(robust))
+    # the frozen dataclass filled without its field-by-field __init__ (a few µs for 17 fields);
+    # the binding returns exactly its fields
+    r = object.__new__(CalibrationResult)
+    r.__dict__.update(d)
+    return r
 
 
 def read_obs(path: str) -> dict:
