@@ -478,15 +478,7 @@ impl<const N: usize> Ekf<N> {
             if let Some(soa) = &soa {
                 return info_pass(soa, n, wrong, sig2, self.config.gate);
             }
-            let mut ps = Pass {
-                m4: [0.0; 10],
-                b4: [0.0; 4],
-                pairs_used: 0,
-                pairs_rejected: 0,
-                nis: 0.0,
-                sum_e2: 0.0,
-                beyond: false,
-            };
+            let mut ps = Pass::default();
             for i in 0..n {
                 for j in i + 1..n {
                     if wrong[i] || wrong[j] {
@@ -748,15 +740,7 @@ fn info_pass<const N: usize>(
     sig2: f64,
     gate: f64,
 ) -> Pass {
-    let mut ps = Pass {
-        m4: [0.0; 10],
-        b4: [0.0; 4],
-        pairs_used: 0,
-        pairs_rejected: 0,
-        nis: 0.0,
-        sum_e2: 0.0,
-        beyond: false,
-    };
+    let mut ps = Pass::default();
     let ok: [f64; N] = core::array::from_fn(|k| if wrong[k] { 0.0 } else { 1.0 });
     let mut q = [[0.0_f64; N]; 4];
     let mut wq = [[0.0_f64; N]; 4];
@@ -888,6 +872,7 @@ fn pair_pred(li: &StarLin, lj: &StarLin, sig2: f64) -> PairPred {
 }
 
 /// The result of one pass over a frame's pairs ([`Ekf::update`]).
+#[derive(Default)]
 struct Pass {
     m4: [f64; 10],
     b4: [f64; 4],
