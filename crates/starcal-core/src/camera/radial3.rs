@@ -27,15 +27,37 @@ fn poly(k: &[f64; 3], r2: f64) -> (f64, f64) {
 }
 
 /// Checks that the observed offset `d` lies inside the fold of the model: the radial map
-/// `ρ ↦ ρ (1 - D(ρ²))` must be positive and increasing at `|d|`. Beyond the fold a pixel is the
-/// image of no direction of this model (its ideal radius is reached from a smaller observed
-/// radius too), and the inverse would silently answer for the other branch. (Found by fuzzing
-/// the model inverses.)
+/// `ρ ↦ ρ (1 - D(ρ²))` must be increasing on the whole of `[0, |d|]` (it starts at 0 with slope
+/// 1, so it is then positive too). Beyond a fold a pixel is the image of no direction of this
+/// model on the branch through the centre (its ideal radius is reached from a smaller observed
+/// radius too), and the inverse would silently answer for the other branch. The slope is
+/// `1 - 3 k1 s - 5 k2 s² - 7 k3 s³` in `s = ρ²`, so its minimum on `[0, |d|²]` is at an end or
+/// at a root of `3 k1 + 10 k2 s + 21 k3 s² = 0`. (Found by fuzzing the model inverses: first a
+/// pixel beyond the fold, then one on a third, increasing branch past it.)
 #[inline]
 pub fn check_fold(d: &Vec2, k: &[f64; 3]) -> Result<(), Error> {
     let r2 = d.x * d.x + d.y * d.y;
-    let (dd, ddd) = poly(k, r2);
-    if 1.0 - dd > 0.0 && 1.0 - dd - 2.0 * r2 * ddd > 0.0 {
+    let slope = |s: f64| 1.0 - s * (3.0 * k[0] + s * (5.0 * k[1] + s * 7.0 * k[2]));
+    let (a, b, c) = (21.0 * k[2], 10.0 * k[1], 3.0 * k[0]);
+    let mut ok = slope(r2) > 0.0;
+    let mut check = |s: f64| {
+        if s > 0.0 && s < r2 {
+            ok &= slope(s) > 0.0;
+        }
+    };
+    if a == 0.0 {
+        if b != 0.0 {
+            check(-c / b);
+        }
+    } else {
+        let disc = b * b - 4.0 * a * c;
+        if disc >= 0.0 {
+            let q = math::sqrt(disc);
+            check((-b + q) / (2.0 * a));
+            check((-b - q) / (2.0 * a));
+        }
+    }
+    if ok {
         Ok(())
     } else {
         Err(Error::Degenerate(
@@ -150,6 +172,19 @@ mod fold_tests {
 
     /// The fuzzer's find: a pixel beyond the fold of `k2` gave a direction that maps back to
     /// another pixel; it is now an error, and inside the fold the round trip holds.
+    #[test]
+    fn a_pixel_past_the_fold_on_a_rising_branch_is_an_error() {
+        // k2 < 0: the map rises, folds, and rises again; at this pixel the slope is positive
+        // (0.03) but the map has folded on the way (found by the proptest of io::fuzz)
+        let k = [9.491_631_543_168_632e-8, -3.906_837_516_289_07e-15, 0.0];
+        let d = Vec2::new(
+            2_293.651_265_039_177 - 512.0,
+            -1_925.042_208_047_926_1 - 512.0,
+        );
+        assert!(check_fold(&d, &k).is_err());
+        assert!(check_fold(&Vec2::new(300.0, 0.0), &k).is_ok());
+    }
+
     #[test]
     fn beyond_the_fold_is_an_error() {
         let cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3)
