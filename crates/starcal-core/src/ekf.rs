@@ -498,54 +498,49 @@ impl<const N: usize> Ekf<N> {
                     let gj = cphi * li.sin_a * lj.cos_a - li.cos_a * lj.sin_a;
                     // interstar-angle error, linearised: Δθ = -Δcos θ / sin θ (no acos in the loop)
                     ps.sum_e2 += nu0 * nu0 / sin2.max(1e-30);
-                    match self.config.form {
-                        UpdateForm::SequentialJoseph => {
-                            let hrow: [f64; NX] = core::array::from_fn(|k| {
-                                (gi * li.basis[k] + gj * lj.basis[k]) * self.scale[k]
-                            });
-                            let mut nu = nu0;
-                            let mut pht = [0.0; NX];
-                            for a in 0..NX {
-                                nu -= hrow[a] * (x[a] - x_bar[a]);
-                                let mut acc = 0.0;
-                                for b in 0..NX {
-                                    acc += pm[a][b] * hrow[b];
-                                }
-                                pht[a] = acc;
-                            }
-                            let mut s = r;
-                            for a in 0..NX {
-                                s += hrow[a] * pht[a];
-                            }
-                            // gate on this pair's NIS against the current covariance
-                            if nu * nu > self.config.gate * s {
-                                ps.pairs_rejected += 1;
-                                continue;
-                            }
-                            let inv_s = 1.0 / s;
-                            ps.pairs_used += 1;
-                            ps.nis += nu * nu * inv_s;
-                            let k: [f64; NX] = core::array::from_fn(|a| pht[a] * inv_s);
-                            for a in 0..NX {
-                                x[a] += k[a] * nu;
-                            }
-                            // Joseph form expanded to O(n²), upper triangle then mirrored so that P
-                            // stays exactly symmetric:
-                            // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
-                            for a in 0..NX {
-                                let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
-                                for b in a..NX {
-                                    pm[a][b] += -ka * pht[b] - pa * k[b] + ska * k[b];
-                                }
-                            }
-                            for a in 1..NX {
-                                for b in 0..a {
-                                    pm[a][b] = pm[b][a];
-                                }
-                            }
+                    // the sequential form (the information form has its own pass, `info_pass`)
+                    let hrow: [f64; NX] = core::array::from_fn(|k| {
+                        (gi * li.basis[k] + gj * lj.basis[k]) * self.scale[k]
+                    });
+                    let mut nu = nu0;
+                    let mut pht = [0.0; NX];
+                    for a in 0..NX {
+                        nu -= hrow[a] * (x[a] - x_bar[a]);
+                        let mut acc = 0.0;
+                        for b in 0..NX {
+                            acc += pm[a][b] * hrow[b];
                         }
-                        // the information form has its own pass (`info_pass`)
-                        UpdateForm::Information => {}
+                        pht[a] = acc;
+                    }
+                    let mut s = r;
+                    for a in 0..NX {
+                        s += hrow[a] * pht[a];
+                    }
+                    // gate on this pair's NIS against the current covariance
+                    if nu * nu > self.config.gate * s {
+                        ps.pairs_rejected += 1;
+                        continue;
+                    }
+                    let inv_s = 1.0 / s;
+                    ps.pairs_used += 1;
+                    ps.nis += nu * nu * inv_s;
+                    let k: [f64; NX] = core::array::from_fn(|a| pht[a] * inv_s);
+                    for a in 0..NX {
+                        x[a] += k[a] * nu;
+                    }
+                    // Joseph form expanded to O(n²), upper triangle then mirrored so that P
+                    // stays exactly symmetric:
+                    // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
+                    for a in 0..NX {
+                        let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
+                        for b in a..NX {
+                            pm[a][b] += -ka * pht[b] - pa * k[b] + ska * k[b];
+                        }
+                    }
+                    for a in 1..NX {
+                        for b in 0..a {
+                            pm[a][b] = pm[b][a];
+                        }
                     }
                 }
             }
