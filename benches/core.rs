@@ -5,9 +5,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use starcal_benches::{calib_frames, quest_input};
+use starcal_benches::{calib_columns, calib_frames, quest_input, CalibColumns};
 use starcal_core::attitude::quest;
-use starcal_core::calib::{calibrate, CalibOptions};
+use starcal_core::calib::{calibrate, CalibOptions, Columns};
 use starcal_core::{Camera, Model};
 use std::hint::black_box;
 
@@ -32,6 +32,26 @@ fn bench_quest(c: &mut Criterion) {
     });
 }
 
+/// Rows to frames, units check, calibration and before/after metrics: the Rust work of
+/// `starcal.calibrate(..., robust=False)`.
+fn calibrate_columns(
+    nominal: &Camera,
+    cols: &CalibColumns,
+    opts: &CalibOptions,
+) -> Result<starcal_core::calib::Report, starcal_core::Error> {
+    let g = Columns {
+        frame: &cols.0,
+        x_px: &cols.1,
+        y_px: &cols.2,
+        ra_deg: &cols.3,
+        dec_deg: &cols.4,
+        temp_c: None,
+    }
+    .group()?;
+    g.check_scale(nominal)?;
+    starcal_core::calib::calibrate_report(nominal, &g.frames, opts)
+}
+
 fn bench_calibrate(c: &mut Criterion) {
     let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
     let opts = CalibOptions::all_free(&nominal);
@@ -47,6 +67,12 @@ fn bench_calibrate(c: &mut Criterion) {
             starcal_core::calib::calibrate_report(black_box(&nominal), black_box(&one), &opts)
         });
     });
+    // the whole of `starcal.calibrate(..., robust=False)` in Rust, from the same rows as the
+    // Python benchmark: grouping the rows into frames, the units check and the report
+    let cols = calib_columns(1, 18, 3);
+    g.bench_function("columns_18", |b| {
+        b.iter(|| calibrate_columns(black_box(&nominal), black_box(&cols), &opts));
+    });
     g.finish();
     let many = calib_frames(40, 18, 4);
     let mut g = c.benchmark_group("calibrate_multi");
@@ -57,6 +83,10 @@ fn bench_calibrate(c: &mut Criterion) {
         b.iter(|| {
             starcal_core::calib::calibrate_report(black_box(&nominal), black_box(&many), &opts)
         });
+    });
+    let cols = calib_columns(40, 18, 4);
+    g.bench_function("columns_40x18", |b| {
+        b.iter(|| calibrate_columns(black_box(&nominal), black_box(&cols), &opts));
     });
     g.finish();
 }

@@ -84,3 +84,38 @@ pub fn ekf_input() -> (Camera, Vec<EkfStar>) {
 pub fn ekf_x0() -> [f64; 7] {
     [0.49, -0.02, 1.0, 0.0, 0.0, 0.0, 0.0]
 }
+
+/// Star rows as columns (`frame, x_px, y_px, ra_deg, dec_deg`), the input of
+/// `starcal.calibrate` from Python.
+pub type CalibColumns = (Vec<i64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>);
+
+/// The rows of `starcal.simulate(TRUTH, n_frames, n_stars=n, noise_px=0.05, seed=seed)` in
+/// Python (the Table 3 camera, magnitude limit 6.5, the Python bindings' simulation), so that
+/// the Rust and Python benchmarks of a calibration solve the same problem.
+pub fn calib_columns(n_frames: usize, n: usize, seed: u64) -> CalibColumns {
+    let cat = Catalog::bundled().unwrap_or_default();
+    let cam = truth_camera();
+    let opts = SimOptions {
+        mag_limit: 6.5,
+        noise_px: 0.05,
+        max_stars: Some(n),
+        epoch: 2000.0,
+        margin_px: 2.0,
+    };
+    let mut rng = Rng::new(seed);
+    let mut out = CalibColumns::default();
+    for k in 0..n_frames {
+        let Ok((_, stars)) = random_frame(&cam, &cat, &opts, n, &mut rng) else {
+            continue;
+        };
+        for s in stars {
+            let (ra, dec) = starcal_core::vec_to_radec(&s.inertial);
+            out.0.push(i64::try_from(k).unwrap_or(i64::MAX));
+            out.1.push(s.observed_px.x);
+            out.2.push(s.observed_px.y);
+            out.3.push(starcal_core::math::rad2deg(ra));
+            out.4.push(starcal_core::math::rad2deg(dec));
+        }
+    }
+    out
+}

@@ -197,6 +197,26 @@ pub struct Health {
 /// Weight of the newest frame in [`Health::nis_mean`].
 pub const HEALTH_WEIGHT: f64 = 0.05;
 
+/// The state of an [`Ekf`] that its updates change ([`Ekf::state`], [`Ekf::restore`]). The
+/// matrices are the filter's internal ones, scaled by `p0_sigma` (rows of `[row][column]`):
+/// the covariance of the sequential form, the information factor and matrix of the
+/// information form.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EkfState {
+    /// Estimate `a1..a7`.
+    pub x: [f64; NX],
+    /// Scaled covariance.
+    pub p: [[f64; NX]; NX],
+    /// Lower Cholesky factor of the scaled information matrix.
+    pub l_info: [[f64; NX]; NX],
+    /// Scaled information matrix.
+    pub y_info: [[f64; NX]; NX],
+    /// Frames processed.
+    pub frames: usize,
+    /// Health statistics.
+    pub health: Health,
+}
+
 /// The EKF of seed 000 with at most `N` stars per frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Ekf<const N: usize> {
@@ -317,6 +337,46 @@ impl<const N: usize> Ekf<N> {
     /// The filter's settings.
     pub fn config(&self) -> &EkfConfig {
         &self.config
+    }
+
+    /// What the updates have changed: with [`Ekf::restore`] on a filter made with the same
+    /// settings, the filter continues bit for bit as the original would (saving a filter,
+    /// pickling it in Python).
+    pub fn state(&self) -> EkfState {
+        let rows = |m: &Mx| core::array::from_fn(|i| core::array::from_fn(|j| m[(i, j)]));
+        EkfState {
+            x: self.x,
+            p: rows(&self.p),
+            l_info: rows(&self.l_info),
+            y_info: rows(&self.y_info),
+            frames: self.frames,
+            health: self.health,
+        }
+    }
+
+    /// Puts back a [`Ekf::state`].
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] if any number of `state` is NaN or infinite (the filter is left
+    /// unchanged).
+    pub fn restore(&mut self, state: &EkfState) -> Result<(), Error> {
+        let finite = |m: &[[f64; NX]; NX]| m.iter().flatten().all(|v| v.is_finite());
+        if !(state.x.iter().all(|v| v.is_finite())
+            && finite(&state.p)
+            && finite(&state.l_info)
+            && finite(&state.y_info)
+            && state.health.nis_mean.is_finite())
+        {
+            return Err(Error::NonFinite("EKF state"));
+        }
+        let mat = |m: &[[f64; NX]; NX]| Mx::from_fn(|i, j| m[i][j]);
+        self.x = state.x;
+        self.p = mat(&state.p);
+        self.l_info = mat(&state.l_info);
+        self.y_info = mat(&state.y_info);
+        self.frames = state.frames;
+        self.health = state.health;
+        Ok(())
     }
 
     /// The camera with the current coefficients (other parameters from `camera`).
@@ -954,6 +1014,44 @@ mod tests {
             };
         }
         (out, n)
+    }
+
+    #[test]
+    fn a_restored_state_continues_bit_for_bit() {
+        for form in [UpdateForm::SequentialJoseph, UpdateForm::Information] {
+            let cfg = EkfConfig {
+                centroid_sigma_rad: 0.05 / 3000.0,
+                form,
+                ..EkfConfig::default()
+            };
+            let mut x0 = truth_a();
+            x0[0] += 0.02;
+            let cam = camera(&x0);
+            let mut rng = Rng::new(5);
+            let mut a = Ekf::<10>::new(x0, cfg).unwrap();
+            let mut frames = Vec::new();
+            for k in 0..40usize {
+                let t = -(k as f64);
+                frames.push((frame(&mut rng, 4 + k % 7, t, 0.05), t));
+            }
+            for ((fr, n), t) in &frames[..20] {
+                a.update(&cam, &fr[..*n], *t).unwrap();
+            }
+            let mut b = Ekf::<10>::new(x0, cfg).unwrap();
+            b.restore(&a.state()).unwrap();
+            assert_eq!(a, b);
+            for ((fr, n), t) in &frames[20..] {
+                assert_eq!(
+                    a.update(&cam, &fr[..*n], *t).unwrap(),
+                    b.update(&cam, &fr[..*n], *t).unwrap()
+                );
+            }
+            assert_eq!(a, b);
+            let mut bad = a.state();
+            bad.p[2][3] = f64::NAN;
+            assert_eq!(b.restore(&bad), Err(Error::NonFinite("EKF state")));
+            assert_eq!(a, b, "a refused state leaves the filter as it was");
+        }
     }
 
     #[test]

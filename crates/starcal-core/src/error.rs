@@ -59,6 +59,17 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+    /// Bad content in a row of in-memory columns (arrays from Python, [`crate::calib::Columns`]):
+    /// names the 0-based row index and the column.
+    #[cfg(feature = "alloc")]
+    Row {
+        /// 0-based row index into the columns.
+        row: usize,
+        /// Column name.
+        field: &'static str,
+        /// What is wrong.
+        message: String,
+    },
 }
 
 impl fmt::Display for Error {
@@ -94,6 +105,12 @@ impl fmt::Display for Error {
                 }
                 write!(f, ": {message}")
             }
+            #[cfg(feature = "alloc")]
+            Error::Row {
+                row,
+                field,
+                message,
+            } => write!(f, "row {row}, field '{field}': {message}"),
         }
     }
 }

@@ -880,15 +880,25 @@ pub fn parse_prescription(text: &str, name: &str) -> Result<crate::optics::Presc
 /// Reads a prescription and builds the lens with the bundled glass catalog; a glass that is not
 /// in the catalog is an error naming the file and the surface.
 pub fn load_lens(path: &std::path::Path) -> Result<crate::optics::Lens, Error> {
-    let p = read_prescription(path)?;
+    let name = path.display().to_string();
+    let bytes =
+        std::fs::read(path).map_err(|e| input_err(&name, 0, "", format!("cannot read: {e}")))?;
+    let text =
+        std::str::from_utf8(&bytes).map_err(|_| input_err(&name, 0, "", "not valid UTF-8"))?;
+    parse_lens(text, &name)
+}
+
+/// [`load_lens`] from the text of a prescription (`name` is the file named in errors).
+pub fn parse_lens(text: &str, name: &str) -> Result<crate::optics::Lens, Error> {
+    let p = parse_prescription(text, name)?;
     let cat = crate::optics::GlassCatalog::bundled()?;
-    let file = path.display().to_string();
+    let file = name;
     for (k, s) in p.surfaces.iter().enumerate() {
         if let Some(g) = &s.glass {
             if cat.get(g).is_none() {
                 let known: Vec<&str> = cat.glasses.iter().map(|g| g.name.as_str()).collect();
                 return Err(input_err(
-                    &file,
+                    file,
                     0,
                     "glass",
                     format!(
@@ -900,7 +910,7 @@ pub fn load_lens(path: &std::path::Path) -> Result<crate::optics::Lens, Error> {
             }
         }
     }
-    crate::optics::Lens::new(p, &cat).map_err(|e| input_err(&file, 0, "", e.to_string()))
+    crate::optics::Lens::new(p, &cat).map_err(|e| input_err(file, 0, "", e.to_string()))
 }
 
 /// Writes a camera as CAMERA.toml text.

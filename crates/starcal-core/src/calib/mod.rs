@@ -45,8 +45,11 @@
 //! about `sqrt(2/3)`. [`CalibResult::sigma0_eq18`] reports the paper's `μ`; the parameter
 //! covariance uses `σ̂² = vᵀv / (2n - u)`, which is unbiased for isotropic centroid noise.
 
+mod columns;
 mod metrics;
 pub mod robust;
+
+pub use columns::{Columns, Grouped};
 
 pub use metrics::{interstar_errors, metrics, pairs, residuals, scale_ratio, Metrics, Residual};
 pub use robust::{calibrate_robust, RobustOptions, RobustResult};
