@@ -154,8 +154,11 @@ def test_ekf_update_filterpy(benchmark):
 
 # ---------------------------------------------------------------- calibration, 18 stars
 
+# the rows of the Rust benchmarks calibrate/columns_18 and calibrate_multi/columns_40x18
+# (benches/lib.rs calib_columns), so that the difference is the Python call overhead
 TRUTH = starcal.Camera(1024, 1024, 2886.5, 512.0, 512.0, model="radial3", k1=3e-8, k2=1e-13, k3=1e-20)
 SIM = starcal.simulate(TRUTH, n_frames=1, n_stars=18, noise_px=0.05, seed=3)
+SIM40 = starcal.simulate(TRUTH, n_frames=40, n_stars=18, noise_px=0.05, seed=4)
 NOMINAL = starcal.Camera(1024, 1024, 2886.5, 512.0, 512.0, model="radial3")
 
 
@@ -163,6 +166,12 @@ def test_calibrate_starcal(benchmark):
     r = benchmark(starcal.calibrate, SIM["frame"], SIM["x_px"], SIM["y_px"], SIM["ra_deg"], SIM["dec_deg"],
                   NOMINAL, robust=False)
     assert r.converged
+
+
+def test_calibrate_starcal_40_frames(benchmark):
+    r = benchmark(starcal.calibrate, SIM40["frame"], SIM40["x_px"], SIM40["y_px"], SIM40["ra_deg"],
+                  SIM40["dec_deg"], NOMINAL, robust=False)
+    assert r.converged and len(r.frames) == 40
 
 
 def _residuals(p, v, obs):

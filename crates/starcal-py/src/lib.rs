@@ -9,12 +9,14 @@
 
 use numpy::ndarray::{Array1, Array2};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+    IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadonlyArray3,
 };
-use pyo3::exceptions::{PyException, PyValueError};
+use pyo3::exceptions::{PyAttributeError, PyException, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use starcal_core::calib::{self, CalibOptions, Formulation, Frame, Metrics, Solver, StarObs};
+use pyo3::IntoPyObjectExt;
+use starcal_core::calib::{self, CalibOptions, Formulation, Metrics, Solver};
 use starcal_core::catalog::{radec_deg_to_vec, Catalog};
 use starcal_core::sim::{random_frame, Rng, SimOptions};
 use starcal_core::{
@@ -70,6 +72,9 @@ fn quat_from(name: &str, q: &PyReadonlyArray1<'_, f64>) -> PyResult<Quaternion> 
     }
     Quaternion::try_new(v[0], v[1], v[2], v[3]).map_err(err)
 }
+
+/// What a pickled camera holds: `width, height, model, square_pixels, params, temp_c`.
+type CameraState = (f64, f64, &'static str, bool, Vec<f64>, f64);
 
 /// A camera: detector, pinhole parameters and a distortion model.
 #[pyclass(module = "starcal._starcal", name = "Camera", from_py_object)]
@@ -149,6 +154,54 @@ impl PyCamera {
     #[getter]
     fn height(&self) -> f64 {
         self.inner.height
+    }
+
+    /// The camera from the fields of `__reduce__` (unpickling).
+    #[staticmethod]
+    fn _from_state(
+        width: f64,
+        height: f64,
+        model: &str,
+        square_pixels: bool,
+        params: Vec<f64>,
+        temp_c: f64,
+    ) -> PyResult<Self> {
+        let m = Model::from_name(model)
+            .ok_or_else(|| PyValueError::new_err(format!("unknown model '{model}'")))?;
+        let mut c = CoreCamera::new(width, height, 1.0, 0.0, 0.0, m);
+        c.params = params.try_into().map_err(|p: Vec<f64>| {
+            PyValueError::new_err(format!(
+                "a camera has {} parameters, got {}",
+                c.params.len(),
+                p.len()
+            ))
+        })?;
+        c.square_pixels = square_pixels;
+        c.temp_c = temp_c;
+        c.validate().map_err(err)?;
+        Ok(Self { inner: c })
+    }
+
+    /// Pickling: every field, bit for bit.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, CameraState)> {
+        let c = slf.borrow().inner;
+        Ok((
+            slf.get_type().getattr("_from_state")?,
+            (
+                c.width,
+                c.height,
+                c.model.name(),
+                c.square_pixels,
+                c.params.to_vec(),
+                c.temp_c,
+            ),
+        ))
+    }
+
+    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
+        other
+            .cast::<PyCamera>()
+            .is_ok_and(|o| o.borrow().inner == self.inner)
     }
 
     /// Parameters keyed like the camera file.
@@ -346,70 +399,6 @@ fn ypr_deg(q: PyReadonlyArray1<'_, f64>) -> PyResult<(f64, f64, f64)> {
     Ok((math::rad2deg(y), math::rad2deg(p), math::rad2deg(r)))
 }
 
-fn group_frames(
-    frame: &[i64],
-    x: &[f64],
-    y: &[f64],
-    ra: &[f64],
-    dec: &[f64],
-    temp: Option<&[f64]>,
-) -> PyResult<(Vec<i64>, Vec<Frame>)> {
-    let n = frame.len();
-    if x.len() != n
-        || y.len() != n
-        || ra.len() != n
-        || dec.len() != n
-        || temp.is_some_and(|t| t.len() != n)
-    {
-        return Err(PyValueError::new_err(
-            "frame, x_px, y_px, ra_deg, dec_deg (and temp_c) must all have the same length",
-        ));
-    }
-    let mut labels: Vec<i64> = Vec::new();
-    let mut frames: Vec<Frame> = Vec::new();
-    for i in 0..n {
-        if !(0.0..360.0).contains(&ra[i]) || !(-90.0..=90.0).contains(&dec[i]) {
-            return Err(StarcalError::new_err(format!(
-                "row {i}: ra_deg {} / dec_deg {} outside [0, 360) / [-90, 90]",
-                ra[i], dec[i]
-            )));
-        }
-        let k = match labels.iter().position(|l| *l == frame[i]) {
-            Some(k) => k,
-            None => {
-                labels.push(frame[i]);
-                frames.push(Frame::default());
-                labels.len() - 1
-            }
-        };
-        frames[k].stars.push(StarObs {
-            px: Vec2::new(x[i], y[i]),
-            inertial: radec_deg_to_vec(ra[i], dec[i]),
-        });
-        if let Some(t) = temp {
-            // one temperature per frame: the frame's first row
-            if frames[k].temp_c.is_none() && t[i].is_finite() {
-                frames[k].temp_c = Some(t[i]);
-            }
-        }
-    }
-    Ok((labels, frames))
-}
-
-/// The units check of `starcal calibrate` (catalog and image interstar angles agree in scale).
-fn check_scale(camera: &CoreCamera, labels: &[i64], frames: &[Frame]) -> PyResult<()> {
-    for (l, f) in labels.iter().zip(frames) {
-        if let Some(m) = calib::scale_ratio(camera, f) {
-            if !(m > 1.0 / 1.5 && m < 1.5) {
-                return Err(StarcalError::new_err(format!(
-                    "frame {l}: the catalog's interstar angles are {m:.3} times those of the image through the camera (ra_deg/dec_deg in radians, or another sensor's camera?)"
-                )));
-            }
-        }
-    }
-    Ok(())
-}
-
 fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("delta_r_arcsec", m.delta_r_arcsec)?;
@@ -424,36 +413,368 @@ fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict
     Ok(d)
 }
 
-/// Batch calibration; returns a dict (wrapped by `starcal.calibrate` into a typed result).
+/// A column of any array-like, as numpy functions take them: a contiguous 1-D numpy array of
+/// the dtype is copied as is (cheaper for a frame of stars than numpy's borrow tracking), and
+/// anything else (lists, other dtypes, strided or 2-D arrays) goes through
+/// `numpy.asarray(a, dtype).ravel()` first.
+fn column<T: numpy::Element>(a: &Bound<'_, PyAny>, dtype: &str) -> PyResult<Vec<T>> {
+    if let Ok(Ok(v)) = a.cast::<PyArray1<T>>().map(PyArrayMethods::to_vec) {
+        return Ok(v);
+    }
+    let np = a.py().import("numpy")?;
+    let flat = np
+        .call_method1("asarray", (a, dtype))?
+        .call_method0("ravel")?
+        .cast_into::<PyArray1<T>>()?;
+    flat.to_vec()
+        .map_err(|e| PyValueError::new_err(format!("cannot read the column: {e}")))
+}
+
+/// Parameter names from a sequence of strings (a string alone is refused, not split).
+fn names(what: &str, a: &Bound<'_, PyAny>) -> PyResult<Vec<String>> {
+    if a.is_instance_of::<pyo3::types::PyString>() {
+        return Err(PyTypeError::new_err(format!(
+            "{what} must be a sequence of parameter names, not a string"
+        )));
+    }
+    a.try_iter()?
+        .map(|x| x.and_then(|x| x.str().map(|s| s.to_string())))
+        .collect()
+}
+
+/// What [`calibrate`] found, kept in Rust.
+struct CalData {
+    report: calib::Report,
+    /// Label of each calibrated frame.
+    labels: Vec<i64>,
+    /// Input rows left out as wrong identifications.
+    rejected: Vec<usize>,
+    /// Stars used in each calibrated frame.
+    n_stars: Vec<usize>,
+}
+
+enum CalState {
+    /// As calibrated: each field is built into Python objects when it is read.
+    Rust(Box<CalData>),
+    /// Restored from a pickle: the fields themselves.
+    Fields(Py<PyDict>),
+}
+
+/// The fields of a [`PyCalibration`], in the order of `to_dict()`.
+const CAL_FIELDS: [&str; 17] = [
+    "camera",
+    "params",
+    "sigma",
+    "free",
+    "correlation",
+    "covariance",
+    "frames",
+    "quaternions",
+    "attitude_sigma_arcsec",
+    "n_stars",
+    "before",
+    "after",
+    "sigma0_eq18_arcsec",
+    "noise_px_estimate",
+    "iterations",
+    "converged",
+    "rejected",
+];
+
+/// The result of a calibration; metric dicts have the keys of the CLI's `metrics`.
+///
+/// The fields stay Rust values until read: turning all seventeen (four arrays, four dicts) into
+/// Python objects costs about 5 µs, more than the rest of the call's overhead, and most callers
+/// read a few. Each read builds a new object (keep it in a variable inside loops).
+#[pyclass(frozen, module = "starcal._starcal", name = "CalibrationResult")]
+pub struct PyCalibration {
+    state: CalState,
+}
+
+impl PyCalibration {
+    fn field<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyAny>> {
+        let d = match &self.state {
+            CalState::Fields(d) => {
+                return d
+                    .bind(py)
+                    .get_item(name)?
+                    .ok_or_else(|| PyAttributeError::new_err(name.to_owned()))
+            }
+            CalState::Rust(d) => d,
+        };
+        let r = &d.report.result;
+        let n = r.free.len();
+        let sigma_of = |p: Param| {
+            r.free
+                .iter()
+                .position(|q| *q == p)
+                .map_or(0.0, |i| r.sigma[i])
+        };
+        let per_param = |value: &dyn Fn(Param) -> f64| -> PyResult<Bound<'py, PyAny>> {
+            let out = PyDict::new(py);
+            for p in Param::ALL {
+                if r.camera.has_param(p) {
+                    out.set_item(p.name(), value(p))?;
+                }
+            }
+            Ok(out.into_any())
+        };
+        let nf = r.attitudes.len();
+        match name {
+            "camera" => Ok(Bound::new(py, PyCamera { inner: r.camera })?.into_any()),
+            "params" => per_param(&|p| r.camera.get(p)),
+            "sigma" => per_param(&sigma_of),
+            "free" => r
+                .free
+                .iter()
+                .map(|p| p.name())
+                .collect::<Vec<_>>()
+                .into_bound_py_any(py),
+            "correlation" => Ok(
+                Array2::from_shape_fn((n, n), |(i, j)| r.correlation[i * n + j])
+                    .into_pyarray(py)
+                    .into_any(),
+            ),
+            "covariance" => Ok(
+                Array2::from_shape_fn((n, n), |(i, j)| r.covariance[i * n + j])
+                    .into_pyarray(py)
+                    .into_any(),
+            ),
+            "frames" => d.labels.as_slice().into_bound_py_any(py),
+            "quaternions" => {
+                Ok(
+                    Array2::from_shape_fn((nf, 4), |(i, k)| r.attitudes[i].to_array()[k])
+                        .into_pyarray(py)
+                        .into_any(),
+                )
+            }
+            "attitude_sigma_arcsec" => {
+                Ok(
+                    Array2::from_shape_fn((nf, 3), |(i, k)| r.attitude_sigma_arcsec[i][k])
+                        .into_pyarray(py)
+                        .into_any(),
+                )
+            }
+            "n_stars" => d.n_stars.as_slice().into_bound_py_any(py),
+            "before" => Ok(metrics_dict(py, &d.report.before)?.into_any()),
+            "after" => Ok(metrics_dict(py, &d.report.after)?.into_any()),
+            "sigma0_eq18_arcsec" => {
+                (r.sigma0_eq18 * starcal_core::ARCSEC_PER_RAD).into_bound_py_any(py)
+            }
+            "noise_px_estimate" => (r.sigma0 * r.camera.fx()).into_bound_py_any(py),
+            "iterations" => r.iterations.into_bound_py_any(py),
+            "converged" => r.converged.into_bound_py_any(py),
+            "rejected" => d.rejected.as_slice().into_bound_py_any(py),
+            _ => Err(PyAttributeError::new_err(name.to_owned())),
+        }
+    }
+}
+
+#[pymethods]
+impl PyCalibration {
+    /// The calibrated camera.
+    #[getter]
+    fn camera<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "camera")
+    }
+    /// Every parameter of the camera's model, by name.
+    #[getter]
+    fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "params")
+    }
+    /// 1-sigma of each parameter (0 for those held fixed).
+    #[getter]
+    fn sigma<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "sigma")
+    }
+    /// Names of the estimated parameters, the order of `correlation` and `covariance`.
+    #[getter]
+    fn free<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "free")
+    }
+    /// Correlation matrix of the estimated parameters.
+    #[getter]
+    fn correlation<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "correlation")
+    }
+    /// Covariance matrix of the estimated parameters.
+    #[getter]
+    fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "covariance")
+    }
+    /// Label of each calibrated frame.
+    #[getter]
+    fn frames<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "frames")
+    }
+    /// Attitude of each frame, scalar-first `q_body_from_inertial` (F, 4).
+    #[getter]
+    fn quaternions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "quaternions")
+    }
+    /// 1-sigma of each frame's attitude about the body x, y, z axes, arc-seconds (F, 3).
+    #[getter]
+    fn attitude_sigma_arcsec<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "attitude_sigma_arcsec")
+    }
+    /// Stars used in each frame.
+    #[getter]
+    fn n_stars<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "n_stars")
+    }
+    /// Metrics of the nominal camera (with its best attitudes).
+    #[getter]
+    fn before<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "before")
+    }
+    /// Metrics of the calibrated camera.
+    #[getter]
+    fn after<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "after")
+    }
+    /// Unit-weight error of seed 001 eq. 18, arc-seconds.
+    #[getter]
+    fn sigma0_eq18_arcsec<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "sigma0_eq18_arcsec")
+    }
+    /// Centroid noise estimated from the residuals, pixels.
+    #[getter]
+    fn noise_px_estimate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "noise_px_estimate")
+    }
+    /// Iterations performed.
+    #[getter]
+    fn iterations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "iterations")
+    }
+    /// Whether the stopping rule was met.
+    #[getter]
+    fn converged<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "converged")
+    }
+    /// Input rows left out as wrong identifications.
+    #[getter]
+    fn rejected<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "rejected")
+    }
+
+    /// All fields in a dict.
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let out = PyDict::new(py);
+        for name in CAL_FIELDS {
+            out.set_item(name, self.field(py, name)?)?;
+        }
+        Ok(out)
+    }
+
+    /// The result from the fields of `to_dict()` (unpickling).
+    #[staticmethod]
+    fn _from_fields(fields: Bound<'_, PyDict>) -> PyResult<Self> {
+        for name in CAL_FIELDS {
+            if !fields.contains(name)? {
+                return Err(PyValueError::new_err(format!(
+                    "CalibrationResult fields lack '{name}'"
+                )));
+            }
+        }
+        Ok(Self {
+            state: CalState::Fields(fields.copy()?.unbind()),
+        })
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        Ok((
+            slf.get_type().getattr("_from_fields")?,
+            (slf.get().to_dict(py)?,),
+        ))
+    }
+
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let get =
+            |name: &str| -> PyResult<String> { Ok(self.field(py, name)?.repr()?.to_string()) };
+        Ok(format!(
+            "CalibrationResult(frames={}, converged={}, iterations={}, free={}, params={}, after={})",
+            get("frames")?,
+            get("converged")?,
+            get("iterations")?,
+            get("free")?,
+            get("params")?,
+            get("after")?,
+        ))
+    }
+}
+
+/// calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera, fix=(), formulation="rodrigues",
+/// solver="lm", temp_c=None, free=(), robust=True) -> CalibrationResult
+///
+/// Batch calibration (seed 001): one attitude per frame label, shared camera parameters.
+///
+/// ``frame`` (N,) integer labels; ``x_px``, ``y_px``, ``ra_deg``, ``dec_deg`` (N,) floats;
+/// ``temp_c`` (N,) optional sensor temperatures (one per frame, for ``angle_thermal``).
+/// ``camera`` is the nominal camera (starting point; holds the fixed values). ``fix`` holds
+/// parameters, ``free`` adds ones beyond the model's default set (e.g. ``a4, a5, a6``).
+/// ``robust`` (default) screens and gates wrong identifications; their input row indices are
+/// in ``rejected`` (like ``starcal calibrate``; ``robust=False`` is ``--no-robust``). Any
+/// array-like is accepted; contiguous int64 / float64 arrays are read without conversion.
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=Vec::new(), formulation="rodrigues", solver="lm", temp_c=None, free=Vec::new(), robust=true))]
-fn calibrate<'py>(
-    py: Python<'py>,
-    frame: PyReadonlyArray1<'_, i64>,
-    x_px: PyReadonlyArray1<'_, f64>,
-    y_px: PyReadonlyArray1<'_, f64>,
-    ra_deg: PyReadonlyArray1<'_, f64>,
-    dec_deg: PyReadonlyArray1<'_, f64>,
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None))]
+fn calibrate(
+    py: Python<'_>,
+    frame: &Bound<'_, PyAny>,
+    x_px: &Bound<'_, PyAny>,
+    y_px: &Bound<'_, PyAny>,
+    ra_deg: &Bound<'_, PyAny>,
+    dec_deg: &Bound<'_, PyAny>,
     camera: &PyCamera,
-    fix: Vec<String>,
+    fix: Option<&Bound<'_, PyAny>>,
     formulation: &str,
     solver: &str,
-    temp_c: Option<PyReadonlyArray1<'_, f64>>,
-    free: Vec<String>,
-    robust: bool,
-) -> PyResult<Bound<'py, PyDict>> {
-    let temps = temp_c.map(|t| t.as_array().to_vec());
-    let frame_col = frame.as_array().to_vec();
-    let (labels, frames) = group_frames(
-        &frame_col,
-        &x_px.as_array().to_vec(),
-        &y_px.as_array().to_vec(),
-        &ra_deg.as_array().to_vec(),
-        &dec_deg.as_array().to_vec(),
-        temps.as_deref(),
-    )?;
+    temp_c: Option<&Bound<'_, PyAny>>,
+    free: Option<&Bound<'_, PyAny>>,
+    robust: Option<&Bound<'_, PyAny>>,
+) -> PyResult<PyCalibration> {
+    let robust = robust.map_or(Ok(true), PyAnyMethods::is_truthy)?;
+    let fix = fix
+        .map(|f| names("fix", f))
+        .transpose()?
+        .unwrap_or_default();
+    let free = free
+        .map(|f| names("free", f))
+        .transpose()?
+        .unwrap_or_default();
+    let f64s = |a: &Bound<'_, PyAny>| column::<f64>(a, "float64");
+    let (frame, x, y, ra, dec) = (
+        column::<i64>(frame, "int64")?,
+        f64s(x_px)?,
+        f64s(y_px)?,
+        f64s(ra_deg)?,
+        f64s(dec_deg)?,
+    );
+    let temp = temp_c.map(f64s).transpose()?;
+    let cols = calib::Columns {
+        frame: &frame,
+        x_px: &x,
+        y_px: &y,
+        ra_deg: &ra,
+        dec_deg: &dec,
+        temp_c: temp.as_deref(),
+    };
+    let n = cols.frame.len();
+    if [cols.x_px, cols.y_px, cols.ra_deg, cols.dec_deg]
+        .iter()
+        .chain(&cols.temp_c)
+        .any(|c| c.len() != n)
+    {
+        return Err(PyValueError::new_err(
+            "frame, x_px, y_px, ra_deg, dec_deg (and temp_c) must all have the same length",
+        ));
+    }
+    let grouped = cols.group().map_err(err)?;
     let nominal = camera.inner;
-    check_scale(&nominal, &labels, &frames)?;
+    grouped.check_scale(&nominal).map_err(err)?;
     let mut opts = CalibOptions::all_free(&nominal);
     opts.formulation = match formulation {
         "rodrigues" => Formulation::Rodrigues,
@@ -486,89 +807,38 @@ fn calibrate<'py>(
             opts.free[p.index()] = value;
         }
     }
-    // wrong identifications: screened and gated (calib::robust), reported as input rows
-    let (labels, frames, rejected_rows, robust_fit) = if robust {
-        let rob = py
-            .detach(|| {
-                calib::calibrate_robust(&nominal, &frames, &opts, &calib::RobustOptions::default())
-            })
-            .map_err(err)?;
-        let mut seen = vec![0usize; labels.len()];
-        let mut rows = Vec::new();
-        for (row, f) in frame_col.iter().enumerate() {
-            if let Some(k) = labels.iter().position(|l| l == f) {
-                if rob.rejected[k][seen[k]] {
-                    rows.push(row);
-                }
-                seen[k] += 1;
+    let calib::Grouped { labels, frames, .. } = &grouped;
+    let data = py
+        .detach(|| -> Result<CalData, Error> {
+            if robust {
+                // wrong identifications: screened and gated (calib::robust), reported as input
+                // rows; the robust fit is the calibration of the accepted stars, reported as is
+                let rob = calib::calibrate_robust(
+                    &nominal,
+                    frames,
+                    &opts,
+                    &calib::RobustOptions::default(),
+                )?;
+                let accepted = rob.accepted_frames(frames);
+                Ok(CalData {
+                    labels: rob.frames_used.iter().map(|&k| labels[k]).collect(),
+                    rejected: grouped.flagged_rows(&rob.rejected),
+                    n_stars: accepted.iter().map(|f| f.stars.len()).collect(),
+                    report: calib::report_from(&nominal, &accepted, rob.result)?,
+                })
+            } else {
+                Ok(CalData {
+                    report: calib::calibrate_report(&nominal, frames, &opts)?,
+                    labels: labels.clone(),
+                    rejected: Vec::new(),
+                    n_stars: frames.iter().map(|f| f.stars.len()).collect(),
+                })
             }
-        }
-        let used_labels: Vec<i64> = rob.frames_used.iter().map(|&k| labels[k]).collect();
-        let accepted = rob.accepted_frames(&frames);
-        (used_labels, accepted, rows, Some(rob.result))
-    } else {
-        (labels, frames, Vec::new(), None)
-    };
-    // the robust fit is the calibration of the accepted stars: report it, do not redo it
-    let rep = py
-        .detach(|| match robust_fit {
-            Some(r) => calib::report_from(&nominal, &frames, r),
-            None => calib::calibrate_report(&nominal, &frames, &opts),
         })
         .map_err(err)?;
-    let r = &rep.result;
-    let d = PyDict::new(py);
-    let params = PyDict::new(py);
-    let sigma = PyDict::new(py);
-    for p in Param::ALL {
-        if r.camera.has_param(p) {
-            params.set_item(p.name(), r.camera.get(p))?;
-            let s = r
-                .free
-                .iter()
-                .position(|q| *q == p)
-                .map_or(0.0, |i| r.sigma[i]);
-            sigma.set_item(p.name(), s)?;
-        }
-    }
-    let n = r.free.len();
-    d.set_item("params", params)?;
-    d.set_item("sigma", sigma)?;
-    d.set_item("free", r.free.iter().map(|p| p.name()).collect::<Vec<_>>())?;
-    d.set_item(
-        "correlation",
-        Array2::from_shape_fn((n, n), |(i, j)| r.correlation[i * n + j]).into_pyarray(py),
-    )?;
-    d.set_item(
-        "covariance",
-        Array2::from_shape_fn((n, n), |(i, j)| r.covariance[i * n + j]).into_pyarray(py),
-    )?;
-    d.set_item("frames", labels)?;
-    d.set_item("rejected", rejected_rows)?;
-    let nf = r.attitudes.len();
-    d.set_item(
-        "quaternions",
-        Array2::from_shape_fn((nf, 4), |(i, k)| r.attitudes[i].to_array()[k]).into_pyarray(py),
-    )?;
-    d.set_item(
-        "attitude_sigma_arcsec",
-        Array2::from_shape_fn((nf, 3), |(i, k)| r.attitude_sigma_arcsec[i][k]).into_pyarray(py),
-    )?;
-    d.set_item(
-        "n_stars",
-        frames.iter().map(|f| f.stars.len()).collect::<Vec<_>>(),
-    )?;
-    d.set_item("before", metrics_dict(py, &rep.before)?)?;
-    d.set_item("after", metrics_dict(py, &rep.after)?)?;
-    d.set_item(
-        "sigma0_eq18_arcsec",
-        r.sigma0_eq18 * starcal_core::ARCSEC_PER_RAD,
-    )?;
-    d.set_item("noise_px_estimate", r.sigma0 * r.camera.fx())?;
-    d.set_item("iterations", r.iterations)?;
-    d.set_item("converged", r.converged)?;
-    d.set_item("camera", PyCamera { inner: r.camera })?;
-    Ok(d)
+    Ok(PyCalibration {
+        state: CalState::Rust(Box::new(data)),
+    })
 }
 
 /// Simulates frames at random attitudes from the bundled Hipparcos-2 catalog; returns a dict of
@@ -1069,6 +1339,9 @@ type ArrayPair<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
 #[derive(Clone)]
 pub struct PyLens {
     inner: starcal_core::optics::Lens,
+    /// The prescription's text and file name, which a pickle carries (glasses come from the
+    /// bundled catalog).
+    source: (String, String),
 }
 
 #[pymethods]
@@ -1076,9 +1349,33 @@ impl PyLens {
     /// Lens(path): reads a prescription TOML (glasses from the bundled SCHOTT data).
     #[new]
     fn new(path: &str) -> PyResult<Self> {
+        let file_err = |message: String| {
+            err(Error::Input {
+                file: path.to_owned(),
+                line: 0,
+                field: String::new(),
+                message,
+            })
+        };
+        let text = std::fs::read(path).map_err(|e| file_err(format!("cannot read: {e}")))?;
+        let text = String::from_utf8(text).map_err(|_| file_err("not valid UTF-8".to_owned()))?;
+        Self::_from_text(text, path.to_owned())
+    }
+
+    /// The lens from a prescription's text (`name`: the file named in errors).
+    #[staticmethod]
+    fn _from_text(text: String, name: String) -> PyResult<Self> {
         Ok(Self {
-            inner: io::load_lens(std::path::Path::new(path)).map_err(err)?,
+            inner: io::parse_lens(&text, &name).map_err(err)?,
+            source: (text, name),
         })
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (String, String))> {
+        Ok((
+            slf.get_type().getattr("_from_text")?,
+            slf.borrow().source.clone(),
+        ))
     }
 
     /// Nominal focal length of eq. 12, mm.
@@ -1135,6 +1432,29 @@ fn fit_angle_model<'py>(
     .map_err(err)?;
     Ok((Array1::from(a.to_vec()).into_pyarray(py), rms))
 }
+
+/// An [`starcal_core::ekf::EkfState`] in a pickle: `x, p, l_info, y_info, frames` and the
+/// health `(nis_mean, locked_frames, divergences, resets)`.
+type PyEkfState = (
+    [f64; 7],
+    [[f64; 7]; 7],
+    [[f64; 7]; 7],
+    [[f64; 7]; 7],
+    usize,
+    (f64, usize, usize, usize),
+);
+
+/// What a pickled filter holds: camera, `centroid_sigma_rad, p0_sigma, q_sigma, form, gate`
+/// and the state.
+type EkfReduce = (
+    PyCamera,
+    f64,
+    [f64; 7],
+    [f64; 7],
+    &'static str,
+    f64,
+    PyEkfState,
+);
 
 /// Maximum stars per frame of the Python EKF.
 const PY_EKF_MAX: usize = 32;
@@ -1199,6 +1519,77 @@ impl PyEkf {
             inner: Ekf::new(x0, cfg).map_err(err)?,
             camera: camera.inner,
         })
+    }
+
+    /// The filter from the fields of `__reduce__` (unpickling): its settings and [`EkfState`].
+    #[staticmethod]
+    #[allow(clippy::large_types_passed_by_value)] // pyo3 extracts arguments by value
+    fn _restore(
+        camera: PyCamera,
+        centroid_sigma_rad: f64,
+        p0_sigma: [f64; 7],
+        q_sigma: [f64; 7],
+        form: &str,
+        gate: f64,
+        state: PyEkfState,
+    ) -> PyResult<Self> {
+        use starcal_core::ekf::{EkfState, Health};
+        let mut f = Self::new(&camera, centroid_sigma_rad, None, None, form, gate)?;
+        let mut cfg = *f.inner.config();
+        cfg.p0_sigma = p0_sigma;
+        cfg.q_sigma = q_sigma;
+        let (x, p, l_info, y_info, frames, (nis_mean, locked_frames, divergences, resets)) = state;
+        let mut inner = starcal_core::ekf::Ekf::new(f.inner.x, cfg).map_err(err)?;
+        inner
+            .restore(&EkfState {
+                x,
+                p,
+                l_info,
+                y_info,
+                frames,
+                health: Health {
+                    nis_mean,
+                    locked_frames,
+                    divergences,
+                    resets,
+                },
+            })
+            .map_err(err)?;
+        f.inner = inner;
+        Ok(f)
+    }
+
+    /// Pickling: the settings and the whole state, so that a restored filter continues bit for
+    /// bit.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, EkfReduce)> {
+        use starcal_core::ekf::UpdateForm;
+        let f = slf.borrow();
+        let c = f.inner.config();
+        let s = f.inner.state();
+        let h = s.health;
+        let form = match c.form {
+            UpdateForm::SequentialJoseph => "joseph",
+            UpdateForm::Information => "information",
+        };
+        Ok((
+            slf.get_type().getattr("_restore")?,
+            (
+                PyCamera { inner: f.camera },
+                c.centroid_sigma_rad,
+                c.p0_sigma,
+                c.q_sigma,
+                form,
+                c.gate,
+                (
+                    s.x,
+                    s.p,
+                    s.l_info,
+                    s.y_info,
+                    s.frames,
+                    (h.nis_mean, h.locked_frames, h.divergences, h.resets),
+                ),
+            ),
+        ))
     }
 
     /// Processes one frame: pixels x_px, y_px (N,), catalog ra_deg, dec_deg (N,), temperature.
@@ -1395,6 +1786,7 @@ fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCamera>()?;
     m.add_class::<PyLens>()?;
     m.add_class::<PyEkf>()?;
+    m.add_class::<PyCalibration>()?;
     m.add_function(wrap_pyfunction!(fit_angle_model, m)?)?;
     m.add_function(wrap_pyfunction!(quest, m)?)?;
     m.add_function(wrap_pyfunction!(quest_batch, m)?)?;

@@ -269,6 +269,76 @@ def test_ekf_object_step_by_step():
         starcal.Ekf(starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0), 1e-5)
 
 
+def test_every_object_pickles_and_continues_bit_for_bit():
+    import pickle
+    cam = starcal.Camera(1024, 1024, 2886.5, 511.5, 512.25, model="brown", fy_px=2887.0, k1=3e-8, p1=1e-7)
+    back = pickle.loads(pickle.dumps(cam))
+    assert back == cam and back.params == cam.params and back != zy3_camera()
+    warm = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal", a3=1.0).at_temperature(-20.0)
+    assert pickle.loads(pickle.dumps(warm)) == warm
+    lens = pickle.loads(pickle.dumps(starcal.Lens(str(LENS))))
+    assert lens.paraxial_efl(-30.0) == starcal.Lens(str(LENS)).paraxial_efl(-30.0)
+    # a filter pickled half-way continues exactly as the original
+    start = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal", a1=0.47, a3=1.0005)
+    obs = _ekf_frames(n_frames=40)
+    first = obs["frame"] < 120
+    for form in ("joseph", "information"):
+        a = starcal.Ekf(start, centroid_sigma_rad=0.02 / 3000.0, p0_sigma=np.full(7, 1e-2) ** np.arange(1, 8) ** 0.5,
+                        form=form, gate=16.0)
+        a.update_batch({k: v[first] for k, v in obs.items()})
+        b = pickle.loads(pickle.dumps(a))
+        assert b.frames == a.frames == 20 and np.array_equal(b.covariance, a.covariance)
+        rest = {k: v[~first] for k, v in obs.items()}
+        ra, rb = a.update_batch(rest), b.update_batch(rest)
+        assert np.array_equal(ra["x"], rb["x"]) and np.array_equal(ra["nis"], rb["nis"])
+        assert np.array_equal(a.covariance, b.covariance)
+    # results: attitude, batch attitude, calibration (read lazily, or restored from a pickle)
+    body, inertial = np.eye(3), np.eye(3)
+    q = starcal.quest(body, inertial)
+    assert np.array_equal(pickle.loads(pickle.dumps(q)).quaternion, q.quaternion)
+    qb = starcal.quest_batch(body[None], inertial[None])
+    assert np.array_equal(pickle.loads(pickle.dumps(qb)).quaternion, qb.quaternion)
+    sim = starcal.simulate(zy3_camera(), n_frames=2, n_stars=15, seed=5)
+    r = starcal.calibrate(sim["frame"], sim["x_px"], sim["y_px"], sim["ra_deg"], sim["dec_deg"], zy3_camera())
+    back = pickle.loads(pickle.dumps(r))
+    assert isinstance(back, starcal.CalibrationResult)
+    d, e = r.to_dict(), back.to_dict()
+    assert d.keys() == e.keys() and len(d) == 17
+    for k in d:
+        if isinstance(d[k], np.ndarray):
+            assert np.array_equal(d[k], e[k]), k
+        else:
+            assert d[k] == e[k], k
+        assert type(getattr(r, k)) is type(d[k]), k
+    assert back.camera == r.camera and repr(back) == repr(r)
+    assert "converged=True" in repr(r)
+    with pytest.raises(AttributeError):
+        r.iterations = 0
+    with pytest.raises(ValueError, match="lack 'camera'"):
+        starcal.CalibrationResult._from_fields({})
+
+
+def test_calibrate_takes_any_array_like_with_the_same_result():
+    sim = starcal.simulate(zy3_camera(), n_frames=2, n_stars=15, seed=6)
+    cols = [sim[k] for k in ("frame", "x_px", "y_px", "ra_deg", "dec_deg")]
+    ref = starcal.calibrate(*cols, zy3_camera())
+    variants = [
+        [list(c) for c in cols],  # lists
+        [c.astype(np.int32) if c.dtype == np.int64 else c.astype(np.longdouble) for c in cols],  # other dtypes
+        [np.repeat(c, 2)[::2] for c in cols],  # strided views
+        [c.reshape(-1, 1) for c in cols],  # column vectors
+    ]
+    for v in variants:
+        r = starcal.calibrate(*v, zy3_camera(), fix=("k3",), robust=1)
+        assert r.params == starcal.calibrate(*cols, zy3_camera(), fix=["k3"]).params
+    assert ref.params == starcal.calibrate(*cols, zy3_camera(), formulation="rodrigues", solver="lm",
+                                           temp_c=None, free=[], robust=True).params
+    with pytest.raises(TypeError, match="not a string"):
+        starcal.calibrate(*cols, zy3_camera(), fix="k3")
+    with pytest.raises(ValueError, match="unknown parameter 'q9'"):
+        starcal.calibrate(*cols, zy3_camera(), free=["q9"])
+
+
 def test_chief_rays_match_optiland():
     """Optional cross-check against the optiland ray tracer (skipped when it is not installed)."""
     import warnings

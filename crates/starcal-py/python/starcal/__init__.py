@@ -136,55 +136,12 @@ def ypr_deg(q) -> tuple:
     return _starcal.ypr_deg(np.ascontiguousarray(np.asarray(q, dtype=np.float64)))
 
 
-@dataclass(frozen=True)
-class CalibrationResult:
-    """Result of :func:`calibrate`; metric dicts have the keys of the CLI's ``metrics``."""
-
-    camera: Camera
-    params: Dict[str, float]
-    sigma: Dict[str, float]
-    free: List[str]
-    correlation: np.ndarray
-    covariance: np.ndarray
-    frames: List[int]
-    quaternions: np.ndarray
-    attitude_sigma_arcsec: np.ndarray
-    n_stars: List[int]
-    before: Dict[str, float]
-    after: Dict[str, float]
-    sigma0_eq18_arcsec: float
-    noise_px_estimate: float
-    iterations: int
-    converged: bool
-    rejected: List[int]
-    """Input rows left out as wrong identifications."""
+CalibrationResult = _starcal.CalibrationResult
 
 
-def calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera: Camera, fix: Sequence[str] = (),
-              formulation: str = "rodrigues", solver: str = "lm", temp_c=None,
-              free: Sequence[str] = (), robust: bool = True) -> CalibrationResult:
-    """Batch calibration (seed 001): one attitude per frame label, shared camera parameters.
-
-    ``frame`` (N,) integer labels; ``x_px``, ``y_px``, ``ra_deg``, ``dec_deg`` (N,) floats;
-    ``temp_c`` (N,) optional sensor temperatures (one per frame, for ``angle_thermal``).
-    ``camera`` is the nominal camera (starting point; holds the fixed values). ``fix`` holds
-    parameters, ``free`` adds ones beyond the model's default set (e.g. ``a4, a5, a6``).
-    ``robust`` (default) screens and gates wrong identifications; their input row indices are
-    in ``rejected`` (like ``starcal calibrate``; ``robust=False`` is ``--no-robust``).
-    """
-    opts = (list(fix), formulation, solver)
-    try:  # int64 labels and float64 (N,) arrays go straight through
-        d = _starcal.calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera, *opts, temp_c, list(free), bool(robust))
-    except TypeError:  # lists, other dtypes or shapes: converted here
-        arrs = [np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel()) for a in (x_px, y_px, ra_deg, dec_deg)]
-        f = np.ascontiguousarray(np.asarray(frame).ravel().astype(np.int64))
-        t = None if temp_c is None else np.ascontiguousarray(np.asarray(temp_c, dtype=np.float64).ravel())
-        d = _starcal.calibrate(f, *arrs, camera, *opts, t, list(free), bool(robust))
-    # the frozen dataclass filled without its field-by-field __init__ (a few µs for 17 fields);
-    # the binding returns exactly its fields
-    r = object.__new__(CalibrationResult)
-    r.__dict__.update(d)
-    return r
+# the binding itself: it reads any array-like and returns the lazily built result (a Python
+# wrapper would cost a fifth of the call's overhead)
+calibrate = _starcal.calibrate
 
 
 def read_obs(path: str) -> dict:

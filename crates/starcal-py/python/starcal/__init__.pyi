@@ -4,7 +4,8 @@ from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tup
 
 import numpy as np
 
-from ._starcal import Camera as Camera, Lens as Lens, StarcalError as StarcalError
+from ._starcal import CalibrationResult as CalibrationResult, Camera as Camera, Lens as Lens, StarcalError as StarcalError
+from ._starcal import calibrate as calibrate
 
 __all__ = ["Camera", "Ekf", "Lens", "StarcalError", "fit_angle_model", "QuestResult", "QuestBatchResult", "CalibrationResult", "quest", "quest_batch", "qmethod", "attitude_covariance",
            "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs",
@@ -16,26 +17,6 @@ class QuestResult(NamedTuple):
     loss: float
     @property
     def matrix(self) -> np.ndarray: ...
-
-@dataclass(frozen=True)
-class CalibrationResult:
-    camera: Camera
-    params: Dict[str, float]
-    sigma: Dict[str, float]
-    free: List[str]
-    correlation: np.ndarray
-    covariance: np.ndarray
-    frames: List[int]
-    quaternions: np.ndarray
-    attitude_sigma_arcsec: np.ndarray
-    n_stars: List[int]
-    before: Dict[str, float]
-    after: Dict[str, float]
-    sigma0_eq18_arcsec: float
-    noise_px_estimate: float
-    iterations: int
-    converged: bool
-    rejected: List[int]
 
 def quest(body: np.ndarray, inertial: np.ndarray, weights: Optional[Sequence[float]] = ...) -> QuestResult: ...
 @dataclass(frozen=True)
@@ -49,9 +30,6 @@ def qmethod(body: np.ndarray, inertial: np.ndarray, weights: Optional[Sequence[f
 def attitude_covariance(body: np.ndarray, sigma_rad: np.ndarray | float) -> np.ndarray: ...
 def attitude_matrix(q: np.ndarray) -> np.ndarray: ...
 def ypr_deg(q: np.ndarray) -> tuple: ...
-def calibrate(frame: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, ra_deg: np.ndarray, dec_deg: np.ndarray,
-              camera: Camera, fix: Sequence[str] = ..., formulation: str = ..., solver: str = ...,
-              temp_c: Optional[np.ndarray] = ..., free: Sequence[str] = ..., robust: bool = ...) -> CalibrationResult: ...
 def calibrate_file(obs_path: str, camera_path: str, **kw: object) -> CalibrationResult: ...
 def simulate(camera: Camera, n_frames: int = ..., n_stars: int = ..., mag_limit: float = ..., noise_px: float = ...,
              seed: Optional[int] = ..., epoch: float = ...) -> dict: ...
