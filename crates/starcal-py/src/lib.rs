@@ -23,8 +23,9 @@ use starcal_core::{
     attitude, io, math, Camera as CoreCamera, Error, Model, Param, Quaternion, Vec2, Vec3,
 };
 
+// named by its full module path so that it pickles (a Dask worker's error reaches the client)
 pyo3::create_exception!(
-    _starcal,
+    starcal._starcal,
     StarcalError,
     PyException,
     "An error reported by starcal."

@@ -316,6 +316,11 @@ def test_every_object_pickles_and_continues_bit_for_bit():
         r.iterations = 0
     with pytest.raises(ValueError, match="lack 'camera'"):
         starcal.CalibrationResult._from_fields({})
+    # errors too (a Dask worker's error is pickled back to the client)
+    with pytest.raises(starcal.StarcalError) as err:
+        starcal.calibrate([0, 0], [1.0, 2.0], [1.0, 2.0], [400.0, 1.0], [0.0, 0.0], zy3_camera())
+    back = pickle.loads(pickle.dumps(err.value))
+    assert type(back) is starcal.StarcalError and str(back) == str(err.value)
 
 
 def test_calibrate_takes_any_array_like_with_the_same_result():
