@@ -475,20 +475,22 @@ pub fn param_from_name(name: &str) -> Option<Param> {
     Param::from_name(name).or_else(|| Param::from_name(&format!("{name}_px")))
 }
 
-/// Reads a CAMERA.toml file.
-pub fn read_camera(path: &std::path::Path) -> Result<CameraFile, Error> {
+/// The text of a file; errors name the file (and the line of bytes that are not UTF-8).
+pub fn read_text_file(path: &std::path::Path) -> Result<String, Error> {
     let name = path.display().to_string();
     let bytes =
         std::fs::read(path).map_err(|e| input_err(&name, 0, "", format!("cannot read: {e}")))?;
-    let text = std::str::from_utf8(&bytes).map_err(|e| {
-        let line = bytes[..e.valid_up_to()]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count()
-            + 1;
+    String::from_utf8(bytes).map_err(|e| {
+        let bytes = e.as_bytes();
+        let valid = e.utf8_error().valid_up_to();
+        let line = bytes[..valid].iter().filter(|&&b| b == b'\n').count() + 1;
         input_err(&name, line, "", "not valid UTF-8")
-    })?;
-    parse_camera(text, &name)
+    })
+}
+
+/// Reads a CAMERA.toml file.
+pub fn read_camera(path: &std::path::Path) -> Result<CameraFile, Error> {
+    parse_camera(&read_text_file(path)?, &path.display().to_string())
 }
 
 /// 1-based line of the first `key =` in a TOML text.
@@ -718,12 +720,7 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
 
 /// Reads a lens prescription (TOML, see [`parse_prescription`]).
 pub fn read_prescription(path: &std::path::Path) -> Result<crate::optics::Prescription, Error> {
-    let name = path.display().to_string();
-    let bytes =
-        std::fs::read(path).map_err(|e| input_err(&name, 0, "", format!("cannot read: {e}")))?;
-    let text =
-        std::str::from_utf8(&bytes).map_err(|_| input_err(&name, 0, "", "not valid UTF-8"))?;
-    parse_prescription(text, &name)
+    parse_prescription(&read_text_file(path)?, &path.display().to_string())
 }
 
 /// Parses a lens prescription:
@@ -880,12 +877,7 @@ pub fn parse_prescription(text: &str, name: &str) -> Result<crate::optics::Presc
 /// Reads a prescription and builds the lens with the bundled glass catalog; a glass that is not
 /// in the catalog is an error naming the file and the surface.
 pub fn load_lens(path: &std::path::Path) -> Result<crate::optics::Lens, Error> {
-    let name = path.display().to_string();
-    let bytes =
-        std::fs::read(path).map_err(|e| input_err(&name, 0, "", format!("cannot read: {e}")))?;
-    let text =
-        std::str::from_utf8(&bytes).map_err(|_| input_err(&name, 0, "", "not valid UTF-8"))?;
-    parse_lens(text, &name)
+    parse_lens(&read_text_file(path)?, &path.display().to_string())
 }
 
 /// [`load_lens`] from the text of a prescription (`name` is the file named in errors).

@@ -1350,16 +1350,7 @@ impl PyLens {
     /// Lens(path): reads a prescription TOML (glasses from the bundled SCHOTT data).
     #[new]
     fn new(path: &str) -> PyResult<Self> {
-        let file_err = |message: String| {
-            err(Error::Input {
-                file: path.to_owned(),
-                line: 0,
-                field: String::new(),
-                message,
-            })
-        };
-        let text = std::fs::read(path).map_err(|e| file_err(format!("cannot read: {e}")))?;
-        let text = String::from_utf8(text).map_err(|_| file_err("not valid UTF-8".to_owned()))?;
+        let text = io::read_text_file(std::path::Path::new(path)).map_err(err)?;
         Self::_from_text(text, path.to_owned())
     }
 
