@@ -1670,11 +1670,12 @@ impl PyEkf {
         }
         // frames as runs of equal ids; an id seen again later is an error (unsorted rows)
         let mut runs: Vec<(i64, usize, usize)> = Vec::new();
+        let mut seen = std::collections::HashSet::new();
         for i in 0..m {
             match runs.last_mut() {
                 Some(last) if last.0 == fr[i] => last.2 = i + 1,
                 _ => {
-                    if runs.iter().any(|run| run.0 == fr[i]) {
+                    if !seen.insert(fr[i]) {
                         return Err(PyValueError::new_err(format!(
                             "row {i}: frame {} appears again after other frames (the rows of a frame must be consecutive)",
                             fr[i]
