@@ -727,6 +727,31 @@ fn hostile_inputs_table() {
     assert!(v["metrics"]["after"]["delta_r_arcsec"].as_f64().unwrap() < 1e-3);
     let (code, _, err) = run(&["attitude", big.to_str().unwrap(), "--camera", c]);
     assert_eq!(code, 0, "{err}");
+    // 10^5 frames of 3 stars (a long on-orbit record): every frame read and solved (frame labels
+    // are indexed; a scan of the earlier labels per row took 66 s here)
+    let mut t = String::from("frame,x_px,y_px,ra_deg,dec_deg\n");
+    for k in 0..100_000 {
+        for _ in 0..3 {
+            let (x, y) = (1.0 + 1022.0 * uni(), 1.0 + 1022.0 * uni());
+            let v = [(512.0 - x) / 2886.5, (512.0 - y) / 2886.5, 1.0_f64];
+            let n = (v[0] * v[0] + v[1] * v[1] + 1.0).sqrt();
+            let ra = (v[1] / n).atan2(v[0] / n).to_degrees().rem_euclid(360.0);
+            let dec = (v[2] / n).asin().to_degrees();
+            t.push_str(&format!("img{k},{x},{y},{ra},{dec}\n"));
+        }
+    }
+    let long = tmp("h_long.csv", t.as_bytes());
+    let (code, out, err) = run(&["attitude", long.to_str().unwrap(), "--camera", c]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("img99999 ") && out.contains("img0 "),
+        "{}",
+        &out[..200]
+    );
+    let (code, out, err) = run(&["calibrate", long.to_str().unwrap(), "--camera", c, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["n_stars"], 300_000);
 }
 
 /// The diagnosis on another sensor: a 2048 x 1536 detector with an off-centre principal point

@@ -233,6 +233,8 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
     let mut obs = Observations::default();
     let mut header: Option<Vec<String>> = None;
     let mut col = [usize::MAX; 9];
+    // frame label -> index (a long on-orbit file has many frames)
+    let mut frame_index = std::collections::HashMap::<String, usize>::new();
     for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
         let lineno = i + 1;
         let text =
@@ -363,13 +365,13 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
             temp_c: num(7, "temp_c")?,
             time_s: num(8, "time_s")?,
         };
-        let fi = match obs.frame_labels.iter().position(|l| *l == frame) {
-            Some(fi) => fi,
-            None => {
-                obs.frame_labels.push(frame);
+        let fi = match obs.frame_labels.last() {
+            Some(last) if *last == frame => obs.frame_labels.len() - 1,
+            _ => *frame_index.entry(frame).or_insert_with_key(|frame| {
+                obs.frame_labels.push(frame.clone());
                 obs.frame_rows.push(Vec::new());
                 obs.frame_labels.len() - 1
-            }
+            }),
         };
         obs.frame_rows[fi].push(obs.rows.len());
         obs.rows.push(row);
@@ -969,11 +971,11 @@ mod tests {
 
     #[test]
     fn parses_comments_extra_columns_and_order() {
-        let t = b"# comment\nframe,star,x_px,y_px,ra_deg,dec_deg,extra\n1,a,10,20,30,40,zz\n# mid\n2,b,11,21,31,41,q\n1,c,12,22,32,42,q\n";
+        let t = b"# comment\nframe,star,x_px,y_px,ra_deg,dec_deg,extra\n1,a,10,20,30,40,zz\n# mid\n2,b,11,21,31,41,q\n1,c,12,22,32,42,q\n2,d,13,23,33,43,q\n";
         let o = parse_obs(t, "t.csv").unwrap_or_default();
-        assert_eq!(o.rows.len(), 3);
+        assert_eq!(o.rows.len(), 4);
         assert_eq!(o.frame_labels, vec!["1", "2"]);
-        assert_eq!(o.frame_rows, vec![vec![0, 2], vec![1]]);
+        assert_eq!(o.frame_rows, vec![vec![0, 2], vec![1, 3]]);
         assert_eq!(o.rows[2].line, 6);
     }
 

@@ -1108,7 +1108,8 @@ fn diagnose_arrays<'py>(
         dec_deg.as_array(),
     );
     let mut data = Dataset::default();
-    let mut labels: Vec<String> = Vec::new();
+    // frame label -> index into data.frames
+    let mut index = std::collections::HashMap::<&str, usize>::new();
     for i in 0..n {
         if !(x[i].is_finite() && y[i].is_finite()) {
             return Err(StarcalError::new_err(format!(
@@ -1121,16 +1122,13 @@ fn diagnose_arrays<'py>(
                 ra[i], dec[i]
             )));
         }
-        let k = if let Some(k) = labels.iter().position(|l| *l == frame[i]) {
-            k
-        } else {
-            labels.push(frame[i].clone());
+        let k = *index.entry(frame[i].as_str()).or_insert_with(|| {
             data.frames.push(DataFrame {
                 label: frame[i].clone(),
                 ..DataFrame::default()
             });
-            labels.len() - 1
-        };
+            data.frames.len() - 1
+        });
         let f = &mut data.frames[k];
         let m = mag.as_ref().map(|v| v[i]).filter(|v| v.is_finite());
         f.stars.push(Star {
