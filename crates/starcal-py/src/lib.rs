@@ -416,15 +416,17 @@ fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict
 
 /// A column of any array-like, as numpy functions take them: a contiguous 1-D numpy array of
 /// the dtype is copied as is (cheaper for a frame of stars than numpy's borrow tracking), and
-/// anything else (lists, other dtypes, strided or 2-D arrays) goes through
-/// `numpy.asarray(a, dtype).ravel()` first.
+/// anything else (lists, other dtypes, strided, misaligned or 2-D arrays) goes through
+/// `numpy.array(a, dtype).ravel()` first.
 fn column<T: numpy::Element>(a: &Bound<'_, PyAny>, dtype: &str) -> PyResult<Vec<T>> {
     if let Ok(Ok(v)) = a.cast::<PyArray1<T>>().map(PyArrayMethods::to_vec) {
         return Ok(v);
     }
+    // a fresh copy: also aligned (arrays that arrive through a pickle, e.g. from Dask, can be
+    // misaligned views of the message buffer)
     let np = a.py().import("numpy")?;
     let flat = np
-        .call_method1("asarray", (a, dtype))?
+        .call_method1("array", (a, dtype))?
         .call_method0("ravel")?
         .cast_into::<PyArray1<T>>()?;
     flat.to_vec()

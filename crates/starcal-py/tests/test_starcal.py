@@ -323,6 +323,14 @@ def test_every_object_pickles_and_continues_bit_for_bit():
     assert type(back) is starcal.StarcalError and str(back) == str(err.value)
 
 
+def _misaligned(a):
+    a = np.ascontiguousarray(a)
+    m = np.frombuffer(bytearray(a.nbytes + 1), dtype=a.dtype, offset=1, count=a.size)
+    m[...] = a
+    assert not m.flags.aligned
+    return m
+
+
 def test_calibrate_takes_any_array_like_with_the_same_result():
     sim = starcal.simulate(zy3_camera(), n_frames=2, n_stars=15, seed=6)
     cols = [sim[k] for k in ("frame", "x_px", "y_px", "ra_deg", "dec_deg")]
@@ -332,6 +340,7 @@ def test_calibrate_takes_any_array_like_with_the_same_result():
         [c.astype(np.int32) if c.dtype == np.int64 else c.astype(np.longdouble) for c in cols],  # other dtypes
         [np.repeat(c, 2)[::2] for c in cols],  # strided views
         [c.reshape(-1, 1) for c in cols],  # column vectors
+        [_misaligned(c) for c in cols],  # as arrays can arrive through a pickle
     ]
     for v in variants:
         r = starcal.calibrate(*v, zy3_camera(), fix=("k3",), robust=1)
@@ -553,6 +562,22 @@ def test_montecarlo_on_a_dask_cluster_equals_one_process(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
         remote = starcal.montecarlo(client=client, chunk=4, out=tmp_path / "remote.parquet", **kw)
+        # objects travel both ways: a camera and rows to a worker, its calibration result (and a
+        # filter run there) back, the same bit for bit
+        sim = starcal.simulate(zy3_camera(), n_frames=2, n_stars=15, seed=8)
+        cols = [sim[k] for k in ("frame", "x_px", "y_px", "ra_deg", "dec_deg")]
+        there = client.submit(starcal.calibrate, *cols, zy3_camera(), pure=False).result()
+        here = starcal.calibrate(*cols, zy3_camera())
+        assert there.params == here.params and np.array_equal(there.covariance, here.covariance)
+        start = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal", a1=0.47, a3=1.0005)
+        obs = _ekf_frames(n_frames=10)
+
+        def run(ekf, obs):
+            ekf.update_batch(obs)
+            return ekf
+        f = client.submit(run, starcal.Ekf(start, 0.02 / 3000.0), obs, pure=False).result()
+        g = run(starcal.Ekf(start, 0.02 / 3000.0), obs)
+        assert np.array_equal(f.covariance, g.covariance) and np.array_equal(f.x, g.x)
     for k in local:
         assert np.array_equal(np.asarray(local[k]), np.asarray(remote[k])), k
     starcal.montecarlo(out=tmp_path / "local.parquet", **kw)
