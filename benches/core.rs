@@ -32,7 +32,7 @@ fn bench_quest(c: &mut Criterion) {
     });
 }
 
-/// Rows to frames, units check, calibration and before/after metrics: the Rust work of
+/// Rows to frames, detector and units checks, calibration and before/after metrics: the Rust work of
 /// `starcal.calibrate(..., robust=False)`.
 fn calibrate_columns(
     nominal: &Camera,
@@ -48,6 +48,7 @@ fn calibrate_columns(
         temp_c: None,
     }
     .group()?;
+    g.check_detector(nominal)?;
     g.check_scale(nominal)?;
     starcal_core::calib::calibrate_report(nominal, &g.frames, opts)
 }

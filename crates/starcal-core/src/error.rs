@@ -118,5 +118,16 @@ impl fmt::Display for Error {
 #[cfg(feature = "std")]
 impl std::error::Error for Error {}
 
+/// A number as error messages quote it: plain below 10^7, in exponent form above (`1e300`, not
+/// three hundred digits).
+#[cfg(feature = "alloc")]
+pub(crate) fn num_text(x: f64) -> String {
+    if x.abs() < 1e7 {
+        alloc::format!("{x}")
+    } else {
+        alloc::format!("{x:e}")
+    }
+}
+
 /// Result alias used across the crate.
 pub type Result<T> = core::result::Result<T, Error>;

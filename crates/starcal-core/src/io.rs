@@ -26,6 +26,7 @@
 
 use crate::calib::{Frame, StarObs};
 use crate::catalog::radec_deg_to_vec;
+use crate::error::num_text;
 use crate::{Camera, Error, Model, Param, Vec2};
 use std::string::{String, ToString};
 use std::vec::Vec;
@@ -444,14 +445,6 @@ fn check_duplicates(obs: &Observations, name: &str) -> Result<(), Error> {
 }
 
 /// Shortest readable form of a number for messages (no 300-digit expansions).
-fn num_text(x: f64) -> String {
-    if x.abs() < 1e7 {
-        format!("{x}")
-    } else {
-        format!("{x:e}")
-    }
-}
-
 /// A parsed camera file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraFile {

@@ -749,13 +749,12 @@ fn calibrate(
         .transpose()?
         .unwrap_or_default();
     let f64s = |a: &Bound<'_, PyAny>| column::<f64>(a, "float64");
-    let (frame, x, y, ra, dec) = (
-        column::<i64>(frame, "int64")?,
-        f64s(x_px)?,
-        f64s(y_px)?,
-        f64s(ra_deg)?,
-        f64s(dec_deg)?,
-    );
+    let frame = column::<i64>(frame, "int64").map_err(|e| {
+        PyValueError::new_err(format!(
+            "frame: labels must be integers (calibrate_file numbers the labels of a file): {e}"
+        ))
+    })?;
+    let (x, y, ra, dec) = (f64s(x_px)?, f64s(y_px)?, f64s(ra_deg)?, f64s(dec_deg)?);
     let temp = temp_c.map(f64s).transpose()?;
     let cols = calib::Columns {
         frame: &frame,
@@ -777,6 +776,7 @@ fn calibrate(
     }
     let grouped = cols.group().map_err(err)?;
     let nominal = camera.inner;
+    grouped.check_detector(&nominal).map_err(err)?;
     grouped.check_scale(&nominal).map_err(err)?;
     let mut opts = CalibOptions::all_free(&nominal);
     opts.formulation = match formulation {

@@ -123,6 +123,18 @@ def test_calibrate_bad_input():
         starcal.calibrate([0, 0, 0, 0], x, y, ra, dec, zy3_camera())
     with pytest.raises(starcal.StarcalError, match="ra_deg"):
         starcal.calibrate([0, 0], [1.0, 2.0], [1.0, 2.0], [400.0, 1.0], [0.0, 0.0], zy3_camera())
+    # arrays: errors name the row (0-based) and the column, like the CLI names line and field
+    bad = x.copy()
+    bad[2] = np.nan
+    with pytest.raises(starcal.StarcalError, match=r"row 2, field 'x_px': NaN is not a finite number"):
+        starcal.calibrate([0, 0, 0, 0], bad, y, ra, dec, zy3_camera())
+    bad[2] = 1e300
+    with pytest.raises(starcal.StarcalError, match=r"row 2, field 'x_px': 1e300 is outside the detector \(width 1024\)"):
+        starcal.calibrate([0, 0, 0, 0], bad, y, ra, dec, zy3_camera())
+    with pytest.raises(starcal.StarcalError, match="need at least 3, got 1"):
+        starcal.calibrate([0], x[:1], y[:1], ra[:1], dec[:1], zy3_camera())
+    with pytest.raises(ValueError, match="labels must be integers"):
+        starcal.calibrate(["a"] * 4, x, y, ra, dec, zy3_camera())
     with pytest.raises(starcal.StarcalError, match="obs.csv"):
         starcal.read_obs("/nonexistent/obs.csv")
 

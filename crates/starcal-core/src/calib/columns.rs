@@ -13,6 +13,7 @@
 
 use super::{scale_ratio, Frame, StarObs};
 use crate::catalog::radec_deg_to_vec;
+use crate::error::num_text;
 use crate::{Camera, Error, Vec2};
 use alloc::collections::BTreeMap;
 use alloc::format;
@@ -51,8 +52,8 @@ impl Columns<'_> {
     ///
     /// # Errors
     /// [`Error::LengthMismatch`] when the columns differ in length (against `frame`);
-    /// [`Error::Row`] for a right ascension outside `[0, 360)` or a declination outside
-    /// `[-90, 90]` degrees (also NaN and infinities).
+    /// [`Error::Row`] for a pixel that is not finite, a right ascension outside `[0, 360)` or
+    /// a declination outside `[-90, 90]` degrees (also NaN and infinities).
     pub fn group(&self) -> Result<Grouped, Error> {
         let n = self.frame.len();
         for len in [
@@ -79,15 +80,24 @@ impl Columns<'_> {
                 return Err(Error::Row {
                     row: i,
                     field: "ra_deg",
-                    message: format!("{ra} is outside [0, 360) degrees"),
+                    message: format!("{} is outside [0, 360) degrees", num_text(ra)),
                 });
             }
             if !(-90.0..=90.0).contains(&dec) {
                 return Err(Error::Row {
                     row: i,
                     field: "dec_deg",
-                    message: format!("{dec} is outside [-90, 90] degrees"),
+                    message: format!("{} is outside [-90, 90] degrees", num_text(dec)),
                 });
+            }
+            for (field, v) in [("x_px", self.x_px[i]), ("y_px", self.y_px[i])] {
+                if !v.is_finite() {
+                    return Err(Error::Row {
+                        row: i,
+                        field,
+                        message: format!("{} is not a finite number", num_text(v)),
+                    });
+                }
             }
             let label = self.frame[i];
             let k = match last {
@@ -138,6 +148,34 @@ impl Grouped {
                         "frame {label}: the catalog's interstar angles are {m:.3} times those of the image through the camera (ra_deg/dec_deg in radians, or another sensor's camera?)"
                     ),
                 });
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks every pixel against the detector of `camera` (`[0, width] x [0, height]`), as the
+    /// CLI checks an OBS file.
+    ///
+    /// # Errors
+    /// [`Error::Row`] naming the first pixel outside and its column.
+    pub fn check_detector(&self, camera: &Camera) -> Result<(), Error> {
+        for (frame, rows) in self.frames.iter().zip(&self.rows) {
+            for (s, &row) in frame.stars.iter().zip(rows) {
+                for (field, v, size, what) in [
+                    ("x_px", s.px.x, camera.width, "width"),
+                    ("y_px", s.px.y, camera.height, "height"),
+                ] {
+                    if !(0.0..=size).contains(&v) {
+                        return Err(Error::Row {
+                            row,
+                            field,
+                            message: format!(
+                                "{} is outside the detector ({what} {size})",
+                                num_text(v)
+                            ),
+                        });
+                    }
+                }
             }
         }
         Ok(())
@@ -210,6 +248,26 @@ mod tests {
         ));
         let e = cols(&[0, 0], &[1.0, f64::NAN], None).group().unwrap_err();
         assert!(matches!(e, Error::Row { row: 1, .. }));
+        let mut c = cols(&[0, 0], &[1.0, 2.0], None);
+        c.y_px = &[1.0, f64::INFINITY];
+        let e = c.group().unwrap_err();
+        assert!(matches!(
+            e,
+            Error::Row {
+                row: 1,
+                field: "y_px",
+                ..
+            }
+        ));
+        let cam = Camera::new(4.0, 6.5, 100.0, 2.0, 3.0, Model::Pinhole);
+        c.y_px = &[1.0, 7.0];
+        let g = c.group().unwrap();
+        assert_eq!(
+            g.check_detector(&cam).unwrap_err().to_string(),
+            "row 1, field 'y_px': 7 is outside the detector (height 6.5)"
+        );
+        c.y_px = &[1.0, 6.0];
+        c.group().unwrap().check_detector(&cam).unwrap();
         let mut c = cols(&[0, 0], &[1.0, 2.0], None);
         c.y_px = &[1.0];
         assert_eq!(

@@ -122,9 +122,15 @@ pub fn calibrate_robust(
         rounds += 1;
         let used = usable(&rejected);
         if used.is_empty() {
+            // the most stars any frame has left
+            let got = rejected
+                .iter()
+                .map(|r| r.iter().filter(|&&x| !x).count())
+                .max()
+                .unwrap_or(0);
             return Err(Error::TooFewStars {
                 needed: robust.min_stars.max(2),
-                got: 0,
+                got,
             });
         }
         let fit = calibrate(camera, &subset(frames, &used, &rejected), options)?;
