@@ -705,19 +705,23 @@ fn hostile_inputs_table() {
     // interstar statistic from a sample of the 5 x 10^9 pairs
     let mut t = String::from("frame,x_px,y_px,ra_deg,dec_deg\n");
     let mut state = 12345u64;
-    let mut uni = || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
-    for _ in 0..100_000 {
+    // a random pixel with the catalog direction of its pinhole image, as `x,y,ra,dec`
+    let mut star = || {
+        let mut uni = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
         let (x, y) = (1.0 + 1022.0 * uni(), 1.0 + 1022.0 * uni());
         let v = [(512.0 - x) / 2886.5, (512.0 - y) / 2886.5, 1.0_f64];
         let n = (v[0] * v[0] + v[1] * v[1] + 1.0).sqrt();
         let ra = (v[1] / n).atan2(v[0] / n).to_degrees().rem_euclid(360.0);
         let dec = (v[2] / n).asin().to_degrees();
-        t.push_str(&format!("0,{x},{y},{ra},{dec}\n"));
+        format!("{x},{y},{ra},{dec}")
+    };
+    for _ in 0..100_000 {
+        t.push_str(&format!("0,{}\n", star()));
     }
     let big = tmp("h_big.csv", t.as_bytes());
     let (code, out, err) = run(&["calibrate", big.to_str().unwrap(), "--camera", c, "--json"]);
@@ -732,12 +736,7 @@ fn hostile_inputs_table() {
     let mut t = String::from("frame,x_px,y_px,ra_deg,dec_deg\n");
     for k in 0..100_000 {
         for _ in 0..3 {
-            let (x, y) = (1.0 + 1022.0 * uni(), 1.0 + 1022.0 * uni());
-            let v = [(512.0 - x) / 2886.5, (512.0 - y) / 2886.5, 1.0_f64];
-            let n = (v[0] * v[0] + v[1] * v[1] + 1.0).sqrt();
-            let ra = (v[1] / n).atan2(v[0] / n).to_degrees().rem_euclid(360.0);
-            let dec = (v[2] / n).asin().to_degrees();
-            t.push_str(&format!("img{k},{x},{y},{ra},{dec}\n"));
+            t.push_str(&format!("img{k},{}\n", star()));
         }
     }
     let long = tmp("h_long.csv", t.as_bytes());
