@@ -364,22 +364,33 @@ fn qmethod<'py>(
     Ok(quat_array(py, q))
 }
 
-/// Attitude covariance (3, 3) rad² of QUEST's measurement model for per-star sigmas (rad).
+/// Attitude covariance (3, 3) rad² of QUEST's measurement model for a centroid sigma (rad),
+/// one for every star or one per star (N,).
 #[pyfunction]
 fn attitude_covariance<'py>(
     py: Python<'py>,
     body: PyReadonlyArray2<'_, f64>,
-    sigma_rad: PyReadonlyArray1<'_, f64>,
+    sigma_rad: &Bound<'_, PyAny>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let b = vecs3("body", &body)?;
-    let p = attitude::covariance(
-        &b,
-        sigma_rad
-            .as_array()
-            .as_slice()
-            .unwrap_or(&sigma_rad.as_array().to_vec()),
-    )
-    .map_err(err)?;
+    let sigma = if sigma_rad.is_instance_of::<pyo3::types::PyFloat>()
+        || sigma_rad.is_instance_of::<pyo3::types::PyInt>()
+    {
+        vec![sigma_rad.extract::<f64>()?; b.len()]
+    } else {
+        match column::<f64>(sigma_rad, "float64")? {
+            one if one.len() == 1 => vec![one[0]; b.len()],
+            per_star if per_star.len() == b.len() => per_star,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "sigma_rad must be one value or one per star ({}), got {}",
+                    b.len(),
+                    other.len()
+                )))
+            }
+        }
+    };
+    let p = attitude::covariance(&b, &sigma).map_err(err)?;
     Ok(Array2::from_shape_fn((3, 3), |(i, j)| p[(i, j)]).into_pyarray(py))
 }
 

@@ -60,6 +60,15 @@ def test_quest_takes_any_array_like_with_the_same_result():
         assert np.allclose(q, ref, atol=1e-6 if bb is not wide[:, ::2] else 0.0)
     assert np.array_equal(starcal.quest(wide[:, ::2], v, np.array(w)).quaternion, ref)
     assert np.array_equal(starcal.quest(b.tolist(), v.tolist(), w).quaternion, ref)
+    # the other attitude functions take the same inputs; one sigma is broadcast to every star
+    assert np.array_equal(starcal.qmethod(b.tolist(), v.tolist(), w), starcal.qmethod(b, v, np.array(w)))
+    p = starcal.attitude_covariance(b, 1e-5)
+    for s in (np.full(6, 1e-5), [1e-5], np.float64(1e-5), np.array(1e-5)):
+        assert np.array_equal(starcal.attitude_covariance(b.tolist(), s), p)
+    with pytest.raises(ValueError, match="one per star"):
+        starcal.attitude_covariance(b, [1e-5, 2e-5])
+    assert np.array_equal(starcal.attitude_matrix(list(ref)), starcal.attitude_matrix(ref))
+    assert starcal.ypr_deg(tuple(ref)) == starcal.ypr_deg(ref)
 
 
 def test_camera_round_trip_numpy():

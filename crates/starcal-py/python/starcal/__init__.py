@@ -113,6 +113,10 @@ def quest_batch(body, inertial, weights=None) -> QuestBatchResult:
 
 def qmethod(body, inertial, weights: Optional[Sequence[float]] = None) -> np.ndarray:
     """Optimal attitude by Davenport's q-method (the reference QUEST is tested against)."""
+    try:  # float64 arrays go straight through
+        return _starcal.qmethod(body, inertial, weights)
+    except TypeError:  # lists, other dtypes: converted here
+        pass
     b = _f64_2d("body", body, 3)
     v = _f64_2d("inertial", inertial, 3)
     w = None if weights is None else np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
@@ -120,20 +124,30 @@ def qmethod(body, inertial, weights: Optional[Sequence[float]] = None) -> np.nda
 
 
 def attitude_covariance(body, sigma_rad) -> np.ndarray:
-    """QUEST measurement-model covariance (3, 3) rad^2 of the body-frame attitude error."""
-    b = _f64_2d("body", body, 3)
-    s = np.ascontiguousarray(np.broadcast_to(np.asarray(sigma_rad, dtype=np.float64), (b.shape[0],)))
-    return _starcal.attitude_covariance(b, s)
+    """QUEST measurement-model covariance (3, 3) rad^2 of the body-frame attitude error.
+
+    ``sigma_rad``: one centroid sigma for every star, or one per star (N,)."""
+    try:  # a float64 (N, 3) array goes straight through; the binding broadcasts sigma
+        return _starcal.attitude_covariance(body, sigma_rad)
+    except TypeError:
+        pass
+    return _starcal.attitude_covariance(_f64_2d("body", body, 3), sigma_rad)
 
 
 def attitude_matrix(q) -> np.ndarray:
     """Attitude matrix A(q) of seed 000 eq. 18 for a scalar-first quaternion (4,)."""
-    return _starcal.attitude_matrix(np.ascontiguousarray(np.asarray(q, dtype=np.float64)))
+    try:
+        return _starcal.attitude_matrix(q)
+    except TypeError:
+        return _starcal.attitude_matrix(np.ascontiguousarray(np.asarray(q, dtype=np.float64)))
 
 
 def ypr_deg(q) -> tuple:
     """Yaw, pitch, roll in degrees (seed 000 eq. 31) of a scalar-first quaternion."""
-    return _starcal.ypr_deg(np.ascontiguousarray(np.asarray(q, dtype=np.float64)))
+    try:
+        return _starcal.ypr_deg(q)
+    except TypeError:
+        return _starcal.ypr_deg(np.ascontiguousarray(np.asarray(q, dtype=np.float64)))
 
 
 CalibrationResult = _starcal.CalibrationResult
