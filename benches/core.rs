@@ -1,4 +1,5 @@
-//! criterion benchmarks: `quest/3`, `quest/10`, `quest/50`, `quest_from_profile/10`, `calibrate/18`,
+//! criterion benchmarks: `quest/3`, `quest/10`, `quest/50`, `quest_from_profile/10`, `qmethod/3`,
+//! `attitude_covariance/3`, `calibrate/18`,
 //! `calibrate_multi/40x18`, `ekf_update/3`, `ekf_update/45` (3 and 10 stars, sequential Joseph form) and
 //! `ekf_update_info/3`, `ekf_update_info/45` (information form).
 //! Run: `cargo bench -p starcal-benches` (figures in target/criterion).
@@ -29,6 +30,15 @@ fn bench_quest(c: &mut Criterion) {
     }
     c.bench_function("quest_from_profile/10", |bch| {
         bch.iter(|| starcal_core::attitude::quest::quest_from_profile(black_box(&bm)));
+    });
+    // the small attitude functions of the Python API, for their call overhead
+    let (b, v) = quest_input(3, 7);
+    c.bench_function("qmethod/3", |bch| {
+        bch.iter(|| starcal_core::attitude::qmethod(black_box(&b), black_box(&v), None));
+    });
+    let sigma = [1e-5; 3];
+    c.bench_function("attitude_covariance/3", |bch| {
+        bch.iter(|| starcal_core::attitude::covariance(black_box(&b), black_box(&sigma)));
     });
 }
 

@@ -37,6 +37,15 @@ def _stars(n, seed=7):
 
 
 BODY10, INERTIAL10 = _stars(10)
+BODY3, INERTIAL3 = _stars(3)  # the inputs of qmethod/3 and attitude_covariance/3 in Rust
+
+
+def test_small_starcal_qmethod_3(benchmark):
+    benchmark(starcal.qmethod, BODY3, INERTIAL3)
+
+
+def test_small_starcal_attitude_covariance_3(benchmark):
+    benchmark(starcal.attitude_covariance, BODY3, 1e-5)
 
 
 def test_attitude_starcal_quest(benchmark):
