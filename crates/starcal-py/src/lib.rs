@@ -205,6 +205,21 @@ impl PyCamera {
             .is_ok_and(|o| o.borrow().inner == self.inner)
     }
 
+    /// Consistent with `==` (a camera is immutable, so it can key a dict).
+    fn __hash__(&self) -> u64 {
+        use std::hash::{Hash, Hasher};
+        let c = &self.inner;
+        // 0.0 == -0.0, so both hash alike
+        let bits = |v: f64| if v == 0.0 { 0 } else { v.to_bits() };
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        for v in [c.width, c.height, c.temp_c].iter().chain(&c.params) {
+            bits(*v).hash(&mut h);
+        }
+        c.model.name().hash(&mut h);
+        c.square_pixels.hash(&mut h);
+        h.finish()
+    }
+
     /// Parameters keyed like the camera file.
     #[getter]
     fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {

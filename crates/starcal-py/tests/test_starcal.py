@@ -295,6 +295,7 @@ def test_every_object_pickles_and_continues_bit_for_bit():
     cam = starcal.Camera(1024, 1024, 2886.5, 511.5, 512.25, model="brown", fy_px=2887.0, k1=3e-8, p1=1e-7)
     back = pickle.loads(pickle.dumps(cam))
     assert back == cam and back.params == cam.params and back != zy3_camera()
+    assert hash(back) == hash(cam) and len({cam, back, zy3_camera()}) == 2
     warm = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal", a3=1.0).at_temperature(-20.0)
     assert pickle.loads(pickle.dumps(warm)) == warm
     lens = pickle.loads(pickle.dumps(starcal.Lens(str(LENS))))
