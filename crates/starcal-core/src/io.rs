@@ -26,7 +26,6 @@
 
 use crate::calib::{Frame, StarObs};
 use crate::catalog::radec_deg_to_vec;
-use crate::error::num_text;
 use crate::{Camera, Error, Model, Param, Vec2};
 use std::string::{String, ToString};
 use std::vec::Vec;
@@ -160,16 +159,13 @@ impl Observations {
                     .collect(),
                 temp_c: None,
             };
-            let Some(m) = crate::calib::scale_ratio(camera, &frame) else {
-                continue;
-            };
-            if !(m > 1.0 / 1.5 && m < 1.5) {
+            if let Some(m) = crate::calib::scale_mismatch(camera, &frame) {
                 let radians = idx.iter().all(|&i| {
                     let r = &self.rows[i];
                     r.ra_deg <= core::f64::consts::TAU
                         && r.dec_deg.abs() <= core::f64::consts::FRAC_PI_2
                 });
-                let hint = if radians && m < 1.0 / 1.5 {
+                let hint = if radians && m < 1.0 / crate::calib::SCALE_BAND {
                     " (are ra_deg/dec_deg in radians?)"
                 } else {
                     " (wrong units of ra_deg/dec_deg, or a camera file of another sensor?)"
@@ -190,29 +186,8 @@ impl Observations {
     /// Checks every pixel against the detector of `camera`.
     pub fn check_against(&self, camera: &Camera, file: &str) -> Result<(), Error> {
         for r in &self.rows {
-            if r.px.x < 0.0 || r.px.x > camera.width {
-                return Err(input_err(
-                    file,
-                    r.line,
-                    "x_px",
-                    format!(
-                        "{} is outside the detector (width {})",
-                        num_text(r.px.x),
-                        camera.width
-                    ),
-                ));
-            }
-            if r.px.y < 0.0 || r.px.y > camera.height {
-                return Err(input_err(
-                    file,
-                    r.line,
-                    "y_px",
-                    format!(
-                        "{} is outside the detector (height {})",
-                        num_text(r.px.y),
-                        camera.height
-                    ),
-                ));
+            if let Some((field, message)) = crate::calib::off_detector(camera, &r.px) {
+                return Err(input_err(file, r.line, field, message));
             }
         }
         Ok(())

@@ -11,7 +11,7 @@
 //! catalog directions in degrees of right ascension `[0, 360)` and declination `[-90, 90]`
 //! ([`radec_deg_to_vec`]).
 
-use super::{scale_ratio, Frame, StarObs};
+use super::{scale_mismatch, Frame, StarObs};
 use crate::catalog::radec_deg_to_vec;
 use crate::error::num_text;
 use crate::{Camera, Error, Vec2};
@@ -137,10 +137,7 @@ impl Grouped {
     /// [`Error::Row`] naming the first row of the offending frame and `ra_deg`.
     pub fn check_scale(&self, camera: &Camera) -> Result<(), Error> {
         for ((label, frame), rows) in self.labels.iter().zip(&self.frames).zip(&self.rows) {
-            let Some(m) = scale_ratio(camera, frame) else {
-                continue;
-            };
-            if !(m > 1.0 / 1.5 && m < 1.5) {
+            if let Some(m) = scale_mismatch(camera, frame) {
                 return Err(Error::Row {
                     row: rows.first().copied().unwrap_or(0),
                     field: "ra_deg",
@@ -161,20 +158,12 @@ impl Grouped {
     pub fn check_detector(&self, camera: &Camera) -> Result<(), Error> {
         for (frame, rows) in self.frames.iter().zip(&self.rows) {
             for (s, &row) in frame.stars.iter().zip(rows) {
-                for (field, v, size, what) in [
-                    ("x_px", s.px.x, camera.width, "width"),
-                    ("y_px", s.px.y, camera.height, "height"),
-                ] {
-                    if !(0.0..=size).contains(&v) {
-                        return Err(Error::Row {
-                            row,
-                            field,
-                            message: format!(
-                                "{} is outside the detector ({what} {size})",
-                                num_text(v)
-                            ),
-                        });
-                    }
+                if let Some((field, message)) = off_detector(camera, &s.px) {
+                    return Err(Error::Row {
+                        row,
+                        field,
+                        message,
+                    });
                 }
             }
         }
@@ -193,6 +182,23 @@ impl Grouped {
         out.sort_unstable();
         out
     }
+}
+
+/// The first coordinate of `px` outside the detector of `camera` (`[0, width] x [0, height]`):
+/// its column and what is wrong, the one test of the OBS reader's and [`Grouped`]'s checks.
+pub(crate) fn off_detector(camera: &Camera, px: &Vec2) -> Option<(&'static str, String)> {
+    [
+        ("x_px", px.x, camera.width, "width"),
+        ("y_px", px.y, camera.height, "height"),
+    ]
+    .into_iter()
+    .find(|(_, v, size, _)| !(0.0..=*size).contains(v))
+    .map(|(field, v, size, what)| {
+        (
+            field,
+            format!("{} is outside the detector ({what} {size})", num_text(v)),
+        )
+    })
 }
 
 #[cfg(test)]

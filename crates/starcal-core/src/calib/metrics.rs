@@ -123,6 +123,17 @@ pub fn scale_ratio(camera: &Camera, frame: &Frame) -> Option<f64> {
     Some(*m)
 }
 
+/// How far a frame's [`scale_ratio`] may stray from 1 (as a factor either way) before the units
+/// checks of the OBS reader and of [`super::Grouped`] call the catalog and the image
+/// inconsistent.
+pub(crate) const SCALE_BAND: f64 = 1.5;
+
+/// The frame's [`scale_ratio`] when it is outside `(1 / SCALE_BAND, SCALE_BAND)`: the one test of
+/// both units checks.
+pub(crate) fn scale_mismatch(camera: &Camera, frame: &Frame) -> Option<f64> {
+    scale_ratio(camera, frame).filter(|m| !(*m > 1.0 / SCALE_BAND && *m < SCALE_BAND))
+}
+
 /// Interstar-angle errors `χ - γ` (radians) of every pair `i < j` of each frame (of a sample of
 /// pairs for frames of more than [`ALL_PAIRS_MAX_STARS`] stars, see [`pairs`]).
 pub fn interstar_errors(camera: &Camera, frames: &[Frame]) -> Result<Vec<Vec<f64>>, Error> {

@@ -51,7 +51,9 @@ pub mod robust;
 
 pub use columns::{Columns, Grouped};
 
+pub(crate) use columns::off_detector;
 pub use metrics::{interstar_errors, metrics, pairs, residuals, scale_ratio, Metrics, Residual};
+pub(crate) use metrics::{scale_mismatch, SCALE_BAND};
 pub use robust::{calibrate_robust, RobustOptions, RobustResult};
 
 use crate::attitude::quest;
