@@ -1474,6 +1474,14 @@ type EkfReduce = (
     PyEkfState,
 );
 
+/// A star of an EKF frame from its pixel and catalog right ascension and declination (degrees).
+fn ekf_star(x_px: f64, y_px: f64, ra_deg: f64, dec_deg: f64) -> starcal_core::ekf::EkfStar {
+    starcal_core::ekf::EkfStar {
+        px: Vec2::new(x_px, y_px),
+        inertial: radec_deg_to_vec(ra_deg, dec_deg),
+    }
+}
+
 /// Maximum stars per frame of the Python EKF.
 const PY_EKF_MAX: usize = 32;
 
@@ -1644,10 +1652,7 @@ impl PyEkf {
             inertial: Vec3::z(),
         }; PY_EKF_MAX];
         for i in 0..n {
-            stars[i] = EkfStar {
-                px: Vec2::new(x[i], y[i]),
-                inertial: radec_deg_to_vec(r[i], d[i]),
-            };
+            stars[i] = ekf_star(x[i], y[i], r[i], d[i]);
         }
         let cam = self.camera;
         let rep = self.inner.update(&cam, &stars[..n], temp_c).map_err(err)?;
@@ -1711,12 +1716,7 @@ impl PyEkf {
                 }
             }
         }
-        let stars: Vec<EkfStar> = (0..m)
-            .map(|i| EkfStar {
-                px: Vec2::new(x[i], y[i]),
-                inertial: radec_deg_to_vec(r[i], d[i]),
-            })
-            .collect();
+        let stars: Vec<EkfStar> = (0..m).map(|i| ekf_star(x[i], y[i], r[i], d[i])).collect();
         let temps: Vec<f64> = runs.iter().map(|run| t[run.1]).collect();
         let cam = self.camera;
         let ekf = &mut self.inner;

@@ -55,6 +55,20 @@ def _f64_2d(name: str, a, cols: int) -> np.ndarray:
     return arr
 
 
+def _frame_ids(labels):
+    """Frame labels as int64 ids: integer labels as they are, others (such as read_obs's
+    strings) numbered in order of first appearance. Returns ``(ids, names)``, ``names[id]`` the
+    label (``None`` for integer labels)."""
+    labels = np.asarray(labels).ravel()
+    if labels.dtype.kind in "iu":
+        return np.ascontiguousarray(labels.astype(np.int64)), None
+    uniq, first, inv = np.unique(labels, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return np.ascontiguousarray(rank[inv].astype(np.int64)), uniq[order]
+
+
 class QuestResult(NamedTuple):
     """Result of :func:`quest` (a named tuple: ``q, lam, loss = starcal.quest(b, v)`` works too;
     cheaper to make than a dataclass, which is most of the Python cost of one call)."""
@@ -166,8 +180,7 @@ def read_obs(path: str) -> dict:
 def calibrate_file(obs_path: str, camera_path: str, **kw) -> CalibrationResult:
     """Calibrates from an OBS.csv and a CAMERA.toml file (like ``starcal calibrate``)."""
     o = read_obs(obs_path)
-    labels = {}
-    frame = np.array([labels.setdefault(l, len(labels)) for l in o["frame"]], dtype=np.int64)
+    frame, _ = _frame_ids(o["frame"])
     return calibrate(frame, o["x_px"], o["y_px"], o["ra_deg"], o["dec_deg"], Camera.from_toml(str(camera_path)), **kw)
 
 
@@ -245,17 +258,7 @@ class Ekf:
         if any(c is None for c in cols):
             raise ValueError("frame, x_px, y_px, ra_deg, dec_deg and temp_c are all required")
         f = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.float64).ravel())
-        labels = np.asarray(cols[0]).ravel()
-        names = None
-        if labels.dtype.kind in "iu":
-            ids = np.ascontiguousarray(labels.astype(np.int64))
-        else:  # labels such as read_obs's strings: numbered in order of first appearance
-            uniq, first, inv = np.unique(labels, return_index=True, return_inverse=True)
-            order = np.argsort(first, kind="stable")
-            rank = np.empty_like(order)
-            rank[order] = np.arange(len(order))
-            ids = np.ascontiguousarray(rank[inv].astype(np.int64))
-            names = uniq[order]
+        ids, names = _frame_ids(cols[0])
         n = ids.shape[0]
         t = np.asarray(cols[5], dtype=np.float64)
         t = np.broadcast_to(t, (n,)) if t.ndim == 0 else t
