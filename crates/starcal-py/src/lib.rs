@@ -1493,6 +1493,48 @@ pub struct PyEkf {
     camera: CoreCamera,
 }
 
+impl PyEkf {
+    /// The settings of `Ekf(...)` before the sigmas (the default ones), checking the camera and
+    /// the form.
+    fn config(
+        camera: &PyCamera,
+        centroid_sigma_rad: f64,
+        form: &str,
+        gate: f64,
+    ) -> PyResult<starcal_core::ekf::EkfConfig> {
+        use starcal_core::ekf::{EkfConfig, UpdateForm};
+        if camera.inner.model != Model::AngleThermal {
+            return Err(PyValueError::new_err(
+                "the EKF needs a camera with model='angle_thermal'",
+            ));
+        }
+        let form = match form {
+            "joseph" => UpdateForm::SequentialJoseph,
+            "information" => UpdateForm::Information,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "form must be 'joseph' or 'information', got '{other}'"
+                )))
+            }
+        };
+        Ok(EkfConfig {
+            centroid_sigma_rad,
+            gate,
+            form,
+            ..EkfConfig::default()
+        })
+    }
+
+    /// The filter with settings `cfg`, started at the camera's a1..a7.
+    fn with_config(camera: &PyCamera, cfg: starcal_core::ekf::EkfConfig) -> PyResult<Self> {
+        let x0: [f64; 7] = core::array::from_fn(|k| camera.inner.get(Param::ANGLE[k]));
+        Ok(Self {
+            inner: starcal_core::ekf::Ekf::new(x0, cfg).map_err(err)?,
+            camera: camera.inner,
+        })
+    }
+}
+
 #[pymethods]
 impl PyEkf {
     /// Ekf(camera, centroid_sigma_rad, p0_sigma=None, q_sigma=None, form="joseph", gate=25):
@@ -1507,26 +1549,6 @@ impl PyEkf {
         form: &str,
         gate: f64,
     ) -> PyResult<Self> {
-        use starcal_core::ekf::{Ekf, EkfConfig, UpdateForm};
-        if camera.inner.model != Model::AngleThermal {
-            return Err(PyValueError::new_err(
-                "the EKF needs a camera with model='angle_thermal'",
-            ));
-        }
-        let mut cfg = EkfConfig {
-            centroid_sigma_rad,
-            gate,
-            ..EkfConfig::default()
-        };
-        cfg.form = match form {
-            "joseph" => UpdateForm::SequentialJoseph,
-            "information" => UpdateForm::Information,
-            other => {
-                return Err(PyValueError::new_err(format!(
-                    "form must be 'joseph' or 'information', got '{other}'"
-                )))
-            }
-        };
         let seven = |name: &str, a: &PyReadonlyArray1<'_, f64>| -> PyResult<[f64; 7]> {
             let v = a.as_array();
             if v.len() != 7 {
@@ -1534,17 +1556,14 @@ impl PyEkf {
             }
             Ok(core::array::from_fn(|k| v[k]))
         };
+        let mut cfg = Self::config(camera, centroid_sigma_rad, form, gate)?;
         if let Some(p) = &p0_sigma {
             cfg.p0_sigma = seven("p0_sigma", p)?;
         }
         if let Some(q) = &q_sigma {
             cfg.q_sigma = seven("q_sigma", q)?;
         }
-        let x0: [f64; 7] = core::array::from_fn(|k| camera.inner.get(Param::ANGLE[k]));
-        Ok(Self {
-            inner: Ekf::new(x0, cfg).map_err(err)?,
-            camera: camera.inner,
-        })
+        Self::with_config(camera, cfg)
     }
 
     /// The filter from the fields of `__reduce__` (unpickling): its settings and [`EkfState`].
@@ -1560,13 +1579,12 @@ impl PyEkf {
         state: PyEkfState,
     ) -> PyResult<Self> {
         use starcal_core::ekf::{EkfState, Health};
-        let mut f = Self::new(&camera, centroid_sigma_rad, None, None, form, gate)?;
-        let mut cfg = *f.inner.config();
+        let mut cfg = Self::config(&camera, centroid_sigma_rad, form, gate)?;
         cfg.p0_sigma = p0_sigma;
         cfg.q_sigma = q_sigma;
+        let mut f = Self::with_config(&camera, cfg)?;
         let (x, p, l_info, y_info, frames, (nis_mean, locked_frames, divergences, resets)) = state;
-        let mut inner = starcal_core::ekf::Ekf::new(f.inner.x, cfg).map_err(err)?;
-        inner
+        f.inner
             .restore(&EkfState {
                 x,
                 p,
@@ -1581,7 +1599,6 @@ impl PyEkf {
                 },
             })
             .map_err(err)?;
-        f.inner = inner;
         Ok(f)
     }
 
