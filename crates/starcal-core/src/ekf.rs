@@ -783,11 +783,11 @@ impl<const N: usize> StarSoa<N> {
     }
 }
 
-/// The information form's pass over a frame's pairs (the same sums as the sequential pass's
-/// information branch would give): row by row, the pairs `(i, j > i)` are computed elementwise
+/// The information form's pass over a frame's pairs: the gate, the NIS and the 4x4 sums
+/// `Σ q qᵀ / r` (packed) and `Σ q ν / r` of the used pairs. Row by row, the pairs `(i, j > i)` are computed elementwise
 /// into arrays (a loop the compiler vectorises) and then summed in order. With `q = g_i B_i +
 /// g_j B_j`, `S = r + g_i² B_iᵀP₄B_i + 2 g_i g_j B_iᵀP₄B_j + g_j² B_jᵀP₄B_j`.
-#[allow(clippy::too_many_arguments, clippy::similar_names)]
+#[allow(clippy::similar_names)]
 fn info_pass<const N: usize>(
     st: &StarSoa<N>,
     n: usize,
