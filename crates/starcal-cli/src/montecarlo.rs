@@ -353,65 +353,55 @@ pub fn to_parquet(grid: &[Cell], s: &Settings, trials: &[Trial]) -> Result<Vec<u
     let mut w = SerializedFileWriter::new(&mut buf, schema, props).map_err(fail)?;
     let mut rg = w.next_row_group().map_err(fail)?;
     let cell = |r: &Trial| &grid[r.cell];
-    let f64s: [&dyn Fn(&Trial) -> f64; 9] = [
-        &|r| cell(r).noise_px,
-        &|r| cell(r).t_min_c,
-        &|r| cell(r).t_max_c,
-        &|r| r.f_err_px,
-        &|r| r.x0_err_px,
-        &|r| r.y0_err_px,
-        &|r| r.interstar_arcsec,
-        &|r| r.rms_px,
-        &|r| r.attitude_err_arcsec,
+    /// How each column of the schema is filled.
+    enum Col<'a> {
+        F64(Box<dyn Fn(&Trial) -> f64 + 'a>),
+        I64(Box<dyn Fn(&Trial) -> i64 + 'a>),
+        Model,
+        Converged,
+    }
+    // schema order
+    let cols = [
+        Col::F64(Box::new(|r| cell(r).noise_px)),
+        Col::I64(Box::new(|r| cell(r).stars as i64)),
+        Col::F64(Box::new(|r| cell(r).t_min_c)),
+        Col::F64(Box::new(|r| cell(r).t_max_c)),
+        Col::Model,
+        Col::I64(Box::new(|_| s.frames as i64)),
+        Col::I64(Box::new(|_| s.seed as i64)),
+        Col::I64(Box::new(|r| r.trial as i64)),
+        Col::Converged,
+        Col::F64(Box::new(|r| r.f_err_px)),
+        Col::F64(Box::new(|r| r.x0_err_px)),
+        Col::F64(Box::new(|r| r.y0_err_px)),
+        Col::F64(Box::new(|r| r.interstar_arcsec)),
+        Col::F64(Box::new(|r| r.rms_px)),
+        Col::F64(Box::new(|r| r.attitude_err_arcsec)),
     ];
-    let i64s: [&dyn Fn(&Trial) -> i64; 4] = [
-        &|r| cell(r).stars as i64,
-        &|_| s.frames as i64,
-        &|_| s.seed as i64,
-        &|r| r.trial as i64,
-    ];
-    // schema order: which accessor feeds each column
-    let order = [
-        ('d', 0),
-        ('i', 0),
-        ('d', 1),
-        ('d', 2),
-        ('s', 0),
-        ('i', 1),
-        ('i', 2),
-        ('i', 3),
-        ('b', 0),
-        ('d', 3),
-        ('d', 4),
-        ('d', 5),
-        ('d', 6),
-        ('d', 7),
-        ('d', 8),
-    ];
-    for (kind, k) in order {
+    for c in cols {
         let Some(mut col) = rg.next_column().map_err(fail)? else {
             break;
         };
-        match kind {
-            'd' => {
-                let v: Vec<f64> = trials.iter().map(|r| f64s[k](r)).collect();
+        match c {
+            Col::F64(f) => {
+                let v: Vec<f64> = trials.iter().map(f).collect();
                 col.typed::<DoubleType>()
                     .write_batch(&v, None, None)
                     .map_err(fail)?;
             }
-            'i' => {
-                let v: Vec<i64> = trials.iter().map(|r| i64s[k](r)).collect();
+            Col::I64(f) => {
+                let v: Vec<i64> = trials.iter().map(f).collect();
                 col.typed::<Int64Type>()
                     .write_batch(&v, None, None)
                     .map_err(fail)?;
             }
-            'b' => {
+            Col::Converged => {
                 let v: Vec<bool> = trials.iter().map(|r| r.converged).collect();
                 col.typed::<BoolType>()
                     .write_batch(&v, None, None)
                     .map_err(fail)?;
             }
-            _ => {
+            Col::Model => {
                 let v: Vec<ByteArray> = trials
                     .iter()
                     .map(|r| ByteArray::from(cell(r).model.name()))
