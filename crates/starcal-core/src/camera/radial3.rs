@@ -170,8 +170,6 @@ mod fold_tests {
     use super::*;
     use crate::{Camera, Model, Param};
 
-    /// The fuzzer's find: a pixel beyond the fold of `k2` gave a direction that maps back to
-    /// another pixel; it is now an error, and inside the fold the round trip holds.
     #[test]
     fn a_pixel_past_the_fold_on_a_rising_branch_is_an_error() {
         // k2 < 0: the map rises, folds, and rises again; at this pixel the slope is positive
@@ -185,6 +183,8 @@ mod fold_tests {
         assert!(check_fold(&Vec2::new(300.0, 0.0), &k).is_ok());
     }
 
+    /// The fuzzer's find: a pixel beyond the fold of `k2` gave a direction that maps back to
+    /// another pixel; it is now an error, and inside the fold the round trip holds.
     #[test]
     fn beyond_the_fold_is_an_error() {
         let cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3)
