@@ -111,8 +111,8 @@ fn bench_ekf(c: &mut Criterion) {
         let mut g = c.benchmark_group(name);
         // named by the number of star pairs: 3 stars -> 3 pairs (`Ekf<3>`, a filter sized for
         // three-star frames), 10 stars -> 45 pairs (`Ekf<10>`)
-        ekf_case::<3>(&mut g, form, 3, 3);
-        ekf_case::<10>(&mut g, form, 10, 45);
+        ekf_case::<3>(&mut g, form);
+        ekf_case::<10>(&mut g, form);
         g.finish();
     }
 }
@@ -120,8 +120,6 @@ fn bench_ekf(c: &mut Criterion) {
 fn ekf_case<const N: usize>(
     g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
     form: starcal_core::ekf::UpdateForm,
-    n: usize,
-    pairs: usize,
 ) {
     use starcal_core::ekf::{Ekf, EkfConfig};
     let (cam, stars) = starcal_benches::ekf_input();
@@ -133,13 +131,14 @@ fn ekf_case<const N: usize>(
         },
     )
     .unwrap();
-    g.bench_with_input(BenchmarkId::from_parameter(pairs), &n, |b, &n| {
+    // a frame of N stars, named by its N (N - 1) / 2 pairs
+    g.bench_function(BenchmarkId::from_parameter(N * (N - 1) / 2), |b| {
         // each iteration updates a fresh copy of the same filter (hot in L1, included in the
         // time); a batch of copies made beforehand (`iter_batched_ref`) would time cache
         // misses on them instead
         b.iter(|| {
             let mut f = f0.clone();
-            let r = f.update(&cam, black_box(&stars[..n]), -10.0);
+            let r = f.update(&cam, black_box(&stars[..N]), -10.0);
             black_box(&f);
             r
         });

@@ -36,9 +36,9 @@ fn main() {
             };
             // as the criterion benchmarks: `Ekf<3>` for 3 stars, `Ekf<10>` for 10
             if op.ends_with("/3") {
-                ekf_runs::<3>(form, 3, n);
+                ekf_runs::<3>(form, n);
             } else {
-                ekf_runs::<10>(form, 10, n);
+                ekf_runs::<10>(form, n);
             }
         }
         "calibrate/18" => {
@@ -56,7 +56,8 @@ fn main() {
     }
 }
 
-fn ekf_runs<const N: usize>(form: UpdateForm, k: usize, n: usize) {
+/// `n` updates of a fresh `Ekf<N>` with the benchmark frame's first `N` stars.
+fn ekf_runs<const N: usize>(form: UpdateForm, n: usize) {
     let (cam, stars) = ekf_input();
     let f0 = Ekf::<N>::new(
         ekf_x0(),
@@ -68,6 +69,6 @@ fn ekf_runs<const N: usize>(form: UpdateForm, k: usize, n: usize) {
     .unwrap();
     for _ in 0..n {
         let mut f = f0.clone();
-        black_box(f.update(&cam, black_box(&stars[..k]), -10.0).unwrap());
+        black_box(f.update(&cam, black_box(&stars[..N]), -10.0).unwrap());
     }
 }
