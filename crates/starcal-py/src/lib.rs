@@ -45,10 +45,15 @@ fn vecs3(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<Vec3>> {
     if v.ncols() != 3 {
         return Err(shape_err(name, "(N, 3)", v.shape()));
     }
-    Ok(v.rows()
+    Ok(lanes3(&v))
+}
+
+/// The vectors along the last axis (of length 3) of an array of any rank, in row-major order.
+fn lanes3<D: numpy::ndarray::Dimension>(a: &numpy::ndarray::ArrayView<'_, f64, D>) -> Vec<Vec3> {
+    a.rows()
         .into_iter()
         .map(|r| Vec3::new(r[0], r[1], r[2]))
-        .collect())
+        .collect()
 }
 
 fn vecs2(name: &str, a: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<Vec2>> {
@@ -320,16 +325,7 @@ fn quest_batch<'py>(
     if v.shape() != b.shape() {
         return Err(shape_err("inertial", "that of body (F, N, 3)", v.shape()));
     }
-    let bv: Vec<Vec3> = b
-        .rows()
-        .into_iter()
-        .map(|r| Vec3::new(r[0], r[1], r[2]))
-        .collect();
-    let vv: Vec<Vec3> = v
-        .rows()
-        .into_iter()
-        .map(|r| Vec3::new(r[0], r[1], r[2]))
-        .collect();
+    let (bv, vv) = (lanes3(&b), lanes3(&v));
     let wv: Option<Vec<f64>> = match &weights {
         Some(w) => {
             let w = w.as_array();
