@@ -39,6 +39,7 @@ use super::engine::{self, Fit, FitOptions, Problem, Spec, State, Subset};
 use super::findings::{self, Breakdown};
 use super::stats::chi2_sf;
 use super::Dataset;
+use crate::calib::{calibrate_robust, CalibOptions, RobustOptions};
 use crate::sim::Rng;
 use crate::{math, Camera, Error, Param, Vec2};
 use alloc::string::String;
@@ -647,6 +648,119 @@ fn interstar(p: &Problem, _spec: &Spec, st: &State) -> Result<f64, Error> {
     Ok(math::sqrt(sum / n.max(1) as f64) * crate::ARCSEC_PER_RAD)
 }
 
+/// The calibration options of the trusted model's free parameters.
+fn calib_options(p: &Problem) -> CalibOptions {
+    let mut o = CalibOptions::attitude_only();
+    for q in &p.free {
+        o.free[q.index()] = true;
+    }
+    o
+}
+
+/// The camera `calibrate` reaches from `start` (robust screen and gate, QUEST attitudes), if it
+/// converges to anything.
+fn calibrated(p: &Problem, start: &Camera) -> Option<Camera> {
+    let frames = p.data.calib_frames();
+    calibrate_robust(start, &frames, &calib_options(p), &RobustOptions::default())
+        .ok()
+        .map(|r| r.result.camera)
+}
+
+/// The trusted model fitted from `camera` (attitudes by QUEST through it), if the fit succeeds.
+fn fit_from(p: &Problem, camera: &Camera) -> Option<Fit> {
+    let mut init = engine::initial_state(p).ok()?;
+    init.att = crate::calib::initial_attitudes(camera, &p.data.calib_frames()).ok()?;
+    init.camera = *camera;
+    engine::fit(
+        p,
+        &Spec::trusted(),
+        Subset::All,
+        &init,
+        &FitOptions::default(),
+    )
+    .ok()
+}
+
+/// The diagnosis's cost (pixel-space `Σ |r|²`, px²) of the camera `calibrate` reaches from the
+/// nominal one, with each frame's attitude refitted to it and the camera held: what
+/// [`trusted_start`] must never exceed.
+pub fn calibrate_cost(p: &Problem) -> Option<f64> {
+    let cam = calibrated(p, &p.nominal)?;
+    let mut init = engine::initial_state(p).ok()?;
+    init.att = crate::calib::initial_attitudes(&cam, &p.data.calib_frames()).ok()?;
+    init.camera = cam;
+    let o = FitOptions {
+        globals: false,
+        ..FitOptions::default()
+    };
+    engine::fit(p, &Spec::trusted(), Subset::All, &init, &o)
+        .ok()
+        .map(|f| f.sum_sq)
+}
+
+/// The trusted model fitted to all frames from several starting points, the lowest cost kept.
+///
+/// The pixel-space cost of the trusted model can have several minima when the principal point
+/// and the radial terms are free and the nominal values are poor (a wide field with a principal
+/// point far from the detector centre): the same parameters can bend the field around either.
+/// Starts, in order (the first of equal costs wins, so the result is deterministic):
+/// 1. the nominal camera with QUEST attitudes through it;
+/// 2. the camera [`calibrate_robust`] reaches from the nominal one (QUEST attitudes, the
+///    interstar-angle screen and the residual gate), so the trusted cost is never above what
+///    `starcal calibrate` reaches on the same model and data;
+/// 3. when the two end in different minima and the principal point is free: `calibrate` started
+///    from principal points a quarter of the detector away from the nominal one in each of the
+///    eight directions.
+pub fn trusted_start(p: &Problem) -> Result<Fit, Error> {
+    let nominal = p.nominal;
+    let first = engine::initial_state(p)?;
+    let mut best = engine::fit(
+        p,
+        &Spec::trusted(),
+        Subset::All,
+        &first,
+        &FitOptions::default(),
+    )?;
+    let consider = |fit: Option<Fit>, best: &mut Fit| {
+        if let Some(f) = fit {
+            if f.sum_sq < best.sum_sq * (1.0 - 1e-9) {
+                *best = f;
+            }
+        }
+    };
+    let cal = calibrated(p, &nominal);
+    let from_cal = cal.and_then(|c| fit_from(p, &c));
+    let several = from_cal
+        .as_ref()
+        .is_some_and(|f| (f.sum_sq - best.sum_sq).abs() > 1e-6 * best.sum_sq.max(1e-300));
+    consider(from_cal, &mut best);
+    if several && p.free.contains(&Param::X0) && p.free.contains(&Param::Y0) {
+        for (i, j) in [
+            (-1, -1),
+            (0, -1),
+            (1, -1),
+            (-1, 0),
+            (1, 0),
+            (-1, 1),
+            (0, 1),
+            (1, 1),
+        ] {
+            let mut c = nominal;
+            c.set(
+                Param::X0,
+                nominal.get(Param::X0) + 0.25 * nominal.width * f64::from(i),
+            );
+            c.set(
+                Param::Y0,
+                nominal.get(Param::Y0) + 0.25 * nominal.height * f64::from(j),
+            );
+            let fit = calibrated(p, &c).and_then(|c| fit_from(p, &c));
+            consider(fit, &mut best);
+        }
+    }
+    Ok(best)
+}
+
 /// Diagnoses the gap between `data` and the trusted simulation (`nominal` camera, `options`).
 pub fn diagnose(
     nominal: &Camera,
@@ -705,7 +819,7 @@ pub fn diagnose(
         ctx,
     };
     let folds = plan(data, options.folds);
-    let init = engine::initial_state(&p)?;
+    let init = trusted_start(&p)?.state;
     let trusted = evaluate(&p, Spec::trusted(), &init, &folds)?;
 
     // the gap
