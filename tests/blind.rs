@@ -24,7 +24,7 @@ fn blind_suite_names_the_right_effect_and_raises_no_false_alarm() {
     let key_dir = tmp("blind-key");
     std::fs::create_dir_all(&key_dir).unwrap();
     std::fs::rename(dir.join("key.json"), key_dir.join("key.json")).unwrap();
-    diag::blind_run(&dir, 0).unwrap();
+    diag::blind_run(&dir, 0, 20).unwrap();
     std::fs::rename(key_dir.join("key.json"), dir.join("key.json")).unwrap();
     let rows = diag::blind_table(&dir).unwrap();
     let by = |o: &str| rows.iter().filter(|r| r["outcome"] == o).count();
@@ -47,7 +47,10 @@ fn blind_suite_names_the_right_effect_and_raises_no_false_alarm() {
             r["shrink_fraction"]
         );
     }
-    assert!(rows.len() >= 13 * 2 + 4, "the suite covers the library");
+    assert!(
+        rows.len() >= starcal_core::diagnose::Effect::ALL.len() * 2 + 4,
+        "the suite covers the library"
+    );
     for r in &rows {
         let name = r["name"].as_str().unwrap();
         let o = r["outcome"].as_str().unwrap();
@@ -66,6 +69,64 @@ fn blind_suite_names_the_right_effect_and_raises_no_false_alarm() {
         let injected = r["injected"].as_array().unwrap();
         if injected.is_empty() {
             assert_eq!(o, "quiet", "{name}");
+        }
+    }
+    let name_list = |v: &Value| -> Vec<String> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_str().unwrap().to_string())
+            .collect()
+    };
+    let structured =
+        |n: &str| starcal_core::diagnose::Effect::from_name(n).is_some_and(|e| e.is_structured());
+    for r in &rows {
+        let name = r["name"].as_str().unwrap();
+        let injected = name_list(&r["injected"]);
+        let named = name_list(&r["named"]);
+        // structured effects are selected first; the noise describes what is left
+        if injected.iter().any(|n| structured(n)) && r["outcome"] == "right" {
+            assert!(structured(&named[0]), "{name}: {named:?}");
+        }
+        // what is left: the centroid noise over the trusted one
+        let (e, se) = (
+            r["noise_excess"].as_f64().unwrap(),
+            r["noise_excess_sigma"].as_f64().unwrap(),
+        );
+        if injected.is_empty()
+            || (r["outcome"] == "right" && injected.iter().all(|n| structured(n)))
+        {
+            assert!(
+                (e - 1.0).abs() < 5.0 * se,
+                "{name}: noise excess {e} +- {se}"
+            );
+        }
+        if injected == ["centroid_noise"] {
+            assert!(
+                (e - 1.5).abs() < 5.0 * se,
+                "{name}: noise excess {e} +- {se}"
+            );
+        }
+        // structured effects alone close the gap at the trusted noise
+        if r["outcome"] == "right"
+            && r["shrink_measurable"] == true
+            && injected.iter().all(|n| structured(n))
+        {
+            let f = r["shrink_fraction_structured"].as_f64().unwrap();
+            assert!(f >= 0.8, "{name}: structured shrink {f}");
+        }
+        // a strong effect replicates on resamples
+        let strong = r["lrt_of_injected"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|g| g.as_f64().unwrap() >= 200.0);
+        if strong && r["outcome"] == "right" {
+            assert!(
+                r["tentative"].as_array().unwrap().is_empty(),
+                "{name}: tentative {}",
+                r["tentative"]
+            );
         }
     }
     // every effect of the library is detected in the suite

@@ -31,13 +31,7 @@ fn all_free(cam: &Camera) -> Vec<Param> {
 }
 
 fn problem<'a>(data: &'a Dataset, cam: &Camera, free: Vec<Param>) -> Problem<'a> {
-    Problem {
-        data,
-        nominal: *cam,
-        ctx: data.context(cam, &free, None),
-        free,
-        sigma0: 1.0,
-    }
+    Problem::new(data, *cam, free, 1.0, None)
 }
 
 #[test]
@@ -67,23 +61,10 @@ fn the_trusted_fit_reaches_at_least_what_calibrate_reaches_on_real_groups() {
 #[test]
 fn the_trusted_fit_reaches_the_truth_from_poor_nominal_values() {
     let cat = starcal_core::catalog::Catalog::bundled().unwrap();
-    let s = Scenario {
-        name: String::from("poor-nominal"),
-        effects: Vec::new(),
-        n_frames: 12,
-        max_stars: 30,
-        noise_px: 0.05,
-        seed: 77,
-    };
+    let s = Scenario::new("poor-nominal", Vec::new(), 12, 30, 0.05, 77);
     let data = inject::generate(&s, &cat).unwrap();
     let truth = inject::suite_camera();
-    let mut nominal = truth;
-    nominal.set(Param::F, truth.get(Param::F) * 1.03);
-    nominal.set(Param::X0, truth.get(Param::X0) + 30.0);
-    nominal.set(Param::Y0, truth.get(Param::Y0) - 30.0);
-    nominal.set(Param::K1, 0.0);
-    nominal.set(Param::K2, 0.0);
-    let free = vec![Param::F, Param::X0, Param::Y0, Param::K1, Param::K2];
+    let (nominal, free) = inject::poor_nominal();
     let p = problem(&data, &nominal, free);
     let t = trusted_start(&p).unwrap();
     let cal = calibrate_cost(&p).unwrap();

@@ -74,6 +74,9 @@ pub enum Command {
         /// Worker threads (0: all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+        /// Bootstrap resamples measuring each accepted effect's stability (0: not measured).
+        #[arg(long, default_value_t = 20)]
+        stability: usize,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -326,6 +329,9 @@ pub enum BlindCmd {
         /// Worker threads per diagnosis (0: all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+        /// Bootstrap resamples of each diagnosis's stability (0: not measured).
+        #[arg(long, default_value_t = 20)]
+        stability: usize,
     },
     /// Compare the diagnoses with the key: the confusion matrix.
     Score {

@@ -29,6 +29,8 @@ pub struct DiagnoseArgs<'a> {
     pub alpha: f64,
     /// `--threads`.
     pub threads: usize,
+    /// `--stability`.
+    pub stability: usize,
     /// `--json`.
     pub json: bool,
     /// `--report`.
@@ -58,6 +60,7 @@ pub fn options(
     alpha: f64,
     threads: usize,
     site: Option<Site>,
+    stability: usize,
 ) -> Result<DiagnoseOptions, Error> {
     if !(noise > 0.0 && noise.is_finite()) {
         return Err(arg_err("--noise-px", format!("{noise} must be positive")));
@@ -116,6 +119,19 @@ pub fn options(
     if !(alpha > 0.0 && alpha < 1.0) {
         return Err(arg_err("--alpha", format!("{alpha} must lie in (0, 1)")));
     }
+    if stability > diagnose::select::MAX_RESAMPLES {
+        return Err(arg_err(
+            "--stability",
+            format!(
+                "{stability}: at most {} resamples",
+                diagnose::select::MAX_RESAMPLES
+            ),
+        ));
+    }
+    if folds > 1000 {
+        return Err(arg_err("--folds", format!("{folds}: at most 1000 folds")));
+    }
+    opts.stability_resamples = stability;
     opts.folds = folds;
     opts.alpha = alpha;
     opts.threads = threads;
@@ -133,6 +149,7 @@ pub fn diagnose_files(
     folds: usize,
     alpha: f64,
     threads: usize,
+    stability: usize,
 ) -> Result<(Diagnosis, DiagnoseOptions, diagnose::Dataset), Error> {
     let (o, cf) = load(obs, camera, None)?;
     let noise = noise_px.or(cf.noise_px).ok_or_else(|| Error::Input {
@@ -157,6 +174,7 @@ pub fn diagnose_files(
         alpha,
         threads,
         site,
+        stability,
     )?;
     let data = o.dataset();
     let d = diagnose::diagnose(&cf.camera, &data, &opts).map_err(|e| in_file(obs, e))?;
@@ -166,7 +184,15 @@ pub fn diagnose_files(
 /// `starcal diagnose`.
 pub fn diagnose_cmd(a: &DiagnoseArgs) -> Result<(), Error> {
     let (d, opts, data) = diagnose_files(
-        a.obs, a.camera, a.noise_px, a.free, a.effects, a.folds, a.alpha, a.threads,
+        a.obs,
+        a.camera,
+        a.noise_px,
+        a.free,
+        a.effects,
+        a.folds,
+        a.alpha,
+        a.threads,
+        a.stability,
     )?;
     let v = diagnosis_json(&d, &opts);
     if let Some(dir) = a.report {
@@ -201,22 +227,191 @@ fn num(x: f64) -> Value {
 
 fn score_json(s: &Score) -> Value {
     let ho = s.held_out.as_ref();
+    let fitted = s.skipped.is_none();
     json!({
         "name": s.effect.name(),
         "description": s.effect.description(),
-        "fitted": s.skipped.is_none(),
+        "phase": if s.effect.is_structured() { "structured" } else { "noise" },
+        "fitted": fitted,
         "skipped": s.skipped,
         "k": s.k,
         "params": params_json(&s.params),
         "lrt": num(s.lrt),
         "lrt_p": num(s.lrt_p),
-        "delta_bic": if s.skipped.is_none() { num(s.delta_bic) } else { Value::Null },
+        "lrt_raw": if fitted { num(s.lrt_raw) } else { Value::Null },
+        "dispersion": if fitted { num(s.dispersion) } else { Value::Null },
+        "delta_bic": if fitted { num(s.delta_bic) } else { Value::Null },
         "held_out_rms_px": ho.map(|h| num(h.rms_px)),
         "held_out_gap": ho.map(|h| num(h.gap)),
-        "held_out_improvement": if s.skipped.is_none() { num(s.held_out_improvement) } else { Value::Null },
-        "held_out_z": if s.skipped.is_none() { num(s.held_out_z) } else { Value::Null },
+        "held_out_gap_trusted_noise": ho.map(|h| num(h.gap_trusted_noise)),
+        "held_out_improvement": if fitted { num(s.held_out_improvement) } else { Value::Null },
+        "held_out_z": if fitted { num(s.held_out_z) } else { Value::Null },
         "passes": s.passes,
     })
+}
+
+/// `value +- sigma` with the sigma to two significant digits and the value to the same place.
+fn pm(value: f64, sigma: f64) -> String {
+    let d = if sigma > 0.0 && sigma.is_finite() {
+        (1.0 - sigma.log10().floor()).clamp(0.0, 12.0) as usize
+    } else {
+        4
+    };
+    format!("{value:.d$} +- {sigma:.d$}")
+}
+
+fn free_list(free: &[Param]) -> String {
+    let names: Vec<String> = free.iter().map(|p| format!("\"{}\"", p.name())).collect();
+    format!("[{}]", names.join(", "))
+}
+
+/// What the verdict says, one sentence a line: the held-out failure of the trusted model, the
+/// effects, how much of the gap the structured ones close, the noise that is left and which
+/// effects are tentative (the text output, `verdict.summary` in JSON and the report).
+pub fn verdict_sentences(d: &Diagnosis) -> Vec<String> {
+    let v = &d.verdict;
+    let g = &d.gap;
+    let s0 = d.trusted_noise_px;
+    let mut out = Vec::new();
+    if let Some(o) = &v.overfit {
+        out.push(format!(
+            "the trusted model does not predict held-out stars (held-out chi2/nu {:.3} against {:.3} on its own stars): too many free parameters for these stars; hold some fixed with free = {} (held-out chi2/nu then {:.3})",
+            o.held_out_gap + 1.0,
+            o.in_sample_gap + 1.0,
+            free_list(&o.suggested_free),
+            o.suggested_held_out_gap + 1.0
+        ));
+    }
+    if v.effects.is_empty() {
+        if g.significant {
+            out.push(String::from(
+                "a significant gap that no effect of the library explains",
+            ));
+        } else if v.overfit.is_none() {
+            out.push(String::from(
+                "no significant gap: the real data are what the trusted simulation predicts",
+            ));
+        }
+    } else {
+        let names: Vec<&str> = v.effects.iter().map(|e| e.name()).collect();
+        out.push(format!("effects: {}", names.join(" + ")));
+        if g.effect_beyond_omnibus && v.effects.iter().any(|e| e.is_structured()) {
+            out.push(String::from(
+                "the omnibus chi2 test does not reject the trusted model; the likelihood-ratio tests of these effects do (they are far more sensitive to a specific effect)",
+            ));
+        }
+        if let Some(f) = v.shrink_fraction_structured {
+            let structured: Vec<&str> = v
+                .effects
+                .iter()
+                .filter(|e| e.is_structured())
+                .map(|e| e.name())
+                .collect();
+            let after = v
+                .steps
+                .iter()
+                .rfind(|s| s.effect.is_structured())
+                .map_or(f64::NAN, |s| s.gap_after_trusted_noise);
+            out.push(format!(
+                "{} close{} {:.1} % of the held-out gap at the trusted noise (chi2/nu - 1 {:.4} -> {:.4}){}",
+                structured.join(" + "),
+                if structured.len() == 1 { "s" } else { "" },
+                100.0 * f,
+                v.gap_before,
+                after,
+                if v.gap_before > 3.0 * v.gap_noise {
+                    String::new()
+                } else {
+                    format!(
+                        "; the gap is within 3x its noise ({:.4}), so the fraction says little",
+                        v.gap_noise
+                    )
+                }
+            ));
+        }
+    }
+    // a scale per frame that follows temperature or time is a focal length that changes with
+    // it (non-linearly, or thermal_focal would have been chosen)
+    if let Some((_, ps)) = v
+        .params
+        .iter()
+        .find(|(e, _)| *e == Effect::FrameScaleVariation)
+    {
+        for (name, what) in [
+            ("r2_vs_temp_c", "temperature (temp_c)"),
+            ("r2_vs_time_s", "time (time_s)"),
+        ] {
+            if let Some(r2) = ps.iter().find(|p| p.name == name).map(|p| p.value) {
+                if r2 >= 0.9 {
+                    out.push(format!(
+                        "the frame scales follow the {what} (R^2 = {r2:.5} of a quadratic in it): the focal length changes with it, beyond a linear law"
+                    ));
+                }
+            }
+        }
+    }
+    // the noise that is left
+    let nz = v.noise;
+    let param = |e: Effect, name: &str| -> Option<(f64, f64)> {
+        v.params
+            .iter()
+            .find(|(x, _)| *x == e)
+            .and_then(|(_, ps)| ps.iter().find(|p| p.name == name))
+            .map(|p| (p.value, p.sigma))
+    };
+    let has = |e: Effect| v.effects.contains(&e);
+    if has(Effect::NoiseVsMagnitude) {
+        let (b, sb) = param(Effect::NoiseVsMagnitude, "beta_per_mag").unwrap_or((nz.beta, 0.0));
+        let level = if has(Effect::AnisotropicNoise) {
+            format!("{:.4} px along x and {:.4} px along y", nz.sx, nz.sy)
+        } else {
+            let (s, ss) = param(Effect::NoiseVsMagnitude, "sigma_px").unwrap_or((nz.sx, 0.0));
+            format!("{} px", pm(s, ss))
+        };
+        out.push(format!(
+            "the centroid noise grows by a factor {} per magnitude ({level} at magnitude {:.2}), not the {s0} px for every star the camera file says",
+            pm(math::exp(b), math::exp(b) * sb),
+            d.context.m_mean
+        ));
+    } else if has(Effect::AnisotropicNoise) {
+        let (x, sx) = param(Effect::AnisotropicNoise, "sigma_x_px").unwrap_or((nz.sx, 0.0));
+        let (y, sy) = param(Effect::AnisotropicNoise, "sigma_y_px").unwrap_or((nz.sy, 0.0));
+        out.push(format!(
+            "the centroid noise is {} px along x and {} px along y, not the {s0} px on both axes the camera file says",
+            pm(x, sx),
+            pm(y, sy)
+        ));
+    } else if has(Effect::CentroidNoise) {
+        let (x, sx) = param(Effect::CentroidNoise, "sigma_px").unwrap_or((nz.sx, 0.0));
+        out.push(format!(
+            "the centroid noise is {} px, not the {s0} px the camera file says",
+            pm(x, sx)
+        ));
+    } else {
+        let e = v.noise_excess;
+        let se = v.noise_excess_sigma;
+        out.push(format!(
+            "the centroid noise left is {} px, {} the {s0} px the camera file says",
+            pm(e * s0, se * s0),
+            if (e - 1.0).abs() <= 3.0 * se {
+                "consistent with"
+            } else {
+                "not significantly modelled as other than"
+            }
+        ));
+    }
+    for s in v.steps.iter().filter(|s| s.tentative) {
+        let f = s.stability.unwrap_or(0.0);
+        out.push(format!(
+            "tentative: {} (stability {:.2} < {}: accepted in {} of {} resamples); data of the same kind may not show it",
+            s.effect.name(),
+            f,
+            d.stability_threshold,
+            (f * v.stability_resamples as f64).round(),
+            v.stability_resamples
+        ));
+    }
+    out
 }
 
 /// The JSON object of `starcal diagnose --json`.
@@ -230,6 +425,15 @@ pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
         .filter(|f| f.significant)
         .collect();
     where_.sort_by(|a, b| a.p_value.total_cmp(&b.p_value));
+    let skipped: Vec<Value> = d
+        .effects
+        .iter()
+        .filter_map(|s| {
+            s.skipped
+                .as_ref()
+                .map(|why| json!({"name": s.effect.name(), "reason": why}))
+        })
+        .collect();
     json!({
         "n_frames": d.n_frames,
         "n_stars": d.n_stars,
@@ -242,6 +446,7 @@ pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
         "gap": {
             "significant": g.significant,
             "omnibus_significant": g.omnibus_significant,
+            "effect_beyond_omnibus": g.effect_beyond_omnibus,
             "chi2_dof_real": g.chi2_dof_real,
             "chi2_dof_sim": g.chi2_dof_sim,
             "chi2_dof_sim_std": g.chi2_dof_sim_std,
@@ -258,22 +463,46 @@ pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
             "kind": f.kind, "what": f.what, "value": f.value, "z": f.z, "p_value": f.p_value,
         })).collect::<Vec<_>>(),
         "effects": d.effects.iter().map(score_json).collect::<Vec<_>>(),
+        "skipped": skipped,
         "rounds": d.rounds.iter().map(|r| r.iter().map(score_json).collect::<Vec<_>>()).collect::<Vec<_>>(),
         "verdict": {
+            "summary": verdict_sentences(d),
             "effects": v.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
+            "tentative": v.tentative.iter().map(|e| e.name()).collect::<Vec<_>>(),
             "gap_before": v.gap_before,
             "gap_after_held_out": v.gap_after_held_out,
             "gap_noise": v.gap_noise,
             "shrink_fraction": if v.effects.is_empty() { Value::Null } else { num(v.shrink_fraction) },
+            "shrink_fraction_structured": v.shrink_fraction_structured.map(num),
+            "noise_excess": num(v.noise_excess),
+            "noise_excess_sigma": num(v.noise_excess_sigma),
             "held_out_rms_before_px": v.rms_before_px,
             "held_out_rms_after_px": v.rms_after_px,
             "noise_px": v.noise_px,
+            "noise": {
+                "sigma_x_px": v.noise.sx,
+                "sigma_y_px": v.noise.sy,
+                "beta_per_mag": v.noise.beta,
+                "mag_ref": d.context.m_mean,
+            },
+            "stability_resamples": v.stability_resamples,
+            "stability_threshold": d.stability_threshold,
+            "overfit": v.overfit.as_ref().map(|o| json!({
+                "held_out_gap": o.held_out_gap,
+                "in_sample_gap": o.in_sample_gap,
+                "suggested_free": o.suggested_free.iter().map(|p| p.name()).collect::<Vec<_>>(),
+                "suggested_held_out_gap": o.suggested_held_out_gap,
+            })),
             "steps": v.steps.iter().map(|s| json!({
                 "effect": s.effect.name(),
+                "phase": if s.effect.is_structured() { "structured" } else { "noise" },
                 "gap_after_held_out": s.gap_after,
+                "gap_after_held_out_trusted_noise": s.gap_after_trusted_noise,
                 "shrink_fraction": num(s.shrink_fraction),
                 "held_out_rms_px": s.held_out_rms_px,
                 "alternatives": s.alternatives.iter().map(|e| e.name()).collect::<Vec<_>>(),
+                "stability": s.stability.map(num),
+                "tentative": s.tentative,
             })).collect::<Vec<_>>(),
             "params": v.params.iter().map(|(e, ps)| json!({"effect": e.name(), "params": params_json(ps)})).collect::<Vec<_>>(),
             "outliers": v.outliers,
@@ -282,6 +511,37 @@ pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
             .map(|p| (p.name().to_string(), json!(d.trusted_camera.get(*p)))).collect::<serde_json::Map<_, _>>(),
     })
 }
+
+fn score_table(t: &mut String, title: &str, scores: &[&Score]) {
+    let _ = writeln!(t, "{title}");
+    let _ = writeln!(
+        t,
+        "  {:<26} {:>3} {:>10} {:>9} {:>10} {:>10} {:>9}  pass",
+        "effect", "k", "LRT", "dBIC", "held-out", "ho rms px", "ho gap"
+    );
+    for s in scores {
+        if let Some(why) = &s.skipped {
+            let _ = writeln!(t, "  {:<26} skipped: {why}", s.effect.name());
+            continue;
+        }
+        let ho = s.held_out.as_ref();
+        let _ = writeln!(
+            t,
+            "  {:<26} {:>3} {:>10.1} {:>9.1} {:>10.1} {:>10.4} {:>9.4}  {}",
+            s.effect.name(),
+            s.k,
+            s.lrt,
+            s.delta_bic,
+            s.held_out_improvement,
+            ho.map_or(f64::NAN, |h| h.rms_px),
+            ho.map_or(f64::NAN, |h| h.gap),
+            if s.passes { "yes" } else { "" }
+        );
+    }
+}
+
+/// Parameters printed per effect in the text output (a frame scale per frame is in `--json`).
+const TEXT_PARAMS: usize = 6;
 
 /// The text report of `starcal diagnose`.
 pub fn diagnosis_text(d: &Diagnosis) -> String {
@@ -302,9 +562,11 @@ pub fn diagnosis_text(d: &Diagnosis) -> String {
         t,
         "  -> {}",
         if g.significant {
-            "significant gap"
+            "significant gap (omnibus chi2 test)"
+        } else if g.effect_beyond_omnibus {
+            "no significant gap by the omnibus chi2 test, but an effect was found that it missed"
         } else {
-            "no significant gap"
+            "no significant gap (omnibus chi2 test)"
         }
     );
     let mut w: Vec<_> = d
@@ -325,89 +587,96 @@ pub fn diagnosis_text(d: &Diagnosis) -> String {
     if w.len() > 12 {
         let _ = writeln!(t, "  ... {} more (see --json)", w.len() - 12);
     }
-    let _ = writeln!(t, "effects added to the trusted model (round 1):");
+    let structured: Vec<&Score> = d
+        .effects
+        .iter()
+        .filter(|s| s.effect.is_structured())
+        .collect();
+    let noise: Vec<&Score> = d
+        .effects
+        .iter()
+        .filter(|s| !s.effect.is_structured())
+        .collect();
+    score_table(
+        &mut t,
+        "structured effects added to the trusted model (round 1; LRT and held-out over the dispersion):",
+        &structured,
+    );
+    score_table(
+        &mut t,
+        "noise effects added to the structured model (round 1):",
+        &noise,
+    );
+    let v = &d.verdict;
+    let lines = verdict_sentences(d);
     let _ = writeln!(
         t,
-        "  {:<26} {:>3} {:>10} {:>9} {:>10} {:>10} {:>9}  pass",
-        "effect", "k", "LRT", "dBIC", "held-out", "ho rms px", "ho gap"
-    );
-    for s in &d.effects {
-        if let Some(why) = &s.skipped {
-            let _ = writeln!(t, "  {:<26} skipped: {why}", s.effect.name());
-            continue;
-        }
-        let ho = s.held_out.as_ref();
-        let _ = writeln!(
-            t,
-            "  {:<26} {:>3} {:>10.1} {:>9.1} {:>10.1} {:>10.4} {:>9.4}  {}",
-            s.effect.name(),
-            s.k,
-            s.lrt,
-            s.delta_bic,
-            s.held_out_improvement,
-            ho.map_or(f64::NAN, |h| h.rms_px),
-            ho.map_or(f64::NAN, |h| h.gap),
-            if s.passes { "yes" } else { "" }
-        );
-    }
-    let v = &d.verdict;
-    if v.effects.is_empty() {
-        let _ = writeln!(
-            t,
-            "verdict: {}",
-            if g.significant {
-                "a significant gap no effect of the library explains"
-            } else {
-                "no significant gap"
-            }
-        );
-    } else {
-        let _ = writeln!(
-            t,
-            "verdict: {}",
+        "verdict: {}",
+        if v.effects.is_empty() {
+            lines.first().cloned().unwrap_or_default()
+        } else {
             v.effects
                 .iter()
-                .map(|e| e.name())
+                .map(|e| {
+                    if v.tentative.contains(e) {
+                        format!("{} (tentative)", e.name())
+                    } else {
+                        e.name().to_string()
+                    }
+                })
                 .collect::<Vec<_>>()
                 .join(" + ")
-        );
+        }
+    );
+    for l in lines.iter().skip(usize::from(v.effects.is_empty())) {
+        if !l.starts_with("effects: ") {
+            let _ = writeln!(t, "  {l}");
+        }
+    }
+    if !v.effects.is_empty() {
         let _ = writeln!(
             t,
-            "  held-out gap (chi2/dof - 1) {:.4} -> {:.4}: shrinks by {:.1} %; held-out rms {:.4} -> {:.4} px",
-            v.gap_before,
-            v.gap_after_held_out,
-            100.0 * v.shrink_fraction,
-            v.rms_before_px,
-            v.rms_after_px
+            "  held-out gap (chi2/dof - 1) {:.4} -> {:.4} with the final model's noise; held-out rms {:.4} -> {:.4} px",
+            v.gap_before, v.gap_after_held_out, v.rms_before_px, v.rms_after_px
         );
-        for s in &v.steps {
-            let _ = writeln!(
-                t,
-                "  + {:<24} gap {:.4} ({:.1} % of the original closed){}",
-                s.effect.name(),
-                s.gap_after,
-                100.0 * s.shrink_fraction,
-                if s.alternatives.is_empty() {
-                    String::new()
-                } else {
-                    format!(
-                        "; as well explained by {} (not separable on these data)",
-                        s.alternatives
-                            .iter()
-                            .map(|e| e.name())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    )
-                }
-            );
-        }
-        for (e, ps) in &v.params {
-            let list: Vec<String> = ps
-                .iter()
-                .map(|p| format!("{} = {:.4e} +- {:.1e}", p.name, p.value, p.sigma))
-                .collect();
-            let _ = writeln!(t, "  {}: {}", e.name(), list.join(", "));
-        }
+    }
+    for s in &v.steps {
+        let _ = writeln!(
+            t,
+            "  + {:<24} gap {:.4} ({:.4} at the trusted noise){}{}",
+            s.effect.name(),
+            s.gap_after,
+            s.gap_after_trusted_noise,
+            s.stability.map_or_else(String::new, |f| format!(
+                "; stability {:.2} of {} resamples",
+                f, v.stability_resamples
+            )),
+            if s.alternatives.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; as well explained by {} (not separable on these data)",
+                    s.alternatives
+                        .iter()
+                        .map(|e| e.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            }
+        );
+    }
+    for (e, ps) in &v.params {
+        let list: Vec<String> = ps
+            .iter()
+            .take(TEXT_PARAMS)
+            .map(|p| format!("{} = {:.4e} +- {:.1e}", p.name, p.value, p.sigma))
+            .collect();
+        let more = if ps.len() > TEXT_PARAMS {
+            format!(", ... ({} more in --json)", ps.len() - TEXT_PARAMS)
+        } else {
+            String::new()
+        };
+        let _ = writeln!(t, "  {}: {}{more}", e.name(), list.join(", "));
     }
     t
 }
@@ -427,15 +696,15 @@ fn key_json(s: &Scenario) -> Value {
 /// `starcal blind generate DIR`.
 pub fn blind_generate(dir: &Path) -> Result<(), Error> {
     let cat = Catalog::bundled()?;
-    let cam = inject::suite_camera();
-    let mut toml = io::camera_to_toml(&cam, None);
-    let free: Vec<String> = inject::SUITE_FREE
-        .iter()
-        .map(|p| format!("\"{}\"", p.name()))
-        .collect();
-    let _ = writeln!(toml, "free = [{}]", free.join(", "));
     let mut key = Vec::new();
     for s in inject::suite() {
+        let mut toml = io::camera_to_toml(&s.trusted_camera(), None);
+        let free: Vec<String> = s
+            .trusted_free()
+            .iter()
+            .map(|p| format!("\"{}\"", p.name()))
+            .collect();
+        let _ = writeln!(toml, "free = [{}]", free.join(", "));
         let data = inject::generate(&s, &cat)?;
         let sub = dir.join(&s.name);
         write_file(
@@ -480,8 +749,9 @@ fn datasets(dir: &Path) -> Result<Vec<std::path::PathBuf>, Error> {
     Ok(v)
 }
 
-/// `starcal blind run DIR`: diagnoses each dataset from its obs.csv and camera.toml only.
-pub fn blind_run(dir: &Path, threads: usize) -> Result<(), Error> {
+/// `starcal blind run DIR`: diagnoses each dataset from its obs.csv and camera.toml only
+/// (`stability` bootstrap resamples per diagnosis).
+pub fn blind_run(dir: &Path, threads: usize, stability: usize) -> Result<(), Error> {
     for sub in datasets(dir)? {
         let t = std::time::Instant::now();
         let (d, opts, _) = diagnose_files(
@@ -493,6 +763,7 @@ pub fn blind_run(dir: &Path, threads: usize) -> Result<(), Error> {
             5,
             1e-4,
             threads,
+            stability,
         )?;
         let v = diagnosis_json(&d, &opts);
         write_file(&sub.join("diagnosis.json"), &v.to_string())?;
@@ -613,6 +884,12 @@ pub fn blind_table(dir: &Path) -> Result<Vec<Value>, Error> {
             "gap_noise": d["verdict"]["gap_noise"],
             "shrink_measurable": d["verdict"]["gap_before"].as_f64().unwrap_or(0.0)
                 > 3.0 * d["verdict"]["gap_noise"].as_f64().unwrap_or(1.0),
+            "shrink_fraction_structured": d["verdict"]["shrink_fraction_structured"],
+            "noise_excess": d["verdict"]["noise_excess"],
+            "noise_excess_sigma": d["verdict"]["noise_excess_sigma"],
+            "tentative": d["verdict"]["tentative"],
+            "stability": d["verdict"]["steps"].as_array().unwrap_or(&empty).iter()
+                .map(|s| s["stability"].clone()).collect::<Vec<_>>(),
         }));
     }
     Ok(rows)
@@ -634,6 +911,7 @@ pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
         "detectable_right": count(&|r| r["detectable"] == true && r["outcome"] == "right"),
         "undetectable_wrong": count(&|r| r["detectable"] == false && r["outcome"] == "wrong"),
         "shrink_measurable_right": count(&|r| r["outcome"] == "right" && r["shrink_measurable"] == true),
+        "tentative": count(&|r| r["tentative"].as_array().is_some_and(|a| !a.is_empty())),
         "min_shrink_right": rows.iter().filter(|r| r["outcome"] == "right" && r["shrink_measurable"] == true)
             .filter_map(|r| r["shrink_fraction"].as_f64()).fold(f64::INFINITY, f64::min),
     });

@@ -34,6 +34,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             folds,
             alpha,
             threads,
+            stability,
             json,
             report,
         } => diag::diagnose_cmd(&diag::DiagnoseArgs {
@@ -45,6 +46,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             folds,
             alpha,
             threads,
+            stability,
             json,
             report: report.as_deref(),
         }),
@@ -88,7 +90,11 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         }
         Command::Blind { what } => match what {
             args::BlindCmd::Generate { dir } => diag::blind_generate(&dir),
-            args::BlindCmd::Run { dir, threads } => diag::blind_run(&dir, threads),
+            args::BlindCmd::Run {
+                dir,
+                threads,
+                stability,
+            } => diag::blind_run(&dir, threads, stability),
             args::BlindCmd::Score { dir, json } => diag::blind_score(&dir, json),
         },
         Command::Calibrate {

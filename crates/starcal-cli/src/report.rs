@@ -339,31 +339,41 @@ th{{background:#f3f3f3}}td.l{{text-align:left}}tr.pass td{{background:#e8f5e9}}i
     let _ = write!(h, "<h1>Sim-to-real gap diagnosis</h1><p>{} &mdash; {} frames, {} stars; held out by {} ({} folds); trusted model {} with noise {} px, free {}.</p>",
         esc(&obs.display().to_string()), d.n_frames, d.n_stars, d.folds_by, d.folds,
         esc(v["trusted"]["model"].as_str().unwrap_or("")), v["trusted"]["noise_px"], esc(&v["trusted"]["free"].to_string()));
-    let verdict = if d.verdict.effects.is_empty() {
-        if d.gap.significant {
-            String::from("A significant gap that no effect of the library explains.")
-        } else {
-            String::from(
-                "No significant gap: the real data are what the trusted simulation predicts.",
-            )
-        }
+    // the verdict in the words of the text output (verdict.summary)
+    let names: Vec<String> = d
+        .verdict
+        .effects
+        .iter()
+        .map(|e| {
+            if d.verdict.tentative.contains(e) {
+                format!("{} (tentative)", e.name())
+            } else {
+                e.name().to_string()
+            }
+        })
+        .collect();
+    let mut verdict = if names.is_empty() {
+        String::new()
     } else {
-        format!(
-            "Verdict: <b>{}</b>. The held-out gap (&chi;&sup2;/&nu; &minus; 1) falls from {:.4} to {:.4}: it shrinks by {:.1}&nbsp;%.",
-            d.verdict.effects.iter().map(|e| e.name()).collect::<Vec<_>>().join(" + "),
-            d.verdict.gap_before, d.verdict.gap_after_held_out, 100.0 * d.verdict.shrink_fraction
-        )
+        format!("Verdict: <b>{}</b>.", esc(&names.join(" + ")))
     };
+    for line in crate::diag::verdict_sentences(d) {
+        if !line.starts_with("effects: ") {
+            let _ = write!(verdict, "<br>{}", esc(&line));
+        }
+    }
+    let verdict = verdict.trim_start_matches("<br>").to_string();
     let _ = write!(h, "<p class=\"verdict\">{verdict}</p>");
     let _ = write!(h, "<h2>1. The gap</h2><table><tr><th></th><th>real</th><th>simulated (mean &plusmn; sd of replicas)</th></tr>\
 <tr><td class=l>&chi;&sup2;/&nu;</td><td>{:.4}</td><td>{:.4} &plusmn; {:.4}</td></tr>\
 <tr><td class=l>RMS residual (px)</td><td>{:.4}</td><td>{:.4}</td></tr>\
 <tr><td class=l>interstar statistic (\")</td><td>{:.3}</td><td>{:.3}</td></tr></table>\
-<p>&chi;&sup2; = {:.1} on &nu; = {} degrees of freedom, p = {:.3e} (empirical {:.3}); omnibus test {}; gap {}.</p>",
+<p>&chi;&sup2; = {:.1} on &nu; = {} degrees of freedom, p = {:.3e} (empirical {:.3}); the omnibus test {}{}.</p>",
         d.gap.chi2_dof_real, d.gap.chi2_dof_sim, d.gap.chi2_dof_sim_std, d.gap.rms_real_px, d.gap.rms_sim_px,
         d.gap.interstar_real_arcsec, d.gap.interstar_sim_arcsec, d.gap.chi2_real, d.gap.dof, d.gap.p_value, d.gap.p_value_sim,
-        if d.gap.omnibus_significant { "significant" } else { "not significant" },
-        if g["significant"] == true { "<b>significant</b>" } else { "not significant" });
+        if d.gap.omnibus_significant { "finds a <b>significant</b> gap" } else { "finds no significant gap" },
+        if d.gap.effect_beyond_omnibus { "; the selection found an effect it missed (section 3)" } else { "" });
+    let _ = g;
     let _ = write!(h, "<h2>2. Where it lies</h2><img src=\"quiver.png\" alt=\"quiver\"><img src=\"radial.png\" alt=\"radial profile\">");
     if has_trends {
         let _ = write!(h, "<img src=\"trends.png\" alt=\"trends\">");
@@ -385,8 +395,14 @@ th{{background:#f3f3f3}}td.l{{text-align:left}}tr.pass td{{background:#e8f5e9}}i
     }
     let _ = write!(h, "</table><p>Findings flagged beyond what the noise explains (Bonferroni within each family); {} in all.</p>",
         v["where"].as_array().map_or(0, Vec::len));
-    let _ = write!(h, "<h2>3. Which effect</h2><img src=\"ranking.png\" alt=\"ranking\"><table><tr><th>effect</th><th>k</th><th>LRT</th><th>p</th><th>&Delta;BIC</th><th>held-out improvement</th><th>held-out RMS (px)</th><th>held-out gap</th><th>parameters</th></tr>");
+    let _ = write!(h, "<h2>3. Which effect</h2><img src=\"ranking.png\" alt=\"ranking\"><p>Structured effects first, each added to the trusted model at its noise (LRT and held-out improvement over the dispersion &chi;&sup2;/&nu; of the model with the effect); then the noise effects, added to the structured model.</p><table><tr><th>effect</th><th>k</th><th>LRT</th><th>p</th><th>&Delta;BIC</th><th>held-out improvement</th><th>held-out RMS (px)</th><th>held-out gap</th><th>parameters</th></tr>");
+    let mut phase = "";
     for s in v["effects"].as_array().unwrap_or(&empty) {
+        let ph = s["phase"].as_str().unwrap_or("");
+        if ph != phase {
+            phase = ph;
+            let _ = write!(h, "<tr><th colspan=9 class=l>{} effects</th></tr>", esc(ph));
+        }
         if s["fitted"] == false {
             let _ = write!(
                 h,
@@ -416,22 +432,45 @@ th{{background:#f3f3f3}}td.l{{text-align:left}}tr.pass td{{background:#e8f5e9}}i
             s["held_out_rms_px"].as_f64().unwrap_or(f64::NAN), s["held_out_gap"].as_f64().unwrap_or(f64::NAN), params.join("<br>"));
     }
     let _ = write!(h, "</table><p>Green rows pass every test (likelihood ratio with Bonferroni correction, &Delta;BIC &lt; 0, held-out improvement &gt; 6&radic;k).</p>");
-    let _ = write!(h, "<h2>4. How far it shrinks</h2><table><tr><th>model</th><th>held-out gap</th><th>closed</th><th>held-out RMS (px)</th></tr><tr><td class=l>trusted</td><td>{:.4}</td><td>&ndash;</td><td>{:.4}</td></tr>",
-        d.verdict.gap_before, d.verdict.rms_before_px);
+    let _ = write!(h, "<h2>4. How far it shrinks</h2><table><tr><th>model</th><th>held-out gap (model's noise)</th><th>held-out gap (trusted noise)</th><th>closed</th><th>held-out RMS (px)</th><th>stability</th></tr><tr><td class=l>trusted</td><td>{:.4}</td><td>{:.4}</td><td>&ndash;</td><td>{:.4}</td><td>&ndash;</td></tr>",
+        d.verdict.gap_before, d.verdict.gap_before, d.verdict.rms_before_px);
     let mut name = String::from("trusted");
     for s in &d.verdict.steps {
         name.push_str(" + ");
         name.push_str(s.effect.name());
         let _ = write!(
             h,
-            "<tr><td class=l>{}</td><td>{:.4}</td><td>{:.1}&nbsp;%</td><td>{:.4}</td></tr>",
+            "<tr><td class=l>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.1}&nbsp;%</td><td>{:.4}</td><td>{}</td></tr>",
             esc(&name),
             s.gap_after,
+            s.gap_after_trusted_noise,
             100.0 * s.shrink_fraction,
-            s.held_out_rms_px
+            s.held_out_rms_px,
+            s.stability.map_or_else(
+                || String::from("&ndash;"),
+                |f| format!(
+                    "{:.2}{}",
+                    f,
+                    if s.tentative { " (tentative)" } else { "" }
+                )
+            )
         );
     }
     let _ = write!(h, "</table>");
+    let _ = write!(
+        h,
+        "<p>Structured effects close {} of the held-out gap at the trusted noise; the centroid noise left is {:.3} &plusmn; {:.3} times the trusted {} px (gap noise &radic;(2/&nu;) = {:.4}; stability over {} Bayesian-bootstrap resamples, tentative below {}).</p>",
+        d.verdict.shrink_fraction_structured.map_or_else(
+            || String::from("none (no structured effect, or no gap)"),
+            |f| format!("{:.1}&nbsp;%", 100.0 * f)
+        ),
+        d.verdict.noise_excess,
+        d.verdict.noise_excess_sigma,
+        d.trusted_noise_px,
+        d.verdict.gap_noise,
+        d.verdict.stability_resamples,
+        d.stability_threshold
+    );
     for p in vd["params"].as_array().unwrap_or(&empty) {
         let list: Vec<String> = p["params"]
             .as_array()

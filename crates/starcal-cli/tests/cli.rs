@@ -33,6 +33,25 @@ fn run(args: &[&str]) -> (i32, String, String) {
 }
 
 /// Asserts a clean error: exit 2, no panic, stderr mentions every needle.
+/// `starcal simulate --camera truth --out out --frames F --stars S --seed SEED`, which must succeed.
+fn simulate(truth: &Path, out: &Path, frames: usize, stars: usize, seed: u64) {
+    let (f, s, seed) = (frames.to_string(), stars.to_string(), seed.to_string());
+    let (code, _, err) = run(&[
+        "simulate",
+        "--camera",
+        truth.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--frames",
+        &f,
+        "--stars",
+        &s,
+        "--seed",
+        &seed,
+    ]);
+    assert_eq!(code, 0, "{err}");
+}
+
 fn expect_error(args: &[&str], needles: &[&str]) {
     let (code, _, err) = run(args);
     assert_eq!(code, 2, "args {args:?}: stderr {err}");
@@ -220,20 +239,7 @@ fn simulate_then_calibrate_and_attitude() {
     let nominal = tmp("nominal.toml", CAMERA.as_bytes());
     let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
     let obs = dir.join("sim.csv");
-    let (code, _, err) = run(&[
-        "simulate",
-        "--camera",
-        cam.to_str().unwrap(),
-        "--out",
-        obs.to_str().unwrap(),
-        "--frames",
-        "3",
-        "--stars",
-        "20",
-        "--seed",
-        "5",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    simulate(&cam, &obs, 3, 20, 5);
     let first = std::fs::read(&obs).unwrap();
     run(&[
         "simulate",
@@ -440,7 +446,7 @@ fn diagnose_json_contract_report_and_errors() {
     }
     assert!(v["where"].is_array());
     let effects = v["effects"].as_array().unwrap();
-    assert_eq!(effects.len(), 13);
+    assert_eq!(effects.len(), starcal_core::diagnose::Effect::ALL.len());
     for e in effects {
         for k in [
             "name",
@@ -457,9 +463,36 @@ fn diagnose_json_contract_report_and_errors() {
         "gap_before",
         "gap_after_held_out",
         "shrink_fraction",
+        "shrink_fraction_structured",
+        "noise_excess",
+        "noise_excess_sigma",
+        "summary",
+        "tentative",
+        "overfit",
     ] {
         assert!(v["verdict"].get(k).is_some(), "verdict.{k}");
     }
+    // effects whose inputs are missing are listed with the reason
+    let skipped = v["skipped"].as_array().unwrap();
+    for (name, why) in [
+        ("thermal_focal", "temp_c"),
+        ("atmospheric_refraction", "three or more frames"),
+        ("noise_vs_magnitude", "mag"),
+    ] {
+        let s = skipped
+            .iter()
+            .find(|s| s["name"] == name)
+            .unwrap_or_else(|| panic!("{name} not skipped"));
+        assert!(s["reason"].as_str().unwrap().contains(why), "{s}");
+    }
+    // the noise that is left, in words
+    let summary = v["verdict"]["summary"].to_string();
+    assert!(
+        summary.contains(
+            "the centroid noise is 0.125 +- 0.019 px, not the 0.05 px the camera file says"
+        ),
+        "{summary}"
+    );
     // 15 stars with 0.05 px assumed: the gap is the centroid noise (the paper's explanation)
     assert_eq!(v["gap"]["significant"], true);
     assert_eq!(
@@ -770,20 +803,7 @@ fn diagnose_another_sensor() {
     );
     let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
     let obs = dir.join("wide.csv");
-    let (code, _, err) = run(&[
-        "simulate",
-        "--camera",
-        truth.to_str().unwrap(),
-        "--out",
-        obs.to_str().unwrap(),
-        "--frames",
-        "30",
-        "--stars",
-        "40",
-        "--seed",
-        "11",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    simulate(&truth, &obs, 30, 40, 11);
     let (code, out, err) = run(&[
         "diagnose",
         obs.to_str().unwrap(),
@@ -793,8 +813,10 @@ fn diagnose_another_sensor() {
     ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    // `significant` is the omnibus test; the effect it missed has its own field
     assert_eq!(v["gap"]["omnibus_significant"], false);
-    assert_eq!(v["gap"]["significant"], true);
+    assert_eq!(v["gap"]["significant"], false);
+    assert_eq!(v["gap"]["effect_beyond_omnibus"], true);
     assert_eq!(v["verdict"]["effects"], serde_json::json!(["thin_prism"]));
     assert_eq!(
         v["verdict"]["steps"][0]["alternatives"],
@@ -808,4 +830,66 @@ fn diagnose_another_sensor() {
         );
         assert!((val - want).abs() < 4.0 * sig, "{val} +- {sig} vs {want}");
     }
+}
+
+/// The diagnosis of a real camera group gives the same JSON bit for bit whatever the number of
+/// threads (the replicas, the candidates and the stability resamples run in parallel).
+#[test]
+fn diagnose_is_the_same_on_any_thread_count() {
+    let r = root();
+    let obs = r.join("data/real/openstartracker/sci/obs.csv");
+    let cam = r.join("data/real/openstartracker/sci/camera.toml");
+    let (o, c) = (obs.to_str().unwrap(), cam.to_str().unwrap());
+    let out: Vec<String> = ["1", "2", "3"]
+        .iter()
+        .map(|t| {
+            let (code, out, err) = run(&["diagnose", o, "--camera", c, "--json", "--threads", t]);
+            assert_eq!(code, 0, "{err}");
+            out
+        })
+        .collect();
+    assert_eq!(out[0], out[1]);
+    assert_eq!(out[0], out[2]);
+    let v: serde_json::Value = serde_json::from_str(&out[0]).unwrap();
+    assert_eq!(v["verdict"]["stability_resamples"], 20);
+}
+
+/// One frame of 20 stars with six free parameters fits its own stars but not held-out ones:
+/// the verdict says so and suggests a smaller free set, and never "no significant gap".
+#[test]
+fn an_overfit_trusted_model_is_reported_not_called_no_gap() {
+    let truth = tmp(
+        "overfit_truth.toml",
+        format!("{CAMERA}model = \"radial3\"\nk1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
+    );
+    let trusted = tmp(
+        "overfit_trusted.toml",
+        format!("{CAMERA}model = \"radial3\"\nnoise_px = 0.05\n").as_bytes(),
+    );
+    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let obs = dir.join("one_frame.csv");
+    simulate(&truth, &obs, 1, 20, 1);
+    let (o, c) = (obs.to_str().unwrap(), trusted.to_str().unwrap());
+    let (code, out, err) = run(&["diagnose", o, "--camera", c, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let of = &v["verdict"]["overfit"];
+    assert!(of.is_object(), "{}", v["verdict"]);
+    assert!(of["held_out_gap"].as_f64().unwrap() > 3.0, "{of}");
+    assert!(of["in_sample_gap"].as_f64().unwrap() < 0.5, "{of}");
+    let suggested = of["suggested_free"].as_array().unwrap();
+    assert!(!suggested.is_empty() && suggested.len() < 6, "{of}");
+    assert!(!suggested.contains(&serde_json::json!("k3")), "{of}");
+    let summary = v["verdict"]["summary"].to_string();
+    assert!(summary.contains("too many free parameters"), "{summary}");
+    assert!(!summary.contains("no significant gap"), "{summary}");
+    assert!(v["where"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|f| f["kind"] == "held_out"));
+    // the text output too
+    let (_, text, _) = run(&["diagnose", o, "--camera", c]);
+    assert!(text.contains("verdict: the trusted model does not predict held-out stars"));
+    assert!(!text.contains("no significant gap: "), "{text}");
 }

@@ -1047,7 +1047,7 @@ fn diagnosis_out<'py>(
 /// Sim-to-real diagnosis of an OBS.csv against a CAMERA.toml (exactly `starcal diagnose`);
 /// returns the JSON text of `--json` and the per-star arrays.
 #[pyfunction]
-#[pyo3(signature = (obs, camera, noise_px=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None))]
+#[pyo3(signature = (obs, camera, noise_px=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20))]
 fn diagnose_files<'py>(
     py: Python<'py>,
     obs: &str,
@@ -1059,12 +1059,13 @@ fn diagnose_files<'py>(
     alpha: f64,
     threads: usize,
     report: Option<&str>,
+    stability: usize,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let (obs_p, cam_p) = (std::path::Path::new(obs), std::path::Path::new(camera));
     let (d, opts, data) = py
         .detach(|| {
             starcal_cli::diag::diagnose_files(
-                obs_p, cam_p, noise_px, &free, &effects, folds, alpha, threads,
+                obs_p, cam_p, noise_px, &free, &effects, folds, alpha, threads, stability,
             )
         })
         .map_err(err)?;
@@ -1074,7 +1075,7 @@ fn diagnose_files<'py>(
 /// Sim-to-real diagnosis of observations given as arrays (one row per star; NaN in `mag`,
 /// `temp_c`, `time_s` for unknown) against the trusted `camera` and `noise_px`.
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, noise_px, mag=None, temp_c=None, time_s=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, noise_px, mag=None, temp_c=None, time_s=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20))]
 fn diagnose_arrays<'py>(
     py: Python<'py>,
     frame: Vec<String>,
@@ -1093,6 +1094,7 @@ fn diagnose_arrays<'py>(
     alpha: f64,
     threads: usize,
     report: Option<&str>,
+    stability: usize,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     use starcal_core::diagnose::{DataFrame, Dataset, Star};
     let n = frame.len();
@@ -1171,7 +1173,7 @@ fn diagnose_arrays<'py>(
     }
     let cam = camera.inner;
     let opts = starcal_cli::diag::options(
-        &cam, None, noise_px, &free, &effects, folds, alpha, threads, None,
+        &cam, None, noise_px, &free, &effects, folds, alpha, threads, None, stability,
     )
     .map_err(err)?;
     let d = py

@@ -442,6 +442,29 @@ def test_diagnose_matches_cli_and_array_input(tmp_path):
     np.testing.assert_allclose(d2["arrays"]["residual_final_px"], a["residual_final_px"], atol=1e-9)
 
 
+def test_diagnose_real_group_matches_cli_bit_for_bit():
+    # a real camera group (openstartracker xmas): the noise is what is left, said in words, and
+    # the whole JSON is the CLI's, whatever the thread count
+    obs = ROOT / "data/real/openstartracker/xmas/obs.csv"
+    cam = ROOT / "data/real/openstartracker/xmas/camera.toml"
+    d = starcal.diagnose(obs, cam, threads=1)
+    d2 = starcal.diagnose(obs, cam, threads=2)
+    d.pop("arrays"), d2.pop("arrays")
+    assert d == d2
+    v = d["verdict"]
+    for k in ("shrink_fraction_structured", "noise_excess", "noise_excess_sigma", "summary",
+              "tentative", "overfit", "stability_resamples"):
+        assert k in v
+    assert v["noise_excess"] < 1.0  # the camera file's 1.47 px is more than these stars show
+    assert any("centroid noise" in line for line in v["summary"])
+    assert all(s["stability"] is not None for s in v["steps"])
+    assert {"name", "reason"} <= set(d["skipped"][0])
+    if _cli().exists():
+        out = subprocess.run([str(_cli()), "diagnose", str(obs), "--camera", str(cam), "--json"],
+                             capture_output=True, check=True, text=True)
+        assert json.loads(out.stdout) == d
+
+
 def test_diagnose_bad_input():
     obs, cam = ROOT / "data/zy3/obs.csv", ROOT / "data/zy3/camera.toml"
     with pytest.raises(starcal.StarcalError, match="noise_px"):

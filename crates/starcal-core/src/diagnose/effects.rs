@@ -18,11 +18,25 @@
 //! | `thermal_distortion` | `c` (px⁻²/°C) [, `dk1`] | `c ΔT r² d` [+ `dk1 r² d`]: `k1 + dk1 + c ΔT` |
 //! | `centroid_magnitude_bias` | `bx, by` (px/mag), `br` (1/mag) | `(bx, by) Δm + br Δm d` |
 //! | `pixel_phase_bias` | `ax, ay, bx, by` (px) | `(ax sin 2πφx + bx sin 4πφx, ay sin 2πφy + by sin 4πφy)`, `φ = x - ⌊x⌋` |
+//! | `focal_drift_time` | `c` (1/h) [, `s0`] | `c Δt d` [+ `s0 d`], `Δt` the frame time minus the mean, hours: `thermal_focal` for frames with no temperature |
 //!
 //! A thermal effect is "the parameter is off and drifts with temperature": when the trusted
 //! model holds that parameter fixed, the effect also has the static term in brackets (otherwise
 //! the calibration absorbs it, and a static term would duplicate a free parameter), so data whose
 //! reference temperature is not the mean of the frames are explained by one effect.
+//!
+//! `frame_scale_variation` gives each frame a plate scale `s_k` of its own, fitted with the
+//! frame's attitude (a frame-local parameter of the [`engine`](super::engine)): the predicted
+//! image offset becomes `(1 + s_k)(h - c)`. With the focal length free one frame is the
+//! reference, so it has `n_frames - 1` parameters; it contains any focal length that is a
+//! function of the frame, so it is not fitted together with `thermal_focal` or
+//! `focal_drift_time`.
+//!
+//! The noise effects describe the dispersion, not a displacement (star `i` has per-axis 1-sigma
+//! `(sx, sy) e^{β Δm_i}`, see [`Noise`](super::engine::Noise)): `centroid_noise` estimates one
+//! level, `anisotropic_noise` the two axes' (interlaced read-out, elongated images),
+//! `noise_vs_magnitude` a level and the slope `β` of `ln σ` against magnitude (fainter stars
+//! centroid worse). They are selected after the structured effects ([`Effect::is_structured`]).
 //!
 //! Three effects are not pixel corrections:
 //! - `atmospheric_refraction` moves the catalog direction `v` toward the zenith `ẑ` by the
@@ -34,8 +48,8 @@
 //! - `misidentified_stars`: the observations are a mixture of correctly identified stars
 //!   (Gaussian, `σ`) and wrong identifications, uniform over the detector:
 //!   `p(r) = (1 - ε) N(r; σ) + ε / (W H)`; the parameter is `ε`.
-//! - `centroid_noise`: the centroid noise `σ` is estimated (`σ̂² = χ²σ0² / ν`) instead of taken
-//!   from the camera file.
+//! - the noise effects (above): the centroid noise is estimated (`σ̂² = χ²σ0² / ν` for one
+//!   level) instead of taken from the camera file.
 //!
 //! Evaluating the bases at the observed instead of the true pixel changes them by `σ ∂g/∂x`, far
 //! below the noise for every effect but the pixel phase: `sin 2πφ` of a noisy phase would add
@@ -79,6 +93,15 @@ pub enum Effect {
     CentroidNoise,
     /// Atmospheric refraction (ground tests).
     AtmosphericRefraction,
+    /// A plate scale of its own in each frame (mixed crops or zoom, a thermal drift without
+    /// temperature telemetry).
+    FrameScaleVariation,
+    /// Focal length drifting with time (when the frames carry no temperature).
+    FocalDriftTime,
+    /// Centroid noise different in x and y (interlaced read-out, elongated images).
+    AnisotropicNoise,
+    /// Centroid noise growing with magnitude (fainter stars centroid worse).
+    NoiseVsMagnitude,
 }
 
 /// How an effect enters the model.
@@ -90,8 +113,10 @@ pub enum Kind {
     Refraction,
     /// Outlier mixture.
     Mixture,
-    /// Estimated noise.
+    /// Estimated noise (the dispersion, not a displacement).
     Noise,
+    /// A parameter of each frame's own, fitted with the frame's attitude.
+    Local,
 }
 
 /// Site of a ground test: the zenith is then known from the times.
@@ -142,6 +167,14 @@ pub struct Context {
     pub n_mag: usize,
     /// Time of the first frame with one, seconds (0 when none).
     pub t0: f64,
+    /// Mean frame time, seconds (0 when no frame has one).
+    pub time_mean: f64,
+    /// Spread (max - min) of the frame times, seconds.
+    pub time_spread: f64,
+    /// Number of frames with a time.
+    pub n_time: usize,
+    /// Number of frames.
+    pub n_frames: usize,
     /// Power `m` of the `r^(2m)` term of `radial_high_order`.
     pub radial_power: u32,
     /// The trusted model holds `f` fixed: `thermal_focal` also has a static scale term.
@@ -157,7 +190,7 @@ pub struct Context {
 
 impl Effect {
     /// Every effect of the library.
-    pub const ALL: [Effect; 13] = [
+    pub const ALL: [Effect; 17] = [
         Effect::Decentering,
         Effect::ThinPrism,
         Effect::RadialHighOrder,
@@ -166,11 +199,15 @@ impl Effect {
         Effect::ThermalFocal,
         Effect::ThermalPrincipalPoint,
         Effect::ThermalDistortion,
+        Effect::FocalDriftTime,
+        Effect::FrameScaleVariation,
         Effect::CentroidMagnitudeBias,
         Effect::PixelPhaseBias,
         Effect::MisidentifiedStars,
-        Effect::CentroidNoise,
         Effect::AtmosphericRefraction,
+        Effect::CentroidNoise,
+        Effect::AnisotropicNoise,
+        Effect::NoiseVsMagnitude,
     ];
 
     /// Name used in files, the CLI and JSON.
@@ -189,6 +226,10 @@ impl Effect {
             Effect::MisidentifiedStars => "misidentified_stars",
             Effect::CentroidNoise => "centroid_noise",
             Effect::AtmosphericRefraction => "atmospheric_refraction",
+            Effect::FrameScaleVariation => "frame_scale_variation",
+            Effect::FocalDriftTime => "focal_drift_time",
+            Effect::AnisotropicNoise => "anisotropic_noise",
+            Effect::NoiseVsMagnitude => "noise_vs_magnitude",
         }
     }
 
@@ -213,15 +254,30 @@ impl Effect {
             Effect::MisidentifiedStars => "some stars are wrongly identified",
             Effect::CentroidNoise => "centroid noise larger than the camera file says",
             Effect::AtmosphericRefraction => "atmospheric refraction (ground test)",
+            Effect::FrameScaleVariation => {
+                "plate scale differs from frame to frame (mixed crops, zoom, untracked drift)"
+            }
+            Effect::FocalDriftTime => "focal length drifts with time",
+            Effect::AnisotropicNoise => "centroid noise differs between x and y",
+            Effect::NoiseVsMagnitude => "centroid noise grows with magnitude",
         }
+    }
+
+    /// Whether the effect is a structured one (a displacement of the stars or wrong
+    /// identifications), selected before the noise effects, which describe what is left.
+    pub const fn is_structured(self) -> bool {
+        !matches!(self.kind(), Kind::Noise)
     }
 
     /// How the effect enters the model.
     pub const fn kind(self) -> Kind {
         match self {
             Effect::MisidentifiedStars => Kind::Mixture,
-            Effect::CentroidNoise => Kind::Noise,
+            Effect::CentroidNoise | Effect::AnisotropicNoise | Effect::NoiseVsMagnitude => {
+                Kind::Noise
+            }
             Effect::AtmosphericRefraction => Kind::Refraction,
+            Effect::FrameScaleVariation => Kind::Local,
             _ => Kind::Linear,
         }
     }
@@ -235,14 +291,18 @@ impl Effect {
             Effect::RadialHighOrder => &["k"],
             Effect::DetectorTilt => &["tau_x", "tau_y"],
             Effect::PixelScaleAsymmetry => &["e"],
-            Effect::ThermalFocal if ctx.static_f => &["c", "s0"],
+            Effect::ThermalFocal | Effect::FocalDriftTime if ctx.static_f => &["c", "s0"],
             Effect::ThermalDistortion if ctx.static_k1 => &["c", "dk1"],
-            Effect::ThermalFocal | Effect::ThermalDistortion => &["c"],
+            Effect::ThermalFocal | Effect::FocalDriftTime | Effect::ThermalDistortion => &["c"],
             Effect::ThermalPrincipalPoint if ctx.static_pp => &["ax", "ay", "dx0", "dy0"],
             Effect::ThermalPrincipalPoint => &["ax", "ay"],
             Effect::PixelPhaseBias => &["ax", "ay", "bx", "by"],
             Effect::CentroidMagnitudeBias => &["bx", "by", "br"],
-            Effect::MisidentifiedStars | Effect::CentroidNoise => &[],
+            Effect::MisidentifiedStars
+            | Effect::CentroidNoise
+            | Effect::AnisotropicNoise
+            | Effect::NoiseVsMagnitude
+            | Effect::FrameScaleVariation => &[],
             Effect::AtmosphericRefraction => {
                 if ctx.site.is_some() {
                     &["A"]
@@ -258,10 +318,15 @@ impl Effect {
         self.param_names(ctx).len()
     }
 
-    /// Number of parameters counted by the information criterion and the likelihood-ratio test.
+    /// Number of parameters counted by the information criterion and the likelihood-ratio test
+    /// when the effect joins a model without others of its kind (noise effects that share
+    /// parameters count only what they add, see [`noise_dof`]).
     pub fn n_params(self, ctx: &Context) -> usize {
-        match self.kind() {
-            Kind::Mixture | Kind::Noise => 1,
+        match self {
+            Effect::MisidentifiedStars | Effect::CentroidNoise => 1,
+            Effect::AnisotropicNoise | Effect::NoiseVsMagnitude => 2,
+            // one scale per frame; with the focal length free, one frame is the reference
+            Effect::FrameScaleVariation => ctx.n_frames.saturating_sub(usize::from(!ctx.static_f)),
             _ => self.n_ls_params(ctx),
         }
     }
@@ -292,9 +357,25 @@ impl Effect {
                     None
                 }
             }
-            Effect::CentroidMagnitudeBias => {
+            Effect::CentroidMagnitudeBias | Effect::NoiseVsMagnitude => {
                 if ctx.n_mag < 10 || ctx.m_spread < 0.5 {
                     Some("needs star magnitudes (mag) spanning >= 0.5 mag")
+                } else {
+                    None
+                }
+            }
+            Effect::FrameScaleVariation => {
+                if n_frames < 3 {
+                    Some("needs three or more frames")
+                } else {
+                    None
+                }
+            }
+            Effect::FocalDriftTime => {
+                if ctx.n_temp >= 2 && ctx.t_spread >= 0.5 {
+                    Some("the frames carry temperatures (temp_c): thermal_focal models the drift")
+                } else if ctx.n_time < 3 || ctx.time_spread <= 0.0 {
+                    Some("needs frame times (time_s) at three or more frames")
                 } else {
                     None
                 }
@@ -314,14 +395,8 @@ impl Effect {
 
     /// Writes the displacement of the observed pixel per unit of each parameter (a linear
     /// effect's basis) into `out`; returns the number of columns written.
-    pub fn basis(
-        self,
-        ctx: &Context,
-        px: &Vec2,
-        temp_c: Option<f64>,
-        mag: Option<f64>,
-        out: &mut [Vec2; 4],
-    ) -> usize {
+    pub fn basis(self, ctx: &Context, px: &Vec2, at: &At, out: &mut [Vec2; 4]) -> usize {
+        let (temp_c, mag) = (at.temp_c, at.mag);
         let dx = px.x - ctx.x0;
         let dy = px.y - ctx.y0;
         let d = Vec2::new(dx, dy);
@@ -365,6 +440,15 @@ impl Effect {
                     1
                 }
             }
+            Effect::FocalDriftTime => {
+                out[0] = d * at.time_s.map_or(0.0, |t| (t - ctx.time_mean) / 3600.0);
+                out[1] = d;
+                if ctx.static_f {
+                    2
+                } else {
+                    1
+                }
+            }
             Effect::ThermalPrincipalPoint => {
                 out[0] = Vec2::new(dt, 0.0);
                 out[1] = Vec2::new(0.0, dt);
@@ -400,9 +484,42 @@ impl Effect {
                 out[3] = Vec2::new(0.0, math::sin(4.0 * PI * fy));
                 4
             }
-            Effect::MisidentifiedStars | Effect::CentroidNoise | Effect::AtmosphericRefraction => 0,
+            Effect::MisidentifiedStars
+            | Effect::CentroidNoise
+            | Effect::AtmosphericRefraction
+            | Effect::FrameScaleVariation
+            | Effect::AnisotropicNoise
+            | Effect::NoiseVsMagnitude => 0,
         }
     }
+}
+
+/// What is known of one star where a basis is evaluated: its frame's temperature and time and
+/// its magnitude.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct At {
+    /// Frame temperature, °C.
+    pub temp_c: Option<f64>,
+    /// Frame time, seconds.
+    pub time_s: Option<f64>,
+    /// Star magnitude.
+    pub mag: Option<f64>,
+}
+
+/// Which parameters of the noise model a set of effects estimates: `(level, anisotropy,
+/// magnitude slope)`.
+pub fn noise_flags(effects: &[Effect]) -> (bool, bool, bool) {
+    let has = |e| effects.contains(&e);
+    let aniso = has(Effect::AnisotropicNoise);
+    let mag = has(Effect::NoiseVsMagnitude);
+    (has(Effect::CentroidNoise) || aniso || mag, aniso, mag)
+}
+
+/// Number of noise parameters a set of effects estimates (0 for the trusted noise): the level
+/// (or the two axes' levels) and the magnitude slope.
+pub fn noise_dof(effects: &[Effect]) -> usize {
+    let (level, aniso, mag) = noise_flags(effects);
+    usize::from(level) + usize::from(aniso) + usize::from(mag)
 }
 
 /// Derivative of the `pixel_phase_bias` correction with respect to the pixel it is evaluated
@@ -465,6 +582,10 @@ mod tests {
             m_spread: 3.0,
             n_mag: 100,
             t0: 0.0,
+            time_mean: 1000.0,
+            time_spread: 3600.0,
+            n_time: 5,
+            n_frames: 5,
             radial_power: 4,
             static_f: false,
             static_pp: true,
@@ -479,13 +600,12 @@ mod tests {
         for e in Effect::ALL {
             assert_eq!(Effect::from_name(e.name()), Some(e));
             let mut out = [Vec2::zeros(); 4];
-            let n = e.basis(
-                &c,
-                &Vec2::new(700.3, 100.8),
-                Some(25.0),
-                Some(6.0),
-                &mut out,
-            );
+            let at = At {
+                temp_c: Some(25.0),
+                time_s: Some(5000.0),
+                mag: Some(6.0),
+            };
+            let n = e.basis(&c, &Vec2::new(700.3, 100.8), &at, &mut out);
             if e.kind() == Kind::Linear {
                 assert_eq!(n, e.n_ls_params(&c), "{}", e.name());
                 assert!(out[..n].iter().all(|b| b.norm() > 0.0), "{}", e.name());
@@ -504,9 +624,9 @@ mod tests {
         let mut a = [Vec2::zeros(); 4];
         let mut b = [Vec2::zeros(); 4];
         let mut t = [Vec2::zeros(); 4];
-        Effect::Decentering.basis(&c, &px, None, None, &mut a);
-        Effect::ThinPrism.basis(&c, &px, None, None, &mut b);
-        Effect::DetectorTilt.basis(&c, &px, None, None, &mut t);
+        Effect::Decentering.basis(&c, &px, &At::default(), &mut a);
+        Effect::ThinPrism.basis(&c, &px, &At::default(), &mut b);
+        Effect::DetectorTilt.basis(&c, &px, &At::default(), &mut t);
         approx::assert_relative_eq!(a[0], b[0] + t[0] * (2.0 * c.f), max_relative = 1e-12);
     }
 

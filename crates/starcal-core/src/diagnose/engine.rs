@@ -1,30 +1,47 @@
 //! The extended-model least-squares engine of the diagnosis.
 //!
 //! Unknowns: each frame's attitude (a small body-frame rotation about its current estimate,
-//! `A ← (I - [δθ×]) A`, see [`Quaternion::perturb`]) and the global vector `g` = the trusted
-//! model's free camera parameters followed by the parameters of each added effect. The residual
-//! of star `i` of frame `k` is measured in pixels,
+//! `A ← (I - [δθ×]) A`, see [`Quaternion::perturb`]), each frame's own parameters (the plate
+//! scale of `frame_scale_variation`) and the global vector `g` = the trusted model's free camera
+//! parameters followed by the parameters of each added effect. The residual of star `i` of frame
+//! `k` is measured in pixels,
 //!
 //! ```text
-//! r_i = x_i - [ h(A_k v_i'; camera) + Σ_e G_e(x_i) θ_e ],
+//! r_i = x_i - [ h_i + Σ_e G_e(x_i) θ_e + s_k (h_i - c) ],   h_i = h(A_k v_i'; camera)
 //! ```
 //!
 //! with `h` the trusted camera model (its analytic Jacobians), `v_i'` the catalog direction
-//! (refracted when `atmospheric_refraction` is in the model) and `G_e` the effects' bases
-//! ([`Effect::basis`]). The minimiser is Levenberg-Marquardt with Marquardt's diagonal scaling
-//! on the normal equations, reduced to the globals by the Schur complement over the 3×3 frame
-//! blocks, so a step costs `O(n G²)` for `n` stars and `G` globals. The `misidentified_stars`
+//! (refracted when `atmospheric_refraction` is in the model), `G_e` the effects' bases
+//! ([`Effect::basis`]), `s_k` the frame's scale and `c` the nominal principal point. The scale
+//! multiplies the predicted image offset, not the observed one: with one scale per frame and the
+//! focal length free, `s_k = 1`, `f → 0` would otherwise "predict" every star by its own
+//! observation.
+//!
+//! **Noise.** Star `i` has per-axis 1-sigma `σx,i = sx e^{β Δm_i}`, `σy,i = sy e^{β Δm_i}`
+//! ([`Noise`]; `Δm` the magnitude minus the dataset mean, 0 when unknown): the trusted model has
+//! `sx = sy = σ0`, `β = 0`; the noise effects estimate the level (`centroid_noise`), the two axes
+//! (`anisotropic_noise`) and the slope `β` (`noise_vs_magnitude`) by maximum likelihood with the
+//! degrees-of-freedom correction `ν = 2n - u` (`u` unknowns, per axis `ν/2`), alternating with the
+//! weighted least squares (iteratively reweighted least squares) until the noise stops changing.
+//!
+//! **Minimiser.** Levenberg-Marquardt with Marquardt's diagonal scaling on the weighted normal
+//! equations (`Σ JᵀWJ`, `W = diag(σx⁻², σy⁻²)`), reduced to the globals by the Schur complement
+//! over the 4×4 frame blocks (attitude and scale; the scale row is inert when the frame has none),
+//! so a step costs `O(n G²)` for `n` stars and `G` globals. With the focal length free and a scale
+//! per frame, the first frame of the fit is the reference (its scale held at 0), since a common
+//! scale is the focal length. The covariance of the globals is `S⁻¹` of the weighted reduced
+//! system at `λ = 0` (a frame's scale: its block of the full inverse). The `misidentified_stars`
 //! mixture is fitted by classification EM: a star whose posterior probability of being a wrong
 //! identification exceeds ½ gets zero weight, the fit is repeated and `ε` re-estimated, until the
 //! classification is stable.
 
-use super::effects::{self, Context, Effect, Kind};
+use super::effects::{self, At, Context, Effect, Kind};
 use super::Dataset;
 use crate::{math, Camera, Error, Param, Quaternion, Vec2, Vec3};
 use alloc::vec;
 use alloc::vec::Vec;
 use core::f64::consts::PI;
-use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix2x4, Matrix3, Matrix4, Vector3, Vector4};
 
 /// The trusted model plus a set of effects.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,8 +66,75 @@ impl Spec {
         s
     }
 
-    fn has(&self, kind: Kind) -> bool {
+    /// This spec without its noise effects.
+    #[must_use]
+    pub fn structured(&self) -> Self {
+        Self {
+            effects: self
+                .effects
+                .iter()
+                .copied()
+                .filter(|e| e.is_structured())
+                .collect(),
+        }
+    }
+
+    /// Whether an effect of `kind` is in the model.
+    pub fn has(&self, kind: Kind) -> bool {
         self.effects.iter().any(|e| e.kind() == kind)
+    }
+}
+
+/// The noise model: star `i` has per-axis 1-sigma `(sx, sy) e^{β Δm_i}`, pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Noise {
+    /// 1-sigma along x at the mean magnitude, pixels.
+    pub sx: f64,
+    /// 1-sigma along y at the mean magnitude, pixels.
+    pub sy: f64,
+    /// Slope of `ln σ` against magnitude, per magnitude.
+    pub beta: f64,
+}
+
+impl Noise {
+    /// The same noise `s` on both axes for every star.
+    pub const fn isotropic(s: f64) -> Self {
+        Self {
+            sx: s,
+            sy: s,
+            beta: 0.0,
+        }
+    }
+
+    /// Per-axis 1-sigma of a star `dm` magnitudes fainter than the mean.
+    pub fn sigma(&self, dm: f64) -> Vec2 {
+        let g = if self.beta == 0.0 || dm == 0.0 {
+            1.0
+        } else {
+            math::exp(self.beta * dm)
+        };
+        Vec2::new(self.sx * g, self.sy * g)
+    }
+
+    /// RMS of the two axes' 1-sigma at the mean magnitude, pixels.
+    pub fn level(&self) -> f64 {
+        math::sqrt(0.5 * (self.sx * self.sx + self.sy * self.sy))
+    }
+
+    /// The same shape (anisotropy and slope) at the level `level`.
+    #[must_use]
+    pub fn at_level(&self, level: f64) -> Self {
+        let k = level / self.level().max(1e-300);
+        Self {
+            sx: self.sx * k,
+            sy: self.sy * k,
+            beta: self.beta,
+        }
+    }
+
+    /// Whether every star has the same isotropic noise.
+    pub fn is_isotropic(&self) -> bool {
+        self.sx == self.sy && self.beta == 0.0
     }
 }
 
@@ -65,8 +149,49 @@ pub struct Problem<'a> {
     pub free: Vec<Param>,
     /// The trusted centroid noise, pixels.
     pub sigma0: f64,
+    /// The noise of models without a noise effect (the trusted `σ0` on both axes, or a shape
+    /// found by the noise effects at the level `σ0`).
+    pub noise0: Noise,
     /// Dataset constants of the effects.
     pub ctx: Context,
+    /// Per frame, per star: the weight of the star's likelihood (a Bayesian-bootstrap
+    /// resample, [`select`](super::select)); `None`: every star 1.
+    pub weights: Option<Vec<Vec<f64>>>,
+}
+
+impl<'a> Problem<'a> {
+    /// The problem of `data` against the trusted `nominal` camera with `free` parameters and
+    /// centroid noise `sigma0` (pixels).
+    pub fn new(
+        data: &'a Dataset,
+        nominal: Camera,
+        free: Vec<Param>,
+        sigma0: f64,
+        site: Option<effects::Site>,
+    ) -> Self {
+        let ctx = data.context(&nominal, &free, site);
+        Self {
+            data,
+            nominal,
+            free,
+            sigma0,
+            noise0: Noise::isotropic(sigma0),
+            ctx,
+            weights: None,
+        }
+    }
+
+    /// Weight of star `i` of frame `k` (1 without weights).
+    pub fn weight(&self, k: usize, i: usize) -> f64 {
+        self.weights.as_ref().map_or(1.0, |w| w[k][i])
+    }
+
+    /// Magnitude of star `i` of frame `k` minus the dataset mean (0 when unknown).
+    pub fn dmag(&self, k: usize, i: usize) -> f64 {
+        self.data.frames[k].stars[i]
+            .mag
+            .map_or(0.0, |m| m - self.ctx.m_mean)
+    }
 }
 
 /// Current estimate of every unknown.
@@ -78,8 +203,10 @@ pub struct State {
     pub camera: Camera,
     /// Effect parameters, concatenated in the spec's order (least-squares parameters only).
     pub theta: Vec<f64>,
-    /// Noise of the model, pixels (the trusted one unless `centroid_noise` is in the model).
-    pub sigma: f64,
+    /// Per-frame plate scale `s_k` (0 without `frame_scale_variation`).
+    pub local: Vec<f64>,
+    /// Noise of the model (the problem's `noise0` unless a noise effect is in the model).
+    pub noise: Noise,
     /// Mixture fraction of wrong identifications (0 without `misidentified_stars`).
     pub eps: f64,
     /// Per frame, per star: classified as a wrong identification.
@@ -121,30 +248,74 @@ pub struct Fit {
     pub state: State,
     /// 1-sigma of the globals (camera free parameters then effect parameters).
     pub sigma_globals: Vec<f64>,
-    /// Weighted `Σ |r|²` over the used inlier stars, px².
+    /// 1-sigma of each frame's scale (0 where it has none).
+    pub sigma_local: Vec<f64>,
+    /// `χ² = Σ (rx/σx)² + (ry/σy)²` over the used inlier stars under the model's noise.
+    pub chi2: f64,
+    /// Unweighted `Σ |r|²` over the used inlier stars, px².
     pub sum_sq: f64,
     /// Used stars.
     pub n_used: usize,
     /// Used stars classified inliers.
     pub n_inliers: usize,
-    /// Unknowns estimated (attitudes + globals).
+    /// Their summed weight (`n_inliers` without weights).
+    pub w_inliers: f64,
+    /// Unknowns estimated (attitudes, frame scales and globals).
     pub n_unknowns: usize,
+    /// Frame scales estimated.
+    pub n_local: usize,
     /// Iterations.
     pub iterations: usize,
 }
 
-/// Residual of one star with its Jacobians.
-struct Row {
-    r: Vec2,
-    ja: nalgebra::Matrix2x3<f64>,
-    jg: [Vec2; 32],
+impl Fit {
+    /// Degrees of freedom `2 n_inliers - unknowns` (at least 1; with weights, `2 Σw - u`).
+    pub fn dof(&self) -> f64 {
+        (2.0 * self.w_inliers - self.n_unknowns as f64).max(1.0)
+    }
+
+    /// The dispersion `χ²/ν`: the noise excess squared of what the model leaves.
+    pub fn dispersion(&self) -> f64 {
+        self.chi2 / self.dof()
+    }
+
+    /// RMS of the inlier residuals per axis, pixels.
+    pub fn rms_px(&self) -> f64 {
+        math::sqrt(self.sum_sq / (2.0 * self.w_inliers.max(1e-300)))
+    }
 }
 
-/// Smallest noise the `centroid_noise` effect estimates, pixels.
+/// Residual of one star with its Jacobians (attitude in columns 0-2, the frame's scale in 3).
+struct Row {
+    r: Vec2,
+    ja: Matrix2x4<f64>,
+    jg: [Vec2; MAX_GLOBALS],
+}
+
+/// Smallest noise the noise effects estimate, pixels.
 pub const SIGMA_FLOOR_PX: f64 = 1e-4;
 
 /// Most globals a model may have.
 pub const MAX_GLOBALS: usize = 32;
+
+/// Largest magnitude slope `|β|` of the noise model (`σ` x20 per magnitude).
+const BETA_MAX: f64 = 3.0;
+
+/// The reweighting ends when the noise changes by less than this (relative; absolute for `β`):
+/// far below its own uncertainty `1/√(2ν)`.
+const IRLS_TOL: f64 = 1e-4;
+
+/// The least squares end when a step gains less than this in `χ²` (`-2 ln L` units): the
+/// statistics built on the fits are differences of order 1, and Gauss-Newton converges only
+/// linearly on residuals this large (the neglected second-order term), so chasing `1e-10` costs
+/// ten more iterations for nothing.
+const LM_GAIN_TOL: f64 = 1e-5;
+
+/// The same, in the reweighting rounds before the noise has converged.
+const IRLS_LM_GAIN_TOL: f64 = 1e-2;
+
+/// Most reweighting rounds.
+const MAX_IRLS: usize = 12;
 
 fn n_globals(p: &Problem, spec: &Spec) -> usize {
     p.free.len()
@@ -173,6 +344,7 @@ impl State {
                     }
                 }
                 Effect::MisidentifiedStars => s.eps = 0.01,
+                Effect::FrameScaleVariation => s.local.iter_mut().for_each(|x| *x = 0.0),
                 _ => {
                     for _ in 0..e.n_ls_params(&p.ctx) {
                         s.theta.push(0.0);
@@ -245,50 +417,76 @@ fn predict(
     let mut px = pj.px;
     let mut row = Row {
         r: Vec2::zeros(),
-        ja: nalgebra::Matrix2x3::zeros(),
+        ja: Matrix2x4::zeros(),
         jg: [Vec2::zeros(); MAX_GLOBALS],
     };
     let nf = p.free.len();
+    let at = At {
+        temp_c: fr.temp_c,
+        time_s: fr.time_s,
+        mag: star.mag,
+    };
     // effects' corrections; the sub-pixel phase is that of the predicted (camera) pixel, so its
     // correction also moves with the attitude and camera: chain factor (I + D)
     let mut off = nf;
     let mut basis = [Vec2::zeros(); 4];
     let mut dphase = Vec2::zeros(); // diagonal of D
+    let mut local = false;
     for e in &spec.effects {
         let n = e.n_ls_params(&p.ctx);
-        if e.kind() == Kind::Linear {
-            let at = if *e == Effect::PixelPhaseBias {
-                pj.px
-            } else {
-                star.px
-            };
-            let m = e.basis(&p.ctx, &at, fr.temp_c, star.mag, &mut basis);
-            let th = &st.theta[off - nf..off - nf + m];
-            for c in 0..m {
-                px += basis[c] * th[c];
-                if jac {
-                    row.jg[off + c] = -basis[c];
+        match e.kind() {
+            Kind::Linear => {
+                let at_px = if *e == Effect::PixelPhaseBias {
+                    pj.px
+                } else {
+                    star.px
+                };
+                let m = e.basis(&p.ctx, &at_px, &at, &mut basis);
+                let th = &st.theta[off - nf..off - nf + m];
+                for c in 0..m {
+                    px += basis[c] * th[c];
+                    if jac {
+                        row.jg[off + c] = -basis[c];
+                    }
+                }
+                if *e == Effect::PixelPhaseBias {
+                    dphase = effects::phase_gradient(&at_px, th);
                 }
             }
-            if *e == Effect::PixelPhaseBias {
-                dphase = effects::phase_gradient(&at, th);
-            }
+            Kind::Local => local = true,
+            _ => {}
         }
         off += n;
     }
+    // the frame's plate scale multiplies the camera's image offset: c + (1 + s)(h - c); it moves
+    // with the attitude and camera, chain factor (1 + s)
+    let mut scale = 0.0;
+    if local {
+        let d = Vec2::new(pj.px.x - p.ctx.x0, pj.px.y - p.ctx.y0);
+        scale = st.local[k];
+        px += d * scale;
+        if jac {
+            row.ja[(0, 3)] = -d.x;
+            row.ja[(1, 3)] = -d.y;
+        }
+    }
     if jac {
-        let chain = nalgebra::Matrix2::new(1.0 + dphase.x, 0.0, 0.0, 1.0 + dphase.y);
+        let chain =
+            nalgebra::Matrix2::new(1.0 + dphase.x + scale, 0.0, 0.0, 1.0 + dphase.y + scale);
         let dpx_ds = chain * pj.dpx_ds;
-        row.ja = -(dpx_ds * crate::quat::skew(&s));
+        let jatt = -(dpx_ds * crate::quat::skew(&s));
+        row.ja.fixed_columns_mut::<3>(0).copy_from(&jatt);
         for (c, q) in p.free.iter().enumerate() {
             row.jg[c] = -(chain * pj.dpx_dp.column(q.index()));
         }
         if let Some((toff, th)) = refr {
             // numerical derivative of the refracted direction (central differences)
+            let mut t0 = [0.0; 3];
+            t0[..th.len()].copy_from_slice(th);
             for c in 0..th.len() {
                 let h = if c == 0 { 1e-6 } else { 1e-5 };
-                let mut tp = th.to_vec();
-                let mut tm = th.to_vec();
+                let mut tp = t0;
+                let mut tm = t0;
                 tp[c] += h;
                 tm[c] -= h;
                 let vp = effects::refract(&star.inertial, tp[0], &zenith(p, &tp, k))
@@ -304,8 +502,7 @@ fn predict(
     Ok(row)
 }
 
-/// Pixel residuals of every star of every frame under `st` (frames listed in `frames`, others
-/// empty).
+/// Pixel residuals of every star of every frame under `st`.
 pub fn residuals(p: &Problem, spec: &Spec, st: &State) -> Result<Vec<Vec<Vec2>>, Error> {
     let mut out = Vec::with_capacity(p.data.frames.len());
     for (k, fr) in p.data.frames.iter().enumerate() {
@@ -318,16 +515,21 @@ pub fn residuals(p: &Problem, spec: &Spec, st: &State) -> Result<Vec<Vec<Vec2>>,
     Ok(out)
 }
 
-/// `-2 ln` of the likelihood of one star's residual `r` under the model's noise and mixture.
-pub fn nll_star(r: &Vec2, st: &State, area: f64) -> f64 {
-    let s2 = st.sigma * st.sigma;
-    let chi2 = r.dot(r) / s2;
-    let ln_norm = math::ln(2.0 * PI * s2);
-    if st.eps > 0.0 {
-        // log-sum-exp of the two components
-        let lg = math::ln(1.0 - st.eps) - 0.5 * chi2 - ln_norm;
-        let lo = math::ln(st.eps / area);
-        // -2 ln of the density: the Gaussian part is exp(-chi2/2) / (2 pi sigma^2)
+/// Per-axis 1-sigma of star `i` of frame `k` under the state's noise, pixels.
+pub fn star_sigma(p: &Problem, st: &State, k: usize, i: usize) -> Vec2 {
+    st.noise.sigma(p.dmag(k, i))
+}
+
+/// `-2 ln` of the likelihood of one star's residual `r` with per-axis 1-sigma `sig` under the
+/// mixture fraction `eps` of wrong identifications (uniform over `area`).
+pub fn nll_star(r: &Vec2, sig: &Vec2, eps: f64, area: f64) -> f64 {
+    let chi2 = (r.x / sig.x) * (r.x / sig.x) + (r.y / sig.y) * (r.y / sig.y);
+    let ln_norm = math::ln(2.0 * PI * sig.x * sig.y);
+    if eps > 0.0 {
+        // log-sum-exp of the two components; the Gaussian density is
+        // exp(-chi2/2) / (2 pi sx sy)
+        let lg = math::ln(1.0 - eps) - 0.5 * chi2 - ln_norm;
+        let lo = math::ln(eps / area);
         let m = lg.max(lo);
         -2.0 * (m + math::ln(math::exp(lg - m) + math::exp(lo - m)))
     } else {
@@ -335,22 +537,22 @@ pub fn nll_star(r: &Vec2, st: &State, area: f64) -> f64 {
     }
 }
 
-/// Whether a residual is more likely a wrong identification than a good star under the model's
-/// noise and mixture (never without the mixture).
-pub fn is_outlier(r: &Vec2, st: &State, area: f64) -> bool {
-    if st.eps <= 0.0 {
+/// Whether a residual is more likely a wrong identification than a good star under the noise
+/// `sig` and the mixture fraction `eps` (never without the mixture).
+pub fn is_outlier(r: &Vec2, sig: &Vec2, eps: f64, area: f64) -> bool {
+    if eps <= 0.0 {
         return false;
     }
-    let s2 = st.sigma * st.sigma;
-    let lg = math::ln(1.0 - st.eps) - 0.5 * r.dot(r) / s2 - math::ln(2.0 * PI * s2);
-    let lo = math::ln(st.eps / area);
+    let chi2 = (r.x / sig.x) * (r.x / sig.x) + (r.y / sig.y) * (r.y / sig.y);
+    let lg = math::ln(1.0 - eps) - 0.5 * chi2 - math::ln(2.0 * PI * sig.x * sig.y);
+    let lo = math::ln(eps / area);
     lo > lg
 }
 
 /// Options of [`fit`].
 #[derive(Debug, Clone, Copy)]
 pub struct FitOptions {
-    /// Estimate the globals (`false`: attitudes only).
+    /// Estimate the globals (`false`: attitudes and frame scales only).
     pub globals: bool,
     /// Maximum iterations.
     pub max_iterations: usize,
@@ -376,6 +578,23 @@ pub fn fit(
     let mut st = init.clone();
     let mixture = spec.has(Kind::Mixture);
     let area = p.ctx.width * p.ctx.height;
+    if spec.has(Kind::Noise) {
+        // start from the current noise, restricted to what the effects free
+        let (_, aniso, mag) = effects::noise_flags(&spec.effects);
+        if !aniso {
+            let l = st.noise.level();
+            st.noise.sx = l;
+            st.noise.sy = l;
+        }
+        if !mag {
+            st.noise.beta = 0.0;
+        }
+    } else {
+        st.noise = p.noise0;
+    }
+    if !spec.has(Kind::Local) {
+        st.local.iter_mut().for_each(|x| *x = 0.0);
+    }
     if st.search_zenith && opts.globals {
         search_zenith(p, spec, subset, &mut st)?;
         st.search_zenith = false;
@@ -402,7 +621,7 @@ pub fn fit(
         }
         norms.sort_by(f64::total_cmp);
         let med = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
-        let gross = (10.0 * med).max(5.0 * st.sigma);
+        let gross = (10.0 * med).max(5.0 * st.noise.level());
         for (k, f) in res.iter().enumerate() {
             for (i, r) in f.iter().enumerate() {
                 st.outlier[k][i] = r.norm() > gross;
@@ -412,22 +631,23 @@ pub fn fit(
             fit = lm(p, spec, subset, &st, opts)?;
             st = fit.state.clone();
             let res = residuals(p, spec, &st)?;
-            let mut n_out = 0usize;
-            let mut n = 0usize;
+            let mut n_out = 0.0;
+            let mut n = 0.0;
             let mut changed = false;
             for (k, f) in res.iter().enumerate() {
                 for (i, r) in f.iter().enumerate() {
-                    let o = is_outlier(r, &st, area);
+                    let o = is_outlier(r, &star_sigma(p, &st, k, i), st.eps, area);
                     if subset.frame(k) && subset.star(k, i) {
-                        n += 1;
-                        n_out += usize::from(o);
+                        let w = p.weight(k, i);
+                        n += w;
+                        n_out += if o { w } else { 0.0 };
                     }
                     changed |= o != st.outlier[k][i];
                     st.outlier[k][i] = o;
                 }
             }
             if opts.globals {
-                st.eps = ((n_out as f64 + 0.5) / (n as f64 + 1.0)).clamp(1e-6, 0.5);
+                st.eps = ((n_out + 0.5) / (n + 1.0)).clamp(1e-6, 0.5);
             }
             if !changed {
                 break;
@@ -436,15 +656,231 @@ pub fn fit(
         fit = lm(p, spec, subset, &st, opts)?;
     }
     if spec.has(Kind::Noise) && opts.globals {
-        let dof = (2 * fit.n_inliers).saturating_sub(fit.n_unknowns).max(1);
-        // floored at 1e-4 px: below it the residuals of noise-free data are rounding, and a
-        // vanishing sigma would make rounding errors "significant" effects
-        fit.state.sigma = math::sqrt(fit.sum_sq / dof as f64).max(SIGMA_FLOOR_PX);
-        // the parameter sigmas scale with the noise
-        let k = fit.state.sigma / init.sigma.max(1e-300);
-        fit.sigma_globals.iter_mut().for_each(|s| *s *= k);
+        // iteratively reweighted least squares: the noise from the residuals, the fit with
+        // the noise's weights, until the noise no longer changes
+        let (_, aniso, mag_free) = effects::noise_flags(&spec.effects);
+        let reweight = aniso || mag_free;
+        // the last estimates (ln sx, ln sy, beta) since an extrapolation: the reweighting
+        // converges linearly, at rates up to 0.9 when the fit trades residuals between groups of
+        // stars, so every third estimate is extrapolated by Aitken's delta-squared process
+        let mut hist: Vec<[f64; 3]> = Vec::new();
+        for round in 0..MAX_IRLS {
+            let old = fit.state.noise;
+            let mut new = estimate_noise(p, spec, subset, &fit)?;
+            if reweight {
+                hist.push([math::ln(new.sx), math::ln(new.sy), new.beta]);
+                if hist.len() == 3 {
+                    let mut x = hist[2];
+                    for c in 0..3 {
+                        let d1 = hist[1][c] - hist[0][c];
+                        let d2 = hist[2][c] - hist[1][c];
+                        let r = if d1 == 0.0 { 0.0 } else { d2 / d1 };
+                        if r > 0.0 && r < 0.95 {
+                            x[c] = hist[2][c] + d2 * r / (1.0 - r);
+                        }
+                    }
+                    new = Noise {
+                        sx: math::exp(x[0]).max(SIGMA_FLOOR_PX),
+                        sy: math::exp(x[1]).max(SIGMA_FLOOR_PX),
+                        beta: if mag_free {
+                            x[2].clamp(-BETA_MAX, BETA_MAX)
+                        } else {
+                            0.0
+                        },
+                    };
+                    hist.clear();
+                }
+            }
+            let change = (new.sx / old.sx - 1.0)
+                .abs()
+                .max((new.sy / old.sy - 1.0).abs())
+                .max((new.beta - old.beta).abs());
+            if !reweight {
+                // equal weights: the least squares do not depend on the level; rescale
+                let k2 = (old.sx / new.sx) * (old.sx / new.sx);
+                fit.chi2 *= k2;
+                let k = new.sx / old.sx;
+                fit.sigma_globals.iter_mut().for_each(|s| *s *= k);
+                fit.sigma_local.iter_mut().for_each(|s| *s *= k);
+                fit.state.noise = new;
+                break;
+            }
+            let mut s2 = fit.state.clone();
+            s2.noise = new;
+            // the weights move again after this fit unless the noise has converged: a rough fit
+            // until then
+            let last = change < IRLS_TOL || round + 1 == MAX_IRLS;
+            let tol = if last { LM_GAIN_TOL } else { IRLS_LM_GAIN_TOL };
+            fit = lm_tol(p, spec, subset, &s2, opts, tol)?;
+            if change < IRLS_TOL {
+                break;
+            }
+        }
     }
     Ok(fit)
+}
+
+/// Maximum-likelihood noise of the model's noise effects from the residuals of `fit` (inliers
+/// of `subset`), with the degrees-of-freedom correction: `σ² = Σ r²/g² / ν` (`ν = 2n - u` for
+/// one level, `ν/2` per axis for two), `g = e^{β Δm}`; `β` by Newton's method on the convex
+/// profile likelihood `ν_x ln σx²(β) + ν_y ln σy²(β) + 4 β Σ Δm` on `|β| <= 3`. Parameters the
+/// effects do not free are those of the trusted noise (`σ0` on both axes, `β = 0`).
+pub fn estimate_noise(p: &Problem, spec: &Spec, subset: Subset, fit: &Fit) -> Result<Noise, Error> {
+    let (level, aniso, mag) = effects::noise_flags(&spec.effects);
+    let st = &fit.state;
+    let res = residuals(p, spec, st)?;
+    // (w rx², w ry², Δm, w) of the inliers used
+    let mut items: Vec<(f64, f64, f64, f64)> = Vec::new();
+    for (k, f) in res.iter().enumerate() {
+        if !subset.frame(k) {
+            continue;
+        }
+        for (i, r) in f.iter().enumerate() {
+            if subset.star(k, i) && !st.outlier[k][i] {
+                let w = p.weight(k, i);
+                items.push((w * r.x * r.x, w * r.y * r.y, p.dmag(k, i), w));
+            }
+        }
+    }
+    let nu = fit.dof();
+    let sums = |beta: f64| {
+        let mut ax = 0.0;
+        let mut ay = 0.0;
+        for &(x2, y2, dm, _) in &items {
+            let w = if beta == 0.0 {
+                1.0
+            } else {
+                math::exp(-2.0 * beta * dm)
+            };
+            ax += x2 * w;
+            ay += y2 * w;
+        }
+        (ax, ay)
+    };
+    let sum_dm: f64 = items.iter().map(|t| t.2 * t.3).sum();
+    let beta = if mag {
+        profile_slope(&items, aniso, sum_dm, st.noise.beta)
+    } else {
+        0.0
+    };
+    let (ax, ay) = sums(beta);
+    let floor = SIGMA_FLOOR_PX;
+    let (sx, sy) = if aniso {
+        (
+            math::sqrt(ax / (0.5 * nu)).max(floor),
+            math::sqrt(ay / (0.5 * nu)).max(floor),
+        )
+    } else if level {
+        let s = math::sqrt((ax + ay) / nu).max(floor);
+        (s, s)
+    } else {
+        (p.sigma0, p.sigma0)
+    };
+    Ok(Noise { sx, sy, beta })
+}
+
+/// The noise parameters a model's noise effects estimate, with their 1-sigma: `(name, value,
+/// sigma)` for `e` (`sigma_px` at the mean magnitude for `centroid_noise`; `sigma_x_px`,
+/// `sigma_y_px` for `anisotropic_noise`; `sigma_px` and `beta_per_mag` for
+/// `noise_vs_magnitude`). Levels: `σ/√(2ν)` (`σ/√ν` per axis); slope: `1/√(4 Σ Δm²)` (the
+/// Fisher information of `ln σ`, 2 per coordinate).
+pub fn noise_params(p: &Problem, fit: &Fit, e: Effect) -> Vec<(&'static str, f64, f64)> {
+    let nz = fit.state.noise;
+    let nu = fit.dof();
+    match e {
+        Effect::CentroidNoise => {
+            let s = nz.level();
+            alloc::vec![("sigma_px", s, s / math::sqrt(2.0 * nu))]
+        }
+        Effect::AnisotropicNoise => alloc::vec![
+            ("sigma_x_px", nz.sx, nz.sx / math::sqrt(nu)),
+            ("sigma_y_px", nz.sy, nz.sy / math::sqrt(nu)),
+        ],
+        Effect::NoiseVsMagnitude => {
+            let mut s_dm2 = 0.0;
+            for (k, f) in p.data.frames.iter().enumerate() {
+                for i in 0..f.stars.len() {
+                    if !fit.state.outlier[k][i] {
+                        let d = p.dmag(k, i);
+                        s_dm2 += p.weight(k, i) * d * d;
+                    }
+                }
+            }
+            let s = nz.level();
+            alloc::vec![
+                ("sigma_px", s, s / math::sqrt(2.0 * nu)),
+                (
+                    "beta_per_mag",
+                    nz.beta,
+                    1.0 / math::sqrt((4.0 * s_dm2).max(1e-300))
+                ),
+            ]
+        }
+        _ => Vec::new(),
+    }
+}
+
+/// The magnitude slope `β` that minimises the profile `-2 ln L` (ML plug-in of the levels)
+/// `f(β) = Σ_j w_j ln A_j(β) + 4 β Σ Δm`, `A_j = Σ_i r_ij² e^{-2β Δm_i}` over the groups `j`
+/// (the two axes with `w = n` each, or both together with `w = 2n`). Each `ln A_j` is convex in
+/// `β` (Cauchy-Schwarz: `A'' A >= A'²`), so Newton's method with a backtracking line search
+/// (Armijo; Nocedal & Wright, *Numerical Optimization*, 2006, §3.1) from `start` converges to
+/// the minimum; `β` is kept to `|β| <= 3`.
+fn profile_slope(items: &[(f64, f64, f64, f64)], aniso: bool, sum_dm: f64, start: f64) -> f64 {
+    let n: f64 = items.iter().map(|t| t.3).sum();
+    // f, f', f'' at b
+    let eval = |b: f64| -> (f64, f64, f64) {
+        let mut g = [[0.0f64; 3]; 2];
+        for &(x2, y2, dm, _) in items {
+            let e = math::exp(-2.0 * b * dm);
+            for (j, q) in [x2, y2].into_iter().enumerate() {
+                let j = if aniso { j } else { 0 };
+                g[j][0] += q * e;
+                g[j][1] += -2.0 * q * dm * e;
+                g[j][2] += 4.0 * q * dm * dm * e;
+            }
+        }
+        let groups: &[([f64; 3], f64)] = if aniso {
+            &[(g[0], n), (g[1], n)]
+        } else {
+            &[(g[0], 2.0 * n)]
+        };
+        let (mut f, mut d1, mut d2) = (4.0 * b * sum_dm, 4.0 * sum_dm, 0.0);
+        for (a, w) in groups {
+            if !(a[0] > 0.0) {
+                return (f64::INFINITY, 0.0, 0.0);
+            }
+            f += w * math::ln(a[0]);
+            d1 += w * a[1] / a[0];
+            d2 += w * (a[2] * a[0] - a[1] * a[1]) / (a[0] * a[0]);
+        }
+        (f, d1, d2)
+    };
+    let mut b = start.clamp(-BETA_MAX, BETA_MAX);
+    let (mut f, mut d1, mut d2) = eval(b);
+    for _ in 0..100 {
+        if !(d2 > 0.0) || !f.is_finite() {
+            break;
+        }
+        let step = -d1 / d2;
+        let mut t = 1.0;
+        let mut moved = false;
+        for _ in 0..60 {
+            let nb = (b + t * step).clamp(-BETA_MAX, BETA_MAX);
+            let (nf, n1, n2) = eval(nb);
+            if nf <= f + 1e-4 * (nb - b) * d1 {
+                moved = (nb - b).abs() > 1e-13;
+                b = nb;
+                (f, d1, d2) = (nf, n1, n2);
+                break;
+            }
+            t *= 0.5;
+        }
+        if !moved {
+            break;
+        }
+    }
+    b
 }
 
 /// Coarse search for the zenith of the refraction effect: for each direction of a 10° x 15°
@@ -481,7 +917,8 @@ fn search_zenith(p: &Problem, spec: &Spec, subset: Subset, st: &mut State) -> Re
                 continue;
             }
             if let Ok(row) = predict(p, spec, &st0, k, i, true) {
-                f.push((row.r, row.ja, fr.stars[i].inertial));
+                let ja: nalgebra::Matrix2x3<f64> = row.ja.fixed_columns::<3>(0).into_owned();
+                f.push((row.r, ja, fr.stars[i].inertial));
             }
         }
         rows.push((k, f));
@@ -554,13 +991,34 @@ fn search_zenith(p: &Problem, spec: &Spec, subset: Subset, st: &mut State) -> Re
     Ok(())
 }
 
-/// Levenberg-Marquardt with the current outlier classification.
+/// The frame whose scale is held at 0 in a fit of the globals with the focal length free (a
+/// common scale is the focal length): the first frame the subset uses.
+fn reference_frame(p: &Problem, spec: &Spec, subset: Subset, opts: &FitOptions) -> Option<usize> {
+    if !spec.has(Kind::Local) || !opts.globals || p.ctx.static_f {
+        return None;
+    }
+    (0..p.data.frames.len()).find(|&k| subset.frame(k))
+}
+
+/// Levenberg-Marquardt with the current outlier classification and noise.
 fn lm(
     p: &Problem,
     spec: &Spec,
     subset: Subset,
     init: &State,
     opts: &FitOptions,
+) -> Result<Fit, Error> {
+    lm_tol(p, spec, subset, init, opts, LM_GAIN_TOL)
+}
+
+/// [`lm`], ending when a step gains less than `tol` in `χ²`.
+fn lm_tol(
+    p: &Problem,
+    spec: &Spec,
+    subset: Subset,
+    init: &State,
+    opts: &FitOptions,
+    tol: f64,
 ) -> Result<Fit, Error> {
     let nf = p.free.len();
     let ng = if opts.globals { n_globals(p, spec) } else { 0 };
@@ -571,10 +1029,12 @@ fn lm(
         });
     }
     let nk = p.data.frames.len();
+    let reference = reference_frame(p, spec, subset, opts);
+    let local_on = spec.has(Kind::Local);
     let mut st = init.clone();
     let mut lambda = 1e-3;
     let mut iterations = 0;
-    let mut sys = normal_equations(p, spec, subset, &st, ng)?;
+    let mut sys = normal_equations(p, spec, subset, &st, ng, local_on, reference)?;
     let mut cost = sys.cost;
     for it in 0..opts.max_iterations {
         iterations = it + 1;
@@ -584,19 +1044,19 @@ fn lm(
         for d in 0..ng {
             s[(d, d)] += lambda * sys.hgg[(d, d)].max(1e-30);
         }
-        let mut inv_blocks: Vec<Option<Matrix3<f64>>> = vec![None; nk];
+        let mut inv_blocks: Vec<Option<Matrix4<f64>>> = vec![None; nk];
         for k in 0..nk {
             if !sys.active[k] {
                 continue;
             }
             let mut h = sys.haa[k];
-            for d in 0..3 {
+            for d in 0..4 {
                 h[(d, d)] += lambda * sys.haa[k][(d, d)].max(1e-30);
             }
             let Some(hi) = h.try_inverse() else { continue };
             if ng > 0 {
-                let hag = &sys.hag[k]; // 3 x ng
-                let t = hi * hag; // 3 x ng  (as DMatrix multiplication)
+                let hag = &sys.hag[k]; // 4 x ng
+                let t = hi * hag;
                 s -= hag.transpose() * &t;
                 rhs -= hag.transpose() * (hi * sys.ba[k]);
             }
@@ -615,10 +1075,13 @@ fn lm(
                 let mut b = sys.ba[k];
                 if ng > 0 {
                     let v = &sys.hag[k] * &dg;
-                    b -= Vector3::new(v[0], v[1], v[2]);
+                    b -= Vector4::new(v[0], v[1], v[2], v[3]);
                 }
                 let da = hi * b;
-                cand.att[k] = cand.att[k].perturb(&da);
+                cand.att[k] = cand.att[k].perturb(&Vec3::new(da[0], da[1], da[2]));
+                if sys.local[k] {
+                    cand.local[k] += da[3];
+                }
             }
         }
         if ng > 0 {
@@ -630,16 +1093,22 @@ fn lm(
                 cand.theta[c - nf] += dg[c];
             }
         }
-        match normal_equations(p, spec, subset, &cand, ng) {
+        match normal_equations(p, spec, subset, &cand, ng, local_on, reference) {
             Ok(nsys) if nsys.cost <= cost => {
-                let rel = (cost - nsys.cost) / cost.max(1e-300);
+                // converged when the step gains less than LM_GAIN_TOL of chi2 or a relative
+                // 1e-10
+                let gain = cost - nsys.cost;
                 st = cand;
                 cost = nsys.cost;
                 sys = nsys;
                 lambda = (lambda * 0.1).max(1e-12);
-                if rel < 1e-10 {
+                if gain < tol || gain < 1e-10 * cost {
                     break;
                 }
+            }
+            Ok(nsys) if (nsys.cost - cost) <= 1e-12 * cost.max(1e-300) => {
+                // a step that changes the cost by rounding only: at the minimum
+                break;
             }
             _ => {
                 lambda *= 10.0;
@@ -649,73 +1118,117 @@ fn lm(
             }
         }
     }
-    // covariance of the globals: σ² S⁻¹ at λ = 0
+    // covariance: the reduced system's inverse at λ = 0 (globals), and each frame's scale from
+    // its block of the full inverse, H⁻¹_kk = h⁻¹ + h⁻¹ Hag S⁻¹ Hagᵀ h⁻¹
     let mut sigma_globals = vec![0.0; ng];
+    let mut sigma_local = vec![0.0; nk];
+    let mut blocks: Vec<Option<Matrix4<f64>>> = vec![None; nk];
+    for k in 0..nk {
+        if sys.active[k] {
+            blocks[k] = sys.haa[k].try_inverse();
+        }
+    }
+    let mut s_inv: Option<DMatrix<f64>> = None;
     if ng > 0 {
         let mut s = sys.hgg.clone();
         for k in 0..nk {
-            if !sys.active[k] {
-                continue;
-            }
-            if let Some(hi) = sys.haa[k].try_inverse() {
+            if let Some(hi) = blocks[k] {
                 let hag = &sys.hag[k];
                 s -= hag.transpose() * (hi * hag);
             }
         }
-        if let Some(inv) = invert_scaled(&s) {
+        s_inv = invert_scaled(&s);
+        if let Some(inv) = &s_inv {
             for (c, sg) in sigma_globals.iter_mut().enumerate() {
-                *sg = st.sigma * math::sqrt(inv[(c, c)].max(0.0));
+                *sg = math::sqrt(inv[(c, c)].max(0.0));
             }
         }
     }
+    for k in 0..nk {
+        if !sys.local[k] {
+            continue;
+        }
+        if let Some(hi) = blocks[k] {
+            let mut v = hi[(3, 3)];
+            if let (Some(inv), true) = (&s_inv, ng > 0) {
+                let t = hi * &sys.hag[k]; // 4 x ng
+                let row = t.row(3);
+                v += (row * inv * row.transpose())[(0, 0)];
+            }
+            sigma_local[k] = math::sqrt(v.max(0.0));
+        }
+    }
     let n_active_frames = sys.active.iter().filter(|&&a| a).count();
+    let n_local = sys
+        .local
+        .iter()
+        .zip(&sys.active)
+        .filter(|(l, a)| **l && **a)
+        .count();
     Ok(Fit {
-        n_unknowns: 3 * n_active_frames + ng,
+        n_unknowns: 3 * n_active_frames + n_local + ng,
+        n_local,
         state: st,
         sigma_globals,
-        sum_sq: cost,
+        sigma_local,
+        chi2: cost,
+        sum_sq: sys.sum_sq,
         n_used: sys.n_used,
         n_inliers: sys.n_inliers,
+        w_inliers: sys.w_inliers,
         iterations,
     })
 }
 
 struct System {
-    haa: Vec<Matrix3<f64>>,
+    haa: Vec<Matrix4<f64>>,
     hag: Vec<DMatrix<f64>>,
-    ba: Vec<Vector3<f64>>,
+    ba: Vec<Vector4<f64>>,
     hgg: DMatrix<f64>,
     bg: DVector<f64>,
+    /// Weighted cost `χ²`.
     cost: f64,
+    /// Unweighted `Σ |r|²`.
+    sum_sq: f64,
     active: Vec<bool>,
+    /// The frame's scale is estimated.
+    local: Vec<bool>,
     n_used: usize,
     n_inliers: usize,
+    w_inliers: f64,
 }
 
-/// Normal equations `JᵀJ`, `-Jᵀr` of the residual (frame blocks and globals).
+/// Weighted normal equations `JᵀWJ`, `-JᵀWr` of the residual (frame blocks and globals).
 fn normal_equations(
     p: &Problem,
     spec: &Spec,
     subset: Subset,
     st: &State,
     ng: usize,
+    local_on: bool,
+    reference: Option<usize>,
 ) -> Result<System, Error> {
     let nk = p.data.frames.len();
     let mut sys = System {
-        haa: vec![Matrix3::zeros(); nk],
-        hag: (0..nk).map(|_| DMatrix::zeros(3, ng)).collect(),
-        ba: vec![Vector3::zeros(); nk],
+        haa: vec![Matrix4::zeros(); nk],
+        hag: (0..nk).map(|_| DMatrix::zeros(4, ng)).collect(),
+        ba: vec![Vector4::zeros(); nk],
         hgg: DMatrix::zeros(ng, ng),
         bg: DVector::zeros(ng),
         cost: 0.0,
+        sum_sq: 0.0,
         active: vec![false; nk],
+        local: vec![false; nk],
         n_used: 0,
         n_inliers: 0,
+        w_inliers: 0.0,
     };
     for (k, fr) in p.data.frames.iter().enumerate() {
         if !subset.frame(k) {
             continue;
         }
+        let local = local_on && reference != Some(k);
+        sys.local[k] = local;
         let mut n_in = 0;
         for i in 0..fr.stars.len() {
             if !subset.star(k, i) {
@@ -726,13 +1239,32 @@ fn normal_equations(
                 continue;
             }
             n_in += 1;
-            let row = predict(p, spec, st, k, i, true)?;
+            let wt = p.weight(k, i);
+            sys.w_inliers += wt;
+            let mut row = predict(p, spec, st, k, i, true)?;
+            sys.sum_sq += wt * row.r.dot(&row.r);
+            // whiten: divide each axis by its 1-sigma (and weight the star)
+            let sig = star_sigma(p, st, k, i);
+            let sw = math::sqrt(wt);
+            let w = Vec2::new(sw / sig.x, sw / sig.y);
+            row.r.component_mul_assign(&w);
+            for c in 0..4 {
+                row.ja[(0, c)] *= w.x;
+                row.ja[(1, c)] *= w.y;
+            }
+            if !local {
+                row.ja[(0, 3)] = 0.0;
+                row.ja[(1, 3)] = 0.0;
+            }
+            for g in row.jg.iter_mut().take(ng) {
+                g.component_mul_assign(&w);
+            }
             sys.cost += row.r.dot(&row.r);
             sys.haa[k] += row.ja.transpose() * row.ja;
             sys.ba[k] -= row.ja.transpose() * row.r;
             for c in 0..ng {
                 let gc = row.jg[c];
-                for d in 0..3 {
+                for d in 0..4 {
                     sys.hag[k][(d, c)] += row.ja[(0, d)] * gc.x + row.ja[(1, d)] * gc.y;
                 }
                 sys.bg[c] -= gc.dot(&row.r);
@@ -743,6 +1275,10 @@ fn normal_equations(
         }
         sys.n_inliers += n_in;
         sys.active[k] = n_in >= 2;
+        if !local {
+            // the scale row is inert: unit diagonal, zero right-hand side, no coupling
+            sys.haa[k][(3, 3)] = 1.0;
+        }
     }
     for c in 0..ng {
         for c2 in 0..c {
@@ -789,7 +1325,8 @@ pub fn initial_state(p: &Problem) -> Result<State, Error> {
         att,
         camera: p.nominal,
         theta: Vec::new(),
-        sigma: p.sigma0,
+        local: vec![0.0; p.data.frames.len()],
+        noise: p.noise0,
         eps: 0.0,
         outlier: p
             .data
@@ -799,4 +1336,210 @@ pub fn initial_state(p: &Problem) -> Result<State, Error> {
             .collect(),
         search_zenith: false,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::catalog::Catalog;
+    use crate::diagnose::inject::{self, Scenario};
+
+    fn data(effects: Vec<(Effect, f64)>, n_frames: usize, seed: u64) -> Dataset {
+        let cat = Catalog::bundled().unwrap();
+        inject::generate(&Scenario::new("t", effects, n_frames, 40, 0.05, seed), &cat).unwrap()
+    }
+
+    fn problem(d: &Dataset) -> Problem<'_> {
+        Problem::new(
+            d,
+            inject::suite_camera(),
+            inject::SUITE_FREE.to_vec(),
+            0.05,
+            None,
+        )
+    }
+
+    #[test]
+    fn residual_jacobians_match_finite_differences() {
+        // a frame scale (chain factor 1 + s) and a sub-pixel phase bias (chain I + D) together
+        let d = data(Vec::new(), 3, 5);
+        let p = problem(&d);
+        let spec = Spec::trusted()
+            .with(Effect::PixelPhaseBias)
+            .with(Effect::FrameScaleVariation)
+            .with(Effect::ThinPrism);
+        let mut st = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+        st.theta
+            .copy_from_slice(&[0.02, -0.01, 0.005, 0.003, 1e-7, -2e-7]);
+        st.local = vec![1e-3, -2e-3, 5e-4];
+        let ng = n_globals(&p, &spec);
+        for (k, i) in [(0usize, 0usize), (1, 3), (2, 7)] {
+            let row = predict(&p, &spec, &st, k, i, true).unwrap();
+            // attitude: A <- (I - [d x]) A, so perturb by +h along each axis
+            for c in 0..3 {
+                let mut e = Vec3::zeros();
+                e[c] = 1e-7;
+                let mut a = st.clone();
+                a.att[k] = a.att[k].perturb(&e);
+                let mut b = st.clone();
+                b.att[k] = b.att[k].perturb(&(-e));
+                let num = (predict(&p, &spec, &a, k, i, false).unwrap().r
+                    - predict(&p, &spec, &b, k, i, false).unwrap().r)
+                    / 2e-7;
+                let an = Vec2::new(row.ja[(0, c)], row.ja[(1, c)]);
+                assert!(
+                    (num - an).norm() < 1e-4 * an.norm().max(1.0),
+                    "att {c}: {num} {an}"
+                );
+            }
+            // the frame's scale
+            let h = 1e-6;
+            let mut a = st.clone();
+            a.local[k] += h;
+            let mut b = st.clone();
+            b.local[k] -= h;
+            let num = (predict(&p, &spec, &a, k, i, false).unwrap().r
+                - predict(&p, &spec, &b, k, i, false).unwrap().r)
+                / (2.0 * h);
+            let an = Vec2::new(row.ja[(0, 3)], row.ja[(1, 3)]);
+            assert!(
+                (num - an).norm() < 1e-6 * an.norm().max(1.0),
+                "scale: {num} {an}"
+            );
+            // the globals: f, k1, k2 and the effects' parameters
+            for c in 0..ng {
+                let mut a = st.clone();
+                let mut b = st.clone();
+                // a step that moves the star by 1e-4 px: well above the tolerance of the
+                // camera's Newton inverse, well below the scale of the phase bias's curvature
+                let step = 1e-4 / row.jg[c].norm().max(1e-300);
+                let h = if c < p.free.len() {
+                    let q = p.free[c];
+                    let h = step;
+                    a.camera.set(q, st.camera.get(q) + h);
+                    b.camera.set(q, st.camera.get(q) - h);
+                    h
+                } else {
+                    let j = c - p.free.len();
+                    let h = step;
+                    a.theta[j] += h;
+                    b.theta[j] -= h;
+                    h
+                };
+                let num = (predict(&p, &spec, &a, k, i, false).unwrap().r
+                    - predict(&p, &spec, &b, k, i, false).unwrap().r)
+                    / (2.0 * h);
+                let an = row.jg[c];
+                assert!(
+                    (num - an).norm() <= 1e-4 * an.norm() + 1e-9,
+                    "global {c}: {num} {an}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_noise_model_is_recovered_by_reweighting() {
+        // sigma_x = 2 sigma_y, and a noise growing with magnitude
+        for (effects, spec) in [
+            (
+                vec![(Effect::AnisotropicNoise, 2.0)],
+                Spec::trusted().with(Effect::AnisotropicNoise),
+            ),
+            (
+                vec![(Effect::NoiseVsMagnitude, 1.0)],
+                Spec::trusted().with(Effect::NoiseVsMagnitude),
+            ),
+        ] {
+            let d = data(effects.clone(), 20, 9);
+            let p = problem(&d);
+            let init = initial_state(&p).unwrap();
+            let f = fit(&p, &spec, Subset::All, &init, &FitOptions::default()).unwrap();
+            let nz = f.state.noise;
+            if effects[0].0 == Effect::AnisotropicNoise {
+                assert!((nz.sx - 0.1).abs() < 0.005, "{nz:?}");
+                assert!((nz.sy - 0.05).abs() < 0.003, "{nz:?}");
+                assert_eq!(nz.beta, 0.0);
+            } else {
+                // sigma^2 = sigma0^2 (1/4 + 3/4 10^(0.4 (m - 5))): d ln sigma / dm = 0.46 at
+                // m = 5 and less for brighter stars; the log-linear fit lands in between
+                assert_eq!(nz.sx, nz.sy);
+                assert!(nz.beta > 0.2 && nz.beta < 0.5, "{nz:?}");
+            }
+            // the fixed point: the noise of the final residuals is the model's
+            let again = estimate_noise(&p, &spec, Subset::All, &f).unwrap();
+            assert!((again.sx / nz.sx - 1.0).abs() < 1e-3, "{again:?} {nz:?}");
+            assert!((again.beta - nz.beta).abs() < 1e-3, "{again:?} {nz:?}");
+        }
+    }
+
+    #[test]
+    fn the_magnitude_slope_is_the_minimum_of_its_profile() {
+        let items: Vec<(f64, f64, f64, f64)> = (0..200)
+            .map(|i| {
+                let dm = f64::from(i % 9) - 4.0;
+                let s = 0.05 * math::exp(0.3 * dm) * (1.0 + 0.1 * math::sin(f64::from(i)));
+                (s * s, 0.5 * s * s, dm, 1.0)
+            })
+            .collect();
+        let sdm: f64 = items.iter().map(|t| t.2).sum();
+        for aniso in [false, true] {
+            let b = profile_slope(&items, aniso, sdm, 0.0);
+            let f = |b: f64| {
+                let (mut ax, mut ay) = (0.0, 0.0);
+                for &(x, y, dm, _) in &items {
+                    ax += x * math::exp(-2.0 * b * dm);
+                    ay += y * math::exp(-2.0 * b * dm);
+                }
+                let n = items.len() as f64;
+                let l = if aniso {
+                    n * math::ln(ax) + n * math::ln(ay)
+                } else {
+                    2.0 * n * math::ln(ax + ay)
+                };
+                l + 4.0 * b * sdm
+            };
+            for db in [-1e-4, 1e-4] {
+                assert!(f(b + db) > f(b), "aniso {aniso}: {b}");
+            }
+            assert!((b - 0.3).abs() < 0.02, "{b}");
+        }
+    }
+
+    #[test]
+    fn frame_scales_are_recovered_and_weights_scale_the_likelihood() {
+        let d = data(vec![(Effect::FrameScaleVariation, -1e-3)], 6, 13);
+        let p = problem(&d);
+        let spec = Spec::trusted().with(Effect::FrameScaleVariation);
+        let init = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+        let f = fit(&p, &spec, Subset::All, &init, &FitOptions::default()).unwrap();
+        // even frames at scale 0, odd ones at 1e-3; frame 0 is the reference (f is free)
+        for (k, s) in f.state.local.iter().enumerate() {
+            let want = if k % 2 == 0 { 0.0 } else { 1e-3 };
+            assert!((s - want).abs() < 4.0 * f.sigma_local[k] + 1e-9, "{k}: {s}");
+        }
+        assert_eq!(f.n_local, 5);
+        assert!((f.rms_px() - 0.05).abs() < 0.005, "{}", f.rms_px());
+        // every star weighted 2: the same estimate, twice the chi2 and the degrees of freedom
+        let q = Problem {
+            weights: Some(
+                d.frames
+                    .iter()
+                    .map(|fr| vec![2.0; fr.stars.len()])
+                    .collect(),
+            ),
+            ..p.clone()
+        };
+        let g = fit(&q, &spec, Subset::All, &init, &FitOptions::default()).unwrap();
+        assert!(
+            (g.chi2 / f.chi2 - 2.0).abs() < 1e-6,
+            "{} {}",
+            g.chi2,
+            f.chi2
+        );
+        assert!((g.w_inliers - 2.0 * f.n_inliers as f64).abs() < 1e-9);
+        for k in 0..6 {
+            assert!((g.state.local[k] - f.state.local[k]).abs() < 1e-9);
+        }
+    }
 }

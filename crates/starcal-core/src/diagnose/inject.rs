@@ -25,6 +25,7 @@ use crate::sim::Rng;
 use crate::{math, Camera, Error, Mat3, Model, Param, Quaternion, Vec2, Vec3};
 use alloc::format;
 use alloc::string::String;
+use alloc::vec;
 use alloc::vec::Vec;
 
 /// One dataset of the blind suite.
@@ -42,6 +43,44 @@ pub struct Scenario {
     pub noise_px: f64,
     /// Seed.
     pub seed: u64,
+    /// The trusted camera of the camera file, if not the truth [`suite_camera`] (poor nominal
+    /// values the trusted fit must get past).
+    pub nominal: Option<Camera>,
+    /// The trusted model's free parameters, if not [`SUITE_FREE`].
+    pub free: Option<Vec<Param>>,
+}
+
+impl Scenario {
+    /// A scenario against the suite's trusted camera and free parameters.
+    pub fn new(
+        name: &str,
+        effects: Vec<(Effect, f64)>,
+        n_frames: usize,
+        max_stars: usize,
+        noise_px: f64,
+        seed: u64,
+    ) -> Self {
+        Self {
+            name: String::from(name),
+            effects,
+            n_frames,
+            max_stars,
+            noise_px,
+            seed,
+            nominal: None,
+            free: None,
+        }
+    }
+
+    /// The camera file's nominal camera.
+    pub fn trusted_camera(&self) -> Camera {
+        self.nominal.unwrap_or_else(suite_camera)
+    }
+
+    /// The trusted model's free parameters.
+    pub fn trusted_free(&self) -> Vec<Param> {
+        self.free.clone().unwrap_or_else(|| SUITE_FREE.to_vec())
+    }
 }
 
 /// What the strength of an injected effect means.
@@ -60,6 +99,14 @@ pub const fn strength_unit(e: Effect) -> &'static str {
         Effect::MisidentifiedStars => "fraction of stars",
         Effect::CentroidNoise => "true noise / trusted noise",
         Effect::AtmosphericRefraction => "pressure / 1010 hPa",
+        Effect::FrameScaleVariation => {
+            "scale RMS over frames (> 0: each frame's drawn N(0, s^2); < 0: even and odd frames differ by |s|, mixed crops)"
+        }
+        Effect::FocalDriftTime => "df/f per hour (frames without temperatures)",
+        Effect::AnisotropicNoise => "sigma_x / sigma_y (sigma_y the trusted noise)",
+        Effect::NoiseVsMagnitude => {
+            "s of sigma^2 = (sigma0/2)^2 + 3/4 sigma0^2 10^(0.4 s (m - 5)): 1 photon-limited, 2 background-limited"
+        }
     }
 }
 
@@ -172,6 +219,16 @@ pub fn generate(s: &Scenario, catalog: &Catalog) -> Result<Dataset, Error> {
         .map(|k| T_REF - 20.0 + 40.0 * (k as f64 + 0.5) / s.n_frames as f64)
         .collect();
     rng.shuffle(&mut temps);
+    // per-frame plate scales (mixed crops or zoom)
+    let scales: Vec<f64> = match strength(s, Effect::FrameScaleVariation) {
+        Some(v) if v < 0.0 => (0..s.n_frames)
+            .map(|k| if k % 2 == 0 { 0.0 } else { -v })
+            .collect(),
+        Some(v) => (0..s.n_frames).map(|_| v * rng.normal()).collect(),
+        None => vec![0.0; s.n_frames],
+    };
+    let drift = strength(s, Effect::FocalDriftTime);
+    let t_mid = 150.0 * s.n_frames.saturating_sub(1) as f64;
     let mut frames = Vec::with_capacity(s.n_frames);
     let mut tries = 0;
     while frames.len() < s.n_frames {
@@ -203,6 +260,13 @@ pub fn generate(s: &Scenario, catalog: &Catalog) -> Result<Dataset, Error> {
         if let Some(c) = strength(s, Effect::ThermalFocal) {
             cam.set(Param::F, nominal.get(Param::F) * (1.0 + c * dt));
         }
+        if let Some(c) = drift {
+            cam.set(
+                Param::F,
+                cam.get(Param::F) * (1.0 + c * (time - t_mid) / 3600.0),
+            );
+        }
+        cam.set(Param::F, cam.get(Param::F) * (1.0 + scales[k]));
         if let Some(a) = strength(s, Effect::ThermalPrincipalPoint) {
             cam.set(Param::X0, nominal.get(Param::X0) + a * dt);
             cam.set(Param::Y0, nominal.get(Param::Y0) - 0.5 * a * dt);
@@ -283,6 +347,8 @@ pub fn generate(s: &Scenario, catalog: &Catalog) -> Result<Dataset, Error> {
         vis.sort_by(|x, y| x.0.total_cmp(&y.0));
         vis.truncate(s.max_stars);
         let mis = strength(s, Effect::MisidentifiedStars).unwrap_or(0.0);
+        let aniso = strength(s, Effect::AnisotropicNoise).unwrap_or(1.0);
+        let by_mag = strength(s, Effect::NoiseVsMagnitude);
         let stars = vis
             .iter()
             .enumerate()
@@ -298,8 +364,12 @@ pub fn generate(s: &Scenario, catalog: &Catalog) -> Result<Dataset, Error> {
                         + (e1 * math::cos(ang) + e2 * math::sin(ang)) * math::sin(d))
                     .normalize();
                 }
+                // the star's noise: larger along x, growing with magnitude above a floor
+                let sig = by_mag.map_or(noise, |g| {
+                    noise * math::sqrt(0.25 + 0.75 * libm::pow(10.0, 0.4 * g * (*mag - M_REF)))
+                });
                 Star {
-                    px: p + Vec2::new(rng.normal(), rng.normal()) * noise,
+                    px: p + Vec2::new(aniso * rng.normal(), rng.normal()) * sig,
                     inertial,
                     mag: Some(*mag),
                     label: format!("{}", i + 1),
@@ -309,27 +379,38 @@ pub fn generate(s: &Scenario, catalog: &Catalog) -> Result<Dataset, Error> {
         frames.push(DataFrame {
             label: format!("f{:03}", k + 1),
             stars,
-            temp_c: Some(temp),
+            // a drift with time is the case of frames without temperature telemetry
+            temp_c: drift.is_none().then_some(temp),
             time_s: Some(time),
         });
     }
     Ok(Dataset { frames })
 }
 
+/// A poor nominal camera for the suite's truth: f 3 % long, the principal point 30 px off in x
+/// and y, no distortion; and the free parameters that calibrate them (f, x0, y0, k1, k2).
+pub fn poor_nominal() -> (Camera, Vec<Param>) {
+    let truth = suite_camera();
+    let mut nominal = truth;
+    nominal.set(Param::F, truth.get(Param::F) * 1.03);
+    nominal.set(Param::X0, truth.get(Param::X0) + 30.0);
+    nominal.set(Param::Y0, truth.get(Param::Y0) - 30.0);
+    nominal.set(Param::K1, 0.0);
+    nominal.set(Param::K2, 0.0);
+    let free = alloc::vec![Param::F, Param::X0, Param::Y0, Param::K1, Param::K2];
+    (nominal, free)
+}
+
 /// The blind suite: every effect of the library at two seeds, null datasets, weak versions
-/// (below detection), moderate ones (just above the target's 50 in `-2 ln L`) and
-/// combinations. Strengths are physical values of the size star
-/// trackers show (see [`strength_unit`]).
+/// (below detection), moderate ones (just above the target's 50 in `-2 ln L`), combinations,
+/// structured effects under real noise (anisotropic, growing with magnitude), groups of frames
+/// at two plate scales, and null datasets against a poor nominal camera ([`poor_nominal`]).
+/// Strengths are physical values of the size star trackers show (see [`strength_unit`]).
 pub fn suite() -> Vec<Scenario> {
-    let base = |name: &str, effects: Vec<(Effect, f64)>, seed: u64| Scenario {
-        name: String::from(name),
-        effects,
-        n_frames: 40,
-        max_stars: 60,
-        noise_px: 0.05,
-        seed,
+    let base = |name: &str, effects: Vec<(Effect, f64)>, seed: u64| {
+        Scenario::new(name, effects, 40, 60, 0.05, seed)
     };
-    let strong: [(Effect, f64); 13] = [
+    let strong: [(Effect, f64); 17] = [
         (Effect::Decentering, 1.5e-7),
         (Effect::ThinPrism, 2.5e-7),
         (Effect::RadialHighOrder, 5e-20),
@@ -343,6 +424,10 @@ pub fn suite() -> Vec<Scenario> {
         (Effect::MisidentifiedStars, 0.01),
         (Effect::CentroidNoise, 1.5),
         (Effect::AtmosphericRefraction, 1.0),
+        (Effect::FrameScaleVariation, 2e-4),
+        (Effect::FocalDriftTime, 1e-4),
+        (Effect::AnisotropicNoise, 2.0),
+        (Effect::NoiseVsMagnitude, 1.0),
     ];
     let mut out = Vec::new();
     for (i, (e, v)) in strong.iter().enumerate() {
@@ -398,6 +483,48 @@ pub fn suite() -> Vec<Scenario> {
         ],
         4001,
     ));
+    // real noise under structured effects: the structured effect is still named (first)
+    out.push(base(
+        "noise_anisotropic_under_thin_prism",
+        alloc::vec![(Effect::ThinPrism, 2.5e-7), (Effect::AnisotropicNoise, 2.0)],
+        4100,
+    ));
+    out.push(base(
+        "noise_vs_magnitude_under_decentering",
+        alloc::vec![
+            (Effect::Decentering, 1.5e-7),
+            (Effect::NoiseVsMagnitude, 1.0)
+        ],
+        4101,
+    ));
+    out.push(base(
+        "noise_vs_magnitude_under_magnitude_bias",
+        alloc::vec![
+            (Effect::CentroidMagnitudeBias, 0.04),
+            (Effect::NoiseVsMagnitude, 1.0)
+        ],
+        4102,
+    ));
+    // groups of frames at two plate scales (mixed crops or binning): 0.1 % and 1 %
+    out.push(base(
+        "mixed_scale_small",
+        alloc::vec![(Effect::FrameScaleVariation, -1e-3)],
+        4200,
+    ));
+    out.push(base(
+        "mixed_scale_large",
+        alloc::vec![(Effect::FrameScaleVariation, -1e-2)],
+        4201,
+    ));
+    // null data against a poor nominal camera (f 3 % long, principal point 30 px off, no
+    // distortion) whose model calibrates them: no effect may be named
+    for k in 0..2u64 {
+        let mut s = base(&format!("null_bad_nominal_{}", k + 1), Vec::new(), 4300 + k);
+        let (nominal, free) = poor_nominal();
+        s.nominal = Some(nominal);
+        s.free = Some(free);
+        out.push(s);
+    }
     out
 }
 
@@ -447,14 +574,7 @@ mod tests {
     #[test]
     fn generation_is_deterministic_and_has_metadata() {
         let cat = Catalog::bundled().unwrap();
-        let s = Scenario {
-            name: String::from("t"),
-            effects: Vec::new(),
-            n_frames: 3,
-            max_stars: 30,
-            noise_px: 0.05,
-            seed: 5,
-        };
+        let s = Scenario::new("t", Vec::new(), 3, 30, 0.05, 5);
         let a = generate(&s, &cat).unwrap();
         let b = generate(&s, &cat).unwrap();
         assert_eq!(a, b);

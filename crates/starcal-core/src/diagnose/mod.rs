@@ -84,6 +84,7 @@ impl Dataset {
         site: Option<Site>,
     ) -> effects::Context {
         let temps: Vec<f64> = self.frames.iter().filter_map(|f| f.temp_c).collect();
+        let times: Vec<f64> = self.frames.iter().filter_map(|f| f.time_s).collect();
         let mags: Vec<f64> = self
             .frames
             .iter()
@@ -117,6 +118,10 @@ impl Dataset {
             m_spread: spread(&mags),
             n_mag: mags.len(),
             t0: self.frames.iter().find_map(|f| f.time_s).unwrap_or(0.0),
+            time_mean: mean(&times),
+            time_spread: spread(&times),
+            n_time: times.len(),
+            n_frames: self.frames.len(),
             radial_power: effects::next_radial_power(nominal, free),
             // the angle model's a3 is its scale
             static_f: !free.contains(&Param::F) && !free.contains(&Param::A3),

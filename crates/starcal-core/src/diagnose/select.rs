@@ -1,10 +1,14 @@
 //! The diagnosis: the gap measured, where it lies, which effect causes it and how far it
 //! shrinks.
 //!
-//! **Gap.** The trusted model (camera file: model, nominal parameters, free parameters, centroid
-//! noise `σ0`) is fitted to the real frames ([`engine`]) and the real `χ²/ν` compared with that
-//! of seeded replicas of the same frames (same stars, the fitted attitudes and camera, Gaussian
-//! noise `σ0`) fitted the same way; `p = Q(ν/2, χ²/2)`.
+//! **Trusted fit.** The trusted model (camera file: model, nominal parameters, free parameters,
+//! centroid noise `σ0`) is fitted to the real frames ([`engine`]) from several starting points,
+//! the calibration's solution among them ([`trusted_start`]), so its cost is never above what
+//! `starcal calibrate` reaches.
+//!
+//! **Gap.** The real `χ²/ν` is compared with that of seeded replicas of the same frames (same
+//! stars, the fitted attitudes and camera, Gaussian noise `σ0`) fitted the same way;
+//! `p = Q(ν/2, χ²/2)`. `Gap::significant` is this omnibus test alone.
 //!
 //! **Which effect.** Each candidate of the library ([`Effect`]) is added to the current model and
 //! scored three ways:
@@ -12,8 +16,10 @@
 //!   frames, with `p = Q(k/2, Λ/2)` for the effect's `k` parameters (Wilks);
 //! - `ΔBIC = k ln N - Λ` (`N` = number of coordinates, `2 × stars`);
 //! - the same `-2 ln L` difference on held-out data: `K`-fold by frame (the model's globals
-//!   fitted on the other frames, each held-out frame's attitude fitted on the frame itself), or
-//!   by star when there are too few frames.
+//!   fitted on the other frames, each held-out frame's attitude, and scale for
+//!   `frame_scale_variation`, fitted on the frame itself), or by star when there are too few
+//!   frames. A parameter fitted on the held-out frame itself gains `χ²(1)` there by chance, so the
+//!   held-out improvement is debited one per such parameter (its expected optimism, as in AIC).
 //!
 //! An effect *passes* when `p < α / m` (Bonferroni over the `m` candidates), `ΔBIC < 0` and
 //! the held-out improvement exceeds `6 √k`, about three standard deviations of what fitting `k`
@@ -21,22 +27,55 @@
 //! lowest BIC (the most probable model; with equal fits the one with fewer parameters) joins the
 //! model and the search repeats (greedy forward selection) until none passes.
 //!
+//! **Structure first, then the noise.** An estimated noise explains any excess of `χ²` (its
+//! held-out gap is near zero whatever the structure), so it is what is left, not a rival
+//! explanation: the selection runs in two phases.
+//! 1. *Structured effects* (every effect but the noise ones) at the trusted noise. Their
+//!    statistics are quasi-likelihood ones: `Λ` and the held-out improvement are divided by the
+//!    dispersion `ĉ = χ²/ν` of the model with the effect (McCullagh & Nelder, *Generalized Linear
+//!    Models*, 2nd ed., 1989, §9.2; the `ĉ` of Burnham & Anderson's QAIC, *Model Selection and
+//!    Multimodel Inference*, 2002, §6.2), and their 1-sigma multiplied by `√ĉ`: a centroid noise
+//!    other than the camera file's then neither creates structured effects (ZY-3 with 0.05 px
+//!    trusted) nor hides them.
+//! 2. *Noise effects* (`centroid_noise`, `anisotropic_noise`, `noise_vs_magnitude`) on what the
+//!    structured effects leave, with the plain likelihood at the trusted noise as the base.
+//!
+//! When the noise found is not the same for every star (anisotropic or growing with magnitude),
+//! the structured phase is run again with the stars weighted by that noise's shape (at the level
+//! `σ0`, so the quasi-likelihood dispersion still measures the level), and the noise phase after
+//! it, until the effects chosen no longer change (at most three passes): the weights of the
+//! structured fits are then those of the real noise.
+//!
 //! **How far it shrinks.** The held-out gap is `g = χ²_ho / ν_ho - 1`, the excess of the
 //! held-out residuals over the model's own noise (`ν_ho = 2n - 3` per held-out frame for the
-//! refitted attitude; wrong identifications excluded when the model has the mixture). The
-//! shrink fraction is `1 - max(g_after, 0) / g_before` (a gap below zero is residuals at the
-//! noise). Noise alone moves `g` by `√(2/ν_ho)` ([`Verdict::gap_noise`]), so the fraction is only
-//! meaningful for gaps several times that; smaller effects are still detected, by the far more
-//! sensitive likelihood-ratio test.
+//! refitted attitude, one less with a frame scale; wrong identifications excluded when the model
+//! has the mixture). The shrink fraction is `1 - max(g_after, 0) / g_before` (a gap below zero is
+//! residuals at the noise). [`Verdict::shrink_fraction_structured`] measures both gaps at the
+//! trusted noise and after the structured effects only, so it says how much of the gap physics
+//! explains; [`Verdict::noise_excess`] is what is left, the RMS centroid error of the final
+//! model over `σ0`. Noise alone moves `g` by `√(2/ν_ho)` ([`Verdict::gap_noise`]), so a fraction
+//! is only meaningful for gaps several times that; smaller effects are still detected, by the far
+//! more sensitive likelihood-ratio test ([`Gap::effect_beyond_omnibus`]).
 //!
-//! The gap is *significant* when either the omnibus `χ²` test or the selection (whose
-//! likelihood-ratio tests are far more powerful against a specific effect: an effect lowering
-//! `χ²` by 50 on 5000 degrees of freedom is a 7-sigma detection but moves `χ²/ν` by 1 %) rejects
-//! the trusted model. The verdict's effects are empty when it is not.
+//! **Stability.** The selection is rerun on Bayesian-bootstrap resamples of the data (Rubin,
+//! Ann. Statist. 9, 1981: each frame, or each star for fewer than four frames, an exponential
+//! weight on its likelihood), seeded per resample, among the candidates that came near passing
+//! on all data (`p < 0.01` in some round), with the likelihood-ratio and BIC tests (the held-out
+//! test, five refits per candidate, is left to the full data) and the noise shape found on all
+//! data: [`Step::stability`] is the fraction of resamples whose verdict has the effect (for
+//! `centroid_noise`: any noise effect, all of which estimate the level), the selection
+//! frequency of Meinshausen & Bühlmann's stability selection (JRSS B 72, 2010). Below
+//! [`DiagnoseOptions::stability_threshold`] the effect is *tentative*: these data support it,
+//! but so narrowly that data of the same kind may not.
+//!
+//! **Held-out failure.** When the trusted model predicts held-out stars much worse than it fits
+//! its own (held-out gap above 1, above `5 √(2/ν_ho)` and above four times the in-sample excess
+//! `χ²/ν - 1`), its free parameters are not determined by these stars: the verdict says so
+//! ([`Overfit`]) with a smaller free set whose held-out gap is within bounds.
 
-use super::effects::{Context, Effect, Site};
-use super::engine::{self, Fit, FitOptions, Problem, Spec, State, Subset};
-use super::findings::{self, Breakdown};
+use super::effects::{self, Context, Effect, Kind, Site};
+use super::engine::{self, Fit, FitOptions, Noise, Problem, Spec, State, Subset};
+use super::findings::{self, Breakdown, Finding};
 use super::stats::chi2_sf;
 use super::Dataset;
 use crate::calib::{calibrate_robust, CalibOptions, RobustOptions};
@@ -57,19 +96,29 @@ pub struct DiagnoseOptions {
     pub folds: usize,
     /// Family-wise significance level.
     pub alpha: f64,
-    /// Most effects accepted.
+    /// Most structured effects accepted (the noise effects come on top).
     pub max_effects: usize,
     /// Candidates (default: the whole library).
     pub candidates: Vec<Effect>,
     /// Simulated replicas of the gap test.
     pub n_sim: usize,
-    /// Seed of the replicas.
+    /// Seed of the replicas and of the resamples.
     pub seed: u64,
     /// Worker threads (0: all cores; 1: none).
     pub threads: usize,
     /// Site of a ground test, if known.
     pub site: Option<Site>,
+    /// Bootstrap resamples of the stability of each accepted effect (0: not measured).
+    pub stability_resamples: usize,
+    /// Fraction of resamples below which an accepted effect is tentative.
+    pub stability_threshold: f64,
 }
+
+/// Most bootstrap resamples a diagnosis accepts.
+pub const MAX_RESAMPLES: usize = 10_000;
+
+/// Most simulated replicas of the gap test.
+pub const MAX_REPLICAS: usize = 10_000;
 
 impl DiagnoseOptions {
     /// Defaults for a trusted noise and free-parameter set.
@@ -85,6 +134,8 @@ impl DiagnoseOptions {
             seed: 1,
             threads: 0,
             site: None,
+            stability_resamples: 20,
+            stability_threshold: 0.8,
         }
     }
 }
@@ -107,14 +158,38 @@ pub struct HeldOut {
     pub nll: f64,
     /// Per group (frame or fold) `-2 ln L`.
     pub groups: Vec<f64>,
+    /// Per group, parameters fitted on the held-out data themselves beyond the attitude (frame
+    /// scales).
+    pub local: Vec<f64>,
     /// `χ²` of the held-out inliers in units of the model's noise.
     pub chi2: f64,
+    /// Unweighted `Σ |r|²` of the held-out inliers, px².
+    pub sum_sq: f64,
     /// Its degrees of freedom.
     pub dof: f64,
     /// RMS of the held-out inlier residuals, pixels (per axis).
     pub rms_px: f64,
-    /// Held-out gap `χ²/ν - 1`.
+    /// Held-out gap `χ²/ν - 1` under the model's noise.
     pub gap: f64,
+    /// Held-out gap under the trusted noise `σ0`: `Σ |r|² / σ0² / ν - 1`.
+    pub gap_trusted_noise: f64,
+}
+
+impl HeldOut {
+    /// No held-out evaluation (`groups` frames of zeros).
+    fn none(groups: usize) -> Self {
+        Self {
+            nll: 0.0,
+            groups: vec![0.0; groups],
+            local: vec![0.0; groups],
+            chi2: 0.0,
+            sum_sq: 0.0,
+            dof: 0.0,
+            rms_px: 0.0,
+            gap: 0.0,
+            gap_trusted_noise: 0.0,
+        }
+    }
 }
 
 /// The score of one candidate effect added to a model.
@@ -126,17 +201,22 @@ pub struct Score {
     pub skipped: Option<String>,
     /// Fitted parameters (all frames) with 1-sigma.
     pub params: Vec<ParamEstimate>,
-    /// Likelihood-ratio statistic on all frames.
+    /// Likelihood-ratio statistic on all frames (over the dispersion for a structured effect).
     pub lrt: f64,
     /// Its p-value.
     pub lrt_p: f64,
+    /// The `-2 ln L` decrease on all frames at the model's noise, before the dispersion.
+    pub lrt_raw: f64,
+    /// The dispersion `ĉ = χ²/ν` of the model with the effect (1 for noise effects).
+    pub dispersion: f64,
     /// `ΔBIC` (negative favours the effect).
     pub delta_bic: f64,
     /// Parameters counted.
     pub k: usize,
     /// Held-out evaluation of the model with the effect.
     pub held_out: Option<HeldOut>,
-    /// Held-out `-2 ln L` decrease relative to the model without the effect.
+    /// Held-out `-2 ln L` decrease relative to the model without the effect (over the
+    /// dispersion, less the optimism of parameters fitted on the held-out frames).
     pub held_out_improvement: f64,
     /// Paired z of the per-group decreases.
     pub held_out_z: f64,
@@ -149,8 +229,10 @@ pub struct Score {
 pub struct Step {
     /// The effect.
     pub effect: Effect,
-    /// Held-out gap after it.
+    /// Held-out gap after it, under the model's noise.
     pub gap_after: f64,
+    /// Held-out gap after it, under the trusted noise.
+    pub gap_after_trusted_noise: f64,
     /// `1 - gap_after / gap_before` (relative to the trusted model).
     pub shrink_fraction: f64,
     /// Held-out RMS after it, pixels.
@@ -159,19 +241,40 @@ pub struct Step {
     /// one's, a difference "not worth more than a bare mention" (Kass & Raftery, JASA 90, 1995):
     /// these data cannot tell them from the chosen one.
     pub alternatives: Vec<Effect>,
+    /// Fraction of bootstrap resamples whose verdict has the effect (`None`: not measured).
+    pub stability: Option<f64>,
+    /// Stability below the threshold.
+    pub tentative: bool,
+}
+
+/// The trusted model does not predict held-out stars: too many free parameters for the stars.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Overfit {
+    /// Held-out gap of the trusted model (trusted noise).
+    pub held_out_gap: f64,
+    /// In-sample excess `χ²/ν - 1` of the trusted model.
+    pub in_sample_gap: f64,
+    /// A smaller free set whose held-out gap is within bounds (or the smallest tried).
+    pub suggested_free: Vec<Param>,
+    /// Held-out gap with the suggested free set.
+    pub suggested_held_out_gap: f64,
 }
 
 /// The verdict.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Verdict {
-    /// Accepted effects, in order.
+    /// Accepted effects, in order (structured effects first).
     pub effects: Vec<Effect>,
     /// Held-out gap of the trusted model.
     pub gap_before: f64,
-    /// Held-out gap of the final model.
+    /// Held-out gap of the final model, under its own noise.
     pub gap_after_held_out: f64,
-    /// `1 - max(after, 0) / before`.
+    /// `1 - max(after, 0) / before`, the final model under its own noise (a noise effect closes
+    /// any gap: see `shrink_fraction_structured`).
     pub shrink_fraction: f64,
+    /// `1 - max(after, 0) / before` of the held-out gap under the trusted noise after the
+    /// structured effects (`None` without structured effects or without a gap).
+    pub shrink_fraction_structured: Option<f64>,
     /// 1-sigma of a held-out gap estimate from the noise alone, `√(2/ν_ho)`: a shrink fraction
     /// is only meaningful for a gap several times this.
     pub gap_noise: f64,
@@ -183,19 +286,35 @@ pub struct Verdict {
     pub steps: Vec<Step>,
     /// Final model's effect parameters (all frames), per accepted effect.
     pub params: Vec<(Effect, Vec<ParamEstimate>)>,
-    /// The final model's noise, pixels.
+    /// The final model's noise level (RMS of the axes at the mean magnitude), pixels.
     pub noise_px: f64,
+    /// The final model's noise.
+    pub noise: Noise,
+    /// RMS centroid error per axis that the final model leaves, over the trusted noise.
+    pub noise_excess: f64,
+    /// Its 1-sigma.
+    pub noise_excess_sigma: f64,
     /// Stars the final model takes for wrong identifications (`frame/star` labels).
     pub outliers: Vec<String>,
+    /// Accepted effects whose stability is below the threshold.
+    pub tentative: Vec<Effect>,
+    /// Resamples the stability was measured on.
+    pub stability_resamples: usize,
+    /// The trusted model fails on held-out data, if it does.
+    pub overfit: Option<Overfit>,
 }
 
 /// The gap test.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gap {
-    /// Significant (omnibus test or selection).
+    /// The omnibus χ² test rejects the trusted model.
     pub significant: bool,
-    /// The omnibus χ² test alone.
+    /// The omnibus χ² test alone (the same as `significant`).
     pub omnibus_significant: bool,
+    /// The omnibus test does not reject the trusted model, but the selection found an effect
+    /// (its likelihood-ratio tests are far more sensitive to a specific effect: one lowering
+    /// `χ²` by 50 on 5000 degrees of freedom is a 7-sigma detection but moves `χ²/ν` by 1 %).
+    pub effect_beyond_omnibus: bool,
     /// `χ²/ν` of the real frames.
     pub chi2_dof_real: f64,
     /// Mean `χ²/ν` of the replicas.
@@ -235,9 +354,10 @@ pub struct Diagnosis {
     pub gap: Gap,
     /// Where it lies (residuals of the trusted fit).
     pub breakdown: Breakdown,
-    /// Each candidate added to the trusted model (first round of the selection).
+    /// Each candidate scored in the first round of its phase: the structured effects added to
+    /// the trusted model, then the noise effects added to the structured model.
     pub effects: Vec<Score>,
-    /// Every round of the selection.
+    /// Every round of the selection (structured rounds, then noise rounds).
     pub rounds: Vec<Vec<Score>>,
     /// The verdict.
     pub verdict: Verdict,
@@ -249,6 +369,12 @@ pub struct Diagnosis {
     pub final_residuals: Vec<Vec<Vec2>>,
     /// The constants the effects used.
     pub context: Context,
+    /// The trusted centroid noise, pixels.
+    pub trusted_noise_px: f64,
+    /// The trusted model's free parameters.
+    pub trusted_free: Vec<Param>,
+    /// The stability below which an effect is tentative.
+    pub stability_threshold: f64,
 }
 
 /// Cross-validation plan.
@@ -260,9 +386,26 @@ enum Folds {
     Stars(Vec<Vec<usize>>, usize),
 }
 
+impl Folds {
+    fn by(&self) -> &'static str {
+        match self {
+            Folds::Frames(..) => "frames",
+            Folds::Stars(..) => "stars",
+        }
+    }
+    fn k(&self) -> usize {
+        match self {
+            Folds::Frames(_, k) | Folds::Stars(_, k) => *k,
+        }
+    }
+}
+
+/// Fewest frames held out by frame; fewer are held out by star.
+const MIN_FRAMES_BY_FRAME: usize = 4;
+
 fn plan(data: &Dataset, k: usize) -> Folds {
     let nf = data.frames.len();
-    if nf >= 4 {
+    if nf >= MIN_FRAMES_BY_FRAME {
         let k = k.clamp(2, nf);
         Folds::Frames((0..nf).map(|i| i % k).collect(), k)
     } else {
@@ -298,7 +441,8 @@ fn nll_of(p: &Problem, spec: &Spec, st: &State, subset: Subset) -> Result<f64, E
                 Subset::Stars(m) => m[k][i],
             };
             if used {
-                t += engine::nll_star(r, st, area);
+                let sig = engine::star_sigma(p, st, k, i);
+                t += p.weight(k, i) * engine::nll_star(r, &sig, st.eps, area);
             }
         }
     }
@@ -308,23 +452,23 @@ fn nll_of(p: &Problem, spec: &Spec, st: &State, subset: Subset) -> Result<f64, E
 /// Held-out evaluation of `spec` starting from its all-frames fit `full`.
 fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<HeldOut, Error> {
     let area = p.ctx.width * p.ctx.height;
-    let mut ho = HeldOut {
-        nll: 0.0,
-        groups: Vec::new(),
-        chi2: 0.0,
-        dof: 0.0,
-        rms_px: 0.0,
-        gap: 0.0,
-    };
-    let mut sum_sq = 0.0;
+    let mut ho = HeldOut::none(0);
     let mut n_in = 0usize;
     let nf = p.data.frames.len();
+    let add = |ho: &mut HeldOut, r: &Vec2, sig: &Vec2| {
+        ho.chi2 += (r.x / sig.x) * (r.x / sig.x) + (r.y / sig.y) * (r.y / sig.y);
+        ho.sum_sq += r.dot(r);
+    };
     match folds {
         Folds::Frames(fold, k) => {
             let mut groups = vec![0.0; nf];
+            let mut local = vec![0.0; nf];
             for f in 0..*k {
                 let train: Vec<bool> = fold.iter().map(|&x| x != f).collect();
                 let test: Vec<bool> = fold.iter().map(|&x| x == f).collect();
+                if !test.iter().any(|&t| t) {
+                    continue;
+                }
                 let tr = engine::fit(
                     p,
                     spec,
@@ -344,25 +488,28 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                 )?;
                 let st = &te.state;
                 let res = engine::residuals(p, spec, st)?;
+                let has_local = spec.has(Kind::Local);
                 for (kf, fr) in res.iter().enumerate() {
                     if !test[kf] {
                         continue;
                     }
                     let mut n_frame = 0usize;
                     for (i, r) in fr.iter().enumerate() {
-                        let l = engine::nll_star(r, st, area);
-                        groups[kf] += l;
+                        let sig = engine::star_sigma(p, st, kf, i);
+                        groups[kf] += engine::nll_star(r, &sig, st.eps, area);
                         if !st.outlier[kf][i] {
-                            ho.chi2 += r.dot(r) / (st.sigma * st.sigma);
-                            sum_sq += r.dot(r);
+                            add(&mut ho, r, &sig);
                             n_frame += 1;
                         }
                     }
                     n_in += n_frame;
-                    ho.dof += (2 * n_frame) as f64 - 3.0;
+                    let nl = if has_local && n_frame >= 2 { 1.0 } else { 0.0 };
+                    local[kf] = nl;
+                    ho.dof += (2 * n_frame) as f64 - 3.0 - nl;
                 }
             }
             ho.groups = groups;
+            ho.local = local;
         }
         Folds::Stars(fold, k) => {
             let mut groups = vec![0.0; *k];
@@ -379,23 +526,26 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                         if fold[kf][i] != f {
                             continue;
                         }
-                        groups[f] += engine::nll_star(r, st, area);
+                        let sig = engine::star_sigma(p, st, kf, i);
+                        groups[f] += engine::nll_star(r, &sig, st.eps, area);
                         // classify the held-out star by the trained mixture
-                        if !engine::is_outlier(r, st, area) {
-                            ho.chi2 += r.dot(r) / (st.sigma * st.sigma);
-                            sum_sq += r.dot(r);
+                        if !engine::is_outlier(r, &sig, st.eps, area) {
+                            add(&mut ho, r, &sig);
                             n_in += 1;
                             ho.dof += 2.0;
                         }
                     }
                 }
             }
+            ho.local = vec![0.0; groups.len()];
             ho.groups = groups;
         }
     }
+    let dof = ho.dof.max(1.0);
     ho.nll = ho.groups.iter().sum();
-    ho.rms_px = math::sqrt(sum_sq / (2 * n_in.max(1)) as f64);
-    ho.gap = ho.chi2 / ho.dof.max(1.0) - 1.0;
+    ho.rms_px = math::sqrt(ho.sum_sq / (2 * n_in.max(1)) as f64);
+    ho.gap = ho.chi2 / dof - 1.0;
+    ho.gap_trusted_noise = ho.sum_sq / (p.sigma0 * p.sigma0) / dof - 1.0;
     Ok(ho)
 }
 
@@ -409,9 +559,22 @@ struct Evaluated {
 }
 
 fn evaluate(p: &Problem, spec: Spec, init: &State, folds: &Folds) -> Result<Evaluated, Error> {
+    evaluate_with(p, spec, init, Some(folds))
+}
+
+/// [`evaluate`], the held-out evaluation left out (all zero) without `folds`.
+fn evaluate_with(
+    p: &Problem,
+    spec: Spec,
+    init: &State,
+    folds: Option<&Folds>,
+) -> Result<Evaluated, Error> {
     let fit = engine::fit(p, &spec, Subset::All, init, &FitOptions::default())?;
     let nll = nll_of(p, &spec, &fit.state, Subset::All)?;
-    let held_out = held_out(p, &spec, &fit.state, folds)?;
+    let held_out = match folds {
+        Some(folds) => held_out(p, &spec, &fit.state, folds)?,
+        None => HeldOut::none(p.data.frames.len()),
+    };
     Ok(Evaluated {
         spec,
         fit,
@@ -420,51 +583,90 @@ fn evaluate(p: &Problem, spec: Spec, init: &State, folds: &Folds) -> Result<Eval
     })
 }
 
+/// The parameters of effect `e` in the evaluated model, their 1-sigma multiplied by `√ĉ` (the
+/// quasi-likelihood standard errors) for a model without a noise effect.
 fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEstimate> {
     let names = e.param_names(&p.ctx);
     let j = ev.spec.effects.iter().position(|x| *x == e).unwrap_or(0);
     let off = State::theta_offset(&ev.spec, p, j);
     let st = &ev.fit.state;
+    let q = if ev.spec.has(Kind::Noise) {
+        1.0
+    } else {
+        math::sqrt(ev.fit.dispersion())
+    };
     // the globals are the camera's free parameters, then the effects' (theta)
     let nf = p.free.len();
+    let est = |name: &str, value: f64, sigma: f64| ParamEstimate {
+        name: String::from(name),
+        value,
+        sigma,
+    };
     let mut out: Vec<ParamEstimate> = names
         .iter()
         .enumerate()
-        .map(|(c, n)| ParamEstimate {
-            name: String::from(*n),
-            value: st.theta[off + c],
-            sigma: ev
+        .map(|(c, n)| {
+            let sg = ev
                 .fit
                 .sigma_globals
                 .get(nf + off + c)
                 .copied()
-                .unwrap_or(0.0),
+                .unwrap_or(0.0);
+            est(n, st.theta[off + c], sg * q)
         })
         .collect();
     match e {
         Effect::MisidentifiedStars => {
             let n_out: usize = st.outlier.iter().flatten().filter(|&&o| o).count();
             let n = p.data.n_stars().max(1) as f64;
-            out.push(ParamEstimate {
-                name: String::from("epsilon"),
-                value: st.eps,
-                sigma: math::sqrt(st.eps * (1.0 - st.eps) / n),
-            });
-            out.push(ParamEstimate {
-                name: String::from("n_wrong"),
-                value: n_out as f64,
-                sigma: math::sqrt(n_out as f64),
-            });
+            out.push(est(
+                "epsilon",
+                st.eps,
+                math::sqrt(st.eps * (1.0 - st.eps) / n),
+            ));
+            out.push(est("n_wrong", n_out as f64, math::sqrt(n_out as f64)));
         }
-        Effect::CentroidNoise => {
-            let dof = (2 * ev.fit.n_inliers)
-                .saturating_sub(ev.fit.n_unknowns)
-                .max(1);
-            out.push(ParamEstimate {
-                name: String::from("sigma_px"),
-                value: st.sigma,
-                sigma: st.sigma / math::sqrt(2.0 * dof as f64),
-            });
+        Effect::CentroidNoise | Effect::AnisotropicNoise | Effect::NoiseVsMagnitude => {
+            for (n, v, s) in engine::noise_params(p, &ev.fit, e) {
+                out.push(est(n, v, s));
+            }
+        }
+        Effect::FrameScaleVariation => {
+            // the scales about their mean (the mean is the focal length's, or with it fixed
+            // a static scale error), RMS by the delta method
+            let idx: Vec<usize> = (0..p.data.frames.len()).collect();
+            let n = idx.len().max(1) as f64;
+            let mean = idx.iter().map(|&k| st.local[k]).sum::<f64>() / n;
+            let dev: Vec<f64> = idx.iter().map(|&k| st.local[k] - mean).collect();
+            let rms = math::sqrt(dev.iter().map(|d| d * d).sum::<f64>() / n);
+            let var = idx
+                .iter()
+                .zip(&dev)
+                .map(|(&k, d)| d * d * (ev.fit.sigma_local[k] * q).powi(2))
+                .sum::<f64>();
+            let s_rms = if rms > 0.0 {
+                math::sqrt(var) / (n * rms)
+            } else {
+                0.0
+            };
+            out.push(est("scale_rms", rms, s_rms));
+            // do the scales follow what the frames carry? (a focal length that changes with
+            // temperature or time non-linearly is a scale per frame too)
+            let temps: Vec<Option<f64>> = p.data.frames.iter().map(|f| f.temp_c).collect();
+            let times: Vec<Option<f64>> = p.data.frames.iter().map(|f| f.time_s).collect();
+            for (name, xs) in [("r2_vs_temp_c", temps), ("r2_vs_time_s", times)] {
+                if let Some(r2) = quadratic_r2(&xs, &dev) {
+                    out.push(est(name, r2, 0.0));
+                }
+            }
+            for (&k, d) in idx.iter().zip(&dev) {
+                let name = alloc::format!("scale[{}]", p.data.frames[k].label);
+                out.push(ParamEstimate {
+                    name,
+                    value: *d,
+                    sigma: ev.fit.sigma_local[k] * q,
+                });
+            }
         }
         Effect::AtmosphericRefraction => {
             // report A in arc-seconds and the zenith in degrees
@@ -483,9 +685,89 @@ fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEstimate> {
                 pe.sigma *= k;
             }
         }
+        Effect::FocalDriftTime => {
+            for pe in &mut out {
+                if pe.name == "c" {
+                    pe.name = String::from("c_per_hour");
+                }
+            }
+        }
         _ => {}
     }
     out
+}
+
+/// Why `e` cannot join `spec`, if a focal length per frame would be there twice: a plate scale
+/// per frame contains any focal length that is a function of the frame (its temperature or
+/// time), so it and `thermal_focal` or `focal_drift_time` are not fitted together.
+fn overlap(spec: &Spec, e: Effect) -> Option<&'static str> {
+    let has = |x: Effect| spec.effects.contains(&x);
+    match e {
+        Effect::FrameScaleVariation if has(Effect::ThermalFocal) || has(Effect::FocalDriftTime) => {
+            Some("the model already has a focal length per frame (thermal_focal or focal_drift_time), which a scale per frame contains")
+        }
+        Effect::ThermalFocal | Effect::FocalDriftTime if has(Effect::FrameScaleVariation) => {
+            Some("the model already has a scale per frame (frame_scale_variation), which contains it")
+        }
+        _ => None,
+    }
+}
+
+/// The share of the variance of `ys` that a quadratic in `xs` explains (`R²` of the least
+/// squares `y = a + b x + c x²` over the points with an `x`), if at least five points have one
+/// and the `x` spread.
+fn quadratic_r2(xs: &[Option<f64>], ys: &[f64]) -> Option<f64> {
+    let pts: Vec<(f64, f64)> = xs
+        .iter()
+        .zip(ys)
+        .filter_map(|(x, y)| x.map(|x| (x, *y)))
+        .collect();
+    if pts.len() < 5 {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let xm = pts.iter().map(|p| p.0).sum::<f64>() / n;
+    let xs2 = pts.iter().map(|p| (p.0 - xm) * (p.0 - xm)).sum::<f64>() / n;
+    if !(xs2 > 0.0) {
+        return None;
+    }
+    let sd = math::sqrt(xs2);
+    let mut ata = nalgebra::Matrix3::<f64>::zeros();
+    let mut atb = nalgebra::Vector3::<f64>::zeros();
+    for &(x, y) in &pts {
+        let u = (x - xm) / sd;
+        let row = nalgebra::Vector3::new(1.0, u, u * u);
+        ata += row * row.transpose();
+        atb += row * y;
+    }
+    let c = ata.cholesky()?.solve(&atb);
+    let ym = pts.iter().map(|p| p.1).sum::<f64>() / n;
+    let (mut ss_res, mut ss_tot) = (0.0, 0.0);
+    for &(x, y) in &pts {
+        let u = (x - xm) / sd;
+        let f = c[0] + c[1] * u + c[2] * u * u;
+        ss_res += (y - f) * (y - f);
+        ss_tot += (y - ym) * (y - ym);
+    }
+    (ss_tot > 0.0).then(|| 1.0 - ss_res / ss_tot)
+}
+
+/// Parameters `e` adds to the model of `spec`.
+fn added_params(p: &Problem, spec: &Spec, e: Effect) -> usize {
+    if e.kind() == Kind::Noise {
+        effects::noise_dof(&spec.with(e).effects) - effects::noise_dof(&spec.effects)
+    } else {
+        e.n_params(&p.ctx)
+    }
+}
+
+/// How a selection runs: on all data with the held-out test, or on a resample without it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// Every test.
+    Full,
+    /// The likelihood-ratio and BIC tests only (a bootstrap resample).
+    InSample,
 }
 
 fn score(
@@ -495,14 +777,17 @@ fn score(
     folds: &Folds,
     n_cand: usize,
     alpha: f64,
+    mode: Mode,
 ) -> Score {
-    let k = e.n_params(&p.ctx);
+    let k = added_params(p, &base.spec, e);
     let mut sc = Score {
         effect: e,
         skipped: None,
         params: Vec::new(),
         lrt: 0.0,
         lrt_p: 1.0,
+        lrt_raw: 0.0,
+        dispersion: 1.0,
         delta_bic: 0.0,
         k,
         held_out: None,
@@ -514,12 +799,29 @@ fn score(
         sc.skipped = Some(String::from(why));
         return sc;
     }
+    if k == 0 {
+        sc.skipped = Some(String::from(
+            "adds no parameter to the noise model already estimated",
+        ));
+        return sc;
+    }
+    if let Some(why) = overlap(&base.spec, e) {
+        sc.skipped = Some(String::from(why));
+        return sc;
+    }
     let spec = base.spec.with(e);
     let init = State::extend(&base.fit.state, &base.spec, &spec, p);
-    let ev = match evaluate(p, spec, &init, folds) {
+    let with_folds = (mode == Mode::Full).then_some(folds);
+    let ev = match evaluate_with(p, spec, &init, with_folds) {
         Ok(ev) => ev,
         Err(Error::Degenerate(why)) => {
             sc.skipped = Some(String::from(why));
+            return sc;
+        }
+        Err(Error::BehindCamera) if e == Effect::AtmosphericRefraction => {
+            sc.skipped = Some(String::from(
+                "not a ground test: refraction toward any fitted zenith moves stars off the detector",
+            ));
             return sc;
         }
         Err(err) => {
@@ -528,17 +830,26 @@ fn score(
         }
     };
     let n_obs = 2.0 * p.data.n_stars() as f64;
-    sc.lrt = (base.nll - ev.nll).max(0.0);
+    // quasi-likelihood for the structured effects: over the dispersion of the model with it
+    let disp = if e.is_structured() {
+        ev.fit.dispersion().max(1e-12)
+    } else {
+        1.0
+    };
+    sc.dispersion = disp;
+    sc.lrt_raw = base.nll - ev.nll;
+    sc.lrt = (sc.lrt_raw / disp).max(0.0);
     sc.lrt_p = chi2_sf(sc.lrt, k as f64);
     sc.delta_bic = k as f64 * math::ln(n_obs) - sc.lrt;
-    sc.held_out_improvement = base.held_out.nll - ev.held_out.nll;
     let d: Vec<f64> = base
         .held_out
         .groups
         .iter()
         .zip(&ev.held_out.groups)
-        .map(|(a, b)| a - b)
+        .zip(ev.held_out.local.iter().zip(&base.held_out.local))
+        .map(|((a, b), (le, lb))| (a - b) / disp - (le - lb))
         .collect();
+    sc.held_out_improvement = d.iter().sum();
     let n = d.len() as f64;
     if n >= 2.0 {
         let m = d.iter().sum::<f64>() / n;
@@ -548,8 +859,8 @@ fn score(
     sc.params = params_of(p, &ev, e);
     sc.passes = sc.lrt_p < alpha / n_cand as f64
         && sc.delta_bic < 0.0
-        && sc.held_out_improvement > 6.0 * math::sqrt(k as f64);
-    sc.held_out = Some(ev.held_out);
+        && (mode == Mode::InSample || sc.held_out_improvement > 6.0 * math::sqrt(k as f64));
+    sc.held_out = (mode == Mode::Full).then_some(ev.held_out);
     sc
 }
 
@@ -612,10 +923,12 @@ fn replicas(
                 &trusted.fit.state,
                 &FitOptions::default(),
             )?;
-            let dof = (2 * fit.n_inliers).saturating_sub(fit.n_unknowns).max(1);
-            let rms = math::sqrt(fit.sum_sq / (2 * fit.n_inliers.max(1)) as f64);
-            let inter = interstar(&q, &trusted.spec, &fit.state)?;
-            Ok((fit.sum_sq / (p.sigma0 * p.sigma0) / dof as f64, rms, inter))
+            let inter = interstar(&q, &fit.state)?;
+            Ok((
+                fit.sum_sq / (p.sigma0 * p.sigma0) / fit.dof(),
+                fit.rms_px(),
+                inter,
+            ))
         },
     );
     out.into_iter().collect()
@@ -624,7 +937,7 @@ fn replicas(
 /// The interstar-angle statistic (seed 001 eq. 19, pairs i<j, RMS over frames' pairs) of the
 /// fitted camera: observed pixels back to directions through the camera (ignoring the effects'
 /// corrections, which the trusted model does not have), compared with the catalog.
-fn interstar(p: &Problem, _spec: &Spec, st: &State) -> Result<f64, Error> {
+fn interstar(p: &Problem, st: &State) -> Result<f64, Error> {
     let mut sum = 0.0;
     let mut n = 0usize;
     for fr in &p.data.frames {
@@ -761,6 +1074,292 @@ pub fn trusted_start(p: &Problem) -> Result<Fit, Error> {
     Ok(best)
 }
 
+/// What one phase of the greedy selection reached.
+#[derive(Debug, Clone)]
+struct Phase {
+    current: Evaluated,
+    rounds: Vec<Vec<Score>>,
+    steps: Vec<Step>,
+}
+
+/// Greedy forward selection from `start` among `cands` (those not yet in the model), until no
+/// candidate passes or the model has `limit` effects.
+#[allow(clippy::too_many_arguments)]
+fn select(
+    p: &Problem,
+    start: Evaluated,
+    cands: &[Effect],
+    folds: &Folds,
+    n_cand: usize,
+    options: &DiagnoseOptions,
+    gap_before: f64,
+    threads: usize,
+    limit: usize,
+    mode: Mode,
+) -> Result<Phase, Error> {
+    let mut current = start;
+    let mut rounds: Vec<Vec<Score>> = Vec::new();
+    let mut steps: Vec<Step> = Vec::new();
+    // a held-out gap below zero is residuals at (or, by chance, under) the noise: closed
+    let shrink = |g: f64| {
+        if gap_before > 0.0 {
+            1.0 - g.max(0.0) / gap_before
+        } else {
+            0.0
+        }
+    };
+    loop {
+        let left: Vec<Effect> = cands
+            .iter()
+            .copied()
+            .filter(|e| !current.spec.effects.contains(e))
+            .collect();
+        if left.is_empty() || current.spec.effects.len() >= limit {
+            break;
+        }
+        let scores = par_map(&left, threads, |&e| {
+            score(p, &current, e, folds, n_cand, options.alpha, mode)
+        });
+        // the most probable model among those that pass: lowest BIC (fewer parameters win
+        // when two explain the data alike)
+        let best = scores
+            .iter()
+            .filter(|s| s.passes)
+            .min_by(|a, b| a.delta_bic.total_cmp(&b.delta_bic));
+        let alternatives: Vec<Effect> = best.map_or_else(Vec::new, |b| {
+            scores
+                .iter()
+                .filter(|s| s.passes && s.effect != b.effect && s.delta_bic - b.delta_bic < 2.0)
+                .map(|s| s.effect)
+                .collect()
+        });
+        let best = best.map(|s| s.effect);
+        rounds.push(scores);
+        let Some(e) = best else { break };
+        let spec = current.spec.with(e);
+        let init = State::extend(&current.fit.state, &current.spec, &spec, p);
+        current = evaluate_with(p, spec, &init, (mode == Mode::Full).then_some(folds))?;
+        steps.push(Step {
+            effect: e,
+            gap_after: current.held_out.gap,
+            gap_after_trusted_noise: current.held_out.gap_trusted_noise,
+            shrink_fraction: shrink(current.held_out.gap),
+            held_out_rms_px: current.held_out.rms_px,
+            alternatives,
+            stability: None,
+            tentative: false,
+        });
+    }
+    Ok(Phase {
+        current,
+        rounds,
+        steps,
+    })
+}
+
+/// The two phases of the selection (structured effects, then noise), repeated with the noise's
+/// shape as weights while it is not the same for every star.
+#[derive(Debug, Clone)]
+struct Selection {
+    structured: Phase,
+    noise: Phase,
+}
+
+/// Runs the selection's two phases from the trusted model (`shape`: the noise shape the first
+/// structured phase weights the stars with; `passes`: most passes).
+fn two_phase(
+    p: &Problem,
+    trusted: &Evaluated,
+    folds: &Folds,
+    options: &DiagnoseOptions,
+    threads: usize,
+    mode: Mode,
+    shape: Noise,
+    passes: usize,
+) -> Result<Selection, Error> {
+    let n_cand = options.candidates.len().max(1);
+    let structured: Vec<Effect> = options
+        .candidates
+        .iter()
+        .copied()
+        .filter(|e| e.is_structured())
+        .collect();
+    let noise: Vec<Effect> = options
+        .candidates
+        .iter()
+        .copied()
+        .filter(|e| !e.is_structured())
+        .collect();
+    let gap_before = trusted.held_out.gap;
+    let mut shape = shape.at_level(p.sigma0);
+    let mut last: Option<(Vec<Effect>, Vec<Effect>)> = None;
+    let mut out: Option<Selection> = None;
+    let held = (mode == Mode::Full).then_some(folds);
+    for _pass in 0..passes.max(1) {
+        let p1 = Problem {
+            noise0: shape,
+            ..p.clone()
+        };
+        let base = if shape.is_isotropic() {
+            trusted.clone()
+        } else {
+            evaluate_with(&p1, Spec::trusted(), &trusted.fit.state, held)?
+        };
+        let s1 = select(
+            &p1,
+            base,
+            &structured,
+            folds,
+            n_cand,
+            options,
+            gap_before,
+            threads,
+            options.max_effects,
+            mode,
+        )?;
+        // the noise phase starts from the structured model at the trusted noise
+        let start = if shape.is_isotropic() {
+            s1.current.clone()
+        } else {
+            evaluate_with(p, s1.current.spec.clone(), &s1.current.fit.state, held)?
+        };
+        let limit = s1.current.spec.effects.len() + noise.len();
+        let s2 = select(
+            p, start, &noise, folds, n_cand, options, gap_before, threads, limit, mode,
+        )?;
+        let found = s2.current.fit.state.noise;
+        let sets = (
+            s1.current.spec.effects.clone(),
+            s2.current.spec.effects.clone(),
+        );
+        let done = found.is_isotropic()
+            || last.as_ref() == Some(&sets)
+            || (!s2.current.spec.has(Kind::Noise));
+        out = Some(Selection {
+            structured: s1,
+            noise: s2,
+        });
+        if done {
+            break;
+        }
+        last = Some(sets);
+        shape = found.at_level(p.sigma0);
+    }
+    out.ok_or(Error::Degenerate("no selection ran"))
+}
+
+/// Fewest resamples that measure a stability.
+const MIN_RESAMPLES: usize = 2;
+
+/// The weights of a Bayesian-bootstrap resample (Rubin, Ann. Statist. 9, 130, 1981): each
+/// frame (for fewer than four frames, each star) an exponential weight, normalised to mean 1,
+/// shared by a frame's stars. Unlike drawing frames with replacement it neither drops a frame's
+/// attitude nor doubles one, so a resample of a few stars is not judged on fewer distinct stars
+/// than its free parameters need; its weights have the multinomial counts' mean and variance.
+fn resample_weights(data: &Dataset, folds: &Folds, rng: &mut Rng) -> Vec<Vec<f64>> {
+    let mut exp1 = || -math::ln(1.0 - rng.uniform());
+    let mut w: Vec<Vec<f64>> = match folds {
+        Folds::Frames(..) => data
+            .frames
+            .iter()
+            .map(|f| {
+                let x = exp1();
+                vec![x; f.stars.len()]
+            })
+            .collect(),
+        Folds::Stars(..) => data
+            .frames
+            .iter()
+            .map(|f| f.stars.iter().map(|_| exp1()).collect())
+            .collect(),
+    };
+    let n = data.n_stars().max(1) as f64;
+    let total: f64 = w.iter().flatten().sum();
+    let k = if total > 0.0 { n / total } else { 1.0 };
+    w.iter_mut().flatten().for_each(|x| *x *= k);
+    w
+}
+
+/// The effects each bootstrap resample's selection accepts (candidates: those that came near
+/// passing on all data), one list per resample.
+fn stability(
+    p: &Problem,
+    trusted: &Evaluated,
+    folds: &Folds,
+    options: &DiagnoseOptions,
+    near: &[Effect],
+    shape: Noise,
+) -> Vec<Option<Vec<Effect>>> {
+    let idx: Vec<u64> = (0..options.stability_resamples as u64).collect();
+    // the resamples' own stream, apart from the replicas'
+    let seed = options.seed ^ 0x5ab1_1e5e_ed00_0001;
+    par_map(&idx, options.threads, |&b| {
+        let mut rng = Rng::for_trial(seed, b);
+        let q = Problem {
+            weights: Some(resample_weights(p.data, folds, &mut rng)),
+            ..p.clone()
+        };
+        let tr = evaluate_with(&q, Spec::trusted(), &trusted.fit.state, None).ok()?;
+        let mut o = options.clone();
+        o.candidates = near.to_vec();
+        let sel = two_phase(&q, &tr, folds, &o, 1, Mode::InSample, shape, 1).ok()?;
+
+        Some(sel.noise.current.spec.effects)
+    })
+}
+
+/// The trusted model fails on held-out data: held-out gap above 1, above `5 √(2/ν_ho)` and above
+/// four times the in-sample excess.
+fn held_out_failure(trusted: &Evaluated, chi2_dof_real: f64) -> bool {
+    let g = trusted.held_out.gap_trusted_noise;
+    let noise = math::sqrt(2.0 / trusted.held_out.dof.max(1.0));
+    let e_in = chi2_dof_real - 1.0;
+    g > 1.0 && g > 5.0 * noise && g > 4.0 * e_in.max(0.0)
+}
+
+/// The free parameters in the order they are given up when the stars cannot determine them:
+/// the highest-order distortion first, the principal point and the focal length last.
+const GIVE_UP: [&[Param]; 9] = [
+    &[Param::K3],
+    &[Param::S1, Param::S2],
+    &[Param::P1, Param::P2],
+    &[Param::K2],
+    &[Param::Fy],
+    &[Param::A1, Param::A2],
+    &[Param::K1],
+    &[Param::X0, Param::Y0],
+    &[Param::A3, Param::A7],
+];
+
+/// A smaller free set whose trusted model predicts held-out stars (held-out gap within the
+/// bounds of [`held_out_failure`]): parameters given up in the order of [`GIVE_UP`] (each held
+/// at its nominal value), the first set that passes; else the smallest tried.
+fn suggest_free(p: &Problem, trusted: &Evaluated, folds: &Folds) -> (Vec<Param>, f64) {
+    let mut free = p.free.clone();
+    let mut last = (free.clone(), trusted.held_out.gap_trusted_noise);
+    for group in GIVE_UP {
+        if !group.iter().any(|q| free.contains(q)) {
+            continue;
+        }
+        free.retain(|q| !group.contains(q));
+        let q = Problem::new(p.data, p.nominal, free.clone(), p.sigma0, p.ctx.site);
+        let mut init = trusted.fit.state.clone();
+        for g in group {
+            if p.nominal.has_param(*g) {
+                init.camera.set(*g, p.nominal.get(*g));
+            }
+        }
+        let Ok(ev) = evaluate(&q, Spec::trusted(), &init, folds) else {
+            continue;
+        };
+        last = (free.clone(), ev.held_out.gap_trusted_noise);
+        if !held_out_failure(&ev, ev.fit.chi2 / ev.fit.dof()) {
+            break;
+        }
+    }
+    last
+}
+
 /// Diagnoses the gap between `data` and the trusted simulation (`nominal` camera, `options`).
 pub fn diagnose(
     nominal: &Camera,
@@ -771,6 +1370,24 @@ pub fn diagnose(
         return Err(Error::InvalidParameter {
             name: "noise_px",
             reason: "the trusted centroid noise must be positive",
+        });
+    }
+    if options.n_sim > MAX_REPLICAS {
+        return Err(Error::InvalidParameter {
+            name: "n_sim",
+            reason: "at most 10000 replicas",
+        });
+    }
+    if options.stability_resamples > MAX_RESAMPLES {
+        return Err(Error::InvalidParameter {
+            name: "stability_resamples",
+            reason: "at most 10000 resamples",
+        });
+    }
+    if !(options.stability_threshold >= 0.0 && options.stability_threshold <= 1.0) {
+        return Err(Error::InvalidParameter {
+            name: "stability_threshold",
+            reason: "a fraction in [0, 1]",
         });
     }
     nominal.validate()?;
@@ -798,7 +1415,7 @@ pub fn diagnose(
     let k = options.folds.max(2);
     let nf = data.frames.len();
     let unknowns = 3 * nf + free.len() + 4;
-    let needed = if nf >= 4 {
+    let needed = if nf >= MIN_FRAMES_BY_FRAME {
         unknowns
     } else {
         (unknowns * k).div_ceil(k - 1)
@@ -809,22 +1426,20 @@ pub fn diagnose(
             got: data.n_stars(),
         });
     }
-    let ctx = data.context(&nominal, &free, options.site);
-    let nominal = &nominal;
-    let p = Problem {
-        data,
-        nominal: *nominal,
-        free,
-        sigma0: options.noise_px,
-        ctx,
-    };
+    if nf < MIN_FRAMES_BY_FRAME && k > data.n_stars() {
+        return Err(Error::InvalidParameter {
+            name: "folds",
+            reason: "more folds than stars to hold out",
+        });
+    }
+    let p = Problem::new(data, nominal, free, options.noise_px, options.site);
     let folds = plan(data, options.folds);
     let init = trusted_start(&p)?.state;
     let trusted = evaluate(&p, Spec::trusted(), &init, &folds)?;
 
     // the gap
     let fit = &trusted.fit;
-    let dof = (2 * fit.n_inliers).saturating_sub(fit.n_unknowns).max(1);
+    let dof = fit.dof() as usize;
     let chi2_real = fit.sum_sq / (p.sigma0 * p.sigma0);
     let sims = replicas(&p, &trusted, options)?;
     let ns = sims.len().max(1) as f64;
@@ -837,9 +1452,11 @@ pub fn diagnose(
     let chi2_dof_real = chi2_real / dof as f64;
     let p_value = chi2_sf(chi2_real, dof as f64);
     let exceed = sims.iter().filter(|s| s.0 >= chi2_dof_real).count();
+    let omnibus = p_value < options.alpha;
     let mut gap = Gap {
-        significant: false,
-        omnibus_significant: p_value < options.alpha,
+        significant: omnibus,
+        omnibus_significant: omnibus,
+        effect_beyond_omnibus: false,
         chi2_dof_real,
         chi2_dof_sim: mean,
         chi2_dof_sim_std: math::sqrt(var),
@@ -847,15 +1464,15 @@ pub fn diagnose(
         dof,
         p_value,
         p_value_sim: (1 + exceed) as f64 / (sims.len() + 1) as f64,
-        rms_real_px: math::sqrt(fit.sum_sq / (2 * fit.n_inliers.max(1)) as f64),
+        rms_real_px: fit.rms_px(),
         rms_sim_px: sims.iter().map(|s| s.1).sum::<f64>() / ns,
-        interstar_real_arcsec: interstar(&p, &trusted.spec, &fit.state)?,
+        interstar_real_arcsec: interstar(&p, &fit.state)?,
         interstar_sim_arcsec: sims.iter().map(|s| s.2).sum::<f64>() / ns,
     };
 
     // where
     let trusted_residuals = engine::residuals(&p, &trusted.spec, &fit.state)?;
-    let breakdown = findings::breakdown(
+    let mut breakdown = findings::breakdown(
         data,
         &trusted_residuals
             .iter()
@@ -871,66 +1488,90 @@ pub fn diagnose(
         options.alpha,
     );
 
-    // which effect: greedy forward selection
-    let mut current = trusted.clone();
-    let mut rounds: Vec<Vec<Score>> = Vec::new();
-    let mut steps: Vec<Step> = Vec::new();
-    let gap_before = trusted.held_out.gap;
-    // a held-out gap below zero is residuals at (or, by chance, under) the noise: closed
-    let shrink = |g: f64| {
-        if gap_before > 0.0 {
-            1.0 - g.max(0.0) / gap_before
-        } else {
-            0.0
-        }
+    // does the trusted model predict held-out stars at all?
+    let overfit = if held_out_failure(&trusted, chi2_dof_real) {
+        let (suggested_free, suggested_held_out_gap) = suggest_free(&p, &trusted, &folds);
+        let ho = &trusted.held_out;
+        breakdown.findings.push(Finding {
+            kind: "held_out",
+            what: alloc::format!(
+                "the trusted model predicts held-out stars with chi2/nu = {:.3} while it fits its own with {:.3}: too many free parameters for these stars",
+                ho.gap_trusted_noise + 1.0,
+                chi2_dof_real
+            ),
+            value: ho.gap_trusted_noise,
+            z: (ho.gap_trusted_noise - chi2_dof_real.max(1.0) + 1.0)
+                / math::sqrt(2.0 / ho.dof.max(1.0)),
+            p_value: chi2_sf(ho.sum_sq / (p.sigma0 * p.sigma0), ho.dof.max(1.0)),
+            significant: true,
+        });
+        Some(Overfit {
+            held_out_gap: ho.gap_trusted_noise,
+            in_sample_gap: chi2_dof_real - 1.0,
+            suggested_free,
+            suggested_held_out_gap,
+        })
+    } else {
+        None
     };
-    let n_cand = options.candidates.len().max(1);
-    loop {
-        let cands: Vec<Effect> = options
-            .candidates
-            .iter()
-            .copied()
-            .filter(|e| !current.spec.effects.contains(e))
-            .collect();
-        if cands.is_empty() || current.spec.effects.len() >= options.max_effects {
-            break;
+
+    // which effect: structured effects, then the noise
+    let sel = two_phase(
+        &p,
+        &trusted,
+        &folds,
+        options,
+        options.threads,
+        Mode::Full,
+        Noise::isotropic(p.sigma0),
+        3,
+    )?;
+    let gap_before = trusted.held_out.gap;
+    let current = &sel.noise.current;
+    let mut steps: Vec<Step> = sel.structured.steps.clone();
+    steps.extend(sel.noise.steps.iter().cloned());
+    gap.effect_beyond_omnibus = !omnibus && !steps.is_empty();
+
+    // stability of each accepted effect on bootstrap resamples
+    let mut n_resamples = 0;
+    if !steps.is_empty() && options.stability_resamples >= MIN_RESAMPLES {
+        let rounds = sel.structured.rounds.iter().chain(&sel.noise.rounds);
+        let mut near: Vec<Effect> = Vec::new();
+        for r in rounds {
+            for s in r {
+                if s.skipped.is_none() && s.lrt_p < 1e-2 && !near.contains(&s.effect) {
+                    near.push(s.effect);
+                }
+            }
         }
-        let scores = par_map(&cands, options.threads, |&e| {
-            score(&p, &current, e, &folds, n_cand, options.alpha)
-        });
-        // the most probable model among those that pass: lowest BIC (fewer parameters win
-        // when two explain the data alike)
-        let best = scores
-            .iter()
-            .filter(|s| s.passes)
-            .min_by(|a, b| a.delta_bic.total_cmp(&b.delta_bic));
-        let alternatives: Vec<Effect> = best.map_or_else(Vec::new, |b| {
-            scores
-                .iter()
-                .filter(|s| s.passes && s.effect != b.effect && s.delta_bic - b.delta_bic < 2.0)
-                .map(|s| s.effect)
-                .collect()
-        });
-        let best = best.map(|s| s.effect);
-        rounds.push(scores);
-        let Some(e) = best else { break };
-        let spec = current.spec.with(e);
-        let init = State::extend(&current.fit.state, &current.spec, &spec, &p);
-        current = evaluate(&p, spec, &init, &folds)?;
-        steps.push(Step {
-            effect: e,
-            gap_after: current.held_out.gap,
-            shrink_fraction: shrink(current.held_out.gap),
-            held_out_rms_px: current.held_out.rms_px,
-            alternatives,
-        });
+        // in the library's order, so a resample's selection sees them as the main one does
+        near.sort();
+        // the resamples weight the structured fits with the noise shape found on all data
+        let shape = sel.noise.current.fit.state.noise;
+        let outs = stability(&p, &trusted, &folds, options, &near, shape);
+        let done: Vec<&Vec<Effect>> = outs.iter().flatten().collect();
+        n_resamples = done.len();
+        if n_resamples >= MIN_RESAMPLES {
+            // a noise level estimated by any noise effect supports centroid_noise, which the
+            // others contain
+            let supports = |v: &Vec<Effect>, e: Effect| {
+                v.contains(&e)
+                    || (e == Effect::CentroidNoise && v.iter().any(|x| !x.is_structured()))
+            };
+            for s in &mut steps {
+                let c = done.iter().filter(|v| supports(v, s.effect)).count();
+                let f = c as f64 / n_resamples as f64;
+                s.stability = Some(f);
+                s.tentative = f < options.stability_threshold;
+            }
+        }
     }
-    gap.significant = gap.omnibus_significant || !steps.is_empty();
+
     let params = current
         .spec
         .effects
         .iter()
-        .map(|&e| (e, params_of(&p, &current, e)))
+        .map(|&e| (e, params_of(&p, current, e)))
         .collect();
     let outliers = data
         .frames
@@ -945,37 +1586,66 @@ pub fn diagnose(
         })
         .collect();
     let final_residuals = engine::residuals(&p, &current.spec, &current.fit.state)?;
+    let shrink = |g: f64| {
+        if gap_before > 0.0 {
+            1.0 - g.max(0.0) / gap_before
+        } else {
+            0.0
+        }
+    };
+    let structured_ho = &sel.structured.current.held_out;
+    let shrink_structured =
+        (!sel.structured.steps.is_empty() && trusted.held_out.gap_trusted_noise > 0.0).then(|| {
+            1.0 - structured_ho.gap_trusted_noise.max(0.0) / trusted.held_out.gap_trusted_noise
+        });
+    // what is left: the RMS centroid error per axis of the final model over the trusted noise
+    let fdof = current.fit.dof();
+    let noise_excess = math::sqrt(current.fit.sum_sq / fdof) / p.sigma0;
     let verdict = Verdict {
         effects: current.spec.effects.clone(),
         gap_before,
         gap_after_held_out: current.held_out.gap,
         shrink_fraction: shrink(current.held_out.gap),
+        shrink_fraction_structured: shrink_structured,
         gap_noise: math::sqrt(2.0 / trusted.held_out.dof.max(1.0)),
         rms_before_px: trusted.held_out.rms_px,
         rms_after_px: current.held_out.rms_px,
+        tentative: steps
+            .iter()
+            .filter(|s| s.tentative)
+            .map(|s| s.effect)
+            .collect(),
         steps,
         params,
-        noise_px: current.fit.state.sigma,
+        noise_px: current.fit.state.noise.level(),
+        noise: current.fit.state.noise,
+        noise_excess,
+        noise_excess_sigma: noise_excess / math::sqrt(2.0 * fdof),
         outliers,
+        stability_resamples: n_resamples,
+        overfit,
     };
-    let (folds_by, nfold) = match &folds {
-        Folds::Frames(_, k) => ("frames", *k),
-        Folds::Stars(_, k) => ("stars", *k),
-    };
+    let mut effects_first: Vec<Score> = sel.structured.rounds.first().cloned().unwrap_or_default();
+    effects_first.extend(sel.noise.rounds.first().cloned().unwrap_or_default());
+    let mut rounds = sel.structured.rounds.clone();
+    rounds.extend(sel.noise.rounds.iter().cloned());
     Ok(Diagnosis {
         n_frames: data.frames.len(),
         n_stars: data.n_stars(),
-        folds_by,
-        folds: nfold,
+        folds_by: folds.by(),
+        folds: folds.k(),
         gap,
         breakdown,
-        effects: rounds.first().cloned().unwrap_or_default(),
+        effects: effects_first,
         rounds,
         verdict,
         trusted_camera: trusted.fit.state.camera,
         trusted_residuals,
         final_residuals,
-        context: ctx,
+        context: p.ctx,
+        trusted_noise_px: p.sigma0,
+        trusted_free: p.free.clone(),
+        stability_threshold: options.stability_threshold,
     })
 }
 
@@ -987,14 +1657,7 @@ mod tests {
 
     fn data(effects: Vec<(Effect, f64)>, n_frames: usize, noise: f64, seed: u64) -> Dataset {
         let cat = Catalog::bundled().unwrap();
-        let s = Scenario {
-            name: String::from("t"),
-            effects,
-            n_frames,
-            max_stars: 30,
-            noise_px: noise,
-            seed,
-        };
+        let s = Scenario::new("t", effects, n_frames, 30, noise, seed);
         inject::generate(&s, &cat).unwrap()
     }
 
@@ -1010,13 +1673,7 @@ mod tests {
         let d = data(vec![(Effect::ThinPrism, 2.5e-7)], 8, 0.0, 11);
         let cam = inject::suite_camera();
         let free = inject::SUITE_FREE.to_vec();
-        let p = Problem {
-            data: &d,
-            nominal: cam,
-            free: free.clone(),
-            sigma0: 0.05,
-            ctx: d.context(&cam, &free, None),
-        };
+        let p = Problem::new(&d, cam, free, 0.05, None);
         let init = engine::initial_state(&p).unwrap();
         let spec = Spec::trusted().with(Effect::ThinPrism);
         let init = State::extend(&init, &Spec::trusted(), &spec, &p);
@@ -1150,14 +1807,14 @@ mod refraction_tests {
     #[test]
     fn refraction_finds_the_site_latitude_and_a_known_site_fits_only_the_constant() {
         let cat = Catalog::bundled().unwrap();
-        let s = Scenario {
-            name: String::from("r"),
-            effects: alloc::vec![(Effect::AtmosphericRefraction, 1.0)],
-            n_frames: 12,
-            max_stars: 40,
-            noise_px: 0.05,
-            seed: 51,
-        };
+        let s = Scenario::new(
+            "r",
+            alloc::vec![(Effect::AtmosphericRefraction, 1.0)],
+            12,
+            40,
+            0.05,
+            51,
+        );
         let d = inject::generate(&s, &cat).unwrap();
         let cam = inject::suite_camera();
         let mut o = DiagnoseOptions::new(0.05, inject::SUITE_FREE.to_vec());

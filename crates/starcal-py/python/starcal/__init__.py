@@ -303,7 +303,8 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
              camera: Union[str, "os.PathLike[str]", Camera],
              noise_px: Optional[float] = None, free: Sequence[str] = (),
              effects: Sequence[str] = (), folds: int = 5, alpha: float = 1e-4,
-             threads: int = 0, report: Optional[str] = None) -> Dict[str, Any]:
+             threads: int = 0, report: Optional[str] = None,
+             stability: int = 20) -> Dict[str, Any]:
     """Sim-to-real gap diagnosis, the same as ``starcal diagnose --json``.
 
     ``obs`` is an OBS.csv path, or a mapping of (N,) arrays with ``frame`` (labels),
@@ -315,10 +316,16 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
     Returns the JSON object as a dict (``gap``, ``where``, ``effects``, ``verdict``, ...) plus
     ``arrays``: per star ``frame`` (index into ``frame_labels``), ``x_px``, ``y_px``, ``mag``,
     ``temp_c`` and the residuals ``residual_trusted_px`` / ``residual_final_px`` (N, 2).
-    ``report`` writes the HTML report there.
+    ``verdict["summary"]`` says it in words; ``verdict["shrink_fraction_structured"]`` is the
+    share of the held-out gap the structured effects close at the trusted noise and
+    ``verdict["noise_excess"]`` (with ``noise_excess_sigma``) the centroid noise left over the
+    trusted one. ``stability`` bootstrap resamples measure each accepted effect's stability
+    (``verdict["steps"][i]["stability"]``; below 0.8 the effect is listed in
+    ``verdict["tentative"]``); 0 skips them. ``report`` writes the HTML report there.
     """
     kw = dict(free=list(free), effects=list(effects), folds=int(folds), alpha=float(alpha),
-              threads=int(threads), report=None if report is None else str(report))
+              threads=int(threads), report=None if report is None else str(report),
+              stability=int(stability))
     if isinstance(obs, Mapping):
         if isinstance(camera, Camera):
             cam = camera
