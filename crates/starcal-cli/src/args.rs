@@ -155,6 +155,10 @@ pub enum Command {
         /// Use every star as given: no screening or gating of wrong identifications.
         #[arg(long)]
         no_robust: bool,
+        /// Also cross-validate: leave one frame out (its attitude refitted with the camera held)
+        /// or one star out, and report the held-out RMS per axis and 2-D, and per fold.
+        #[arg(long, value_name = "frames|stars")]
+        cross_validate: Option<String>,
     },
     /// QUEST attitude of every frame.
     Attitude {

@@ -108,8 +108,22 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             json,
             write_camera,
             no_robust,
+            cross_validate,
         } => {
             let (o, cf) = load(&obs, &camera, model)?;
+            let hold_out = cross_validate
+                .as_deref()
+                .map(|v| {
+                    calib::HoldOut::from_name(v.trim()).ok_or_else(|| Error::Input {
+                        file: String::from("(command line)"),
+                        line: 0,
+                        field: String::from("--cross-validate"),
+                        message: format!("'{v}' is not frames or stars"),
+                    })
+                })
+                .transpose()?;
+            let all_frames = o.frames();
+            let o_all = o.clone();
             let mut opts = CalibOptions::all_free(&cf.camera);
             opts.formulation = match formulation {
                 FormulationArg::Rodrigues => Formulation::Rodrigues,
@@ -173,6 +187,13 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             }
             .map_err(|e| in_file(&obs, e))?;
             rep.rejected = rejected;
+            let cv = hold_out
+                .map(|by| {
+                    let robust = (!no_robust).then(calib::RobustOptions::default);
+                    calib::cross_validate(&cf.camera, &all_frames, &opts, robust.as_ref(), by)
+                        .map_err(|e| in_file(&obs, e))
+                })
+                .transpose()?;
             if let Some(path) = write_camera {
                 std::fs::write(&path, io::camera_to_toml(&rep.result.camera, cf.noise_px))
                     .map_err(|e| Error::Input {
@@ -183,9 +204,15 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     })?;
             }
             if json {
-                println!("{}", pretty(&rep.to_json(&o)));
+                let mut v = rep.to_json(&o);
+                v["cross_validation"] =
+                    cv.as_ref().map_or(Value::Null, |cv| cross_json(cv, &o_all));
+                println!("{}", pretty(&v));
             } else {
                 print!("{}", rep.to_text(&o));
+                if let Some(cv) = &cv {
+                    print!("{}", cross_text(cv, &o_all));
+                }
             }
             Ok(())
         }
@@ -908,6 +935,81 @@ fn wrap_report(nominal: &Camera, opts: &CalibOptions, r: calib::Report) -> Calib
         options: *opts,
         rejected: Vec::new(),
     }
+}
+
+/// JSON object of a cross-validation (`frame`: the input's frame label; `star`: the star's
+/// `star` column or its line, for leave-one-star-out).
+pub fn cross_json(cv: &calib::CrossValidation, o: &Observations) -> Value {
+    json!({
+        "by": cv.by.name(),
+        "n_stars": cv.n_stars,
+        "n_rejected": cv.n_rejected,
+        "rms_x_px": cv.rms_x_px,
+        "rms_y_px": cv.rms_y_px,
+        "rms_px": cv.rms_px,
+        "folds": cv.folds.iter().map(|f| {
+            let star = f.star.map(|i| {
+                let row = &o.rows[o.frame_rows[f.frame][i]];
+                json!({"star": row.star, "line": row.line})
+            });
+            json!({
+                "frame": label_json(&o.frame_labels[f.frame]),
+                "held_out_star": star,
+                "n_stars": f.n_stars,
+                "n_rejected": f.n_rejected,
+                "rms_x_px": f.rms_x_px,
+                "rms_y_px": f.rms_y_px,
+                "rms_px": f.rms_px,
+            })
+        }).collect::<Vec<_>>(),
+    })
+}
+
+/// The text table of a cross-validation.
+pub fn cross_text(cv: &calib::CrossValidation, o: &Observations) -> String {
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "\ncross-validation, leave one {} out: held-out RMS {:.4} px (x {:.4}, y {:.4}) over {} stars{}",
+        if cv.by == calib::HoldOut::Frames { "frame" } else { "star" },
+        cv.rms_px,
+        cv.rms_x_px,
+        cv.rms_y_px,
+        cv.n_stars,
+        if cv.n_rejected > 0 {
+            format!(", {} held-out stars rejected as wrong identifications", cv.n_rejected)
+        } else {
+            String::new()
+        }
+    );
+    let _ = writeln!(
+        t,
+        "{:<12} {:<14} {:>6} {:>9} {:>10} {:>10} {:>10}",
+        "frame", "held out", "stars", "rejected", "rms px", "rms x", "rms y"
+    );
+    for f in &cv.folds {
+        let held = f.star.map_or_else(
+            || String::from("frame"),
+            |i| {
+                let row = &o.rows[o.frame_rows[f.frame][i]];
+                row.star
+                    .clone()
+                    .unwrap_or_else(|| format!("line {}", row.line))
+            },
+        );
+        let _ = writeln!(
+            t,
+            "{:<12} {:<14} {:>6} {:>9} {:>10.4} {:>10.4} {:>10.4}",
+            o.frame_labels[f.frame],
+            held,
+            f.n_stars,
+            f.n_rejected,
+            f.rms_px,
+            f.rms_x_px,
+            f.rms_y_px
+        );
+    }
+    t
 }
 
 /// JSON object of metrics (names as in the CLI contract).

@@ -832,6 +832,66 @@ fn diagnose_another_sensor() {
     }
 }
 
+/// `calibrate --cross-validate`: leave-one-star-out on the single ZY-3 frame, leave-one-frame-out
+/// on a real group, and a clear error for anything else.
+#[test]
+fn calibrate_cross_validates() {
+    let r = root();
+    let (o, c) = (r.join("data/zy3/obs.csv"), r.join("data/zy3/camera.toml"));
+    let (o, c) = (o.to_str().unwrap(), c.to_str().unwrap());
+    let (code, out, err) = run(&[
+        "calibrate",
+        o,
+        "--camera",
+        c,
+        "--json",
+        "--cross-validate",
+        "stars",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let cv = &v["cross_validation"];
+    assert_eq!(cv["by"], "stars");
+    assert_eq!(cv["folds"].as_array().unwrap().len(), 15);
+    let rms = cv["rms_px"].as_f64().unwrap();
+    // 15 stars, 9 unknowns: the held-out stars are predicted well beyond the fit's 0.12 px
+    assert!(
+        rms > v["metrics"]["after"]["rms_px"].as_f64().unwrap() && rms < 0.3,
+        "{rms}"
+    );
+    assert!(cv["folds"][0]["held_out_star"]["line"].is_number());
+    let (code, text, _) = run(&["calibrate", o, "--camera", c, "--cross-validate", "stars"]);
+    assert_eq!(code, 0);
+    assert!(
+        text.contains("cross-validation, leave one star out: held-out RMS"),
+        "{text}"
+    );
+    expect_error(
+        &["calibrate", o, "--camera", c, "--cross-validate", "frames"],
+        &["two or more frames"],
+    );
+    expect_error(
+        &["calibrate", o, "--camera", c, "--cross-validate", "folds"],
+        &["--cross-validate", "folds"],
+    );
+    let g = r.join("data/real/openstartracker/sci");
+    let (go, gc) = (g.join("obs.csv"), g.join("camera.toml"));
+    let (code, out, err) = run(&[
+        "calibrate",
+        go.to_str().unwrap(),
+        "--camera",
+        gc.to_str().unwrap(),
+        "--json",
+        "--cross-validate",
+        "frames",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["cross_validation"]["folds"].as_array().unwrap().len(), 18);
+    assert_eq!(v["cross_validation"]["n_stars"], 210);
+    assert!(v["cross_validation"]["folds"][0]["held_out_star"].is_null());
+}
+
 /// The diagnosis of a real camera group gives the same JSON bit for bit whatever the number of
 /// threads (the replicas, the candidates and the stability resamples run in parallel).
 #[test]

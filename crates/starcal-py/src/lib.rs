@@ -476,6 +476,10 @@ struct CalData {
     rejected: Vec<usize>,
     /// Stars used in each calibrated frame.
     n_stars: Vec<usize>,
+    /// The cross-validation, if asked for (folds numbered as the input frames).
+    cross: Option<calib::CrossValidation>,
+    /// Label of every input frame (the folds' frames).
+    all_labels: Vec<i64>,
 }
 
 enum CalState {
@@ -486,7 +490,7 @@ enum CalState {
 }
 
 /// The fields of a [`PyCalibration`], in the order of `to_dict()`.
-const CAL_FIELDS: [&str; 17] = [
+const CAL_FIELDS: [&str; 18] = [
     "camera",
     "params",
     "sigma",
@@ -504,13 +508,14 @@ const CAL_FIELDS: [&str; 17] = [
     "iterations",
     "converged",
     "rejected",
+    "cross_validation",
 ];
 
 /// The result of a calibration; metric dicts have the keys of the CLI's `metrics`.
 ///
-/// The fields stay Rust values until read: turning all seventeen (four arrays, four dicts) into
-/// Python objects costs about 5 µs, more than the rest of the call's overhead, and most callers
-/// read a few. Each read builds a new object (keep it in a variable inside loops).
+/// The fields stay Rust values until read: turning all eighteen (four arrays, four dicts, the
+/// optional cross-validation) into Python objects costs about 5 µs, more than the rest of the
+/// call's overhead, and most callers read a few. Each read builds a new object (keep it in a variable inside loops).
 #[pyclass(frozen, module = "starcal._starcal", name = "CalibrationResult")]
 pub struct PyCalibration {
     state: CalState,
@@ -590,6 +595,10 @@ impl PyCalibration {
             "iterations" => r.iterations.into_bound_py_any(py),
             "converged" => r.converged.into_bound_py_any(py),
             "rejected" => d.rejected.as_slice().into_bound_py_any(py),
+            "cross_validation" => match &d.cross {
+                None => Ok(py.None().into_bound(py)),
+                Some(cv) => Ok(cross_dict(py, cv, &d.all_labels)?.into_any()),
+            },
             _ => Err(PyAttributeError::new_err(name.to_owned())),
         }
     }
@@ -682,6 +691,14 @@ impl PyCalibration {
     fn rejected<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         self.field(py, "rejected")
     }
+    /// The cross-validation asked for with `cross_validate` (else None): `by`, the pooled
+    /// held-out `rms_px`, `rms_x_px`, `rms_y_px`, `n_stars`, `n_rejected`, and per fold the
+    /// arrays `frame`, `star` (-1 by frame), `n_stars`, `n_rejected`, `rms_px`, `rms_x_px`,
+    /// `rms_y_px` (pixels).
+    #[getter]
+    fn cross_validation<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "cross_validation")
+    }
 
     /// All fields in a dict.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
@@ -732,8 +749,54 @@ impl PyCalibration {
     }
 }
 
+/// The `cross_validation` dict of a [`PyCalibration`].
+fn cross_dict<'py>(
+    py: Python<'py>,
+    cv: &calib::CrossValidation,
+    labels: &[i64],
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("by", cv.by.name())?;
+    d.set_item("n_stars", cv.n_stars)?;
+    d.set_item("n_rejected", cv.n_rejected)?;
+    d.set_item("rms_px", cv.rms_px)?;
+    d.set_item("rms_x_px", cv.rms_x_px)?;
+    d.set_item("rms_y_px", cv.rms_y_px)?;
+    let col = |f: &dyn Fn(&calib::cross::Fold) -> f64| {
+        cv.folds
+            .iter()
+            .map(f)
+            .collect::<Vec<f64>>()
+            .into_pyarray(py)
+    };
+    let folds = PyDict::new(py);
+    folds.set_item(
+        "frame",
+        cv.folds
+            .iter()
+            .map(|f| labels[f.frame])
+            .collect::<Vec<i64>>()
+            .into_pyarray(py),
+    )?;
+    folds.set_item(
+        "star",
+        cv.folds
+            .iter()
+            .map(|f| f.star.map_or(-1, |i| i as i64))
+            .collect::<Vec<i64>>()
+            .into_pyarray(py),
+    )?;
+    folds.set_item("n_stars", col(&|f| f.n_stars as f64))?;
+    folds.set_item("n_rejected", col(&|f| f.n_rejected as f64))?;
+    folds.set_item("rms_px", col(&|f| f.rms_px))?;
+    folds.set_item("rms_x_px", col(&|f| f.rms_x_px))?;
+    folds.set_item("rms_y_px", col(&|f| f.rms_y_px))?;
+    d.set_item("folds", folds)?;
+    Ok(d)
+}
+
 /// calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera, fix=(), formulation="rodrigues",
-/// solver="lm", temp_c=None, free=(), robust=True) -> CalibrationResult
+/// solver="lm", temp_c=None, free=(), robust=True, cross_validate=None) -> CalibrationResult
 ///
 /// Batch calibration (seed 001): one attitude per frame label, shared camera parameters.
 ///
@@ -742,10 +805,13 @@ impl PyCalibration {
 /// ``camera`` is the nominal camera (starting point; holds the fixed values). ``fix`` holds
 /// parameters, ``free`` adds ones beyond the model's default set (e.g. ``a4, a5, a6``).
 /// ``robust`` (default) screens and gates wrong identifications; their input row indices are
-/// in ``rejected`` (like ``starcal calibrate``; ``robust=False`` is ``--no-robust``). Any
-/// array-like is accepted; contiguous int64 / float64 arrays are read without conversion.
+/// in ``rejected`` (like ``starcal calibrate``; ``robust=False`` is ``--no-robust``).
+/// ``cross_validate="frames"`` (or ``"stars"``) also leaves one frame (star) out at a time,
+/// refitting the held-out frame's attitude with the camera held, like ``starcal calibrate
+/// --cross-validate``: ``cross_validation`` has the held-out RMS in pixels. Any array-like is
+/// accepted; contiguous int64 / float64 arrays are read without conversion.
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None, cross_validate=None))]
 fn calibrate(
     py: Python<'_>,
     frame: &Bound<'_, PyAny>,
@@ -760,8 +826,18 @@ fn calibrate(
     temp_c: Option<&Bound<'_, PyAny>>,
     free: Option<&Bound<'_, PyAny>>,
     robust: Option<&Bound<'_, PyAny>>,
+    cross_validate: Option<&str>,
 ) -> PyResult<PyCalibration> {
     let robust = robust.map_or(Ok(true), PyAnyMethods::is_truthy)?;
+    let hold_out = cross_validate
+        .map(|v| {
+            calib::HoldOut::from_name(v).ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "cross_validate must be 'frames', 'stars' or None, got '{v}'"
+                ))
+            })
+        })
+        .transpose()?;
     let fix = fix
         .map(|f| names("fix", f))
         .transpose()?
@@ -833,6 +909,14 @@ fn calibrate(
         }
     }
     let calib::Grouped { labels, frames, .. } = &grouped;
+    let cross = |robust: bool| -> Result<Option<calib::CrossValidation>, Error> {
+        hold_out
+            .map(|by| {
+                let ro = calib::RobustOptions::default();
+                calib::cross_validate(&nominal, frames, &opts, robust.then_some(&ro), by)
+            })
+            .transpose()
+    };
     let data = py
         .detach(|| -> Result<CalData, Error> {
             if robust {
@@ -850,6 +934,8 @@ fn calibrate(
                     rejected: grouped.flagged_rows(&rob.rejected),
                     n_stars: accepted.iter().map(|f| f.stars.len()).collect(),
                     report: calib::report_from(&nominal, &accepted, rob.result)?,
+                    cross: cross(true)?,
+                    all_labels: labels.clone(),
                 })
             } else {
                 Ok(CalData {
@@ -857,6 +943,8 @@ fn calibrate(
                     labels: labels.clone(),
                     rejected: Vec::new(),
                     n_stars: frames.iter().map(|f| f.stars.len()).collect(),
+                    cross: cross(false)?,
+                    all_labels: labels.clone(),
                 })
             }
         })

@@ -325,7 +325,7 @@ def test_every_object_pickles_and_continues_bit_for_bit():
     back = pickle.loads(pickle.dumps(r))
     assert isinstance(back, starcal.CalibrationResult)
     d, e = r.to_dict(), back.to_dict()
-    assert d.keys() == e.keys() and len(d) == 17
+    assert d.keys() == e.keys() and len(d) == 18
     for k in d:
         if isinstance(d[k], np.ndarray):
             assert np.array_equal(d[k], e[k]), k
@@ -463,6 +463,31 @@ def test_diagnose_real_group_matches_cli_bit_for_bit():
         out = subprocess.run([str(_cli()), "diagnose", str(obs), "--camera", str(cam), "--json"],
                              capture_output=True, check=True, text=True)
         assert json.loads(out.stdout) == d
+
+
+def test_calibrate_cross_validation_matches_cli():
+    obs = ROOT / "data/real/openstartracker/xmas/obs.csv"
+    cam = ROOT / "data/real/openstartracker/xmas/camera.toml"
+    r = starcal.calibrate_file(str(obs), str(cam), cross_validate="frames")
+    cv = r.cross_validation
+    assert cv["by"] == "frames" and cv["n_stars"] == 123
+    assert cv["folds"]["rms_px"].shape == (9,) and (cv["folds"]["star"] == -1).all()
+    # held-out stars are predicted worse than the fitted ones
+    assert cv["rms_px"] > r.after["rms_px"]
+    assert cv["rms_px"] ** 2 == pytest.approx(cv["rms_x_px"] ** 2 + cv["rms_y_px"] ** 2)
+    assert starcal.calibrate_file(str(obs), str(cam)).cross_validation is None
+    with pytest.raises(ValueError, match="cross_validate"):
+        starcal.calibrate_file(str(obs), str(cam), cross_validate="folds")
+    if _cli().exists():
+        out = subprocess.run([str(_cli()), "calibrate", str(obs), "--camera", str(cam), "--json",
+                              "--cross-validate", "frames"], capture_output=True, check=True, text=True)
+        j = json.loads(out.stdout)["cross_validation"]
+        assert j["rms_px"] == cv["rms_px"] and j["n_stars"] == cv["n_stars"]
+        np.testing.assert_array_equal([f["rms_px"] for f in j["folds"]], cv["folds"]["rms_px"])
+    # one frame: leave one star out
+    zy = starcal.calibrate_file(str(ROOT / "data/zy3/obs.csv"), str(ROOT / "data/zy3/camera.toml"),
+                                cross_validate="stars")
+    assert zy.cross_validation["folds"]["star"].tolist() == list(range(15))
 
 
 def test_diagnose_bad_input():

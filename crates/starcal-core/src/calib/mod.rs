@@ -46,12 +46,14 @@
 //! covariance uses `σ̂² = vᵀv / (2n - u)`, which is unbiased for isotropic centroid noise.
 
 mod columns;
+pub mod cross;
 mod metrics;
 pub mod robust;
 
 pub use columns::{Columns, Grouped};
 
 pub(crate) use columns::off_detector;
+pub use cross::{cross_validate, CrossValidation, HoldOut};
 pub use metrics::{interstar_errors, metrics, pairs, residuals, scale_ratio, Metrics, Residual};
 pub(crate) use metrics::{scale_mismatch, SCALE_BAND};
 pub use robust::{calibrate_robust, RobustOptions, RobustResult};

@@ -26,7 +26,13 @@
 //! differences in the tests.
 //!
 //! Non-square pixels: `fy` is a separate parameter when [`Camera::square_pixels`] is false;
-//! otherwise `fy = fx = f` and derivatives with respect to `f` include both.
+//! otherwise `fy = fx = f` and derivatives with respect to `f` include both. A lens distorts in
+//! field angle, not in pixels: with `fy ≠ fx` the pixel offset's radius is elliptical in field
+//! angle, so the lens models ([`Model::Radial3`], [`Model::Brown`]) work on the
+//! angle-proportional offset `d' = (dx, dy fx/fy)` (x-pixel units) and scale the y component back,
+//! `e = (e'x, e'y fy/fx)` ([`Camera::undistort_offset_scaled`]); their coefficients are those of a
+//! square-pixel lens of focal length `fx`. With square pixels the scaling is skipped, so results
+//! are bit for bit those of the plain model.
 
 pub mod angle;
 pub mod brown;
@@ -454,6 +460,61 @@ impl Camera {
         }
     }
 
+    /// The ratio `q = fx/fy` of angle-proportional to raw y offsets, when the lens model needs
+    /// it (non-square pixels and a lens model with distortion).
+    fn aspect(&self) -> Option<f64> {
+        (!self.square_pixels && matches!(self.model, Model::Radial3 | Model::Brown))
+            .then(|| self.fx() / self.fy())
+    }
+
+    /// [`Camera::undistort_offset`] on the angle-proportional offset (non-square pixels, see the
+    /// module docs), with `∂e/∂q` (`q = fx/fy`; zero for square pixels).
+    #[allow(clippy::inline_always, clippy::type_complexity)]
+    #[inline(always)]
+    pub fn undistort_offset_scaled(
+        &self,
+        d: Vec2,
+    ) -> Result<(Vec2, Matrix2<f64>, SMatrix<f64, 2, 7>, Vec2), Error> {
+        self.in_angle_units(d, |x| self.undistort_offset(x))
+    }
+
+    /// [`Camera::distort_offset`] on the angle-proportional ideal offset (non-square pixels, see
+    /// the module docs), with `∂d/∂q` (`q = fx/fy`; zero for square pixels).
+    #[allow(clippy::type_complexity)]
+    pub fn distort_offset_scaled(
+        &self,
+        e: Vec2,
+    ) -> Result<(Vec2, Matrix2<f64>, SMatrix<f64, 2, 7>, Vec2), Error> {
+        self.in_angle_units(e, |x| self.distort_offset(x))
+    }
+
+    /// An offset map `w = M(v)` with its Jacobians (`∂w/∂v`, `∂w/∂(k1..s2)`) applied in
+    /// angle-proportional units, `w = S⁻¹ M(S v)`, `S = diag(1, q)`: `∂w/∂v = S⁻¹ J S`,
+    /// `∂w/∂c = S⁻¹ C`, `∂w/∂q = S⁻¹ J (0, v_y) - (0, w'_y/q²)`. Without a `q` (square pixels)
+    /// the map itself, with `∂w/∂q = 0`.
+    #[allow(clippy::inline_always, clippy::type_complexity)]
+    #[inline(always)]
+    fn in_angle_units(
+        &self,
+        v: Vec2,
+        map: impl Fn(Vec2) -> Result<(Vec2, Matrix2<f64>, SMatrix<f64, 2, 7>), Error>,
+    ) -> Result<(Vec2, Matrix2<f64>, SMatrix<f64, 2, 7>, Vec2), Error> {
+        let Some(q) = self.aspect() else {
+            let (w, j, c) = map(v)?;
+            return Ok((w, j, c, Vec2::zeros()));
+        };
+        let (wp, j, c) = map(Vec2::new(v.x, q * v.y))?;
+        let w = Vec2::new(wp.x, wp.y / q);
+        let dw_dv = Matrix2::new(j[(0, 0)], q * j[(0, 1)], j[(1, 0)] / q, j[(1, 1)]);
+        let mut dw_dc = c;
+        for k in 0..7 {
+            dw_dc[(1, k)] /= q;
+        }
+        let jv = j.column(1) * v.y;
+        let dw_dq = Vec2::new(jv.x, jv.y / q - wp.y / (q * q));
+        Ok((w, dw_dv, dw_dc, dw_dq))
+    }
+
     /// Observed offset from an ideal offset, with `∂d/∂e` and `∂d/∂(k1..s2)` (7 columns).
     pub fn distort_offset(
         &self,
@@ -485,6 +546,9 @@ impl Camera {
             return Ok(self.angle_pixel_to_vector(px, false).s);
         }
         let d = px - self.principal_point();
+        // angle-proportional offsets for non-square pixels (module docs)
+        let q = self.aspect();
+        let d = q.map_or(d, |q| Vec2::new(d.x, q * d.y));
         let e = match self.model {
             Model::Radial3 => {
                 let k = self.radial_k();
@@ -494,6 +558,7 @@ impl Camera {
             Model::Brown => brown::undistort(d, &self.brown_c())?,
             _ => d,
         };
+        let e = q.map_or(e, |q| Vec2::new(e.x, e.y / q));
         let w = Vec3::new(-e.x / self.fx(), -e.y / self.fy(), 1.0);
         Ok(w / w.norm())
     }
@@ -525,7 +590,13 @@ impl Camera {
         }
         let (fx, fy) = (self.fx(), self.fy());
         let d = px - self.principal_point();
-        let (e, de_dd, de_dc) = self.undistort_offset(d)?;
+        // (the square-pixel path calls the plain model: this is the calibration's per-star loop)
+        let (e, de_dd, de_dc, de_dq) = if self.aspect().is_some() {
+            self.undistort_offset_scaled(d)?
+        } else {
+            let (e, de_dd, de_dc) = self.undistort_offset(d)?;
+            (e, de_dd, de_dc, Vec2::zeros())
+        };
         let w = Vec3::new(-e.x / fx, -e.y / fy, 1.0);
         let n = w.norm();
         let s = w / n;
@@ -534,11 +605,18 @@ impl Camera {
         let c0 = (Vec3::x() - s * s.x) / n;
         let c1 = (Vec3::y() - s * s.y) / n;
         let ds_de = Matrix3x2::from_columns(&[c0 * (-1.0 / fx), c1 * (-1.0 / fy)]);
+        // non-square pixels: e also depends on q = fx/fy (∂q/∂fx = 1/fy, ∂q/∂fy = -q/fy)
+        let (mut dfx, mut dfy) = (c0 * (e.x / (fx * fx)), c1 * (e.y / (fy * fy)));
+        if !self.square_pixels {
+            let ds_dq = ds_de * de_dq;
+            dfx += ds_dq / fy;
+            dfy -= ds_dq * (fx / (fy * fy));
+        }
         Ok(VectorPartials {
             s,
             ds_dpx: ds_de * de_dd,
-            dfx: c0 * (e.x / (fx * fx)),
-            dfy: c1 * (e.y / (fy * fy)),
+            dfx,
+            dfy,
             square: self.square_pixels,
             g: ds_de,
             h: de_dc,
@@ -581,15 +659,19 @@ impl Camera {
             dpx_dp: SMatrix::zeros(),
         };
         if !jac {
+            // angle-proportional offsets for non-square pixels (module docs)
+            let q = self.aspect();
+            let e = q.map_or(e, |q| Vec2::new(e.x, q * e.y));
             let d = match self.model {
                 Model::Radial3 => radial3::distort(e, &self.radial_k())?,
                 Model::Brown => brown::distort(e, &self.brown_c()).0,
                 _ => e,
             };
+            let d = q.map_or(d, |q| Vec2::new(d.x, d.y / q));
             out.px = pp + d;
             return Ok(out);
         }
-        let (d, dd_de, dd_dc) = self.distort_offset(e)?;
+        let (d, dd_de, dd_dc, dd_dq) = self.distort_offset_scaled(e)?;
         out.px = pp + d;
         let de_ds = Matrix2x3::new(
             -fx * iz,
@@ -600,8 +682,13 @@ impl Camera {
             fy * s.y * iz * iz,
         );
         out.dpx_ds = dd_de * de_ds;
-        let dfx = dd_de.column(0) * (e.x / fx);
-        let dfy = dd_de.column(1) * (e.y / fy);
+        let mut dfx = dd_de.column(0) * (e.x / fx);
+        let mut dfy = dd_de.column(1) * (e.y / fy);
+        if !self.square_pixels {
+            // d also depends on q = fx/fy
+            dfx += dd_dq / fy;
+            dfy -= dd_dq * (fx / (fy * fy));
+        }
         if self.square_pixels {
             out.dpx_dp.set_column(Param::F.index(), &(dfx + dfy));
         } else {
@@ -894,6 +981,49 @@ mod tests {
                 let fd = (g(&cam, &a) - g(&cam, &b)) / (2.0 * h);
                 let an = jp.dpx_ds.column(i).into_owned();
                 prop_assert!((fd - an).norm() <= 1e-6 * an.norm() + 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn non_square_pixels_distort_in_field_angle() {
+        // fy/fx = 0.52 (an on-orbit head): a radial lens moves a star at the same field angle by
+        // the same angle along x and along y, and the round trip and Jacobians hold
+        for model in [Model::Radial3, Model::Brown] {
+            let mut cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, model)
+                .with(Param::K1, 3e-8)
+                .with(Param::K2, -2e-14);
+            cam.square_pixels = false;
+            cam.set(Param::Fy, 0.52 * 2886.5);
+            let theta = 0.08_f64;
+            let (st, ct) = (theta.sin(), theta.cos());
+            let px = cam.vector_to_pixel(&Vec3::new(-st, 0.0, ct)).unwrap();
+            let py = cam.vector_to_pixel(&Vec3::new(0.0, -st, ct)).unwrap();
+            let ax = (px.x - 512.0) / cam.fx();
+            let ay = (py.y - 512.0) / cam.fy();
+            assert!((ax - ay).abs() < 1e-14, "{model:?}: {ax} {ay}");
+            assert!((ax - theta.tan()).abs() > 1e-5, "{model:?}: distorted");
+            for (x, y) in [(10.0, 1000.0), (900.0, 40.0), (512.0, 700.0)] {
+                let p = Vec2::new(x, y);
+                let s = cam.pixel_to_vector(&p).unwrap();
+                assert!((cam.vector_to_pixel(&s).unwrap() - p).norm() < 1e-9);
+                let j = cam.pixel_to_vector_jac(&p).unwrap();
+                let jp = cam.vector_to_pixel_jac(&s).unwrap();
+                for q in [Param::F, Param::Fy, Param::K1] {
+                    let v = cam.get(q);
+                    let h = if q == Param::K1 { 1e-12 } else { 1e-4 * v };
+                    let (mut a, mut b) = (cam, cam);
+                    a.set(q, v + h);
+                    b.set(q, v - h);
+                    let fd = (a.pixel_to_vector(&p).unwrap() - b.pixel_to_vector(&p).unwrap())
+                        / (2.0 * h);
+                    let an = j.ds_dp.column(q.index()).into_owned();
+                    assert!((fd - an).norm() < 1e-6 * an.norm(), "{q:?}: {fd} {an}");
+                    let fd2 = (a.vector_to_pixel(&s).unwrap() - b.vector_to_pixel(&s).unwrap())
+                        / (2.0 * h);
+                    let an2 = jp.dpx_dp.column(q.index()).into_owned();
+                    assert!((fd2 - an2).norm() < 1e-6 * an2.norm(), "{q:?}: {fd2} {an2}");
+                }
             }
         }
     }

@@ -12,7 +12,7 @@
 //! | `thin_prism` | `s1, s2` (px⁻¹) | `(s1 r², s2 r²)`, seed 000 eq. 4 |
 //! | `radial_high_order` | `k` | `d r^(2m)`, `m` one above the highest radial term the trusted model frees (seed 001 eq. 4) |
 //! | `detector_tilt` | `tau_x, tau_y` (rad) | `d (tau_x dx + tau_y dy) / f`: first order of a tilted image plane |
-//! | `pixel_scale_asymmetry` | `e` | `(0, e dy)`: `fy = f (1 + e)` |
+//! | `pixel_scale_asymmetry` | `e` | `(0, e dy)` on the observed offset: the observed y offset is the camera's over `1 - e`, so `fy/fx = 1/(1 - e)` (`≈ 1 + e`; reported as `fy_over_fx`) |
 //! | `thermal_focal` | `c` (1/°C) [, `s0`] | `c ΔT d` [+ `s0 d`]: focal length `f (1 + s0 + c ΔT)` |
 //! | `thermal_principal_point` | `ax, ay` (px/°C) [, `dx0, dy0` (px)] | `(ax, ay) ΔT` [+ `(dx0, dy0)`] |
 //! | `thermal_distortion` | `c` (px⁻²/°C) [, `dk1`] | `c ΔT r² d` [+ `dk1 r² d`]: `k1 + dk1 + c ΔT` |
@@ -175,6 +175,9 @@ pub struct Context {
     pub n_time: usize,
     /// Number of frames.
     pub n_frames: usize,
+    /// `fx/fy` of the nominal camera (1 for square pixels): the lens terms are radial in
+    /// `(dx, dy fx/fy)`.
+    pub aspect: f64,
     /// Power `m` of the `r^(2m)` term of `radial_high_order`.
     pub radial_power: u32,
     /// The trusted model holds `f` fixed: `thermal_focal` also has a static scale term.
@@ -397,12 +400,47 @@ impl Effect {
     /// effect's basis) into `out`; returns the number of columns written.
     pub fn basis(self, ctx: &Context, px: &Vec2, at: &At, out: &mut [Vec2; 4]) -> usize {
         let (temp_c, mag) = (at.temp_c, at.mag);
+        // the offset in angle-proportional units (x pixels; y scaled by fx/fy for non-square
+        // pixels), where a lens term is radial
+        let q = ctx.aspect;
         let dx = px.x - ctx.x0;
-        let dy = px.y - ctx.y0;
+        let dy = (px.y - ctx.y0) * q;
         let d = Vec2::new(dx, dy);
         let r2 = dx * dx + dy * dy;
         let dt = temp_c.map_or(0.0, |t| t - ctx.t_mean);
         let dm = mag.map_or(0.0, |m| m - ctx.m_mean);
+        let n = self.basis_angle(ctx, px, at, d, r2, dt, dm, out);
+        if q != 1.0 {
+            // back to pixels: the y displacement of a term in field angle is fy/fx of it; the
+            // pixel-space terms (phase bias, principal point and magnitude shifts) stay
+            let first = match self {
+                Effect::PixelPhaseBias | Effect::ThermalPrincipalPoint => n,
+                Effect::CentroidMagnitudeBias => 2,
+                _ => 0,
+            };
+            for b in out.iter_mut().take(n).skip(first) {
+                b.y /= q;
+            }
+        }
+        n
+    }
+
+    /// [`Effect::basis`] in angle-proportional units: `d` the offset from the nominal principal
+    /// point, `r2 = |d|²`, `dt` and `dm` the temperature and magnitude offsets (`px` and `at` as
+    /// given to `basis`).
+    #[allow(clippy::too_many_arguments)]
+    fn basis_angle(
+        self,
+        ctx: &Context,
+        px: &Vec2,
+        at: &At,
+        d: Vec2,
+        r2: f64,
+        dt: f64,
+        dm: f64,
+        out: &mut [Vec2; 4],
+    ) -> usize {
+        let (dx, dy) = (d.x, d.y);
         match self {
             Effect::Decentering => {
                 out[0] = Vec2::new(3.0 * dx * dx + dy * dy, 2.0 * dx * dy);
@@ -586,6 +624,7 @@ mod tests {
             time_spread: 3600.0,
             n_time: 5,
             n_frames: 5,
+            aspect: 1.0,
             radial_power: 4,
             static_f: false,
             static_pp: true,

@@ -122,6 +122,11 @@ impl Dataset {
             time_spread: spread(&times),
             n_time: times.len(),
             n_frames: self.frames.len(),
+            aspect: if nominal.square_pixels {
+                1.0
+            } else {
+                nominal.fx() / nominal.fy()
+            },
             radial_power: effects::next_radial_power(nominal, free),
             // the angle model's a3 is its scale
             static_f: !free.contains(&Param::F) && !free.contains(&Param::A3),

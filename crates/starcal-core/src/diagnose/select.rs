@@ -685,6 +685,13 @@ fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEstimate> {
                 pe.sigma *= k;
             }
         }
+        Effect::PixelScaleAsymmetry => {
+            // the basis is on the observed offset: dy_obs (1 - e) = dy_camera
+            if let Some(e0) = out.first().cloned() {
+                let k = 1.0 - e0.value;
+                out.push(est("fy_over_fx", 1.0 / k, e0.sigma / (k * k)));
+            }
+        }
         Effect::FocalDriftTime => {
             for pe in &mut out {
                 if pe.name == "c" {
