@@ -205,8 +205,9 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             }
             if json {
                 let mut v = rep.to_json(&o);
-                v["cross_validation"] =
-                    cv.as_ref().map_or(Value::Null, |cv| cross_json(cv, &o_all));
+                if let Some(cv) = &cv {
+                    v["cross_validation"] = cross_json(cv, &o_all);
+                }
                 println!("{}", pretty(&v));
             } else {
                 print!("{}", rep.to_text(&o));
