@@ -464,6 +464,7 @@ pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
         })).collect::<Vec<_>>(),
         "effects": d.effects.iter().map(score_json).collect::<Vec<_>>(),
         "skipped": skipped,
+        "excluded": d.excluded,
         "rounds": d.rounds.iter().map(|r| r.iter().map(score_json).collect::<Vec<_>>()).collect::<Vec<_>>(),
         "verdict": {
             "summary": verdict_sentences(d),
@@ -569,6 +570,13 @@ pub fn diagnosis_text(d: &Diagnosis) -> String {
             "no significant gap (omnibus chi2 test)"
         }
     );
+    if !d.excluded.is_empty() {
+        let _ = writeln!(
+            t,
+            "left out as gross wrong identifications (catalog direction off the detector): {}",
+            d.excluded.join(", ")
+        );
+    }
     let mut w: Vec<_> = d
         .breakdown
         .findings

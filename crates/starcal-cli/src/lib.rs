@@ -160,6 +160,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 }
             }
             // wrong identifications: screened and gated, reported by frame, star and line
+            let mut rms_all = None;
             let (o, rejected, result) = if no_robust {
                 (o, Vec::new(), None)
             } else {
@@ -178,6 +179,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                         }
                     }
                 }
+                rms_all = Some((rob.rms_accepted_px, rob.rms_all_px));
                 (o.without(&rob.rejected), rejected, Some(rob.result))
             };
             // the robust fit is the calibration of the accepted stars: report it, do not redo it
@@ -185,8 +187,10 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 Some(r) => report_from(&cf.camera, &o, &opts, r),
                 None => calibrate_report(&cf.camera, &o, &opts),
             }
-            .map_err(|e| in_file(&obs, e))?;
+            .map_err(|e| in_obs(&obs, &o, e))?;
             rep.rejected = rejected;
+            rep.rms_accepted_all = rms_all;
+            rep.warnings = calib::fit_warnings(&rep.result, &rep.after, cf.noise_px);
             let cv = hold_out
                 .map(|by| {
                     let robust = (!no_robust).then(calib::RobustOptions::default);
@@ -788,6 +792,24 @@ pub fn simulate_csv(
     Ok((csv, tcsv))
 }
 
+/// [`in_file`], with an error of one star ([`Error::Star`]) on the star's line of `o`.
+pub(crate) fn in_obs(obs: &Path, o: &Observations, e: Error) -> Error {
+    match e {
+        Error::Star { frame, star, what } => {
+            match o.frame_rows.get(frame).and_then(|r| r.get(star)) {
+                Some(&i) => Error::Input {
+                    file: obs.display().to_string(),
+                    line: o.rows[i].line,
+                    field: String::from("ra_deg"),
+                    message: format!("frame '{}': {what}", o.frame_labels[frame]),
+                },
+                None => in_file(obs, e),
+            }
+        }
+        other => in_file(obs, other),
+    }
+}
+
 fn frame_err(obs: &Path, label: &str, e: &Error) -> Error {
     Error::Input {
         file: obs.display().to_string(),
@@ -895,6 +917,10 @@ pub struct CalibReport {
     pub options: CalibOptions,
     /// Rows left out as wrong identifications.
     pub rejected: Vec<io::ObsRow>,
+    /// With the robust screen: the 2-D RMS over the accepted stars and over all stars, pixels.
+    pub rms_accepted_all: Option<(f64, f64)>,
+    /// What the fit may hide ([`calib::fit_warnings`]).
+    pub warnings: Vec<String>,
 }
 
 /// Calibrates and evaluates before/after ([`calib::calibrate_report`]).
@@ -935,6 +961,8 @@ fn wrap_report(nominal: &Camera, opts: &CalibOptions, r: calib::Report) -> Calib
         after: r.after,
         options: *opts,
         rejected: Vec::new(),
+        rms_accepted_all: None,
+        warnings: Vec::new(),
     }
 }
 
@@ -1098,6 +1126,9 @@ impl CalibReport {
             "rejected": self.rejected.iter().map(|row| json!({
                 "frame": label_json(&row.frame), "star": row.star, "line": row.line,
             })).collect::<Vec<_>>(),
+            "n_rejected": self.rejected.len(),
+            "warnings": self.warnings,
+            "rms_px_all_stars": self.rms_accepted_all.map(|r| r.1),
         })
     }
 
@@ -1122,6 +1153,12 @@ impl CalibReport {
             r.sigma0_eq18 * ARCSEC_PER_RAD,
             r.sigma0 * r.camera.fx()
         );
+        for w in &self.warnings {
+            let _ = writeln!(t, "warning: {w}");
+        }
+        if !self.warnings.is_empty() {
+            let _ = writeln!(t);
+        }
         if !self.rejected.is_empty() {
             let list: Vec<String> = self
                 .rejected
@@ -1137,10 +1174,18 @@ impl CalibReport {
                 .collect();
             let _ = writeln!(
                 t,
-                "left out as wrong identifications ({}): {}\n",
+                "left out as wrong identifications ({} of {} stars): {}",
                 list.len(),
+                list.len() + self.after.n_stars,
                 list.join(", ")
             );
+            if let Some((acc, all)) = self.rms_accepted_all {
+                let _ = writeln!(
+                    t,
+                    "residual RMS {acc:.4} px over the accepted stars, {all:.4} px over all the stars the camera images"
+                );
+            }
+            let _ = writeln!(t);
         }
         let _ = writeln!(
             t,

@@ -892,6 +892,126 @@ fn calibrate_cross_validates() {
     assert!(v["cross_validation"]["folds"][0]["held_out_star"].is_null());
 }
 
+/// A star whose catalog direction lies far outside the field (a gross wrong identification) is
+/// left out by line, not a failure: `calibrate` rejects it, `diagnose` excludes it, `attitude`
+/// screens it; with `--no-robust` the error names a line.
+#[test]
+fn a_gross_misidentification_is_left_out_not_fatal() {
+    let truth = tmp(
+        "gross_truth.toml",
+        format!("{CAMERA}k1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
+    );
+    let nominal = tmp(
+        "gross_nominal.toml",
+        format!("{CAMERA}noise_px = 0.05\n").as_bytes(),
+    );
+    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let obs = dir.join("gross.csv");
+    simulate(&truth, &obs, 5, 20, 3);
+    let mut text = std::fs::read_to_string(&obs).unwrap();
+    text.push_str("3,99,600.0,700.4,0.0,8.58,5.0\n");
+    let line = text.lines().count();
+    std::fs::write(&obs, &text).unwrap();
+    let (o, c) = (obs.to_str().unwrap(), nominal.to_str().unwrap());
+    let (code, out, err) = run(&["calibrate", o, "--camera", c, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        v["rejected"],
+        serde_json::json!([{"frame": 3, "star": "99", "line": line}])
+    );
+    assert_eq!(v["n_rejected"], 1);
+    let (_, text, _) = run(&["calibrate", o, "--camera", c]);
+    assert!(
+        text.contains("left out as wrong identifications (1 of 101 stars)"),
+        "{text}"
+    );
+    assert!(text.contains("over the accepted stars"), "{text}");
+    let (code, out, err) = run(&["diagnose", o, "--camera", c, "--json", "--stability", "0"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["excluded"], serde_json::json!(["3/99"]));
+    assert_eq!(v["verdict"]["effects"], serde_json::json!([]));
+    let (code, _, err) = run(&["attitude", o, "--camera", c]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run(&["calibrate", o, "--camera", c, "--no-robust"]);
+    if code != 0 {
+        assert_eq!(code, 2);
+        assert!(
+            err.contains("gross.csv:") && err.contains("field 'ra_deg'"),
+            "{err}"
+        );
+    }
+}
+
+/// A fit that does not fit its frames says so: pixels 6 % shorter in y calibrated as square
+/// give a residual far above the camera file's noise_px, with a warning in the text and in
+/// `warnings`; the non-square camera recovers the truth to its noise with none, and its
+/// cross-validated RMS equals its fit RMS within the noise.
+#[test]
+fn a_fit_that_does_not_fit_warns() {
+    let truth = tmp(
+        "ns_truth.toml",
+        b"width = 1024\nheight = 1024\nf_px = 2886.5\nfy_px = 2700\nx0_px = 512\ny0_px = 512\nk1 = 3e-8\nnoise_px = 0.1\n",
+    );
+    let square = tmp(
+        "ns_square.toml",
+        b"width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\nnoise_px = 0.1\n",
+    );
+    let nonsq = tmp(
+        "ns_nonsquare.toml",
+        b"width = 1024\nheight = 1024\nf_px = 2886.5\nfy_px = 2886.5\nx0_px = 512\ny0_px = 512\nnoise_px = 0.1\n",
+    );
+    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let obs = dir.join("ns.csv");
+    simulate(&truth, &obs, 10, 30, 4);
+    let o = obs.to_str().unwrap();
+    let (code, out, err) = run(&[
+        "calibrate",
+        o,
+        "--camera",
+        square.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let w = v["warnings"].as_array().unwrap();
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(w[0]
+        .as_str()
+        .unwrap()
+        .contains("times the camera file's noise_px"));
+    let (_, text, _) = run(&["calibrate", o, "--camera", square.to_str().unwrap()]);
+    assert!(text.contains("warning: the residual RMS"), "{text}");
+    let (code, out, err) = run(&[
+        "calibrate",
+        o,
+        "--camera",
+        nonsq.to_str().unwrap(),
+        "--json",
+        "--cross-validate",
+        "frames",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["warnings"], serde_json::json!([]));
+    let fy = v["params"]["fy_px"].as_f64().unwrap();
+    let k1 = v["params"]["k1"].as_f64().unwrap();
+    assert!(
+        (fy - 2700.0).abs() < 4.0 * v["sigma"]["fy_px"].as_f64().unwrap(),
+        "{fy}"
+    );
+    assert!(
+        (k1 - 3e-8).abs() < 4.0 * v["sigma"]["k1"].as_f64().unwrap(),
+        "{k1}"
+    );
+    let fit = v["metrics"]["after"]["rms_px"].as_f64().unwrap();
+    let cv = v["cross_validation"]["rms_px"].as_f64().unwrap();
+    // per axis 0.1 px of noise; the held-out frames within a few per cent of the fit
+    assert!((fit / 2f64.sqrt() - 0.1).abs() < 0.01, "{fit}");
+    assert!(cv >= fit && cv < 1.1 * fit, "{cv} vs {fit}");
+}
+
 /// The diagnosis of a real camera group gives the same JSON bit for bit whatever the number of
 /// threads (the replicas, the candidates and the stability resamples run in parallel).
 #[test]

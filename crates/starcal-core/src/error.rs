@@ -47,6 +47,16 @@ pub enum Error {
         /// Given length.
         got: usize,
     },
+    /// One star cannot be used: its frame and index within the frame (the caller names the
+    /// input line).
+    Star {
+        /// Frame index (position in the input).
+        frame: usize,
+        /// Star index within the frame.
+        star: usize,
+        /// What is wrong with it.
+        what: &'static str,
+    },
     /// Bad content in an input file: names the file, the 1-based line and the field.
     #[cfg(feature = "alloc")]
     Input {
@@ -88,6 +98,9 @@ impl fmt::Display for Error {
             Error::InvalidParameter { name, reason } => write!(f, "invalid {name}: {reason}"),
             Error::LengthMismatch { expected, got } => {
                 write!(f, "length mismatch: expected {expected}, got {got}")
+            }
+            Error::Star { frame, star, what } => {
+                write!(f, "star {star} of frame {frame}: {what}")
             }
             #[cfg(feature = "alloc")]
             Error::Input {

@@ -168,7 +168,7 @@ impl Observations {
                 let hint = if radians && m < 1.0 / crate::calib::SCALE_BAND {
                     " (are ra_deg/dec_deg in radians?)"
                 } else {
-                    " (wrong units of ra_deg/dec_deg, or a camera file of another sensor?)"
+                    " (wrong units of ra_deg/dec_deg, a camera file of another sensor, or non-square pixels without fy_px?)"
                 };
                 return Err(input_err(
                     file,

@@ -480,6 +480,8 @@ struct CalData {
     cross: Option<calib::CrossValidation>,
     /// Label of every input frame (the folds' frames).
     all_labels: Vec<i64>,
+    /// What the fit may hide (`calib::fit_warnings`).
+    warnings: Vec<String>,
 }
 
 enum CalState {
@@ -490,7 +492,7 @@ enum CalState {
 }
 
 /// The fields of a [`PyCalibration`], in the order of `to_dict()`.
-const CAL_FIELDS: [&str; 18] = [
+const CAL_FIELDS: [&str; 19] = [
     "camera",
     "params",
     "sigma",
@@ -509,6 +511,7 @@ const CAL_FIELDS: [&str; 18] = [
     "converged",
     "rejected",
     "cross_validation",
+    "warnings",
 ];
 
 /// The result of a calibration; metric dicts have the keys of the CLI's `metrics`.
@@ -595,6 +598,7 @@ impl PyCalibration {
             "iterations" => r.iterations.into_bound_py_any(py),
             "converged" => r.converged.into_bound_py_any(py),
             "rejected" => d.rejected.as_slice().into_bound_py_any(py),
+            "warnings" => d.warnings.as_slice().into_bound_py_any(py),
             "cross_validation" => match &d.cross {
                 None => Ok(py.None().into_bound(py)),
                 Some(cv) => Ok(cross_dict(py, cv, &d.all_labels)?.into_any()),
@@ -699,6 +703,13 @@ impl PyCalibration {
     fn cross_validation<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         self.field(py, "cross_validation")
     }
+    /// Warnings about a fit that may read well but is not (not converged, stars the camera
+    /// cannot image, residuals far above `noise_px` or any plausible centroid noise), each
+    /// saying what to try; as the CLI prints them.
+    #[getter]
+    fn warnings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "warnings")
+    }
 
     /// All fields in a dict.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
@@ -796,7 +807,8 @@ fn cross_dict<'py>(
 }
 
 /// calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera, fix=(), formulation="rodrigues",
-/// solver="lm", temp_c=None, free=(), robust=True, cross_validate=None) -> CalibrationResult
+/// solver="lm", temp_c=None, free=(), robust=True, cross_validate=None, noise_px=None)
+/// -> CalibrationResult
 ///
 /// Batch calibration (seed 001): one attitude per frame label, shared camera parameters.
 ///
@@ -806,12 +818,13 @@ fn cross_dict<'py>(
 /// parameters, ``free`` adds ones beyond the model's default set (e.g. ``a4, a5, a6``).
 /// ``robust`` (default) screens and gates wrong identifications; their input row indices are
 /// in ``rejected`` (like ``starcal calibrate``; ``robust=False`` is ``--no-robust``).
-/// ``cross_validate="frames"`` (or ``"stars"``) also leaves one frame (star) out at a time,
+/// ``noise_px`` (the camera file's centroid noise) sets when ``warnings`` says the fit does not
+/// fit its frames. ``cross_validate="frames"`` (or ``"stars"``) also leaves one frame (star) out at a time,
 /// refitting the held-out frame's attitude with the camera held, like ``starcal calibrate
 /// --cross-validate``: ``cross_validation`` has the held-out RMS in pixels. Any array-like is
 /// accepted; contiguous int64 / float64 arrays are read without conversion.
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None, cross_validate=None))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None, cross_validate=None, noise_px=None))]
 fn calibrate(
     py: Python<'_>,
     frame: &Bound<'_, PyAny>,
@@ -827,6 +840,7 @@ fn calibrate(
     free: Option<&Bound<'_, PyAny>>,
     robust: Option<&Bound<'_, PyAny>>,
     cross_validate: Option<&str>,
+    noise_px: Option<f64>,
 ) -> PyResult<PyCalibration> {
     let robust = robust.map_or(Ok(true), PyAnyMethods::is_truthy)?;
     let hold_out = cross_validate
@@ -929,17 +943,21 @@ fn calibrate(
                     &calib::RobustOptions::default(),
                 )?;
                 let accepted = rob.accepted_frames(frames);
+                let report = calib::report_from(&nominal, &accepted, rob.result)?;
                 Ok(CalData {
                     labels: rob.frames_used.iter().map(|&k| labels[k]).collect(),
                     rejected: grouped.flagged_rows(&rob.rejected),
                     n_stars: accepted.iter().map(|f| f.stars.len()).collect(),
-                    report: calib::report_from(&nominal, &accepted, rob.result)?,
+                    warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
+                    report,
                     cross: cross(true)?,
                     all_labels: labels.clone(),
                 })
             } else {
+                let report = calib::calibrate_report(&nominal, frames, &opts)?;
                 Ok(CalData {
-                    report: calib::calibrate_report(&nominal, frames, &opts)?,
+                    warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
+                    report,
                     labels: labels.clone(),
                     rejected: Vec::new(),
                     n_stars: frames.iter().map(|f| f.stars.len()).collect(),

@@ -325,7 +325,7 @@ def test_every_object_pickles_and_continues_bit_for_bit():
     back = pickle.loads(pickle.dumps(r))
     assert isinstance(back, starcal.CalibrationResult)
     d, e = r.to_dict(), back.to_dict()
-    assert d.keys() == e.keys() and len(d) == 18
+    assert d.keys() == e.keys() and len(d) == 19
     for k in d:
         if isinstance(d[k], np.ndarray):
             assert np.array_equal(d[k], e[k]), k
@@ -488,6 +488,21 @@ def test_calibrate_cross_validation_matches_cli():
     zy = starcal.calibrate_file(str(ROOT / "data/zy3/obs.csv"), str(ROOT / "data/zy3/camera.toml"),
                                 cross_validate="stars")
     assert zy.cross_validation["folds"]["star"].tolist() == list(range(15))
+
+
+def test_calibrate_warns_when_the_model_does_not_fit(tmp_path):
+    # pixels 6 % shorter in y than in x, calibrated as square: the CLI's warnings, word for word
+    truth = starcal.Camera(1024, 1024, 2886.5, 512.0, 512.0, model="radial3", fy_px=2700.0, k1=3e-8)
+    sim = starcal.simulate(truth, n_frames=8, n_stars=25, noise_px=0.1, seed=4)
+    square = starcal.Camera(1024, 1024, 2886.5, 512.0, 512.0, model="radial3")
+    r = starcal.calibrate(sim["frame"], sim["x_px"], sim["y_px"], sim["ra_deg"], sim["dec_deg"], square,
+                          noise_px=0.1)
+    assert len(r.warnings) == 1 and "the model does not fit these frames" in r.warnings[0]
+    assert "starcal diagnose" in r.warnings[0]
+    good = starcal.calibrate(sim["frame"], sim["x_px"], sim["y_px"], sim["ra_deg"], sim["dec_deg"],
+                             starcal.Camera(1024, 1024, 2886.5, 512.0, 512.0, model="radial3", fy_px=2886.5),
+                             noise_px=0.1)
+    assert good.warnings == []
 
 
 def test_diagnose_bad_input():

@@ -17,7 +17,7 @@
 //! stars kept, pooled over the folds and per fold.
 
 use super::robust::{calibrate_robust, RobustOptions};
-use super::{calibrate, initial_attitudes, residuals, CalibOptions, Frame};
+use super::{calibrate, initial_attitudes, CalibOptions, Frame};
 use crate::{math, Camera, Error, Vec2};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -156,6 +156,22 @@ fn fit(
     }
 }
 
+/// The pixel residual `x' - x` of each star of `frame` through `camera` and the attitude `q`
+/// (`None` where its catalog direction does not reach the detector).
+fn held_out(camera: &Camera, frame: &Frame, q: &crate::Quaternion) -> Vec<Option<Vec2>> {
+    let cam = frame.camera(camera);
+    let a = q.to_dcm();
+    frame
+        .stars
+        .iter()
+        .map(|s| {
+            cam.vector_to_pixel(&(a * s.inertial))
+                .ok()
+                .map(|p| p - s.px)
+        })
+        .collect()
+}
+
 /// Cross-validates the calibration of `camera` on `frames` with `options` (and the robust
 /// screen and gate when `robust` is given), holding out frames or stars.
 pub fn cross_validate(
@@ -187,8 +203,12 @@ pub fn cross_validate(
                 let test = core::slice::from_ref(&frames[k]);
                 let (_, att, _) = fit(&cam, test, &CalibOptions::attitude_only(), robust)?;
                 let mut s = Sums::default();
-                for r in residuals(&cam, test, &att, None)? {
-                    s.add(r.delta, r.delta.norm() <= gate);
+                for d in held_out(&cam, &frames[k], &att[0]) {
+                    // a star the camera cannot image at all is a gross wrong identification
+                    match d {
+                        Some(d) => s.add(d, d.norm() <= gate),
+                        None => s.add(Vec2::zeros(), false),
+                    }
                 }
                 total.n += s.n;
                 total.rejected += s.rejected;
@@ -213,10 +233,10 @@ pub fn cross_validate(
                         stars: vec![held],
                         temp_c: frames[k].temp_c,
                     };
-                    let r = residuals(&cam, core::slice::from_ref(&one), &att[k..=k], None)?;
                     let mut s = Sums::default();
-                    if let Some(r) = r.first() {
-                        s.add(r.delta, r.delta.norm() <= gate);
+                    match held_out(&cam, &one, &att[k]).first().copied().flatten() {
+                        Some(d) => s.add(d, d.norm() <= gate),
+                        None => s.add(Vec2::zeros(), false),
                     }
                     total.n += s.n;
                     total.rejected += s.rejected;

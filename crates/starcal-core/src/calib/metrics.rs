@@ -37,6 +37,9 @@ pub struct Metrics {
     pub max_abs_y_px: f64,
     /// Stars used.
     pub n_stars: usize,
+    /// Stars whose catalog direction the camera could not image (left out of the pixel
+    /// residuals; a camera whose distortion folds inside the field, or wrong identifications).
+    pub n_unimaged: usize,
     /// Star pairs used.
     pub n_pairs: usize,
 }
@@ -156,14 +159,39 @@ pub fn interstar_errors(camera: &Camera, frames: &[Frame]) -> Result<Vec<Vec<f64
     Ok(out)
 }
 
+/// What an [`Error::Star`] says of a star whose catalog direction the camera cannot image.
+pub const OFF_FIELD: &str = "its catalog direction does not reach the detector through the camera (a wrong identification, or a calibration that one spoiled)";
+
 /// Pixel residuals of every star: catalog directions projected through `attitudes` and `camera`,
-/// against `reference` pixels (`None`: the observed pixels of `frames`).
+/// against `reference` pixels (`None`: the observed pixels of `frames`). A star whose catalog
+/// direction the camera cannot image is an [`Error::Star`] naming it.
 pub fn residuals(
     camera: &Camera,
     frames: &[Frame],
     attitudes: &[Quaternion],
     reference: Option<&[Vec<Vec2>]>,
 ) -> Result<Vec<Residual>, Error> {
+    let (res, _) = residuals_with(camera, frames, attitudes, reference, false)?;
+    Ok(res)
+}
+
+/// [`residuals`] of the stars the camera can image, with the number it cannot.
+pub fn imaged_residuals(
+    camera: &Camera,
+    frames: &[Frame],
+    attitudes: &[Quaternion],
+    reference: Option<&[Vec<Vec2>]>,
+) -> Result<(Vec<Residual>, usize), Error> {
+    residuals_with(camera, frames, attitudes, reference, true)
+}
+
+fn residuals_with(
+    camera: &Camera,
+    frames: &[Frame],
+    attitudes: &[Quaternion],
+    reference: Option<&[Vec<Vec2>]>,
+    skip_unimaged: bool,
+) -> Result<(Vec<Residual>, usize), Error> {
     if attitudes.len() != frames.len() {
         return Err(Error::LengthMismatch {
             expected: frames.len(),
@@ -171,6 +199,7 @@ pub fn residuals(
         });
     }
     let mut out = Vec::new();
+    let mut unimaged = 0;
     for (f, (fr, q)) in frames.iter().zip(attitudes).enumerate() {
         let cam = fr.camera(camera);
         let a = q.to_dcm();
@@ -185,7 +214,20 @@ pub fn residuals(
                     })?,
                 None => s.px,
             };
-            let pred = cam.vector_to_pixel(&(a * s.inertial))?;
+            let pred = match cam.vector_to_pixel(&(a * s.inertial)) {
+                Ok(p) => p,
+                Err(_) if skip_unimaged => {
+                    unimaged += 1;
+                    continue;
+                }
+                Err(_) => {
+                    return Err(Error::Star {
+                        frame: f,
+                        star: i,
+                        what: OFF_FIELD,
+                    })
+                }
+            };
             out.push(Residual {
                 frame: f,
                 star: i,
@@ -195,7 +237,7 @@ pub fn residuals(
             });
         }
     }
-    Ok(out)
+    Ok((out, unimaged))
 }
 
 /// All metrics of `camera` with `attitudes` on `frames`; pixel residuals against `reference`
@@ -206,8 +248,11 @@ pub fn metrics(
     attitudes: &[Quaternion],
     reference: Option<&[Vec<Vec2>]>,
 ) -> Result<Metrics, Error> {
-    let res = residuals(camera, frames, attitudes, reference)?;
-    let mut m = Metrics::default();
+    let (res, n_unimaged) = imaged_residuals(camera, frames, attitudes, reference)?;
+    let mut m = Metrics {
+        n_unimaged,
+        ..Metrics::default()
+    };
     let n = res.len().max(1) as f64;
     let mut ss = 0.0;
     for r in &res {

@@ -54,7 +54,9 @@ pub use columns::{Columns, Grouped};
 
 pub(crate) use columns::off_detector;
 pub use cross::{cross_validate, CrossValidation, HoldOut};
-pub use metrics::{interstar_errors, metrics, pairs, residuals, scale_ratio, Metrics, Residual};
+pub use metrics::{
+    imaged_residuals, interstar_errors, metrics, pairs, residuals, scale_ratio, Metrics, Residual,
+};
 pub(crate) use metrics::{scale_mismatch, SCALE_BAND};
 pub use robust::{calibrate_robust, RobustOptions, RobustResult};
 
@@ -800,6 +802,54 @@ pub fn report_from(
         result,
         after,
     })
+}
+
+/// Largest plausible centroid noise of any star tracker, pixels per axis: a calibration whose
+/// residuals are larger (without a `noise_px` to compare with) does not fit its frames.
+pub const PLAUSIBLE_NOISE_PX: f64 = 3.0;
+
+/// How many times the camera file's `noise_px` the fit's residual RMS per axis may be before
+/// the fit is reported as not fitting its frames.
+pub const NOISE_FACTOR_WARNING: f64 = 5.0;
+
+/// Warnings about a calibration `r` with the metrics `after` of its camera that may read well
+/// but is not (`noise_px`: the camera file's
+/// centroid noise, if it gives one): it did not converge; its camera cannot image some of its
+/// own stars; its residual RMS per axis is more than [`NOISE_FACTOR_WARNING`] times `noise_px`
+/// (or above [`PLAUSIBLE_NOISE_PX`] without one). Each says what to try.
+pub fn fit_warnings(
+    r: &CalibResult,
+    after: &Metrics,
+    noise_px: Option<f64>,
+) -> Vec<alloc::string::String> {
+    use alloc::format;
+    let mut out = Vec::new();
+    if !r.converged {
+        out.push(format!(
+            "the calibration did not converge in {} iterations: its parameters are not a minimum",
+            r.iterations
+        ));
+    }
+    let a = after;
+    if a.n_unimaged > 0 {
+        out.push(format!(
+            "the calibrated camera cannot image {} of {} stars (its distortion folds inside the field): the model does not fit these frames; starcal diagnose tells which effect is missing (non-square pixels: give fy_px)",
+            a.n_unimaged,
+            a.n_unimaged + a.n_stars
+        ));
+    }
+    let per_axis = a.rms_px / math::sqrt(2.0);
+    match noise_px {
+        Some(s) if s > 0.0 && per_axis > NOISE_FACTOR_WARNING * s => out.push(format!(
+            "the residual RMS, {per_axis:.4} px per axis, is {:.0} times the camera file's noise_px ({s} px): the model does not fit these frames; starcal diagnose tells which effect is missing",
+            per_axis / s
+        )),
+        None if per_axis > PLAUSIBLE_NOISE_PX => out.push(format!(
+            "the residual RMS, {per_axis:.4} px per axis, is above any plausible centroid noise ({PLAUSIBLE_NOISE_PX} px): the model does not fit these frames; starcal diagnose tells which effect is missing"
+        )),
+        _ => {}
+    }
+    out
 }
 
 #[cfg(test)]

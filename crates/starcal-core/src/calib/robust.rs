@@ -5,24 +5,31 @@
 //!    on its angles to every correct one.
 //! 2. **Gating.** The camera is calibrated on the remaining stars, every star's pixel residual is
 //!    recomputed (those left out too, so a good star wrongly screened by a poor nominal camera
-//!    comes back), the noise is estimated robustly from the median squared residual of the stars
-//!    in use, `σ̂² = median |r|² / (2 ln 2)` (for a 2-D Gaussian `|r|²/σ² ~ χ²(2)`), and a star is
-//!    rejected when `|r| > g σ̂` ([`RobustOptions::gate`], default 5: a correct star is rejected
-//!    with probability `exp(-g²/2) = 4e-6`). The fit is repeated until the set of rejected stars no
-//!    longer changes.
+//!    comes back), the noise is estimated robustly per axis from the stars in use, `σ̂_x` = the
+//!    median of `|r_x|` over 0.6745 (that of a Gaussian; robust to half the stars wrong),
+//!    likewise `σ̂_y`, and a star is rejected when `(r_x/σ_x)² + (r_y/σ_y)² > g²`
+//!    ([`RobustOptions::gate`], default 8). The fit is repeated until the set of rejected stars
+//!    no longer changes.
+//!
+//!    Real centroid errors are neither Gaussian nor isotropic (interlaced read-out, elongated
+//!    images, faint stars): per axis, at 8 sigma, the gate rejects no good star of Gaussian noise
+//!    in 10⁵, 0.07 % of Student-t noise with 5 degrees of freedom and 0.5 % with 3, where an
+//!    isotropic `5 σ` gate rejected 0.7 % and 2.3 % (simulated, 10⁵ stars); a wrong
+//!    identification, a star's catalog neighbour at least several pixels away, lies far beyond
+//!    it at any real noise.
 //!
 //! A frame left with fewer than [`RobustOptions::min_stars`] accepted stars is dropped whole
 //! (its stars are all reported rejected).
 
-use super::{calibrate, residuals, CalibOptions, CalibResult, Frame};
-use crate::{attitude, math, Camera, Error};
+use super::{calibrate, CalibOptions, CalibResult, Frame};
+use crate::{attitude, math, Camera, Error, Vec2};
 use alloc::vec;
 use alloc::vec::Vec;
 
 /// Options of [`calibrate_robust`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobustOptions {
-    /// Rejection threshold on `|r| / σ̂`.
+    /// Rejection threshold on the residual in units of the robust per-axis noise.
     pub gate: f64,
     /// Most calibrate-and-gate rounds.
     pub max_rounds: usize,
@@ -35,7 +42,7 @@ pub struct RobustOptions {
 impl Default for RobustOptions {
     fn default() -> Self {
         Self {
-            gate: 5.0,
+            gate: 8.0,
             max_rounds: 10,
             min_stars: 3,
             sigma_floor_px: 1e-4,
@@ -52,8 +59,15 @@ pub struct RobustResult {
     pub frames_used: Vec<usize>,
     /// Per input frame, per star: rejected.
     pub rejected: Vec<Vec<bool>>,
-    /// Robust noise estimate of the accepted stars, pixels (per axis).
+    /// Robust noise estimate of the accepted stars, pixels (RMS of the two axes').
     pub sigma_px: f64,
+    /// The same per axis, pixels.
+    pub sigma_xy_px: Vec2,
+    /// 2-D residual RMS of the accepted stars, pixels.
+    pub rms_accepted_px: f64,
+    /// 2-D residual RMS of every star of the frames used that the camera can image, the
+    /// rejected ones included, pixels.
+    pub rms_all_px: f64,
     /// Rounds performed.
     pub rounds: usize,
 }
@@ -68,6 +82,41 @@ impl RobustResult {
     pub fn n_rejected(&self) -> usize {
         self.rejected.iter().flatten().filter(|&&r| r).count()
     }
+}
+
+/// The median of `|z|` for a standard normal `z`.
+const MEDIAN_ABS_GAUSS: f64 = 0.674_489_750_196;
+
+/// One star's pixel residual `x' - x` (`None` when its catalog direction does not reach the
+/// detector).
+struct StarResidual {
+    frame: usize,
+    star: usize,
+    r: Option<Vec2>,
+}
+
+fn star_residuals(
+    camera: &Camera,
+    frames: &[Frame],
+    attitudes: &[crate::Quaternion],
+) -> Vec<StarResidual> {
+    let mut out = Vec::new();
+    for (f, (fr, q)) in frames.iter().zip(attitudes).enumerate() {
+        let cam = fr.camera(camera);
+        let a = q.to_dcm();
+        for (i, s) in fr.stars.iter().enumerate() {
+            let r = cam
+                .vector_to_pixel(&(a * s.inertial))
+                .ok()
+                .map(|p| p - s.px);
+            out.push(StarResidual {
+                frame: f,
+                star: i,
+                r,
+            });
+        }
+    }
+    out
 }
 
 fn subset(frames: &[Frame], used: &[usize], rejected: &[Vec<bool>]) -> Vec<Frame> {
@@ -134,21 +183,29 @@ pub fn calibrate_robust(
             });
         }
         let fit = calibrate(camera, &subset(frames, &used, &rejected), options)?;
-        // residuals of every star of the used frames under this fit
+        // residuals of every star of the used frames under this fit; a star whose catalog
+        // direction the camera cannot image (a gross wrong identification) has none and stays
+        // rejected
         let all: Vec<Frame> = used.iter().map(|&k| frames[k].clone()).collect();
-        let res = residuals(&fit.camera, &all, &fit.attitudes, None)?;
-        let mut d2_in: Vec<f64> = res
-            .iter()
-            .filter(|r| !rejected[used[r.frame]][r.star])
-            .map(|r| r.delta.dot(&r.delta))
-            .collect();
-        d2_in.sort_by(f64::total_cmp);
-        let med = d2_in.get(d2_in.len() / 2).copied().unwrap_or(0.0);
-        let sigma = math::sqrt(med / (2.0 * core::f64::consts::LN_2)).max(robust.sigma_floor_px);
-        let limit = robust.gate * robust.gate * sigma * sigma;
+        let res = star_residuals(&fit.camera, &all, &fit.attitudes);
+        let in_fit = |r: &StarResidual| !rejected[used[r.frame]][r.star];
+        let scale = |pick: fn(&Vec2) -> f64| {
+            let mut a: Vec<f64> = res
+                .iter()
+                .filter(|r| in_fit(r))
+                .filter_map(|r| r.r.as_ref().map(pick))
+                .collect();
+            a.sort_by(f64::total_cmp);
+            let q = a.get(a.len() / 2).copied().unwrap_or(0.0);
+            (q / MEDIAN_ABS_GAUSS).max(robust.sigma_floor_px)
+        };
+        let sig = Vec2::new(scale(|r| r.x.abs()), scale(|r| r.y.abs()));
+        let g2 = robust.gate * robust.gate;
         let mut next: Vec<Vec<bool>> = frames.iter().map(|f| vec![true; f.stars.len()]).collect();
         for r in &res {
-            next[used[r.frame]][r.star] = r.delta.dot(&r.delta) > limit;
+            let Some(d) = r.r else { continue };
+            let z2 = (d.x / sig.x) * (d.x / sig.x) + (d.y / sig.y) * (d.y / sig.y);
+            next[used[r.frame]][r.star] = !(z2 <= g2);
         }
         // frames not used stay as they were (all or mostly rejected)
         for k in 0..frames.len() {
@@ -171,12 +228,28 @@ pub fn calibrate_robust(
                     rejected[k].iter_mut().for_each(|r| *r = true);
                 }
             }
+            // the 2-D RMS over the accepted stars and over every star the camera can image
+            let used_frames: Vec<Frame> = used.iter().map(|&k| frames[k].clone()).collect();
+            let (mut acc, mut n_acc, mut every, mut n_every) = (0.0, 0usize, 0.0, 0usize);
+            for r in star_residuals(&result.camera, &used_frames, &result.attitudes) {
+                if let Some(d) = r.r {
+                    every += d.dot(&d);
+                    n_every += 1;
+                    if !rejected[used[r.frame]][r.star] {
+                        acc += d.dot(&d);
+                        n_acc += 1;
+                    }
+                }
+            }
             return Ok(RobustResult {
                 result,
                 frames_used: used,
                 rejected,
-                sigma_px: sigma,
+                sigma_px: math::sqrt(0.5 * (sig.x * sig.x + sig.y * sig.y)),
+                sigma_xy_px: sig,
                 rounds,
+                rms_accepted_px: math::sqrt(acc / n_acc.max(1) as f64),
+                rms_all_px: math::sqrt(every / n_every.max(1) as f64),
             });
         }
     }
@@ -258,6 +331,53 @@ mod tests {
         let plain = calibrate(&nominal, &dirty, &opts).unwrap();
         let err = |cam: &Camera| (cam.get(Param::F) - 2886.5).abs();
         assert!(err(&plain.camera) > 5.0 * err(&r.result.camera) + 0.5);
+    }
+
+    #[test]
+    fn heavy_tailed_anisotropic_noise_loses_no_good_star() {
+        // Student-t noise with 5 degrees of freedom, twice as wide along x as along y, on 450
+        // stars and no wrong identification: the gate keeps them all
+        let truth =
+            Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3).with(Param::K1, 3e-8);
+        let cat = Catalog::bundled().unwrap();
+        let mut rng = Rng::new(17);
+        let opts = SimOptions {
+            noise_px: 0.0,
+            max_stars: Some(30),
+            ..SimOptions::default()
+        };
+        let t5 = |rng: &mut Rng| {
+            let z = rng.normal();
+            let c: f64 = (0..5).map(|_| rng.normal().powi(2)).sum();
+            z / (c / 5.0).sqrt()
+        };
+        let mut frames = Vec::new();
+        for _ in 0..15 {
+            let (_, st) = random_frame(&truth, &cat, &opts, 20, &mut rng).unwrap();
+            let mut f = crate::sim::to_frame(&st, true);
+            for s in &mut f.stars {
+                s.px.x += 0.1 * t5(&mut rng);
+                s.px.y += 0.05 * t5(&mut rng);
+            }
+            frames.push(f);
+        }
+        let n: usize = frames.iter().map(|f| f.stars.len()).sum();
+        assert!(n >= 400, "{n}");
+        let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
+        let r = calibrate_robust(
+            &nominal,
+            &frames,
+            &CalibOptions::all_free(&nominal),
+            &RobustOptions::default(),
+        )
+        .unwrap();
+        assert!(r.n_rejected() <= 1, "{} of {n} rejected", r.n_rejected());
+        // the per-axis scale sees the anisotropy
+        assert!(
+            r.sigma_xy_px.x > 1.6 * r.sigma_xy_px.y,
+            "{:?}",
+            r.sigma_xy_px
+        );
     }
 
     #[test]

@@ -375,6 +375,11 @@ pub struct Diagnosis {
     pub trusted_free: Vec<Param>,
     /// The stability below which an effect is tentative.
     pub stability_threshold: f64,
+    /// Stars left out before the diagnosis as gross wrong identifications (`frame/star`
+    /// labels): their catalog direction does not land near the detector.
+    pub excluded: Vec<String>,
+    /// The same as `(frame, star)` indices into the input.
+    pub excluded_index: Vec<(usize, usize)>,
 }
 
 /// Cross-validation plan.
@@ -1367,11 +1372,124 @@ fn suggest_free(p: &Problem, trusted: &Evaluated, folds: &Folds) -> (Vec<Param>,
     last
 }
 
+/// How far beyond the detector's edges, as a fraction of its width and height, a star's catalog
+/// direction may land through the nominal camera before it is a gross wrong identification.
+pub const GROSS_MARGIN: f64 = 0.1;
+
+/// Stars whose catalog direction the nominal camera cannot image near the detector at the
+/// frame's robust QUEST attitude (through the nominal camera, wrong identifications screened by
+/// interstar-angle voting): gross wrong identifications, which no model of the library can fit
+/// (the mixture of `misidentified_stars` is for stars that still land on the image). A star is
+/// gross when its direction does not reach the detector or lands more than [`GROSS_MARGIN`] of
+/// the detector's size beyond an edge; a frame left with fewer than two stars goes whole.
+/// Returns `[frame][star]` flags.
+pub fn gross_misidentifications(nominal: &Camera, data: &Dataset) -> Vec<Vec<bool>> {
+    // a tenth of the detector beyond each edge: true stars through a nominal camera a few per
+    // cent off land well inside
+    let (mx, my) = (GROSS_MARGIN * nominal.width, GROSS_MARGIN * nominal.height);
+    data.frames
+        .iter()
+        .map(|fr| {
+            let cam = fr.temp_c.map_or(*nominal, |t| nominal.at_temperature(t));
+            let body: Option<Vec<crate::Vec3>> = fr
+                .stars
+                .iter()
+                .map(|s| cam.pixel_to_vector(&s.px).ok())
+                .collect();
+            let inertial: Vec<crate::Vec3> = fr.stars.iter().map(|s| s.inertial).collect();
+            let mut out = vec![false; fr.stars.len()];
+            let Some(body) = body else { return out };
+            let mut screened = vec![false; body.len()];
+            let Ok(q) = crate::attitude::quest_robust(&body, &inertial, None, &mut screened) else {
+                return out;
+            };
+            let a = q.quaternion.to_dcm();
+            for (o, v) in out.iter_mut().zip(&inertial) {
+                *o = cam.vector_to_pixel(&(a * v)).map_or(true, |p| {
+                    !(p.x >= -mx
+                        && p.x <= nominal.width + mx
+                        && p.y >= -my
+                        && p.y <= nominal.height + my)
+                });
+            }
+            if out.iter().filter(|&&x| !x).count() < 2 {
+                out.fill(true);
+            }
+            out
+        })
+        .collect()
+}
+
 /// Diagnoses the gap between `data` and the trusted simulation (`nominal` camera, `options`).
+///
+/// Gross wrong identifications ([`gross_misidentifications`]) are left out first and listed in
+/// [`Diagnosis::excluded`]; the residual arrays keep the input's layout (NaN for those stars).
 pub fn diagnose(
     nominal: &Camera,
     data: &Dataset,
     options: &DiagnoseOptions,
+) -> Result<Diagnosis, Error> {
+    nominal.validate()?;
+    let gross = gross_misidentifications(nominal, data);
+    if !gross.iter().flatten().any(|&g| g) {
+        return diagnose_screened(nominal, data, options, Vec::new());
+    }
+    let mut kept = Dataset::default();
+    let mut excluded = Vec::new();
+    let mut index = Vec::new();
+    // where each kept frame came from
+    let mut src: Vec<usize> = Vec::new();
+    for (k, (fr, g)) in data.frames.iter().zip(&gross).enumerate() {
+        let mut f = fr.clone();
+        f.stars = fr
+            .stars
+            .iter()
+            .zip(g)
+            .filter(|(_, &x)| !x)
+            .map(|(s, _)| s.clone())
+            .collect();
+        for (i, (s, _)) in fr.stars.iter().zip(g).enumerate().filter(|(_, (_, &x))| x) {
+            excluded.push(alloc::format!("{}/{}", fr.label, s.label));
+            index.push((k, i));
+        }
+        if !f.stars.is_empty() {
+            kept.frames.push(f);
+            src.push(k);
+        }
+    }
+    let mut d = diagnose_screened(nominal, &kept, options, excluded)?;
+    // residuals back in the input's layout
+    let expand = |res: &[Vec<Vec2>]| -> Vec<Vec<Vec2>> {
+        let nan = Vec2::new(f64::NAN, f64::NAN);
+        let mut out: Vec<Vec<Vec2>> = data
+            .frames
+            .iter()
+            .map(|f| vec![nan; f.stars.len()])
+            .collect();
+        for (j, &k) in src.iter().enumerate() {
+            let mut it = res[j].iter();
+            for (i, g) in gross[k].iter().enumerate() {
+                if !g {
+                    if let Some(r) = it.next() {
+                        out[k][i] = *r;
+                    }
+                }
+            }
+        }
+        out
+    };
+    d.trusted_residuals = expand(&d.trusted_residuals);
+    d.final_residuals = expand(&d.final_residuals);
+    d.excluded_index = index;
+    Ok(d)
+}
+
+/// [`diagnose`] of data without gross wrong identifications (`excluded`: those left out).
+fn diagnose_screened(
+    nominal: &Camera,
+    data: &Dataset,
+    options: &DiagnoseOptions,
+    excluded: Vec<String>,
 ) -> Result<Diagnosis, Error> {
     if !(options.noise_px > 0.0 && options.noise_px.is_finite()) {
         return Err(Error::InvalidParameter {
@@ -1653,6 +1771,8 @@ pub fn diagnose(
         trusted_noise_px: p.sigma0,
         trusted_free: p.free.clone(),
         stability_threshold: options.stability_threshold,
+        excluded,
+        excluded_index: Vec::new(),
     })
 }
 

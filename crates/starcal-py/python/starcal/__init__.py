@@ -177,10 +177,27 @@ def read_obs(path: str) -> dict:
     return _starcal.read_obs(str(path))
 
 
+def _camera_noise(camera_path: str) -> Optional[float]:
+    """The ``noise_px`` of a CAMERA.toml (None when it has none)."""
+    try:
+        import tomllib  # Python 3.11+
+        with open(camera_path, "rb") as fh:
+            noise = tomllib.load(fh).get("noise_px")
+    except ImportError:  # pragma: no cover - older Pythons: the top-level key by pattern
+        import re
+        with open(camera_path, encoding="utf-8") as fh:
+            m = re.search(r"^\s*noise_px\s*=\s*([-+0-9.eE]+)", fh.read(), re.M)
+        noise = None if m is None else float(m.group(1))
+    return None if noise is None else float(noise)
+
+
 def calibrate_file(obs_path: str, camera_path: str, **kw) -> CalibrationResult:
-    """Calibrates from an OBS.csv and a CAMERA.toml file (like ``starcal calibrate``)."""
+    """Calibrates from an OBS.csv and a CAMERA.toml file (like ``starcal calibrate``; the camera
+    file's ``noise_px`` is the ``noise_px`` of the warnings unless given)."""
     o = read_obs(obs_path)
     frame, _ = _frame_ids(o["frame"])
+    if "noise_px" not in kw:
+        kw["noise_px"] = _camera_noise(camera_path)
     return calibrate(frame, o["x_px"], o["y_px"], o["ra_deg"], o["dec_deg"], Camera.from_toml(str(camera_path)), **kw)
 
 
