@@ -145,5 +145,50 @@ fn ekf_case<const N: usize>(
     });
 }
 
-criterion_group!(benches, bench_quest, bench_calibrate, bench_ekf);
+/// A 300-frame sequence of 90-star frames (a 25-degree tracker): the CLI's and Python's filter
+/// (`Ekf<32>`, three interleaved groups of 30 stars a frame, `update_many`) and one that takes
+/// every pair at once (`Ekf<96>`, 4005 pairs a frame), both forms.
+fn bench_ekf_sequence(c: &mut Criterion) {
+    use starcal_core::ekf::{Ekf, EkfConfig, UpdateForm};
+    let (cam, frames) = starcal_benches::ekf_sequence(300, 90, 5);
+    let mut g = c.benchmark_group("ekf_sequence");
+    g.sample_size(10);
+    for (form, name) in [
+        (UpdateForm::SequentialJoseph, "joseph"),
+        (UpdateForm::Information, "info"),
+    ] {
+        let cfg = EkfConfig {
+            centroid_sigma_rad: 0.05 / 3000.0,
+            form,
+            ..EkfConfig::default()
+        };
+        g.bench_function(format!("300x90_groups32_{name}"), |b| {
+            b.iter(|| {
+                let mut f = Ekf::<32>::new(starcal_benches::ekf_x0(), cfg).unwrap();
+                for (stars, t) in &frames {
+                    black_box(f.update_many(&cam, black_box(stars), *t).unwrap());
+                }
+                f.x
+            });
+        });
+        g.bench_function(format!("300x90_all_{name}"), |b| {
+            b.iter(|| {
+                let mut f = Ekf::<96>::new(starcal_benches::ekf_x0(), cfg).unwrap();
+                for (stars, t) in &frames {
+                    black_box(f.update_many(&cam, black_box(stars), *t).unwrap());
+                }
+                f.x
+            });
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    bench_quest,
+    bench_calibrate,
+    bench_ekf,
+    bench_ekf_sequence
+);
 criterion_main!(benches);

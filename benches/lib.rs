@@ -80,6 +80,40 @@ pub fn ekf_input() -> (Camera, Vec<EkfStar>) {
     (cam, stars)
 }
 
+/// A sequence of `n_frames` frames of `n_stars` stars through the EKF benchmark's angle-model
+/// camera (random directions within 12° of the boresight, 0.05 px noise, temperatures -50..0 °C),
+/// as a 25-degree tracker sees them: `(camera, [(stars, temp_c)])`.
+pub fn ekf_sequence(
+    n_frames: usize,
+    n_stars: usize,
+    seed: u64,
+) -> (Camera, Vec<(Vec<EkfStar>, f64)>) {
+    let (cam, _) = ekf_input();
+    let mut rng = Rng::new(seed);
+    let frames = (0..n_frames)
+        .map(|k| {
+            let t = -50.0 + 50.0 * (k % 11) as f64 / 10.0;
+            let c = cam.at_temperature(t);
+            let q = rng.attitude();
+            let stars = (0..n_stars)
+                .map(|_| {
+                    let r = 0.21 * rng.uniform().sqrt();
+                    let ph = rng.uniform_in(0.0, core::f64::consts::TAU);
+                    let w = Vec3::new(r * ph.cos(), r * ph.sin(), 1.0).normalize();
+                    let px = c.vector_to_pixel(&w).unwrap_or_else(|_| Vec2::zeros())
+                        + Vec2::new(rng.normal(), rng.normal()) * 0.05;
+                    EkfStar {
+                        px,
+                        inertial: q.conjugate().rotate(&w),
+                    }
+                })
+                .collect();
+            (stars, t)
+        })
+        .collect();
+    (cam, frames)
+}
+
 /// Starting coefficients of the EKF benchmark.
 pub fn ekf_x0() -> [f64; 7] {
     [0.49, -0.02, 1.0, 0.0, 0.0, 0.0, 0.0]

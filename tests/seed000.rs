@@ -112,7 +112,7 @@ fn geo_scenario_ekf_converges() {
         centroid_sigma_rad: o.noise_px / f_px,
         ..EkfConfig::default()
     };
-    let run = run_ekf(&geo.camera, &obs, &cfg).unwrap();
+    let run = run_ekf(&geo.camera, &obs, &cfg, None).unwrap();
     // the ground (0 C) model is ~20" off in interstar angles over the sweep; the filter fixes it
     assert!(run.interstar_before > 10.0, "{}", run.interstar_before);
     assert!(

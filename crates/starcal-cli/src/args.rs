@@ -245,6 +245,10 @@ pub enum Command {
         /// covariance (escalating from the initial sigmas) and re-acquire.
         #[arg(long)]
         auto_reset: bool,
+        /// Use at most this many stars of a frame, bright and well spread (default: all; a frame
+        /// of more than the filter's 32 is updated in interleaved groups).
+        #[arg(long)]
+        max_stars: Option<usize>,
         /// Print JSON.
         #[arg(long)]
         json: bool,

@@ -397,6 +397,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             q_frac,
             form,
             auto_reset,
+            max_stars,
             json,
         } => ekf_cmd(
             &obs,
@@ -405,6 +406,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             q_frac,
             form,
             auto_reset,
+            max_stars,
             json,
         ),
         Command::Scenario {
@@ -627,9 +629,18 @@ fn ekf_cmd(
     q_frac: f64,
     form: FormArg,
     auto_reset: bool,
+    max_stars: Option<usize>,
     json: bool,
 ) -> Result<(), Error> {
     use starcal_core::ekf::{EkfConfig, UpdateForm};
+    if max_stars.is_some_and(|k| k < 2) {
+        return Err(Error::Input {
+            file: "(command line)".into(),
+            line: 0,
+            field: "--max-stars".into(),
+            message: "at least 2 stars (one pair) a frame".into(),
+        });
+    }
     let (o, cf) = load(obs, camera, None)?;
     let mut cfg = EkfConfig {
         centroid_sigma_rad: cf.noise_px.unwrap_or(0.05) / cf.camera.fx(),
@@ -660,7 +671,7 @@ fn ekf_cmd(
             ),
         });
     }
-    let run = repro000::run_ekf(&cf.camera, &o, &cfg).map_err(|e| match e {
+    let run = repro000::run_ekf(&cf.camera, &o, &cfg, max_stars).map_err(|e| match e {
         Error::Input {
             file,
             line,

@@ -610,13 +610,16 @@ pub struct EkfRun {
 /// Compile-time maximum of stars per frame of the CLI's filter.
 pub const EKF_MAX_STARS: usize = 32;
 
-/// Runs the EKF over the frames of `obs` in file order.
+/// Runs the EKF over the frames of `obs` in file order: every star of a frame (a frame of more
+/// than [`EKF_MAX_STARS`] in interleaved groups, [`starcal_core::ekf::Ekf::update_many`]), or
+/// `max_stars` of them, bright and well spread ([`starcal_core::ekf::spread_selection`]).
 pub fn run_ekf(
     camera: &Camera,
     obs: &starcal_core::io::Observations,
     cfg: &starcal_core::ekf::EkfConfig,
+    max_stars: Option<usize>,
 ) -> Result<EkfRun, Error> {
-    use starcal_core::ekf::{Ekf, EkfStar};
+    use starcal_core::ekf::{spread_selection, Ekf, EkfStar};
     if camera.model != Model::AngleThermal {
         return Err(Error::InvalidParameter {
             name: "model",
@@ -632,12 +635,20 @@ pub fn run_ekf(
         let t = fr.temp_c.unwrap_or(camera.temp_c);
         let line = rows.first().map_or(0, |&i| obs.rows[i].line);
         buf.clear();
-        buf.extend(fr.stars.iter().map(|s| EkfStar {
-            px: s.px,
-            inertial: s.inertial,
+        let keep: Vec<usize> = match max_stars {
+            Some(k) if fr.stars.len() > k => {
+                let px: Vec<_> = fr.stars.iter().map(|s| s.px).collect();
+                let mag: Option<Vec<f64>> = rows.iter().map(|&i| obs.rows[i].mag).collect();
+                spread_selection(&px, mag.as_deref(), k)
+            }
+            _ => (0..fr.stars.len()).collect(),
+        };
+        buf.extend(keep.iter().map(|&i| EkfStar {
+            px: fr.stars[i].px,
+            inertial: fr.stars[i].inertial,
         }));
         // the caller names the file (an empty name here)
-        let report = f.update(camera, &buf, t).map_err(|e| Error::Input {
+        let report = f.update_many(camera, &buf, t).map_err(|e| Error::Input {
             file: String::new(),
             line,
             field: format!("frame {label}"),
@@ -786,7 +797,7 @@ pub fn reproduce_geo(
         };
         let geo = geo_scenario(lens, &oo)?;
         let obs = geo.observations()?;
-        let run = run_ekf(&geo.camera, &obs, &cfg_for(&geo))?;
+        let run = run_ekf(&geo.camera, &obs, &cfg_for(&geo), None)?;
         let truth: Vec<Quaternion> = geo.frames.iter().map(|f| f.q).collect();
         let e = attitude_errors(&run, &truth)?;
         // NEES against the exact truth (meaningful when the data follow the model)

@@ -375,6 +375,41 @@ fn lens_trace_fit_scenario_and_ekf() {
     for k in ["total", "yaw", "pitch", "roll"] {
         assert!(v["attitude_error_arcsec"][k].as_f64().unwrap() > 0.0, "{k}");
     }
+    // frames denser than the filter's 32 stars (a 25-degree tracker sees 77-90): every star in
+    // interleaved groups, or --max-stars of them
+    let dense = std::env::temp_dir().join(format!("starcal-cli-geo40-{}", std::process::id()));
+    let (code, _, err) = run(&[
+        "scenario",
+        "geo",
+        "--out",
+        dense.to_str().unwrap(),
+        "--lens",
+        lens.to_str().unwrap(),
+        "--stride",
+        "40",
+        "--stars",
+        "40",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (o, c) = (dense.join("obs.csv"), dense.join("camera.toml"));
+    let (o, c) = (o.to_str().unwrap(), c.to_str().unwrap());
+    let pairs = |args: &[&str]| -> u64 {
+        let (code, out, err) = run(args);
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        let f0 = &v["frames"][0];
+        f0["pairs_used"].as_u64().unwrap() + f0["pairs_rejected"].as_u64().unwrap()
+    };
+    // 40 stars: two groups of 20, 2 x 190 pairs; 12 well-spread stars: 66 pairs
+    assert_eq!(pairs(&["ekf", o, "--camera", c, "--json"]), 380);
+    assert_eq!(
+        pairs(&["ekf", o, "--camera", c, "--json", "--max-stars", "12"]),
+        66
+    );
+    expect_error(
+        &["ekf", o, "--camera", c, "--max-stars", "1"],
+        &["--max-stars"],
+    );
     // the EKF needs the angle model
     let cam = tmp("radial.toml", CAMERA.as_bytes());
     expect_error(

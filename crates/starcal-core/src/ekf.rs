@@ -65,7 +65,8 @@
 //! # Memory
 //!
 //! `Ekf<N>` holds only static nalgebra matrices and per-star scratch arrays of length `N`, the
-//! compile-time maximum number of stars per frame: no heap, `no_std`, and the same input gives
+//! compile-time number of stars of one update (a frame of more is updated in interleaved groups,
+//! see [`Ekf::update`]): no heap, `no_std`, and the same input gives
 //! bit-identical output (all arithmetic is deterministic, transcendental functions from `libm`).
 
 use crate::camera::angle;
@@ -146,7 +147,7 @@ impl Default for EkfConfig {
 }
 
 /// A star of a frame: observed pixel and catalog unit vector.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EkfStar {
     /// Observed pixel.
     pub px: Vec2,
@@ -388,8 +389,9 @@ impl<const N: usize> Ekf<N> {
         c
     }
 
-    /// Time update (`F = I`, `P += Q^w`) and measurement update with one frame at temperature
-    /// `temp_c`. `camera` supplies the principal point and focal length (its `a1..a7` are ignored).
+    /// Time update (`F = I`, `P += Q^w`) and measurement update with one frame of at most `N`
+    /// stars at temperature `temp_c`. `camera` supplies the principal point and focal length (its
+    /// `a1..a7` are ignored). [`Ekf::update_many`] takes a frame of any number of stars.
     pub fn update(
         &mut self,
         camera: &Camera,
@@ -405,7 +407,7 @@ impl<const N: usize> Ekf<N> {
         if stars.len() > N {
             return Err(Error::InvalidParameter {
                 name: "stars",
-                reason: "more stars in the frame than the filter's compile-time maximum N",
+                reason: "more stars in the frame than the filter's compile-time N (update_many takes any number)",
             });
         }
         if !temp_c.is_finite() {
@@ -693,6 +695,92 @@ impl<const N: usize> Ekf<N> {
         Ok(rep)
     }
 
+    /// [`Ekf::update`] with a frame of any number of stars, with no heap: up to `N` stars in one update of
+    /// all their pairs; more are dealt into `⌈n/N⌉` interleaved groups (star `s` to group
+    /// `s mod k`, so each group spans the field like the frame) updated one after the other,
+    /// each with its own screen and gate and the pairs within it, after one time update. The
+    /// groups' pairs carry `k(2n/k - 3) = 2n - 3k` of the frame's `2n - 3` independent interstar
+    /// angles: what is lost is the `3(k - 1)` angles that tie the groups' orientations together,
+    /// which do not constrain the radial law `a1..a7` (a 90-star frame in a `N = 32` filter: 6
+    /// of 177). Counts in the report are summed over the groups; the first 64 stars' rejection
+    /// bits and `rms_before` are those of the whole frame; the health check runs once, on them.
+    pub fn update_many(
+        &mut self,
+        camera: &Camera,
+        stars: &[EkfStar],
+        temp_c: f64,
+    ) -> Result<UpdateReport, Error> {
+        if stars.len() > N && N >= 2 {
+            return self.update_groups(camera, stars, temp_c);
+        }
+        self.update(camera, stars, temp_c)
+    }
+
+    /// [`Ekf::update_many`] of a frame of more than `N` stars, in interleaved groups; off the common
+    /// path. The groups after the first skip the time update (no process noise), and the health
+    /// check waits for the whole frame (divergence checks off for the groups).
+    #[inline(never)]
+    fn update_groups(
+        &mut self,
+        camera: &Camera,
+        stars: &[EkfStar],
+        temp_c: f64,
+    ) -> Result<UpdateReport, Error> {
+        let n = stars.len();
+        let saved = self.state();
+        let config = self.config;
+        let k = n.div_ceil(N);
+        let mut total = UpdateReport::default();
+        let (mut sum_e2, mut pairs) = (0.0, 0usize);
+        let mut block = [EkfStar::default(); N];
+        self.config.divergence_nis = 0.0;
+        self.config.divergence_locked_frames = 0;
+        let mut first = true;
+        for b in 0..k {
+            let mut m = 0;
+            for s in (b..n).step_by(k) {
+                block[m] = stars[s];
+                m += 1;
+            }
+            if m < 2 {
+                continue;
+            }
+            if !first {
+                self.config.q_sigma = [0.0; NX];
+            }
+            first = false;
+            let r = match self.update(camera, &block[..m], temp_c) {
+                Ok(r) => r,
+                Err(e) => {
+                    // a failed group must not leave the frame half applied
+                    self.config = config;
+                    self.restore(&saved)?;
+                    return Err(e);
+                }
+            };
+            total.pairs_used += r.pairs_used;
+            total.pairs_rejected += r.pairs_rejected;
+            total.nis += r.nis;
+            total.stars_rejected += r.stars_rejected;
+            for j in 0..m.min(64) {
+                let orig = b + j * k;
+                if r.rejected_mask & (1 << j) != 0 && orig < 64 {
+                    total.rejected_mask |= 1 << orig;
+                }
+            }
+            let mp = m * (m - 1) / 2;
+            sum_e2 += r.rms_before * r.rms_before * mp as f64;
+            pairs += mp;
+        }
+        self.config = config;
+        total.rms_before = math::sqrt(sum_e2 / pairs.max(1) as f64);
+        // one frame: one count and one health check, on the whole frame's report
+        self.frames = saved.frames + 1;
+        self.health = saved.health;
+        self.check_health(&mut total);
+        Ok(total)
+    }
+
     fn check_health(&mut self, rep: &mut UpdateReport) {
         let h = &mut self.health;
         if rep.pairs_used > 0 {
@@ -720,6 +808,57 @@ impl<const N: usize> Ekf<N> {
     fn x_scaled(&self) -> Vx {
         Vx::from_fn(|k, _| self.x[k] * self.inv_scale[k])
     }
+}
+
+/// `k` of a frame's stars, bright and well spread over the detector, for a filter that should
+/// not take them all (`--max-stars`): among the `3k` brightest (all when `mag` is `None`, in
+/// input order), the brightest first, then repeatedly the one farthest from those chosen
+/// (farthest-point sampling; ties to the brighter). Returns the chosen indices in input order.
+#[cfg(feature = "alloc")]
+pub fn spread_selection(px: &[Vec2], mag: Option<&[f64]>, k: usize) -> alloc::vec::Vec<usize> {
+    use alloc::vec::Vec;
+    let n = px.len();
+    if k >= n {
+        return (0..n).collect();
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    if let Some(m) = mag {
+        // stable: equal magnitudes keep the input order; unknown (NaN) last
+        order.sort_by(|&a, &b| {
+            let (x, y) = (m.get(a).copied(), m.get(b).copied());
+            let key = |v: Option<f64>| v.filter(|v| v.is_finite()).unwrap_or(f64::INFINITY);
+            key(x).total_cmp(&key(y))
+        });
+    }
+    let pool: Vec<usize> = order.into_iter().take((3 * k).max(k).min(n)).collect();
+    let mut chosen = Vec::with_capacity(k);
+    let mut taken = alloc::vec![false; pool.len()];
+    let mut d2 = alloc::vec![f64::INFINITY; pool.len()];
+    let mut next = 0;
+    while chosen.len() < k {
+        taken[next] = true;
+        chosen.push(pool[next]);
+        let c = px[pool[next]];
+        let mut best: Option<(f64, usize)> = None;
+        for (j, &i) in pool.iter().enumerate() {
+            if taken[j] {
+                continue;
+            }
+            let d = (px[i] - c).norm_squared();
+            if d < d2[j] {
+                d2[j] = d;
+            }
+            if best.is_none_or(|(bd, _)| d2[j] > bd) {
+                best = Some((d2[j], j));
+            }
+        }
+        match best {
+            Some((_, j)) => next = j,
+            None => break,
+        }
+    }
+    chosen.sort_unstable();
+    chosen
 }
 
 /// The per-star quantities of a frame as arrays (one entry per star), for the information
@@ -1014,6 +1153,94 @@ mod tests {
             };
         }
         (out, n)
+    }
+
+    /// `n` stars in a ring around the boresight, into `out` (as `frame`, any count).
+    fn big_frame(rng: &mut Rng, out: &mut [EkfStar], t: f64, noise_px: f64) {
+        let cam = camera(&truth_a()).at_temperature(t);
+        let q = rng.attitude();
+        for s in out.iter_mut() {
+            let r = rng.uniform_in(0.02, 0.16);
+            let ph = rng.uniform_in(0.0, core::f64::consts::TAU);
+            let w = Vec3::new(r * ph.cos(), r * ph.sin(), 1.0).normalize();
+            let px =
+                cam.vector_to_pixel(&w).unwrap() + Vec2::new(rng.normal(), rng.normal()) * noise_px;
+            *s = EkfStar {
+                px,
+                inertial: q.conjugate().rotate(&w),
+            };
+        }
+    }
+
+    #[test]
+    fn frames_of_more_stars_than_the_filter_holds_are_updated_in_groups() {
+        // 90 stars a frame (a 25-degree tracker) in a filter of 32: three interleaved groups of
+        // 30, against a filter of 128 that takes every pair at once; both forms
+        for form in [UpdateForm::SequentialJoseph, UpdateForm::Information] {
+            let cfg = EkfConfig {
+                centroid_sigma_rad: 0.05 / 3000.0,
+                form,
+                ..EkfConfig::default()
+            };
+            let mut x0 = truth_a();
+            x0[0] += 0.02;
+            x0[2] -= 3e-4;
+            let cam = camera(&x0);
+            let mut small = Ekf::<32>::new(x0, cfg).unwrap();
+            let mut all = Ekf::<128>::new(x0, cfg).unwrap();
+            let mut rng = Rng::new(23);
+            let mut stars = [EkfStar::default(); 90];
+            let mut last = UpdateReport::default();
+            for k in 0..30 {
+                let t = -50.0 + 50.0 * f64::from(k % 6) / 5.0;
+                big_frame(&mut rng, &mut stars, t, 0.05);
+                last = small.update_many(&cam, &stars, t).unwrap();
+                all.update_many(&cam, &stars, t).unwrap();
+            }
+            // the groups' pairs: 3 x C(30, 2)
+            assert_eq!(last.pairs_used + last.pairs_rejected, 3 * 435);
+            assert_eq!(small.frames, 30);
+            let (es, ea) = (field_error(&small.x), field_error(&all.x));
+            let e0 = field_error(&x0);
+            assert!(es < 0.05 * e0 && ea < 0.05 * e0, "{es} {ea} of {e0}");
+            // the groups keep nearly all the information: the same accuracy within a factor 1.5
+            assert!(es < 1.5 * ea + 1e-7, "{es} vs {ea}");
+            // and their covariance says so
+            let (ss, sa) = (small.sigma(), all.sigma());
+            assert!(ss[0] < 1.3 * sa[0] && ss[0] > 0.9 * sa[0], "{ss:?} {sa:?}");
+        }
+        // a frame that fits is one update, unchanged
+        let cfg = EkfConfig {
+            centroid_sigma_rad: 0.05 / 3000.0,
+            ..EkfConfig::default()
+        };
+        let mut rng = Rng::new(3);
+        let mut stars = [EkfStar::default(); 20];
+        big_frame(&mut rng, &mut stars, -10.0, 0.05);
+        let mut a = Ekf::<20>::new(truth_a(), cfg).unwrap();
+        let mut b = Ekf::<64>::new(truth_a(), cfg).unwrap();
+        assert_eq!(
+            a.update(&camera(&truth_a()), &stars, -10.0).unwrap(),
+            b.update(&camera(&truth_a()), &stars, -10.0).unwrap()
+        );
+        assert_eq!(a.x, b.x);
+    }
+
+    #[test]
+    fn a_spread_selection_covers_the_field_with_bright_stars() {
+        // a 10 x 10 grid of stars, magnitude growing along x
+        let px: Vec<Vec2> = (0..100)
+            .map(|i| Vec2::new(f64::from(i % 10) * 100.0, f64::from(i / 10) * 100.0))
+            .collect();
+        let mag: Vec<f64> = (0..100).map(|i| f64::from(i % 10)).collect();
+        let s = spread_selection(&px, Some(&mag), 9);
+        assert_eq!(s.len(), 9);
+        // all from the 27 brightest (the three brightest columns), spread over every row band
+        assert!(s.iter().all(|&i| mag[i] <= 2.0), "{s:?}");
+        let rows: std::collections::BTreeSet<usize> = s.iter().map(|&i| i / 10 / 4).collect();
+        assert_eq!(rows.len(), 3, "{s:?}");
+        assert_eq!(spread_selection(&px, None, 200).len(), 100);
+        assert_eq!(s, spread_selection(&px, Some(&mag), 9), "deterministic");
     }
 
     #[test]
@@ -1316,7 +1543,10 @@ mod tests {
         let mut f = Ekf::<3>::new(x0, EkfConfig::default()).unwrap();
         let mut rng = Rng::new(1);
         let (fr, _) = frame(&mut rng, 4, 0.0, 0.0);
+        // more stars than the filter holds: two groups of two, a pair each
+        let r = f.update_many(&camera(&x0), &fr[..4], 0.0).unwrap();
         assert!(f.update(&camera(&x0), &fr[..4], 0.0).is_err());
+        assert_eq!(r.pairs_used + r.pairs_rejected, 2);
         assert!(matches!(
             f.update(&camera(&x0), &fr[..1], 0.0),
             Err(Error::TooFewStars { .. })

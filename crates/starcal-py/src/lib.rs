@@ -1763,20 +1763,22 @@ impl PyEkf {
                 "x_px, y_px, ra_deg, dec_deg must have the same length",
             ));
         }
-        if n > PY_EKF_MAX {
-            return Err(PyValueError::new_err(format!(
-                "at most {PY_EKF_MAX} stars per frame, got {n}"
-            )));
-        }
-        let mut stars = [EkfStar {
-            px: Vec2::zeros(),
-            inertial: Vec3::z(),
-        }; PY_EKF_MAX];
-        for i in 0..n {
-            stars[i] = ekf_star(x[i], y[i], r[i], d[i]);
-        }
+        // a frame of more stars than the filter's N: interleaved groups (`update_many`)
         let cam = self.camera;
-        let rep = self.inner.update(&cam, &stars[..n], temp_c).map_err(err)?;
+        let rep = if n <= PY_EKF_MAX {
+            let mut stars = [EkfStar {
+                px: Vec2::zeros(),
+                inertial: Vec3::z(),
+            }; PY_EKF_MAX];
+            for i in 0..n {
+                stars[i] = ekf_star(x[i], y[i], r[i], d[i]);
+            }
+            self.inner.update(&cam, &stars[..n], temp_c)
+        } else {
+            let stars: Vec<EkfStar> = (0..n).map(|i| ekf_star(x[i], y[i], r[i], d[i])).collect();
+            self.inner.update_many(&cam, &stars, temp_c)
+        }
+        .map_err(err)?;
         let out = PyDict::new(py);
         out.set_item("pairs_used", rep.pairs_used)?;
         out.set_item("pairs_rejected", rep.pairs_rejected)?;
@@ -1846,7 +1848,7 @@ impl PyEkf {
             let mut xs = Vec::with_capacity(runs.len());
             let mut sig = Vec::with_capacity(runs.len());
             for (k, run) in runs.iter().enumerate() {
-                match ekf.update(&cam, &stars[run.1..run.2], temps[k]) {
+                match ekf.update_many(&cam, &stars[run.1..run.2], temps[k]) {
                     Ok(rep) => {
                         reps.push(rep);
                         xs.push(ekf.x);

@@ -285,6 +285,14 @@ def test_ekf_object_step_by_step():
         assert rep["pairs_used"] + rep["pairs_rejected"] == 15
     assert ekf.frames == 300
     assert ekf.covariance.shape == (7, 7)
+    # a frame denser than the filter's 32 stars (a 25-degree tracker sees 77-90): 90 stars in
+    # three interleaved groups of 30, one frame
+    w = rng.normal(size=(90, 3)) * [0.08, 0.08, 0.0] + [0, 0, 1]
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    px = cam.at_temperature(-20.0).vector_to_pixel(w)
+    rep = ekf.update(px[:, 0], px[:, 1], np.degrees(np.arctan2(w[:, 1], w[:, 0])) % 360.0,
+                     np.degrees(np.arcsin(w[:, 2])), -20.0)
+    assert rep["pairs_used"] + rep["pairs_rejected"] == 3 * 435 and ekf.frames == 301
     assert np.all(np.abs(ekf.x - truth) < 5 * ekf.sigma), (ekf.x, truth, ekf.sigma)
     with pytest.raises(ValueError, match="angle_thermal"):
         starcal.Ekf(starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0), 1e-5)
