@@ -1135,32 +1135,20 @@ mod tests {
 
     /// Stars in a ring around the boresight imaged through the true angle model.
     fn frame(rng: &mut Rng, n: usize, t: f64, noise_px: f64) -> ([EkfStar; 10], usize) {
-        let cam = camera(&truth_a()).at_temperature(t);
         let mut out = [EkfStar {
             px: Vec2::zeros(),
             inertial: Vec3::z(),
         }; 10];
-        let q = rng.attitude();
-        for s in out.iter_mut().take(n) {
-            let r = rng.uniform_in(0.05, 0.16);
-            let ph = rng.uniform_in(0.0, core::f64::consts::TAU);
-            let w = Vec3::new(r * ph.cos(), r * ph.sin(), 1.0).normalize();
-            let px =
-                cam.vector_to_pixel(&w).unwrap() + Vec2::new(rng.normal(), rng.normal()) * noise_px;
-            *s = EkfStar {
-                px,
-                inertial: q.conjugate().rotate(&w),
-            };
-        }
+        ring(rng, &mut out[..n], t, noise_px, 0.05);
         (out, n)
     }
 
-    /// `n` stars in a ring around the boresight, into `out` (as `frame`, any count).
-    fn big_frame(rng: &mut Rng, out: &mut [EkfStar], t: f64, noise_px: f64) {
+    /// Stars at radii `r_min..0.16` around the boresight through the true model, into `out`.
+    fn ring(rng: &mut Rng, out: &mut [EkfStar], t: f64, noise_px: f64, r_min: f64) {
         let cam = camera(&truth_a()).at_temperature(t);
         let q = rng.attitude();
         for s in out.iter_mut() {
-            let r = rng.uniform_in(0.02, 0.16);
+            let r = rng.uniform_in(r_min, 0.16);
             let ph = rng.uniform_in(0.0, core::f64::consts::TAU);
             let w = Vec3::new(r * ph.cos(), r * ph.sin(), 1.0).normalize();
             let px =
@@ -1193,7 +1181,7 @@ mod tests {
             let mut last = UpdateReport::default();
             for k in 0..30 {
                 let t = -50.0 + 50.0 * f64::from(k % 6) / 5.0;
-                big_frame(&mut rng, &mut stars, t, 0.05);
+                ring(&mut rng, &mut stars, t, 0.05, 0.02);
                 last = small.update_many(&cam, &stars, t).unwrap();
                 all.update_many(&cam, &stars, t).unwrap();
             }
@@ -1216,7 +1204,7 @@ mod tests {
         };
         let mut rng = Rng::new(3);
         let mut stars = [EkfStar::default(); 20];
-        big_frame(&mut rng, &mut stars, -10.0, 0.05);
+        ring(&mut rng, &mut stars, -10.0, 0.05, 0.02);
         let mut a = Ekf::<20>::new(truth_a(), cfg).unwrap();
         let mut b = Ekf::<64>::new(truth_a(), cfg).unwrap();
         assert_eq!(
