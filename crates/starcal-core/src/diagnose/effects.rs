@@ -425,6 +425,139 @@ impl Effect {
         n
     }
 
+    /// The derivative of each column of [`Effect::basis`] with respect to the pixel it is
+    /// evaluated at (`∂b_c/∂px`, 2×2 each) into `out`; returns the number of columns (that of
+    /// `basis`). In angle-proportional units `d' = S d`, `S = diag(1, fx/fy)`, the lens terms'
+    /// columns are `b = U b'(d')` with `U = S⁻¹` (identity for the pixel-space ones), so
+    /// `∂b/∂px = U (∂b'/∂d') S`.
+    pub fn basis_jacobian(
+        self,
+        ctx: &Context,
+        px: &Vec2,
+        at: &At,
+        out: &mut [nalgebra::Matrix2<f64>; 4],
+    ) -> usize {
+        use nalgebra::Matrix2;
+        let q = ctx.aspect;
+        let (dx, dy) = (px.x - ctx.x0, (px.y - ctx.y0) * q);
+        let d = Vec2::new(dx, dy);
+        let r2 = dx * dx + dy * dy;
+        let dt = at.temp_c.map_or(0.0, |t| t - ctx.t_mean);
+        let dm = at.mag.map_or(0.0, |m| m - ctx.m_mean);
+        let eye = Matrix2::identity();
+        let ddt = d * d.transpose();
+        let zero = Matrix2::zeros();
+        // ∂b'/∂d' of each column
+        let n = match self {
+            Effect::Decentering => {
+                out[0] = Matrix2::new(6.0 * dx, 2.0 * dy, 2.0 * dy, 2.0 * dx);
+                out[1] = Matrix2::new(2.0 * dy, 2.0 * dx, 2.0 * dx, 6.0 * dy);
+                2
+            }
+            Effect::ThinPrism => {
+                out[0] = Matrix2::new(2.0 * dx, 2.0 * dy, 0.0, 0.0);
+                out[1] = Matrix2::new(0.0, 0.0, 2.0 * dx, 2.0 * dy);
+                2
+            }
+            Effect::RadialHighOrder => {
+                let m = ctx.radial_power;
+                let mut p = 1.0; // r^(2m)
+                let mut pm1 = 1.0; // r^(2m - 2)
+                for k in 0..m {
+                    p *= r2;
+                    if k + 1 < m {
+                        pm1 *= r2;
+                    }
+                }
+                out[0] = eye * p + ddt * (2.0 * f64::from(m) * pm1);
+                1
+            }
+            Effect::DetectorTilt => {
+                out[0] = eye * (dx / ctx.f) + Matrix2::new(dx / ctx.f, 0.0, dy / ctx.f, 0.0);
+                out[1] = eye * (dy / ctx.f) + Matrix2::new(0.0, dx / ctx.f, 0.0, dy / ctx.f);
+                2
+            }
+            Effect::PixelScaleAsymmetry => {
+                out[0] = Matrix2::new(0.0, 0.0, 0.0, 1.0);
+                1
+            }
+            Effect::ThermalFocal | Effect::FocalDriftTime => {
+                let w = if self == Effect::ThermalFocal {
+                    dt
+                } else {
+                    at.time_s.map_or(0.0, |t| (t - ctx.time_mean) / 3600.0)
+                };
+                out[0] = eye * w;
+                out[1] = eye;
+                if ctx.static_f {
+                    2
+                } else {
+                    1
+                }
+            }
+            Effect::ThermalPrincipalPoint => {
+                out.fill(zero);
+                if ctx.static_pp {
+                    4
+                } else {
+                    2
+                }
+            }
+            Effect::ThermalDistortion => {
+                let j = eye * r2 + ddt * 2.0;
+                out[0] = j * dt;
+                out[1] = j;
+                if ctx.static_k1 {
+                    2
+                } else {
+                    1
+                }
+            }
+            Effect::CentroidMagnitudeBias => {
+                out[0] = zero;
+                out[1] = zero;
+                out[2] = eye * dm;
+                3
+            }
+            Effect::PixelPhaseBias => {
+                // in pixels, evaluated at the pixel itself
+                let fx = 2.0 * PI * (px.x - libm::floor(px.x));
+                let fy = 2.0 * PI * (px.y - libm::floor(px.y));
+                out[0] = Matrix2::new(2.0 * PI * math::cos(fx), 0.0, 0.0, 0.0);
+                out[1] = Matrix2::new(0.0, 0.0, 0.0, 2.0 * PI * math::cos(fy));
+                out[2] = Matrix2::new(4.0 * PI * math::cos(2.0 * fx), 0.0, 0.0, 0.0);
+                out[3] = Matrix2::new(0.0, 0.0, 0.0, 4.0 * PI * math::cos(2.0 * fy));
+                return 4;
+            }
+            Effect::MisidentifiedStars
+            | Effect::CentroidNoise
+            | Effect::AtmosphericRefraction
+            | Effect::FrameScaleVariation
+            | Effect::AnisotropicNoise
+            | Effect::NoiseVsMagnitude => return 0,
+        };
+        // back to pixels: U J S (the pixel-space columns: J S with U = I, but they are
+        // constant in d or, for the magnitude bias's radial column, geometric)
+        let first = match self {
+            Effect::ThermalPrincipalPoint => n,
+            Effect::CentroidMagnitudeBias => 2,
+            _ => 0,
+        };
+        for (c, m) in out.iter_mut().take(n).enumerate() {
+            let mut j = *m;
+            // S on the right: the y column scales by q
+            j[(0, 1)] *= q;
+            j[(1, 1)] *= q;
+            if c >= first {
+                // U on the left: the y row divides by q
+                j[(1, 0)] /= q;
+                j[(1, 1)] /= q;
+            }
+            *m = j;
+        }
+        n
+    }
+
     /// [`Effect::basis`] in angle-proportional units: `d` the offset from the nominal principal
     /// point, `r2 = |d|²`, `dt` and `dm` the temperature and magnitude offsets (`px` and `at` as
     /// given to `basis`).
@@ -650,6 +783,50 @@ mod tests {
                 assert!(out[..n].iter().all(|b| b.norm() > 0.0), "{}", e.name());
             } else {
                 assert_eq!(n, 0);
+            }
+        }
+    }
+
+    #[test]
+    fn basis_jacobians_match_finite_differences() {
+        for aspect in [1.0, 1.92] {
+            let mut c = ctx();
+            c.aspect = aspect;
+            c.radial_power = 3;
+            c.static_f = true;
+            c.static_k1 = true;
+            let at = At {
+                temp_c: Some(-7.0),
+                time_s: Some(9000.0),
+                mag: Some(6.3),
+            };
+            for e in Effect::ALL {
+                if e.kind() != Kind::Linear {
+                    continue;
+                }
+                let px = Vec2::new(812.37, 140.61);
+                let mut j = [nalgebra::Matrix2::zeros(); 4];
+                let n = e.basis_jacobian(&c, &px, &at, &mut j);
+                let mut b0 = [Vec2::zeros(); 4];
+                assert_eq!(n, e.basis(&c, &px, &at, &mut b0), "{}", e.name());
+                for axis in 0..2 {
+                    let h = 1e-4;
+                    let (mut a, mut b) = (px, px);
+                    a[axis] += h;
+                    b[axis] -= h;
+                    let (mut ba, mut bb) = ([Vec2::zeros(); 4], [Vec2::zeros(); 4]);
+                    e.basis(&c, &a, &at, &mut ba);
+                    e.basis(&c, &b, &at, &mut bb);
+                    for k in 0..n {
+                        let fd = (ba[k] - bb[k]) / (2.0 * h);
+                        let an = j[k].column(axis).into_owned();
+                        assert!(
+                            (fd - an).norm() <= 1e-6 * an.norm().max(fd.norm()) + 1e-9,
+                            "{} column {k} axis {axis} aspect {aspect}: {fd} vs {an}",
+                            e.name()
+                        );
+                    }
+                }
             }
         }
     }
