@@ -83,6 +83,10 @@ pub enum Command {
         /// Write an HTML report with PNG figures into this directory.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Write the final model's camera, carrying the accepted effects (`[effects.NAME]`
+        /// tables) that calibrate, attitude, ekf, simulate and Python's Camera apply.
+        #[arg(long)]
+        write_camera: Option<PathBuf>,
     },
     /// Error budgets of the calibration over a grid of settings (parallel, seeded per trial).
     Montecarlo {

@@ -35,6 +35,8 @@ pub struct DiagnoseArgs<'a> {
     pub json: bool,
     /// `--report`.
     pub report: Option<&'a Path>,
+    /// `--write-camera`.
+    pub write_camera: Option<&'a Path>,
 }
 
 /// An error in a command-line argument.
@@ -194,6 +196,12 @@ pub fn diagnose_cmd(a: &DiagnoseArgs) -> Result<(), Error> {
         a.threads,
         a.stability,
     )?;
+    if let Some(out) = a.write_camera {
+        crate::check_output(out, &[a.obs, a.camera])?;
+        let cf = io::read_camera(a.camera)?;
+        let text = carried_camera_toml(&d, &cf, a)?;
+        write_file(out, &text)?;
+    }
     let v = diagnosis_json(&d, &opts);
     if let Some(dir) = a.report {
         crate::report::write_report(dir, &d, &data, &v, a.obs)?;
@@ -207,6 +215,81 @@ pub fn diagnose_cmd(a: &DiagnoseArgs) -> Result<(), Error> {
         }
     }
     Ok(())
+}
+
+/// The camera file `diagnose --write-camera` writes: the final model's camera (fitted with the
+/// accepted effects), its noise, the trusted model's free list and site, and the carried
+/// effects with their reference values ([`io::effects_to_toml`]); what cannot be carried is
+/// named in comments.
+pub fn carried_camera_toml(
+    d: &Diagnosis,
+    cf: &io::CameraFile,
+    a: &DiagnoseArgs,
+) -> Result<String, Error> {
+    use starcal_core::diagnose::carried::Carried;
+    let v = &d.verdict;
+    let (carried, left) = Carried::from_fit(&d.context, &v.effects, &d.final_theta)
+        .map_err(|e| in_file(a.camera, e))?;
+    if let Some(prev) = cf.effects.as_ref().filter(|e| !e.is_empty()) {
+        if !carried.is_empty() {
+            return Err(Error::Input {
+                file: a.camera.display().to_string(),
+                line: 0,
+                field: String::from("effects"),
+                message: String::from(
+                    "the camera already carries effects and the diagnosis found more: diagnose with the camera without its [effects] tables to write one that carries them all",
+                ),
+            });
+        }
+        // nothing new: the camera refitted, its effects as they were
+        debug_assert!(!prev.is_empty());
+    }
+    let mut s = format!(
+        "# written by starcal diagnose {} --camera {}\n# the final model's camera (fitted together with the accepted effects) and the effects it carries\n",
+        a.obs.display(),
+        a.camera.display()
+    );
+    let has_noise_effect = v.effects.iter().any(|e| !e.is_structured());
+    let noise = if has_noise_effect {
+        v.noise_px
+    } else {
+        d.trusted_noise_px
+    };
+    s.push_str(&io::camera_to_toml(&d.final_camera, Some(noise)));
+    if has_noise_effect {
+        let n = &v.noise;
+        let _ = writeln!(
+            s,
+            "# noise_px: the diagnosis's estimate (sigma x {:.4}, y {:.4} px at the mean magnitude, ln sigma slope {:.4} per magnitude)",
+            n.sx, n.sy, n.beta
+        );
+    }
+    if d.final_camera.temp_c != 0.0 {
+        let _ = writeln!(s, "t_ref_c = {:?}", d.final_camera.temp_c);
+    }
+    let _ = writeln!(s, "free = {}", free_list(&d.trusted_free));
+    if let Some((lat, lon)) = cf.site_deg {
+        let _ = writeln!(s, "site_lat_deg = {lat:?}\nsite_lon_deg = {lon:?}");
+    }
+    for e in left.iter().filter(|e| e.is_structured()) {
+        let why = match e {
+            Effect::FrameScaleVariation => "one plate scale per diagnosed frame",
+            Effect::MisidentifiedStars => "calibrate's robust screen rejects wrong identifications",
+            _ => "not a correction of new frames",
+        };
+        let _ = writeln!(s, "# not carried: {} ({why})", e.name());
+    }
+    let sigmas: Vec<(Effect, Vec<(String, f64)>)> = v
+        .params
+        .iter()
+        .map(|(e, ps)| (*e, ps.iter().map(|p| (p.name.clone(), p.sigma)).collect()))
+        .collect();
+    match cf.effects.as_ref().filter(|e| !e.is_empty()) {
+        Some(prev) => s.push_str(&io::effects_to_toml(prev, &[])),
+        None if !carried.is_empty() => s.push_str(&io::effects_to_toml(&carried, &sigmas)),
+        None => {}
+    }
+    Ok(s)
 }
 
 fn params_json(ps: &[ParamEstimate]) -> Value {

@@ -37,6 +37,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             stability,
             json,
             report,
+            write_camera,
         } => diag::diagnose_cmd(&diag::DiagnoseArgs {
             obs: &obs,
             camera: &camera,
@@ -49,6 +50,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             stability,
             json,
             report: report.as_deref(),
+            write_camera: write_camera.as_deref(),
         }),
         Command::Montecarlo {
             noise_px,
@@ -199,13 +201,16 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 })
                 .transpose()?;
             if let Some(path) = write_camera {
-                std::fs::write(&path, io::camera_to_toml(&rep.result.camera, cf.noise_px))
-                    .map_err(|e| Error::Input {
-                        file: path.display().to_string(),
-                        line: 0,
-                        field: String::new(),
-                        message: format!("cannot write: {e}"),
-                    })?;
+                check_output(&path, &[&obs, &camera])?;
+                let mut text = io::camera_to_toml(&rep.result.camera, cf.noise_px);
+                if let Some((lat, lon)) = cf.site_deg {
+                    text.push_str(&format!("site_lat_deg = {lat:?}\nsite_lon_deg = {lon:?}\n"));
+                }
+                // the effects the camera carries go on with it (its pixels were corrected by them)
+                if let Some(e) = cf.effects.as_ref().filter(|e| !e.is_empty()) {
+                    text.push_str(&io::effects_to_toml(e, &[]));
+                }
+                write_file(&path, &text)?;
             }
             if json {
                 let mut v = rep.to_json(&o);
@@ -845,6 +850,28 @@ pub fn write_file(path: &Path, text: &str) -> Result<(), Error> {
     write_bytes(path, text.as_bytes())
 }
 
+/// Refuses to write `out` when it is one of the command's `inputs` (the same file by another
+/// name included): no command writes onto a file it reads.
+pub fn check_output(out: &Path, inputs: &[&Path]) -> Result<(), Error> {
+    let canon = |p: &Path| std::fs::canonicalize(p).ok();
+    if let Some(o) = canon(out) {
+        for i in inputs {
+            if canon(i).as_ref() == Some(&o) {
+                return Err(Error::Input {
+                    file: out.display().to_string(),
+                    line: 0,
+                    field: String::new(),
+                    message: format!(
+                        "is an input of this command ({}); write to another file",
+                        i.display()
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Writes `bytes` to `path`, creating its directory; an error names the file.
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     if let Some(dir) = path.parent() {
@@ -883,6 +910,12 @@ pub fn load(
     }
     let o = io::read_obs(obs)?;
     o.check_against(&cf.camera, &obs.display().to_string())?;
+    // the effects the camera carries: every command sees the camera pixels and apparent
+    // directions
+    let o = match &cf.effects {
+        Some(e) if !e.is_empty() => o.corrected(e, &obs.display().to_string())?,
+        _ => o,
+    };
     o.check_scale(&cf.camera, &obs.display().to_string())?;
     for (label, rows) in o.frame_labels.iter().zip(&o.frame_rows) {
         if rows.len() < 2 {

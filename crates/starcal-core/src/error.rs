@@ -57,6 +57,14 @@ pub enum Error {
         /// What is wrong with it.
         what: &'static str,
     },
+    /// A carried effect needs a value the star does not have (its magnitude, the frame's
+    /// temperature or time); the caller names the input line.
+    Missing {
+        /// The column it would come from (`mag`, `temp_c`, `time_s`).
+        column: &'static str,
+        /// The effect that needs it.
+        effect: &'static str,
+    },
     /// Bad content in an input file: names the file, the 1-based line and the field.
     #[cfg(feature = "alloc")]
     Input {
@@ -91,6 +99,10 @@ impl fmt::Display for Error {
             Error::Degenerate(what) => write!(f, "degenerate geometry: {what}"),
             Error::NonFinite(what) => write!(f, "non-finite value in {what}"),
             Error::BehindCamera => write!(f, "direction does not reach the detector"),
+            Error::Missing { column, effect } => write!(
+                f,
+                "the camera's effect '{effect}' needs '{column}', which is missing"
+            ),
             Error::NoConvergence { what, iterations } => {
                 write!(f, "{what} did not converge in {iterations} iterations")
             }

@@ -183,6 +183,53 @@ impl Observations {
         Ok(())
     }
 
+    /// The observations as the camera model sees them through the effects it carries
+    /// ([`crate::diagnose::carried`]): each pixel becomes the camera pixel of the observed one,
+    /// each catalog direction the apparent one (refraction). A star whose effect needs a column
+    /// it lacks (`mag`, or its frame's `temp_c` or `time_s`: the mean of the frame's rows that
+    /// give one) is an error naming its line.
+    pub fn corrected(
+        &self,
+        effects: &crate::diagnose::carried::Carried,
+        file: &str,
+    ) -> Result<Observations, Error> {
+        let mut out = self.clone();
+        let mean = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        for idx in &self.frame_rows {
+            let temp_c = mean(idx.iter().filter_map(|&i| self.rows[i].temp_c).collect());
+            let time_s = mean(idx.iter().filter_map(|&i| self.rows[i].time_s).collect());
+            for &i in idx {
+                let r = &self.rows[i];
+                let at = crate::diagnose::effects::At {
+                    temp_c,
+                    time_s,
+                    mag: r.mag,
+                };
+                let named = |e: Error| match e {
+                    Error::Missing { column, .. } => input_err(file, r.line, column, e.to_string()),
+                    other => input_err(
+                        file,
+                        r.line,
+                        "x_px",
+                        format!("the camera's effects: {other}"),
+                    ),
+                };
+                let h = effects.to_camera(&r.px, &at).map_err(named)?;
+                let v = effects
+                    .apparent(&radec_deg_to_vec(r.ra_deg, r.dec_deg), &at)
+                    .map_err(named)?;
+                let (ra, dec) = crate::vec_to_radec(&v);
+                let o = &mut out.rows[i];
+                o.px = h;
+                if effects.refraction.is_some() {
+                    o.ra_deg = crate::math::rad2deg(ra);
+                    o.dec_deg = crate::math::rad2deg(dec);
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// Checks every pixel against the detector of `camera`.
     pub fn check_against(&self, camera: &Camera, file: &str) -> Result<(), Error> {
         for r in &self.rows {
@@ -435,6 +482,9 @@ pub struct CameraFile {
     pub free: Option<Vec<Param>>,
     /// Site of a ground test (latitude, east longitude; degrees), if given.
     pub site_deg: Option<(f64, f64)>,
+    /// Effects the camera carries (`[effects]` tables written by `starcal diagnose
+    /// --write-camera`), if any.
+    pub effects: Option<crate::diagnose::carried::Carried>,
     /// Keys that starcal does not know (probably typos).
     pub unknown_keys: Vec<String>,
 }
@@ -640,7 +690,24 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
             ))
         }
     };
-    const KNOWN: [&str; 30] = [
+    let site = site_deg.map(|(lat, lon)| crate::diagnose::Site {
+        lat: crate::math::deg2rad(lat),
+        lon: crate::math::deg2rad(lon),
+    });
+    let effects = match table.get("effects") {
+        None => None,
+        Some(toml::Value::Table(t)) => Some(parse_effects(t, text, name, site)?),
+        Some(other) => {
+            return Err(input_err(
+                name,
+                key_line(text, "effects"),
+                "effects",
+                format!("expected a table ([effects]), found {}", other.type_str()),
+            ))
+        }
+    };
+    const KNOWN: [&str; 31] = [
+        "effects",
         "free",
         "site_lat_deg",
         "site_lon_deg",
@@ -684,8 +751,359 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
         t_ref_c,
         free,
         site_deg,
+        effects,
         unknown_keys,
     })
+}
+
+/// Reference keys of the `[effects]` table.
+const EFFECT_REFS: [&str; 9] = [
+    "x0_px",
+    "y0_px",
+    "f_px",
+    "fx_over_fy",
+    "temp_ref_c",
+    "mag_ref",
+    "time_ref_s",
+    "t0_s",
+    "radial_power",
+];
+
+/// 1-based line of `key =` in the table `[header]` of a TOML text (of the header when `key` is
+/// empty; 0 when not found).
+fn table_key_line(text: &str, header: &str, key: &str) -> usize {
+    let mut inside = false;
+    for (i, l) in text.lines().enumerate() {
+        let t = l.trim();
+        if t.starts_with('[') {
+            let h = t
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim();
+            inside = h == header;
+            if inside && key.is_empty() {
+                return i + 1;
+            }
+            continue;
+        }
+        if inside {
+            if let Some(rest) = t.strip_prefix(key) {
+                if rest.trim_start().starts_with('=') {
+                    return i + 1;
+                }
+            }
+        }
+    }
+    0
+}
+
+/// Parses the `[effects]` table of a camera file: the reference values ([`EFFECT_REFS`]) and a
+/// sub-table per carried effect, e.g.
+///
+/// ```toml
+/// [effects]
+/// x0_px = 512.0        # the bases' principal point and focal length (the diagnosis's)
+/// y0_px = 512.0
+/// f_px = 2886.5
+/// fx_over_fy = 1.0
+/// temp_ref_c = 20.0    # needed by the thermal effects
+///
+/// [effects.pixel_phase_bias]
+/// ax = 0.012
+/// ay = -0.008
+/// bx = 0.0
+/// by = 0.0
+/// ```
+///
+/// Parameters are named as the diagnosis reports them ([`crate::diagnose::carried::Carried::param_names`]);
+/// the optional static terms (`s0`, `dx0`, `dy0`, `dk1`) default to 0. Refraction takes `A`
+/// (radians) and, without a site in the file, the fitted zenith `lat`, `lst0` (radians).
+fn parse_effects(
+    t: &toml::Table,
+    text: &str,
+    name: &str,
+    site: Option<crate::diagnose::Site>,
+) -> Result<crate::diagnose::carried::Carried, Error> {
+    use crate::diagnose::carried::{Carried, Refraction, Refs, Term, Zenith};
+    use crate::diagnose::effects::Kind;
+    use crate::diagnose::Effect;
+    let num = |tab: &toml::Table, header: &str, key: &str| -> Result<Option<f64>, Error> {
+        let line = || table_key_line(text, header, key);
+        match tab.get(key) {
+            None => Ok(None),
+            Some(toml::Value::Float(f)) if f.is_finite() => Ok(Some(*f)),
+            Some(toml::Value::Integer(i)) => Ok(Some(*i as f64)),
+            Some(toml::Value::Float(_)) => Err(input_err(name, line(), key, "must be finite")),
+            Some(other) => Err(input_err(
+                name,
+                line(),
+                key,
+                format!("expected a number, found {}", other.type_str()),
+            )),
+        }
+    };
+    let need = |key: &str, why: &str| -> Result<f64, Error> {
+        num(t, "effects", key)?.ok_or_else(|| {
+            input_err(
+                name,
+                table_key_line(text, "effects", ""),
+                key,
+                format!("[effects] needs {key} ({why})"),
+            )
+        })
+    };
+    let x0 = need("x0_px", "the principal point the effects were fitted about")?;
+    let y0 = need("y0_px", "the principal point the effects were fitted about")?;
+    let f = need("f_px", "the focal length the effects were fitted with")?;
+    let aspect = num(t, "effects", "fx_over_fy")?.unwrap_or(1.0);
+    if !(aspect > 0.0) || !(f > 0.0) {
+        return Err(input_err(
+            name,
+            table_key_line(text, "effects", if f > 0.0 { "fx_over_fy" } else { "f_px" }),
+            if f > 0.0 { "fx_over_fy" } else { "f_px" },
+            "must be positive",
+        ));
+    }
+    let mut refs = Refs {
+        x0,
+        y0,
+        f,
+        aspect,
+        temp_c: num(t, "effects", "temp_ref_c")?.unwrap_or(0.0),
+        mag: num(t, "effects", "mag_ref")?.unwrap_or(0.0),
+        time_s: num(t, "effects", "time_ref_s")?.unwrap_or(0.0),
+        t0_s: num(t, "effects", "t0_s")?,
+        radial_power: 2,
+    };
+    let mut out = Carried {
+        refs,
+        terms: Vec::new(),
+        refraction: None,
+    };
+    for (key, v) in t {
+        if EFFECT_REFS.contains(&key.as_str()) {
+            continue;
+        }
+        let header = format!("effects.{key}");
+        let line = table_key_line(text, &header, "");
+        let Some(effect) = Effect::from_name(key) else {
+            return Err(input_err(
+                name,
+                table_key_line(text, "effects", key).max(line),
+                key,
+                format!(
+                    "'{key}' is neither a reference value ({}) nor an effect of the library",
+                    EFFECT_REFS.join(", ")
+                ),
+            ));
+        };
+        let toml::Value::Table(et) = v else {
+            return Err(input_err(
+                name,
+                table_key_line(text, "effects", key),
+                key,
+                format!("expected a table [effects.{key}]"),
+            ));
+        };
+        if !Carried::carries(effect) {
+            return Err(input_err(
+                name,
+                line,
+                key,
+                format!(
+                    "{key} cannot be carried to new frames (the noise goes in noise_px; wrong identifications are rejected by the robust screen; frame scales belong to the diagnosed frames)"
+                ),
+            ));
+        }
+        let names: &[&str] = if effect.kind() == Kind::Refraction {
+            &["A", "lat", "lst0"]
+        } else {
+            Carried::param_names(effect)
+        };
+        for k in et.keys() {
+            let known =
+                names.contains(&k.as_str()) || (effect == Effect::RadialHighOrder && k == "power");
+            if !known {
+                return Err(input_err(
+                    name,
+                    table_key_line(text, &header, k),
+                    k,
+                    format!(
+                        "[{header}] has no parameter '{k}' (its parameters: {})",
+                        names.join(", ")
+                    ),
+                ));
+            }
+        }
+        let optional = ["s0", "dk1", "dx0", "dy0", "lat", "lst0"];
+        let mut values = [0.0; 4];
+        for (c, p) in names.iter().enumerate() {
+            match num(et, &header, p)? {
+                Some(x) => values[c] = x,
+                None if optional.contains(p) => {}
+                None => return Err(input_err(name, line, p, format!("[{header}] needs {p}"))),
+            }
+        }
+        if effect == Effect::RadialHighOrder {
+            let m = num(et, &header, "power")?.ok_or_else(|| {
+                input_err(
+                    name,
+                    line,
+                    "power",
+                    format!("[{header}] needs power (the m of k r^(2m))"),
+                )
+            })?;
+            if !(1.0..=8.0).contains(&m) || m.fract() != 0.0 {
+                return Err(input_err(
+                    name,
+                    table_key_line(text, &header, "power"),
+                    "power",
+                    format!("must be an integer from 1 to 8, found {m}"),
+                ));
+            }
+            refs.radial_power = m as u32;
+        }
+        if effect.kind() == Kind::Refraction {
+            let zenith = match (et.get("lat"), et.get("lst0"), site) {
+                (Some(_), Some(_), _) => Zenith::Fitted {
+                    lat: values[1],
+                    lst0: values[2],
+                },
+                (None, None, Some(s)) => Zenith::Site(s),
+                _ => {
+                    return Err(input_err(
+                        name,
+                        line,
+                        "lat",
+                        format!("[{header}] needs the fitted zenith (lat and lst0) or a site (site_lat_deg, site_lon_deg)"),
+                    ))
+                }
+            };
+            out.refraction = Some(Refraction {
+                a: values[0],
+                zenith,
+            });
+        } else {
+            out.terms.push(Term { effect, values });
+        }
+    }
+    // the library's order, so a file's order does not change the (commuting) sum's rounding
+    out.terms.sort_by_key(|t| t.effect);
+    out.refs = refs;
+    let needs = out.needs();
+    for (need, key, what) in [
+        (needs.temp_c, "temp_ref_c", "temperature"),
+        (needs.mag, "mag_ref", "magnitude"),
+        (needs.time_s, "time_ref_s", "time"),
+    ] {
+        if let Some(e) = need {
+            if num(t, "effects", key)?.is_none()
+                && !(key == "time_ref_s" && e == Effect::AtmosphericRefraction.name())
+            {
+                return Err(input_err(
+                    name,
+                    table_key_line(text, "effects", ""),
+                    key,
+                    format!("{e} needs the reference {what} {key} in [effects]"),
+                ));
+            }
+        }
+    }
+    out.validate().map_err(|e| {
+        input_err(
+            name,
+            table_key_line(text, "effects", ""),
+            "effects",
+            e.to_string(),
+        )
+    })?;
+    Ok(out)
+}
+
+/// The `[effects]` tables of carried effects (the reference values, then a table per effect;
+/// `sigmas`: a 1-sigma per parameter of each effect, written as comments).
+pub fn effects_to_toml(
+    c: &crate::diagnose::carried::Carried,
+    sigmas: &[(crate::diagnose::Effect, Vec<(String, f64)>)],
+) -> String {
+    use crate::diagnose::carried::{Carried, Zenith};
+    use crate::diagnose::Effect;
+    use std::fmt::Write as _;
+    let r = &c.refs;
+    let mut s = String::from(
+        "\n[effects]\n# the values the effects' bases are taken about (those of the diagnosis)\n",
+    );
+    let _ = writeln!(
+        s,
+        "x0_px = {:?}\ny0_px = {:?}\nf_px = {:?}\nfx_over_fy = {:?}",
+        r.x0, r.y0, r.f, r.aspect
+    );
+    let needs = c.needs();
+    if needs.temp_c.is_some() {
+        let _ = writeln!(s, "temp_ref_c = {:?}", r.temp_c);
+    }
+    if needs.mag.is_some() {
+        let _ = writeln!(s, "mag_ref = {:?}", r.mag);
+    }
+    if c.terms.iter().any(|t| t.effect == Effect::FocalDriftTime) {
+        let _ = writeln!(s, "time_ref_s = {:?}", r.time_s);
+    }
+    if let (Some(t0), Some(rf)) = (r.t0_s, &c.refraction) {
+        if matches!(rf.zenith, Zenith::Fitted { .. }) {
+            let _ = writeln!(s, "t0_s = {t0:?}");
+        }
+    }
+    let sigma = |e: Effect, p: &str| {
+        sigmas
+            .iter()
+            .find(|(x, _)| *x == e)
+            .and_then(|(_, v)| v.iter().find(|(n, _)| n == p))
+            .map(|(_, v)| *v)
+    };
+    let line = |s: &mut String, e: Effect, p: &str, v: f64| {
+        let _ = match sigma(e, p) {
+            Some(sg) => writeln!(s, "{p} = {v:?}  # +- {sg:.3e}"),
+            None => writeln!(s, "{p} = {v:?}"),
+        };
+    };
+    for t in &c.terms {
+        let _ = writeln!(
+            s,
+            "\n[effects.{}]\n# {}",
+            t.effect.name(),
+            t.effect.description()
+        );
+        if t.effect == Effect::RadialHighOrder {
+            let _ = writeln!(s, "power = {}", r.radial_power);
+        }
+        for (k, p) in Carried::param_names(t.effect).iter().enumerate() {
+            line(&mut s, t.effect, p, t.values[k]);
+        }
+    }
+    if let Some(rf) = &c.refraction {
+        let e = Effect::AtmosphericRefraction;
+        let _ = writeln!(
+            s,
+            "\n[effects.{}]\n# {}; A in radians ({:.2} arcsec)",
+            e.name(),
+            e.description(),
+            rf.a * crate::ARCSEC_PER_RAD
+        );
+        line(&mut s, e, "A", rf.a);
+        if let Zenith::Fitted { lat, lst0 } = rf.zenith {
+            let _ = writeln!(
+                s,
+                "# the fitted zenith: latitude {:.4} deg, sidereal time {:.4} deg at t0_s",
+                crate::math::rad2deg(lat),
+                crate::math::rad2deg(lst0)
+            );
+            line(&mut s, e, "lat", lat);
+            line(&mut s, e, "lst0", lst0);
+        }
+    }
+    s
 }
 
 /// Reads a lens prescription (TOML, see [`parse_prescription`]).
@@ -930,6 +1348,114 @@ pub fn dataset_to_obs_csv(data: &crate::diagnose::Dataset, header_comment: &str)
 mod tests {
     use super::*;
 
+    const EFFECTS_CAM: &str = "width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\nk1 = -4e-9\nnoise_px = 0.1\n";
+
+    fn carried() -> crate::diagnose::carried::Carried {
+        use crate::diagnose::carried::{Carried, Refraction, Refs, Term, Zenith};
+        use crate::diagnose::Effect;
+        let mut refs = Refs::default_for(510.0, 515.0, 2880.0);
+        refs.temp_c = 12.5;
+        refs.mag = 5.25;
+        refs.time_s = 3600.0;
+        refs.t0_s = Some(100.0);
+        refs.radial_power = 3;
+        Carried {
+            refs,
+            terms: vec![
+                Term {
+                    effect: Effect::RadialHighOrder,
+                    values: [1e-21, 0.0, 0.0, 0.0],
+                },
+                Term {
+                    effect: Effect::ThermalFocal,
+                    values: [2e-6, 1e-5, 0.0, 0.0],
+                },
+                Term {
+                    effect: Effect::CentroidMagnitudeBias,
+                    values: [0.01, -0.02, 3e-5, 0.0],
+                },
+                Term {
+                    effect: Effect::PixelPhaseBias,
+                    values: [0.02, -0.01, 0.003, 0.0],
+                },
+                Term {
+                    effect: Effect::FocalDriftTime,
+                    values: [1e-7, 0.0, 0.0, 0.0],
+                },
+            ],
+            refraction: Some(Refraction {
+                a: 2.8e-4,
+                zenith: Zenith::Fitted {
+                    lat: 0.7,
+                    lst0: 2.1,
+                },
+            }),
+        }
+    }
+
+    #[test]
+    fn effects_tables_round_trip() {
+        let c = carried();
+        let text = format!("{EFFECTS_CAM}{}", effects_to_toml(&c, &[]));
+        let f = parse_camera(&text, "c.toml").unwrap();
+        assert_eq!(f.effects, Some(c));
+        assert!(f.unknown_keys.is_empty(), "{:?}", f.unknown_keys);
+    }
+
+    #[test]
+    fn effects_tables_errors_name_line_and_field() {
+        let c = carried();
+        let good = format!("{EFFECTS_CAM}{}", effects_to_toml(&c, &[]));
+        let err = |t: &str| parse_camera(t, "c.toml").unwrap_err().to_string();
+        // an unknown effect, a misspelled parameter, a missing one, a missing reference
+        let t = format!("{good}\n[effects.lens_wobble]\na = 1\n");
+        let m = err(&t);
+        let line = t.lines().position(|l| l.contains("lens_wobble")).unwrap() + 1;
+        assert!(
+            m.contains(&format!("c.toml:{line}")) && m.contains("lens_wobble"),
+            "{m}"
+        );
+        let t = good.replace("\nax = ", "\naxx = ");
+        let m = err(&t);
+        let line = t.lines().position(|l| l.starts_with("axx")).unwrap() + 1;
+        assert!(
+            m.contains(&format!("c.toml:{line}")) && m.contains("axx"),
+            "{m}"
+        );
+        let t = good.replace("\nbr = ", "\n# br = ");
+        assert!(err(&t).contains("needs br"), "{}", err(&t));
+        let t = good.replace("\nmag_ref = ", "\n# mag_ref = ");
+        assert!(err(&t).contains("mag_ref"), "{}", err(&t));
+        // the noise is not carried
+        let t = format!("{good}\n[effects.centroid_noise]\nsigma = 1\n");
+        assert!(err(&t).contains("cannot be carried"), "{}", err(&t));
+        // refraction without a zenith or a site
+        let t = good
+            .replace("\nlat = ", "\n# lat = ")
+            .replace("\nlst0 = ", "\n# lst0 = ");
+        assert!(err(&t).contains("site_lat_deg"), "{}", err(&t));
+        // a phase bias too large to invert
+        let t = good.replace("\nax = 0.02", "\nax = 0.2");
+        assert!(err(&t).contains("pixel_phase_bias"), "{}", err(&t));
+    }
+
+    #[test]
+    fn corrected_observations_need_the_columns_their_effects_use() {
+        let c = carried();
+        let obs = "frame,x_px,y_px,ra_deg,dec_deg,mag,temp_c,time_s\n1,500,500,120,40,5,10,200\n1,600,400,120.5,40.2,6,10,200\n";
+        let o = parse_obs(obs.as_bytes(), "o.csv").unwrap();
+        let k = o.corrected(&c, "o.csv").unwrap();
+        assert!((k.rows[0].px - o.rows[0].px).norm() > 1e-3);
+        assert!((k.rows[0].dec_deg - o.rows[0].dec_deg).abs() > 1e-6);
+        let obs = "frame,x_px,y_px,ra_deg,dec_deg,temp_c,time_s\n1,500,500,120,40,10,200\n1,600,400,120.5,40.2,10,200\n";
+        let o = parse_obs(obs.as_bytes(), "o.csv").unwrap();
+        let m = o.corrected(&c, "o.csv").unwrap_err().to_string();
+        assert!(
+            m.contains("o.csv:2") && m.contains("mag") && m.contains("centroid_magnitude_bias"),
+            "{m}"
+        );
+    }
+
     fn msg(r: Result<Observations, Error>) -> String {
         match r {
             Ok(_) => String::from("ok"),
@@ -1039,6 +1565,7 @@ mod tests {
             t_ref_c: None,
             free: None,
             site_deg: None,
+            effects: None,
             unknown_keys: Vec::new(),
         });
         assert_eq!(c.camera.model, Model::Radial3);

@@ -4,6 +4,7 @@
 //! test with seeded replicas, the selection, the held-out shrink; [`engine`] the least squares,
 //! [`effects`] the library, [`findings`] the breakdown, [`inject`] the blind-suite simulator).
 
+pub mod carried;
 pub mod effects;
 pub mod engine;
 pub mod findings;

@@ -363,6 +363,11 @@ pub struct Diagnosis {
     pub verdict: Verdict,
     /// The trusted model fitted to all frames.
     pub trusted_camera: Camera,
+    /// The final model's camera (fitted with the accepted effects, all frames).
+    pub final_camera: Camera,
+    /// The final model's least-squares effect parameters, concatenated in the order of
+    /// `verdict.effects` ([`engine::State::theta`]; see [`carried::Carried::from_fit`](super::carried::Carried::from_fit)).
+    pub final_theta: Vec<f64>,
     /// Per frame, per star: the trusted model's residual.
     pub trusted_residuals: Vec<Vec<Vec2>>,
     /// Per frame, per star: the final model's residual.
@@ -1765,6 +1770,8 @@ fn diagnose_screened(
         rounds,
         verdict,
         trusted_camera: trusted.fit.state.camera,
+        final_camera: current.fit.state.camera,
+        final_theta: current.fit.state.theta.clone(),
         trusted_residuals,
         final_residuals,
         context: p.ctx,
