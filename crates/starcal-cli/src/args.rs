@@ -163,6 +163,11 @@ pub enum Command {
         /// or one star out, and report the held-out RMS per axis and 2-D, and per fold.
         #[arg(long, value_name = "frames|stars")]
         cross_validate: Option<String>,
+        /// Effects of the diagnosis's library to fit together with the camera, comma separated
+        /// (e.g. `pixel_phase_bias,detector_tilt`); `--write-camera` then writes them as
+        /// `[effects.NAME]` tables and `--cross-validate` refits them in each fold.
+        #[arg(long, value_delimiter = ',')]
+        effects: Vec<String>,
     },
     /// QUEST attitude of every frame.
     Attitude {

@@ -111,8 +111,20 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             write_camera,
             no_robust,
             cross_validate,
+            effects,
         } => {
             let (o, cf) = load(&obs, &camera, model)?;
+            let effects = parse_effects(&effects)?;
+            if !effects.is_empty() && cf.effects.as_ref().is_some_and(|e| !e.is_empty()) {
+                return Err(Error::Input {
+                    file: camera.display().to_string(),
+                    line: 0,
+                    field: String::from("effects"),
+                    message: String::from(
+                        "the camera already carries effects: fit --effects from a camera file without [effects] tables",
+                    ),
+                });
+            }
             let hold_out = cross_validate
                 .as_deref()
                 .map(|v| {
@@ -200,15 +212,63 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                         .map_err(|e| in_file(&obs, e))
                 })
                 .transpose()?;
+            // the camera fitted with chosen effects of the diagnosis's library
+            let joint = if effects.is_empty() {
+                None
+            } else {
+                let free: Vec<Param> = Param::ALL
+                    .into_iter()
+                    .filter(|p| opts.free[p.index()] && cf.camera.has_param(*p))
+                    .filter(|p| *p != Param::Fy || !cf.camera.square_pixels)
+                    .collect();
+                let sigma0 = cf
+                    .noise_px
+                    .unwrap_or((rep.result.sigma0 * rep.result.camera.fx()).max(1e-3));
+                let site = cf.site_deg.map(|(lat, lon)| starcal_core::diagnose::Site {
+                    lat: math::deg2rad(lat),
+                    lon: math::deg2rad(lon),
+                });
+                let data = o.dataset();
+                let jf = starcal_core::diagnose::joint::fit(
+                    &cf.camera,
+                    &data,
+                    free.clone(),
+                    sigma0,
+                    site,
+                    &effects,
+                )
+                .map_err(|e| effect_err(&obs, e))?;
+                let jcv = hold_out
+                    .map(|by| {
+                        starcal_core::diagnose::joint::cross_validate(
+                            &cf.camera, &data, free, sigma0, site, &effects, by,
+                        )
+                        .map_err(|e| effect_err(&obs, e))
+                    })
+                    .transpose()?;
+                Some((jf, jcv))
+            };
             if let Some(path) = write_camera {
                 check_output(&path, &[&obs, &camera])?;
-                let mut text = io::camera_to_toml(&rep.result.camera, cf.noise_px);
+                let cam = joint.as_ref().map_or(rep.result.camera, |(j, _)| j.camera);
+                let mut text = io::camera_to_toml(&cam, cf.noise_px);
                 if let Some((lat, lon)) = cf.site_deg {
                     text.push_str(&format!("site_lat_deg = {lat:?}\nsite_lon_deg = {lon:?}\n"));
                 }
                 // the effects the camera carries go on with it (its pixels were corrected by them)
                 if let Some(e) = cf.effects.as_ref().filter(|e| !e.is_empty()) {
                     text.push_str(&io::effects_to_toml(e, &[]));
+                }
+                if let Some((j, _)) = &joint {
+                    for e in &j.not_carried {
+                        text.push_str(&format!(
+                            "# not carried: {} (not a correction of new frames)\n",
+                            e.name()
+                        ));
+                    }
+                    if !j.carried.is_empty() {
+                        text.push_str(&io::effects_to_toml(&j.carried, &joint_sigmas(j)));
+                    }
                 }
                 write_file(&path, &text)?;
             }
@@ -217,11 +277,24 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 if let Some(cv) = &cv {
                     v["cross_validation"] = cross_json(cv, &o_all);
                 }
+                if let Some((j, jcv)) = &joint {
+                    v["effects"] = joint_json(j, jcv.as_ref(), &o);
+                }
                 println!("{}", pretty(&v));
             } else {
                 print!("{}", rep.to_text(&o));
                 if let Some(cv) = &cv {
                     print!("{}", cross_text(cv, &o_all));
+                }
+                if let Some((j, jcv)) = &joint {
+                    print!("{}", joint_text(j));
+                    if let Some(cv) = jcv {
+                        print!("{}", cross_text(cv, &o).replacen(
+                            "cross-validation",
+                            "cross-validation of the camera with the effects (refitted in each fold)",
+                            1,
+                        ));
+                    }
                 }
             }
             Ok(())
@@ -323,9 +396,13 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 epoch,
                 margin_px: 2.0,
             };
-            let (csv, tcsv) = simulate_csv(&cf.camera, &cat, &opts, frames, stars, seed)?;
+            let effects = cf.effects.as_ref().filter(|e| !e.is_empty());
+            let (csv, tcsv) = simulate_csv(&cf.camera, effects, &cat, &opts, frames, stars, seed)
+                .map_err(|e| in_file(&camera, e))?;
+            check_output(&out, &[&camera])?;
             write_file(&out, &csv)?;
             if let Some(t) = truth {
+                check_output(&t, &[&camera, &out])?;
                 write_file(&t, &tcsv)?;
             }
             eprintln!(
@@ -772,6 +849,7 @@ pub(crate) fn in_file(obs: &Path, e: Error) -> Error {
 /// `starcal simulate` output: the OBS.csv text and the truth CSV text.
 pub fn simulate_csv(
     camera: &Camera,
+    effects: Option<&starcal_core::diagnose::carried::Carried>,
     cat: &Catalog,
     opts: &SimOptions,
     frames: usize,
@@ -779,16 +857,43 @@ pub fn simulate_csv(
     seed: u64,
 ) -> Result<(String, String), Error> {
     let mut rng = Rng::new(seed);
+    // frames at the effects' reference temperature and time, written when an effect needs them
+    let needs = effects.map(starcal_core::diagnose::carried::Carried::needs);
+    let temp_c = effects
+        .filter(|_| needs.is_some_and(|n| n.temp_c.is_some()))
+        .map(|e| e.refs.temp_c);
+    let time_s = effects
+        .filter(|_| needs.is_some_and(|n| n.time_s.is_some()))
+        .map(|e| e.refs.time_s);
+    let mut header = String::from("frame,star,x_px,y_px,ra_deg,dec_deg,mag");
+    if temp_c.is_some() {
+        header.push_str(",temp_c");
+    }
+    if time_s.is_some() {
+        header.push_str(",time_s");
+    }
+    let carried = effects.map_or(String::new(), |e| {
+        let names: Vec<&str> = e
+            .terms
+            .iter()
+            .map(|t| t.effect.name())
+            .chain(e.refraction.map(|_| "atmospheric_refraction"))
+            .collect();
+        format!(", the camera's effects {}", names.join(" + "))
+    });
     let mut csv = format!(
-        "# simulated by starcal (seed {seed}, noise {} px, Hp <= {}, epoch {})\nframe,star,x_px,y_px,ra_deg,dec_deg,mag\n",
+        "# simulated by starcal (seed {seed}, noise {} px, Hp <= {}, epoch {}{carried})\n{header}\n",
         opts.noise_px, opts.mag_limit, opts.epoch
     );
     let mut tcsv = String::from("frame,star,x_true_px,y_true_px,q0,q1,q2,q3\n");
     for f in 0..frames {
-        let (q, st) = random_frame(camera, cat, opts, stars, &mut rng)?;
+        let (q, mut st) = random_frame(camera, cat, opts, stars, &mut rng)?;
+        if let Some(e) = effects {
+            starcal_core::sim::apply_effects(camera, q, &mut st, e, temp_c, time_s)?;
+        }
         for s in &st {
             let (ra, dec) = starcal_core::vec_to_radec(&s.inertial);
-            let _ = writeln!(
+            let _ = write!(
                 csv,
                 "{f},{},{:.6},{:.6},{:.9},{:.9},{:.3}",
                 s.hip,
@@ -798,6 +903,13 @@ pub fn simulate_csv(
                 math::rad2deg(dec),
                 s.mag
             );
+            if let Some(t) = temp_c {
+                let _ = write!(csv, ",{t}");
+            }
+            if let Some(t) = time_s {
+                let _ = write!(csv, ",{t}");
+            }
+            csv.push('\n');
             let _ = writeln!(
                 tcsv,
                 "{f},{},{:.9},{:.9},{:.15},{:.15},{:.15},{:.15}",
@@ -1036,6 +1148,103 @@ pub fn cross_json(cv: &calib::CrossValidation, o: &Observations) -> Value {
             })
         }).collect::<Vec<_>>(),
     })
+}
+
+/// The effects of `--effects` from their names.
+fn parse_effects(names: &[String]) -> Result<Vec<starcal_core::diagnose::Effect>, Error> {
+    use starcal_core::diagnose::Effect;
+    names
+        .iter()
+        .map(|n| {
+            Effect::from_name(n.trim()).ok_or_else(|| Error::Input {
+                file: String::from("(command line)"),
+                line: 0,
+                field: String::from("--effects"),
+                message: format!(
+                    "unknown effect '{n}' (known: {})",
+                    Effect::ALL.map(Effect::name).join(", ")
+                ),
+            })
+        })
+        .collect()
+}
+
+/// An error of the joint fit: an effect that does not apply names the option.
+fn effect_err(obs: &Path, e: Error) -> Error {
+    match e {
+        Error::InvalidParameter { name, reason } => Error::Input {
+            file: String::from("(command line)"),
+            line: 0,
+            field: String::from("--effects"),
+            message: format!("{name}: {reason} ({})", obs.display()),
+        },
+        other => in_file(obs, other),
+    }
+}
+
+fn joint_sigmas(
+    j: &starcal_core::diagnose::joint::JointFit,
+) -> Vec<(starcal_core::diagnose::Effect, Vec<(String, f64)>)> {
+    j.params
+        .iter()
+        .map(|(e, ps)| (*e, ps.iter().map(|p| (p.name.clone(), p.sigma)).collect()))
+        .collect()
+}
+
+/// JSON of a joint fit (`calibrate --effects`).
+pub fn joint_json(
+    j: &starcal_core::diagnose::joint::JointFit,
+    cv: Option<&calib::CrossValidation>,
+    o: &Observations,
+) -> Value {
+    let mut v = json!({
+        "names": j.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
+        "params": j.params.iter().map(|(e, ps)| json!({
+            "effect": e.name(),
+            "params": ps.iter().map(|p| json!({"name": p.name, "value": p.value, "sigma": p.sigma})).collect::<Vec<_>>(),
+        })).collect::<Vec<_>>(),
+        "camera": params_json(&j.camera),
+        "rms_px": j.rms_px,
+        "rms_px_without": j.rms_trusted_px,
+        "dispersion": j.dispersion,
+        "not_carried": j.not_carried.iter().map(|e| e.name()).collect::<Vec<_>>(),
+    });
+    if let Some(cv) = cv {
+        v["cross_validation"] = cross_json(cv, o);
+    }
+    v
+}
+
+/// Text of a joint fit (`calibrate --effects`).
+pub fn joint_text(j: &starcal_core::diagnose::joint::JointFit) -> String {
+    let mut t = String::new();
+    let names: Vec<&str> = j.effects.iter().map(|e| e.name()).collect();
+    let _ = writeln!(
+        t,
+        "\nwith the effects {} fitted together with the camera: residual RMS per axis {:.4} px (camera alone {:.4} px), chi2/nu {:.3}",
+        names.join(" + "),
+        j.rms_px,
+        j.rms_trusted_px,
+        j.dispersion
+    );
+    for (e, ps) in &j.params {
+        let vals: Vec<String> = ps
+            .iter()
+            .map(|p| format!("{} = {:.4e} +- {:.2e}", p.name, p.value, p.sigma))
+            .collect();
+        let _ = writeln!(t, "  {}: {}", e.name(), vals.join(", "));
+    }
+    let _ = writeln!(
+        t,
+        "  camera: {}",
+        Param::ALL
+            .into_iter()
+            .filter(|p| j.camera.has_param(*p))
+            .map(|p| format!("{} = {:.6e}", p.name(), j.camera.get(p)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    t
 }
 
 /// The text table of a cross-validation.

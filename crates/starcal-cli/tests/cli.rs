@@ -1108,3 +1108,167 @@ fn an_overfit_trusted_model_is_reported_not_called_no_gap() {
     assert!(text.contains("verdict: the trusted model does not predict held-out stars"));
     assert!(!text.contains("no significant gap: "), "{text}");
 }
+
+/// The loop closed: a camera carrying effects simulates frames with them; `diagnose
+/// --write-camera` finds them and writes a camera that `calibrate`, `attitude` and `simulate`
+/// apply; `calibrate --effects` recovers the simulated values within 3 sigma; a missing column
+/// an effect needs is an error naming the line; no command writes onto its input.
+#[test]
+fn effects_carried_by_a_camera_close_the_loop() {
+    let truth = format!(
+        "{CAMERA}k1 = -3e-9\nnoise_px = 0.05\nfree = [\"f_px\", \"x0_px\", \"y0_px\", \"k1\"]\n\n[effects]\nx0_px = 512\ny0_px = 512\nf_px = 2886.5\nmag_ref = 5.0\n\n[effects.pixel_phase_bias]\nax = 0.04\nay = -0.03\nbx = 0.0\nby = 0.0\n\n[effects.centroid_magnitude_bias]\nbx = 0.05\nby = 0.0\nbr = 0.0\n"
+    );
+    let truth = tmp("loop_truth.toml", truth.as_bytes());
+    let plain = tmp(
+        "loop_plain.toml",
+        format!("{CAMERA}k1 = -3e-9\nnoise_px = 0.05\nfree = [\"f_px\", \"x0_px\", \"y0_px\", \"k1\"]\n").as_bytes(),
+    );
+    let obs = truth.with_file_name("loop_obs.csv");
+    let (code, _, err) = run(&[
+        "simulate",
+        "--camera",
+        truth.to_str().unwrap(),
+        "--out",
+        obs.to_str().unwrap(),
+        "--frames",
+        "8",
+        "--stars",
+        "40",
+        "--seed",
+        "5",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (o, p) = (obs.to_str().unwrap(), plain.to_str().unwrap());
+    // calibrate --effects recovers the simulated values
+    let (code, out, err) = run(&[
+        "calibrate",
+        o,
+        "--camera",
+        p,
+        "--json",
+        "--effects",
+        "pixel_phase_bias,centroid_magnitude_bias",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let e = &v["effects"];
+    let want = [
+        ("pixel_phase_bias", "ax", 0.04),
+        ("pixel_phase_bias", "ay", -0.03),
+        ("pixel_phase_bias", "bx", 0.0),
+        ("centroid_magnitude_bias", "bx", 0.05),
+        ("centroid_magnitude_bias", "by", 0.0),
+    ];
+    for (eff, name, value) in want {
+        let ps = e["params"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["effect"] == eff)
+            .unwrap();
+        let q = ps["params"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["name"] == name)
+            .unwrap();
+        let (got, sg) = (q["value"].as_f64().unwrap(), q["sigma"].as_f64().unwrap());
+        assert!(
+            (got - value).abs() < 3.0 * sg && sg < 0.01,
+            "{eff}.{name}: {got} +- {sg}, simulated {value}"
+        );
+    }
+    assert!(e["rms_px"].as_f64().unwrap() < 0.055, "{e}");
+    assert!(
+        e["rms_px_without"].as_f64().unwrap() > 1.15 * e["rms_px"].as_f64().unwrap(),
+        "{e}"
+    );
+    // diagnose finds them and writes a camera carrying them
+    let written = truth.with_file_name("loop_written.toml");
+    let _ = std::fs::remove_file(&written);
+    let (code, _, err) = run(&[
+        "diagnose",
+        o,
+        "--camera",
+        p,
+        "--stability",
+        "0",
+        "--write-camera",
+        written.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&written).unwrap();
+    assert!(text.contains("[effects.pixel_phase_bias]"), "{text}");
+    let w = written.to_str().unwrap();
+    // calibrate through it reaches the noise, the camera alone does not
+    let rms = |cam: &str| {
+        let (code, out, err) = run(&["calibrate", o, "--camera", cam, "--json"]);
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        v["metrics"]["after"]["rms_px"].as_f64().unwrap()
+    };
+    let (with, without) = (rms(w), rms(p));
+    assert!(
+        with < 0.05 * 1.45 && without > with * 1.1,
+        "{with} {without}"
+    );
+    let (code, _, err) = run(&["attitude", o, "--camera", w]);
+    assert_eq!(code, 0, "{err}");
+    // simulate through the written camera
+    let again = truth.with_file_name("loop_again.csv");
+    let (code, _, err) = run(&[
+        "simulate",
+        "--camera",
+        w,
+        "--out",
+        again.to_str().unwrap(),
+        "--frames",
+        "2",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // no command writes onto its input
+    expect_error(
+        &[
+            "diagnose",
+            o,
+            "--camera",
+            p,
+            "--stability",
+            "0",
+            "--write-camera",
+            p,
+        ],
+        &["is an input of this command"],
+    );
+    expect_error(
+        &["calibrate", o, "--camera", w, "--write-camera", o],
+        &["is an input of this command"],
+    );
+    // an effect that needs a column the observations lack
+    let thermal = tmp(
+        "loop_thermal.toml",
+        format!("{CAMERA}k1 = -3e-9\n\n[effects]\nx0_px = 512\ny0_px = 512\nf_px = 2886.5\ntemp_ref_c = 20\n\n[effects.thermal_focal]\nc = 1e-5\n").as_bytes(),
+    );
+    let first_row = std::fs::read_to_string(&obs)
+        .unwrap()
+        .lines()
+        .position(|l| l.starts_with("0,"))
+        .unwrap()
+        + 1;
+    expect_error(
+        &["calibrate", o, "--camera", thermal.to_str().unwrap()],
+        &[
+            &format!("loop_obs.csv:{first_row}"),
+            "temp_c",
+            "thermal_focal",
+        ],
+    );
+    expect_error(
+        &["calibrate", o, "--camera", p, "--effects", "thermal_focal"],
+        &["--effects", "thermal_focal", "temperatures"],
+    );
+    expect_error(
+        &["calibrate", o, "--camera", p, "--effects", "lens_wobble"],
+        &["--effects", "lens_wobble", "known:"],
+    );
+}

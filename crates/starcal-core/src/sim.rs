@@ -173,6 +173,45 @@ pub fn simulate_frame(
     Ok(out)
 }
 
+/// Applies the effects a camera carries ([`crate::diagnose::carried`]) to a simulated frame at
+/// attitude `q`: each star's noise-free pixel becomes the observed pixel of its apparent
+/// direction (refraction), `x = h + c(x) + P(h)`, and its observed pixel that plus the same
+/// noise. The frame's temperature and time are `temp_c`, `time_s` (the effects that need them
+/// fail without them); stars the effects push off the detector are dropped.
+pub fn apply_effects(
+    camera: &Camera,
+    q: Quaternion,
+    stars: &mut Vec<SimStar>,
+    effects: &crate::diagnose::carried::Carried,
+    temp_c: Option<f64>,
+    time_s: Option<f64>,
+) -> Result<(), Error> {
+    let a = q.to_dcm();
+    let cam = temp_c.map_or(*camera, |t| camera.at_temperature(t));
+    let mut out = Vec::with_capacity(stars.len());
+    for s in stars.iter() {
+        let at = crate::diagnose::effects::At {
+            temp_c,
+            time_s,
+            mag: Some(s.mag),
+        };
+        let v = effects.apparent(&s.inertial, &at)?;
+        let h = cam.vector_to_pixel(&(a * v))?;
+        let x = effects.to_observed(&h, &at)?;
+        if !camera.in_image(&x) {
+            continue;
+        }
+        let noise = s.observed_px - s.true_px;
+        out.push(SimStar {
+            true_px: x,
+            observed_px: x + noise,
+            ..*s
+        });
+    }
+    *stars = out;
+    Ok(())
+}
+
 /// The stars of a simulated frame as calibration input: observed pixels, or the noise-free ones.
 pub fn to_frame(stars: &[SimStar], observed: bool) -> crate::calib::Frame {
     crate::calib::Frame {

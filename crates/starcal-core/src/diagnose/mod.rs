@@ -9,6 +9,7 @@ pub mod effects;
 pub mod engine;
 pub mod findings;
 pub mod inject;
+pub mod joint;
 pub mod select;
 pub mod stats;
 

@@ -561,15 +561,24 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
 
 /// A model fitted to all frames with its held-out evaluation.
 #[derive(Debug, Clone)]
-struct Evaluated {
-    spec: Spec,
-    fit: Fit,
-    nll: f64,
-    held_out: HeldOut,
+pub(crate) struct Evaluated {
+    pub(crate) spec: Spec,
+    pub(crate) fit: Fit,
+    pub(crate) nll: f64,
+    pub(crate) held_out: HeldOut,
 }
 
 fn evaluate(p: &Problem, spec: Spec, init: &State, folds: &Folds) -> Result<Evaluated, Error> {
     evaluate_with(p, spec, init, Some(folds))
+}
+
+/// A model fitted to all frames, without held-out evaluation ([`super::joint`]).
+pub(crate) fn evaluate_in_sample(
+    p: &Problem,
+    spec: Spec,
+    init: &State,
+) -> Result<Evaluated, Error> {
+    evaluate_with(p, spec, init, None)
 }
 
 /// [`evaluate`], the held-out evaluation left out (all zero) without `folds`.
@@ -595,7 +604,7 @@ fn evaluate_with(
 
 /// The parameters of effect `e` in the evaluated model, their 1-sigma multiplied by `√ĉ` (the
 /// quasi-likelihood standard errors) for a model without a noise effect.
-fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEstimate> {
+pub(crate) fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEstimate> {
     let names = e.param_names(&p.ctx);
     let j = ev.spec.effects.iter().position(|x| *x == e).unwrap_or(0);
     let off = State::theta_offset(&ev.spec, p, j);
