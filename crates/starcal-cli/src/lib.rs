@@ -858,13 +858,10 @@ pub fn simulate_csv(
 ) -> Result<(String, String), Error> {
     let mut rng = Rng::new(seed);
     // frames at the effects' reference temperature and time, written when an effect needs them
-    let needs = effects.map(starcal_core::diagnose::carried::Carried::needs);
-    let temp_c = effects
-        .filter(|_| needs.is_some_and(|n| n.temp_c.is_some()))
-        .map(|e| e.refs.temp_c);
-    let time_s = effects
-        .filter(|_| needs.is_some_and(|n| n.time_s.is_some()))
-        .map(|e| e.refs.time_s);
+    let (temp_c, time_s) = effects.map_or(
+        (None, None),
+        starcal_core::diagnose::carried::Carried::simulation_conditions,
+    );
     let mut header = String::from("frame,star,x_px,y_px,ra_deg,dec_deg,mag");
     if temp_c.is_some() {
         header.push_str(",temp_c");
@@ -873,13 +870,7 @@ pub fn simulate_csv(
         header.push_str(",time_s");
     }
     let carried = effects.map_or(String::new(), |e| {
-        let names: Vec<&str> = e
-            .terms
-            .iter()
-            .map(|t| t.effect.name())
-            .chain(e.refraction.map(|_| "atmospheric_refraction"))
-            .collect();
-        format!(", the camera's effects {}", names.join(" + "))
+        format!(", the camera's effects {}", e.names().join(" + "))
     });
     let mut csv = format!(
         "# simulated by starcal (seed {seed}, noise {} px, Hp <= {}, epoch {}{carried})\n{header}\n",

@@ -1045,6 +1045,41 @@ fn a_fit_that_does_not_fit_warns() {
     // per axis 0.1 px of noise; the held-out frames within a few per cent of the fit
     assert!((fit / 2f64.sqrt() - 0.1).abs() < 0.01, "{fit}");
     assert!(cv >= fit && cv < 1.1 * fit, "{cv} vs {fit}");
+    // an on-orbit head's fy/fx = 0.52 with radial distortion in field angle: recovered to the
+    // noise from a nominal 3 % off, the held-out RMS the fit's within the noise
+    let truth = tmp(
+        "ns52_truth.toml",
+        b"width = 1024\nheight = 1024\nf_px = 2886.5\nfy_px = 1501.0\nx0_px = 512\ny0_px = 512\nk1 = 3e-8\nnoise_px = 0.1\n",
+    );
+    let nominal = tmp(
+        "ns52_nominal.toml",
+        b"width = 1024\nheight = 1024\nf_px = 2886.5\nfy_px = 1550.0\nx0_px = 512\ny0_px = 512\nnoise_px = 0.1\n",
+    );
+    let obs = dir.join("ns52.csv");
+    simulate(&truth, &obs, 10, 30, 8);
+    let (code, out, err) = run(&[
+        "calibrate",
+        obs.to_str().unwrap(),
+        "--camera",
+        nominal.to_str().unwrap(),
+        "--json",
+        "--cross-validate",
+        "frames",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["warnings"], serde_json::json!([]));
+    for (name, value) in [("fy_px", 1501.0), ("k1", 3e-8), ("f_px", 2886.5)] {
+        let (got, sg) = (
+            v["params"][name].as_f64().unwrap(),
+            v["sigma"][name].as_f64().unwrap(),
+        );
+        assert!((got - value).abs() < 4.0 * sg, "{name}: {got} +- {sg}");
+    }
+    let fit = v["metrics"]["after"]["rms_px"].as_f64().unwrap();
+    let cv = v["cross_validation"]["rms_px"].as_f64().unwrap();
+    assert!((fit / 2f64.sqrt() - 0.1).abs() < 0.01, "{fit}");
+    assert!(cv >= fit && cv < 1.1 * fit, "{cv} vs {fit}");
 }
 
 /// The diagnosis of a real camera group gives the same JSON bit for bit whatever the number of

@@ -923,8 +923,10 @@ fn parse_effects(
             Carried::param_names(effect)
         };
         for k in et.keys() {
-            let known =
-                names.contains(&k.as_str()) || (effect == Effect::RadialHighOrder && k == "power");
+            let known = names.contains(&k.as_str())
+                || (effect == Effect::RadialHighOrder && k == "power")
+                || (effect == Effect::AtmosphericRefraction
+                    && (k == "site_lat_deg" || k == "site_lon_deg"));
             if !known {
                 return Err(input_err(
                     name,
@@ -966,7 +968,30 @@ fn parse_effects(
             refs.radial_power = m as u32;
         }
         if effect.kind() == Kind::Refraction {
-            let zenith = match (et.get("lat"), et.get("lst0"), site) {
+            // the table's own site (written with the effects), else the camera file's
+            let own = match (
+                num(et, &header, "site_lat_deg")?,
+                num(et, &header, "site_lon_deg")?,
+            ) {
+                (Some(lat), Some(lon)) if (-90.0..=90.0).contains(&lat) => {
+                    Some(crate::diagnose::Site {
+                        lat: crate::math::deg2rad(lat),
+                        lon: crate::math::deg2rad(lon),
+                    })
+                }
+                (None, None) => None,
+                _ => {
+                    return Err(input_err(
+                        name,
+                        table_key_line(text, &header, "site_lat_deg").max(line),
+                        "site_lat_deg",
+                        format!(
+                            "[{header}] needs both site_lat_deg (in [-90, 90]) and site_lon_deg"
+                        ),
+                    ))
+                }
+            };
+            let zenith = match (et.get("lat"), et.get("lst0"), own.or(site)) {
                 (Some(_), Some(_), _) => Zenith::Fitted {
                     lat: values[1],
                     lst0: values[2],
@@ -1020,6 +1045,25 @@ fn parse_effects(
         )
     })?;
     Ok(out)
+}
+
+/// Parses a TOML text holding an `[effects]` table (as [`effects_to_toml`] writes it); `name`
+/// is used in error messages. Refraction with a site's zenith cannot be read this way (the site
+/// is a top-level key of a camera file).
+pub fn parse_effects_toml(
+    text: &str,
+    name: &str,
+) -> Result<crate::diagnose::carried::Carried, Error> {
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        let line = e.span().map_or(0, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        });
+        input_err(name, line, "", e.message().to_string())
+    })?;
+    match table.get("effects") {
+        Some(toml::Value::Table(t)) => parse_effects(t, text, name, None),
+        _ => Err(input_err(name, 0, "effects", "no [effects] table")),
+    }
 }
 
 /// The `[effects]` tables of carried effects (the reference values, then a table per effect;
@@ -1092,6 +1136,14 @@ pub fn effects_to_toml(
             rf.a * crate::ARCSEC_PER_RAD
         );
         line(&mut s, e, "A", rf.a);
+        if let Zenith::Site(site) = rf.zenith {
+            let _ = writeln!(
+                s,
+                "# the zenith of the site at each frame's time_s (seconds since J2000.0 UT1)\nsite_lat_deg = {:?}\nsite_lon_deg = {:?}",
+                crate::math::rad2deg(site.lat),
+                crate::math::rad2deg(site.lon)
+            );
+        }
         if let Zenith::Fitted { lat, lst0 } = rf.zenith {
             let _ = writeln!(
                 s,
@@ -1400,6 +1452,26 @@ mod tests {
         let f = parse_camera(&text, "c.toml").unwrap();
         assert_eq!(f.effects, Some(c));
         assert!(f.unknown_keys.is_empty(), "{:?}", f.unknown_keys);
+    }
+
+    #[test]
+    fn effects_tables_with_a_site_round_trip_on_their_own() {
+        use crate::diagnose::carried::Zenith;
+        let mut c = carried();
+        c.refraction = Some(crate::diagnose::carried::Refraction {
+            a: 2.8e-4,
+            zenith: Zenith::Site(crate::diagnose::Site {
+                lat: crate::math::deg2rad(40.0),
+                lon: crate::math::deg2rad(-105.25),
+            }),
+        });
+        let text = effects_to_toml(&c, &[]);
+        let back = parse_effects_toml(&text, "e.toml").unwrap();
+        let Some(Zenith::Site(s)) = back.refraction.map(|r| r.zenith) else {
+            panic!("{back:?}");
+        };
+        approx::assert_relative_eq!(crate::math::rad2deg(s.lat), 40.0, epsilon = 1e-12);
+        approx::assert_relative_eq!(crate::math::rad2deg(s.lon), -105.25, epsilon = 1e-12);
     }
 
     #[test]

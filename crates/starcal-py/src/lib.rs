@@ -18,6 +18,9 @@ use pyo3::types::PyDict;
 use pyo3::IntoPyObjectExt;
 use starcal_core::calib::{self, CalibOptions, Formulation, Metrics, Solver};
 use starcal_core::catalog::{radec_deg_to_vec, Catalog};
+use starcal_core::diagnose::carried::{Carried, Zenith};
+use starcal_core::diagnose::effects::At;
+use starcal_core::diagnose::Effect;
 use starcal_core::sim::{random_frame, Rng, SimOptions};
 use starcal_core::{
     attitude, io, math, Camera as CoreCamera, Error, Model, Param, Quaternion, Vec2, Vec3,
@@ -79,14 +82,106 @@ fn quat_from(name: &str, q: &PyReadonlyArray1<'_, f64>) -> PyResult<Quaternion> 
     Quaternion::try_new(v[0], v[1], v[2], v[3]).map_err(err)
 }
 
-/// What a pickled camera holds: `width, height, model, square_pixels, params, temp_c`.
-type CameraState = (f64, f64, &'static str, bool, Vec<f64>, f64);
+/// What a pickled camera holds: `width, height, model, square_pixels, params, temp_c` and the
+/// `[effects]` tables it carries (TOML text, empty without).
+type CameraState = (f64, f64, &'static str, bool, Vec<f64>, f64, String);
 
-/// A camera: detector, pinhole parameters and a distortion model.
+/// A camera: detector, pinhole parameters, a distortion model and the effects a diagnosis found
+/// that it carries (`[effects.NAME]` tables of its camera file).
 #[pyclass(module = "starcal._starcal", name = "Camera", from_py_object)]
 #[derive(Clone)]
 pub struct PyCamera {
     inner: CoreCamera,
+    effects: Option<Carried>,
+}
+
+impl PyCamera {
+    fn plain(inner: CoreCamera) -> Self {
+        Self {
+            inner,
+            effects: None,
+        }
+    }
+
+    /// The carried effects, if the camera has any.
+    fn carried(&self) -> Option<&Carried> {
+        self.effects.as_ref().filter(|e| !e.is_empty())
+    }
+
+    fn map_pixels<'py>(
+        &self,
+        py: Python<'py>,
+        px: PyReadonlyArray2<'_, f64>,
+        mag: Option<&Bound<'_, PyAny>>,
+        temp_c: Option<&Bound<'_, PyAny>>,
+        time_s: Option<&Bound<'_, PyAny>>,
+        to_camera: bool,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let p = vecs2("px", &px)?;
+        let (mag, temp, time) = (
+            per_row("mag", mag, p.len())?,
+            per_row("temp_c", temp_c, p.len())?,
+            per_row("time_s", time_s, p.len())?,
+        );
+        let mut out = Array2::<f64>::zeros((p.len(), 2));
+        for (i, x) in p.iter().enumerate() {
+            let y = match self.carried() {
+                Some(c) => {
+                    let at = at_row(mag.as_deref(), temp.as_deref(), time.as_deref(), i);
+                    if to_camera {
+                        c.to_camera(x, &at)
+                    } else {
+                        c.to_observed(x, &at)
+                    }
+                    .map_err(|e| row_err(i, e))?
+                }
+                None => *x,
+            };
+            out[(i, 0)] = y.x;
+            out[(i, 1)] = y.y;
+        }
+        Ok(out.into_pyarray(py))
+    }
+}
+
+/// A per-row column of `n` values from an array, a scalar (every row) or None.
+fn per_row(name: &str, a: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Option<Vec<f64>>> {
+    let Some(a) = a.filter(|a| !a.is_none()) else {
+        return Ok(None);
+    };
+    if let Ok(x) = a.extract::<f64>() {
+        return Ok(Some(vec![x; n]));
+    }
+    let v = column::<f64>(a, "float64")?;
+    if v.len() != n {
+        return Err(PyValueError::new_err(format!(
+            "{name} has {} rows, expected {n}",
+            v.len()
+        )));
+    }
+    Ok(Some(v))
+}
+
+/// What is known of row `i` for the effects.
+fn at_row(mag: Option<&[f64]>, temp: Option<&[f64]>, time: Option<&[f64]>, i: usize) -> At {
+    let get = |c: Option<&[f64]>| c.map(|v| v[i]).filter(|v| v.is_finite());
+    At {
+        temp_c: get(temp),
+        time_s: get(time),
+        mag: get(mag),
+    }
+}
+
+/// An effect's error on row `i` (a missing column names it).
+fn row_err(i: usize, e: Error) -> PyErr {
+    match e {
+        Error::Missing { column, .. } => err(Error::Row {
+            row: i,
+            field: column,
+            message: e.to_string(),
+        }),
+        other => err(other),
+    }
 }
 
 #[pymethods]
@@ -124,16 +219,16 @@ impl PyCamera {
             }
         }
         c.validate().map_err(err)?;
-        Ok(Self { inner: c })
+        Ok(Self::plain(c))
     }
 
-    /// Reads a CAMERA.toml file.
+    /// Reads a CAMERA.toml file (with the `[effects]` tables it carries).
     #[staticmethod]
     fn from_toml(path: &str) -> PyResult<Self> {
+        let f = io::read_camera(std::path::Path::new(path)).map_err(err)?;
         Ok(Self {
-            inner: io::read_camera(std::path::Path::new(path))
-                .map_err(err)?
-                .camera,
+            inner: f.camera,
+            effects: f.effects,
         })
     }
 
@@ -141,7 +236,91 @@ impl PyCamera {
     fn at_temperature(&self, temp_c: f64) -> Self {
         Self {
             inner: self.inner.at_temperature(temp_c),
+            effects: self.effects.clone(),
         }
+    }
+
+    /// The effects the camera carries: `{name: {parameter: value}}` (empty without).
+    #[getter]
+    fn effects<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        if let Some(c) = self.carried() {
+            for t in &c.terms {
+                let e = PyDict::new(py);
+                for (k, name) in Carried::param_names(t.effect).iter().enumerate() {
+                    e.set_item(*name, t.values[k])?;
+                }
+                d.set_item(t.effect.name(), e)?;
+            }
+            if let Some(r) = &c.refraction {
+                let e = PyDict::new(py);
+                e.set_item("A", r.a)?;
+                if let Zenith::Fitted { lat, lst0 } = r.zenith {
+                    e.set_item("lat", lat)?;
+                    e.set_item("lst0", lst0)?;
+                }
+                d.set_item(Effect::AtmosphericRefraction.name(), e)?;
+            }
+        }
+        Ok(d)
+    }
+
+    /// The reference values of the effects' bases, keyed like the `[effects]` table (empty
+    /// without effects).
+    #[getter]
+    fn effect_reference<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        if let Some(c) = self.carried() {
+            let r = &c.refs;
+            for (k, v) in [
+                ("x0_px", r.x0),
+                ("y0_px", r.y0),
+                ("f_px", r.f),
+                ("fx_over_fy", r.aspect),
+                ("temp_ref_c", r.temp_c),
+                ("mag_ref", r.mag),
+                ("time_ref_s", r.time_s),
+            ] {
+                d.set_item(k, v)?;
+            }
+            d.set_item("t0_s", r.t0_s)?;
+            d.set_item("radial_power", r.radial_power)?;
+        }
+        Ok(d)
+    }
+
+    /// The same camera without the effects it carries.
+    fn without_effects(&self) -> Self {
+        Self::plain(self.inner)
+    }
+
+    /// Camera pixels (N, 2) of observed pixels (N, 2) through the carried effects (the same
+    /// pixels without effects); `mag` per row, `temp_c` and `time_s` per row or one value
+    /// (needed by the effects that use them).
+    #[pyo3(signature = (px, mag=None, temp_c=None, time_s=None))]
+    fn to_camera_pixels<'py>(
+        &self,
+        py: Python<'py>,
+        px: PyReadonlyArray2<'_, f64>,
+        mag: Option<&Bound<'_, PyAny>>,
+        temp_c: Option<&Bound<'_, PyAny>>,
+        time_s: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        self.map_pixels(py, px, mag, temp_c, time_s, true)
+    }
+
+    /// Observed pixels (N, 2) of camera pixels (N, 2) through the carried effects (the inverse of
+    /// `to_camera_pixels`).
+    #[pyo3(signature = (px, mag=None, temp_c=None, time_s=None))]
+    fn to_observed_pixels<'py>(
+        &self,
+        py: Python<'py>,
+        px: PyReadonlyArray2<'_, f64>,
+        mag: Option<&Bound<'_, PyAny>>,
+        temp_c: Option<&Bound<'_, PyAny>>,
+        time_s: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        self.map_pixels(py, px, mag, temp_c, time_s, false)
     }
 
     /// Distortion model name.
@@ -171,6 +350,7 @@ impl PyCamera {
         square_pixels: bool,
         params: Vec<f64>,
         temp_c: f64,
+        effects: String,
     ) -> PyResult<Self> {
         let m = Model::from_name(model)
             .ok_or_else(|| PyValueError::new_err(format!("unknown model '{model}'")))?;
@@ -185,12 +365,21 @@ impl PyCamera {
         c.square_pixels = square_pixels;
         c.temp_c = temp_c;
         c.validate().map_err(err)?;
-        Ok(Self { inner: c })
+        let effects = if effects.is_empty() {
+            None
+        } else {
+            Some(io::parse_effects_toml(&effects, "(pickled camera)").map_err(err)?)
+        };
+        Ok(Self { inner: c, effects })
     }
 
     /// Pickling: every field, bit for bit.
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, CameraState)> {
-        let c = slf.borrow().inner;
+        let me = slf.borrow();
+        let c = me.inner;
+        let effects = me
+            .carried()
+            .map_or_else(String::new, |e| io::effects_to_toml(e, &[]));
         Ok((
             slf.get_type().getattr("_from_state")?,
             (
@@ -200,6 +389,7 @@ impl PyCamera {
                 c.square_pixels,
                 c.params.to_vec(),
                 c.temp_c,
+                effects,
             ),
         ))
     }
@@ -207,7 +397,7 @@ impl PyCamera {
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
         other
             .cast::<PyCamera>()
-            .is_ok_and(|o| o.borrow().inner == self.inner)
+            .is_ok_and(|o| o.borrow().inner == self.inner && o.borrow().carried() == self.carried())
     }
 
     /// Consistent with `==` (a camera is immutable, so it can key a dict).
@@ -237,16 +427,35 @@ impl PyCamera {
         Ok(d)
     }
 
-    /// Body unit vectors (N, 3) of pixels (N, 2).
+    /// Body unit vectors (N, 3) of observed pixels (N, 2), through the carried effects (`mag`,
+    /// `temp_c`, `time_s` as for `to_camera_pixels`).
+    #[pyo3(signature = (px, mag=None, temp_c=None, time_s=None))]
     fn pixel_to_vector<'py>(
         &self,
         py: Python<'py>,
         px: PyReadonlyArray2<'_, f64>,
+        mag: Option<&Bound<'_, PyAny>>,
+        temp_c: Option<&Bound<'_, PyAny>>,
+        time_s: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let p = vecs2("px", &px)?;
+        let (mag, temp, time) = (
+            per_row("mag", mag, p.len())?,
+            per_row("temp_c", temp_c, p.len())?,
+            per_row("time_s", time_s, p.len())?,
+        );
         let mut out = Array2::<f64>::zeros((p.len(), 3));
         for (i, x) in p.iter().enumerate() {
-            let s = self.inner.pixel_to_vector(x).map_err(err)?;
+            let s = match self.carried() {
+                Some(c) => c
+                    .direction(
+                        &self.inner,
+                        x,
+                        &at_row(mag.as_deref(), temp.as_deref(), time.as_deref(), i),
+                    )
+                    .map_err(|e| row_err(i, e))?,
+                None => self.inner.pixel_to_vector(x).map_err(err)?,
+            };
             for k in 0..3 {
                 out[(i, k)] = s[k];
             }
@@ -254,16 +463,36 @@ impl PyCamera {
         Ok(out.into_pyarray(py))
     }
 
-    /// Pixels (N, 2) of body directions (N, 3).
+    /// Observed pixels (N, 2) of body directions (N, 3), through the carried effects.
+    #[pyo3(signature = (v, mag=None, temp_c=None, time_s=None))]
     fn vector_to_pixel<'py>(
         &self,
         py: Python<'py>,
         v: PyReadonlyArray2<'_, f64>,
+        mag: Option<&Bound<'_, PyAny>>,
+        temp_c: Option<&Bound<'_, PyAny>>,
+        time_s: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let s = vecs3("v", &v)?;
+        let (mag, temp, time) = (
+            per_row("mag", mag, s.len())?,
+            per_row("temp_c", temp_c, s.len())?,
+            per_row("time_s", time_s, s.len())?,
+        );
         let mut out = Array2::<f64>::zeros((s.len(), 2));
         for (i, x) in s.iter().enumerate() {
-            let p = self.inner.vector_to_pixel(x).map_err(err)?;
+            let p = match self.carried() {
+                Some(c) => {
+                    c.project(
+                        &self.inner,
+                        x,
+                        &at_row(mag.as_deref(), temp.as_deref(), time.as_deref(), i),
+                    )
+                    .map_err(|e| row_err(i, e))?
+                    .0
+                }
+                None => self.inner.vector_to_pixel(x).map_err(err)?,
+            };
             out[(i, 0)] = p.x;
             out[(i, 1)] = p.y;
         }
@@ -271,8 +500,11 @@ impl PyCamera {
     }
 
     fn __repr__(&self) -> String {
+        let effects = self.carried().map_or_else(String::new, |c| {
+            format!(", effects=[{}]", c.names().join(", "))
+        });
         format!(
-            "Camera(model='{}', width={}, height={}, f_px={}, x0_px={}, y0_px={})",
+            "Camera(model='{}', width={}, height={}, f_px={}, x0_px={}, y0_px={}{effects})",
             self.inner.model.name(),
             self.inner.width,
             self.inner.height,
@@ -554,7 +786,7 @@ impl PyCalibration {
         };
         let nf = r.attitudes.len();
         match name {
-            "camera" => Ok(Bound::new(py, PyCamera { inner: r.camera })?.into_any()),
+            "camera" => Ok(Bound::new(py, PyCamera::plain(r.camera))?.into_any()),
             "params" => per_param(&|p| r.camera.get(p)),
             "sigma" => per_param(&sigma_of),
             "free" => r
@@ -824,7 +1056,7 @@ fn cross_dict<'py>(
 /// --cross-validate``: ``cross_validation`` has the held-out RMS in pixels. Any array-like is
 /// accepted; contiguous int64 / float64 arrays are read without conversion.
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None, cross_validate=None, noise_px=None))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None, cross_validate=None, noise_px=None, mag=None, time_s=None))]
 fn calibrate(
     py: Python<'_>,
     frame: &Bound<'_, PyAny>,
@@ -841,6 +1073,8 @@ fn calibrate(
     robust: Option<&Bound<'_, PyAny>>,
     cross_validate: Option<&str>,
     noise_px: Option<f64>,
+    mag: Option<&Bound<'_, PyAny>>,
+    time_s: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyCalibration> {
     let robust = robust.map_or(Ok(true), PyAnyMethods::is_truthy)?;
     let hold_out = cross_validate
@@ -866,8 +1100,26 @@ fn calibrate(
             "frame: labels must be integers (calibrate_file numbers the labels of a file): {e}"
         ))
     })?;
-    let (x, y, ra, dec) = (f64s(x_px)?, f64s(y_px)?, f64s(ra_deg)?, f64s(dec_deg)?);
+    let (mut x, mut y, mut ra, mut dec) = (f64s(x_px)?, f64s(y_px)?, f64s(ra_deg)?, f64s(dec_deg)?);
     let temp = temp_c.map(f64s).transpose()?;
+    // the effects the camera carries: the calibration sees camera pixels and apparent directions
+    if let Some(c) = camera.carried() {
+        let n = frame.len();
+        let (m, t) = (per_row("mag", mag, n)?, per_row("time_s", time_s, n)?);
+        let k = c
+            .correct_columns(
+                &frame,
+                &x,
+                &y,
+                &ra,
+                &dec,
+                m.as_deref(),
+                temp.as_deref(),
+                t.as_deref(),
+            )
+            .map_err(err)?;
+        (x, y, ra, dec) = (k.x_px, k.y_px, k.ra_deg, k.dec_deg);
+    }
     let cols = calib::Columns {
         frame: &frame,
         x_px: &x,
@@ -992,6 +1244,7 @@ fn simulate<'py>(
         ));
     }
     let cam = camera.inner;
+    let effects = camera.carried().cloned();
     let result = py.detach(|| -> Result<_, Error> {
         let cat = Catalog::bundled()?;
         let opts = SimOptions {
@@ -1004,7 +1257,12 @@ fn simulate<'py>(
         let mut rng = Rng::new(seed);
         let mut out = Vec::with_capacity(n_frames);
         for _ in 0..n_frames {
-            out.push(random_frame(&cam, &cat, &opts, n_stars, &mut rng)?);
+            let (q, mut st) = random_frame(&cam, &cat, &opts, n_stars, &mut rng)?;
+            if let Some(e) = &effects {
+                let (t, tm) = e.simulation_conditions();
+                starcal_core::sim::apply_effects(&cam, q, &mut st, e, t, tm)?;
+            }
+            out.push((q, st));
         }
         Ok(out)
     });
@@ -1051,6 +1309,15 @@ fn simulate<'py>(
     .enumerate()
     {
         d.set_item(*name, Array1::from(cols[c].clone()).into_pyarray(py))?;
+    }
+    if let Some(e) = &effects {
+        // the frames' conditions, where an effect needs them
+        let (t, tm) = e.simulation_conditions();
+        for (name, v) in [("temp_c", t), ("time_s", tm)] {
+            if let Some(v) = v {
+                d.set_item(name, Array1::from(vec![v; total]).into_pyarray(py))?;
+            }
+        }
     }
     let nf = frames.len();
     d.set_item(
@@ -1233,12 +1500,36 @@ fn diagnose_arrays<'py>(
         opt("temp_c", &temp_c)?,
         opt("time_s", &time_s)?,
     );
-    let (x, y, ra, dec) = (
-        x_px.as_array(),
-        y_px.as_array(),
-        ra_deg.as_array(),
-        dec_deg.as_array(),
+    let (mut x, mut y, mut ra, mut dec) = (
+        x_px.as_array().to_vec(),
+        y_px.as_array().to_vec(),
+        ra_deg.as_array().to_vec(),
+        dec_deg.as_array().to_vec(),
     );
+    // the effects the camera carries: the diagnosis sees camera pixels and apparent directions
+    if let Some(c) = camera.carried() {
+        let mut ids = std::collections::HashMap::<&str, i64>::new();
+        let labels: Vec<i64> = frame
+            .iter()
+            .map(|l| {
+                let k = ids.len() as i64;
+                *ids.entry(l.as_str()).or_insert(k)
+            })
+            .collect();
+        let k = c
+            .correct_columns(
+                &labels,
+                &x,
+                &y,
+                &ra,
+                &dec,
+                mag.as_deref(),
+                temp.as_deref(),
+                time.as_deref(),
+            )
+            .map_err(err)?;
+        (x, y, ra, dec) = (k.x_px, k.y_px, k.ra_deg, k.dec_deg);
+    }
     let mut data = Dataset::default();
     // frame label -> index into data.frames
     let mut index = std::collections::HashMap::<&str, usize>::new();
@@ -1612,6 +1903,11 @@ impl PyEkf {
                 "the EKF needs a camera with model='angle_thermal'",
             ));
         }
+        if camera.carried().is_some() {
+            return Err(PyValueError::new_err(
+                "the camera carries effects, which Ekf does not apply: pass camera.without_effects() and pixels from camera.to_camera_pixels(...)",
+            ));
+        }
         let form = match form {
             "joseph" => UpdateForm::SequentialJoseph,
             "information" => UpdateForm::Information,
@@ -1721,7 +2017,7 @@ impl PyEkf {
         Ok((
             slf.get_type().getattr("_restore")?,
             (
-                PyCamera { inner: f.camera },
+                PyCamera::plain(f.camera),
                 c.centroid_sigma_rad,
                 c.p0_sigma,
                 c.q_sigma,
@@ -1915,9 +2211,7 @@ impl PyEkf {
 
     /// The camera with the current coefficients.
     fn camera(&self) -> PyCamera {
-        PyCamera {
-            inner: self.inner.camera(&self.camera),
-        }
+        PyCamera::plain(self.inner.camera(&self.camera))
     }
 }
 

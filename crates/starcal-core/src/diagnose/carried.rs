@@ -443,6 +443,136 @@ impl Carried {
     }
 }
 
+/// Observation columns seen through carried effects ([`Carried::correct_columns`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CorrectedColumns {
+    /// Camera pixel, x.
+    pub x_px: Vec<f64>,
+    /// Camera pixel, y.
+    pub y_px: Vec<f64>,
+    /// Apparent right ascension, degrees.
+    pub ra_deg: Vec<f64>,
+    /// Apparent declination, degrees.
+    pub dec_deg: Vec<f64>,
+}
+
+impl Carried {
+    /// The columns of observations (one row per star) as the camera model sees them: camera
+    /// pixels and apparent directions. `frame` labels group the rows; a frame's temperature and
+    /// time are the means of its finite `temp_c`, `time_s` rows (as the OBS.csv reader takes
+    /// them); `mag` is per row (NaN: unknown). A row an effect cannot take (a missing value it
+    /// needs, a pixel that does not converge) is an [`Error::Row`] naming it.
+    #[allow(clippy::too_many_arguments)]
+    pub fn correct_columns(
+        &self,
+        frame: &[i64],
+        x_px: &[f64],
+        y_px: &[f64],
+        ra_deg: &[f64],
+        dec_deg: &[f64],
+        mag: Option<&[f64]>,
+        temp_c: Option<&[f64]>,
+        time_s: Option<&[f64]>,
+    ) -> Result<CorrectedColumns, Error> {
+        let n = frame.len();
+        for len in [x_px.len(), y_px.len(), ra_deg.len(), dec_deg.len()]
+            .into_iter()
+            .chain(mag.map(<[f64]>::len))
+            .chain(temp_c.map(<[f64]>::len))
+            .chain(time_s.map(<[f64]>::len))
+        {
+            if len != n {
+                return Err(Error::LengthMismatch {
+                    expected: n,
+                    got: len,
+                });
+            }
+        }
+        // per frame label: the mean of its finite values
+        let frame_mean = |col: Option<&[f64]>| -> Vec<Option<f64>> {
+            let Some(c) = col else {
+                return alloc::vec![None; n];
+            };
+            let mut sums: alloc::collections::BTreeMap<i64, (f64, usize)> =
+                alloc::collections::BTreeMap::new();
+            for (l, v) in frame.iter().zip(c) {
+                if v.is_finite() {
+                    let e = sums.entry(*l).or_insert((0.0, 0));
+                    e.0 += v;
+                    e.1 += 1;
+                }
+            }
+            frame
+                .iter()
+                .map(|l| sums.get(l).map(|(s, k)| s / *k as f64))
+                .collect()
+        };
+        let temps = frame_mean(temp_c);
+        let times = frame_mean(time_s);
+        let mut out = CorrectedColumns::default();
+        for i in 0..n {
+            let at = At {
+                temp_c: temps[i],
+                time_s: times[i],
+                mag: mag.map(|m| m[i]).filter(|m| m.is_finite()),
+            };
+            let row = |e: Error| match e {
+                Error::Missing { column, .. } => Error::Row {
+                    row: i,
+                    field: column,
+                    message: alloc::string::ToString::to_string(&e),
+                },
+                other => Error::Row {
+                    row: i,
+                    field: "x_px",
+                    message: alloc::format!("the camera's effects: {other}"),
+                },
+            };
+            let h = self
+                .to_camera(&Vec2::new(x_px[i], y_px[i]), &at)
+                .map_err(row)?;
+            out.x_px.push(h.x);
+            out.y_px.push(h.y);
+            if self.refraction.is_some() {
+                let v = crate::radec_to_vec(
+                    crate::math::deg2rad(ra_deg[i]),
+                    crate::math::deg2rad(dec_deg[i]),
+                );
+                let w = self.apparent(&v, &at).map_err(row)?;
+                let (ra, dec) = crate::vec_to_radec(&w);
+                out.ra_deg.push(crate::math::rad2deg(ra));
+                out.dec_deg.push(crate::math::rad2deg(dec));
+            } else {
+                out.ra_deg.push(ra_deg[i]);
+                out.dec_deg.push(dec_deg[i]);
+            }
+        }
+        Ok(out)
+    }
+
+    /// The temperature and time of frames simulated through the effects: their reference values,
+    /// where an effect needs them (`None` otherwise).
+    pub fn simulation_conditions(&self) -> (Option<f64>, Option<f64>) {
+        let n = self.needs();
+        (
+            n.temp_c.map(|_| self.refs.temp_c),
+            n.time_s.map(|_| self.refs.time_s),
+        )
+    }
+
+    /// The effects' names (pixel corrections, then refraction).
+    pub fn names(&self) -> Vec<&'static str> {
+        self.terms
+            .iter()
+            .map(|t| t.effect.name())
+            .chain(
+                self.refraction
+                    .map(|_| Effect::AtmosphericRefraction.name()),
+            )
+            .collect()
+    }
+}
+
 /// Most Newton iterations of the inverses.
 const MAX_NEWTON: usize = 50;
 

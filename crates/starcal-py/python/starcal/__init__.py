@@ -193,12 +193,18 @@ def _camera_noise(camera_path: str) -> Optional[float]:
 
 def calibrate_file(obs_path: str, camera_path: str, **kw) -> CalibrationResult:
     """Calibrates from an OBS.csv and a CAMERA.toml file (like ``starcal calibrate``; the camera
-    file's ``noise_px`` is the ``noise_px`` of the warnings unless given)."""
+    file's ``noise_px`` is the ``noise_px`` of the warnings unless given, and the effects it
+    carries see the file's ``mag``, ``temp_c`` and ``time_s`` columns)."""
     o = read_obs(obs_path)
     frame, _ = _frame_ids(o["frame"])
     if "noise_px" not in kw:
         kw["noise_px"] = _camera_noise(camera_path)
-    return calibrate(frame, o["x_px"], o["y_px"], o["ra_deg"], o["dec_deg"], Camera.from_toml(str(camera_path)), **kw)
+    cam = Camera.from_toml(str(camera_path))
+    if cam.effects:
+        for k in ("mag", "temp_c", "time_s"):
+            if k in o and k not in kw:
+                kw[k] = o[k]
+    return calibrate(frame, o["x_px"], o["y_px"], o["ra_deg"], o["dec_deg"], cam, **kw)
 
 
 def simulate(camera: Camera, n_frames: int = 1, n_stars: int = 18, mag_limit: float = 6.5,
