@@ -188,7 +188,7 @@ const SITE_LAT_DEG: f64 = 40.0;
 
 /// An attitude pointing the boresight at altitude `alt`, azimuth `az` (from north through east)
 /// for the zenith `z`, with roll `roll`.
-fn pointing(z: &Vec3, alt: f64, az: f64, roll: f64) -> Quaternion {
+pub(crate) fn pointing(z: &Vec3, alt: f64, az: f64, roll: f64) -> Quaternion {
     let pole = Vec3::z();
     let north = (pole - z * pole.dot(z)).normalize();
     let east = north.cross(z);

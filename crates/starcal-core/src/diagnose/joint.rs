@@ -226,6 +226,7 @@ mod tests {
     use super::*;
     use crate::catalog::Catalog;
     use crate::diagnose::inject::{self, Scenario};
+    use alloc::vec;
 
     #[test]
     fn recovers_an_injected_effect_and_cross_validates_to_the_noise() {
@@ -263,6 +264,156 @@ mod tests {
             cv.rms_px
         );
         assert_eq!(cv.folds.len(), 6);
+    }
+
+    /// Frames simulated through every carried effect of the library in turn (the effects'
+    /// own forward model, [`crate::sim::apply_effects`], at known values): the joint fit
+    /// recovers each value within 3 sigma and the leave-one-frame-out RMS reaches the noise.
+    #[test]
+    fn recovers_every_carried_effect_within_three_sigma() {
+        use crate::diagnose::carried::{Refraction, Term, Zenith};
+        use crate::diagnose::{DataFrame, Star};
+        use crate::sim::{self, Rng, SimOptions};
+        let cat = Catalog::bundled().unwrap();
+        let cam = inject::suite_camera();
+        let free = inject::SUITE_FREE.to_vec();
+        let sigma = 0.05;
+        let site = Site {
+            lat: crate::math::deg2rad(40.0),
+            lon: 0.0,
+        };
+        let cases: Vec<(Effect, Vec<f64>)> = vec![
+            (Effect::Decentering, vec![2e-7, -1.5e-7]),
+            (Effect::ThinPrism, vec![3e-7, -2e-7]),
+            (Effect::RadialHighOrder, vec![2e-20]),
+            (Effect::DetectorTilt, vec![2e-3, -1e-3]),
+            (Effect::PixelScaleAsymmetry, vec![5e-4]),
+            (Effect::ThermalFocal, vec![2e-5]),
+            (Effect::ThermalPrincipalPoint, vec![0.1, -0.08, 3.0, -2.0]),
+            (Effect::ThermalDistortion, vec![1e-10]),
+            (Effect::CentroidMagnitudeBias, vec![0.03, -0.02, 5e-5]),
+            (Effect::PixelPhaseBias, vec![0.03, -0.025, 0.02, -0.02]),
+            (Effect::FocalDriftTime, vec![2e-4]),
+            (
+                Effect::AtmosphericRefraction,
+                vec![58.0 / crate::ARCSEC_PER_RAD],
+            ),
+        ];
+        for (e, values) in cases {
+            let refraction = e == Effect::AtmosphericRefraction;
+            // frames with temperatures, but for the effects of frames without
+            let with_temp = !matches!(e, Effect::FocalDriftTime | Effect::AtmosphericRefraction);
+            let opts = SimOptions {
+                noise_px: sigma,
+                max_stars: Some(30),
+                // so that no effect pushes a star off the detector
+                margin_px: 10.0,
+                ..SimOptions::default()
+            };
+            let mut rng = Rng::new(7);
+            // 8 frames at -10..30 C, 25 minutes apart; for refraction pointed 20-45 deg from
+            // the zenith of the site
+            let mut frames = Vec::new();
+            for k in 0..8 {
+                let temp = -10.0 + 40.0 * f64::from(k) / 7.0;
+                let time = 7.0e8 + 1500.0 * f64::from(k);
+                let (q, stars) = if refraction {
+                    let z = site.zenith(time);
+                    let alt = crate::math::deg2rad(45.0 + 3.0 * f64::from(k));
+                    let az = crate::math::deg2rad(45.0 * f64::from(k));
+                    let q = inject::pointing(&z, alt, az, 0.3 * f64::from(k));
+                    (
+                        q,
+                        sim::simulate_frame(&cam, q, &cat, &opts, &mut rng).unwrap(),
+                    )
+                } else {
+                    sim::random_frame(&cam, &cat, &opts, 30, &mut rng).unwrap()
+                };
+                frames.push((q, stars, with_temp.then_some(temp), time));
+            }
+            let dataset = |frames: &[(Quaternion, Vec<sim::SimStar>, Option<f64>, f64)]| Dataset {
+                frames: frames
+                    .iter()
+                    .enumerate()
+                    .map(|(k, (_, st, temp, time))| DataFrame {
+                        label: alloc::format!("{k}"),
+                        stars: st
+                            .iter()
+                            .map(|s| Star {
+                                px: s.observed_px,
+                                inertial: s.inertial,
+                                mag: Some(s.mag),
+                                label: alloc::format!("{}", s.hip),
+                            })
+                            .collect(),
+                        temp_c: *temp,
+                        time_s: Some(*time),
+                    })
+                    .collect(),
+            };
+            // the effect's reference values are those of the data it is fitted to
+            let site_of = refraction.then_some(site);
+            let ctx = dataset(&frames).context(&cam, &free, site_of);
+            let mut values4 = [0.0; 4];
+            values4[..values.len()].copy_from_slice(&values);
+            let carried = Carried {
+                refs: Carried::from_fit(&ctx, &[], &[]).unwrap().0.refs,
+                terms: if refraction {
+                    Vec::new()
+                } else {
+                    vec![Term {
+                        effect: e,
+                        values: values4,
+                    }]
+                },
+                refraction: refraction.then_some(Refraction {
+                    a: values[0],
+                    zenith: Zenith::Site(site),
+                }),
+            };
+            for (q, st, temp, time) in &mut frames {
+                let n = st.len();
+                sim::apply_effects(&cam, *q, st, &carried, *temp, Some(*time)).unwrap();
+                assert_eq!(st.len(), n, "{}: a star pushed off the detector", e.name());
+            }
+            let data = dataset(&frames);
+            let j = fit(&cam, &data, free.clone(), sigma, site_of, &[e]).unwrap();
+            let ps = &j.params[0].1;
+            // (pixel_scale_asymmetry also reports fy_over_fx)
+            assert!(ps.len() >= values.len(), "{}", e.name());
+            for (p, v) in ps.iter().zip(&values) {
+                // refraction is reported in arc-seconds
+                let v = if p.name == "A_arcsec" {
+                    v * crate::ARCSEC_PER_RAD
+                } else {
+                    *v
+                };
+                assert!(
+                    (p.value - v).abs() < 3.0 * p.sigma && p.sigma < 0.3 * v.abs().max(1e-300),
+                    "{}.{}: {} +- {}, simulated {v}",
+                    e.name(),
+                    p.name,
+                    p.value,
+                    p.sigma
+                );
+            }
+            let cv = cross_validate(
+                &cam,
+                &data,
+                free.clone(),
+                sigma,
+                site_of,
+                &[e],
+                HoldOut::Frames,
+            )
+            .unwrap();
+            assert!(
+                cv.rms_px < 1.15 * core::f64::consts::SQRT_2 * sigma,
+                "{}: held-out RMS {}",
+                e.name(),
+                cv.rms_px
+            );
+        }
     }
 
     #[test]
