@@ -22,7 +22,9 @@
 //! `["f_px", "x0_px", "y0_px", "k1"]`; default: all the model has) and the site of a ground test,
 //! `site_lat_deg` with `site_lon_deg` (then `time_s` in OBS.csv is seconds since J2000.0 UT1).
 //! Unknown keys are reported back (the CLI prints them as warnings), so typos do not pass
-//! silently.
+//! silently. The effects a camera carries (`starcal diagnose --write-camera`) are an `[effects]`
+//! table of reference values with a sub-table per effect (see `parse_effects`); in them an unknown
+//! effect or parameter is an error, not a warning.
 
 use crate::calib::{Frame, StarObs};
 use crate::catalog::radec_deg_to_vec;
