@@ -416,6 +416,101 @@ mod tests {
         }
     }
 
+    /// The noise effects through the joint fit: frames with noise of a known shape (one level,
+    /// two axes, a level growing with magnitude) give it back within 3 sigma.
+    #[test]
+    fn recovers_the_noise_effects_within_three_sigma() {
+        use crate::diagnose::{DataFrame, Star};
+        use crate::sim::{self, Rng, SimOptions};
+        let cat = Catalog::bundled().unwrap();
+        let cam = inject::suite_camera();
+        let free = inject::SUITE_FREE.to_vec();
+        // (effect, sigma_x, sigma_y, beta per magnitude, the parameters to check)
+        type Case<'a> = (Effect, f64, f64, f64, &'a [(&'a str, f64)]);
+        let cases: [Case; 3] = [
+            (
+                Effect::CentroidNoise,
+                0.08,
+                0.08,
+                0.0,
+                &[("sigma_px", 0.08)],
+            ),
+            (
+                Effect::AnisotropicNoise,
+                0.09,
+                0.04,
+                0.0,
+                &[("sigma_x_px", 0.09), ("sigma_y_px", 0.04)],
+            ),
+            (
+                Effect::NoiseVsMagnitude,
+                0.06,
+                0.06,
+                0.4,
+                &[("beta_per_mag", 0.4)],
+            ),
+        ];
+        for (e, sx, sy, beta, want) in cases {
+            let opts = SimOptions {
+                noise_px: 0.0,
+                max_stars: Some(40),
+                ..SimOptions::default()
+            };
+            let mut rng = Rng::new(21);
+            let mut frames = Vec::new();
+            for _ in 0..8 {
+                frames.push(
+                    sim::random_frame(&cam, &cat, &opts, 40, &mut rng)
+                        .unwrap()
+                        .1,
+                );
+            }
+            let n: f64 = frames.iter().map(|f| f.len() as f64).sum();
+            let m_mean = frames.iter().flatten().map(|s| s.mag).sum::<f64>() / n;
+            let data = Dataset {
+                frames: frames
+                    .iter()
+                    .enumerate()
+                    .map(|(k, st)| DataFrame {
+                        label: alloc::format!("{k}"),
+                        stars: st
+                            .iter()
+                            .map(|s| {
+                                let g = crate::math::exp(beta * (s.mag - m_mean));
+                                let noise = Vec2::new(rng.normal() * sx * g, rng.normal() * sy * g);
+                                Star {
+                                    px: s.true_px + noise,
+                                    inertial: s.inertial,
+                                    mag: Some(s.mag),
+                                    label: alloc::format!("{}", s.hip),
+                                }
+                            })
+                            .collect(),
+                        temp_c: None,
+                        time_s: None,
+                    })
+                    .collect(),
+            };
+            // the camera file's noise is 0.05 px: the fit estimates the real one
+            let j = fit(&cam, &data, free.clone(), 0.05, None, &[e]).unwrap();
+            assert!(
+                j.carried.is_empty() && j.not_carried == vec![e],
+                "{}",
+                e.name()
+            );
+            for (name, value) in want {
+                let p = j.params[0].1.iter().find(|p| p.name == *name).unwrap();
+                assert!(
+                    (p.value - value).abs() < 3.0 * p.sigma,
+                    "{}.{name}: {} +- {}, simulated {value}",
+                    e.name(),
+                    p.value,
+                    p.sigma
+                );
+            }
+        }
+    }
+
     #[test]
     fn an_inapplicable_effect_is_an_error() {
         let cat = Catalog::bundled().unwrap();
