@@ -223,7 +223,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     .collect();
                 let sigma0 = cf
                     .noise_px
-                    .unwrap_or((rep.result.sigma0 * rep.result.camera.fx()).max(1e-3));
+                    .unwrap_or((rep.result.noise_px_estimate()).max(1e-3));
                 let site = cf.site_deg.map(|(lat, lon)| starcal_core::diagnose::Site {
                     lat: math::deg2rad(lat),
                     lon: math::deg2rad(lon),
@@ -1362,7 +1362,7 @@ impl CalibReport {
             "metrics": { "before": metrics_json(&self.before), "after": metrics_json(&self.after) },
             "sigma0_eq18_arcsec": r.sigma0_eq18 * ARCSEC_PER_RAD,
             "sigma0_arcsec": r.sigma0 * ARCSEC_PER_RAD,
-            "noise_px_estimate": r.sigma0 * r.camera.fx(),
+            "noise_px_estimate": r.noise_px_estimate(),
             "dof": r.dof,
             "n_stars": self.after.n_stars,
             "iterations": r.iterations,
@@ -1395,7 +1395,7 @@ impl CalibReport {
             if r.converged { "converged" } else { "NOT converged" },
             r.iterations,
             r.sigma0_eq18 * ARCSEC_PER_RAD,
-            r.sigma0 * r.camera.fx()
+            r.noise_px_estimate()
         );
         for w in &self.warnings {
             let _ = writeln!(t, "warning: {w}");

@@ -97,7 +97,7 @@ pub fn zy3(obs: Option<&Path>, as_json: bool) -> Result<(), Error> {
                        "iterations": z.fit_euler.iterations, "converged": z.fit_euler.converged },
             "iterations": z.fit.iterations,
             "converged": z.fit.converged,
-            "noise_px_estimate": z.fit.sigma0 * z.fit.camera.fx(),
+            "noise_px_estimate": z.fit.noise_px_estimate(),
         });
         println!("{}", pretty(&v));
         return Ok(());
@@ -190,7 +190,7 @@ pub fn zy3(obs: Option<&Path>, as_json: bool) -> Result<(), Error> {
         "{:<44} {:>14} {:>14.3}",
         "centroid noise estimate (px)",
         "",
-        z.fit.sigma0 * z.fit.camera.fx()
+        z.fit.noise_px_estimate()
     );
     let _ = writeln!(
         t,

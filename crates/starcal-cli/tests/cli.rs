@@ -1069,6 +1069,9 @@ fn a_fit_that_does_not_fit_warns() {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["warnings"], serde_json::json!([]));
+    // the centroid noise the residuals mean, in pixels of either axis (not in x pixels)
+    let est = v["noise_px_estimate"].as_f64().unwrap();
+    assert!((est / 0.1 - 1.0).abs() < 0.1, "{est}");
     for (name, value) in [("fy_px", 1501.0), ("k1", 3e-8), ("f_px", 2886.5)] {
         let (got, sg) = (
             v["params"][name].as_f64().unwrap(),

@@ -826,7 +826,7 @@ impl PyCalibration {
             "sigma0_eq18_arcsec" => {
                 (r.sigma0_eq18 * starcal_core::ARCSEC_PER_RAD).into_bound_py_any(py)
             }
-            "noise_px_estimate" => (r.sigma0 * r.camera.fx()).into_bound_py_any(py),
+            "noise_px_estimate" => r.noise_px_estimate().into_bound_py_any(py),
             "iterations" => r.iterations.into_bound_py_any(py),
             "converged" => r.converged.into_bound_py_any(py),
             "rejected" => d.rejected.as_slice().into_bound_py_any(py),

@@ -207,6 +207,22 @@ pub struct CalibResult {
     pub history: Vec<f64>,
 }
 
+impl CalibResult {
+    /// The centroid noise, pixels per axis, that the residuals' angular `sigma0` means: with
+    /// square pixels `sigma0 f`; with non-square pixels the per-axis pixel noise `s` isotropic
+    /// in pixels whose angular mean square is `sigma0²`, `s = sigma0 / sqrt((1/fx² + 1/fy²)/2)`
+    /// (`sigma0 fx` would take the y axis's pixels for x's).
+    pub fn noise_px_estimate(&self) -> f64 {
+        let c = &self.camera;
+        if c.square_pixels {
+            self.sigma0 * c.fx()
+        } else {
+            let (ix, iy) = (1.0 / c.fx(), 1.0 / c.fy());
+            self.sigma0 / crate::math::sqrt(0.5 * (ix * ix + iy * iy))
+        }
+    }
+}
+
 /// Initial attitude of each frame by QUEST with the given camera.
 pub fn initial_attitudes(camera: &Camera, frames: &[Frame]) -> Result<Vec<Quaternion>, Error> {
     let mut out = Vec::with_capacity(frames.len());
