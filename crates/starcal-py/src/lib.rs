@@ -714,6 +714,16 @@ struct CalData {
     all_labels: Vec<i64>,
     /// What the fit may hide (`calib::fit_warnings`).
     warnings: Vec<String>,
+    /// The camera fitted with chosen effects (`effects=`), its cross-validation, and the labels
+    /// of its frames.
+    joint: Option<JointData>,
+}
+
+/// `calibrate(..., effects=...)`: the joint fit of the camera and the effects.
+struct JointData {
+    fit: starcal_core::diagnose::joint::JointFit,
+    cross: Option<calib::CrossValidation>,
+    labels: Vec<i64>,
 }
 
 enum CalState {
@@ -724,7 +734,7 @@ enum CalState {
 }
 
 /// The fields of a [`PyCalibration`], in the order of `to_dict()`.
-const CAL_FIELDS: [&str; 19] = [
+const CAL_FIELDS: [&str; 20] = [
     "camera",
     "params",
     "sigma",
@@ -744,11 +754,12 @@ const CAL_FIELDS: [&str; 19] = [
     "rejected",
     "cross_validation",
     "warnings",
+    "effects",
 ];
 
 /// The result of a calibration; metric dicts have the keys of the CLI's `metrics`.
 ///
-/// The fields stay Rust values until read: turning all eighteen (four arrays, four dicts, the
+/// The fields stay Rust values until read: turning every field (four arrays, four dicts, the
 /// optional cross-validation) into Python objects costs about 5 µs, more than the rest of the
 /// call's overhead, and most callers read a few. Each read builds a new object (keep it in a variable inside loops).
 #[pyclass(frozen, module = "starcal._starcal", name = "CalibrationResult")]
@@ -835,9 +846,57 @@ impl PyCalibration {
                 None => Ok(py.None().into_bound(py)),
                 Some(cv) => Ok(cross_dict(py, cv, &d.all_labels)?.into_any()),
             },
+            "effects" => match &d.joint {
+                None => Ok(py.None().into_bound(py)),
+                Some(j) => Ok(joint_dict(py, j)?.into_any()),
+            },
             _ => Err(PyAttributeError::new_err(name.to_owned())),
         }
     }
+}
+
+/// The dict of `CalibrationResult.effects`.
+fn joint_dict<'py>(py: Python<'py>, j: &JointData) -> PyResult<Bound<'py, PyDict>> {
+    let f = &j.fit;
+    let d = PyDict::new(py);
+    d.set_item(
+        "names",
+        f.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
+    )?;
+    let (values, sigma) = (PyDict::new(py), PyDict::new(py));
+    for (e, ps) in &f.params {
+        let (v, s) = (PyDict::new(py), PyDict::new(py));
+        for p in ps {
+            v.set_item(&p.name, p.value)?;
+            s.set_item(&p.name, p.sigma)?;
+        }
+        values.set_item(e.name(), v)?;
+        sigma.set_item(e.name(), s)?;
+    }
+    d.set_item("values", values)?;
+    d.set_item("sigma", sigma)?;
+    d.set_item(
+        "camera",
+        Bound::new(
+            py,
+            PyCamera {
+                inner: f.camera,
+                effects: Some(f.carried.clone()),
+            },
+        )?,
+    )?;
+    d.set_item("rms_px", f.rms_px)?;
+    d.set_item("rms_px_without", f.rms_trusted_px)?;
+    d.set_item("dispersion", f.dispersion)?;
+    d.set_item(
+        "not_carried",
+        f.not_carried.iter().map(|e| e.name()).collect::<Vec<_>>(),
+    )?;
+    match &j.cross {
+        None => d.set_item("cross_validation", py.None())?,
+        Some(cv) => d.set_item("cross_validation", cross_dict(py, cv, &j.labels)?)?,
+    }
+    Ok(d)
 }
 
 #[pymethods]
@@ -941,6 +1000,13 @@ impl PyCalibration {
     #[getter]
     fn warnings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         self.field(py, "warnings")
+    }
+    /// With `effects=`: the effects fitted with the camera (`names`, `values` and `sigma` by
+    /// effect and parameter, `camera` carrying them, `rms_px` and `rms_px_without` per axis,
+    /// `dispersion`, `not_carried`, `cross_validation` refitting them in each fold); else None.
+    #[getter]
+    fn effects<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "effects")
     }
 
     /// All fields in a dict.
@@ -1056,7 +1122,7 @@ fn cross_dict<'py>(
 /// --cross-validate``: ``cross_validation`` has the held-out RMS in pixels. Any array-like is
 /// accepted; contiguous int64 / float64 arrays are read without conversion.
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None, cross_validate=None, noise_px=None, mag=None, time_s=None))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None, cross_validate=None, noise_px=None, mag=None, time_s=None, effects=None))]
 fn calibrate(
     py: Python<'_>,
     frame: &Bound<'_, PyAny>,
@@ -1075,8 +1141,28 @@ fn calibrate(
     noise_px: Option<f64>,
     mag: Option<&Bound<'_, PyAny>>,
     time_s: Option<&Bound<'_, PyAny>>,
+    effects: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyCalibration> {
     let robust = robust.map_or(Ok(true), PyAnyMethods::is_truthy)?;
+    let effects: Vec<Effect> = effects
+        .map(|f| names("effects", f))
+        .transpose()?
+        .unwrap_or_default()
+        .iter()
+        .map(|n| {
+            Effect::from_name(n).ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "unknown effect '{n}' (known: {})",
+                    Effect::ALL.map(Effect::name).join(", ")
+                ))
+            })
+        })
+        .collect::<PyResult<_>>()?;
+    if !effects.is_empty() && camera.carried().is_some() {
+        return Err(PyValueError::new_err(
+            "the camera already carries effects: fit effects= from camera.without_effects()",
+        ));
+    }
     let hold_out = cross_validate
         .map(|v| {
             calib::HoldOut::from_name(v).ok_or_else(|| {
@@ -1102,10 +1188,13 @@ fn calibrate(
     })?;
     let (mut x, mut y, mut ra, mut dec) = (f64s(x_px)?, f64s(y_px)?, f64s(ra_deg)?, f64s(dec_deg)?);
     let temp = temp_c.map(f64s).transpose()?;
+    let (mag_col, time_col) = (
+        per_row("mag", mag, frame.len())?,
+        per_row("time_s", time_s, frame.len())?,
+    );
     // the effects the camera carries: the calibration sees camera pixels and apparent directions
     if let Some(c) = camera.carried() {
-        let n = frame.len();
-        let (m, t) = (per_row("mag", mag, n)?, per_row("time_s", time_s, n)?);
+        let (m, t) = (mag_col.clone(), time_col.clone());
         let k = c
             .correct_columns(
                 &frame,
@@ -1183,6 +1272,80 @@ fn calibrate(
             })
             .transpose()
     };
+    // the camera fitted with the chosen effects on the frames `used` without the `rejected`
+    // stars, by the diagnosis's engine
+    let rows = &grouped.rows;
+    let joint_fit = |used: &[usize],
+                     rejected: Option<&Vec<Vec<bool>>>,
+                     estimate: f64|
+     -> Result<Option<JointData>, Error> {
+        if effects.is_empty() {
+            return Ok(None);
+        }
+        use starcal_core::diagnose::{DataFrame, Dataset, Star};
+        let mut data = Dataset::default();
+        for &k in used {
+            let fr = &frames[k];
+            let keep = |j: usize| !rejected.is_some_and(|r| r[k][j]);
+            let times: Vec<f64> = time_col
+                .as_ref()
+                .map(|t| {
+                    rows[k]
+                        .iter()
+                        .map(|&i| t[i])
+                        .filter(|v| v.is_finite())
+                        .collect()
+                })
+                .unwrap_or_default();
+            data.frames.push(DataFrame {
+                label: labels[k].to_string(),
+                stars: fr
+                    .stars
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| keep(*j))
+                    .map(|(j, st)| Star {
+                        px: st.px,
+                        inertial: st.inertial,
+                        mag: mag_col
+                            .as_ref()
+                            .map(|m| m[rows[k][j]])
+                            .filter(|m| m.is_finite()),
+                        label: format!("row{}", rows[k][j]),
+                    })
+                    .collect(),
+                temp_c: fr.temp_c,
+                time_s: (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64),
+            });
+        }
+        let free: Vec<Param> = Param::ALL
+            .into_iter()
+            .filter(|p| opts.free[p.index()] && nominal.has_param(*p))
+            .filter(|p| *p != Param::Fy || !nominal.square_pixels)
+            .collect();
+        // the centroid noise of the dispersion (the sigmas are quasi-likelihood ones either way)
+        let sigma0 = noise_px.unwrap_or(estimate.max(1e-3));
+        let fit = starcal_core::diagnose::joint::fit(
+            &nominal,
+            &data,
+            free.clone(),
+            sigma0,
+            None,
+            &effects,
+        )?;
+        let cross = hold_out
+            .map(|by| {
+                starcal_core::diagnose::joint::cross_validate(
+                    &nominal, &data, free, sigma0, None, &effects, by,
+                )
+            })
+            .transpose()?;
+        Ok(Some(JointData {
+            fit,
+            cross,
+            labels: used.iter().map(|&k| labels[k]).collect(),
+        }))
+    };
     let data = py
         .detach(|| -> Result<CalData, Error> {
             if robust {
@@ -1195,8 +1358,14 @@ fn calibrate(
                     &calib::RobustOptions::default(),
                 )?;
                 let accepted = rob.accepted_frames(frames);
+                let joint = joint_fit(
+                    &rob.frames_used,
+                    Some(&rob.rejected),
+                    rob.result.noise_px_estimate(),
+                )?;
                 let report = calib::report_from(&nominal, &accepted, rob.result)?;
                 Ok(CalData {
+                    joint,
                     labels: rob.frames_used.iter().map(|&k| labels[k]).collect(),
                     rejected: grouped.flagged_rows(&rob.rejected),
                     n_stars: accepted.iter().map(|f| f.stars.len()).collect(),
@@ -1207,7 +1376,9 @@ fn calibrate(
                 })
             } else {
                 let report = calib::calibrate_report(&nominal, frames, &opts)?;
+                let all: Vec<usize> = (0..frames.len()).collect();
                 Ok(CalData {
+                    joint: joint_fit(&all, None, report.result.noise_px_estimate())?,
                     warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
                     report,
                     labels: labels.clone(),

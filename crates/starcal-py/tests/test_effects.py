@@ -104,3 +104,27 @@ def test_ekf_refuses_a_camera_with_effects(tmp_path):
     cam = starcal.Camera.from_toml(str(p))
     with pytest.raises(ValueError, match="without_effects"):
         starcal.Ekf(cam, 1e-5)
+
+
+def test_calibrate_fits_chosen_effects_with_the_camera(camera):
+    sim = starcal.simulate(camera, n_frames=6, n_stars=30, noise_px=0.05, seed=9)
+    args = (sim["frame"], sim["x_px"], sim["y_px"], sim["ra_deg"], sim["dec_deg"])
+    plain = camera.without_effects()
+    res = starcal.calibrate(*args, plain, mag=sim["mag"], cross_validate="frames",
+                            effects=["pixel_phase_bias", "centroid_magnitude_bias", "detector_tilt"])
+    e = res.effects
+    assert e["names"] == ["pixel_phase_bias", "centroid_magnitude_bias", "detector_tilt"]
+    for eff, params in camera.effects.items():
+        for name, value in params.items():
+            got, sg = e["values"][eff][name], e["sigma"][eff][name]
+            assert abs(got - value) < 3 * sg, (eff, name, got, sg, value)
+    assert e["rms_px"] < e["rms_px_without"]
+    assert set(e["camera"].effects) == set(camera.effects)
+    assert e["cross_validation"]["rms_px"] < 0.05 * np.sqrt(2) * 1.2
+    assert starcal.calibrate(*args, plain).effects is None
+    with pytest.raises(ValueError, match="unknown effect 'lens_wobble'"):
+        starcal.calibrate(*args, plain, effects=["lens_wobble"])
+    with pytest.raises(ValueError, match="without_effects"):
+        starcal.calibrate(*args, camera, mag=sim["mag"], effects=["detector_tilt"])
+    r = pickle.loads(pickle.dumps(res))
+    assert r.effects["values"] == e["values"]

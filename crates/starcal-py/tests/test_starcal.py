@@ -333,7 +333,7 @@ def test_every_object_pickles_and_continues_bit_for_bit():
     back = pickle.loads(pickle.dumps(r))
     assert isinstance(back, starcal.CalibrationResult)
     d, e = r.to_dict(), back.to_dict()
-    assert d.keys() == e.keys() and len(d) == 19
+    assert d.keys() == e.keys() and len(d) == 20
     for k in d:
         if isinstance(d[k], np.ndarray):
             assert np.array_equal(d[k], e[k]), k
