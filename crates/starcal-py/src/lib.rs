@@ -118,16 +118,12 @@ impl PyCamera {
         to_camera: bool,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let p = vecs2("px", &px)?;
-        let (mag, temp, time) = (
-            per_row("mag", mag, p.len())?,
-            per_row("temp_c", temp_c, p.len())?,
-            per_row("time_s", time_s, p.len())?,
-        );
+        let cond = Conditions::new(mag, temp_c, time_s, p.len())?;
         let mut out = Array2::<f64>::zeros((p.len(), 2));
         for (i, x) in p.iter().enumerate() {
             let y = match self.carried() {
                 Some(c) => {
-                    let at = at_row(mag.as_deref(), temp.as_deref(), time.as_deref(), i);
+                    let at = cond.at(i);
                     if to_camera {
                         c.to_camera(x, &at)
                     } else {
@@ -162,13 +158,36 @@ fn per_row(name: &str, a: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Optio
     Ok(Some(v))
 }
 
-/// What is known of row `i` for the effects.
-fn at_row(mag: Option<&[f64]>, temp: Option<&[f64]>, time: Option<&[f64]>, i: usize) -> At {
-    let get = |c: Option<&[f64]>| c.map(|v| v[i]).filter(|v| v.is_finite());
-    At {
-        temp_c: get(temp),
-        time_s: get(time),
-        mag: get(mag),
+/// The per-row `mag`, `temp_c` and `time_s` the carried effects may need.
+struct Conditions {
+    mag: Option<Vec<f64>>,
+    temp: Option<Vec<f64>>,
+    time: Option<Vec<f64>>,
+}
+
+impl Conditions {
+    /// The columns of `n` rows (arrays, one value for every row, or None).
+    fn new(
+        mag: Option<&Bound<'_, PyAny>>,
+        temp_c: Option<&Bound<'_, PyAny>>,
+        time_s: Option<&Bound<'_, PyAny>>,
+        n: usize,
+    ) -> PyResult<Self> {
+        Ok(Self {
+            mag: per_row("mag", mag, n)?,
+            temp: per_row("temp_c", temp_c, n)?,
+            time: per_row("time_s", time_s, n)?,
+        })
+    }
+
+    /// What is known of row `i`.
+    fn at(&self, i: usize) -> At {
+        let get = |c: &Option<Vec<f64>>| c.as_ref().map(|v| v[i]).filter(|v| v.is_finite());
+        At {
+            temp_c: get(&self.temp),
+            time_s: get(&self.time),
+            mag: get(&self.mag),
+        }
     }
 }
 
@@ -439,20 +458,12 @@ impl PyCamera {
         time_s: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let p = vecs2("px", &px)?;
-        let (mag, temp, time) = (
-            per_row("mag", mag, p.len())?,
-            per_row("temp_c", temp_c, p.len())?,
-            per_row("time_s", time_s, p.len())?,
-        );
+        let cond = Conditions::new(mag, temp_c, time_s, p.len())?;
         let mut out = Array2::<f64>::zeros((p.len(), 3));
         for (i, x) in p.iter().enumerate() {
             let s = match self.carried() {
                 Some(c) => c
-                    .direction(
-                        &self.inner,
-                        x,
-                        &at_row(mag.as_deref(), temp.as_deref(), time.as_deref(), i),
-                    )
+                    .direction(&self.inner, x, &cond.at(i))
                     .map_err(|e| row_err(i, e))?,
                 None => self.inner.pixel_to_vector(x).map_err(err)?,
             };
@@ -474,22 +485,14 @@ impl PyCamera {
         time_s: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let s = vecs3("v", &v)?;
-        let (mag, temp, time) = (
-            per_row("mag", mag, s.len())?,
-            per_row("temp_c", temp_c, s.len())?,
-            per_row("time_s", time_s, s.len())?,
-        );
+        let cond = Conditions::new(mag, temp_c, time_s, s.len())?;
         let mut out = Array2::<f64>::zeros((s.len(), 2));
         for (i, x) in s.iter().enumerate() {
             let p = match self.carried() {
                 Some(c) => {
-                    c.project(
-                        &self.inner,
-                        x,
-                        &at_row(mag.as_deref(), temp.as_deref(), time.as_deref(), i),
-                    )
-                    .map_err(|e| row_err(i, e))?
-                    .0
+                    c.project(&self.inner, x, &cond.at(i))
+                        .map_err(|e| row_err(i, e))?
+                        .0
                 }
                 None => self.inner.vector_to_pixel(x).map_err(err)?,
             };
