@@ -207,11 +207,11 @@ pub fn diagnose_cmd(a: &DiagnoseArgs) -> Result<(), Error> {
         crate::report::write_report(dir, &d, &data, &v, a.obs)?;
     }
     if a.json {
-        println!("{v}");
+        outln!("{v}");
     } else {
-        print!("{}", diagnosis_text(&d));
+        out!("{}", diagnosis_text(&d));
         if let Some(dir) = a.report {
-            println!("report: {}", dir.join("index.html").display());
+            outln!("report: {}", dir.join("index.html").display());
         }
     }
     Ok(())
@@ -1007,12 +1007,17 @@ pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
             .filter_map(|r| r["shrink_fraction"].as_f64()).fold(f64::INFINITY, f64::min),
     });
     if json_out {
-        println!("{}", json!({"summary": summary, "datasets": rows}));
+        outln!("{}", json!({"summary": summary, "datasets": rows}));
         return Ok(());
     }
-    println!(
+    outln!(
         "{:<40} {:<44} {:<44} {:>9} {:>8} {:>7}",
-        "dataset", "injected", "named", "LRT", "shrink", "outcome"
+        "dataset",
+        "injected",
+        "named",
+        "LRT",
+        "shrink",
+        "outcome"
     );
     for r in &rows {
         let list = |v: &Value| {
@@ -1035,7 +1040,7 @@ pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
                     .join("/")
             })
             .unwrap_or_default();
-        println!(
+        outln!(
             "{:<40} {:<44} {:<44} {:>9} {:>8} {:>7}",
             r["name"].as_str().unwrap_or(""),
             list(&r["injected"]),
@@ -1047,6 +1052,6 @@ pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
             r["outcome"].as_str().unwrap_or("")
         );
     }
-    println!("{summary}");
+    outln!("{summary}");
     Ok(())
 }

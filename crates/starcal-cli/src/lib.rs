@@ -2,6 +2,21 @@
 //! reproductions of seed 001 ([`repro`]). `main.rs` only parses and dispatches to [`run`].
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
+/// `println!` onto standard output through [`emit`]: a closed pipe ends quietly, a failed
+/// write (a full disk) is an error of the command (`?` in a function returning `Result<_, Error>`).
+macro_rules! outln {
+    ($($t:tt)*) => {
+        $crate::emit(&format!("{}\n", format_args!($($t)*)))?
+    };
+}
+
+/// `print!` through [`emit`] (see [`outln!`]).
+macro_rules! out {
+    ($($t:tt)*) => {
+        $crate::emit(&format!($($t)*))?
+    };
+}
+
 pub mod args;
 pub mod diag;
 pub mod montecarlo;
@@ -82,7 +97,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             if let Some(path) = out {
                 montecarlo::write(&path, &grid, &s, &res)?;
             }
-            print!("{}", montecarlo::summary(&grid, &res));
+            out!("{}", montecarlo::summary(&grid, &res));
             eprintln!(
                 "{} trials in {:.2} s",
                 res.len(),
@@ -280,16 +295,16 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 if let Some((j, jcv)) = &joint {
                     v["effects"] = joint_json(j, jcv.as_ref(), &o);
                 }
-                println!("{}", pretty(&v));
+                outln!("{}", pretty(&v));
             } else {
-                print!("{}", rep.to_text(&o));
+                out!("{}", rep.to_text(&o));
                 if let Some(cv) = &cv {
-                    print!("{}", cross_text(cv, &o_all));
+                    out!("{}", cross_text(cv, &o_all));
                 }
                 if let Some((j, jcv)) = &joint {
-                    print!("{}", joint_text(j));
+                    out!("{}", joint_text(j));
                     if let Some(cv) = jcv {
-                        print!("{}", cross_text(cv, &o).replacen(
+                        out!("{}", cross_text(cv, &o).replacen(
                             "cross-validation",
                             "cross-validation of the camera with the effects (refitted in each fold)",
                             1,
@@ -364,14 +379,14 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 }));
             }
             if json {
-                println!(
+                outln!(
                     "{}",
                     pretty(
                         &json!({ "quaternion_convention": "scalar-first q_body_from_inertial", "frames": out })
                     )
                 );
             } else {
-                print!("{text}");
+                out!("{text}");
             }
             Ok(())
         }
@@ -453,7 +468,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             }
             if json {
                 let t0 = lens.at(lens.prescription.t_ref_c);
-                println!(
+                outln!(
                     "{}",
                     pretty(
                         &json!({"lens": lens.prescription.name, "focal_mm": lens.focal_mm,
@@ -461,7 +476,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     )
                 );
             } else {
-                print!("{csv}");
+                out!("{csv}");
             }
             Ok(())
         }
@@ -685,20 +700,20 @@ fn fit_angle_model_cmd(
             .zip(a)
             .map(|(k, v)| ((*k).to_string(), json!(v)))
             .collect();
-        println!(
+        outln!(
             "{}",
             pretty(&json!({"samples": al.len(), "coefficients": co,
             "rmse_alpha_minus_beta_deg": {"before": math::rad2deg(before), "after": math::rad2deg(rms)}}))
         );
     } else {
-        println!(
+        outln!(
             "{} samples; RMSE of alpha - beta: {:.6} deg before, {:.6} deg after the model",
             al.len(),
             math::rad2deg(before),
             math::rad2deg(rms)
         );
         for (k, v) in a.iter().enumerate() {
-            println!("a{} = {v:.15e}", k + 1);
+            outln!("a{} = {v:.15e}", k + 1);
         }
     }
     Ok(())
@@ -811,23 +826,24 @@ fn ekf_cmd(
             v["attitude_error_arcsec"] = json!({"total": e[0], "yaw": e[1], "pitch": e[2], "roll": e[3],
                 "frames": "RMS over the last 80% of the frames"});
         }
-        println!("{}", pretty(&v));
+        outln!("{}", pretty(&v));
     } else {
-        println!(
+        outln!(
             "starcal ekf: {} frames, {} pairs used; mean NIS per pair {:.3}",
             run.frames.len(),
             pairs,
             nis / pairs.max(1) as f64
         );
-        println!(
+        outln!(
             "interstar RMS: {:.4}\" with the initial coefficients, {:.4}\" with the final ones",
-            run.interstar_before, run.interstar_after
+            run.interstar_before,
+            run.interstar_after
         );
         for (k, n) in names.iter().enumerate() {
-            println!("{n} = {:>22.12e}  ± {:.3e}", run.a[k], run.sigma[k]);
+            outln!("{n} = {:>22.12e}  ± {:.3e}", run.a[k], run.sigma[k]);
         }
         if let Some(e) = errs {
-            println!("attitude error (RMS over the last 80% of frames): total {:.4}\", yaw {:.4}\", pitch {:.4}\", roll {:.4}\"", e[0], e[1], e[2], e[3]);
+            outln!("attitude error (RMS over the last 80% of frames): total {:.4}\", yaw {:.4}\", pitch {:.4}\", roll {:.4}\"", e[0], e[1], e[2], e[3]);
         }
     }
     Ok(())
@@ -951,6 +967,24 @@ pub fn create_dir(dir: &Path) -> Result<(), Error> {
 /// Writes a text file, with the path in the error.
 pub fn write_file(path: &Path, text: &str) -> Result<(), Error> {
     write_bytes(path, text.as_bytes())
+}
+
+/// Writes `text` to standard output. A closed pipe (`starcal ... | head`) ends the program
+/// quietly with exit code 0, as `ls | head` does; any other failure (a full disk) is an error
+/// naming standard output, never a panic.
+pub fn emit(text: &str) -> Result<(), Error> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(0),
+        Err(e) => Err(Error::Input {
+            file: String::from("(standard output)"),
+            line: 0,
+            field: String::new(),
+            message: format!("cannot write: {e}"),
+        }),
+    }
 }
 
 /// Refuses to write `out` when it is one of the command's `inputs` (the same file by another

@@ -99,7 +99,7 @@ pub fn zy3(obs: Option<&Path>, as_json: bool) -> Result<(), Error> {
             "converged": z.fit.converged,
             "noise_px_estimate": z.fit.noise_px_estimate(),
         });
-        println!("{}", pretty(&v));
+        outln!("{}", pretty(&v));
         return Ok(());
     }
     let mut t = String::new();
@@ -208,7 +208,7 @@ pub fn zy3(obs: Option<&Path>, as_json: bool) -> Result<(), Error> {
         z.fit_euler.camera.fx(),
         z.fit_euler.iterations
     );
-    print!("{t}");
+    out!("{t}");
     Ok(())
 }
 
@@ -420,7 +420,7 @@ pub fn tables(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
                 .map(|(n, x)| (n.to_string(), json!(x)))
                 .collect::<serde_json::Map<_, _>>()),
         );
-        println!("{}", pretty(&Value::Object(v)));
+        outln!("{}", pretty(&Value::Object(v)));
         return Ok(());
     }
     let mut s = String::new();
@@ -493,7 +493,7 @@ pub fn tables(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
             );
         }
     }
-    print!("{s}");
+    out!("{s}");
     Ok(())
 }
 
@@ -858,7 +858,7 @@ pub fn start(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
             .iter()
             .map(|r| json!({"start_error_deg": r.start_error_deg, "method": r.method, "success": r.success, "iterations": r.iterations}))
             .collect();
-        println!("{}", pretty(&json!({ "trials": trials, "rows": v })));
+        outln!("{}", pretty(&json!({ "trials": trials, "rows": v })));
         return Ok(());
     }
     let mut s = String::new();
@@ -876,6 +876,6 @@ pub fn start(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
         }
         let _ = writeln!(s);
     }
-    print!("{s}");
+    out!("{s}");
     Ok(())
 }

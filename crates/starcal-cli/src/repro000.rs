@@ -293,7 +293,7 @@ pub fn angle_model(lens: &Lens, fields: usize, seed: u64, as_json: bool) -> Resu
                 .map(|(k, v)| ((*k).to_string(), json!(v)))
                 .collect::<serde_json::Map<_, _>>()
         };
-        println!(
+        outln!(
             "{}",
             pretty(&json!({
                 "lens": lens.prescription.name,
@@ -358,7 +358,7 @@ pub fn angle_model(lens: &Lens, fields: usize, seed: u64, as_json: bool) -> Resu
             r.att_brown
         );
     }
-    print!("{t}");
+    out!("{t}");
     Ok(())
 }
 
@@ -975,11 +975,11 @@ pub fn reproduce_geo(
     summary.insert("q_frac".into(), json!(q_frac));
     let v = serde_json::Value::Object(summary);
     if as_json {
-        println!("{}", pretty(&v));
+        outln!("{}", pretty(&v));
     } else {
-        println!("seed 000 GEO scenario: {} stars per frame, {} px noise, q_frac {q_frac} (paper: 0.279\" total; yaw 0.208, pitch 0.186, roll 0.197)", o.stars, o.noise_px);
-        print!("{text}");
-        println!("figures and per-frame CSV in {}", out.display());
+        outln!("seed 000 GEO scenario: {} stars per frame, {} px noise, q_frac {q_frac} (paper: 0.279\" total; yaw 0.208, pitch 0.186, roll 0.197)", o.stars, o.noise_px);
+        out!("{text}");
+        outln!("figures and per-frame CSV in {}", out.display());
     }
     Ok(v)
 }
@@ -1097,9 +1097,9 @@ pub fn thermal_diagnosis(
     let opts = starcal_core::diagnose::DiagnoseOptions::new(noise_px, THERMAL_FREE.to_vec());
     let d = starcal_core::diagnose::diagnose(&cam, &data, &opts)?;
     if as_json {
-        println!("{}", crate::diag::diagnosis_json(&d, &opts));
+        outln!("{}", crate::diag::diagnosis_json(&d, &opts));
     } else {
-        print!("{}", crate::diag::diagnosis_text(&d));
+        out!("{}", crate::diag::diagnosis_text(&d));
     }
     Ok(())
 }

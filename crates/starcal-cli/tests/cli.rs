@@ -1310,3 +1310,42 @@ fn effects_carried_by_a_camera_close_the_loop() {
         &["--effects", "lens_wobble", "known:"],
     );
 }
+
+/// A closed pipe ends the program quietly (exit 0, as `ls | head`); a full disk is one clear
+/// error line with exit 2; never a panic (exit 101).
+#[test]
+fn a_closed_pipe_ends_quietly_and_a_full_disk_is_an_error() {
+    use std::process::Stdio;
+    let r = root();
+    let (o, c) = (r.join("data/zy3/obs.csv"), r.join("data/zy3/camera.toml"));
+    let args = [
+        "calibrate",
+        o.to_str().unwrap(),
+        "--camera",
+        c.to_str().unwrap(),
+        "--json",
+    ];
+    for cmd in [&args[..], &["reproduce", "zy3"][..]] {
+        let mut child = bin()
+            .args(cmd)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        // the reader goes away before the output is written
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(0), "{cmd:?}: {err}");
+        assert!(err.is_empty(), "{cmd:?}: {err}");
+    }
+    if let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") {
+        let out = bin().args(args).stdout(full).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("(standard output): cannot write") && !err.contains("panicked"),
+            "{err}"
+        );
+    }
+}
