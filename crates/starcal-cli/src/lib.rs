@@ -411,6 +411,8 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 epoch,
                 margin_px: 2.0,
             };
+            starcal_core::sim::check_counts(frames, stars)
+                .map_err(|e| diag::arg_err("--frames, --stars", e.to_string()))?;
             let effects = cf.effects.as_ref().filter(|e| !e.is_empty());
             let (csv, tcsv) = simulate_csv(&cf.camera, effects, &cat, &opts, frames, stars, seed)
                 .map_err(|e| in_file(&camera, e))?;
@@ -438,6 +440,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             let lens = io::load_lens(&prescription)?;
             let alphas = parse_range(&alpha_deg, "--alpha-deg")?;
             let temps = parse_range(&temp_c, "--temp-c")?;
+            check_trace_grid(&alphas, &temps)?;
             let mut rows = Vec::new();
             let mut csv = String::from(
                 "alpha_deg,temp_c,x_mm,y_mm,h_mm,beta_deg,alpha_minus_beta_arcsec,exit_angle_deg\n",
@@ -583,6 +586,27 @@ pub fn run(cli: Cli) -> Result<(), Error> {
     }
 }
 
+/// Most (field angle, temperature) points a lens command traces.
+pub const MAX_TRACE_POINTS: usize = 1_000_000;
+
+/// Refuses a grid of `alphas x temps` points above [`MAX_TRACE_POINTS`].
+fn check_trace_grid(alphas: &[f64], temps: &[f64]) -> Result<(), Error> {
+    let n = alphas.len().saturating_mul(temps.len());
+    if n > MAX_TRACE_POINTS {
+        return Err(Error::Input {
+            file: String::from("(command line)"),
+            line: 0,
+            field: String::from("--alpha-deg, --temp-c"),
+            message: format!(
+                "{} field angles x {} temperatures = {n} points; at most {MAX_TRACE_POINTS}",
+                alphas.len(),
+                temps.len()
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Parses `start:stop:step` or a comma-separated list of numbers.
 pub fn parse_range(s: &str, what: &str) -> Result<Vec<f64>, Error> {
     let bad = |m: &str| Error::Input {
@@ -629,6 +653,7 @@ fn fit_angle_model_cmd(
             .map(math::deg2rad)
             .collect();
         let temps = parse_range(temp_c, "--temp-c")?;
+        check_trace_grid(&alphas, &temps)?;
         let s = lens
             .sample(&alphas, &temps)
             .map_err(|e| in_file(input, e))?;
@@ -872,6 +897,7 @@ pub fn simulate_csv(
     stars: usize,
     seed: u64,
 ) -> Result<(String, String), Error> {
+    starcal_core::sim::check_counts(frames, stars)?;
     let mut rng = Rng::new(seed);
     // frames at the effects' reference temperature and time, written when an effect needs them
     let (temp_c, time_s) = effects.map_or(

@@ -231,6 +231,15 @@ pub fn cells(noise: &[f64], stars: &[usize], temps: &[(f64, f64)], models: &[Mod
     out
 }
 
+/// Most trials of a campaign, over all cells (about 144 s of work on two cores).
+pub const MAX_TRIALS: usize = 1_000_000;
+
+/// Most frames per trial.
+pub const MAX_FRAMES_PER_TRIAL: usize = 1000;
+
+/// Most stars per frame of a cell.
+pub const MAX_STARS_PER_FRAME: usize = 10_000;
+
 /// Runs trials `range` (default: all) of every cell on `threads` threads (0: all cores), with a
 /// progress bar on stderr when `progress`.
 pub fn run(
@@ -240,6 +249,25 @@ pub fn run(
     threads: usize,
     progress: bool,
 ) -> Result<Vec<Trial>, Error> {
+    // bounded before anything is allocated: the trials' rows and their time
+    if s.frames > MAX_FRAMES_PER_TRIAL {
+        return Err(Error::InvalidParameter {
+            name: "frames",
+            reason: "at most 1000 frames per trial",
+        });
+    }
+    if grid.len().saturating_mul(s.trials) > MAX_TRIALS {
+        return Err(Error::InvalidParameter {
+            name: "trials",
+            reason: "at most 1000000 trials in all (cells x trials per cell)",
+        });
+    }
+    if grid.iter().any(|c| c.stars > MAX_STARS_PER_FRAME) {
+        return Err(Error::InvalidParameter {
+            name: "stars",
+            reason: "at most 10000 stars per frame",
+        });
+    }
     if s.frames == 0 || grid.is_empty() {
         return Err(Error::InvalidParameter {
             name: "frames",

@@ -1349,3 +1349,102 @@ fn a_closed_pipe_ends_quietly_and_a_full_disk_is_an_error() {
         );
     }
 }
+
+/// Every count has a limit checked before anything is allocated: one error line, exit 2, never
+/// an abort (134), a panic (101) or a hang.
+#[test]
+fn huge_counts_are_refused() {
+    let r = root();
+    let (zo, zc) = (r.join("data/zy3/obs.csv"), r.join("data/zy3/camera.toml"));
+    let (zo, zc) = (zo.to_str().unwrap(), zc.to_str().unwrap());
+    let lens = r.join("data/lens/sxg_double_gauss_45.toml");
+    let lens = lens.to_str().unwrap();
+    let out =
+        std::env::temp_dir().join(format!("starcal-cli-test-{}-huge.csv", std::process::id()));
+    let out = out.to_str().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["montecarlo", "--trials", "1000000000"],
+            "at most 1000000 trials",
+        ),
+        (
+            &["montecarlo", "--frames", "1000000000000", "--trials", "1"],
+            "at most 1000 frames",
+        ),
+        (
+            &["montecarlo", "--stars", "100000000", "--trials", "1"],
+            "at most 10000 stars",
+        ),
+        (
+            &[
+                "diagnose",
+                zo,
+                "--camera",
+                zc,
+                "--noise-px",
+                "0.05",
+                "--folds",
+                "100000000000",
+            ],
+            "at most 1000 folds",
+        ),
+        (
+            &[
+                "diagnose",
+                zo,
+                "--camera",
+                zc,
+                "--noise-px",
+                "0.05",
+                "--folds",
+                "18446744073709551615",
+            ],
+            "at most 1000 folds",
+        ),
+        (
+            &[
+                "simulate",
+                "--camera",
+                zc,
+                "--out",
+                out,
+                "--frames",
+                "1000000000",
+            ],
+            "at most 1000000 frames",
+        ),
+        (
+            &[
+                "simulate", "--camera", zc, "--out", out, "--frames", "1000", "--stars", "100000",
+            ],
+            "at most 10000000 stars",
+        ),
+        (
+            &[
+                "fit-angle-model",
+                lens,
+                "--alpha-deg",
+                "0:10:0.0001",
+                "--temp-c",
+                "0:99999:1",
+            ],
+            "at most 1000000",
+        ),
+        (
+            &[
+                "lens",
+                "trace",
+                lens,
+                "--alpha-deg",
+                "0:10:0.0001",
+                "--temp-c",
+                "0:99999:1",
+            ],
+            "at most 1000000",
+        ),
+    ];
+    for (args, needle) in cases {
+        expect_error(args, &[needle]);
+    }
+    assert!(!Path::new(out).exists());
+}

@@ -173,6 +173,30 @@ pub fn simulate_frame(
     Ok(out)
 }
 
+/// Most frames one simulation makes.
+pub const MAX_FRAMES: usize = 1_000_000;
+
+/// Most stars one simulation makes over all its frames (about 1.5 GB of rows).
+pub const MAX_STARS_TOTAL: usize = 10_000_000;
+
+/// Checks the counts of a simulation of `frames` frames of up to `stars` stars against
+/// [`MAX_FRAMES`] and [`MAX_STARS_TOTAL`], before anything is allocated.
+pub fn check_counts(frames: usize, stars: usize) -> Result<(), Error> {
+    if frames > MAX_FRAMES {
+        return Err(Error::InvalidParameter {
+            name: "frames",
+            reason: "at most 1000000 frames in one simulation",
+        });
+    }
+    if frames.saturating_mul(stars) > MAX_STARS_TOTAL {
+        return Err(Error::InvalidParameter {
+            name: "stars",
+            reason: "at most 10000000 stars in all (frames x stars per frame) in one simulation",
+        });
+    }
+    Ok(())
+}
+
 /// Applies the effects a camera carries ([`crate::diagnose::carried`]) to a simulated frame at
 /// attitude `q`: each star's noise-free pixel becomes the observed pixel of its apparent
 /// direction (refraction), `x = h + c(x) + P(h)`, and its observed pixel that plus the same

@@ -34,6 +34,23 @@ pyo3::create_exception!(
     "An error reported by starcal."
 );
 
+/// Runs core work with the GIL released. A panic (a bug in starcal) becomes a `StarcalError`
+/// saying so, never a `PanicException`, which is not an `Exception` and escapes `except
+/// Exception` handlers.
+fn detach<T: Send>(py: Python<'_>, f: impl FnOnce() -> T + Send) -> PyResult<T> {
+    py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)))
+        .map_err(|p| {
+            let what = p
+                .downcast_ref::<&str>()
+                .map(|s| (*s).to_owned())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            StarcalError::new_err(format!(
+                "internal error (a bug in starcal; please report it with the input): {what}"
+            ))
+        })
+}
+
 /// The one place where core errors become Python exceptions.
 fn err(e: Error) -> PyErr {
     StarcalError::new_err(e.to_string())
@@ -530,9 +547,7 @@ fn quest<'py>(
     let b = vecs3("body", &body)?;
     let v = vecs3("inertial", &inertial)?;
     let w: Option<Vec<f64>> = weights.map(|w| w.as_array().to_vec());
-    let s = py
-        .detach(|| attitude::quest(&b, &v, w.as_deref()))
-        .map_err(err)?;
+    let s = detach(py, || attitude::quest(&b, &v, w.as_deref()))?.map_err(err)?;
     Ok((quat_array(py, s.quaternion), s.lambda_max, s.loss))
 }
 
@@ -571,7 +586,7 @@ fn quest_batch<'py>(
         }
         None => None,
     };
-    let res = py.detach(|| {
+    let res = detach(py, || {
         let mut q = Vec::with_capacity(nf);
         for f in 0..nf {
             let (lo, hi) = (f * ns, (f + 1) * ns);
@@ -582,7 +597,7 @@ fn quest_batch<'py>(
             }
         }
         Ok(q)
-    });
+    })?;
     let sols = res.map_err(|(f, e)| StarcalError::new_err(format!("frame {f}: {e}")))?;
     let quat = Array2::from_shape_fn((nf, 4), |(f, k)| sols[f].quaternion.to_array()[k]);
     let lam: Array1<f64> = sols.iter().map(|s| s.lambda_max).collect();
@@ -1349,50 +1364,45 @@ fn calibrate(
             labels: used.iter().map(|&k| labels[k]).collect(),
         }))
     };
-    let data = py
-        .detach(|| -> Result<CalData, Error> {
-            if robust {
-                // wrong identifications: screened and gated (calib::robust), reported as input
-                // rows; the robust fit is the calibration of the accepted stars, reported as is
-                let rob = calib::calibrate_robust(
-                    &nominal,
-                    frames,
-                    &opts,
-                    &calib::RobustOptions::default(),
-                )?;
-                let accepted = rob.accepted_frames(frames);
-                let joint = joint_fit(
-                    &rob.frames_used,
-                    Some(&rob.rejected),
-                    rob.result.noise_px_estimate(),
-                )?;
-                let report = calib::report_from(&nominal, &accepted, rob.result)?;
-                Ok(CalData {
-                    joint,
-                    labels: rob.frames_used.iter().map(|&k| labels[k]).collect(),
-                    rejected: grouped.flagged_rows(&rob.rejected),
-                    n_stars: accepted.iter().map(|f| f.stars.len()).collect(),
-                    warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
-                    report,
-                    cross: cross(true)?,
-                    all_labels: labels.clone(),
-                })
-            } else {
-                let report = calib::calibrate_report(&nominal, frames, &opts)?;
-                let all: Vec<usize> = (0..frames.len()).collect();
-                Ok(CalData {
-                    joint: joint_fit(&all, None, report.result.noise_px_estimate())?,
-                    warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
-                    report,
-                    labels: labels.clone(),
-                    rejected: Vec::new(),
-                    n_stars: frames.iter().map(|f| f.stars.len()).collect(),
-                    cross: cross(false)?,
-                    all_labels: labels.clone(),
-                })
-            }
-        })
-        .map_err(err)?;
+    let data = detach(py, || -> Result<CalData, Error> {
+        if robust {
+            // wrong identifications: screened and gated (calib::robust), reported as input
+            // rows; the robust fit is the calibration of the accepted stars, reported as is
+            let rob =
+                calib::calibrate_robust(&nominal, frames, &opts, &calib::RobustOptions::default())?;
+            let accepted = rob.accepted_frames(frames);
+            let joint = joint_fit(
+                &rob.frames_used,
+                Some(&rob.rejected),
+                rob.result.noise_px_estimate(),
+            )?;
+            let report = calib::report_from(&nominal, &accepted, rob.result)?;
+            Ok(CalData {
+                joint,
+                labels: rob.frames_used.iter().map(|&k| labels[k]).collect(),
+                rejected: grouped.flagged_rows(&rob.rejected),
+                n_stars: accepted.iter().map(|f| f.stars.len()).collect(),
+                warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
+                report,
+                cross: cross(true)?,
+                all_labels: labels.clone(),
+            })
+        } else {
+            let report = calib::calibrate_report(&nominal, frames, &opts)?;
+            let all: Vec<usize> = (0..frames.len()).collect();
+            Ok(CalData {
+                joint: joint_fit(&all, None, report.result.noise_px_estimate())?,
+                warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
+                report,
+                labels: labels.clone(),
+                rejected: Vec::new(),
+                n_stars: frames.iter().map(|f| f.stars.len()).collect(),
+                cross: cross(false)?,
+                all_labels: labels.clone(),
+            })
+        }
+    })?
+    .map_err(err)?;
     Ok(PyCalibration {
         state: CalState::Rust(Box::new(data)),
     })
@@ -1417,9 +1427,10 @@ fn simulate<'py>(
             "noise_px must be finite and non-negative",
         ));
     }
+    starcal_core::sim::check_counts(n_frames, n_stars).map_err(err)?;
     let cam = camera.inner;
     let effects = camera.carried().cloned();
-    let result = py.detach(|| -> Result<_, Error> {
+    let result = detach(py, || -> Result<_, Error> {
         let cat = Catalog::bundled()?;
         let opts = SimOptions {
             mag_limit,
@@ -1439,7 +1450,7 @@ fn simulate<'py>(
             out.push((q, st));
         }
         Ok(out)
-    });
+    })?;
     let frames = result.map_err(err)?;
     let total: usize = frames.iter().map(|f| f.1.len()).sum();
     let mut cols: Vec<Vec<f64>> = (0..8).map(|_| Vec::with_capacity(total)).collect();
@@ -1609,13 +1620,12 @@ fn diagnose_files<'py>(
     stability: usize,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let (obs_p, cam_p) = (std::path::Path::new(obs), std::path::Path::new(camera));
-    let (d, opts, data) = py
-        .detach(|| {
-            starcal_cli::diag::diagnose_files(
-                obs_p, cam_p, noise_px, &free, &effects, folds, alpha, threads, stability,
-            )
-        })
-        .map_err(err)?;
+    let (d, opts, data) = detach(py, || {
+        starcal_cli::diag::diagnose_files(
+            obs_p, cam_p, noise_px, &free, &effects, folds, alpha, threads, stability,
+        )
+    })?
+    .map_err(err)?;
     diagnosis_out(py, &d, &opts, &data, report, obs_p)
 }
 
@@ -1747,9 +1757,7 @@ fn diagnose_arrays<'py>(
         &cam, None, noise_px, &free, &effects, folds, alpha, threads, None, stability,
     )
     .map_err(err)?;
-    let d = py
-        .detach(|| starcal_core::diagnose::diagnose(&cam, &data, &opts))
-        .map_err(err)?;
+    let d = detach(py, || starcal_core::diagnose::diagnose(&cam, &data, &opts))?.map_err(err)?;
     diagnosis_out(
         py,
         &d,
@@ -1877,9 +1885,7 @@ fn montecarlo(
         seed,
         thermal_ppm_per_c,
     };
-    let res = py
-        .detach(|| mc::run(&grid, &s, trial_range, threads, false))
-        .map_err(err)?;
+    let res = detach(py, || mc::run(&grid, &s, trial_range, threads, false))?.map_err(err)?;
     let d = PyDict::new(py);
     let col = |f: &dyn Fn(&mc::Trial) -> f64| Array1::from(res.iter().map(f).collect::<Vec<_>>());
     d.set_item(
@@ -2313,7 +2319,7 @@ impl PyEkf {
         let temps: Vec<f64> = runs.iter().map(|run| t[run.1]).collect();
         let cam = self.camera;
         let ekf = &mut self.inner;
-        let (reps, xs, sig, failed) = py.detach(|| {
+        let (reps, xs, sig, failed) = detach(py, || {
             let mut reps: Vec<UpdateReport> = Vec::with_capacity(runs.len());
             let mut xs = Vec::with_capacity(runs.len());
             let mut sig = Vec::with_capacity(runs.len());
@@ -2328,7 +2334,7 @@ impl PyEkf {
                 }
             }
             (reps, xs, sig, None)
-        });
+        })?;
         if let Some((id, e)) = failed {
             return Err(StarcalError::new_err(format!("frame {id}: {e}")));
         }
@@ -2393,6 +2399,9 @@ impl PyEkf {
 #[pymodule]
 fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("StarcalError", m.py().get_type::<StarcalError>())?;
+    // the counts' limits, checked in Python before anything is allocated or split
+    m.add("MONTECARLO_MAX_TRIALS", starcal_cli::montecarlo::MAX_TRIALS)?;
+    m.add("SIM_MAX_FRAMES", starcal_core::sim::MAX_FRAMES)?;
     m.add_class::<PyCamera>()?;
     m.add_class::<PyLens>()?;
     m.add_class::<PyEkf>()?;

@@ -128,3 +128,42 @@ def test_calibrate_fits_chosen_effects_with_the_camera(camera):
         starcal.calibrate(*args, camera, mag=sim["mag"], effects=["detector_tilt"])
     r = pickle.loads(pickle.dumps(res))
     assert r.effects["values"] == e["values"]
+
+
+# -- counts that could kill the interpreter (issue 13): run in a subprocess, so a failure is a
+# dead child, not a dead test run
+
+
+def _run_isolated(code: str) -> str:
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, f"exit {r.returncode}: {r.stderr[-2000:]}"
+    return r.stdout
+
+
+@pytest.mark.parametrize("call", [
+    "starcal.simulate(cam, n_frames=10**9)",
+    "starcal.simulate(cam, n_frames=2**64 - 1)",
+    "starcal.simulate(cam, n_frames=2**70)",
+    "starcal.simulate(cam, n_frames=-1)",
+    "starcal.simulate(cam, n_frames=3, n_stars=10**8)",
+    "starcal.montecarlo(trials=10**9)",
+    "starcal.montecarlo(trials=10**9, client=object())",
+    "starcal.montecarlo(frames=10**12, trials=1)",
+    "starcal.montecarlo(stars=(10**8,), trials=1)",
+    "starcal.diagnose(d, cam, noise_px=0.05, folds=10**11)",
+    "starcal.diagnose(d, cam, noise_px=0.05, folds=2**64 - 1)",
+    "starcal.diagnose(d, cam, noise_px=0.05, stability=10**9)",
+])
+def test_huge_counts_are_errors_not_aborts(call):
+    out = _run_isolated(
+        "import starcal\n"
+        "cam = starcal.Camera(1024, 1024, 2886.5, 512, 512)\n"
+        "d = starcal.simulate(cam, n_frames=2, n_stars=12, seed=1)\n"
+        "try:\n"
+        f"    {call}\n"
+        "    print('no error')\n"
+        "except (starcal.StarcalError, ValueError, TypeError) as e:\n"
+        "    print('error:', type(e).__name__, e)\n")
+    assert out.startswith("error:"), out

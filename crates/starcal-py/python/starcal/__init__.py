@@ -48,6 +48,20 @@ __all__ = [
 ]
 
 
+def _count(name: str, value, most: int = (1 << 63) - 1) -> int:
+    """A count argument as an int in ``[0, most]``, else ``ValueError`` (never an
+    ``OverflowError`` from the extension, nor an allocation that aborts the interpreter)."""
+    try:
+        n = int(value)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be a whole number, got {value!r}") from None
+    if n != value and not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be a whole number, got {value!r}")
+    if not 0 <= n <= most:
+        raise ValueError(f"{name} must lie in [0, {most}], got {n}")
+    return n
+
+
 def _f64_2d(name: str, a, cols: int) -> np.ndarray:
     arr = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
     if arr.ndim != 2 or arr.shape[1] != cols:
@@ -216,7 +230,10 @@ def simulate(camera: Camera, n_frames: int = 1, n_stars: int = 18, mag_limit: fl
     """
     if seed is None:
         seed = int(np.random.SeedSequence().entropy % (1 << 63))
-    return _starcal.simulate(camera, int(n_frames), int(n_stars), float(mag_limit), float(noise_px), int(seed), float(epoch))
+    n_frames = _count("n_frames", n_frames, _starcal.SIM_MAX_FRAMES)
+    n_stars = _count("n_stars", n_stars)
+    return _starcal.simulate(camera, n_frames, n_stars, float(mag_limit), float(noise_px),
+                             _count("seed", seed, (1 << 64) - 1), float(epoch))
 
 
 def fit_angle_model(alpha_rad, beta_rad, temp_c, thermal: bool = True):
@@ -346,9 +363,10 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
     (``verdict["steps"][i]["stability"]``; below 0.8 the effect is listed in
     ``verdict["tentative"]``); 0 skips them. ``report`` writes the HTML report there.
     """
-    kw = dict(free=list(free), effects=list(effects), folds=int(folds), alpha=float(alpha),
-              threads=int(threads), report=None if report is None else str(report),
-              stability=int(stability))
+    kw = dict(free=list(free), effects=list(effects), folds=_count("folds", folds),
+              alpha=float(alpha), threads=_count("threads", threads),
+              report=None if report is None else str(report),
+              stability=_count("stability", stability))
     if isinstance(obs, Mapping):
         if isinstance(camera, Camera):
             cam = camera
@@ -479,12 +497,20 @@ def montecarlo(noise_px: Sequence[float] = (0.05,), stars: Sequence[int] = (18,)
     ordered by cell then trial. With ``out``, also writes every trial there like the CLI's
     ``--out``: Parquet if the name ends in ``.parquet``, CSV otherwise.
     """
-    args = (list(map(float, noise_px)), list(map(int, stars)),
+    args = (list(map(float, noise_px)), [_count("stars", x) for x in stars],
             [(float(a), float(b)) for a, b in temps], [str(m) for m in models])
-    kw = dict(frames=int(frames), trials=int(trials), seed=int(seed),
+    trials = _count("trials", trials)
+    cells = len(noise_px) * len(stars) * len(temps) * len(models)
+    if cells * trials > _starcal.MONTECARLO_MAX_TRIALS:
+        raise ValueError(f"{cells} cells x {trials} trials: at most "
+                         f"{_starcal.MONTECARLO_MAX_TRIALS} trials in all")
+    chunk = _count("chunk", chunk)
+    if chunk == 0:
+        raise ValueError("chunk must be at least 1")
+    kw = dict(frames=_count("frames", frames), trials=trials, seed=_count("seed", seed, (1 << 64) - 1),
               thermal_ppm_per_c=float(thermal_ppm_per_c))
     if client is None:
-        result = _starcal.montecarlo(*args, threads=int(threads), **kw)
+        result = _starcal.montecarlo(*args, threads=_count("threads", threads), **kw)
     else:
         ranges = [(a, min(a + chunk, trials)) for a in range(0, trials, chunk)]
         futures = client.map(_montecarlo_chunk, ranges, args=args, kw=kw, pure=True)

@@ -5,7 +5,11 @@ import numpy as np
 class StarcalError(Exception): ...
 
 __all__ = ["StarcalError", "Camera", "Lens", "Ekf", "fit_angle_model", "quest", "quest_batch", "write_montecarlo", "qmethod", "attitude_covariance", "attitude_matrix", "ypr_deg",
-           "calibrate", "CalibrationResult", "simulate", "read_obs", "diagnose_files", "diagnose_arrays", "montecarlo"]
+           "calibrate", "CalibrationResult", "simulate", "read_obs", "diagnose_files", "diagnose_arrays", "montecarlo",
+           "MONTECARLO_MAX_TRIALS", "SIM_MAX_FRAMES"]
+
+MONTECARLO_MAX_TRIALS: int
+SIM_MAX_FRAMES: int
 
 @final
 class Camera:
