@@ -87,6 +87,9 @@ pub enum Command {
         /// tables) that calibrate, attitude, ekf, simulate and Python's Camera apply.
         #[arg(long)]
         write_camera: Option<PathBuf>,
+        /// Replace the files of a report folder that is not empty.
+        #[arg(long)]
+        force: bool,
     },
     /// Error budgets of the calibration over a grid of settings (parallel, seeded per trial).
     Montecarlo {

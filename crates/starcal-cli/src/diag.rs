@@ -37,6 +37,8 @@ pub struct DiagnoseArgs<'a> {
     pub report: Option<&'a Path>,
     /// `--write-camera`.
     pub write_camera: Option<&'a Path>,
+    /// `--force`: replace the files of a non-empty report folder.
+    pub force: bool,
 }
 
 /// An error in a command-line argument.
@@ -185,6 +187,12 @@ pub fn diagnose_files(
 
 /// `starcal diagnose`.
 pub fn diagnose_cmd(a: &DiagnoseArgs) -> Result<(), Error> {
+    if let Some(dir) = a.report {
+        crate::report::check_report_dir(dir, a.force)?;
+    }
+    if let Some(out) = a.write_camera {
+        crate::check_output(out, &[a.obs, a.camera])?;
+    }
     let (d, opts, data) = diagnose_files(
         a.obs,
         a.camera,
@@ -204,7 +212,7 @@ pub fn diagnose_cmd(a: &DiagnoseArgs) -> Result<(), Error> {
     }
     let v = diagnosis_json(&d, &opts);
     if let Some(dir) = a.report {
-        crate::report::write_report(dir, &d, &data, &v, a.obs)?;
+        crate::report::write_report(dir, &d, &data, &v, a.obs, a.force)?;
     }
     if a.json {
         outln!("{v}");

@@ -53,6 +53,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             json,
             report,
             write_camera,
+            force,
         } => diag::diagnose_cmd(&diag::DiagnoseArgs {
             obs: &obs,
             camera: &camera,
@@ -66,6 +67,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             json,
             report: report.as_deref(),
             write_camera: write_camera.as_deref(),
+            force,
         }),
         Command::Montecarlo {
             noise_px,
@@ -1035,19 +1037,38 @@ pub fn check_output(out: &Path, inputs: &[&Path]) -> Result<(), Error> {
     Ok(())
 }
 
-/// Writes `bytes` to `path`, creating its directory; an error names the file.
+/// Writes `bytes` to `path`, creating its directory; an error names the file. The bytes go to a
+/// temporary file beside it, renamed over `path` once complete, so an interrupted run leaves the
+/// old file whole.
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
+    use std::io::Write as _;
+    let fail = |e: std::io::Error| Error::Input {
+        file: path.display().to_string(),
+        line: 0,
+        field: String::new(),
+        message: format!("cannot write: {e}"),
+    };
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {
             create_dir(dir)?;
         }
     }
-    std::fs::write(path, bytes).map_err(|e| Error::Input {
-        file: path.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot write: {e}"),
-    })
+    let name = path.file_name().map_or_else(
+        || std::ffi::OsString::from("out"),
+        std::ffi::OsStr::to_os_string,
+    );
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(&name);
+    tmp_name.push(format!(".{}.tmp", std::process::id()));
+    let tmp = path.with_file_name(tmp_name);
+    let written = std::fs::File::create(&tmp)
+        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(fail(e));
+    }
+    Ok(())
 }
 
 fn warn_unknown(path: &Path, cf: &CameraFile) {

@@ -246,13 +246,37 @@ fn esc(s: &str) -> String {
 }
 
 /// Writes `DIR/index.html` and its figures.
+/// Refuses a report folder that holds files (without `force`): a report replaces its files, and
+/// the folder may be somebody's.
+pub fn check_report_dir(dir: &Path, force: bool) -> Result<(), Error> {
+    if force {
+        return Ok(());
+    }
+    if let Ok(mut it) = std::fs::read_dir(dir) {
+        if it.next().is_some() {
+            return Err(Error::Input {
+                file: dir.display().to_string(),
+                line: 0,
+                field: String::from("--report"),
+                message: String::from(
+                    "the report folder is not empty: give --force (Python: force=True) to replace its files, or name a new folder",
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Writes the HTML report into `dir` (an empty or new folder unless `force`).
 pub fn write_report(
     dir: &Path,
     d: &Diagnosis,
     data: &Dataset,
     v: &Value,
     obs: &Path,
+    force: bool,
 ) -> Result<(), Error> {
+    check_report_dir(dir, force)?;
     crate::create_dir(dir)?;
     quiver(&dir.join("quiver.png"), d, data)?;
     // radial profile
@@ -493,8 +517,8 @@ th{{background:#f3f3f3}}td.l{{text-align:left}}tr.pass td{{background:#e8f5e9}}i
         );
     }
     let _ = write!(h, "<p style=\"color:#777\">Made by starcal diagnose. The machine-readable result is in diagnosis.json.</p></body></html>");
-    std::fs::write(dir.join("index.html"), h).map_err(|e| plot_err(&dir.join("index.html"), e))?;
-    std::fs::write(dir.join("diagnosis.json"), v.to_string())
-        .map_err(|e| plot_err(&dir.join("diagnosis.json"), e))?;
+    crate::write_file(&dir.join("diagnosis.json"), &v.to_string())?;
+    // the page last: a report folder with an index.html is complete
+    crate::write_file(&dir.join("index.html"), &h)?;
     Ok(())
 }

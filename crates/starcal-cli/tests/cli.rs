@@ -472,6 +472,26 @@ fn diagnose_json_contract_report_and_errors() {
         dir.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
+    // a report folder that is not empty is not replaced without --force
+    let page = std::fs::read(dir.join("index.html")).unwrap();
+    let again = [
+        "diagnose",
+        o,
+        "--camera",
+        c,
+        "--noise-px",
+        "0.05",
+        "--stability",
+        "0",
+        "--report",
+        dir.to_str().unwrap(),
+    ];
+    expect_error(&again, &["not empty", "--force"]);
+    assert_eq!(std::fs::read(dir.join("index.html")).unwrap(), page);
+    let mut forced = again.to_vec();
+    forced.push("--force");
+    let (code, _, err) = run(&forced);
+    assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     for k in ["significant", "chi2_dof_real", "chi2_dof_sim", "p_value"] {
         assert!(

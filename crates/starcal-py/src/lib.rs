@@ -1592,11 +1592,12 @@ fn diagnosis_out<'py>(
     opts: &starcal_core::diagnose::DiagnoseOptions,
     data: &starcal_core::diagnose::Dataset,
     report: Option<&str>,
+    force: bool,
     source: &std::path::Path,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let v = starcal_cli::diag::diagnosis_json(d, opts);
     if let Some(dir) = report {
-        starcal_cli::report::write_report(std::path::Path::new(dir), d, data, &v, source)
+        starcal_cli::report::write_report(std::path::Path::new(dir), d, data, &v, source, force)
             .map_err(err)?;
     }
     Ok((v.to_string(), diagnosis_arrays(py, d, data)?))
@@ -1605,7 +1606,7 @@ fn diagnosis_out<'py>(
 /// Sim-to-real diagnosis of an OBS.csv against a CAMERA.toml (exactly `starcal diagnose`);
 /// returns the JSON text of `--json` and the per-star arrays.
 #[pyfunction]
-#[pyo3(signature = (obs, camera, noise_px=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20))]
+#[pyo3(signature = (obs, camera, noise_px=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20, force=false))]
 fn diagnose_files<'py>(
     py: Python<'py>,
     obs: &str,
@@ -1618,21 +1619,25 @@ fn diagnose_files<'py>(
     threads: usize,
     report: Option<&str>,
     stability: usize,
+    force: bool,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let (obs_p, cam_p) = (std::path::Path::new(obs), std::path::Path::new(camera));
+    if let Some(dir) = report {
+        starcal_cli::report::check_report_dir(std::path::Path::new(dir), force).map_err(err)?;
+    }
     let (d, opts, data) = detach(py, || {
         starcal_cli::diag::diagnose_files(
             obs_p, cam_p, noise_px, &free, &effects, folds, alpha, threads, stability,
         )
     })?
     .map_err(err)?;
-    diagnosis_out(py, &d, &opts, &data, report, obs_p)
+    diagnosis_out(py, &d, &opts, &data, report, force, obs_p)
 }
 
 /// Sim-to-real diagnosis of observations given as arrays (one row per star; NaN in `mag`,
 /// `temp_c`, `time_s` for unknown) against the trusted `camera` and `noise_px`.
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, noise_px, mag=None, temp_c=None, time_s=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, noise_px, mag=None, temp_c=None, time_s=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20, force=false))]
 fn diagnose_arrays<'py>(
     py: Python<'py>,
     frame: Vec<String>,
@@ -1652,8 +1657,12 @@ fn diagnose_arrays<'py>(
     threads: usize,
     report: Option<&str>,
     stability: usize,
+    force: bool,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     use starcal_core::diagnose::{DataFrame, Dataset, Star};
+    if let Some(dir) = report {
+        starcal_cli::report::check_report_dir(std::path::Path::new(dir), force).map_err(err)?;
+    }
     let n = frame.len();
     let cols = [
         ("x_px", &x_px),
@@ -1764,6 +1773,7 @@ fn diagnose_arrays<'py>(
         &opts,
         &data,
         report,
+        force,
         std::path::Path::new("(arrays)"),
     )
 }

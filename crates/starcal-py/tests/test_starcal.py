@@ -430,6 +430,9 @@ def _cli():
 def test_diagnose_matches_cli_and_array_input(tmp_path):
     obs, cam = ROOT / "data/zy3/obs.csv", ROOT / "data/zy3/camera.toml"
     d = starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "rep"))
+    with pytest.raises(starcal.StarcalError, match="not empty"):
+        starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "rep"), stability=0)
+    starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "rep"), stability=0, force=True)
     for k in ("gap", "where", "effects", "verdict"):
         assert k in d
     assert d["verdict"]["effects"] == ["centroid_noise"]

@@ -344,7 +344,7 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
              noise_px: Optional[float] = None, free: Sequence[str] = (),
              effects: Sequence[str] = (), folds: int = 5, alpha: float = 1e-4,
              threads: int = 0, report: Optional[str] = None,
-             stability: int = 20) -> Dict[str, Any]:
+             stability: int = 20, force: bool = False) -> Dict[str, Any]:
     """Sim-to-real gap diagnosis, the same as ``starcal diagnose --json``.
 
     ``obs`` is an OBS.csv path, or a mapping of (N,) arrays with ``frame`` (labels),
@@ -361,12 +361,13 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
     ``verdict["noise_excess"]`` (with ``noise_excess_sigma``) the centroid noise left over the
     trusted one. ``stability`` bootstrap resamples measure each accepted effect's stability
     (``verdict["steps"][i]["stability"]``; below 0.8 the effect is listed in
-    ``verdict["tentative"]``); 0 skips them. ``report`` writes the HTML report there.
+    ``verdict["tentative"]``); 0 skips them. ``report`` writes the HTML report there (a new or
+    empty folder; ``force=True`` replaces the files of one that is not).
     """
     kw = dict(free=list(free), effects=list(effects), folds=_count("folds", folds),
               alpha=float(alpha), threads=_count("threads", threads),
               report=None if report is None else str(report),
-              stability=_count("stability", stability))
+              stability=_count("stability", stability), force=bool(force))
     if isinstance(obs, Mapping):
         if isinstance(camera, Camera):
             cam = camera
