@@ -252,18 +252,17 @@ pub fn carried_camera_toml(
         // nothing new: the camera refitted, its effects as they were
         debug_assert!(!prev.is_empty());
     }
-    let mut s = format!(
-        "# written by starcal diagnose {} --camera {}\n# the final model's camera (fitted together with the accepted effects) and the effects it carries\n",
-        a.obs.display(),
-        a.camera.display()
-    );
     let has_noise_effect = v.effects.iter().any(|e| !e.is_structured());
     let noise = if has_noise_effect {
         v.noise_px
     } else {
         d.trusted_noise_px
     };
-    s.push_str(&io::camera_to_toml(&d.final_camera, Some(noise)));
+    let mut s = format!(
+        "# written by starcal diagnose {} --camera {}: the final model's camera (fitted together with\n# the accepted effects) and the effects it carries; the rest of the camera file as it was\n",
+        a.obs.display(),
+        a.camera.display()
+    );
     if has_noise_effect {
         let n = &v.noise;
         let _ = writeln!(
@@ -271,13 +270,6 @@ pub fn carried_camera_toml(
             "# noise_px: the diagnosis's estimate (sigma x {:.4}, y {:.4} px at the mean magnitude, ln sigma slope {:.4} per magnitude)",
             n.sx, n.sy, n.beta
         );
-    }
-    if d.final_camera.temp_c != 0.0 {
-        let _ = writeln!(s, "t_ref_c = {:?}", d.final_camera.temp_c);
-    }
-    let _ = writeln!(s, "free = {}", free_list(&d.trusted_free));
-    if let Some((lat, lon)) = cf.site_deg {
-        let _ = writeln!(s, "site_lat_deg = {lat:?}\nsite_lon_deg = {lon:?}");
     }
     for e in left.iter().filter(|e| e.is_structured()) {
         let why = match e {
@@ -287,15 +279,23 @@ pub fn carried_camera_toml(
         };
         let _ = writeln!(s, "# not carried: {} ({why})", e.name());
     }
+    let original = io::read_text_file(a.camera)?;
+    s.push_str(&io::update_camera_text(
+        &original,
+        &d.final_camera,
+        &[
+            ("noise_px", format!("{noise:?}")),
+            ("free", free_list(&d.trusted_free)),
+        ],
+    ));
     let sigmas: Vec<(Effect, Vec<(String, f64)>)> = v
         .params
         .iter()
         .map(|(e, ps)| (*e, ps.iter().map(|p| (p.name.clone(), p.sigma)).collect()))
         .collect();
-    match cf.effects.as_ref().filter(|e| !e.is_empty()) {
-        Some(prev) => s.push_str(&io::effects_to_toml(prev, &[])),
-        None if !carried.is_empty() => s.push_str(&io::effects_to_toml(&carried, &sigmas)),
-        None => {}
+    // a camera that carried effects keeps its tables as they were (nothing new was accepted)
+    if cf.effects.as_ref().is_none_or(Carried::is_empty) && !carried.is_empty() {
+        s.push_str(&io::effects_to_toml(&carried, &sigmas));
     }
     Ok(s)
 }

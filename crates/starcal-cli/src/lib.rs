@@ -267,15 +267,9 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             };
             if let Some(path) = write_camera {
                 check_output(&path, &[&obs, &camera])?;
+                // the camera file as it was, with the fitted values written in
                 let cam = joint.as_ref().map_or(rep.result.camera, |(j, _)| j.camera);
-                let mut text = io::camera_to_toml(&cam, cf.noise_px);
-                if let Some((lat, lon)) = cf.site_deg {
-                    text.push_str(&format!("site_lat_deg = {lat:?}\nsite_lon_deg = {lon:?}\n"));
-                }
-                // the effects the camera carries go on with it (its pixels were corrected by them)
-                if let Some(e) = cf.effects.as_ref().filter(|e| !e.is_empty()) {
-                    text.push_str(&io::effects_to_toml(e, &[]));
-                }
+                let mut text = io::update_camera_text(&io::read_text_file(&camera)?, &cam, &[]);
                 if let Some((j, _)) = &joint {
                     for e in &j.not_carried {
                         text.push_str(&format!(

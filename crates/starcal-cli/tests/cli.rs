@@ -1468,3 +1468,47 @@ fn huge_counts_are_refused() {
     }
     assert!(!Path::new(out).exists());
 }
+
+/// `--write-camera` writes the fitted values into the camera file as it was: comments, `name`,
+/// `pixel_pitch_um`, `t_ref_c`, `free` and the rest stay, so the written camera is the
+/// calibrated one and read -> write -> read changes nothing else.
+#[test]
+fn write_camera_keeps_what_it_does_not_fit() {
+    let cam = tmp(
+        "keep_cam.toml",
+        format!("# head 2, lab calibration of 2026-03\nname = \"head 2\"\n{CAMERA}k1 = 1e-9\npixel_pitch_um = 15  # datasheet\nt_ref_c = -40\nnoise_px = 0.05\nfree = [\"f_px\", \"k1\"]\n").as_bytes(),
+    );
+    let obs = cam.with_file_name("keep_obs.csv");
+    simulate(&cam, &obs, 4, 20, 3);
+    let out = cam.with_file_name("keep_out.toml");
+    let _ = std::fs::remove_file(&out);
+    let (code, json, err) = run(&[
+        "calibrate",
+        obs.to_str().unwrap(),
+        "--camera",
+        cam.to_str().unwrap(),
+        "--json",
+        "--write-camera",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    for kept in [
+        "# head 2, lab calibration of 2026-03",
+        "name = \"head 2\"",
+        "pixel_pitch_um = 15  # datasheet",
+        "t_ref_c = -40",
+        "free = [\"f_px\", \"k1\"]",
+        "noise_px = 0.05",
+    ] {
+        assert!(text.contains(kept), "{kept} lost:\n{text}");
+    }
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let f = starcal_core::io::parse_camera(&text, "out").unwrap();
+    assert_eq!(
+        f.camera.get(starcal_core::Param::F),
+        v["params"]["f_px"].as_f64().unwrap()
+    );
+    assert_eq!(f.camera.temp_c, -40.0);
+    assert!(f.unknown_keys.is_empty(), "{:?}", f.unknown_keys);
+}

@@ -1363,7 +1363,73 @@ pub fn camera_to_toml(camera: &Camera, noise_px: Option<f64>) -> String {
     if let Some(n) = noise_px {
         s.push_str(&format!("noise_px = {n}\n"));
     }
+    if camera.temp_c != 0.0 {
+        s.push_str(&format!("t_ref_c = {:?}\n", camera.temp_c));
+    }
     s
+}
+
+/// The camera file text `original` with the values of `camera` (every parameter its model
+/// has, `fy_px` for non-square pixels) and the top-level keys of `set` (`(key, TOML value)`,
+/// such as `noise_px`) written in: a key the file has keeps its line, its place and its
+/// comment, with the new value; a key it lacks is added at the end of the top-level keys.
+/// Everything else (comments, `name`, `focal_mm`, `pixel_pitch_um`, `t_ref_c`, `free`, the
+/// site, the `[effects]` tables) stays as it was, so reading the result gives the file's camera
+/// with the new values, and read -> write -> read gives the same camera.
+pub fn update_camera_text(original: &str, camera: &Camera, set: &[(&str, String)]) -> String {
+    let mut values: Vec<(String, String)> = Vec::new();
+    if camera.model.name() != "radial3" || original.lines().any(|l| starts_key(l, "model")) {
+        values.push(("model".into(), format!("\"{}\"", camera.model.name())));
+    }
+    for p in Param::ALL {
+        if camera.has_param(p) && (p != Param::Fy || !camera.square_pixels) {
+            values.push((p.name().into(), format!("{:e}", camera.get(p))));
+        }
+    }
+    if camera.temp_c != 0.0 || original.lines().any(|l| starts_key(l, "t_ref_c")) {
+        values.push(("t_ref_c".into(), format!("{:?}", camera.temp_c)));
+    }
+    for (k, v) in set {
+        values.push(((*k).into(), v.clone()));
+    }
+    let mut lines: Vec<String> = original.lines().map(String::from).collect();
+    // the top-level keys end at the first table header
+    let top_end = lines
+        .iter()
+        .position(|l| l.trim_start().starts_with('['))
+        .unwrap_or(lines.len());
+    let mut added = Vec::new();
+    for (k, v) in &values {
+        match lines[..top_end].iter().position(|l| starts_key(l, k)) {
+            Some(i) => {
+                let l = &lines[i];
+                let indent = &l[..l.len() - l.trim_start().len()];
+                // a trailing comment after the value (values here hold no '#')
+                let comment = l.find('#').map_or("", |c| &l[c..]);
+                let sep = if comment.is_empty() { "" } else { "  " };
+                lines[i] = format!("{indent}{k} = {v}{sep}{comment}");
+            }
+            None => added.push(format!("{k} = {v}")),
+        }
+    }
+    // new keys after the last top-level line that is not blank
+    let at = lines[..top_end]
+        .iter()
+        .rposition(|l| !l.trim().is_empty())
+        .map_or(0, |i| i + 1);
+    for (j, a) in added.into_iter().enumerate() {
+        lines.insert(at + j, a);
+    }
+    let mut out = lines.join("\n");
+    out.push('\n');
+    out
+}
+
+/// Whether the TOML line `l` sets `key` (`key = ...`).
+fn starts_key(l: &str, key: &str) -> bool {
+    l.trim_start()
+        .strip_prefix(key)
+        .is_some_and(|r| r.trim_start().starts_with('='))
 }
 
 /// A diagnosis dataset as OBS.csv text (all optional columns that any frame has).
@@ -1445,6 +1511,43 @@ mod tests {
                 },
             }),
         }
+    }
+
+    #[test]
+    fn a_camera_file_updated_keeps_what_was_not_fitted() {
+        let original = "# lab values, 2026-03\nname = \"head 2\"\nmodel = \"angle_thermal\"\nwidth = 1024\nheight = 1024\nfocal_mm = 43.3\npixel_pitch_um = 15\nx0_px = 512   # from the lab\ny0_px = 512\nt_ref_c = -40\na3 = 1.0\na6 = 1e-4\nnoise_px = 0.05\n";
+        let f = parse_camera(original, "c.toml").unwrap();
+        // read -> write -> read: the same camera and the same other fields
+        let same = update_camera_text(original, &f.camera, &[]);
+        let g = parse_camera(&same, "c.toml").unwrap();
+        assert_eq!(g.camera, f.camera);
+        assert_eq!(
+            (g.noise_px, g.t_ref_c, g.pixel_pitch_um),
+            (f.noise_px, f.t_ref_c, f.pixel_pitch_um)
+        );
+        assert!(
+            same.contains("# lab values")
+                && same.contains("name = \"head 2\"")
+                && same.contains("# from the lab")
+        );
+        // new values written in, the rest kept
+        let mut c = f.camera;
+        c.set(Param::X0, 513.25);
+        let text = update_camera_text(original, &c, &[("noise_px", "0.07".into())]);
+        let h = parse_camera(&text, "c.toml").unwrap();
+        assert_eq!(h.camera.get(Param::X0), 513.25);
+        assert_eq!(h.camera.temp_c, -40.0);
+        assert_eq!(h.noise_px, Some(0.07));
+        assert!(text.contains("x0_px = 5.1325e2  # from the lab"), "{text}");
+        // effects tables after the top-level keys stay where they are
+        let with = format!("{original}\n[effects]\nx0_px = 512\ny0_px = 512\nf_px = 2886.5\n\n[effects.detector_tilt]\ntau_x = 0.001\ntau_y = 0\n");
+        let k = parse_camera(
+            &update_camera_text(&with, &c, &[("free", "[\"x0_px\"]".into())]),
+            "c.toml",
+        )
+        .unwrap();
+        assert_eq!(k.effects, parse_camera(&with, "c.toml").unwrap().effects);
+        assert_eq!(k.free, Some(vec![Param::X0]));
     }
 
     #[test]
