@@ -148,6 +148,19 @@ pub fn radec_deg_to_vec(ra_deg: f64, dec_deg: f64) -> Vec3 {
     radec_to_vec(math::deg2rad(ra_deg), math::deg2rad(dec_deg))
 }
 
+/// Which of a right ascension and declination (degrees) is not a catalog place, and why: the
+/// check every reader of catalog columns makes (`ra_deg` in `[0, 360)`, `dec_deg` in
+/// `[-90, 90]`, both finite).
+pub fn radec_deg_problem(ra_deg: f64, dec_deg: f64) -> Option<(&'static str, &'static str)> {
+    if !(0.0..360.0).contains(&ra_deg) {
+        Some(("ra_deg", "outside [0, 360) degrees"))
+    } else if !(-90.0..=90.0).contains(&dec_deg) {
+        Some(("dec_deg", "outside [-90, 90] degrees"))
+    } else {
+        None
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

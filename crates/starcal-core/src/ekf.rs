@@ -240,6 +240,10 @@ pub struct Ekf<const N: usize> {
     pub health: Health,
 }
 
+/// Most frames a restored filter may have counted (`2^53`: any real count; a wrapped or negative
+/// one is far above).
+pub const MAX_FRAMES: usize = 1 << 53;
+
 /// Per-star quantities at the linearisation point.
 #[derive(Clone, Copy, Default)]
 struct StarLin {
@@ -271,10 +275,16 @@ impl<const N: usize> Ekf<N> {
             }
             scale[k] = s;
         }
-        if !(config.centroid_sigma_rad > 0.0 && config.gate > 0.0) {
+        if !(config.centroid_sigma_rad > 0.0
+            && config.centroid_sigma_rad.is_finite()
+            && config.gate > 0.0
+            && config.gate.is_finite()
+            && config.q_sigma.iter().all(|q| q.is_finite()))
+        {
             return Err(Error::InvalidParameter {
                 name: "centroid_sigma_rad",
-                reason: "measurement noise and gate must be positive",
+                reason:
+                    "measurement noise and gate must be positive and finite, process sigmas finite",
             });
         }
         Ok(Self {
@@ -371,6 +381,34 @@ impl<const N: usize> Ekf<N> {
             return Err(Error::NonFinite("EKF state"));
         }
         let mat = |m: &[[f64; NX]; NX]| Mx::from_fn(|i, j| m[i][j]);
+        // the form's state must be a covariance (information) matrix: symmetric, positive
+        // definite; the information factor lower triangular with a positive diagonal
+        let spd = |m: &Mx| {
+            let symmetric = (0..NX).all(|i| {
+                (0..i).all(|j| {
+                    let (a, b) = (m[(i, j)], m[(j, i)]);
+                    math::abs(a - b) <= 1e-9 * (math::abs(a) + math::abs(b)) + 1e-300
+                })
+            });
+            symmetric && m.cholesky().is_some()
+        };
+        let ok = match self.config.form {
+            UpdateForm::SequentialJoseph => spd(&mat(&state.p)),
+            UpdateForm::Information => {
+                let l = mat(&state.l_info);
+                spd(&mat(&state.y_info))
+                    && (0..NX).all(|i| l[(i, i)] > 0.0 && (i + 1..NX).all(|j| l[(i, j)] == 0.0))
+            }
+        };
+        if !ok {
+            return Err(Error::NotPositiveDefinite("restored EKF covariance"));
+        }
+        if state.frames > MAX_FRAMES {
+            return Err(Error::InvalidParameter {
+                name: "frames",
+                reason: "not a count of frames (wrapped or negative)",
+            });
+        }
         self.x = state.x;
         self.p = mat(&state.p);
         self.l_info = mat(&state.l_info);
@@ -413,34 +451,6 @@ impl<const N: usize> Ekf<N> {
         if !temp_c.is_finite() {
             return Err(Error::NonFinite("temperature"));
         }
-        // time update (F = I): P += Q
-        let has_q = self.config.q_sigma.iter().any(|q| *q > 0.0);
-        match self.config.form {
-            UpdateForm::SequentialJoseph if has_q => {
-                for k in 0..NX {
-                    let q = self.config.q_sigma[k] / self.scale[k];
-                    self.p[(k, k)] += q * q;
-                }
-            }
-            UpdateForm::Information if has_q => {
-                let mut p = info_to_cov(&self.l_info);
-                for k in 0..NX {
-                    let q = self.config.q_sigma[k] / self.scale[k];
-                    p[(k, k)] += q * q;
-                }
-                let y = p
-                    .cholesky()
-                    .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
-                    .inverse();
-                self.y_info = y;
-                self.l_info = y
-                    .cholesky()
-                    .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?
-                    .l();
-            }
-            // no process noise: nothing to add
-            UpdateForm::SequentialJoseph | UpdateForm::Information => {}
-        }
         // linearisation point
         let mut lin = [StarLin::default(); N];
         let (inv_fx, inv_fy) = (1.0 / camera.fx(), 1.0 / camera.fy());
@@ -451,6 +461,17 @@ impl<const N: usize> Ekf<N> {
                 && s.inertial.iter().all(|v| v.is_finite()))
             {
                 return Err(Error::NonFinite("EKF star"));
+            }
+            // a centroid far off the detector is not a measurement (a unit or sign error)
+            if !(s.px.x > -camera.width
+                && s.px.x < 2.0 * camera.width
+                && s.px.y > -camera.height
+                && s.px.y < 2.0 * camera.height)
+            {
+                return Err(Error::InvalidParameter {
+                    name: "EKF star",
+                    reason: "a pixel more than a detector's size off the detector",
+                });
             }
             let m = Vec2::new((s.px.x - c.x) * inv_fx, (s.px.y - c.y) * inv_fy);
             let rho = m.norm();
@@ -475,6 +496,38 @@ impl<const N: usize> Ekf<N> {
                 },
             };
         }
+        // time update (F = I): P += Q, into copies: nothing of the filter changes until the
+        // frame has passed every check
+        let mut p_bar = self.p;
+        let mut l_bar = self.l_info;
+        let mut y_bar = self.y_info;
+        let has_q = self.config.q_sigma.iter().any(|q| *q > 0.0);
+        match self.config.form {
+            UpdateForm::SequentialJoseph if has_q => {
+                for k in 0..NX {
+                    let q = self.config.q_sigma[k] / self.scale[k];
+                    p_bar[(k, k)] += q * q;
+                }
+            }
+            UpdateForm::Information if has_q => {
+                let mut p = info_to_cov(&l_bar);
+                for k in 0..NX {
+                    let q = self.config.q_sigma[k] / self.scale[k];
+                    p[(k, k)] += q * q;
+                }
+                let y = p
+                    .cholesky()
+                    .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
+                    .inverse();
+                l_bar = y
+                    .cholesky()
+                    .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?
+                    .l();
+                y_bar = y;
+            }
+            // no process noise: nothing to add
+            UpdateForm::SequentialJoseph | UpdateForm::Information => {}
+        }
         let n = stars.len();
         let x_bar = self.x_scaled();
         let mut sig2 = self.config.centroid_sigma_rad * self.config.centroid_sigma_rad;
@@ -485,9 +538,7 @@ impl<const N: usize> Ekf<N> {
         // information form accumulators
         let mut info = Mx::zeros();
         let mut info_b = Vx::zeros();
-        let p_bar = self.p;
         // information form: Ȳ = L Lᵀ and the reciprocal diagonal for the forward substitutions
-        let l_bar = self.l_info;
         let info_form = self.config.form == UpdateForm::Information;
         let inv_diag: [f64; NX] = if info_form {
             core::array::from_fn(|k| 1.0 / l_bar[(k, k)])
@@ -664,11 +715,11 @@ impl<const N: usize> Ekf<N> {
         }
         rep.rms_before = math::sqrt(sum_e2 / (n * (n - 1) / 2) as f64);
         if self.config.form == UpdateForm::SequentialJoseph {
-            self.p = Mx::from_fn(|a, b| pm[a][b]);
+            p_bar = Mx::from_fn(|a, b| pm[a][b]);
         }
         if self.config.form == UpdateForm::Information && rep.pairs_used > 0 {
             // Y⁺ = Ȳ + Σ Hᵀ R⁻¹ H, x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν: one Cholesky, no inverse
-            let y_post = self.y_info + info;
+            let y_post = y_bar + info;
             let mut l = y_post;
             if !math::cholesky_leading(&mut l, NX) {
                 return Err(Error::NotPositiveDefinite("EKF information matrix"));
@@ -681,14 +732,21 @@ impl<const N: usize> Ekf<N> {
             let mut dx = info_b;
             math::cholesky_solve_leading(&l, NX, &mut dx);
             x = x_bar + dx;
-            self.l_info = l;
-            self.y_info = y_post;
+            l_bar = l;
+            y_bar = y_post;
         }
-        for k in 0..NX {
-            self.x[k] = x[k] * self.scale[k];
-        }
-        if !self.x.iter().all(|v| v.is_finite()) {
+        let x_new: [f64; NX] = core::array::from_fn(|k| x[k] * self.scale[k]);
+        if !x_new.iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite("EKF state"));
+        }
+        // every check passed: the frame is committed
+        self.x = x_new;
+        match self.config.form {
+            UpdateForm::SequentialJoseph => self.p = p_bar,
+            UpdateForm::Information => {
+                self.l_info = l_bar;
+                self.y_info = y_bar;
+            }
         }
         self.frames += 1;
         self.check_health(&mut rep);
@@ -1157,6 +1215,87 @@ mod tests {
                 px,
                 inertial: q.conjugate().rotate(&w),
             };
+        }
+    }
+
+    /// A failed update leaves the filter exactly as it was (both forms, with process noise),
+    /// and the next good frame gives what it gives a filter that never saw the bad one.
+    #[test]
+    fn a_failed_update_leaves_the_filter_as_it_was() {
+        for form in [UpdateForm::SequentialJoseph, UpdateForm::Information] {
+            let cfg = EkfConfig {
+                centroid_sigma_rad: 0.05 / 3000.0,
+                form,
+                q_sigma: [1e-6; NX],
+                ..EkfConfig::default()
+            };
+            let mut x0 = truth_a();
+            x0[0] += 0.01;
+            let cam = camera(&x0);
+            let mut rng = Rng::new(12);
+            let mut good = [EkfStar::default(); 8];
+            ring(&mut rng, &mut good, -10.0, 0.02, 0.02);
+            let mut f = Ekf::<8>::new(x0, cfg).unwrap();
+            f.update(&cam, &good, -10.0).unwrap();
+            let before = f.state();
+            let mut bad_frames: alloc::vec::Vec<(alloc::vec::Vec<EkfStar>, f64)> =
+                alloc::vec::Vec::new();
+            let mut nan = good.to_vec();
+            nan[3].px.x = f64::NAN;
+            bad_frames.push((nan, -10.0));
+            let mut huge = good.to_vec();
+            huge[5].px.y = 1e120;
+            bad_frames.push((huge, -10.0));
+            let mut axis = good.to_vec();
+            axis[2].px = cam.principal_point();
+            bad_frames.push((axis, -10.0));
+            let mut inf_dir = good.to_vec();
+            inf_dir[1].inertial.x = f64::INFINITY;
+            bad_frames.push((inf_dir, -10.0));
+            bad_frames.push((good.to_vec(), f64::NAN));
+            bad_frames.push((good[..1].to_vec(), -10.0));
+            for (k, (stars, t)) in bad_frames.iter().enumerate() {
+                assert!(f.update(&cam, stars, *t).is_err(), "{form:?} case {k}");
+                assert_eq!(f.state(), before, "{form:?} case {k}");
+                assert!(f.update_many(&cam, stars, *t).is_err(), "{form:?} case {k}");
+                assert_eq!(f.state(), before, "{form:?} case {k}");
+            }
+            let mut g = Ekf::<8>::new(x0, cfg).unwrap();
+            g.update(&cam, &good, -10.0).unwrap();
+            ring(&mut rng, &mut good, 5.0, 0.02, 0.02);
+            f.update(&cam, &good, 5.0).unwrap();
+            g.update(&cam, &good, 5.0).unwrap();
+            assert_eq!(f.state(), g.state());
+        }
+    }
+
+    #[test]
+    fn a_restored_state_must_be_a_filter_state() {
+        for form in [UpdateForm::SequentialJoseph, UpdateForm::Information] {
+            let cfg = EkfConfig {
+                form,
+                ..EkfConfig::default()
+            };
+            let mut f = Ekf::<8>::new(truth_a(), cfg).unwrap();
+            let good = f.state();
+            let mut bad = good;
+            bad.p[0][0] = -1.0;
+            bad.y_info[0][0] = -1.0;
+            bad.l_info[0][0] = -1.0;
+            assert!(matches!(
+                f.restore(&bad),
+                Err(Error::NotPositiveDefinite(_))
+            ));
+            let mut wrapped = good;
+            wrapped.frames = usize::MAX;
+            assert!(f.restore(&wrapped).is_err());
+            assert_eq!(f.state(), good);
+            f.restore(&good).unwrap();
+            let bad_cfg = EkfConfig {
+                centroid_sigma_rad: f64::INFINITY,
+                ..cfg
+            };
+            assert!(Ekf::<8>::new(truth_a(), bad_cfg).is_err());
         }
     }
 

@@ -2059,12 +2059,27 @@ type EkfReduce = (
     PyEkfState,
 );
 
-/// A star of an EKF frame from its pixel and catalog right ascension and declination (degrees).
-fn ekf_star(x_px: f64, y_px: f64, ra_deg: f64, dec_deg: f64) -> starcal_core::ekf::EkfStar {
-    starcal_core::ekf::EkfStar {
+/// A star of an EKF frame (row `row`) from its pixel and catalog right ascension and
+/// declination (degrees), checked as every reader of catalog columns checks them.
+fn ekf_star(
+    row: usize,
+    x_px: f64,
+    y_px: f64,
+    ra_deg: f64,
+    dec_deg: f64,
+) -> PyResult<starcal_core::ekf::EkfStar> {
+    if let Some((field, what)) = starcal_core::catalog::radec_deg_problem(ra_deg, dec_deg) {
+        let v = if field == "ra_deg" { ra_deg } else { dec_deg };
+        return Err(err(Error::Row {
+            row,
+            field,
+            message: format!("{v} is {what}"),
+        }));
+    }
+    Ok(starcal_core::ekf::EkfStar {
         px: Vec2::new(x_px, y_px),
         inertial: radec_deg_to_vec(ra_deg, dec_deg),
-    }
+    })
 }
 
 /// Maximum stars per frame of the Python EKF.
@@ -2257,11 +2272,13 @@ impl PyEkf {
                 inertial: Vec3::z(),
             }; PY_EKF_MAX];
             for i in 0..n {
-                stars[i] = ekf_star(x[i], y[i], r[i], d[i]);
+                stars[i] = ekf_star(i, x[i], y[i], r[i], d[i])?;
             }
             self.inner.update(&cam, &stars[..n], temp_c)
         } else {
-            let stars: Vec<EkfStar> = (0..n).map(|i| ekf_star(x[i], y[i], r[i], d[i])).collect();
+            let stars: Vec<EkfStar> = (0..n)
+                .map(|i| ekf_star(i, x[i], y[i], r[i], d[i]))
+                .collect::<PyResult<_>>()?;
             self.inner.update_many(&cam, &stars, temp_c)
         }
         .map_err(err)?;
@@ -2325,7 +2342,9 @@ impl PyEkf {
                 }
             }
         }
-        let stars: Vec<EkfStar> = (0..m).map(|i| ekf_star(x[i], y[i], r[i], d[i])).collect();
+        let stars: Vec<EkfStar> = (0..m)
+            .map(|i| ekf_star(i, x[i], y[i], r[i], d[i]))
+            .collect::<PyResult<_>>()?;
         let temps: Vec<f64> = runs.iter().map(|run| t[run.1]).collect();
         let cam = self.camera;
         let ekf = &mut self.inner;

@@ -296,6 +296,23 @@ def test_ekf_object_step_by_step():
     assert np.all(np.abs(ekf.x - truth) < 5 * ekf.sigma), (ekf.x, truth, ekf.sigma)
     with pytest.raises(ValueError, match="angle_thermal"):
         starcal.Ekf(starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0), 1e-5)
+    # a failed update leaves the filter exactly as it was, and it goes on
+    before = (ekf.x.copy(), ekf.covariance.copy(), ekf.frames)
+    good = (px[:6, 0].copy(), px[:6, 1].copy(), np.degrees(np.arctan2(w[:6, 1], w[:6, 0])) % 360.0,
+            np.degrees(np.arcsin(w[:6, 2])))
+    for k, bad in enumerate([(0, 1e120), (1, np.nan), (2, 1e300), (3, 500.0)]):
+        args = [a.copy() for a in good]
+        args[bad[0]][1] = bad[1]
+        with pytest.raises(starcal.StarcalError):
+            ekf.update(*args, -20.0)
+        assert np.array_equal(ekf.x, before[0]) and np.array_equal(ekf.covariance, before[1])
+        assert ekf.frames == before[2]
+    with pytest.raises(starcal.StarcalError, match="row 1, field 'dec_deg': 500 is outside"):
+        ekf.update(good[0], good[1], good[2], np.array([10.0, 500.0, 0, 0, 0, 0]), -20.0)
+    ekf.update(*good, -20.0)
+    assert ekf.frames == 302
+    with pytest.raises(starcal.StarcalError, match="finite"):
+        starcal.Ekf(start, centroid_sigma_rad=float("inf"))
 
 
 def test_every_object_pickles_and_continues_bit_for_bit():
