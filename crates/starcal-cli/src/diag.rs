@@ -66,8 +66,11 @@ pub fn options(
     site: Option<Site>,
     stability: usize,
 ) -> Result<DiagnoseOptions, Error> {
-    if !(noise > 0.0 && noise.is_finite()) {
-        return Err(arg_err("--noise-px", format!("{noise} must be positive")));
+    if let Some(what) = starcal_core::ranges::problem("noise_px", noise) {
+        return Err(arg_err(
+            "--noise-px",
+            format!("{} is {what}", starcal_core::error::num_text(noise)),
+        ));
     }
     let free: Vec<Param> = if free.is_empty() {
         file_free.map_or_else(

@@ -409,6 +409,15 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             };
             starcal_core::sim::check_counts(frames, stars)
                 .map_err(|e| diag::arg_err("--frames, --stars", e.to_string()))?;
+            if let Some(n) = noise_px.filter(|n| !(*n >= 0.0 && *n <= 1e4)) {
+                return Err(diag::arg_err(
+                    "--noise-px",
+                    format!(
+                        "{} must be finite, in [0, 1e4] px",
+                        starcal_core::error::num_text(n)
+                    ),
+                ));
+            }
             let effects = cf.effects.as_ref().filter(|e| !e.is_empty());
             let (csv, tcsv) = simulate_csv(&cf.camera, effects, &cat, &opts, frames, stars, seed)
                 .map_err(|e| in_file(&camera, e))?;
@@ -698,6 +707,28 @@ fn fit_angle_model_cmd(
                         message: "not a finite number".into(),
                     })?;
             }
+            // field angles of a lens: 0 to 90 degrees; temperatures plausible
+            for (k, c) in ["alpha_deg", "beta_deg"].iter().enumerate() {
+                if !(0.0..90.0).contains(&v[k]) {
+                    return Err(Error::Input {
+                        file: name.clone(),
+                        line: i + 1,
+                        field: (*c).into(),
+                        message: format!(
+                            "{} is outside [0, 90) degrees",
+                            starcal_core::error::num_text(v[k])
+                        ),
+                    });
+                }
+            }
+            if let Some(what) = starcal_core::ranges::problem("temp_c", v[2]) {
+                return Err(Error::Input {
+                    file: name.clone(),
+                    line: i + 1,
+                    field: "temp_c".into(),
+                    message: format!("{} is {what}", starcal_core::error::num_text(v[2])),
+                });
+            }
             al.push(math::deg2rad(v[0]));
             be.push(math::deg2rad(v[1]));
             te.push(v[2]);
@@ -813,6 +844,28 @@ fn ekf_cmd(
     };
     let nis: f64 = run.frames.iter().map(|f| f.report.nis).sum();
     let pairs: usize = run.frames.iter().map(|f| f.report.pairs_used).sum();
+    let divergences = run.frames.iter().filter(|f| f.report.diverged).count();
+    let resets = run.frames.iter().filter(|f| f.report.reset).count();
+    // what the text must say as well as the JSON
+    let mut warnings = Vec::new();
+    let untimed = o
+        .frame_rows
+        .iter()
+        .filter(|rows| rows.iter().all(|&i| o.rows[i].temp_c.is_none()))
+        .count();
+    if untimed > 0 {
+        warnings.push(format!(
+            "{untimed} of {} frames have no temp_c: they are taken at the camera's t_ref_c = {} C, and the thermal terms a4..a6 are not observed from them",
+            o.frame_rows.len(),
+            cf.camera.temp_c
+        ));
+    }
+    if divergences > 0 {
+        warnings.push(format!(
+            "the filter diverged {divergences} times ({resets} covariance resets{}); see --auto-reset",
+            if cfg.auto_reset { "" } else { ", --auto-reset is off" }
+        ));
+    }
     if json {
         let co: Map<String, Value> = names
             .iter()
@@ -839,8 +892,9 @@ fn ekf_cmd(
             "coefficients": co, "sigma": sg, "frames": frames,
             "interstar_rms_arcsec": {"before": run.interstar_before, "after": run.interstar_after},
             "nis_mean_per_pair": nis / pairs.max(1) as f64,
-            "divergences": run.frames.iter().filter(|f| f.report.diverged).count(),
-            "resets": run.frames.iter().filter(|f| f.report.reset).count(),
+            "divergences": divergences,
+            "resets": resets,
+            "warnings": warnings,
             "stars_rejected": run.frames.iter().map(|f| f.report.stars_rejected).sum::<usize>(),
         });
         if let Some(e) = errs {
@@ -865,6 +919,9 @@ fn ekf_cmd(
         }
         if let Some(e) = errs {
             outln!("attitude error (RMS over the last 80% of frames): total {:.4}\", yaw {:.4}\", pitch {:.4}\", roll {:.4}\"", e[0], e[1], e[2], e[3]);
+        }
+        for w in &warnings {
+            outln!("warning: {w}");
         }
     }
     Ok(())

@@ -1512,3 +1512,98 @@ fn write_camera_keeps_what_it_does_not_fit() {
     assert_eq!(f.camera.temp_c, -40.0);
     assert!(f.unknown_keys.is_empty(), "{:?}", f.unknown_keys);
 }
+
+/// Impossible physical inputs are errors naming their place, never a silently wrong answer.
+#[test]
+fn implausible_values_are_errors() {
+    let r = root();
+    let (zo, zc) = (r.join("data/zy3/obs.csv"), r.join("data/zy3/camera.toml"));
+    let (zo, zc) = (zo.to_str().unwrap(), zc.to_str().unwrap());
+    // one temperature of 1e4 C among good rows
+    let obs = std::fs::read_to_string(zo).unwrap();
+    let mut hot = String::new();
+    let mut first = 0;
+    for (i, l) in obs.lines().enumerate() {
+        if l.starts_with('#') || l.trim().is_empty() {
+            hot.push_str(l);
+        } else if l.starts_with("frame") {
+            hot.push_str(&format!("{l},temp_c"));
+        } else {
+            if first == 0 {
+                first = i + 1;
+            }
+            hot.push_str(&format!(
+                "{l},{}",
+                if i + 1 == first { "1e4" } else { "20" }
+            ));
+        }
+        hot.push('\n');
+    }
+    let hot = tmp("hot.csv", hot.as_bytes());
+    expect_error(
+        &["calibrate", hot.to_str().unwrap(), "--camera", zc],
+        &[
+            &format!("hot.csv:{first}"),
+            "temp_c",
+            "10000",
+            "plausible temperatures",
+        ],
+    );
+    expect_error(
+        &["diagnose", zo, "--camera", zc, "--noise-px", "1e-160"],
+        &["--noise-px", "1e-160", "plausible centroid noise"],
+    );
+    let nan_out = std::env::temp_dir().join(format!("starcal-nan-{}.csv", std::process::id()));
+    expect_error(
+        &[
+            "simulate",
+            "--camera",
+            zc,
+            "--out",
+            nan_out.to_str().unwrap(),
+            "--noise-px",
+            "nan",
+        ],
+        &["--noise-px", "NaN"],
+    );
+    assert!(!nan_out.exists());
+    let lens = r.join("data/lens/sxg_double_gauss_45.toml");
+    let geo = std::env::temp_dir().join(format!("starcal-geo-nan-{}", std::process::id()));
+    expect_error(
+        &[
+            "scenario",
+            "geo",
+            "--out",
+            geo.to_str().unwrap(),
+            "--noise-px",
+            "nan",
+            "--lens",
+            lens.to_str().unwrap(),
+        ],
+        &["--noise-px", "NaN"],
+    );
+    let samples = tmp(
+        "samples.csv",
+        b"alpha_deg,beta_deg,temp_c\n1,1,0\n1e300,2,0\n",
+    );
+    expect_error(
+        &["fit-angle-model", samples.to_str().unwrap()],
+        &["samples.csv:3", "alpha_deg", "1e300"],
+    );
+    let cam = tmp(
+        "neg_focal.toml",
+        b"model = \"angle_thermal\"\nwidth = 1024\nheight = 1024\nfocal_mm = -45\npixel_pitch_um = 15\nx0_px = 512\ny0_px = 512\n",
+    );
+    expect_error(
+        &["calibrate", zo, "--camera", cam.to_str().unwrap()],
+        &["neg_focal.toml:4", "focal_mm", "must be positive"],
+    );
+    let text = std::fs::read_to_string(&lens)
+        .unwrap()
+        .replace("focal_mm = 45.0", "focal_mm = 0");
+    let zero = tmp("zero_focal.toml", text.as_bytes());
+    expect_error(
+        &["lens", "trace", zero.to_str().unwrap()],
+        &["zero_focal.toml", "focal_mm", "must be positive"],
+    );
+}

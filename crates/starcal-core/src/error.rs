@@ -143,11 +143,11 @@ impl fmt::Display for Error {
 #[cfg(feature = "std")]
 impl std::error::Error for Error {}
 
-/// A number as error messages quote it: plain below 10^7, in exponent form above (`1e300`, not
-/// three hundred digits).
+/// A number as error messages quote it: plain from 10^-4 to 10^7, in exponent form outside
+/// (`1e300` and `1e-160`, not three hundred digits).
 #[cfg(feature = "alloc")]
-pub(crate) fn num_text(x: f64) -> String {
-    if x.abs() < 1e7 {
+pub fn num_text(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() || (1e-4..1e7).contains(&x.abs()) {
         alloc::format!("{x}")
     } else {
         alloc::format!("{x:e}")

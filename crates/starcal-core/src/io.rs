@@ -390,6 +390,23 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
             temp_c: num(7, "temp_c")?,
             time_s: num(8, "time_s")?,
         };
+        for (label, v) in [
+            ("mag", row.mag),
+            ("temp_c", row.temp_c),
+            ("time_s", row.time_s),
+        ] {
+            if let Some(what) = v.and_then(|v| crate::ranges::problem(label, v)) {
+                return Err(input_err(
+                    name,
+                    lineno,
+                    label,
+                    format!(
+                        "{} is {what}",
+                        crate::error::num_text(v.unwrap_or(f64::NAN))
+                    ),
+                ));
+            }
+        }
         let fi = match obs.frame_labels.last() {
             Some(last) if *last == frame => obs.frame_labels.len() - 1,
             _ => *frame_index.entry(frame).or_insert_with_key(|frame| {
@@ -580,7 +597,11 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
         get("pixel_pitch_um", false)?,
     ) {
         (Some(f), _, _) => positive("f_px", Some(f))?.unwrap_or(1.0),
-        (None, Some(fmm), Some(pitch)) if fmm > 0.0 && pitch > 0.0 => fmm * 1000.0 / pitch,
+        (None, Some(fmm), Some(pitch)) => {
+            positive("focal_mm", Some(fmm))?;
+            positive("pixel_pitch_um", Some(pitch))?;
+            fmm * 1000.0 / pitch
+        }
         _ => {
             return Err(input_err(
                 name,
@@ -625,6 +646,19 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
         }
     }
     let noise_px = positive("noise_px", get("noise_px", false)?)?;
+    for (key, v) in [("noise_px", noise_px), ("t_ref_c", get("t_ref_c", false)?)] {
+        if let Some(what) = v.and_then(|v| crate::ranges::problem(key, v)) {
+            return Err(input_err(
+                name,
+                key_line(text, key),
+                key,
+                format!(
+                    "{} is {what}",
+                    crate::error::num_text(v.unwrap_or(f64::NAN))
+                ),
+            ));
+        }
+    }
     let pixel_pitch_um = positive("pixel_pitch_um", get("pixel_pitch_um", false)?)?;
     let t_ref_c = get("t_ref_c", false)?;
     if let Some(t) = t_ref_c {
@@ -1310,7 +1344,17 @@ pub fn parse_prescription(text: &str, name: &str) -> Result<crate::optics::Presc
         housing_cte_per_k,
         scale_to_efl_mm: num(&table, "scale_to_efl_mm", key_line(text, "scale_to_efl_mm"))?,
         refocus,
-        focal_mm: num(&table, "focal_mm", key_line(text, "focal_mm"))?,
+        focal_mm: match num(&table, "focal_mm", key_line(text, "focal_mm"))? {
+            Some(f) if !(f > 0.0) => {
+                return Err(input_err(
+                    name,
+                    key_line(text, "focal_mm"),
+                    "focal_mm",
+                    format!("must be positive, found {f}"),
+                ))
+            }
+            f => f,
+        },
         f_number: num(&table, "f_number", key_line(text, "f_number"))?,
         surfaces,
     })

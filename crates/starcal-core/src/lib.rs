@@ -77,6 +77,7 @@ pub mod ekf;
 pub mod error;
 pub mod math;
 pub mod quat;
+pub mod ranges;
 
 #[cfg(feature = "alloc")]
 pub mod calib;

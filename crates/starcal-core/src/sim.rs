@@ -97,6 +97,29 @@ pub struct SimOptions {
     pub margin_px: f64,
 }
 
+impl SimOptions {
+    /// Checks the options: a noise finite and within `[0, 10⁴]` px, a finite magnitude limit
+    /// and epoch, a margin finite and non-negative.
+    pub fn validate(&self) -> Result<(), Error> {
+        if !(self.noise_px >= 0.0 && self.noise_px <= crate::ranges::NOISE_PX.1) {
+            return Err(Error::InvalidParameter {
+                name: "noise_px",
+                reason: "the simulated centroid noise must be finite, in [0, 1e4] px",
+            });
+        }
+        if !(self.mag_limit.is_finite() && self.epoch.is_finite()) {
+            return Err(Error::NonFinite("simulation magnitude limit or epoch"));
+        }
+        if !(self.margin_px >= 0.0 && self.margin_px.is_finite()) {
+            return Err(Error::InvalidParameter {
+                name: "margin_px",
+                reason: "must be finite and non-negative",
+            });
+        }
+        Ok(())
+    }
+}
+
 impl Default for SimOptions {
     fn default() -> Self {
         Self {
@@ -134,6 +157,7 @@ pub fn simulate_frame(
     rng: &mut Rng,
 ) -> Result<Vec<SimStar>, Error> {
     camera.validate()?;
+    options.validate()?;
     let a = q.to_dcm();
     let cos_max = math::cos(camera.half_diagonal_fov() * 1.2 + 0.02);
     let mut visible = Vec::new();

@@ -116,8 +116,17 @@ impl Columns<'_> {
                 inertial: radec_deg_to_vec(ra, dec),
             });
             if let Some(t) = self.temp_c {
-                if f.temp_c.is_none() && t[i].is_finite() {
-                    f.temp_c = Some(t[i]);
+                if t[i].is_finite() {
+                    if let Some(what) = crate::ranges::problem("temp_c", t[i]) {
+                        return Err(Error::Row {
+                            row: i,
+                            field: "temp_c",
+                            message: format!("{} is {what}", num_text(t[i])),
+                        });
+                    }
+                    if f.temp_c.is_none() {
+                        f.temp_c = Some(t[i]);
+                    }
                 }
             }
             out.rows[k].push(i);
