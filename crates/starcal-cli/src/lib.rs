@@ -1170,9 +1170,11 @@ pub fn load(
 
 /// JSON value of a frame label: a number when it is an integer.
 pub fn label_json(label: &str) -> Value {
-    label
-        .parse::<i64>()
-        .map_or_else(|_| Value::from(label), Value::from)
+    // only a label that is the integer's own spelling: `007`, `+7` and `7` stay three labels
+    match label.parse::<i64>() {
+        Ok(n) if n.to_string() == label => Value::from(n),
+        _ => Value::from(label),
+    }
 }
 
 /// Pretty JSON text.

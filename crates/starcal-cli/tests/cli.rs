@@ -1607,3 +1607,49 @@ fn implausible_values_are_errors() {
         &["zero_focal.toml", "focal_mm", "must be positive"],
     );
 }
+
+/// Frame labels are text: `007`, `+7` and `7` stay three frames, in the JSON too.
+#[test]
+fn frame_labels_that_look_alike_stay_distinct() {
+    let cam = tmp(
+        "labels_cam.toml",
+        format!("{CAMERA}noise_px = 0.05\n").as_bytes(),
+    );
+    let obs = cam.with_file_name("labels_obs.csv");
+    simulate(&cam, &obs, 3, 12, 6);
+    let text = std::fs::read_to_string(&obs).unwrap();
+    let mut relabelled = String::new();
+    for l in text.lines() {
+        let label = match l.split(',').next() {
+            Some("0") => "007",
+            Some("1") => "+7",
+            Some("2") => "7",
+            _ => {
+                relabelled.push_str(l);
+                relabelled.push('\n');
+                continue;
+            }
+        };
+        relabelled.push_str(label);
+        relabelled.push_str(&l[l.find(',').unwrap()..]);
+        relabelled.push('\n');
+    }
+    let obs = tmp("labels_relabelled.csv", relabelled.as_bytes());
+    let (code, out, err) = run(&[
+        "attitude",
+        obs.to_str().unwrap(),
+        "--camera",
+        cam.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let frames: Vec<String> = v
+        .as_array()
+        .or_else(|| v["frames"].as_array())
+        .unwrap()
+        .iter()
+        .map(|f| f["frame"].to_string())
+        .collect();
+    assert_eq!(frames, ["\"007\"", "\"+7\"", "7"], "{out}");
+}

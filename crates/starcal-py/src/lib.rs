@@ -705,6 +705,40 @@ fn column<T: numpy::Element>(a: &Bound<'_, PyAny>, dtype: &str) -> PyResult<Vec<
         .map_err(|e| PyValueError::new_err(format!("cannot read the column: {e}")))
 }
 
+/// Integer frame labels: integer arrays as they are; float arrays only when every value is a
+/// whole number (0.1, 0.2 and 0.3 are not cut to one frame 0; a NaN label is an error, not a
+/// dropped row); anything else is refused.
+fn frame_labels(a: &Bound<'_, PyAny>) -> PyResult<Vec<i64>> {
+    let np = a.py().import("numpy")?;
+    let kind: String = np
+        .call_method1("asarray", (a,))?
+        .getattr("dtype")?
+        .getattr("kind")?
+        .extract()?;
+    let bad = |m: String| {
+        PyValueError::new_err(format!(
+            "frame: labels must be integers (calibrate_file numbers the labels of a file): {m}"
+        ))
+    };
+    match kind.as_str() {
+        "i" | "u" | "b" => column::<i64>(a, "int64").map_err(|e| bad(e.to_string())),
+        "f" => {
+            let v = column::<f64>(a, "float64")?;
+            v.iter()
+                .enumerate()
+                .map(|(i, &x)| {
+                    if x.is_finite() && x.fract() == 0.0 && x.abs() < 9.0e15 {
+                        Ok(x as i64)
+                    } else {
+                        Err(bad(format!("row {i} has {x}")))
+                    }
+                })
+                .collect()
+        }
+        other => Err(bad(format!("an array of dtype kind '{other}'"))),
+    }
+}
+
 /// Parameter names from a sequence of strings (a string alone is refused, not split).
 fn names(what: &str, a: &Bound<'_, PyAny>) -> PyResult<Vec<String>> {
     if a.is_instance_of::<pyo3::types::PyString>() {
@@ -1199,11 +1233,7 @@ fn calibrate(
         .transpose()?
         .unwrap_or_default();
     let f64s = |a: &Bound<'_, PyAny>| column::<f64>(a, "float64");
-    let frame = column::<i64>(frame, "int64").map_err(|e| {
-        PyValueError::new_err(format!(
-            "frame: labels must be integers (calibrate_file numbers the labels of a file): {e}"
-        ))
-    })?;
+    let frame = frame_labels(frame)?;
     let (mut x, mut y, mut ra, mut dec) = (f64s(x_px)?, f64s(y_px)?, f64s(ra_deg)?, f64s(dec_deg)?);
     let temp = temp_c.map(f64s).transpose()?;
     let (mag_col, time_col) = (

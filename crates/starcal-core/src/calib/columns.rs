@@ -48,6 +48,45 @@ pub struct Grouped {
 }
 
 impl Columns<'_> {
+    /// A star twice in one frame: the same pixel, or the same catalog star (as the OBS.csv
+    /// reader refuses them), named by its second row.
+    fn check_duplicates(&self, g: &Grouped) -> Result<(), Error> {
+        let repeat = |rows: &[usize], key: &dyn Fn(usize) -> (u64, u64)| {
+            let mut keyed: Vec<((u64, u64), usize)> = rows.iter().map(|&i| (key(i), i)).collect();
+            keyed.sort_unstable();
+            keyed
+                .windows(2)
+                .find(|w| w[0].0 == w[1].0)
+                .map(|w| (w[0].1.min(w[1].1), w[0].1.max(w[1].1)))
+        };
+        for (k, rows) in g.rows.iter().enumerate() {
+            let label = g.labels[k];
+            if let Some((a, b)) =
+                repeat(rows, &|i| (self.x_px[i].to_bits(), self.y_px[i].to_bits()))
+            {
+                return Err(Error::Row {
+                    row: b,
+                    field: "x_px",
+                    message: format!(
+                        "frame {label} has this pixel already in row {a} (duplicated row?)"
+                    ),
+                });
+            }
+            if let Some((a, b)) = repeat(rows, &|i| {
+                (self.ra_deg[i].to_bits(), self.dec_deg[i].to_bits())
+            }) {
+                return Err(Error::Row {
+                    row: b,
+                    field: "ra_deg",
+                    message: format!(
+                        "frame {label} has this catalog star already in row {a} (one star identified twice)"
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// Groups the rows into frames.
     ///
     /// # Errors
@@ -131,6 +170,7 @@ impl Columns<'_> {
             }
             out.rows[k].push(i);
         }
+        self.check_duplicates(&out)?;
         Ok(out)
     }
 }
