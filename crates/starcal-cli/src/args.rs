@@ -316,9 +316,10 @@ pub enum ScenarioCmd {
         /// Output directory (obs.csv, camera.toml, truth.csv).
         #[arg(long)]
         out: PathBuf,
-        /// Lens prescription.
-        #[arg(long, default_value = "data/lens/sxg_double_gauss_45.toml")]
-        lens: PathBuf,
+        /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
+        /// built into the binary).
+        #[arg(long)]
+        lens: Option<PathBuf>,
         /// Target stars per frame (paper: 3).
         #[arg(long, default_value_t = 3)]
         stars: usize,
@@ -401,9 +402,10 @@ pub enum Reproduce {
     },
     /// Seed 000 sec. 3 and Fig. 7: the angle model fitted to the ray-traced thermal lens.
     AngleModel {
-        /// Lens prescription.
-        #[arg(long, default_value = "data/lens/sxg_double_gauss_45.toml")]
-        lens: PathBuf,
+        /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
+        /// built into the binary).
+        #[arg(long)]
+        lens: Option<PathBuf>,
         /// Random star fields for the attitude errors.
         #[arg(long, default_value_t = 200)]
         fields: usize,
@@ -419,9 +421,10 @@ pub enum Reproduce {
         /// Output directory for the figures and CSV.
         #[arg(long, default_value = "out/geo")]
         out: PathBuf,
-        /// Lens prescription.
-        #[arg(long, default_value = "data/lens/sxg_double_gauss_45.toml")]
-        lens: PathBuf,
+        /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
+        /// built into the binary).
+        #[arg(long)]
+        lens: Option<PathBuf>,
         /// Target stars per frame (paper: 3).
         #[arg(long, default_value_t = 3)]
         stars: usize,
@@ -441,9 +444,10 @@ pub enum Reproduce {
     /// The diagnosis on the ray-traced thermal lens (as "real") against the conventional model
     /// fitted at 0 °C without temperature (as "sim").
     ThermalDiagnosis {
-        /// Lens prescription.
-        #[arg(long, default_value = "data/lens/sxg_double_gauss_45.toml")]
-        lens: PathBuf,
+        /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
+        /// built into the binary).
+        #[arg(long)]
+        lens: Option<PathBuf>,
         /// Frames (temperatures swept over -50..0 °C).
         #[arg(long, default_value_t = 40)]
         frames: usize,

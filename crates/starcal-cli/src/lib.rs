@@ -525,7 +525,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     seed,
                 },
         } => {
-            let l = io::load_lens(&lens)?;
+            let l = load_lens_arg(lens.as_deref())?;
             let o = repro000::GeoOptions {
                 stars,
                 noise_px,
@@ -551,7 +551,14 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 seed,
                 out,
                 json,
-            } => repro000::thermal_diagnosis(&lens, frames, noise_px, seed, out.as_deref(), json),
+            } => repro000::thermal_diagnosis(
+                lens.as_deref(),
+                frames,
+                noise_px,
+                seed,
+                out.as_deref(),
+                json,
+            ),
             Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
             Reproduce::Start { trials, seed, json } => repro::start(trials, seed, json),
             Reproduce::Geo {
@@ -563,7 +570,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 q_frac,
                 json,
             } => {
-                let l = io::load_lens(&lens)?;
+                let l = load_lens_arg(lens.as_deref())?;
                 let o = repro000::GeoOptions {
                     stars,
                     noise_px,
@@ -578,7 +585,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 seed,
                 json,
             } => {
-                let l = io::load_lens(&lens)?;
+                let l = load_lens_arg(lens.as_deref())?;
                 repro000::angle_model(&l, fields, seed, json)
             }
             Reproduce::Fig2 {
@@ -1063,6 +1070,18 @@ pub fn emit(text: &str) -> Result<(), Error> {
             field: String::new(),
             message: format!("cannot write: {e}"),
         }),
+    }
+}
+
+/// Seed 000's lens prescription, built into the binary: the commands' default lens works from
+/// any working directory.
+pub const BUNDLED_LENS: &str = include_str!("../../../data/lens/sxg_double_gauss_45.toml");
+
+/// The lens of a `--lens` option: the file as given, or the bundled seed 000 lens.
+pub fn load_lens_arg(path: Option<&Path>) -> Result<starcal_core::optics::Lens, Error> {
+    match path {
+        Some(p) => io::load_lens(p),
+        None => io::parse_lens(BUNDLED_LENS, "(bundled) data/lens/sxg_double_gauss_45.toml"),
     }
 }
 

@@ -1073,14 +1073,14 @@ pub const THERMAL_FREE: [Param; 5] = [Param::F, Param::X0, Param::Y0, Param::K1,
 
 /// `starcal reproduce thermal-diagnosis`.
 pub fn thermal_diagnosis(
-    lens_path: &std::path::Path,
+    lens_path: Option<&std::path::Path>,
     n_frames: usize,
     noise_px: f64,
     seed: u64,
     out: Option<&std::path::Path>,
     as_json: bool,
 ) -> Result<(), Error> {
-    let lens = starcal_core::io::load_lens(lens_path)?;
+    let lens = crate::load_lens_arg(lens_path)?;
     let (data, cam) = thermal_lens_dataset(&lens, n_frames, noise_px, seed)?;
     if let Some(dir) = out {
         crate::write_file(
@@ -1089,7 +1089,10 @@ pub fn thermal_diagnosis(
                 &data,
                 &format!(
                     "seed 000 lens {} ray-traced at -50..0 C, noise {noise_px} px, seed {seed}",
-                    lens_path.display()
+                    lens_path.map_or_else(
+                        || String::from("data/lens/sxg_double_gauss_45.toml (bundled)"),
+                        |p| p.display().to_string()
+                    )
                 ),
             ),
         )?;

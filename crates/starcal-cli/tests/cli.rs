@@ -1653,3 +1653,33 @@ fn frame_labels_that_look_alike_stay_distinct() {
         .collect();
     assert_eq!(frames, ["\"007\"", "\"+7\"", "7"], "{out}");
 }
+
+/// The default lens is built into the binary: the commands that use it work from any folder.
+#[test]
+fn the_default_lens_needs_no_repository() {
+    let dir = std::env::temp_dir().join(format!("starcal-elsewhere-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = bin()
+        .current_dir(&dir)
+        .args(["scenario", "geo", "--out", "geo", "--stride", "400"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(dir.join("geo/obs.csv").is_file());
+    let out = bin()
+        .current_dir(&dir)
+        .args(["reproduce", "angle-model", "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
