@@ -100,7 +100,12 @@ pub enum Command {
         #[arg(long, value_delimiter = ',', default_value = "18")]
         stars: Vec<usize>,
         /// Temperature ranges lo:hi (degrees C), comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "0:0")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "0:0",
+            allow_hyphen_values = true
+        )]
         temps: Vec<String>,
         /// Calibrated models, comma separated (pinhole, radial3, brown).
         #[arg(long, value_delimiter = ',', default_value = "radial3")]
@@ -115,7 +120,7 @@ pub enum Command {
         #[arg(long, default_value_t = 2017)]
         seed: u64,
         /// Focal-length drift of the truth, ppm per degree C.
-        #[arg(long, default_value_t = 19.0)]
+        #[arg(long, default_value_t = 19.0, allow_negative_numbers = true)]
         thermal_ppm_per_c: f64,
         /// Worker threads (0: all cores).
         #[arg(long, default_value_t = 0)]
@@ -225,10 +230,10 @@ pub enum Command {
         /// Lens prescription (TOML) to trace, or a CSV with columns alpha_deg,beta_deg,temp_c.
         input: PathBuf,
         /// Field angles to trace, degrees: start:stop:step.
-        #[arg(long, default_value = "0:12.5:0.25")]
+        #[arg(long, default_value = "0:12.5:0.25", allow_hyphen_values = true)]
         alpha_deg: String,
         /// Temperatures to trace, °C: start:stop:step.
-        #[arg(long, default_value = "0:-50:-5")]
+        #[arg(long, default_value = "0:-50:-5", allow_hyphen_values = true)]
         temp_c: String,
         /// Fit without the thermal terms a4..a6.
         #[arg(long)]
@@ -297,10 +302,10 @@ pub enum LensCmd {
         /// Lens prescription (TOML).
         prescription: PathBuf,
         /// Field angles, degrees: start:stop:step or a comma list.
-        #[arg(long, default_value = "0:12.5:0.5")]
+        #[arg(long, default_value = "0:12.5:0.5", allow_hyphen_values = true)]
         alpha_deg: String,
         /// Temperatures, °C: start:stop:step or a comma list.
-        #[arg(long, default_value = "0")]
+        #[arg(long, default_value = "0", allow_hyphen_values = true)]
         temp_c: String,
         /// Print JSON instead of CSV.
         #[arg(long)]

@@ -315,11 +315,25 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             let frames = o.frames();
             let mut out = Vec::new();
             let mut text = String::from("frame     n_stars   q0            q1            q2            q3            yaw_deg     pitch_deg   roll_deg    sigma_xyz_arcsec\n");
-            for (label, fr) in o.frame_labels.iter().zip(&frames) {
+            for (k, (label, fr)) in o.frame_labels.iter().zip(&frames).enumerate() {
                 let (w, v): (Vec<_>, Vec<_>) = fr
                     .stars
                     .iter()
-                    .map(|s| cf.camera.pixel_to_vector(&s.px).map(|b| (b, s.inertial)))
+                    .enumerate()
+                    .map(|(i, s)| {
+                        cf.camera
+                            .pixel_to_vector(&s.px)
+                            .map(|b| (b, s.inertial))
+                            .map_err(|e| Error::Input {
+                                file: obs.display().to_string(),
+                                line: o.rows[o.frame_rows[k][i]].line,
+                                field: String::from("x_px"),
+                                message: format!(
+                                    "the camera of {} cannot take this pixel: {e}",
+                                    camera.display()
+                                ),
+                            })
+                    })
                     .collect::<Result<Vec<_>, _>>()?
                     .into_iter()
                     .unzip();

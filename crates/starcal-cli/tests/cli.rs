@@ -1683,3 +1683,40 @@ fn the_default_lens_needs_no_repository() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// Messages name the right place and stay short: an absurd focal length is the camera file's
+/// error, a 10 MB field is not echoed whole, negative ranges parse as values.
+#[test]
+fn messages_name_the_right_place_and_stay_short() {
+    let r = root();
+    let zo = r.join("data/zy3/obs.csv");
+    let zo = zo.to_str().unwrap();
+    let big = tmp(
+        "big_f.toml",
+        b"width = 1024\nheight = 1024\nf_px = 1e300\nx0_px = 512\ny0_px = 512\n",
+    );
+    expect_error(
+        &["calibrate", zo, "--camera", big.to_str().unwrap()],
+        &["big_f.toml:3", "f_px", "1e300", "plausible"],
+    );
+    let huge_field = format!(
+        "frame,x_px,y_px,ra_deg,dec_deg\n1,{},2,3,4\n",
+        "9".repeat(10_000_000) + "x"
+    );
+    let f = tmp("huge_field.csv", huge_field.as_bytes());
+    let cam = tmp("huge_cam.toml", CAMERA.as_bytes());
+    let (code, _, err) = run(&[
+        "calibrate",
+        f.to_str().unwrap(),
+        "--camera",
+        cam.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2);
+    assert!(
+        err.len() < 400 && err.contains("(10000001 bytes)"),
+        "{}",
+        &err[..err.len().min(400)]
+    );
+    let (code, _, err) = run(&["montecarlo", "--temps", "-50:0", "--trials", "2"]);
+    assert_eq!(code, 0, "{err}");
+}

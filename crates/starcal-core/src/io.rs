@@ -177,7 +177,7 @@ impl Observations {
                     self.rows[idx[0]].line,
                     "ra_deg",
                     format!(
-                        "frame '{label}': the catalog's interstar angles are {m:.3} times those of the image through the camera{hint}"
+                        "frame '{}': the catalog's interstar angles are {m:.3} times those of the image through the camera{hint}", short(label)
                     ),
                 ));
             }
@@ -245,6 +245,22 @@ impl Observations {
 
 const REQUIRED: [&str; 5] = ["frame", "x_px", "y_px", "ra_deg", "dec_deg"];
 
+/// Longest input text an error message quotes, bytes.
+const QUOTE_MAX: usize = 60;
+
+/// `s` as an error message quotes it: whole up to [`QUOTE_MAX`] bytes, else its start and its
+/// length (a 10 MB field or a header of two million columns is not echoed whole).
+fn short(s: &str) -> String {
+    if s.len() <= QUOTE_MAX {
+        return s.to_string();
+    }
+    let mut end = QUOTE_MAX;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}... ({} bytes)", &s[..end], s.len())
+}
+
 /// Reads an OBS.csv file.
 pub fn read_obs(path: &std::path::Path) -> Result<Observations, Error> {
     let name = path.display().to_string();
@@ -285,7 +301,7 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
                         req,
                         format!(
                             "missing required column '{req}' in the header (found: {})",
-                            h.join(",")
+                            short(&h.join(","))
                         ),
                     ));
                 }
@@ -337,9 +353,14 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
             if s.is_empty() {
                 return Ok(None);
             }
-            let v: f64 = s
-                .parse()
-                .map_err(|_| input_err(name, lineno, label, format!("'{s}' is not a number")))?;
+            let v: f64 = s.parse().map_err(|_| {
+                input_err(
+                    name,
+                    lineno,
+                    label,
+                    format!("'{}' is not a number", short(s)),
+                )
+            })?;
             if !v.is_finite() {
                 return Err(input_err(
                     name,
@@ -464,7 +485,8 @@ fn check_duplicates(obs: &Observations, name: &str) -> Result<(), Error> {
                 "x_px",
                 format!(
                     "frame '{}' has this pixel already on line {} (duplicated row?)",
-                    second.frame, first.line
+                    short(&second.frame),
+                    first.line
                 ),
             ));
         }
@@ -477,7 +499,8 @@ fn check_duplicates(obs: &Observations, name: &str) -> Result<(), Error> {
                 "ra_deg",
                 format!(
                     "frame '{}' has this catalog star already on line {} (one star identified twice)",
-                    second.frame, first.line
+                    short(&second.frame),
+                    first.line
                 ),
             ));
         }
@@ -611,8 +634,39 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
             ))
         }
     };
+    // sizes no detector has (a unit error, a typo) are errors here, not a misleading scale
+    // mismatch blamed on the observations
+    let plausible = |key: &str, v: f64, lo: f64, hi: f64| -> Result<(), Error> {
+        if (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            Err(input_err(
+                name,
+                key_line(text, key),
+                key,
+                format!(
+                    "{} is outside the plausible {lo:e}..{hi:e} px",
+                    crate::error::num_text(v)
+                ),
+            ))
+        }
+    };
+    plausible("width", width, 1.0, 1e6)?;
+    plausible("height", height, 1.0, 1e6)?;
+    plausible(
+        if table.contains_key("f_px") {
+            "f_px"
+        } else {
+            "focal_mm"
+        },
+        f,
+        1.0,
+        1e8,
+    )?;
     let x0 = get("x0_px", true)?.unwrap_or(0.0);
     let y0 = get("y0_px", true)?.unwrap_or(0.0);
+    plausible("x0_px", x0, -10.0 * width, 11.0 * width)?;
+    plausible("y0_px", y0, -10.0 * height, 11.0 * height)?;
     let model = match table.get("model") {
         None => Model::Radial3,
         Some(toml::Value::String(s)) => Model::from_name(s).ok_or_else(|| {
@@ -620,7 +674,10 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
                 name,
                 key_line(text, "model"),
                 "model",
-                format!("unknown model '{s}' (known: pinhole, radial3, brown, angle_thermal)"),
+                format!(
+                    "unknown model '{}' (known: pinhole, radial3, brown, angle_thermal)",
+                    short(s)
+                ),
             )
         })?,
         Some(other) => {
@@ -634,6 +691,7 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
     };
     let mut camera = Camera::new(width, height, f, x0, y0, model);
     if let Some(fy) = positive("fy_px", get("fy_px", false)?)? {
+        plausible("fy_px", fy, 1.0, 1e8)?;
         camera.square_pixels = false;
         camera.set(Param::Fy, fy);
     }
