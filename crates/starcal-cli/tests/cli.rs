@@ -1720,3 +1720,156 @@ fn messages_name_the_right_place_and_stay_short() {
     let (code, _, err) = run(&["montecarlo", "--temps", "-50:0", "--trials", "2"]);
     assert_eq!(code, 0, "{err}");
 }
+
+/// Every command with hostile options: exit 0 or 2 (never a panic, an abort or a crash), within
+/// 30 s, and no input file changed.
+#[test]
+fn every_command_ends_cleanly_and_leaves_its_inputs_alone() {
+    use std::hash::{Hash, Hasher};
+    use std::time::{Duration, Instant};
+    let r = root();
+    let dir = std::env::temp_dir().join(format!("starcal-every-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let obs = dir.join("obs.csv");
+    let cam = dir.join("camera.toml");
+    std::fs::copy(r.join("data/zy3/obs.csv"), &obs).unwrap();
+    std::fs::copy(r.join("data/zy3/camera.toml"), &cam).unwrap();
+    let lens = dir.join("lens.toml");
+    std::fs::copy(r.join("data/lens/sxg_double_gauss_45.toml"), &lens).unwrap();
+    let hash = |p: &Path| {
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        std::fs::read(p).unwrap().hash(&mut h);
+        h.finish()
+    };
+    let inputs = [&obs, &cam, &lens];
+    let before: Vec<u64> = inputs.iter().map(|p| hash(p)).collect();
+    let (o, c, l) = (
+        obs.to_str().unwrap(),
+        cam.to_str().unwrap(),
+        lens.to_str().unwrap(),
+    );
+    let out = dir.join("out.csv");
+    let out = out.to_str().unwrap();
+    let cases: Vec<Vec<&str>> = vec![
+        vec!["calibrate", o, "--camera", c, "--write-camera", c],
+        vec!["calibrate", o, "--camera", c, "--write-camera", o],
+        vec![
+            "calibrate",
+            o,
+            "--camera",
+            c,
+            "--cross-validate",
+            "stars",
+            "--effects",
+            "detector_tilt",
+        ],
+        vec!["calibrate", o, "--camera", c, "--effects", "nonsense"],
+        vec![
+            "calibrate",
+            o,
+            "--camera",
+            c,
+            "--fix",
+            "f_px,x0_px,y0_px,k1,k2,k3",
+        ],
+        vec!["attitude", o, "--camera", c, "--json"],
+        vec!["simulate", "--camera", c, "--out", c],
+        vec!["simulate", "--camera", c, "--out", out, "--truth", out],
+        vec![
+            "simulate",
+            "--camera",
+            c,
+            "--out",
+            out,
+            "--frames",
+            "18446744073709551615",
+        ],
+        vec!["simulate", "--camera", c, "--out", out, "--noise-px", "inf"],
+        vec![
+            "diagnose",
+            o,
+            "--camera",
+            c,
+            "--noise-px",
+            "0.05",
+            "--folds",
+            "18446744073709551615",
+        ],
+        vec!["diagnose", o, "--camera", c, "--noise-px", "nan"],
+        vec![
+            "diagnose",
+            o,
+            "--camera",
+            c,
+            "--noise-px",
+            "0.05",
+            "--write-camera",
+            o,
+        ],
+        vec![
+            "diagnose",
+            o,
+            "--camera",
+            c,
+            "--noise-px",
+            "0.05",
+            "--alpha",
+            "2",
+        ],
+        vec![
+            "diagnose",
+            o,
+            "--camera",
+            c,
+            "--noise-px",
+            "0.05",
+            "--stability",
+            "1000000",
+        ],
+        vec!["montecarlo", "--trials", "18446744073709551615"],
+        vec!["montecarlo", "--noise-px", "nan", "--trials", "1"],
+        vec![
+            "montecarlo",
+            "--temps",
+            "-50:0",
+            "--trials",
+            "1",
+            "--frames",
+            "0",
+        ],
+        vec!["lens", "trace", l, "--alpha-deg", "0:1e300:1"],
+        vec!["lens", "trace", l, "--temp-c", "nan"],
+        vec!["fit-angle-model", l, "--alpha-deg", "0:10:0.00001"],
+        vec!["ekf", o, "--camera", c],
+        vec!["ekf", o, "--camera", c, "--max-stars", "1"],
+        vec!["reproduce", "zy3", "--obs", o],
+        vec!["blind", "score", out],
+    ];
+    for args in &cases {
+        let t0 = Instant::now();
+        let mut child = bin()
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if t0.elapsed() > Duration::from_secs(30) {
+                let _ = child.kill();
+                panic!("{args:?}: still running after 30 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+        assert!(
+            matches!(status.code(), Some(0 | 2)) && !err.contains("panicked"),
+            "{args:?}: {status:?} {err}"
+        );
+    }
+    let after: Vec<u64> = inputs.iter().map(|p| hash(p)).collect();
+    assert_eq!(before, after, "an input file changed");
+}
