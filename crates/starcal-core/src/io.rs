@@ -1524,7 +1524,41 @@ pub fn update_camera_text(original: &str, camera: &Camera, set: &[(&str, String)
     }
     let mut out = lines.join("\n");
     out.push('\n');
-    out
+    // the edit is line by line: a file that spells its keys in another TOML form (quoted or
+    // dotted keys, inline tables) is written afresh rather than left unreadable or wrong
+    match parse_camera(&out, "") {
+        Ok(f) if same_camera(&f.camera, camera) => out,
+        _ => {
+            let noise = set
+                .iter()
+                .find(|(k, _)| *k == "noise_px")
+                .and_then(|(_, v)| v.parse::<f64>().ok())
+                .or_else(|| parse_camera(original, "").ok().and_then(|f| f.noise_px));
+            let mut fresh = String::from(
+                "# written afresh: the camera file's keys could not be edited in place\n",
+            );
+            fresh.push_str(&camera_to_toml(camera, noise));
+            for (k, v) in set.iter().filter(|(k, _)| *k != "noise_px") {
+                fresh.push_str(&format!("{k} = {v}\n"));
+            }
+            fresh
+        }
+    }
+}
+
+/// Whether two cameras are the same camera: the model, detector, reference temperature and
+/// every parameter the model has (`fy_px` only for non-square pixels; a square-pixel camera's
+/// unused `fy` slot does not count).
+fn same_camera(a: &Camera, b: &Camera) -> bool {
+    a.model == b.model
+        && a.width == b.width
+        && a.height == b.height
+        && a.square_pixels == b.square_pixels
+        && a.temp_c == b.temp_c
+        && Param::ALL
+            .into_iter()
+            .filter(|p| a.has_param(*p) && (*p != Param::Fy || !a.square_pixels))
+            .all(|p| a.get(p) == b.get(p))
 }
 
 /// Whether the TOML line `l` sets `key` (`key = ...`).
@@ -1650,6 +1684,27 @@ mod tests {
         .unwrap();
         assert_eq!(k.effects, parse_camera(&with, "c.toml").unwrap().effects);
         assert_eq!(k.free, Some(vec![Param::X0]));
+    }
+
+    #[test]
+    fn a_camera_file_in_another_toml_spelling_is_written_afresh() {
+        let original =
+            "width = 1024\nheight = 1024\n\"f_px\" = 2886.5\nx0_px = 512\ny0_px = 512\nk1 = 1e-9\n";
+        let f = parse_camera(original, "c.toml").unwrap();
+        let mut c = f.camera;
+        c.set(Param::F, 2890.0);
+        let text = update_camera_text(original, &c, &[("noise_px", "0.07".into())]);
+        let g = parse_camera(&text, "c.toml").unwrap();
+        assert!(same_camera(&g.camera, &c), "{text}");
+        assert_eq!(g.noise_px, Some(0.07));
+        assert!(text.starts_with("# written afresh"), "{text}");
+        // the ordinary spelling is edited in place
+        let plain = original.replace("\"f_px\"", "f_px");
+        let t = update_camera_text(&plain, &c, &[]);
+        assert!(
+            !t.starts_with("# written afresh") && t.contains("f_px = 2.89e3"),
+            "{t}"
+        );
     }
 
     #[test]
