@@ -88,9 +88,11 @@ pub struct CrossValidation {
     pub rms_px: f64,
 }
 
-/// Sums of squares of kept residuals: (n, Σdx², Σdy²).
+/// Sums of squares of kept residuals: (n, Σdx², Σdy²); a fold's, or all folds' pooled
+/// ([`Sums::absorb`]). Also the accumulator of the joint fit's cross-validation
+/// ([`crate::diagnose::joint`]).
 #[derive(Debug, Clone, Copy, Default)]
-struct Sums {
+pub(crate) struct Sums {
     n: usize,
     rejected: usize,
     xx: f64,
@@ -98,7 +100,7 @@ struct Sums {
 }
 
 impl Sums {
-    fn add(&mut self, d: Vec2, kept: bool) {
+    pub(crate) fn add(&mut self, d: Vec2, kept: bool) {
         if kept {
             self.n += 1;
             self.xx += d.x * d.x;
@@ -115,7 +117,27 @@ impl Sums {
             math::sqrt((self.xx + self.yy) / n),
         )
     }
-    fn fold(&self, frame: usize, star: Option<usize>) -> Fold {
+    /// Adds a fold's sums to the pooled ones.
+    pub(crate) fn absorb(&mut self, fold: &Sums) {
+        self.n += fold.n;
+        self.rejected += fold.rejected;
+        self.xx += fold.xx;
+        self.yy += fold.yy;
+    }
+    /// The cross-validation of these pooled sums and `folds`.
+    pub(crate) fn finish(&self, by: HoldOut, folds: Vec<Fold>) -> CrossValidation {
+        let (x, y, r) = self.rms();
+        CrossValidation {
+            by,
+            folds,
+            n_stars: self.n,
+            n_rejected: self.rejected,
+            rms_x_px: x,
+            rms_y_px: y,
+            rms_px: r,
+        }
+    }
+    pub(crate) fn fold(&self, frame: usize, star: Option<usize>) -> Fold {
         let (x, y, r) = self.rms();
         Fold {
             frame,
@@ -210,10 +232,7 @@ pub fn cross_validate(
                         None => s.add(Vec2::zeros(), false),
                     }
                 }
-                total.n += s.n;
-                total.rejected += s.rejected;
-                total.xx += s.xx;
-                total.yy += s.yy;
+                total.absorb(&s);
                 folds.push(s.fold(k, None));
             }
         }
@@ -238,25 +257,13 @@ pub fn cross_validate(
                         Some(d) => s.add(d, d.norm() <= gate),
                         None => s.add(Vec2::zeros(), false),
                     }
-                    total.n += s.n;
-                    total.rejected += s.rejected;
-                    total.xx += s.xx;
-                    total.yy += s.yy;
+                    total.absorb(&s);
                     folds.push(s.fold(k, Some(i)));
                 }
             }
         }
     }
-    let (x, y, r) = total.rms();
-    Ok(CrossValidation {
-        by,
-        folds,
-        n_stars: total.n,
-        n_rejected: total.rejected,
-        rms_x_px: x,
-        rms_y_px: y,
-        rms_px: r,
-    })
+    Ok(total.finish(by, folds))
 }
 
 #[cfg(test)]

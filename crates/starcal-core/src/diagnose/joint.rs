@@ -15,8 +15,8 @@ use super::effects::{Effect, Site};
 use super::engine::{self, FitOptions, Problem, Spec, State, Subset};
 use super::select::{self, ParamEstimate};
 use super::Dataset;
-use crate::calib::cross::{CrossValidation, Fold, HoldOut};
-use crate::{math, Camera, Error, Param, Quaternion, Vec2};
+use crate::calib::cross::{CrossValidation, Fold, HoldOut, Sums};
+use crate::{Camera, Error, Param, Quaternion, Vec2};
 use alloc::vec::Vec;
 
 /// A camera calibrated with effects.
@@ -57,9 +57,7 @@ pub fn fit(
 ) -> Result<JointFit, Error> {
     camera.validate()?;
     let p = Problem::new(data, *camera, free, sigma0, site);
-    let spec = spec_of(&p, effects)?;
-    let trusted = select::trusted_start(&p)?;
-    let init = State::extend(&trusted.state, &Spec::trusted(), &spec, &p);
+    let (spec, trusted, init) = start(&p, effects)?;
     let ev = select::evaluate_in_sample(&p, spec.clone(), &init)?;
     let st = &ev.fit.state;
     let (carried, not_carried) = Carried::from_fit(&p.ctx, &spec.effects, &st.theta)?;
@@ -79,6 +77,15 @@ pub fn fit(
         dispersion: ev.fit.dispersion(),
         residuals: engine::residuals(&p, &spec, st)?,
     })
+}
+
+/// The spec of `effects`, the trusted fit, and the joint fit's starting state (the trusted
+/// one with the effects at zero): what the fit and its cross-validation both start from.
+fn start(p: &Problem, effects: &[Effect]) -> Result<(Spec, engine::Fit, State), Error> {
+    let spec = spec_of(p, effects)?;
+    let trusted = select::trusted_start(p)?;
+    let init = State::extend(&trusted.state, &Spec::trusted(), &spec, p);
+    Ok((spec, trusted, init))
 }
 
 /// The spec of `effects`, each checked against the data and the free parameters.
@@ -128,32 +135,18 @@ pub fn cross_validate(
 ) -> Result<CrossValidation, Error> {
     camera.validate()?;
     let p = Problem::new(data, *camera, free, sigma0, site);
-    let spec = spec_of(&p, effects)?;
-    let trusted = select::trusted_start(&p)?;
-    let init = State::extend(&trusted.state, &Spec::trusted(), &spec, &p);
+    let (spec, _, init) = start(&p, effects)?;
     let full = engine::fit(&p, &spec, Subset::All, &init, &FitOptions::default())?;
     let nf = data.frames.len();
     let mut folds = Vec::new();
-    let (mut n, mut xx, mut yy) = (0usize, 0.0, 0.0);
+    let mut total = Sums::default();
     let mut push = |folds: &mut Vec<Fold>, frame, star, ds: &[Vec2]| {
-        let (mut fx, mut fy) = (0.0, 0.0);
+        let mut s = Sums::default();
         for d in ds {
-            fx += d.x * d.x;
-            fy += d.y * d.y;
+            s.add(*d, true);
         }
-        n += ds.len();
-        xx += fx;
-        yy += fy;
-        let m = ds.len().max(1) as f64;
-        folds.push(Fold {
-            frame,
-            star,
-            n_stars: ds.len(),
-            n_rejected: 0,
-            rms_x_px: math::sqrt(fx / m),
-            rms_y_px: math::sqrt(fy / m),
-            rms_px: math::sqrt((fx + fy) / m),
-        });
+        total.absorb(&s);
+        folds.push(s.fold(frame, star));
     };
     match by {
         HoldOut::Frames => {
@@ -209,16 +202,7 @@ pub fn cross_validate(
             }
         }
     }
-    let m = n.max(1) as f64;
-    Ok(CrossValidation {
-        by,
-        folds,
-        n_stars: n,
-        n_rejected: 0,
-        rms_x_px: math::sqrt(xx / m),
-        rms_y_px: math::sqrt(yy / m),
-        rms_px: math::sqrt((xx + yy) / m),
-    })
+    Ok(total.finish(by, folds))
 }
 
 #[cfg(test)]
