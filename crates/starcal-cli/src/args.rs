@@ -56,7 +56,7 @@ pub enum Command {
         #[arg(long)]
         camera: PathBuf,
         /// Trusted centroid noise, pixels (overrides the camera file's `noise_px`).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         noise_px: Option<f64>,
         /// Parameters the trusted model calibrates (overrides the camera file's `free`).
         #[arg(long, value_delimiter = ',')]
@@ -65,17 +65,17 @@ pub enum Command {
         #[arg(long, value_delimiter = ',')]
         effects: Vec<String>,
         /// Cross-validation folds.
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 5)]
         folds: usize,
         /// Family-wise significance level (of the gap test, of each family of findings, and of
         /// the selection, Bonferroni-corrected over the candidates).
-        #[arg(long, default_value_t = 1e-4)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1e-4)]
         alpha: f64,
         /// Worker threads (0: all cores).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
         threads: usize,
         /// Bootstrap resamples measuring each accepted effect's stability (0: not measured).
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 20)]
         stability: usize,
         /// Print one JSON object.
         #[arg(long)]
@@ -94,10 +94,20 @@ pub enum Command {
     /// Error budgets of the calibration over a grid of settings (parallel, seeded per trial).
     Montecarlo {
         /// Centroid noise levels, pixels, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "0.05")]
+        #[arg(
+            long,
+            allow_negative_numbers = true,
+            value_delimiter = ',',
+            default_value = "0.05"
+        )]
         noise_px: Vec<f64>,
         /// Stars per frame, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "18")]
+        #[arg(
+            long,
+            allow_negative_numbers = true,
+            value_delimiter = ',',
+            default_value = "18"
+        )]
         stars: Vec<usize>,
         /// Temperature ranges lo:hi (degrees C), comma separated.
         #[arg(
@@ -111,19 +121,19 @@ pub enum Command {
         #[arg(long, value_delimiter = ',', default_value = "radial3")]
         models: Vec<String>,
         /// Frames per trial.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
         frames: usize,
         /// Trials per cell.
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
         trials: usize,
         /// Seed.
-        #[arg(long, default_value_t = 2017)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
         seed: u64,
         /// Focal-length drift of the truth, ppm per degree C.
         #[arg(long, default_value_t = 19.0, allow_negative_numbers = true)]
         thermal_ppm_per_c: f64,
         /// Worker threads (0: all cores).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
         threads: usize,
         /// Write every trial here: Parquet if the name ends in .parquet, CSV otherwise.
         #[arg(long)]
@@ -197,22 +207,22 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Number of frames (random attitudes).
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
         frames: usize,
         /// Stars per frame (the brightest in the field); frames with fewer are redrawn.
-        #[arg(long, default_value_t = 18)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 18)]
         stars: usize,
         /// Faintest magnitude (Hipparcos Hp).
-        #[arg(long, default_value_t = 6.5)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 6.5)]
         mag_limit: f64,
         /// Centroid noise, pixels, 1-sigma per axis (default: the camera's `noise_px`, else 0.05).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         noise_px: Option<f64>,
         /// Random seed.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
         seed: u64,
         /// Observation epoch, Julian years.
-        #[arg(long, default_value_t = 2000.0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 2000.0)]
         epoch: f64,
         /// Also write the true attitudes and noise-free pixels (CSV).
         #[arg(long)]
@@ -253,7 +263,7 @@ pub enum Command {
         #[arg(long)]
         truth: Option<PathBuf>,
         /// Process noise, per frame, as a fraction of the initial sigmas.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
         q_frac: f64,
         /// Covariance update form.
         #[arg(long, value_enum, default_value_t)]
@@ -264,7 +274,7 @@ pub enum Command {
         auto_reset: bool,
         /// Use at most this many stars of a frame, bright and well spread (default: all; a frame
         /// of more than the filter's 32 is updated in interleaved groups).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         max_stars: Option<usize>,
         /// Print JSON.
         #[arg(long)]
@@ -326,16 +336,16 @@ pub enum ScenarioCmd {
         #[arg(long)]
         lens: Option<PathBuf>,
         /// Target stars per frame (paper: 3).
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 3)]
         stars: usize,
         /// Centroid noise, pixels.
-        #[arg(long, default_value_t = 0.02)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.02)]
         noise_px: f64,
         /// Keep every n-th frame (1: a frame every 0.5 s, 2881 frames).
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
         stride: usize,
         /// Random seed.
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 2000)]
         seed: u64,
     },
 }
@@ -353,10 +363,10 @@ pub enum BlindCmd {
         /// Suite directory.
         dir: PathBuf,
         /// Worker threads per diagnosis (0: all cores).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
         threads: usize,
         /// Bootstrap resamples of each diagnosis's stability (0: not measured).
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 20)]
         stability: usize,
     },
     /// Compare the diagnoses with the key: the confusion matrix.
@@ -384,10 +394,10 @@ pub enum Reproduce {
     /// Simulation Tables 3-5: 18 stars, 0.05 px noise, the paper's truth.
     Tables {
         /// Seeded trials.
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 200)]
         trials: usize,
         /// Random seed.
-        #[arg(long, default_value_t = 2017)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
         seed: u64,
         /// Print JSON.
         #[arg(long)]
@@ -396,10 +406,10 @@ pub enum Reproduce {
     /// Start-value study: every formulation and solver from poor initial attitudes.
     Start {
         /// Seeded trials per start error.
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
         trials: usize,
         /// Random seed.
-        #[arg(long, default_value_t = 2017)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
         seed: u64,
         /// Print JSON.
         #[arg(long)]
@@ -412,10 +422,10 @@ pub enum Reproduce {
         #[arg(long)]
         lens: Option<PathBuf>,
         /// Random star fields for the attitude errors.
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 200)]
         fields: usize,
         /// Random seed.
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 2000)]
         seed: u64,
         /// Print JSON.
         #[arg(long)]
@@ -431,16 +441,16 @@ pub enum Reproduce {
         #[arg(long)]
         lens: Option<PathBuf>,
         /// Target stars per frame (paper: 3).
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 3)]
         stars: usize,
         /// Centroid noise, pixels.
-        #[arg(long, default_value_t = 0.02)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.02)]
         noise_px: f64,
         /// Keep every n-th frame.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
         stride: usize,
         /// Process noise per frame as a fraction of the initial sigmas.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
         q_frac: f64,
         /// Print JSON.
         #[arg(long)]
@@ -454,13 +464,13 @@ pub enum Reproduce {
         #[arg(long)]
         lens: Option<PathBuf>,
         /// Frames (temperatures swept over -50..0 °C).
-        #[arg(long, default_value_t = 40)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 40)]
         frames: usize,
         /// Centroid noise, pixels.
-        #[arg(long, default_value_t = 0.02)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.02)]
         noise_px: f64,
         /// Random seed.
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 2000)]
         seed: u64,
         /// Also write obs.csv and camera.toml here.
         #[arg(long)]
@@ -475,13 +485,13 @@ pub enum Reproduce {
         #[arg(long)]
         out: PathBuf,
         /// Trials per noise level.
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
         trials: usize,
         /// Noise step, pixels.
-        #[arg(long, default_value_t = 0.01)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.01)]
         step: f64,
         /// Random seed.
-        #[arg(long, default_value_t = 2017)]
+        #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
         seed: u64,
     },
 }

@@ -66,12 +66,7 @@ pub fn options(
     site: Option<Site>,
     stability: usize,
 ) -> Result<DiagnoseOptions, Error> {
-    if let Some(what) = starcal_core::ranges::problem("noise_px", noise) {
-        return Err(arg_err(
-            "--noise-px",
-            format!("{} is {what}", starcal_core::error::num_text(noise)),
-        ));
-    }
+    crate::check::trusted_noise(noise)?;
     let free: Vec<Param> = if free.is_empty() {
         file_free.map_or_else(
             || {
@@ -85,59 +80,27 @@ pub fn options(
             <[Param]>::to_vec,
         )
     } else {
-        free.iter()
-            .map(|n| {
-                let p = io::param_from_name(n)
-                    .ok_or_else(|| arg_err("--free", format!("'{n}' is not a camera parameter")))?;
-                if camera.has_param(p) {
-                    Ok(p)
-                } else {
-                    Err(arg_err(
-                        "--free",
-                        format!("the {} model has no parameter {n}", camera.model.name()),
-                    ))
-                }
-            })
-            .collect::<Result<_, _>>()?
+        let ps = crate::check::params("--free", free)?;
+        if let Some(p) = ps.iter().find(|p| !camera.has_param(**p)) {
+            return Err(arg_err(
+                "--free",
+                format!(
+                    "the {} model has no parameter {}",
+                    camera.model.name(),
+                    p.name()
+                ),
+            ));
+        }
+        ps
     };
     let mut opts = DiagnoseOptions::new(noise, free);
     if !effects.is_empty() {
-        opts.candidates = effects
-            .iter()
-            .map(|n| {
-                Effect::from_name(n).ok_or_else(|| {
-                    arg_err(
-                        "--effects",
-                        format!(
-                            "unknown effect '{n}' (known: {})",
-                            Effect::ALL.map(Effect::name).join(", ")
-                        ),
-                    )
-                })
-            })
-            .collect::<Result<_, _>>()?;
+        opts.candidates = crate::check::effects(effects)?;
     }
-    if folds < 2 {
-        return Err(arg_err(
-            "--folds",
-            format!("{folds}: at least 2 folds are needed"),
-        ));
-    }
-    if !(alpha > 0.0 && alpha < 1.0) {
-        return Err(arg_err("--alpha", format!("{alpha} must lie in (0, 1)")));
-    }
-    if stability > diagnose::select::MAX_RESAMPLES {
-        return Err(arg_err(
-            "--stability",
-            format!(
-                "{stability}: at most {} resamples",
-                diagnose::select::MAX_RESAMPLES
-            ),
-        ));
-    }
-    if folds > 1000 {
-        return Err(arg_err("--folds", format!("{folds}: at most 1000 folds")));
-    }
+    crate::check::folds(folds)?;
+    crate::check::alpha(alpha)?;
+    crate::check::stability(stability)?;
+    crate::check::threads(threads)?;
     opts.stability_resamples = stability;
     opts.folds = folds;
     opts.alpha = alpha;

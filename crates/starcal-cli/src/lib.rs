@@ -18,6 +18,7 @@ macro_rules! out {
 }
 
 pub mod args;
+pub mod check;
 pub mod diag;
 pub mod montecarlo;
 pub mod plot;
@@ -39,6 +40,7 @@ use std::path::Path;
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<(), Error> {
+    check::command(&cli.command)?;
     match cli.command {
         Command::Diagnose {
             obs,
@@ -131,7 +133,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             effects,
         } => {
             let (o, cf) = load(&obs, &camera, model)?;
-            let effects = parse_effects(&effects)?;
+            let effects = check::effects(&effects)?;
             if !effects.is_empty() && cf.effects.as_ref().is_some_and(|e| !e.is_empty()) {
                 return Err(Error::Input {
                     file: camera.display().to_string(),
@@ -142,17 +144,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     ),
                 });
             }
-            let hold_out = cross_validate
-                .as_deref()
-                .map(|v| {
-                    calib::HoldOut::from_name(v.trim()).ok_or_else(|| Error::Input {
-                        file: String::from("(command line)"),
-                        line: 0,
-                        field: String::from("--cross-validate"),
-                        message: format!("'{v}' is not frames or stars"),
-                    })
-                })
-                .transpose()?;
+            let hold_out = cross_validate.as_deref().map(check::hold_out).transpose()?;
             let all_frames = o.frames();
             let o_all = o.clone();
             let mut opts = CalibOptions::all_free(&cf.camera);
@@ -165,27 +157,16 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 SolverArg::Gn => Solver::GaussNewton,
             };
             for (list, flag, value) in [(&free, "--free", true), (&fix, "--fix", false)] {
-                for name in list {
-                    let p = Param::from_name(name.trim()).ok_or_else(|| Error::Input {
-                        file: flag.into(),
-                        line: 0,
-                        field: name.clone(),
-                        message: format!(
-                            "unknown parameter (known: {})",
-                            Param::ALL.map(Param::name).join(", ")
-                        ),
-                    })?;
+                for p in check::params(flag, list)? {
                     if value && !cf.camera.has_param(p) {
-                        return Err(Error::Input {
-                            file: flag.into(),
-                            line: 0,
-                            field: name.clone(),
-                            message: format!(
+                        return Err(diag::arg_err(
+                            flag,
+                            format!(
                                 "the {} model has no parameter {}",
                                 cf.camera.model.name(),
                                 p.name()
                             ),
-                        });
+                        ));
                     }
                     opts.free[p.index()] = value;
                 }
@@ -421,17 +402,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 epoch,
                 margin_px: 2.0,
             };
-            starcal_core::sim::check_counts(frames, stars)
-                .map_err(|e| diag::arg_err("--frames, --stars", e.to_string()))?;
-            if let Some(n) = noise_px.filter(|n| !(*n >= 0.0 && *n <= 1e4)) {
-                return Err(diag::arg_err(
-                    "--noise-px",
-                    format!(
-                        "{} must be finite, in [0, 1e4] px",
-                        starcal_core::error::num_text(n)
-                    ),
-                ));
-            }
+            // the counts and numbers were checked by check::command
             let effects = cf.effects.as_ref().filter(|e| !e.is_empty());
             let (csv, tcsv) = simulate_csv(&cf.camera, effects, &cat, &opts, frames, stars, seed)
                 .map_err(|e| in_file(&camera, e))?;
@@ -635,12 +606,7 @@ fn check_trace_grid(alphas: &[f64], temps: &[f64]) -> Result<(), Error> {
 
 /// Parses `start:stop:step` or a comma-separated list of numbers.
 pub fn parse_range(s: &str, what: &str) -> Result<Vec<f64>, Error> {
-    let bad = |m: &str| Error::Input {
-        file: what.into(),
-        line: 0,
-        field: s.into(),
-        message: m.into(),
-    };
+    let bad = |m: &str| diag::arg_err(what, format!("'{}': {m}", starcal_core::error::short(s)));
     let nums = |t: &str| t.trim().parse::<f64>().ok().filter(|v| v.is_finite());
     if s.contains(':') {
         let p: Vec<f64> = s
@@ -803,14 +769,6 @@ fn ekf_cmd(
     json: bool,
 ) -> Result<(), Error> {
     use starcal_core::ekf::{EkfConfig, UpdateForm};
-    if max_stars.is_some_and(|k| k < 2) {
-        return Err(Error::Input {
-            file: "(command line)".into(),
-            line: 0,
-            field: "--max-stars".into(),
-            message: "at least 2 stars (one pair) a frame".into(),
-        });
-    }
     let (o, cf) = load(obs, camera, None)?;
     let mut cfg = EkfConfig {
         centroid_sigma_rad: cf.noise_px.unwrap_or(0.05) / cf.camera.fx(),
@@ -821,14 +779,6 @@ fn ekf_cmd(
         auto_reset,
         ..EkfConfig::default()
     };
-    if !(q_frac >= 0.0 && q_frac.is_finite()) {
-        return Err(Error::Input {
-            file: "--q-frac".into(),
-            line: 0,
-            field: q_frac.to_string(),
-            message: "must be a non-negative number".into(),
-        });
-    }
     cfg.q_sigma = core::array::from_fn(|k| cfg.p0_sigma[k] * q_frac);
     if cf.camera.model != Model::AngleThermal {
         return Err(Error::Input {
@@ -1306,25 +1256,6 @@ pub fn cross_json(cv: &calib::CrossValidation, o: &Observations) -> Value {
             })
         }).collect::<Vec<_>>(),
     })
-}
-
-/// The effects of `--effects` from their names.
-fn parse_effects(names: &[String]) -> Result<Vec<starcal_core::diagnose::Effect>, Error> {
-    use starcal_core::diagnose::Effect;
-    names
-        .iter()
-        .map(|n| {
-            Effect::from_name(n.trim()).ok_or_else(|| Error::Input {
-                file: String::from("(command line)"),
-                line: 0,
-                field: String::from("--effects"),
-                message: format!(
-                    "unknown effect '{n}' (known: {})",
-                    Effect::ALL.map(Effect::name).join(", ")
-                ),
-            })
-        })
-        .collect()
 }
 
 /// An error of the joint fit: an effect that does not apply names the option.

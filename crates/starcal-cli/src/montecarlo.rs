@@ -183,13 +183,32 @@ pub fn parse_temps(items: &[String]) -> Result<Vec<(f64, f64)>, Error> {
     items
         .iter()
         .map(|t| {
-            let bad = || grid_err("--temps", format!("'{t}' is not lo:hi in degrees C"));
+            let bad = || {
+                grid_err(
+                    "--temps",
+                    format!(
+                        "'{}' is not lo:hi in degrees C",
+                        starcal_core::error::short(t)
+                    ),
+                )
+            };
             let (lo, hi) = match t.split_once(':') {
                 Some((a, b)) => (a.trim().parse::<f64>(), b.trim().parse::<f64>()),
                 None => (t.trim().parse::<f64>(), t.trim().parse::<f64>()),
             };
             match (lo, hi) {
-                (Ok(lo), Ok(hi)) if lo.is_finite() && hi.is_finite() && lo <= hi => Ok((lo, hi)),
+                (Ok(lo), Ok(hi)) if lo.is_finite() && hi.is_finite() && lo <= hi => {
+                    match [lo, hi]
+                        .into_iter()
+                        .find_map(|v| starcal_core::ranges::problem("temp_c", v))
+                    {
+                        Some(what) => Err(grid_err(
+                            "--temps",
+                            format!("'{}': a temperature {what}", starcal_core::error::short(t)),
+                        )),
+                        None => Ok((lo, hi)),
+                    }
+                }
                 _ => Err(bad()),
             }
         })

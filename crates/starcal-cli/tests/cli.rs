@@ -1388,6 +1388,42 @@ fn huge_counts_are_refused() {
             "at most 1000000 trials",
         ),
         (
+            &["reproduce", "tables", "--trials", "1000000000000"],
+            "at most 100000 trials",
+        ),
+        (
+            &["reproduce", "start", "--trials", "1000000000000"],
+            "at most 100000 trials",
+        ),
+        (
+            &[
+                "reproduce",
+                "fig2",
+                "--out",
+                out,
+                "--trials",
+                "100000000000",
+            ],
+            "at most 100000 trials",
+        ),
+        (
+            &["reproduce", "angle-model", "--fields", "1000000000000"],
+            "at most 100000 fields",
+        ),
+        (
+            &[
+                "reproduce",
+                "thermal-diagnosis",
+                "--frames",
+                "1000000000000",
+            ],
+            "at most 10000 frames",
+        ),
+        (
+            &["diagnose", zo, "--camera", zc, "--threads", "1000000000"],
+            "at most 1024 threads",
+        ),
+        (
             &["montecarlo", "--frames", "1000000000000", "--trials", "1"],
             "at most 1000 frames",
         ),
@@ -1446,7 +1482,7 @@ fn huge_counts_are_refused() {
                 "--alpha-deg",
                 "0:10:0.0001",
                 "--temp-c",
-                "0:99999:1",
+                "-200:300:0.01",
             ],
             "at most 1000000",
         ),
@@ -1458,7 +1494,7 @@ fn huge_counts_are_refused() {
                 "--alpha-deg",
                 "0:10:0.0001",
                 "--temp-c",
-                "0:99999:1",
+                "-200:300:0.01",
             ],
             "at most 1000000",
         ),

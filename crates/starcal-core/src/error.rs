@@ -143,6 +143,23 @@ impl fmt::Display for Error {
 #[cfg(feature = "std")]
 impl std::error::Error for Error {}
 
+/// Longest input text an error message quotes, bytes.
+pub const QUOTE_MAX: usize = 60;
+
+/// `s` as an error message quotes it: whole up to [`QUOTE_MAX`] bytes, else its start and its
+/// length (a 10 MB field or a header of two million columns is not echoed whole).
+#[cfg(feature = "alloc")]
+pub fn short(s: &str) -> String {
+    if s.len() <= QUOTE_MAX {
+        return String::from(s);
+    }
+    let mut end = QUOTE_MAX;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    alloc::format!("{}... ({} bytes)", &s[..end], s.len())
+}
+
 /// A number as error messages quote it: plain from 10^-4 to 10^7, in exponent form outside
 /// (`1e300` and `1e-160`, not three hundred digits).
 #[cfg(feature = "alloc")]

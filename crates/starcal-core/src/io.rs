@@ -245,21 +245,7 @@ impl Observations {
 
 const REQUIRED: [&str; 5] = ["frame", "x_px", "y_px", "ra_deg", "dec_deg"];
 
-/// Longest input text an error message quotes, bytes.
-const QUOTE_MAX: usize = 60;
-
-/// `s` as an error message quotes it: whole up to [`QUOTE_MAX`] bytes, else its start and its
-/// length (a 10 MB field or a header of two million columns is not echoed whole).
-fn short(s: &str) -> String {
-    if s.len() <= QUOTE_MAX {
-        return s.to_string();
-    }
-    let mut end = QUOTE_MAX;
-    while !s.is_char_boundary(end) {
-        end -= 1;
-    }
-    format!("{}... ({} bytes)", &s[..end], s.len())
-}
+use crate::error::short;
 
 /// Reads an OBS.csv file.
 pub fn read_obs(path: &std::path::Path) -> Result<Observations, Error> {
@@ -508,7 +494,6 @@ fn check_duplicates(obs: &Observations, name: &str) -> Result<(), Error> {
     Ok(())
 }
 
-/// Shortest readable form of a number for messages (no 300-digit expansions).
 /// A parsed camera file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraFile {
@@ -1473,14 +1458,24 @@ pub fn camera_to_toml(camera: &Camera, noise_px: Option<f64>) -> String {
 
 /// The camera file text `original` with the values of `camera` (every parameter its model
 /// has, `fy_px` for non-square pixels) and the top-level keys of `set` (`(key, TOML value)`,
-/// such as `noise_px`) written in: a key the file has keeps its line, its place and its
-/// comment, with the new value; a key it lacks is added at the end of the top-level keys.
-/// Everything else (comments, `name`, `focal_mm`, `pixel_pitch_um`, `t_ref_c`, `free`, the
+/// such as `noise_px`) written in: a key the file has keeps its place, its spelling (quoted or
+/// bare) and its comment, with the new value; a key it lacks is added after the last top-level
+/// key. Everything else (comments, `name`, `focal_mm`, `pixel_pitch_um`, `t_ref_c`, `free`, the
 /// site, the `[effects]` tables) stays as it was, so reading the result gives the file's camera
 /// with the new values, and read -> write -> read gives the same camera.
+///
+/// The edit is made on the TOML document itself (`toml_edit`), so any spelling TOML allows is
+/// kept. The result is read back and compared with `camera`; should that ever fail (a file
+/// that does not parse as TOML, a key that is not a plain value), the camera is written afresh
+/// rather than left unreadable or wrong, with a comment that says so.
 pub fn update_camera_text(original: &str, camera: &Camera, set: &[(&str, String)]) -> String {
     let mut values: Vec<(String, String)> = Vec::new();
-    if camera.model.name() != "radial3" || original.lines().any(|l| starts_key(l, "model")) {
+    let has = |key: &str| {
+        original
+            .parse::<toml::Table>()
+            .is_ok_and(|t| t.contains_key(key))
+    };
+    if camera.model.name() != "radial3" || has("model") {
         values.push(("model".into(), format!("\"{}\"", camera.model.name())));
     }
     for p in Param::ALL {
@@ -1488,46 +1483,15 @@ pub fn update_camera_text(original: &str, camera: &Camera, set: &[(&str, String)
             values.push((p.name().into(), format!("{:e}", camera.get(p))));
         }
     }
-    if camera.temp_c != 0.0 || original.lines().any(|l| starts_key(l, "t_ref_c")) {
+    if camera.temp_c != 0.0 || has("t_ref_c") {
         values.push(("t_ref_c".into(), format!("{:?}", camera.temp_c)));
     }
     for (k, v) in set {
         values.push(((*k).into(), v.clone()));
     }
-    let mut lines: Vec<String> = original.lines().map(String::from).collect();
-    // the top-level keys end at the first table header
-    let top_end = lines
-        .iter()
-        .position(|l| l.trim_start().starts_with('['))
-        .unwrap_or(lines.len());
-    let mut added = Vec::new();
-    for (k, v) in &values {
-        match lines[..top_end].iter().position(|l| starts_key(l, k)) {
-            Some(i) => {
-                let l = &lines[i];
-                let indent = &l[..l.len() - l.trim_start().len()];
-                // a trailing comment after the value (values here hold no '#')
-                let comment = l.find('#').map_or("", |c| &l[c..]);
-                let sep = if comment.is_empty() { "" } else { "  " };
-                lines[i] = format!("{indent}{k} = {v}{sep}{comment}");
-            }
-            None => added.push(format!("{k} = {v}")),
-        }
-    }
-    // new keys after the last top-level line that is not blank
-    let at = lines[..top_end]
-        .iter()
-        .rposition(|l| !l.trim().is_empty())
-        .map_or(0, |i| i + 1);
-    for (j, a) in added.into_iter().enumerate() {
-        lines.insert(at + j, a);
-    }
-    let mut out = lines.join("\n");
-    out.push('\n');
-    // the edit is line by line: a file that spells its keys in another TOML form (quoted or
-    // dotted keys, inline tables) is written afresh rather than left unreadable or wrong
-    match parse_camera(&out, "") {
-        Ok(f) if same_camera(&f.camera, camera) => out,
+    let edited = edit_top_level(original, &values);
+    match edited {
+        Some(out) if parse_camera(&out, "").is_ok_and(|f| same_camera(&f.camera, camera)) => out,
         _ => {
             let noise = set
                 .iter()
@@ -1546,10 +1510,37 @@ pub fn update_camera_text(original: &str, camera: &Camera, set: &[(&str, String)
     }
 }
 
+/// `text` with the top-level keys `values` (`(key, TOML value text)`) set: an existing plain
+/// value is replaced in place with its decor (the spaces and the comment around it) kept; a
+/// missing key is appended to the top-level table. `None` when `text` is not TOML, a value is
+/// not a TOML value, or a key names something other than a plain value (a table).
+fn edit_top_level(text: &str, values: &[(String, String)]) -> Option<String> {
+    let mut doc = text.parse::<toml_edit::DocumentMut>().ok()?;
+    let root = doc.as_table_mut();
+    for (k, v) in values {
+        let mut value = v.parse::<toml_edit::Value>().ok()?;
+        match root.get_mut(k) {
+            Some(item) => {
+                let old = item.as_value()?;
+                *value.decor_mut() = old.decor().clone();
+                *item = toml_edit::Item::Value(value);
+            }
+            None => {
+                root.insert(k, toml_edit::Item::Value(value));
+            }
+        }
+    }
+    let mut out = doc.to_string();
+    if !out.ends_with('\n') {
+        out.push('\n');
+    }
+    Some(out)
+}
+
 /// Whether two cameras are the same camera: the model, detector, reference temperature and
 /// every parameter the model has (`fy_px` only for non-square pixels; a square-pixel camera's
 /// unused `fy` slot does not count).
-fn same_camera(a: &Camera, b: &Camera) -> bool {
+pub fn same_camera(a: &Camera, b: &Camera) -> bool {
     a.model == b.model
         && a.width == b.width
         && a.height == b.height
@@ -1559,13 +1550,6 @@ fn same_camera(a: &Camera, b: &Camera) -> bool {
             .into_iter()
             .filter(|p| a.has_param(*p) && (*p != Param::Fy || !a.square_pixels))
             .all(|p| a.get(p) == b.get(p))
-}
-
-/// Whether the TOML line `l` sets `key` (`key = ...`).
-fn starts_key(l: &str, key: &str) -> bool {
-    l.trim_start()
-        .strip_prefix(key)
-        .is_some_and(|r| r.trim_start().starts_with('='))
 }
 
 /// A diagnosis dataset as OBS.csv text (all optional columns that any frame has).
@@ -1674,7 +1658,7 @@ mod tests {
         assert_eq!(h.camera.get(Param::X0), 513.25);
         assert_eq!(h.camera.temp_c, -40.0);
         assert_eq!(h.noise_px, Some(0.07));
-        assert!(text.contains("x0_px = 5.1325e2  # from the lab"), "{text}");
+        assert!(text.contains("x0_px = 5.1325e2   # from the lab"), "{text}");
         // effects tables after the top-level keys stay where they are
         let with = format!("{original}\n[effects]\nx0_px = 512\ny0_px = 512\nf_px = 2886.5\n\n[effects.detector_tilt]\ntau_x = 0.001\ntau_y = 0\n");
         let k = parse_camera(
@@ -1687,23 +1671,35 @@ mod tests {
     }
 
     #[test]
-    fn a_camera_file_in_another_toml_spelling_is_written_afresh() {
-        let original =
-            "width = 1024\nheight = 1024\n\"f_px\" = 2886.5\nx0_px = 512\ny0_px = 512\nk1 = 1e-9\n";
+    fn a_camera_file_in_another_toml_spelling_is_edited_in_place() {
+        let original = "# head 3\nwidth = 1024\nheight = 1024\n\"f_px\" = 2886.5 # lab\nx0_px = 512\ny0_px = 512\nk1 = 1e-9\n\n[site]\nlat_deg = 40.0\nlon_deg = 116.3\n";
         let f = parse_camera(original, "c.toml").unwrap();
         let mut c = f.camera;
         c.set(Param::F, 2890.0);
         let text = update_camera_text(original, &c, &[("noise_px", "0.07".into())]);
         let g = parse_camera(&text, "c.toml").unwrap();
         assert!(same_camera(&g.camera, &c), "{text}");
-        assert_eq!(g.noise_px, Some(0.07));
-        assert!(text.starts_with("# written afresh"), "{text}");
-        // the ordinary spelling is edited in place
-        let plain = original.replace("\"f_px\"", "f_px");
-        let t = update_camera_text(&plain, &c, &[]);
+        assert_eq!((g.noise_px, g.site_deg), (Some(0.07), f.site_deg));
         assert!(
-            !t.starts_with("# written afresh") && t.contains("f_px = 2.89e3"),
-            "{t}"
+            text.starts_with("# head 3") && text.contains("\"f_px\" = 2.89e3 # lab"),
+            "{text}"
+        );
+        // the new key goes with the top-level keys, before the tables
+        assert!(
+            text.find("noise_px").unwrap() < text.find("[site]").unwrap(),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn a_camera_text_that_is_not_toml_is_written_afresh() {
+        let c = parse_camera(EFFECTS_CAM, "c.toml").unwrap().camera;
+        let text = update_camera_text("width = = 3\n", &c, &[("noise_px", "0.07".into())]);
+        assert!(text.starts_with("# written afresh"), "{text}");
+        let g = parse_camera(&text, "c.toml").unwrap();
+        assert!(
+            same_camera(&g.camera, &c) && g.noise_px == Some(0.07),
+            "{text}"
         );
     }
 
@@ -1940,6 +1936,8 @@ mod fuzz {
     const OBS: &str = "# c\nframe,star,x_px,y_px,ra_deg,dec_deg,mag,temp_c,time_s\n0,1,100.5,200.25,10.5,20.25,5.1,-10,0\n0,2,300,400,11,21,6,-10,0\n1,3,500,600,12,22,4.5,5,60\n";
     const CAM: &str = "model = \"brown\"\nwidth = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\nk1 = 1e-9\nnoise_px = 0.05\nfree = [\"f_px\", \"k1\"]\n";
 
+    const CAM_RICH: &str = "# head 2, lab values\nname = \"head 2\"  # the flight spare\nmodel = \"brown\"\n\"width\" = 1024\nheight = 1024\nfocal_mm = 43.3\npixel_pitch_um = 15\nf_px = 2886.5 # fitted\nx0_px = 512\ny0_px = 512\nk1 = 1e-9\np1 = 1e-7\nt_ref_c = -40\nfree = [\"f_px\", \"k1\"]\n\n[site]\nlat_deg = 40.0\nlon_deg = 116.3\n\n[effects]\nx0_px = 512\ny0_px = 512\nf_px = 2886.5\n\n[effects.detector_tilt]\ntau_x = 0.001 # 1-sigma 1e-4\ntau_y = 0\n";
+
     fn mutate(base: &[u8], edits: &[(usize, u8)], cut: usize) -> Vec<u8> {
         let mut v = base.to_vec();
         for &(i, b) in edits {
@@ -1983,6 +1981,35 @@ mod fuzz {
             if let Ok(t) = std::str::from_utf8(&b) {
                 if let Err(e) = parse_camera(t, "fuzz") { prop_assert!(named(&e), "{e:?}"); }
             }
+        }
+
+        /// The camera writer: any camera text that reads, written with new values, reads back
+        /// as the new camera with everything else as it was, in place (never afresh); written
+        /// with its own camera it reads back the same.
+        #[test]
+        fn camera_write_round_trip(edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..6), cut in 0usize..600, scale in -1e-4..1e-4f64) {
+            let b = mutate(CAM_RICH.as_bytes(), &edits, cut);
+            let Ok(text) = std::str::from_utf8(&b) else { return Ok(()) };
+            let Ok(f) = parse_camera(text, "fuzz") else { return Ok(()) };
+            let same = parse_camera(&update_camera_text(text, &f.camera, &[]), "fuzz");
+            prop_assert_eq!(same.as_ref().ok(), Some(&f), "{}", text);
+            let mut c = f.camera;
+            for p in Param::ALL.into_iter().filter(|p| f.camera.has_param(*p)) {
+                c.set(p, c.get(p) * (1.0 + scale));
+            }
+            if parse_camera(&camera_to_toml(&c, None), "").is_err() {
+                return Ok(());
+            }
+            let out = update_camera_text(text, &c, &[("noise_px", "0.07".into())]);
+            prop_assert!(!out.starts_with("# written afresh"), "{}", out);
+            let g = parse_camera(&out, "fuzz");
+            prop_assert!(g.as_ref().is_ok_and(|g| same_camera(&g.camera, &c)), "{:?}\n{}", g, out);
+            let g = g.unwrap();
+            prop_assert_eq!(g.noise_px, Some(0.07));
+            prop_assert_eq!(
+                (&g.free, g.site_deg, &g.effects, g.pixel_pitch_um, g.t_ref_c, &g.unknown_keys),
+                (&f.free, f.site_deg, &f.effects, f.pixel_pitch_um, f.t_ref_c, &f.unknown_keys)
+            );
         }
 
         /// The model inverses: any finite parameters and pixel give a value or an error, and a

@@ -1,0 +1,515 @@
+//! The command-line options that need no file, checked before any file is read: every count
+//! against its stated upper limit, every number against its plausible range
+//! ([`starcal_core::ranges`]), every name (parameters, effects, models, hold-out kinds) against
+//! what starcal knows. [`command`] runs them all for a parsed command line; [`crate::run`] calls
+//! it first, and the commands take their typed values from the same converters ([`params`],
+//! [`effects`], [`hold_out`]), so an option is read one way only. The fuzz target
+//! `fuzz/fuzz_targets/options.rs` feeds it arbitrary command lines.
+//!
+//! The library functions behind the commands keep their own checks too (Python calls them
+//! without this layer); the limits here are the same constants or tighter.
+
+use crate::args::{BlindCmd, Command, LensCmd, Reproduce, ScenarioCmd};
+use crate::diag::arg_err;
+use starcal_core::diagnose::{self, Effect};
+use starcal_core::error::{num_text, short};
+use starcal_core::{calib, io, ranges, Error, Param};
+
+/// Most worker threads an option may ask for.
+pub const MAX_THREADS: usize = 1024;
+
+/// Most seeded trials (or random fields) of one reproduction.
+pub const MAX_REPRO_TRIALS: usize = 100_000;
+
+/// Most frames of `reproduce thermal-diagnosis`.
+pub const MAX_REPRO_FRAMES: usize = 10_000;
+
+/// Most diagnosis folds.
+pub const MAX_FOLDS: usize = 1000;
+
+/// Largest frame stride of the GEO scenario (its 2881 frames then give one).
+pub const MAX_STRIDE: usize = 10_000;
+
+/// Observation epochs, Julian years, that the catalog's linear proper motion still describes.
+pub const EPOCH_YR: (f64, f64) = (1000.0, 3000.0);
+
+/// `v` of option `flag` within `lo..=hi` (`what` it counts, for the message).
+fn count(flag: &str, v: usize, lo: usize, hi: usize, what: &str) -> Result<(), Error> {
+    if v > hi {
+        return Err(arg_err(
+            flag,
+            format!("{v}: at most {hi} {what}").trim_end().into(),
+        ));
+    }
+    if v < lo {
+        return Err(arg_err(
+            flag,
+            format!("{v}: at least {lo} {what}").trim_end().into(),
+        ));
+    }
+    Ok(())
+}
+
+/// A worker-thread count (0: all cores).
+pub fn threads(v: usize) -> Result<(), Error> {
+    count("--threads", v, 0, MAX_THREADS, "threads")
+}
+
+/// A finite number of option `flag` within `lo..=hi` (`unit` for the message).
+fn number(flag: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Error> {
+    if !(v.is_finite() && v >= lo && v <= hi) {
+        return Err(arg_err(
+            flag,
+            format!(
+                "{} must be finite, in [{}, {}]{unit}",
+                num_text(v),
+                num_text(lo),
+                num_text(hi)
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A simulated centroid noise, pixels: 0 (noise-free) up to the plausible maximum.
+fn sim_noise(v: f64) -> Result<(), Error> {
+    number("--noise-px", v, 0.0, ranges::NOISE_PX.1, " px")
+}
+
+/// A trusted (diagnosed) centroid noise, pixels: within the plausible range, not 0.
+pub fn trusted_noise(v: f64) -> Result<(), Error> {
+    match ranges::problem("noise_px", v) {
+        Some(what) => Err(arg_err("--noise-px", format!("{} is {what}", num_text(v)))),
+        None => Ok(()),
+    }
+}
+
+/// The parameters named in `names` (option `flag`), by [`io::param_from_name`] (`f_px` or `f`).
+pub fn params(flag: &str, names: &[String]) -> Result<Vec<Param>, Error> {
+    names
+        .iter()
+        .map(|n| {
+            io::param_from_name(n.trim()).ok_or_else(|| {
+                arg_err(
+                    flag,
+                    format!(
+                        "'{}' is not a camera parameter (known: {})",
+                        short(n),
+                        Param::ALL.map(Param::name).join(", ")
+                    ),
+                )
+            })
+        })
+        .collect()
+}
+
+/// The effects of the diagnosis's library named in `names` (`--effects`).
+pub fn effects(names: &[String]) -> Result<Vec<Effect>, Error> {
+    names
+        .iter()
+        .map(|n| {
+            Effect::from_name(n.trim()).ok_or_else(|| {
+                arg_err(
+                    "--effects",
+                    format!(
+                        "unknown effect '{}' (known: {})",
+                        short(n),
+                        Effect::ALL.map(Effect::name).join(", ")
+                    ),
+                )
+            })
+        })
+        .collect()
+}
+
+/// The hold-out of `--cross-validate` (`frames` or `stars`).
+pub fn hold_out(v: &str) -> Result<calib::HoldOut, Error> {
+    calib::HoldOut::from_name(v.trim()).ok_or_else(|| {
+        arg_err(
+            "--cross-validate",
+            format!("'{}' is not frames or stars", short(v)),
+        )
+    })
+}
+
+/// Field angles (degrees) and temperatures (°C) of a trace grid: each plausible, the grid
+/// within [`crate::MAX_TRACE_POINTS`].
+fn trace_grid(alpha_deg: &str, temp_c: &str) -> Result<(), Error> {
+    let alphas = crate::parse_range(alpha_deg, "--alpha-deg")?;
+    let temps = crate::parse_range(temp_c, "--temp-c")?;
+    if let Some(a) = alphas.iter().find(|a| !(a.abs() < 90.0)) {
+        return Err(arg_err(
+            "--alpha-deg",
+            format!("{}: a field angle lies in (-90, 90) deg", num_text(*a)),
+        ));
+    }
+    if let Some(t) = temps
+        .iter()
+        .find(|t| ranges::problem("temp_c", **t).is_some())
+    {
+        return Err(arg_err(
+            "--temp-c",
+            format!(
+                "{} is {}",
+                num_text(*t),
+                ranges::problem("temp_c", *t).unwrap_or("not plausible")
+            ),
+        ));
+    }
+    crate::check_trace_grid(&alphas, &temps)
+}
+
+/// The diagnosis's cross-validation folds: 2 to [`MAX_FOLDS`].
+pub fn folds(v: usize) -> Result<(), Error> {
+    count("--folds", v, 2, MAX_FOLDS, "folds")
+}
+
+/// A family-wise significance level, in (0, 1).
+pub fn alpha(v: f64) -> Result<(), Error> {
+    if !(v > 0.0 && v < 1.0) {
+        return Err(arg_err(
+            "--alpha",
+            format!("{} must lie in (0, 1)", num_text(v)),
+        ));
+    }
+    Ok(())
+}
+
+/// Bootstrap resamples of a diagnosis's stability: 0 (not measured) to the core's maximum.
+pub fn stability(v: usize) -> Result<(), Error> {
+    count(
+        "--stability",
+        v,
+        0,
+        diagnose::select::MAX_RESAMPLES,
+        "resamples",
+    )
+}
+
+/// Checks every option of `cmd` that needs no file.
+pub fn command(cmd: &Command) -> Result<(), Error> {
+    match cmd {
+        Command::Diagnose {
+            noise_px,
+            free,
+            effects: e,
+            folds: f,
+            alpha: a,
+            threads: t,
+            stability: st,
+            ..
+        } => {
+            if let Some(n) = noise_px {
+                trusted_noise(*n)?;
+            }
+            params("--free", free)?;
+            effects(e)?;
+            folds(*f)?;
+            alpha(*a)?;
+            threads(*t)?;
+            stability(*st)
+        }
+        Command::Montecarlo {
+            noise_px,
+            stars,
+            temps,
+            models,
+            frames,
+            trials,
+            thermal_ppm_per_c,
+            threads: t,
+            ..
+        } => {
+            for n in noise_px {
+                sim_noise(*n)?;
+            }
+            for s in stars {
+                count(
+                    "--stars",
+                    *s,
+                    3,
+                    crate::montecarlo::MAX_STARS_PER_FRAME,
+                    "stars per frame",
+                )?;
+            }
+            crate::montecarlo::parse_temps(temps)?;
+            crate::montecarlo::parse_models(models)?;
+            count(
+                "--frames",
+                *frames,
+                1,
+                crate::montecarlo::MAX_FRAMES_PER_TRIAL,
+                "frames per trial",
+            )?;
+            let cells = noise_px
+                .len()
+                .saturating_mul(stars.len())
+                .saturating_mul(temps.len())
+                .saturating_mul(models.len());
+            if cells == 0 {
+                return Err(arg_err(
+                    "--noise-px, --stars, --temps, --models",
+                    String::from("a campaign needs at least one value of each"),
+                ));
+            }
+            let all = cells.saturating_mul(*trials);
+            if *trials == 0 || all > crate::montecarlo::MAX_TRIALS {
+                return Err(arg_err(
+                    "--trials",
+                    format!(
+                        "{cells} cells x {trials} trials: at least 1 and at most {} trials in all",
+                        crate::montecarlo::MAX_TRIALS
+                    ),
+                ));
+            }
+            number(
+                "--thermal-ppm-per-c",
+                *thermal_ppm_per_c,
+                -1e4,
+                1e4,
+                " ppm/C",
+            )?;
+            threads(*t)
+        }
+        Command::Blind { what } => match what {
+            BlindCmd::Generate { .. } | BlindCmd::Score { .. } => Ok(()),
+            BlindCmd::Run {
+                threads: t,
+                stability: st,
+                ..
+            } => {
+                threads(*t)?;
+                stability(*st)
+            }
+        },
+        Command::Calibrate {
+            fix,
+            free,
+            cross_validate,
+            effects: e,
+            ..
+        } => {
+            params("--fix", fix)?;
+            params("--free", free)?;
+            if let Some(v) = cross_validate {
+                hold_out(v)?;
+            }
+            effects(e).map(|_| ())
+        }
+        Command::Attitude { .. } => Ok(()),
+        Command::Simulate {
+            frames,
+            stars,
+            mag_limit,
+            noise_px,
+            epoch,
+            ..
+        } => {
+            starcal_core::sim::check_counts(*frames, *stars)
+                .map_err(|e| arg_err("--frames, --stars", e.to_string()))?;
+            count(
+                "--frames",
+                *frames,
+                1,
+                starcal_core::sim::MAX_FRAMES,
+                "frames",
+            )?;
+            count(
+                "--stars",
+                *stars,
+                3,
+                starcal_core::sim::MAX_STARS_TOTAL,
+                "stars per frame",
+            )?;
+            number("--mag-limit", *mag_limit, ranges::MAG.0, ranges::MAG.1, "")?;
+            number("--epoch", *epoch, EPOCH_YR.0, EPOCH_YR.1, " (Julian years)")?;
+            match noise_px {
+                Some(n) => sim_noise(*n),
+                None => Ok(()),
+            }
+        }
+        Command::Lens {
+            what: LensCmd::Trace {
+                alpha_deg, temp_c, ..
+            },
+        }
+        | Command::FitAngleModel {
+            alpha_deg, temp_c, ..
+        } => trace_grid(alpha_deg, temp_c),
+        Command::Ekf {
+            q_frac, max_stars, ..
+        } => {
+            number("--q-frac", *q_frac, 0.0, 1e6, "")?;
+            match max_stars {
+                Some(k) => count("--max-stars", *k, 2, usize::MAX, "stars (one pair) a frame"),
+                None => Ok(()),
+            }
+        }
+        Command::Scenario {
+            what:
+                ScenarioCmd::Geo {
+                    stars,
+                    noise_px,
+                    stride,
+                    ..
+                },
+        } => geo(*stars, *noise_px, *stride),
+        Command::Reproduce { what } => match what {
+            Reproduce::Zy3 { .. } => Ok(()),
+            Reproduce::Tables { trials, .. } | Reproduce::Start { trials, .. } => {
+                count("--trials", *trials, 1, MAX_REPRO_TRIALS, "trials")
+            }
+            Reproduce::AngleModel { fields, .. } => {
+                count("--fields", *fields, 1, MAX_REPRO_TRIALS, "fields")
+            }
+            Reproduce::Geo {
+                stars,
+                noise_px,
+                stride,
+                q_frac,
+                ..
+            } => {
+                geo(*stars, *noise_px, *stride)?;
+                number("--q-frac", *q_frac, 0.0, 1e6, "")
+            }
+            Reproduce::ThermalDiagnosis {
+                frames, noise_px, ..
+            } => {
+                count("--frames", *frames, 2, MAX_REPRO_FRAMES, "frames")?;
+                sim_noise(*noise_px)
+            }
+            Reproduce::Fig2 { trials, step, .. } => {
+                count("--trials", *trials, 1, MAX_REPRO_TRIALS, "trials")?;
+                number("--step", *step, 1e-4, 1.0, " px")?;
+                let levels = (1.0 / step).floor() + 1.0;
+                if levels * (*trials as f64) > 1e7 {
+                    return Err(arg_err(
+                        "--trials, --step",
+                        format!(
+                            "{trials} trials x {levels} noise levels: at most 1e7 calibrations"
+                        ),
+                    ));
+                }
+                Ok(())
+            }
+        },
+    }
+}
+
+/// The options of the GEO scenario (seed 000 sec. 5): 2..=1000 stars a frame, a simulated
+/// noise, a stride of at least one frame.
+fn geo(stars: usize, noise_px: f64, stride: usize) -> Result<(), Error> {
+    count("--stars", stars, 2, 1000, "stars a frame")?;
+    sim_noise(noise_px)?;
+    count("--stride", stride, 1, MAX_STRIDE, "")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::args::Cli;
+    use clap::Parser;
+
+    fn checked(line: &str) -> Result<(), String> {
+        let cli = Cli::try_parse_from(line.split_whitespace()).map_err(|e| e.to_string())?;
+        command(&cli.command).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn counts_and_numbers_outside_their_limits_are_refused_naming_the_option() {
+        for (line, flag) in [
+            (
+                "starcal reproduce tables --trials 1000000000000",
+                "--trials",
+            ),
+            ("starcal reproduce start --trials 0", "--trials"),
+            (
+                "starcal reproduce angle-model --fields 1000000000000",
+                "--fields",
+            ),
+            (
+                "starcal reproduce thermal-diagnosis --frames 1000000000000",
+                "--frames",
+            ),
+            (
+                "starcal reproduce fig2 --out d --trials 100000 --step 0.001",
+                "--trials, --step",
+            ),
+            ("starcal reproduce fig2 --out d --step 0", "--step"),
+            ("starcal reproduce geo --stride 0", "--stride"),
+            ("starcal scenario geo --out d --stride 0", "--stride"),
+            ("starcal scenario geo --out d --noise-px nan", "--noise-px"),
+            ("starcal diagnose o --camera c --folds 1", "--folds"),
+            (
+                "starcal diagnose o --camera c --threads 1000000000",
+                "--threads",
+            ),
+            (
+                "starcal diagnose o --camera c --noise-px 1e-160",
+                "--noise-px",
+            ),
+            ("starcal diagnose o --camera c --alpha 1", "--alpha"),
+            ("starcal diagnose o --camera c --free f_px,zz", "--free"),
+            ("starcal montecarlo --trials 0", "--trials"),
+            ("starcal montecarlo --stars 2", "--stars"),
+            ("starcal montecarlo --temps 0:1e9", "--temps"),
+            (
+                "starcal montecarlo --thermal-ppm-per-c inf",
+                "--thermal-ppm-per-c",
+            ),
+            ("starcal montecarlo --threads 100000", "--threads"),
+            ("starcal simulate --camera c --out o --frames 0", "--frames"),
+            ("starcal simulate --camera c --out o --epoch 1e9", "--epoch"),
+            (
+                "starcal simulate --camera c --out o --mag-limit nan",
+                "--mag-limit",
+            ),
+            ("starcal calibrate o --camera c --fix k9", "--fix"),
+            (
+                "starcal calibrate o --camera c --cross-validate pixels",
+                "--cross-validate",
+            ),
+            ("starcal calibrate o --camera c --effects none", "--effects"),
+            ("starcal lens trace p --alpha-deg 95", "--alpha-deg"),
+            ("starcal lens trace p --temp-c 1e4", "--temp-c"),
+            ("starcal lens trace p --temp-c 0,temp--json", "--temp-c"),
+            (
+                "starcal fit-angle-model p --alpha-deg 0:10:0.0001 --temp-c -200:300:0.01",
+                "--alpha-deg, --temp-c",
+            ),
+            ("starcal ekf o --camera c --q-frac -1", "--q-frac"),
+            ("starcal ekf o --camera c --max-stars 1", "--max-stars"),
+        ] {
+            let e = checked(line).expect_err(line);
+            assert!(
+                e.contains(&format!("field '{flag}'")) || e.contains(flag),
+                "{line}: {e}"
+            );
+            assert!(e.len() < 400, "{line}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_defaults_and_the_readme_lines_pass() {
+        for line in [
+            "starcal diagnose o --camera c",
+            "starcal montecarlo",
+            "starcal montecarlo --noise-px 0.02,0.05 --stars 10,18 --temps -20:20 --trials 50",
+            "starcal simulate --camera c --out o --frames 40",
+            "starcal calibrate o --camera c --fix k3,f --free a4,a5,a6 --cross-validate stars",
+            "starcal lens trace p --temp-c -50:0:10",
+            "starcal fit-angle-model p",
+            "starcal ekf o --camera c --max-stars 8",
+            "starcal scenario geo --out d",
+            "starcal reproduce tables",
+            "starcal reproduce start",
+            "starcal reproduce angle-model",
+            "starcal reproduce geo",
+            "starcal reproduce thermal-diagnosis",
+            "starcal reproduce fig2 --out d",
+            "starcal blind run d",
+        ] {
+            assert_eq!(checked(line), Ok(()), "{line}");
+        }
+    }
+}
