@@ -347,6 +347,9 @@ pub enum ScenarioCmd {
         /// Random seed.
         #[arg(long, allow_negative_numbers = true, default_value_t = 2000)]
         seed: u64,
+        /// Write into a folder that is not empty and was not written by starcal.
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -357,6 +360,9 @@ pub enum BlindCmd {
     Generate {
         /// Output directory.
         dir: PathBuf,
+        /// Write into a folder that is not empty and was not written by starcal.
+        #[arg(long)]
+        force: bool,
     },
     /// Diagnose every dataset of DIR without reading the key (writes DIR/NAME/diagnosis.json).
     Run {
@@ -455,6 +461,9 @@ pub enum Reproduce {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Write into a folder that is not empty and was not written by starcal.
+        #[arg(long)]
+        force: bool,
     },
     /// The diagnosis on the ray-traced thermal lens (as "real") against the conventional model
     /// fitted at 0 °C without temperature (as "sim").
@@ -478,6 +487,9 @@ pub enum Reproduce {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Write into a folder that is not empty and was not written by starcal.
+        #[arg(long)]
+        force: bool,
     },
     /// Fig. 2: noise sweep 0..1 px with the Cramér-Rao bound, CSV (and PNG).
     Fig2 {
@@ -493,5 +505,8 @@ pub enum Reproduce {
         /// Random seed.
         #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
         seed: u64,
+        /// Write into a folder that is not empty and was not written by starcal.
+        #[arg(long)]
+        force: bool,
     },
 }

@@ -36,7 +36,7 @@ use starcal_core::io::{self, CameraFile, Observations};
 use starcal_core::sim::{random_frame, Rng, SimOptions};
 use starcal_core::{math, Camera, Error, Model, Param, Quaternion, ARCSEC_PER_RAD};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<(), Error> {
@@ -110,7 +110,10 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             Ok(())
         }
         Command::Blind { what } => match what {
-            args::BlindCmd::Generate { dir } => diag::blind_generate(&dir),
+            args::BlindCmd::Generate { dir, force } => {
+                claim_folder(&dir, "DIR", &[], force)?;
+                diag::blind_generate(&dir)
+            }
             args::BlindCmd::Run {
                 dir,
                 threads,
@@ -508,9 +511,16 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     noise_px,
                     stride,
                     seed,
+                    force,
                 },
         } => {
             let l = load_lens_arg(lens.as_deref())?;
+            claim_folder(
+                &out,
+                "--out",
+                &lens.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+                force,
+            )?;
             let o = repro000::GeoOptions {
                 stars,
                 noise_px,
@@ -536,14 +546,21 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 seed,
                 out,
                 json,
-            } => repro000::thermal_diagnosis(
-                lens.as_deref(),
-                frames,
-                noise_px,
-                seed,
-                out.as_deref(),
-                json,
-            ),
+                force,
+            } => {
+                if let Some(dir) = &out {
+                    let inputs: Vec<&Path> = lens.iter().map(PathBuf::as_path).collect();
+                    claim_folder(dir, "--out", &inputs, force)?;
+                }
+                repro000::thermal_diagnosis(
+                    lens.as_deref(),
+                    frames,
+                    noise_px,
+                    seed,
+                    out.as_deref(),
+                    json,
+                )
+            }
             Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
             Reproduce::Start { trials, seed, json } => repro::start(trials, seed, json),
             Reproduce::Geo {
@@ -554,8 +571,11 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 stride,
                 q_frac,
                 json,
+                force,
             } => {
                 let l = load_lens_arg(lens.as_deref())?;
+                let inputs: Vec<&Path> = lens.iter().map(PathBuf::as_path).collect();
+                claim_folder(&out, "--out", &inputs, force)?;
                 let o = repro000::GeoOptions {
                     stars,
                     noise_px,
@@ -578,7 +598,11 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 trials,
                 step,
                 seed,
-            } => repro::fig2(&out, trials, step, seed),
+                force,
+            } => {
+                claim_folder(&out, "--out", &[], force)?;
+                repro::fig2(&out, trials, step, seed)
+            }
         },
     }
 }
@@ -1069,6 +1093,47 @@ pub fn check_output(out: &Path, inputs: &[&Path]) -> Result<(), Error> {
         }
     }
     Ok(())
+}
+
+/// The marker file of a folder starcal writes its outputs into.
+pub const OUTPUT_MARKER: &str = ".starcal-output";
+
+/// Claims the output folder `dir` of option `flag` before a command writes into it: refused
+/// when it holds one of the command's `inputs` (no command writes beside, and so perhaps onto,
+/// a file it reads), and when it exists with files in it but is not a folder starcal wrote
+/// before (no [`OUTPUT_MARKER`] in it) unless `force`; a rerun into its own output folder
+/// replaces its files. The folder is created and marked.
+pub fn claim_folder(dir: &Path, flag: &str, inputs: &[&Path], force: bool) -> Result<(), Error> {
+    let err = |message: String| Error::Input {
+        file: dir.display().to_string(),
+        line: 0,
+        field: flag.to_string(),
+        message,
+    };
+    if let Ok(d) = std::fs::canonicalize(dir) {
+        for i in inputs {
+            let parent = std::fs::canonicalize(i)
+                .ok()
+                .and_then(|c| c.parent().map(Path::to_path_buf));
+            if parent.as_deref() == Some(d.as_path()) {
+                return Err(err(format!(
+                    "holds an input of this command ({}); write into another folder",
+                    i.display()
+                )));
+            }
+        }
+        let mut entries = std::fs::read_dir(&d).map_err(|e| err(format!("cannot read: {e}")))?;
+        if !force && !d.join(OUTPUT_MARKER).exists() && entries.next().is_some() {
+            return Err(err(String::from(
+                "is not empty and was not written by starcal: give --force to write into it (files of the same names are replaced), or name a new folder",
+            )));
+        }
+    }
+    create_dir(dir)?;
+    write_file(
+        &dir.join(OUTPUT_MARKER),
+        "written by starcal: a rerun may replace the files it wrote here\n",
+    )
 }
 
 /// Writes `bytes` to `path`, creating its directory; an error names the file. The bytes go to a

@@ -32,7 +32,6 @@ fn run(args: &[&str]) -> (i32, String, String) {
     )
 }
 
-/// Asserts a clean error: exit 2, no panic, stderr mentions every needle.
 /// `starcal simulate --camera truth --out out --frames F --stars S --seed SEED`, which must succeed.
 fn simulate(truth: &Path, out: &Path, frames: usize, stars: usize, seed: u64) {
     let (f, s, seed) = (frames.to_string(), stars.to_string(), seed.to_string());
@@ -52,6 +51,7 @@ fn simulate(truth: &Path, out: &Path, frames: usize, stars: usize, seed: u64) {
     assert_eq!(code, 0, "{err}");
 }
 
+/// Asserts a clean error: exit 2, no panic, stderr mentions every needle.
 fn expect_error(args: &[&str], needles: &[&str]) {
     let (code, _, err) = run(args);
     assert_eq!(code, 2, "args {args:?}: stderr {err}");
@@ -1908,4 +1908,64 @@ fn every_command_ends_cleanly_and_leaves_its_inputs_alone() {
     }
     let after: Vec<u64> = inputs.iter().map(|p| hash(p)).collect();
     assert_eq!(before, after, "an input file changed");
+}
+
+#[test]
+fn an_output_folder_is_claimed_before_anything_is_written() {
+    let base =
+        std::env::temp_dir().join(format!("starcal-cli-test-{}-folders", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let user = base.join("mine");
+    std::fs::create_dir_all(&user).unwrap();
+    std::fs::write(user.join("obs.csv"), "my own observations\n").unwrap();
+    let u = user.to_str().unwrap();
+    // a folder of the user's: refused, the file untouched
+    expect_error(
+        &["scenario", "geo", "--out", u, "--stride", "200"],
+        &["not empty and was not written by starcal", "--force"],
+    );
+    expect_error(
+        &["reproduce", "fig2", "--out", u, "--trials", "2"],
+        &["--force"],
+    );
+    expect_error(&["blind", "generate", u], &["--force"]);
+    assert_eq!(
+        std::fs::read_to_string(user.join("obs.csv")).unwrap(),
+        "my own observations\n"
+    );
+    // a folder that holds an input: refused even with --force
+    let lens = user.join("lens.toml");
+    std::fs::copy(root().join("data/lens/sxg_double_gauss_45.toml"), &lens).unwrap();
+    let l = lens.to_str().unwrap();
+    for args in [
+        &["scenario", "geo", "--out", u, "--lens", l, "--force"][..],
+        &[
+            "reproduce",
+            "thermal-diagnosis",
+            "--out",
+            u,
+            "--lens",
+            l,
+            "--force",
+            "--frames",
+            "4",
+        ],
+        &["reproduce", "geo", "--out", u, "--lens", l, "--force"],
+    ] {
+        expect_error(args, &["holds an input of this command"]);
+    }
+    // a new folder, then a rerun into it: no --force needed; --force writes into the user's
+    let fresh = base.join("geo");
+    let f = fresh.to_str().unwrap();
+    for _ in 0..2 {
+        let (code, _, err) = run(&["scenario", "geo", "--out", f, "--stride", "200"]);
+        assert_eq!(code, 0, "{err}");
+    }
+    assert!(fresh.join(".starcal-output").exists() && fresh.join("obs.csv").exists());
+    let (code, _, err) = run(&["scenario", "geo", "--out", u, "--stride", "200", "--force"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(std::fs::read_to_string(user.join("obs.csv"))
+        .unwrap()
+        .starts_with("# seed 000 GEO"));
+    let _ = std::fs::remove_dir_all(&base);
 }
