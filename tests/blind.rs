@@ -155,7 +155,7 @@ fn the_ray_traced_thermal_lens_is_diagnosed_as_a_thermal_effect() {
         starcal_cli::repro000::THERMAL_FREE.to_vec(),
     );
     let d = starcal_core::diagnose::diagnose(&cam, &data, &opts).unwrap();
-    eprintln!("{}", diag::diagnosis_text(&d));
+    eprintln!("{}", starcal::diagnosis::diagnosis_text(&d));
     assert!(d.gap.significant && d.gap.chi2_dof_real > 5.0);
     let first = d.verdict.effects[0];
     assert!(

@@ -23,6 +23,16 @@ pub enum ModelArg {
     Brown,
 }
 
+impl From<ModelArg> for starcal_core::Model {
+    fn from(m: ModelArg) -> Self {
+        match m {
+            ModelArg::Pinhole => Self::Pinhole,
+            ModelArg::Radial3 => Self::Radial3,
+            ModelArg::Brown => Self::Brown,
+        }
+    }
+}
+
 /// Attitude parameterisation for `--formulation`.
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq, Default)]
 pub enum FormulationArg {

@@ -2,21 +2,19 @@
 //! against its stated upper limit, every number against its plausible range
 //! ([`starcal_core::ranges`]), every name (parameters, effects, models, hold-out kinds) against
 //! what starcal knows. [`command`] runs them all for a parsed command line; [`crate::run`] calls
-//! it first, and the commands take their typed values from the same converters ([`params`],
-//! [`effects`], [`hold_out`]), so an option is read one way only. The fuzz target
-//! `fuzz/fuzz_targets/options.rs` feeds it arbitrary command lines.
+//! it first, and the commands take their typed values from the same converters
+//! ([`starcal::options`], shared with Python), so an option is read one way only. The fuzz
+//! target `fuzz/fuzz_targets/options.rs` feeds it arbitrary command lines.
 //!
 //! The library functions behind the commands keep their own checks too (Python calls them
 //! without this layer); the limits here are the same constants or tighter.
 
 use crate::args::{BlindCmd, Command, LensCmd, Reproduce, ScenarioCmd};
-use crate::diag::arg_err;
-use starcal_core::diagnose::{self, Effect};
-use starcal_core::error::{num_text, short};
-use starcal_core::{calib, io, ranges, Error, Param};
-
-/// Most worker threads an option may ask for.
-pub const MAX_THREADS: usize = 1024;
+use starcal::options::{
+    alpha, arg_err, count, effects, folds, hold_out, number, params, sim_noise, stability, threads,
+    trace_grid, trusted_noise, EPOCH_YR,
+};
+use starcal_core::{ranges, Error};
 
 /// Most seeded trials (or random fields) of one reproduction.
 pub const MAX_REPRO_TRIALS: usize = 100_000;
@@ -24,167 +22,8 @@ pub const MAX_REPRO_TRIALS: usize = 100_000;
 /// Most frames of `reproduce thermal-diagnosis`.
 pub const MAX_REPRO_FRAMES: usize = 10_000;
 
-/// Most diagnosis folds.
-pub const MAX_FOLDS: usize = 1000;
-
 /// Largest frame stride of the GEO scenario (its 2881 frames then give one).
 pub const MAX_STRIDE: usize = 10_000;
-
-/// Observation epochs, Julian years, that the catalog's linear proper motion still describes.
-pub const EPOCH_YR: (f64, f64) = (1000.0, 3000.0);
-
-/// `v` of option `flag` within `lo..=hi` (`what` it counts, for the message).
-fn count(flag: &str, v: usize, lo: usize, hi: usize, what: &str) -> Result<(), Error> {
-    if v > hi {
-        return Err(arg_err(
-            flag,
-            format!("{v}: at most {hi} {what}").trim_end().into(),
-        ));
-    }
-    if v < lo {
-        return Err(arg_err(
-            flag,
-            format!("{v}: at least {lo} {what}").trim_end().into(),
-        ));
-    }
-    Ok(())
-}
-
-/// A worker-thread count (0: all cores).
-pub fn threads(v: usize) -> Result<(), Error> {
-    count("--threads", v, 0, MAX_THREADS, "threads")
-}
-
-/// A finite number of option `flag` within `lo..=hi` (`unit` for the message).
-fn number(flag: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Error> {
-    if !(v.is_finite() && v >= lo && v <= hi) {
-        return Err(arg_err(
-            flag,
-            format!(
-                "{} must be finite, in [{}, {}]{unit}",
-                num_text(v),
-                num_text(lo),
-                num_text(hi)
-            ),
-        ));
-    }
-    Ok(())
-}
-
-/// A simulated centroid noise, pixels: 0 (noise-free) up to the plausible maximum.
-fn sim_noise(v: f64) -> Result<(), Error> {
-    number("--noise-px", v, 0.0, ranges::NOISE_PX.1, " px")
-}
-
-/// A trusted (diagnosed) centroid noise, pixels: within the plausible range, not 0.
-pub fn trusted_noise(v: f64) -> Result<(), Error> {
-    match ranges::problem("noise_px", v) {
-        Some(what) => Err(arg_err("--noise-px", format!("{} is {what}", num_text(v)))),
-        None => Ok(()),
-    }
-}
-
-/// The parameters named in `names` (option `flag`), by [`io::param_from_name`] (`f_px` or `f`).
-pub fn params(flag: &str, names: &[String]) -> Result<Vec<Param>, Error> {
-    names
-        .iter()
-        .map(|n| {
-            io::param_from_name(n.trim()).ok_or_else(|| {
-                arg_err(
-                    flag,
-                    format!(
-                        "'{}' is not a camera parameter (known: {})",
-                        short(n),
-                        Param::ALL.map(Param::name).join(", ")
-                    ),
-                )
-            })
-        })
-        .collect()
-}
-
-/// The effects of the diagnosis's library named in `names` (`--effects`).
-pub fn effects(names: &[String]) -> Result<Vec<Effect>, Error> {
-    names
-        .iter()
-        .map(|n| {
-            Effect::from_name(n.trim()).ok_or_else(|| {
-                arg_err(
-                    "--effects",
-                    format!(
-                        "unknown effect '{}' (known: {})",
-                        short(n),
-                        Effect::ALL.map(Effect::name).join(", ")
-                    ),
-                )
-            })
-        })
-        .collect()
-}
-
-/// The hold-out of `--cross-validate` (`frames` or `stars`).
-pub fn hold_out(v: &str) -> Result<calib::HoldOut, Error> {
-    calib::HoldOut::from_name(v.trim()).ok_or_else(|| {
-        arg_err(
-            "--cross-validate",
-            format!("'{}' is not frames or stars", short(v)),
-        )
-    })
-}
-
-/// Field angles (degrees) and temperatures (°C) of a trace grid: each plausible, the grid
-/// within [`crate::MAX_TRACE_POINTS`].
-fn trace_grid(alpha_deg: &str, temp_c: &str) -> Result<(), Error> {
-    let alphas = crate::parse_range(alpha_deg, "--alpha-deg")?;
-    let temps = crate::parse_range(temp_c, "--temp-c")?;
-    if let Some(a) = alphas.iter().find(|a| !(a.abs() < 90.0)) {
-        return Err(arg_err(
-            "--alpha-deg",
-            format!("{}: a field angle lies in (-90, 90) deg", num_text(*a)),
-        ));
-    }
-    if let Some(t) = temps
-        .iter()
-        .find(|t| ranges::problem("temp_c", **t).is_some())
-    {
-        return Err(arg_err(
-            "--temp-c",
-            format!(
-                "{} is {}",
-                num_text(*t),
-                ranges::problem("temp_c", *t).unwrap_or("not plausible")
-            ),
-        ));
-    }
-    crate::check_trace_grid(&alphas, &temps)
-}
-
-/// The diagnosis's cross-validation folds: 2 to [`MAX_FOLDS`].
-pub fn folds(v: usize) -> Result<(), Error> {
-    count("--folds", v, 2, MAX_FOLDS, "folds")
-}
-
-/// A family-wise significance level, in (0, 1).
-pub fn alpha(v: f64) -> Result<(), Error> {
-    if !(v > 0.0 && v < 1.0) {
-        return Err(arg_err(
-            "--alpha",
-            format!("{} must lie in (0, 1)", num_text(v)),
-        ));
-    }
-    Ok(())
-}
-
-/// Bootstrap resamples of a diagnosis's stability: 0 (not measured) to the core's maximum.
-pub fn stability(v: usize) -> Result<(), Error> {
-    count(
-        "--stability",
-        v,
-        0,
-        diagnose::select::MAX_RESAMPLES,
-        "resamples",
-    )
-}
 
 /// Checks every option of `cmd` that needs no file.
 pub fn command(cmd: &Command) -> Result<(), Error> {
@@ -228,17 +67,17 @@ pub fn command(cmd: &Command) -> Result<(), Error> {
                     "--stars",
                     *s,
                     3,
-                    crate::montecarlo::MAX_STARS_PER_FRAME,
+                    starcal::montecarlo::MAX_STARS_PER_FRAME,
                     "stars per frame",
                 )?;
             }
-            crate::montecarlo::parse_temps(temps)?;
-            crate::montecarlo::parse_models(models)?;
+            starcal::montecarlo::parse_temps(temps)?;
+            starcal::montecarlo::parse_models(models)?;
             count(
                 "--frames",
                 *frames,
                 1,
-                crate::montecarlo::MAX_FRAMES_PER_TRIAL,
+                starcal::montecarlo::MAX_FRAMES_PER_TRIAL,
                 "frames per trial",
             )?;
             let cells = noise_px
@@ -253,12 +92,12 @@ pub fn command(cmd: &Command) -> Result<(), Error> {
                 ));
             }
             let all = cells.saturating_mul(*trials);
-            if *trials == 0 || all > crate::montecarlo::MAX_TRIALS {
+            if *trials == 0 || all > starcal::montecarlo::MAX_TRIALS {
                 return Err(arg_err(
                     "--trials",
                     format!(
                         "{cells} cells x {trials} trials: at least 1 and at most {} trials in all",
-                        crate::montecarlo::MAX_TRIALS
+                        starcal::montecarlo::MAX_TRIALS
                     ),
                 ));
             }

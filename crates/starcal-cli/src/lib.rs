@@ -20,19 +20,22 @@ macro_rules! out {
 pub mod args;
 pub mod check;
 pub mod diag;
-pub mod montecarlo;
-pub mod plot;
-pub mod report;
 pub mod repro;
 pub mod repro000;
 
-use args::{
-    Cli, Command, FormArg, FormulationArg, LensCmd, ModelArg, Reproduce, ScenarioCmd, SolverArg,
+pub use starcal::files::load;
+pub use starcal::files::{
+    check_output, claim_folder, create_dir, in_file, in_obs, load_lens_arg, warn_unknown,
+    write_bytes, write_file, BUNDLED_LENS, OUTPUT_MARKER,
 };
+use starcal::montecarlo;
+pub use starcal::options::{check_trace_grid, parse_range, MAX_TRACE_POINTS};
+
+use args::{Cli, Command, FormArg, FormulationArg, LensCmd, Reproduce, ScenarioCmd, SolverArg};
 use serde_json::{json, Map, Value};
 use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Frame, Metrics, Solver};
 use starcal_core::catalog::Catalog;
-use starcal_core::io::{self, CameraFile, Observations};
+use starcal_core::io::{self, Observations};
 use starcal_core::sim::{random_frame, Rng, SimOptions};
 use starcal_core::{math, Camera, Error, Model, Param, Quaternion, ARCSEC_PER_RAD};
 use std::fmt::Write as _;
@@ -135,8 +138,8 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             cross_validate,
             effects,
         } => {
-            let (o, cf) = load(&obs, &camera, model)?;
-            let effects = check::effects(&effects)?;
+            let (o, cf) = load(&obs, &camera, model.map(Model::from))?;
+            let effects = starcal::options::effects(&effects)?;
             if !effects.is_empty() && cf.effects.as_ref().is_some_and(|e| !e.is_empty()) {
                 return Err(Error::Input {
                     file: camera.display().to_string(),
@@ -147,7 +150,10 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     ),
                 });
             }
-            let hold_out = cross_validate.as_deref().map(check::hold_out).transpose()?;
+            let hold_out = cross_validate
+                .as_deref()
+                .map(starcal::options::hold_out)
+                .transpose()?;
             let all_frames = o.frames();
             let o_all = o.clone();
             let mut opts = CalibOptions::all_free(&cf.camera);
@@ -160,7 +166,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 SolverArg::Gn => Solver::GaussNewton,
             };
             for (list, flag, value) in [(&free, "--free", true), (&fix, "--fix", false)] {
-                for p in check::params(flag, list)? {
+                for p in starcal::options::params(flag, list)? {
                     if value && !cf.camera.has_param(p) {
                         return Err(diag::arg_err(
                             flag,
@@ -607,53 +613,6 @@ pub fn run(cli: Cli) -> Result<(), Error> {
     }
 }
 
-/// Most (field angle, temperature) points a lens command traces.
-pub const MAX_TRACE_POINTS: usize = 1_000_000;
-
-/// Refuses a grid of `alphas x temps` points above [`MAX_TRACE_POINTS`].
-fn check_trace_grid(alphas: &[f64], temps: &[f64]) -> Result<(), Error> {
-    let n = alphas.len().saturating_mul(temps.len());
-    if n > MAX_TRACE_POINTS {
-        return Err(Error::Input {
-            file: String::from("(command line)"),
-            line: 0,
-            field: String::from("--alpha-deg, --temp-c"),
-            message: format!(
-                "{} field angles x {} temperatures = {n} points; at most {MAX_TRACE_POINTS}",
-                alphas.len(),
-                temps.len()
-            ),
-        });
-    }
-    Ok(())
-}
-
-/// Parses `start:stop:step` or a comma-separated list of numbers.
-pub fn parse_range(s: &str, what: &str) -> Result<Vec<f64>, Error> {
-    let bad = |m: &str| diag::arg_err(what, format!("'{}': {m}", starcal_core::error::short(s)));
-    let nums = |t: &str| t.trim().parse::<f64>().ok().filter(|v| v.is_finite());
-    if s.contains(':') {
-        let p: Vec<f64> = s
-            .split(':')
-            .map(nums)
-            .collect::<Option<_>>()
-            .ok_or_else(|| bad("expected start:stop:step"))?;
-        if p.len() != 3 || p[2] == 0.0 || (p[1] - p[0]) * p[2] < 0.0 {
-            return Err(bad("expected start:stop:step with a step towards stop"));
-        }
-        let n = ((p[1] - p[0]) / p[2] + 1e-9).floor() as usize;
-        if n > 100_000 {
-            return Err(bad("more than 100000 values"));
-        }
-        Ok((0..=n).map(|i| p[0] + i as f64 * p[2]).collect())
-    } else {
-        s.split(',')
-            .map(nums)
-            .collect::<Option<Vec<_>>>()
-            .ok_or_else(|| bad("expected numbers"))
-    }
-}
-
 fn fit_angle_model_cmd(
     input: &Path,
     alpha_deg: &str,
@@ -922,19 +881,6 @@ fn ekf_cmd(
     Ok(())
 }
 
-/// Attaches the observation file to an error of the numerical core.
-pub(crate) fn in_file(obs: &Path, e: Error) -> Error {
-    match e {
-        Error::Input { .. } => e,
-        other => Error::Input {
-            file: obs.display().to_string(),
-            line: 0,
-            field: String::new(),
-            message: other.to_string(),
-        },
-    }
-}
-
 /// `starcal simulate` output: the OBS.csv text and the truth CSV text.
 pub fn simulate_csv(
     camera: &Camera,
@@ -1001,24 +947,6 @@ pub fn simulate_csv(
     Ok((csv, tcsv))
 }
 
-/// [`in_file`], with an error of one star ([`Error::Star`]) on the star's line of `o`.
-pub(crate) fn in_obs(obs: &Path, o: &Observations, e: Error) -> Error {
-    match e {
-        Error::Star { frame, star, what } => {
-            match o.frame_rows.get(frame).and_then(|r| r.get(star)) {
-                Some(&i) => Error::Input {
-                    file: obs.display().to_string(),
-                    line: o.rows[i].line,
-                    field: String::from("ra_deg"),
-                    message: format!("frame '{}': {what}", o.frame_labels[frame]),
-                },
-                None => in_file(obs, e),
-            }
-        }
-        other => in_file(obs, other),
-    }
-}
-
 fn frame_err(obs: &Path, label: &str, e: &Error) -> Error {
     Error::Input {
         file: obs.display().to_string(),
@@ -1026,21 +954,6 @@ fn frame_err(obs: &Path, label: &str, e: &Error) -> Error {
         field: format!("frame {label}"),
         message: e.to_string(),
     }
-}
-
-/// Creates a directory and its parents, with the path in the error.
-pub fn create_dir(dir: &Path) -> Result<(), Error> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::Input {
-        file: dir.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot create directory: {e}"),
-    })
-}
-
-/// Writes a text file, with the path in the error.
-pub fn write_file(path: &Path, text: &str) -> Result<(), Error> {
-    write_bytes(path, text.as_bytes())
 }
 
 /// Writes `text` to standard output. A closed pipe (`starcal ... | head`) ends the program
@@ -1059,161 +972,6 @@ pub fn emit(text: &str) -> Result<(), Error> {
             message: format!("cannot write: {e}"),
         }),
     }
-}
-
-/// Seed 000's lens prescription, built into the binary: the commands' default lens works from
-/// any working directory.
-pub const BUNDLED_LENS: &str = include_str!("../../../data/lens/sxg_double_gauss_45.toml");
-
-/// The lens of a `--lens` option: the file as given, or the bundled seed 000 lens.
-pub fn load_lens_arg(path: Option<&Path>) -> Result<starcal_core::optics::Lens, Error> {
-    match path {
-        Some(p) => io::load_lens(p),
-        None => io::parse_lens(BUNDLED_LENS, "(bundled) data/lens/sxg_double_gauss_45.toml"),
-    }
-}
-
-/// Refuses to write `out` when it is one of the command's `inputs` (the same file by another
-/// name included): no command writes onto a file it reads.
-pub fn check_output(out: &Path, inputs: &[&Path]) -> Result<(), Error> {
-    let canon = |p: &Path| std::fs::canonicalize(p).ok();
-    if let Some(o) = canon(out) {
-        for i in inputs {
-            if canon(i).as_ref() == Some(&o) {
-                return Err(Error::Input {
-                    file: out.display().to_string(),
-                    line: 0,
-                    field: String::new(),
-                    message: format!(
-                        "is an input of this command ({}); write to another file",
-                        i.display()
-                    ),
-                });
-            }
-        }
-    }
-    Ok(())
-}
-
-/// The marker file of a folder starcal writes its outputs into.
-pub const OUTPUT_MARKER: &str = ".starcal-output";
-
-/// Claims the output folder `dir` of option `flag` before a command writes into it: refused
-/// when it holds one of the command's `inputs` (no command writes beside, and so perhaps onto,
-/// a file it reads), and when it exists with files in it but is not a folder starcal wrote
-/// before (no [`OUTPUT_MARKER`] in it) unless `force`; a rerun into its own output folder
-/// replaces its files. The folder is created and marked.
-pub fn claim_folder(dir: &Path, flag: &str, inputs: &[&Path], force: bool) -> Result<(), Error> {
-    let err = |message: String| Error::Input {
-        file: dir.display().to_string(),
-        line: 0,
-        field: flag.to_string(),
-        message,
-    };
-    if let Ok(d) = std::fs::canonicalize(dir) {
-        for i in inputs {
-            let parent = std::fs::canonicalize(i)
-                .ok()
-                .and_then(|c| c.parent().map(Path::to_path_buf));
-            if parent.as_deref() == Some(d.as_path()) {
-                return Err(err(format!(
-                    "holds an input of this command ({}); write into another folder",
-                    i.display()
-                )));
-            }
-        }
-        let mut entries = std::fs::read_dir(&d).map_err(|e| err(format!("cannot read: {e}")))?;
-        if !force && !d.join(OUTPUT_MARKER).exists() && entries.next().is_some() {
-            return Err(err(String::from(
-                "is not empty and was not written by starcal: give --force to write into it (files of the same names are replaced), or name a new folder",
-            )));
-        }
-    }
-    create_dir(dir)?;
-    write_file(
-        &dir.join(OUTPUT_MARKER),
-        "written by starcal: a rerun may replace the files it wrote here\n",
-    )
-}
-
-/// Writes `bytes` to `path`, creating its directory; an error names the file. The bytes go to a
-/// temporary file beside it, renamed over `path` once complete, so an interrupted run leaves the
-/// old file whole.
-pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
-    use std::io::Write as _;
-    let fail = |e: std::io::Error| Error::Input {
-        file: path.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot write: {e}"),
-    };
-    if let Some(dir) = path.parent() {
-        if !dir.as_os_str().is_empty() {
-            create_dir(dir)?;
-        }
-    }
-    let name = path.file_name().map_or_else(
-        || std::ffi::OsString::from("out"),
-        std::ffi::OsStr::to_os_string,
-    );
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(&name);
-    tmp_name.push(format!(".{}.tmp", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let written = std::fs::File::create(&tmp)
-        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
-        .and_then(|()| std::fs::rename(&tmp, path));
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(fail(e));
-    }
-    Ok(())
-}
-
-fn warn_unknown(path: &Path, cf: &CameraFile) {
-    for k in &cf.unknown_keys {
-        eprintln!("warning: {}: unknown key '{k}' ignored", path.display());
-    }
-}
-
-/// Loads observations and a camera, applies `--model`, and checks them against each other.
-pub fn load(
-    obs: &Path,
-    camera: &Path,
-    model: Option<ModelArg>,
-) -> Result<(Observations, CameraFile), Error> {
-    let mut cf = io::read_camera(camera)?;
-    warn_unknown(camera, &cf);
-    if let Some(m) = model {
-        cf.camera.model = match m {
-            ModelArg::Pinhole => Model::Pinhole,
-            ModelArg::Radial3 => Model::Radial3,
-            ModelArg::Brown => Model::Brown,
-        };
-    }
-    let o = io::read_obs(obs)?;
-    o.check_against(&cf.camera, &obs.display().to_string())?;
-    // the effects the camera carries: every command sees the camera pixels and apparent
-    // directions
-    let o = match &cf.effects {
-        Some(e) if !e.is_empty() => o.corrected(e, &obs.display().to_string())?,
-        _ => o,
-    };
-    o.check_scale(&cf.camera, &obs.display().to_string())?;
-    for (label, rows) in o.frame_labels.iter().zip(&o.frame_rows) {
-        if rows.len() < 2 {
-            return Err(Error::Input {
-                file: obs.display().to_string(),
-                line: o.rows[rows[0]].line,
-                field: "frame".into(),
-                message: format!(
-                    "frame '{label}' has {} star; at least 2 are needed",
-                    rows.len()
-                ),
-            });
-        }
-    }
-    Ok((o, cf))
 }
 
 /// JSON value of a frame label: a number when it is an integer.

@@ -572,7 +572,7 @@ pub fn fig2(out: &Path, trials: usize, step: f64, seed: u64) -> Result<(), Error
 /// Draws Fig. 2: (a) interstar statistic, (b) mean |residual|, (c) parameter error against the
 /// Cramér-Rao bound, all against the centroid noise.
 pub fn fig2_png(path: &Path, rows: &[Fig2Row]) -> Result<(), Error> {
-    use crate::plot::{panels_png, Panel, Series};
+    use starcal::plot::{panels_png, Panel, Series};
     let s = |label: &str, f: &dyn Fn(&Fig2Row) -> f64, markers: bool| Series {
         label: label.into(),
         points: rows.iter().map(|r| (r.noise, f(r))).collect(),

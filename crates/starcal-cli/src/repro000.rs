@@ -790,7 +790,7 @@ pub fn reproduce_geo(
     q_frac: f64,
     as_json: bool,
 ) -> Result<serde_json::Value, Error> {
-    use crate::plot::{panels_png, Panel, Series};
+    use starcal::plot::{panels_png, Panel, Series};
     use starcal_core::ekf::EkfConfig;
     let mut summary = serde_json::Map::new();
     let mut text = String::new();
@@ -1112,9 +1112,9 @@ pub fn thermal_diagnosis(
     let opts = starcal_core::diagnose::DiagnoseOptions::new(noise_px, THERMAL_FREE.to_vec());
     let d = starcal_core::diagnose::diagnose(&cam, &data, &opts)?;
     if as_json {
-        outln!("{}", crate::diag::diagnosis_json(&d, &opts));
+        outln!("{}", starcal::diagnosis::diagnosis_json(&d, &opts));
     } else {
-        out!("{}", crate::diag::diagnosis_text(&d));
+        out!("{}", starcal::diagnosis::diagnosis_text(&d));
     }
     Ok(())
 }

@@ -1625,9 +1625,9 @@ fn diagnosis_out<'py>(
     force: bool,
     source: &std::path::Path,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
-    let v = starcal_cli::diag::diagnosis_json(d, opts);
+    let v = starcal::diagnosis::diagnosis_json(d, opts);
     if let Some(dir) = report {
-        starcal_cli::report::write_report(std::path::Path::new(dir), d, data, &v, source, force)
+        starcal::report::write_report(std::path::Path::new(dir), d, data, &v, source, force)
             .map_err(err)?;
     }
     Ok((v.to_string(), diagnosis_arrays(py, d, data)?))
@@ -1653,10 +1653,10 @@ fn diagnose_files<'py>(
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let (obs_p, cam_p) = (std::path::Path::new(obs), std::path::Path::new(camera));
     if let Some(dir) = report {
-        starcal_cli::report::check_report_dir(std::path::Path::new(dir), force).map_err(err)?;
+        starcal::report::check_report_dir(std::path::Path::new(dir), force).map_err(err)?;
     }
     let (d, opts, data) = detach(py, || {
-        starcal_cli::diag::diagnose_files(
+        starcal::diagnosis::diagnose_files(
             obs_p, cam_p, noise_px, &free, &effects, folds, alpha, threads, stability,
         )
     })?
@@ -1691,7 +1691,7 @@ fn diagnose_arrays<'py>(
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     use starcal_core::diagnose::{DataFrame, Dataset, Star};
     if let Some(dir) = report {
-        starcal_cli::report::check_report_dir(std::path::Path::new(dir), force).map_err(err)?;
+        starcal::report::check_report_dir(std::path::Path::new(dir), force).map_err(err)?;
     }
     let n = frame.len();
     let cols = [
@@ -1792,7 +1792,7 @@ fn diagnose_arrays<'py>(
         }
     }
     let cam = camera.inner;
-    let opts = starcal_cli::diag::options(
+    let opts = starcal::diagnosis::options(
         &cam, None, noise_px, &free, &effects, folds, alpha, threads, None, stability,
     )
     .map_err(err)?;
@@ -1817,7 +1817,7 @@ fn write_montecarlo(
     frames: usize,
     seed: u64,
 ) -> PyResult<()> {
-    use starcal_cli::montecarlo as mc;
+    use starcal::montecarlo as mc;
     let get = |k: &str| -> PyResult<Bound<'_, PyAny>> {
         result
             .get_item(k)?
@@ -1911,7 +1911,7 @@ fn montecarlo(
     threads: usize,
     trial_range: Option<(usize, usize)>,
 ) -> PyResult<Bound<'_, PyDict>> {
-    use starcal_cli::montecarlo as mc;
+    use starcal::montecarlo as mc;
     let temps_s: Vec<String> = temps.iter().map(|(a, b)| format!("{a}:{b}")).collect();
     let grid = mc::cells(
         &noise_px,
@@ -2459,7 +2459,7 @@ impl PyEkf {
 fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("StarcalError", m.py().get_type::<StarcalError>())?;
     // the counts' limits, checked in Python before anything is allocated or split
-    m.add("MONTECARLO_MAX_TRIALS", starcal_cli::montecarlo::MAX_TRIALS)?;
+    m.add("MONTECARLO_MAX_TRIALS", starcal::montecarlo::MAX_TRIALS)?;
     m.add("SIM_MAX_FRAMES", starcal_core::sim::MAX_FRAMES)?;
     m.add_class::<PyCamera>()?;
     m.add_class::<PyLens>()?;

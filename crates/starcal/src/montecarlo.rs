@@ -476,9 +476,9 @@ pub fn write(
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
     if parquet {
-        crate::write_bytes(path, &to_parquet(grid, s, trials)?)
+        crate::files::write_bytes(path, &to_parquet(grid, s, trials)?)
     } else {
-        crate::write_bytes(path, to_csv(grid, s, trials).as_bytes())
+        crate::files::write_bytes(path, to_csv(grid, s, trials).as_bytes())
     }
 }
 

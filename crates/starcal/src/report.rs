@@ -277,7 +277,7 @@ pub fn write_report(
     force: bool,
 ) -> Result<(), Error> {
     check_report_dir(dir, force)?;
-    crate::create_dir(dir)?;
+    crate::files::create_dir(dir)?;
     quiver(&dir.join("quiver.png"), d, data)?;
     // radial profile
     let c = Vec2::new(
@@ -381,7 +381,7 @@ th{{background:#f3f3f3}}td.l{{text-align:left}}tr.pass td{{background:#e8f5e9}}i
     } else {
         format!("Verdict: <b>{}</b>.", esc(&names.join(" + ")))
     };
-    for line in crate::diag::verdict_sentences(d) {
+    for line in crate::diagnosis::verdict_sentences(d) {
         if !line.starts_with("effects: ") {
             let _ = write!(verdict, "<br>{}", esc(&line));
         }
@@ -517,8 +517,8 @@ th{{background:#f3f3f3}}td.l{{text-align:left}}tr.pass td{{background:#e8f5e9}}i
         );
     }
     let _ = write!(h, "<p style=\"color:#777\">Made by starcal diagnose. The machine-readable result is in diagnosis.json.</p></body></html>");
-    crate::write_file(&dir.join("diagnosis.json"), &v.to_string())?;
+    crate::files::write_file(&dir.join("diagnosis.json"), &v.to_string())?;
     // the page last: a report folder with an index.html is complete
-    crate::write_file(&dir.join("index.html"), &h)?;
+    crate::files::write_file(&dir.join("index.html"), &h)?;
     Ok(())
 }

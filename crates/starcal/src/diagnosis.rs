@@ -1,0 +1,673 @@
+//! The diagnosis of files as both front ends run it: its options from command-line style
+//! arguments ([`options`]), the run on an OBS.csv and a CAMERA.toml ([`diagnose_files`]), its
+//! JSON ([`diagnosis_json`]), text ([`diagnosis_text`]) and plain-word verdict
+//! ([`verdict_sentences`]), and the camera file that carries what it found
+//! ([`carried_camera_toml`]).
+
+use crate::files::{in_file, load};
+use crate::options::arg_err;
+use serde_json::{json, Value};
+use starcal_core::diagnose::select::{Diagnosis, ParamEstimate, Score};
+use starcal_core::diagnose::{self, DiagnoseOptions, Effect, Site};
+use starcal_core::io;
+use starcal_core::{math, Error, Param};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// The diagnosis options from command-line style arguments: `free` overrides the camera file's
+/// list `file_free`, which defaults to everything the model calibrates.
+#[allow(clippy::too_many_arguments)]
+pub fn options(
+    camera: &starcal_core::Camera,
+    file_free: Option<&[Param]>,
+    noise: f64,
+    free: &[String],
+    effects: &[String],
+    folds: usize,
+    alpha: f64,
+    threads: usize,
+    site: Option<Site>,
+    stability: usize,
+) -> Result<DiagnoseOptions, Error> {
+    crate::options::trusted_noise(noise)?;
+    let free: Vec<Param> = if free.is_empty() {
+        file_free.map_or_else(
+            || {
+                let o = starcal_core::calib::CalibOptions::all_free(camera);
+                Param::ALL
+                    .into_iter()
+                    .filter(|p| o.free[p.index()] && camera.has_param(*p))
+                    .filter(|p| *p != Param::Fy || !camera.square_pixels)
+                    .collect()
+            },
+            <[Param]>::to_vec,
+        )
+    } else {
+        let ps = crate::options::params("--free", free)?;
+        if let Some(p) = ps.iter().find(|p| !camera.has_param(**p)) {
+            return Err(arg_err(
+                "--free",
+                format!(
+                    "the {} model has no parameter {}",
+                    camera.model.name(),
+                    p.name()
+                ),
+            ));
+        }
+        ps
+    };
+    let mut opts = DiagnoseOptions::new(noise, free);
+    if !effects.is_empty() {
+        opts.candidates = crate::options::effects(effects)?;
+    }
+    crate::options::folds(folds)?;
+    crate::options::alpha(alpha)?;
+    crate::options::stability(stability)?;
+    crate::options::threads(threads)?;
+    opts.stability_resamples = stability;
+    opts.folds = folds;
+    opts.alpha = alpha;
+    opts.threads = threads;
+    opts.site = site;
+    Ok(opts)
+}
+
+/// Runs the diagnosis of files; the options it used are returned with the result.
+pub fn diagnose_files(
+    obs: &Path,
+    camera: &Path,
+    noise_px: Option<f64>,
+    free: &[String],
+    effects: &[String],
+    folds: usize,
+    alpha: f64,
+    threads: usize,
+    stability: usize,
+) -> Result<(Diagnosis, DiagnoseOptions, diagnose::Dataset), Error> {
+    let (o, cf) = load(obs, camera, None)?;
+    let noise = noise_px.or(cf.noise_px).ok_or_else(|| Error::Input {
+        file: camera.display().to_string(),
+        line: 0,
+        field: String::from("noise_px"),
+        message: String::from(
+            "the trusted simulation needs its centroid noise: give noise_px in the camera file or --noise-px",
+        ),
+    })?;
+    let site = cf.site_deg.map(|(lat, lon)| Site {
+        lat: math::deg2rad(lat),
+        lon: math::deg2rad(lon),
+    });
+    let opts = options(
+        &cf.camera,
+        cf.free.as_deref(),
+        noise,
+        free,
+        effects,
+        folds,
+        alpha,
+        threads,
+        site,
+        stability,
+    )?;
+    let data = o.dataset();
+    let d = diagnose::diagnose(&cf.camera, &data, &opts).map_err(|e| in_file(obs, e))?;
+    Ok((d, opts, data))
+}
+
+/// The camera file `diagnose --write-camera` writes: the final model's camera (fitted with the
+/// accepted effects), its noise, the trusted model's free list and site, and the carried
+/// effects with their reference values ([`io::effects_to_toml`]); what cannot be carried is
+/// named in comments.
+pub fn carried_camera_toml(
+    d: &Diagnosis,
+    cf: &io::CameraFile,
+    obs: &Path,
+    camera: &Path,
+) -> Result<String, Error> {
+    use starcal_core::diagnose::carried::Carried;
+    let v = &d.verdict;
+    let (carried, left) = Carried::from_fit(&d.context, &v.effects, &d.final_theta)
+        .map_err(|e| in_file(camera, e))?;
+    if let Some(prev) = cf.effects.as_ref().filter(|e| !e.is_empty()) {
+        if !carried.is_empty() {
+            return Err(Error::Input {
+                file: camera.display().to_string(),
+                line: 0,
+                field: String::from("effects"),
+                message: String::from(
+                    "the camera already carries effects and the diagnosis found more: diagnose with the camera without its [effects] tables to write one that carries them all",
+                ),
+            });
+        }
+        // nothing new: the camera refitted, its effects as they were
+        debug_assert!(!prev.is_empty());
+    }
+    let has_noise_effect = v.effects.iter().any(|e| !e.is_structured());
+    let noise = if has_noise_effect {
+        v.noise_px
+    } else {
+        d.trusted_noise_px
+    };
+    let mut s = format!(
+        "# written by starcal diagnose {} --camera {}: the final model's camera (fitted together with\n# the accepted effects) and the effects it carries; the rest of the camera file as it was\n",
+        obs.display(),
+        camera.display()
+    );
+    if has_noise_effect {
+        let n = &v.noise;
+        let _ = writeln!(
+            s,
+            "# noise_px: the diagnosis's estimate (sigma x {:.4}, y {:.4} px at the mean magnitude, ln sigma slope {:.4} per magnitude)",
+            n.sx, n.sy, n.beta
+        );
+    }
+    for e in left.iter().filter(|e| e.is_structured()) {
+        let why = match e {
+            Effect::FrameScaleVariation => "one plate scale per diagnosed frame",
+            Effect::MisidentifiedStars => "calibrate's robust screen rejects wrong identifications",
+            _ => "not a correction of new frames",
+        };
+        let _ = writeln!(s, "# not carried: {} ({why})", e.name());
+    }
+    let original = io::read_text_file(camera)?;
+    s.push_str(&io::update_camera_text(
+        &original,
+        &d.final_camera,
+        &[
+            ("noise_px", format!("{noise:?}")),
+            ("free", free_list(&d.trusted_free)),
+        ],
+    ));
+    let sigmas: Vec<(Effect, Vec<(String, f64)>)> = v
+        .params
+        .iter()
+        .map(|(e, ps)| (*e, ps.iter().map(|p| (p.name.clone(), p.sigma)).collect()))
+        .collect();
+    // a camera that carried effects keeps its tables as they were (nothing new was accepted)
+    if cf.effects.as_ref().is_none_or(Carried::is_empty) && !carried.is_empty() {
+        s.push_str(&io::effects_to_toml(&carried, &sigmas));
+    }
+    Ok(s)
+}
+
+fn params_json(ps: &[ParamEstimate]) -> Value {
+    Value::Array(
+        ps.iter()
+            .map(|p| json!({"name": p.name, "value": p.value, "sigma": p.sigma}))
+            .collect(),
+    )
+}
+
+fn num(x: f64) -> Value {
+    if x.is_finite() {
+        json!(x)
+    } else {
+        Value::Null
+    }
+}
+
+fn score_json(s: &Score) -> Value {
+    let ho = s.held_out.as_ref();
+    let fitted = s.skipped.is_none();
+    json!({
+        "name": s.effect.name(),
+        "description": s.effect.description(),
+        "phase": if s.effect.is_structured() { "structured" } else { "noise" },
+        "fitted": fitted,
+        "skipped": s.skipped,
+        "k": s.k,
+        "params": params_json(&s.params),
+        "lrt": num(s.lrt),
+        "lrt_p": num(s.lrt_p),
+        "lrt_raw": if fitted { num(s.lrt_raw) } else { Value::Null },
+        "dispersion": if fitted { num(s.dispersion) } else { Value::Null },
+        "delta_bic": if fitted { num(s.delta_bic) } else { Value::Null },
+        "held_out_rms_px": ho.map(|h| num(h.rms_px)),
+        "held_out_gap": ho.map(|h| num(h.gap)),
+        "held_out_gap_trusted_noise": ho.map(|h| num(h.gap_trusted_noise)),
+        "held_out_improvement": if fitted { num(s.held_out_improvement) } else { Value::Null },
+        "held_out_z": if fitted { num(s.held_out_z) } else { Value::Null },
+        "passes": s.passes,
+    })
+}
+
+/// `value +- sigma` with the sigma to two significant digits and the value to the same place.
+fn pm(value: f64, sigma: f64) -> String {
+    let d = if sigma > 0.0 && sigma.is_finite() {
+        (1.0 - sigma.log10().floor()).clamp(0.0, 12.0) as usize
+    } else {
+        4
+    };
+    format!("{value:.d$} +- {sigma:.d$}")
+}
+
+fn free_list(free: &[Param]) -> String {
+    let names: Vec<String> = free.iter().map(|p| format!("\"{}\"", p.name())).collect();
+    format!("[{}]", names.join(", "))
+}
+
+/// What the verdict says, one sentence a line: the held-out failure of the trusted model, the
+/// effects, how much of the gap the structured ones close, the noise that is left and which
+/// effects are tentative (the text output, `verdict.summary` in JSON and the report).
+pub fn verdict_sentences(d: &Diagnosis) -> Vec<String> {
+    let v = &d.verdict;
+    let g = &d.gap;
+    let s0 = d.trusted_noise_px;
+    let mut out = Vec::new();
+    if let Some(o) = &v.overfit {
+        out.push(format!(
+            "the trusted model does not predict held-out stars (held-out chi2/nu {:.3} against {:.3} on its own stars): too many free parameters for these stars; hold some fixed with free = {} (held-out chi2/nu then {:.3})",
+            o.held_out_gap + 1.0,
+            o.in_sample_gap + 1.0,
+            free_list(&o.suggested_free),
+            o.suggested_held_out_gap + 1.0
+        ));
+    }
+    if v.effects.is_empty() {
+        if g.significant {
+            out.push(String::from(
+                "a significant gap that no effect of the library explains",
+            ));
+        } else if v.overfit.is_none() {
+            out.push(String::from(
+                "no significant gap: the real data are what the trusted simulation predicts",
+            ));
+        }
+    } else {
+        let names: Vec<&str> = v.effects.iter().map(|e| e.name()).collect();
+        out.push(format!("effects: {}", names.join(" + ")));
+        if g.effect_beyond_omnibus && v.effects.iter().any(|e| e.is_structured()) {
+            out.push(String::from(
+                "the omnibus chi2 test does not reject the trusted model; the likelihood-ratio tests of these effects do (they are far more sensitive to a specific effect)",
+            ));
+        }
+        if let Some(f) = v.shrink_fraction_structured {
+            let structured: Vec<&str> = v
+                .effects
+                .iter()
+                .filter(|e| e.is_structured())
+                .map(|e| e.name())
+                .collect();
+            let after = v
+                .steps
+                .iter()
+                .rfind(|s| s.effect.is_structured())
+                .map_or(f64::NAN, |s| s.gap_after_trusted_noise);
+            out.push(format!(
+                "{} close{} {:.1} % of the held-out gap at the trusted noise (chi2/nu - 1 {:.4} -> {:.4}){}",
+                structured.join(" + "),
+                if structured.len() == 1 { "s" } else { "" },
+                100.0 * f,
+                v.gap_before,
+                after,
+                if v.gap_before > 3.0 * v.gap_noise {
+                    String::new()
+                } else {
+                    format!(
+                        "; the gap is within 3x its noise ({:.4}), so the fraction says little",
+                        v.gap_noise
+                    )
+                }
+            ));
+        }
+    }
+    // a scale per frame that follows temperature or time is a focal length that changes with
+    // it (non-linearly, or thermal_focal would have been chosen)
+    if let Some((_, ps)) = v
+        .params
+        .iter()
+        .find(|(e, _)| *e == Effect::FrameScaleVariation)
+    {
+        for (name, what) in [
+            ("r2_vs_temp_c", "temperature (temp_c)"),
+            ("r2_vs_time_s", "time (time_s)"),
+        ] {
+            if let Some(r2) = ps.iter().find(|p| p.name == name).map(|p| p.value) {
+                if r2 >= 0.9 {
+                    out.push(format!(
+                        "the frame scales follow the {what} (R^2 = {r2:.5} of a quadratic in it): the focal length changes with it, beyond a linear law"
+                    ));
+                }
+            }
+        }
+    }
+    // the noise that is left
+    let nz = v.noise;
+    let param = |e: Effect, name: &str| -> Option<(f64, f64)> {
+        v.params
+            .iter()
+            .find(|(x, _)| *x == e)
+            .and_then(|(_, ps)| ps.iter().find(|p| p.name == name))
+            .map(|p| (p.value, p.sigma))
+    };
+    let has = |e: Effect| v.effects.contains(&e);
+    if has(Effect::NoiseVsMagnitude) {
+        let (b, sb) = param(Effect::NoiseVsMagnitude, "beta_per_mag").unwrap_or((nz.beta, 0.0));
+        let level = if has(Effect::AnisotropicNoise) {
+            format!("{:.4} px along x and {:.4} px along y", nz.sx, nz.sy)
+        } else {
+            let (s, ss) = param(Effect::NoiseVsMagnitude, "sigma_px").unwrap_or((nz.sx, 0.0));
+            format!("{} px", pm(s, ss))
+        };
+        out.push(format!(
+            "the centroid noise grows by a factor {} per magnitude ({level} at magnitude {:.2}), not the {s0} px for every star the camera file says",
+            pm(math::exp(b), math::exp(b) * sb),
+            d.context.m_mean
+        ));
+    } else if has(Effect::AnisotropicNoise) {
+        let (x, sx) = param(Effect::AnisotropicNoise, "sigma_x_px").unwrap_or((nz.sx, 0.0));
+        let (y, sy) = param(Effect::AnisotropicNoise, "sigma_y_px").unwrap_or((nz.sy, 0.0));
+        out.push(format!(
+            "the centroid noise is {} px along x and {} px along y, not the {s0} px on both axes the camera file says",
+            pm(x, sx),
+            pm(y, sy)
+        ));
+    } else if has(Effect::CentroidNoise) {
+        let (x, sx) = param(Effect::CentroidNoise, "sigma_px").unwrap_or((nz.sx, 0.0));
+        out.push(format!(
+            "the centroid noise is {} px, not the {s0} px the camera file says",
+            pm(x, sx)
+        ));
+    } else {
+        let e = v.noise_excess;
+        let se = v.noise_excess_sigma;
+        out.push(format!(
+            "the centroid noise left is {} px, {} the {s0} px the camera file says",
+            pm(e * s0, se * s0),
+            if (e - 1.0).abs() <= 3.0 * se {
+                "consistent with"
+            } else {
+                "not significantly modelled as other than"
+            }
+        ));
+    }
+    for s in v.steps.iter().filter(|s| s.tentative) {
+        let f = s.stability.unwrap_or(0.0);
+        out.push(format!(
+            "tentative: {} (stability {:.2} < {}: accepted in {} of {} resamples); data of the same kind may not show it",
+            s.effect.name(),
+            f,
+            d.stability_threshold,
+            (f * v.stability_resamples as f64).round(),
+            v.stability_resamples
+        ));
+    }
+    out
+}
+
+/// The JSON object of `starcal diagnose --json`.
+pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
+    let g = &d.gap;
+    let v = &d.verdict;
+    let mut where_: Vec<&diagnose::findings::Finding> = d
+        .breakdown
+        .findings
+        .iter()
+        .filter(|f| f.significant)
+        .collect();
+    where_.sort_by(|a, b| a.p_value.total_cmp(&b.p_value));
+    let skipped: Vec<Value> = d
+        .effects
+        .iter()
+        .filter_map(|s| {
+            s.skipped
+                .as_ref()
+                .map(|why| json!({"name": s.effect.name(), "reason": why}))
+        })
+        .collect();
+    json!({
+        "n_frames": d.n_frames,
+        "n_stars": d.n_stars,
+        "trusted": {
+            "noise_px": opts.noise_px,
+            "free": opts.free.iter().map(|p| p.name()).collect::<Vec<_>>(),
+            "model": d.trusted_camera.model.name(),
+        },
+        "held_out": {"by": d.folds_by, "folds": d.folds},
+        "gap": {
+            "significant": g.significant,
+            "omnibus_significant": g.omnibus_significant,
+            "effect_beyond_omnibus": g.effect_beyond_omnibus,
+            "chi2_dof_real": g.chi2_dof_real,
+            "chi2_dof_sim": g.chi2_dof_sim,
+            "chi2_dof_sim_std": g.chi2_dof_sim_std,
+            "chi2_real": g.chi2_real,
+            "dof": g.dof,
+            "p_value": g.p_value,
+            "p_value_sim": g.p_value_sim,
+            "rms_real_px": g.rms_real_px,
+            "rms_sim_px": g.rms_sim_px,
+            "interstar_real_arcsec": g.interstar_real_arcsec,
+            "interstar_sim_arcsec": g.interstar_sim_arcsec,
+        },
+        "where": where_.iter().map(|f| json!({
+            "kind": f.kind, "what": f.what, "value": f.value, "z": f.z, "p_value": f.p_value,
+        })).collect::<Vec<_>>(),
+        "effects": d.effects.iter().map(score_json).collect::<Vec<_>>(),
+        "skipped": skipped,
+        "excluded": d.excluded,
+        "rounds": d.rounds.iter().map(|r| r.iter().map(score_json).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "verdict": {
+            "summary": verdict_sentences(d),
+            "effects": v.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
+            "tentative": v.tentative.iter().map(|e| e.name()).collect::<Vec<_>>(),
+            "gap_before": v.gap_before,
+            "gap_after_held_out": v.gap_after_held_out,
+            "gap_noise": v.gap_noise,
+            "shrink_fraction": if v.effects.is_empty() { Value::Null } else { num(v.shrink_fraction) },
+            "shrink_fraction_structured": v.shrink_fraction_structured.map(num),
+            "noise_excess": num(v.noise_excess),
+            "noise_excess_sigma": num(v.noise_excess_sigma),
+            "held_out_rms_before_px": v.rms_before_px,
+            "held_out_rms_after_px": v.rms_after_px,
+            "noise_px": v.noise_px,
+            "noise": {
+                "sigma_x_px": v.noise.sx,
+                "sigma_y_px": v.noise.sy,
+                "beta_per_mag": v.noise.beta,
+                "mag_ref": d.context.m_mean,
+            },
+            "stability_resamples": v.stability_resamples,
+            "stability_threshold": d.stability_threshold,
+            "overfit": v.overfit.as_ref().map(|o| json!({
+                "held_out_gap": o.held_out_gap,
+                "in_sample_gap": o.in_sample_gap,
+                "suggested_free": o.suggested_free.iter().map(|p| p.name()).collect::<Vec<_>>(),
+                "suggested_held_out_gap": o.suggested_held_out_gap,
+            })),
+            "steps": v.steps.iter().map(|s| json!({
+                "effect": s.effect.name(),
+                "phase": if s.effect.is_structured() { "structured" } else { "noise" },
+                "gap_after_held_out": s.gap_after,
+                "gap_after_held_out_trusted_noise": s.gap_after_trusted_noise,
+                "shrink_fraction": num(s.shrink_fraction),
+                "held_out_rms_px": s.held_out_rms_px,
+                "alternatives": s.alternatives.iter().map(|e| e.name()).collect::<Vec<_>>(),
+                "stability": s.stability.map(num),
+                "tentative": s.tentative,
+            })).collect::<Vec<_>>(),
+            "params": v.params.iter().map(|(e, ps)| json!({"effect": e.name(), "params": params_json(ps)})).collect::<Vec<_>>(),
+            "outliers": v.outliers,
+        },
+        "trusted_camera": Param::ALL.iter().filter(|p| d.trusted_camera.has_param(**p))
+            .map(|p| (p.name().to_string(), json!(d.trusted_camera.get(*p)))).collect::<serde_json::Map<_, _>>(),
+    })
+}
+
+fn score_table(t: &mut String, title: &str, scores: &[&Score]) {
+    let _ = writeln!(t, "{title}");
+    let _ = writeln!(
+        t,
+        "  {:<26} {:>3} {:>10} {:>9} {:>10} {:>10} {:>9}  pass",
+        "effect", "k", "LRT", "dBIC", "held-out", "ho rms px", "ho gap"
+    );
+    for s in scores {
+        if let Some(why) = &s.skipped {
+            let _ = writeln!(t, "  {:<26} skipped: {why}", s.effect.name());
+            continue;
+        }
+        let ho = s.held_out.as_ref();
+        let _ = writeln!(
+            t,
+            "  {:<26} {:>3} {:>10.1} {:>9.1} {:>10.1} {:>10.4} {:>9.4}  {}",
+            s.effect.name(),
+            s.k,
+            s.lrt,
+            s.delta_bic,
+            s.held_out_improvement,
+            ho.map_or(f64::NAN, |h| h.rms_px),
+            ho.map_or(f64::NAN, |h| h.gap),
+            if s.passes { "yes" } else { "" }
+        );
+    }
+}
+
+/// Parameters printed per effect in the text output (a frame scale per frame is in `--json`).
+const TEXT_PARAMS: usize = 6;
+
+/// The text report of `starcal diagnose`.
+pub fn diagnosis_text(d: &Diagnosis) -> String {
+    let mut t = String::new();
+    let g = &d.gap;
+    let _ = writeln!(
+        t,
+        "{} frames, {} stars; held out by {} ({} folds)",
+        d.n_frames, d.n_stars, d.folds_by, d.folds
+    );
+    let _ = writeln!(
+        t,
+        "gap: chi2/dof real {:.3}, simulated {:.3} +- {:.3} (p = {:.2e}, empirical {:.3}); rms {:.4} px vs {:.4} px; interstar {:.3}\" vs {:.3}\"",
+        g.chi2_dof_real, g.chi2_dof_sim, g.chi2_dof_sim_std, g.p_value, g.p_value_sim,
+        g.rms_real_px, g.rms_sim_px, g.interstar_real_arcsec, g.interstar_sim_arcsec
+    );
+    let _ = writeln!(
+        t,
+        "  -> {}",
+        if g.significant {
+            "significant gap (omnibus chi2 test)"
+        } else if g.effect_beyond_omnibus {
+            "no significant gap by the omnibus chi2 test, but an effect was found that it missed"
+        } else {
+            "no significant gap (omnibus chi2 test)"
+        }
+    );
+    if !d.excluded.is_empty() {
+        let _ = writeln!(
+            t,
+            "left out as gross wrong identifications (catalog direction off the detector): {}",
+            d.excluded.join(", ")
+        );
+    }
+    let mut w: Vec<_> = d
+        .breakdown
+        .findings
+        .iter()
+        .filter(|f| f.significant)
+        .collect();
+    w.sort_by(|a, b| a.p_value.total_cmp(&b.p_value));
+    let _ = writeln!(t, "where ({} flagged findings):", w.len());
+    for f in w.iter().take(12) {
+        let _ = writeln!(
+            t,
+            "  [{}] {} (z = {:.1}, p = {:.1e})",
+            f.kind, f.what, f.z, f.p_value
+        );
+    }
+    if w.len() > 12 {
+        let _ = writeln!(t, "  ... {} more (see --json)", w.len() - 12);
+    }
+    let structured: Vec<&Score> = d
+        .effects
+        .iter()
+        .filter(|s| s.effect.is_structured())
+        .collect();
+    let noise: Vec<&Score> = d
+        .effects
+        .iter()
+        .filter(|s| !s.effect.is_structured())
+        .collect();
+    score_table(
+        &mut t,
+        "structured effects added to the trusted model (round 1; LRT and held-out over the dispersion):",
+        &structured,
+    );
+    score_table(
+        &mut t,
+        "noise effects added to the structured model (round 1):",
+        &noise,
+    );
+    let v = &d.verdict;
+    let lines = verdict_sentences(d);
+    let _ = writeln!(
+        t,
+        "verdict: {}",
+        if v.effects.is_empty() {
+            lines.first().cloned().unwrap_or_default()
+        } else {
+            v.effects
+                .iter()
+                .map(|e| {
+                    if v.tentative.contains(e) {
+                        format!("{} (tentative)", e.name())
+                    } else {
+                        e.name().to_string()
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(" + ")
+        }
+    );
+    for l in lines.iter().skip(usize::from(v.effects.is_empty())) {
+        if !l.starts_with("effects: ") {
+            let _ = writeln!(t, "  {l}");
+        }
+    }
+    if !v.effects.is_empty() {
+        let _ = writeln!(
+            t,
+            "  held-out gap (chi2/dof - 1) {:.4} -> {:.4} with the final model's noise; held-out rms {:.4} -> {:.4} px",
+            v.gap_before, v.gap_after_held_out, v.rms_before_px, v.rms_after_px
+        );
+    }
+    for s in &v.steps {
+        let _ = writeln!(
+            t,
+            "  + {:<24} gap {:.4} ({:.4} at the trusted noise){}{}",
+            s.effect.name(),
+            s.gap_after,
+            s.gap_after_trusted_noise,
+            s.stability.map_or_else(String::new, |f| format!(
+                "; stability {:.2} of {} resamples",
+                f, v.stability_resamples
+            )),
+            if s.alternatives.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; as well explained by {} (not separable on these data)",
+                    s.alternatives
+                        .iter()
+                        .map(|e| e.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            }
+        );
+    }
+    for (e, ps) in &v.params {
+        let list: Vec<String> = ps
+            .iter()
+            .take(TEXT_PARAMS)
+            .map(|p| format!("{} = {:.4e} +- {:.1e}", p.name, p.value, p.sigma))
+            .collect();
+        let more = if ps.len() > TEXT_PARAMS {
+            format!(", ... ({} more in --json)", ps.len() - TEXT_PARAMS)
+        } else {
+            String::new()
+        };
+        let _ = writeln!(t, "  {}: {}{more}", e.name(), list.join(", "));
+    }
+    t
+}
+
+// ---------------------------------------------------------------- blind suite

@@ -1,0 +1,20 @@
+//! The starcal library: the work both front ends share, over the engine in `starcal-core`.
+//!
+//! `starcal-cli` (the `starcal` binary) parses arguments and prints; `starcal-py` converts
+//! arrays and wraps. Neither holds logic the other needs: it lives here.
+//!
+//! - [`options`]: the options of the commands, checked and converted one way
+//!   (counts, plausible ranges, parameter and effect names).
+//! - [`files`]: reading an OBS.csv with its CAMERA.toml, the bundled lens, and writing outputs
+//!   safely (never onto an input, atomically, into a user's folder only when asked).
+//! - [`diagnosis`]: the sim-to-real diagnosis of files, its JSON, text and verdict.
+//! - [`report`]: the diagnosis's HTML report with its figures ([`plot`] draws the charts).
+//! - [`montecarlo`]: error budgets of the calibration over a grid of settings.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
+pub mod diagnosis;
+pub mod files;
+pub mod montecarlo;
+pub mod options;
+pub mod plot;
+pub mod report;
