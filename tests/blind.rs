@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use serde_json::Value;
-use starcal_cli::diag;
+use starcal_repro::blind as diag;
 use std::path::PathBuf;
 
 fn tmp(name: &str) -> PathBuf {
@@ -149,10 +149,10 @@ fn the_ray_traced_thermal_lens_is_diagnosed_as_a_thermal_effect() {
             .join("../data/lens/sxg_double_gauss_45.toml"),
     )
     .unwrap();
-    let (data, cam) = starcal_cli::repro000::thermal_lens_dataset(&lens, 40, 0.02, 2000).unwrap();
+    let (data, cam) = starcal_repro::repro000::thermal_lens_dataset(&lens, 40, 0.02, 2000).unwrap();
     let opts = starcal_core::diagnose::DiagnoseOptions::new(
         0.02,
-        starcal_cli::repro000::THERMAL_FREE.to_vec(),
+        starcal_repro::repro000::THERMAL_FREE.to_vec(),
     );
     let d = starcal_core::diagnose::diagnose(&cam, &data, &opts).unwrap();
     eprintln!("{}", starcal::diagnosis::diagnosis_text(&d));

@@ -64,7 +64,7 @@ fn seed000_lens_is_45mm_at_0c_and_barrel() {
 #[test]
 fn angle_model_fit_and_the_cost_of_ignoring_temperature() {
     let l = lens("sxg_double_gauss_45.toml");
-    let s = starcal_cli::repro000::angle_study(&l, 60, 2000).unwrap();
+    let s = starcal_repro::repro000::angle_study(&l, 60, 2000).unwrap();
     // sec. 3: the model cuts the RMSE of alpha - beta by more than an order of magnitude
     // (paper: 0.028 -> 0.0015 deg); ours: 0.091 -> 0.0012 deg
     assert!(
@@ -92,7 +92,8 @@ fn angle_model_fit_and_the_cost_of_ignoring_temperature() {
 
 #[test]
 fn geo_scenario_ekf_converges() {
-    use starcal_cli::repro000::{attitude_errors, geo_scenario, run_ekf, GeoOptions};
+    use starcal::filter::{attitude_errors, run_ekf};
+    use starcal::scenario::{geo_scenario, GeoOptions};
     use starcal_core::ekf::EkfConfig;
     let l = lens("sxg_double_gauss_45.toml");
     // every 4th frame (2 s) keeps the test quick; the CLI default is every 0.5 s
@@ -133,7 +134,8 @@ fn geo_scenario_ekf_converges() {
 
 #[test]
 fn geo_reproduction_is_consistent_on_model_data() {
-    use starcal_cli::repro000::{reproduce_geo, GeoOptions};
+    use starcal::scenario::GeoOptions;
+    use starcal_repro::repro000::reproduce_geo;
     let l = lens("sxg_double_gauss_45.toml");
     let dir = std::env::temp_dir().join(format!("starcal-geo-{}", std::process::id()));
     let o = GeoOptions {
@@ -161,7 +163,8 @@ fn geo_reproduction_is_consistent_on_model_data() {
 
 #[test]
 fn dense_frames_stay_consistent_with_inflated_r() {
-    use starcal_cli::repro000::{reproduce_geo, GeoOptions};
+    use starcal::scenario::GeoOptions;
+    use starcal_repro::repro000::reproduce_geo;
     let l = lens("sxg_double_gauss_45.toml");
     let dir = std::env::temp_dir().join(format!("starcal-geo10-{}", std::process::id()));
     let o = GeoOptions {

@@ -1,9 +1,9 @@
 //! Seed 001 (Yuan & Zhang 2017) reproduced: ZY-3 Table 1-2 and the simulation study.
-//! The same numbers are printed by `starcal reproduce zy3|tables|fig2`.
+//! The same numbers are printed by `starcal-repro zy3|tables|fig2`.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use starcal_cli::repro::{fig2_compute, tables_compute, zy3_compute, FIG2_PARAMS, ZY3_PAPER};
 use starcal_core::Param;
+use starcal_repro::repro::{fig2_compute, tables_compute, zy3_compute, FIG2_PARAMS, ZY3_PAPER};
 
 #[test]
 fn zy3_before_and_after_match_the_paper() {
@@ -58,7 +58,7 @@ fn tables_3_4_5_with_200_trials() {
     let t = tables_compute(200, 2017).unwrap();
     let n = t.trials.len() as f64;
     let mean =
-        |f: &dyn Fn(&starcal_cli::repro::Trial) -> f64| t.trials.iter().map(f).sum::<f64>() / n;
+        |f: &dyn Fn(&starcal_repro::repro::Trial) -> f64| t.trials.iter().map(f).sum::<f64>() / n;
     // Table 4 (noise-free reading): 0.483", 0.019 px, 0.016 px in the paper
     let dr = mean(&|tr| tr.rod_m.clean.delta_r_eq19_arcsec);
     let mx = mean(&|tr| tr.rod_m.clean.mean_abs_x_px);
@@ -70,7 +70,7 @@ fn tables_3_4_5_with_200_trials() {
     let dro = mean(&|tr| tr.rod_m.observed.delta_r_eq19_arcsec);
     assert!(dro > 1.5 * dr);
     // Table 3: unbiased estimates
-    let truth = starcal_cli::repro::table3_truth();
+    let truth = starcal_repro::repro::table3_truth();
     for p in [Param::F, Param::X0, Param::Y0, Param::K1, Param::K2] {
         let m = mean(&|tr| tr.rod.camera.get(p));
         let sd = (t
@@ -127,7 +127,7 @@ fn fig2_sweep_follows_the_cramer_rao_bound() {
 fn rodrigues_needs_no_initial_values_euler_does() {
     // seed 001 sec. 4.2: the traditional (Euler) model needs accurate initial values, the
     // Rodrigues model converges "even when the initial deviation is large".
-    let rows = starcal_cli::repro::start_compute(30, 5, &[0.0, 45.0, 135.0]).unwrap();
+    let rows = starcal_repro::repro::start_compute(30, 5, &[0.0, 45.0, 135.0]).unwrap();
     let get = |a: f64, m: &str| {
         rows.iter()
             .find(|r| r.start_error_deg == a && r.method == m)

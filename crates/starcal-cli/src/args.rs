@@ -149,12 +149,6 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// The blind suite of the diagnosis: datasets with one hidden effect each.
-    Blind {
-        /// What to do.
-        #[command(subcommand)]
-        what: BlindCmd,
-    },
     /// Calibrate a camera on identified stars (one or many frames).
     Calibrate {
         /// Observations (OBS.csv: frame,x_px,y_px,ra_deg,dec_deg[,star,mag,temp_c,time_s]).
@@ -296,12 +290,6 @@ pub enum Command {
         #[command(subcommand)]
         what: ScenarioCmd,
     },
-    /// Reproduce the tables and figures of seed 001 (Yuan & Zhang 2017).
-    Reproduce {
-        /// Which result.
-        #[command(subcommand)]
-        what: Reproduce,
-    },
 }
 
 /// EKF covariance update form.
@@ -356,164 +344,6 @@ pub enum ScenarioCmd {
         stride: usize,
         /// Random seed.
         #[arg(long, allow_negative_numbers = true, default_value_t = 2000)]
-        seed: u64,
-        /// Write into a folder that is not empty and was not written by starcal.
-        #[arg(long)]
-        force: bool,
-    },
-}
-
-/// Blind-suite subcommands.
-#[derive(Debug, Subcommand)]
-pub enum BlindCmd {
-    /// Write every dataset (DIR/NAME/obs.csv, camera.toml) and the answer key (DIR/key.json).
-    Generate {
-        /// Output directory.
-        dir: PathBuf,
-        /// Write into a folder that is not empty and was not written by starcal.
-        #[arg(long)]
-        force: bool,
-    },
-    /// Diagnose every dataset of DIR without reading the key (writes DIR/NAME/diagnosis.json).
-    Run {
-        /// Suite directory.
-        dir: PathBuf,
-        /// Worker threads per diagnosis (0: all cores).
-        #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
-        threads: usize,
-        /// Bootstrap resamples of each diagnosis's stability (0: not measured).
-        #[arg(long, allow_negative_numbers = true, default_value_t = 20)]
-        stability: usize,
-    },
-    /// Compare the diagnoses with the key: the confusion matrix.
-    Score {
-        /// Suite directory.
-        dir: PathBuf,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-    },
-}
-
-/// Reproductions of seed 001.
-#[derive(Debug, Subcommand)]
-pub enum Reproduce {
-    /// ZY-3 real frame: Table 1 -> Table 2 and the 12.246" / 2.376" figures.
-    Zy3 {
-        /// Observations (default: the bundled data/zy3/obs.csv).
-        #[arg(long)]
-        obs: Option<PathBuf>,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Simulation Tables 3-5: 18 stars, 0.05 px noise, the paper's truth.
-    Tables {
-        /// Seeded trials.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 200)]
-        trials: usize,
-        /// Random seed.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
-        seed: u64,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Start-value study: every formulation and solver from poor initial attitudes.
-    Start {
-        /// Seeded trials per start error.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
-        trials: usize,
-        /// Random seed.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
-        seed: u64,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Seed 000 sec. 3 and Fig. 7: the angle model fitted to the ray-traced thermal lens.
-    AngleModel {
-        /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
-        /// built into the binary).
-        #[arg(long)]
-        lens: Option<PathBuf>,
-        /// Random star fields for the attitude errors.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 200)]
-        fields: usize,
-        /// Random seed.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 2000)]
-        seed: u64,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-    },
-    /// Seed 000 sec. 5: GEO scenario, EKF, attitude errors, Figs. 5-7, NEES/NIS.
-    Geo {
-        /// Output directory for the figures and CSV.
-        #[arg(long, default_value = "out/geo")]
-        out: PathBuf,
-        /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
-        /// built into the binary).
-        #[arg(long)]
-        lens: Option<PathBuf>,
-        /// Target stars per frame (paper: 3).
-        #[arg(long, allow_negative_numbers = true, default_value_t = 3)]
-        stars: usize,
-        /// Centroid noise, pixels.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 0.02)]
-        noise_px: f64,
-        /// Keep every n-th frame.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
-        stride: usize,
-        /// Process noise per frame as a fraction of the initial sigmas.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
-        q_frac: f64,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-        /// Write into a folder that is not empty and was not written by starcal.
-        #[arg(long)]
-        force: bool,
-    },
-    /// The diagnosis on the ray-traced thermal lens (as "real") against the conventional model
-    /// fitted at 0 °C without temperature (as "sim").
-    ThermalDiagnosis {
-        /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
-        /// built into the binary).
-        #[arg(long)]
-        lens: Option<PathBuf>,
-        /// Frames (temperatures swept over -50..0 °C).
-        #[arg(long, allow_negative_numbers = true, default_value_t = 40)]
-        frames: usize,
-        /// Centroid noise, pixels.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 0.02)]
-        noise_px: f64,
-        /// Random seed.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 2000)]
-        seed: u64,
-        /// Also write obs.csv and camera.toml here.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-        /// Write into a folder that is not empty and was not written by starcal.
-        #[arg(long)]
-        force: bool,
-    },
-    /// Fig. 2: noise sweep 0..1 px with the Cramér-Rao bound, CSV (and PNG).
-    Fig2 {
-        /// Output directory.
-        #[arg(long)]
-        out: PathBuf,
-        /// Trials per noise level.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
-        trials: usize,
-        /// Noise step, pixels.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 0.01)]
-        step: f64,
-        /// Random seed.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
         seed: u64,
         /// Write into a folder that is not empty and was not written by starcal.
         #[arg(long)]

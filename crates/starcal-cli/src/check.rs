@@ -9,21 +9,12 @@
 //! The library functions behind the commands keep their own checks too (Python calls them
 //! without this layer); the limits here are the same constants or tighter.
 
-use crate::args::{BlindCmd, Command, LensCmd, Reproduce, ScenarioCmd};
+use crate::args::{Command, LensCmd, ScenarioCmd};
 use starcal::options::{
-    alpha, arg_err, count, effects, folds, hold_out, number, params, sim_noise, stability, threads,
-    trace_grid, trusted_noise, EPOCH_YR,
+    alpha, arg_err, count, effects, folds, geo, hold_out, number, params, sim_noise, stability,
+    threads, trace_grid, trusted_noise, EPOCH_YR,
 };
 use starcal_core::{ranges, Error};
-
-/// Most seeded trials (or random fields) of one reproduction.
-pub const MAX_REPRO_TRIALS: usize = 100_000;
-
-/// Most frames of `reproduce thermal-diagnosis`.
-pub const MAX_REPRO_FRAMES: usize = 10_000;
-
-/// Largest frame stride of the GEO scenario (its 2881 frames then give one).
-pub const MAX_STRIDE: usize = 10_000;
 
 /// Checks every option of `cmd` that needs no file.
 pub fn command(cmd: &Command) -> Result<(), Error> {
@@ -110,17 +101,6 @@ pub fn command(cmd: &Command) -> Result<(), Error> {
             )?;
             threads(*t)
         }
-        Command::Blind { what } => match what {
-            BlindCmd::Generate { .. } | BlindCmd::Score { .. } => Ok(()),
-            BlindCmd::Run {
-                threads: t,
-                stability: st,
-                ..
-            } => {
-                threads(*t)?;
-                stability(*st)
-            }
-        },
         Command::Calibrate {
             fix,
             free,
@@ -193,54 +173,7 @@ pub fn command(cmd: &Command) -> Result<(), Error> {
                     ..
                 },
         } => geo(*stars, *noise_px, *stride),
-        Command::Reproduce { what } => match what {
-            Reproduce::Zy3 { .. } => Ok(()),
-            Reproduce::Tables { trials, .. } | Reproduce::Start { trials, .. } => {
-                count("--trials", *trials, 1, MAX_REPRO_TRIALS, "trials")
-            }
-            Reproduce::AngleModel { fields, .. } => {
-                count("--fields", *fields, 1, MAX_REPRO_TRIALS, "fields")
-            }
-            Reproduce::Geo {
-                stars,
-                noise_px,
-                stride,
-                q_frac,
-                ..
-            } => {
-                geo(*stars, *noise_px, *stride)?;
-                number("--q-frac", *q_frac, 0.0, 1e6, "")
-            }
-            Reproduce::ThermalDiagnosis {
-                frames, noise_px, ..
-            } => {
-                count("--frames", *frames, 2, MAX_REPRO_FRAMES, "frames")?;
-                sim_noise(*noise_px)
-            }
-            Reproduce::Fig2 { trials, step, .. } => {
-                count("--trials", *trials, 1, MAX_REPRO_TRIALS, "trials")?;
-                number("--step", *step, 1e-4, 1.0, " px")?;
-                let levels = (1.0 / step).floor() + 1.0;
-                if levels * (*trials as f64) > 1e7 {
-                    return Err(arg_err(
-                        "--trials, --step",
-                        format!(
-                            "{trials} trials x {levels} noise levels: at most 1e7 calibrations"
-                        ),
-                    ));
-                }
-                Ok(())
-            }
-        },
     }
-}
-
-/// The options of the GEO scenario (seed 000 sec. 5): 2..=1000 stars a frame, a simulated
-/// noise, a stride of at least one frame.
-fn geo(stars: usize, noise_px: f64, stride: usize) -> Result<(), Error> {
-    count("--stars", stars, 2, 1000, "stars a frame")?;
-    sim_noise(noise_px)?;
-    count("--stride", stride, 1, MAX_STRIDE, "")
 }
 
 #[cfg(test)]
@@ -257,25 +190,6 @@ mod tests {
     #[test]
     fn counts_and_numbers_outside_their_limits_are_refused_naming_the_option() {
         for (line, flag) in [
-            (
-                "starcal reproduce tables --trials 1000000000000",
-                "--trials",
-            ),
-            ("starcal reproduce start --trials 0", "--trials"),
-            (
-                "starcal reproduce angle-model --fields 1000000000000",
-                "--fields",
-            ),
-            (
-                "starcal reproduce thermal-diagnosis --frames 1000000000000",
-                "--frames",
-            ),
-            (
-                "starcal reproduce fig2 --out d --trials 100000 --step 0.001",
-                "--trials, --step",
-            ),
-            ("starcal reproduce fig2 --out d --step 0", "--step"),
-            ("starcal reproduce geo --stride 0", "--stride"),
             ("starcal scenario geo --out d --stride 0", "--stride"),
             ("starcal scenario geo --out d --noise-px nan", "--noise-px"),
             ("starcal diagnose o --camera c --folds 1", "--folds"),
@@ -340,13 +254,6 @@ mod tests {
             "starcal fit-angle-model p",
             "starcal ekf o --camera c --max-stars 8",
             "starcal scenario geo --out d",
-            "starcal reproduce tables",
-            "starcal reproduce start",
-            "starcal reproduce angle-model",
-            "starcal reproduce geo",
-            "starcal reproduce thermal-diagnosis",
-            "starcal reproduce fig2 --out d",
-            "starcal blind run d",
         ] {
             assert_eq!(checked(line), Ok(()), "{line}");
         }

@@ -20,18 +20,17 @@ macro_rules! out {
 pub mod args;
 pub mod check;
 pub mod diag;
-pub mod repro;
-pub mod repro000;
 
-pub use starcal::files::load;
 pub use starcal::files::{
     check_output, claim_folder, create_dir, in_file, in_obs, load_lens_arg, warn_unknown,
     write_bytes, write_file, BUNDLED_LENS, OUTPUT_MARKER,
 };
+pub use starcal::files::{emit, load};
+pub use starcal::json::{label_json, metrics_json, params_json, pretty};
 use starcal::montecarlo;
 pub use starcal::options::{check_trace_grid, parse_range, MAX_TRACE_POINTS};
 
-use args::{Cli, Command, FormArg, FormulationArg, LensCmd, Reproduce, ScenarioCmd, SolverArg};
+use args::{Cli, Command, FormArg, FormulationArg, LensCmd, ScenarioCmd, SolverArg};
 use serde_json::{json, Map, Value};
 use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Frame, Metrics, Solver};
 use starcal_core::catalog::Catalog;
@@ -112,18 +111,6 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             );
             Ok(())
         }
-        Command::Blind { what } => match what {
-            args::BlindCmd::Generate { dir, force } => {
-                claim_folder(&dir, "DIR", &[], force)?;
-                diag::blind_generate(&dir)
-            }
-            args::BlindCmd::Run {
-                dir,
-                threads,
-                stability,
-            } => diag::blind_run(&dir, threads, stability),
-            args::BlindCmd::Score { dir, json } => diag::blind_score(&dir, json),
-        },
         Command::Calibrate {
             obs,
             camera,
@@ -527,15 +514,15 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 &lens.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
                 force,
             )?;
-            let o = repro000::GeoOptions {
+            let o = starcal::scenario::GeoOptions {
                 stars,
                 noise_px,
                 stride,
                 seed,
-                ..repro000::GeoOptions::default()
+                ..starcal::scenario::GeoOptions::default()
             };
-            let geo = repro000::geo_scenario(&l, &o)?;
-            repro000::write_geo(&out, &geo, &o, &l)?;
+            let geo = starcal::scenario::geo_scenario(&l, &o)?;
+            starcal::scenario::write_geo(&out, &geo, &o, &l)?;
             eprintln!(
                 "wrote {} frames to {}/obs.csv, camera.toml, truth.csv",
                 geo.frames.len(),
@@ -543,73 +530,6 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             );
             Ok(())
         }
-        Command::Reproduce { what } => match what {
-            Reproduce::Zy3 { obs, json } => repro::zy3(obs.as_deref(), json),
-            Reproduce::ThermalDiagnosis {
-                lens,
-                frames,
-                noise_px,
-                seed,
-                out,
-                json,
-                force,
-            } => {
-                if let Some(dir) = &out {
-                    let inputs: Vec<&Path> = lens.iter().map(PathBuf::as_path).collect();
-                    claim_folder(dir, "--out", &inputs, force)?;
-                }
-                repro000::thermal_diagnosis(
-                    lens.as_deref(),
-                    frames,
-                    noise_px,
-                    seed,
-                    out.as_deref(),
-                    json,
-                )
-            }
-            Reproduce::Tables { trials, seed, json } => repro::tables(trials, seed, json),
-            Reproduce::Start { trials, seed, json } => repro::start(trials, seed, json),
-            Reproduce::Geo {
-                out,
-                lens,
-                stars,
-                noise_px,
-                stride,
-                q_frac,
-                json,
-                force,
-            } => {
-                let l = load_lens_arg(lens.as_deref())?;
-                let inputs: Vec<&Path> = lens.iter().map(PathBuf::as_path).collect();
-                claim_folder(&out, "--out", &inputs, force)?;
-                let o = repro000::GeoOptions {
-                    stars,
-                    noise_px,
-                    stride,
-                    ..repro000::GeoOptions::default()
-                };
-                repro000::reproduce_geo(&l, &out, &o, q_frac, json).map(|_| ())
-            }
-            Reproduce::AngleModel {
-                lens,
-                fields,
-                seed,
-                json,
-            } => {
-                let l = load_lens_arg(lens.as_deref())?;
-                repro000::angle_model(&l, fields, seed, json)
-            }
-            Reproduce::Fig2 {
-                out,
-                trials,
-                step,
-                seed,
-                force,
-            } => {
-                claim_folder(&out, "--out", &[], force)?;
-                repro::fig2(&out, trials, step, seed)
-            }
-        },
     }
 }
 
@@ -774,7 +694,7 @@ fn ekf_cmd(
             ),
         });
     }
-    let run = repro000::run_ekf(&cf.camera, &o, &cfg, max_stars).map_err(|e| match e {
+    let run = starcal::filter::run_ekf(&cf.camera, &o, &cfg, max_stars).map_err(|e| match e {
         Error::Input {
             file,
             line,
@@ -791,7 +711,7 @@ fn ekf_cmd(
     let names = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
     let errs = match truth {
         Some(t) => Some(
-            repro000::attitude_errors(&run, &repro000::read_truth(t)?)
+            starcal::filter::attitude_errors(&run, &starcal::filter::read_truth(t)?)
                 .map_err(|e| in_file(t, e))?,
         ),
         None => None,
@@ -954,38 +874,6 @@ fn frame_err(obs: &Path, label: &str, e: &Error) -> Error {
         field: format!("frame {label}"),
         message: e.to_string(),
     }
-}
-
-/// Writes `text` to standard output. A closed pipe (`starcal ... | head`) ends the program
-/// quietly with exit code 0, as `ls | head` does; any other failure (a full disk) is an error
-/// naming standard output, never a panic.
-pub fn emit(text: &str) -> Result<(), Error> {
-    use std::io::Write as _;
-    let mut out = std::io::stdout().lock();
-    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-        Ok(()) => Ok(()),
-        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(0),
-        Err(e) => Err(Error::Input {
-            file: String::from("(standard output)"),
-            line: 0,
-            field: String::new(),
-            message: format!("cannot write: {e}"),
-        }),
-    }
-}
-
-/// JSON value of a frame label: a number when it is an integer.
-pub fn label_json(label: &str) -> Value {
-    // only a label that is the integer's own spelling: `007`, `+7` and `7` stay three labels
-    match label.parse::<i64>() {
-        Ok(n) if n.to_string() == label => Value::from(n),
-        _ => Value::from(label),
-    }
-}
-
-/// Pretty JSON text.
-pub fn pretty(v: &Value) -> String {
-    serde_json::to_string_pretty(v).unwrap_or_default()
 }
 
 /// A calibration with its before/after metrics and the options used.
@@ -1204,32 +1092,6 @@ pub fn cross_text(cv: &calib::CrossValidation, o: &Observations) -> String {
         );
     }
     t
-}
-
-/// JSON object of metrics (names as in the CLI contract).
-pub fn metrics_json(m: &Metrics) -> Value {
-    json!({
-        "delta_r_arcsec": m.delta_r_arcsec,
-        "delta_r_eq19_arcsec": m.delta_r_eq19_arcsec,
-        "rms_px": m.rms_px,
-        "mean_abs_x_px": m.mean_abs_x_px,
-        "mean_abs_y_px": m.mean_abs_y_px,
-        "max_abs_x_px": m.max_abs_x_px,
-        "max_abs_y_px": m.max_abs_y_px,
-        "n_stars": m.n_stars,
-        "n_pairs": m.n_pairs,
-    })
-}
-
-/// Parameters of a camera as a JSON object keyed like the camera file.
-pub fn params_json(c: &Camera) -> Map<String, Value> {
-    let mut m = Map::new();
-    for p in Param::ALL {
-        if c.has_param(p) {
-            m.insert(p.name().into(), json!(c.get(p)));
-        }
-    }
-    m
 }
 
 impl CalibReport {

@@ -283,39 +283,6 @@ fn simulate_then_calibrate_and_attitude() {
 }
 
 #[test]
-fn fig2_writes_csv_and_png() {
-    let dir = std::env::temp_dir().join(format!("starcal-cli-fig2-{}", std::process::id()));
-    let (code, _, err) = run(&[
-        "reproduce",
-        "fig2",
-        "--out",
-        dir.to_str().unwrap(),
-        "--trials",
-        "5",
-        "--step",
-        "0.5",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let csv = std::fs::read_to_string(dir.join("fig2.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 4, "header + 3 noise levels");
-    assert!(csv.starts_with("noise_px,trials,delta_r_eq19_clean_arcsec"));
-    let png = std::fs::read(dir.join("fig2.png")).unwrap();
-    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
-    assert!(png.len() > 10_000);
-    expect_error(
-        &[
-            "reproduce",
-            "fig2",
-            "--out",
-            dir.to_str().unwrap(),
-            "--step",
-            "0",
-        ],
-        &["step"],
-    );
-}
-
-#[test]
 fn lens_trace_fit_scenario_and_ekf() {
     let r = root();
     let lens = r.join("data/lens/sxg_double_gauss_45.toml");
@@ -1345,7 +1312,14 @@ fn a_closed_pipe_ends_quietly_and_a_full_disk_is_an_error() {
         c.to_str().unwrap(),
         "--json",
     ];
-    for cmd in [&args[..], &["reproduce", "zy3"][..]] {
+    let attitude = [
+        "attitude",
+        o.to_str().unwrap(),
+        "--camera",
+        c.to_str().unwrap(),
+        "--json",
+    ];
+    for cmd in [&args[..], &attitude[..]] {
         let mut child = bin()
             .args(cmd)
             .stdout(Stdio::piped())
@@ -1386,38 +1360,6 @@ fn huge_counts_are_refused() {
         (
             &["montecarlo", "--trials", "1000000000"],
             "at most 1000000 trials",
-        ),
-        (
-            &["reproduce", "tables", "--trials", "1000000000000"],
-            "at most 100000 trials",
-        ),
-        (
-            &["reproduce", "start", "--trials", "1000000000000"],
-            "at most 100000 trials",
-        ),
-        (
-            &[
-                "reproduce",
-                "fig2",
-                "--out",
-                out,
-                "--trials",
-                "100000000000",
-            ],
-            "at most 100000 trials",
-        ),
-        (
-            &["reproduce", "angle-model", "--fields", "1000000000000"],
-            "at most 100000 fields",
-        ),
-        (
-            &[
-                "reproduce",
-                "thermal-diagnosis",
-                "--frames",
-                "1000000000000",
-            ],
-            "at most 10000 frames",
         ),
         (
             &["diagnose", zo, "--camera", zc, "--threads", "1000000000"],
@@ -1707,17 +1649,6 @@ fn the_default_lens_needs_no_repository() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(dir.join("geo/obs.csv").is_file());
-    let out = bin()
-        .current_dir(&dir)
-        .args(["reproduce", "angle-model", "--json"])
-        .output()
-        .unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
 }
 
 /// Messages name the right place and stay short: an absurd focal length is the camera file's
@@ -1878,8 +1809,6 @@ fn every_command_ends_cleanly_and_leaves_its_inputs_alone() {
         vec!["fit-angle-model", l, "--alpha-deg", "0:10:0.00001"],
         vec!["ekf", o, "--camera", c],
         vec!["ekf", o, "--camera", c, "--max-stars", "1"],
-        vec!["reproduce", "zy3", "--obs", o],
-        vec!["blind", "score", out],
     ];
     for args in &cases {
         let t0 = Instant::now();
@@ -1924,11 +1853,6 @@ fn an_output_folder_is_claimed_before_anything_is_written() {
         &["scenario", "geo", "--out", u, "--stride", "200"],
         &["not empty and was not written by starcal", "--force"],
     );
-    expect_error(
-        &["reproduce", "fig2", "--out", u, "--trials", "2"],
-        &["--force"],
-    );
-    expect_error(&["blind", "generate", u], &["--force"]);
     assert_eq!(
         std::fs::read_to_string(user.join("obs.csv")).unwrap(),
         "my own observations\n"
@@ -1937,23 +1861,10 @@ fn an_output_folder_is_claimed_before_anything_is_written() {
     let lens = user.join("lens.toml");
     std::fs::copy(root().join("data/lens/sxg_double_gauss_45.toml"), &lens).unwrap();
     let l = lens.to_str().unwrap();
-    for args in [
-        &["scenario", "geo", "--out", u, "--lens", l, "--force"][..],
-        &[
-            "reproduce",
-            "thermal-diagnosis",
-            "--out",
-            u,
-            "--lens",
-            l,
-            "--force",
-            "--frames",
-            "4",
-        ],
-        &["reproduce", "geo", "--out", u, "--lens", l, "--force"],
-    ] {
-        expect_error(args, &["holds an input of this command"]);
-    }
+    expect_error(
+        &["scenario", "geo", "--out", u, "--lens", l, "--force"],
+        &["holds an input of this command"],
+    );
     // a new folder, then a rerun into it: no --force needed; --force writes into the user's
     let fresh = base.join("geo");
     let f = fresh.to_str().unwrap();

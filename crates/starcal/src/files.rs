@@ -204,3 +204,21 @@ pub fn load(
     }
     Ok((o, cf))
 }
+
+/// Writes `text` to standard output. A closed pipe (`starcal ... | head`) ends the program
+/// quietly with exit code 0, as `ls | head` does; any other failure (a full disk) is an error
+/// naming standard output, never a panic.
+pub fn emit(text: &str) -> Result<(), Error> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(0),
+        Err(e) => Err(Error::Input {
+            file: String::from("(standard output)"),
+            line: 0,
+            field: String::new(),
+            message: format!("cannot write: {e}"),
+        }),
+    }
+}

@@ -7,14 +7,20 @@
 //!   (counts, plausible ranges, parameter and effect names).
 //! - [`files`]: reading an OBS.csv with its CAMERA.toml, the bundled lens, and writing outputs
 //!   safely (never onto an input, atomically, into a user's folder only when asked).
+//! - [`json`]: JSON pieces of the outputs (frame labels, parameters, metrics).
 //! - [`diagnosis`]: the sim-to-real diagnosis of files, its JSON, text and verdict.
 //! - [`report`]: the diagnosis's HTML report with its figures ([`plot`] draws the charts).
 //! - [`montecarlo`]: error budgets of the calibration over a grid of settings.
+//! - [`scenario`]: seed 000's sensor and its GEO scenario.
+//! - [`filter`]: the on-orbit EKF over the frames of a file.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
 pub mod diagnosis;
 pub mod files;
+pub mod filter;
+pub mod json;
 pub mod montecarlo;
 pub mod options;
 pub mod plot;
 pub mod report;
+pub mod scenario;

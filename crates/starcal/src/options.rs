@@ -226,3 +226,14 @@ pub fn parse_range(s: &str, what: &str) -> Result<Vec<f64>, Error> {
             .ok_or_else(|| bad("expected numbers"))
     }
 }
+
+/// Largest frame stride of the GEO scenario (its 2881 frames then give one).
+pub const MAX_STRIDE: usize = 10_000;
+
+/// The options of the GEO scenario (seed 000 sec. 5): 2..=1000 stars a frame, a simulated
+/// noise, a stride of at least one frame.
+pub fn geo(stars: usize, noise_px: f64, stride: usize) -> Result<(), Error> {
+    count("--stars", stars, 2, 1000, "stars a frame")?;
+    sim_noise(noise_px)?;
+    count("--stride", stride, 1, MAX_STRIDE, "")
+}

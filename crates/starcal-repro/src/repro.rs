@@ -8,8 +8,9 @@
 //! - the simulation tables report metrics taken against the *noise-free* star positions (both
 //!   noise-free and observed are printed).
 
-use crate::{metrics_json, params_json, pretty, write_file};
 use serde_json::{json, Value};
+use starcal::files::write_file;
+use starcal::json::{metrics_json, params_json, pretty};
 use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Metrics};
 use starcal_core::catalog::Catalog;
 use starcal_core::io;

@@ -2,8 +2,13 @@
 //! model's fit (sec. 3: RMSE of α - β before and after), the cost of ignoring temperature
 //! (Fig. 7) and the conventional polynomial fitted at one temperature.
 
-use crate::pretty;
 use serde_json::json;
+use starcal::filter::{attitude_errors, run_ekf, EkfFrame};
+use starcal::json::pretty;
+use starcal::scenario::{
+    angle_camera, fit_alphas, fit_temps, geo_scenario, lens_pixel, Geo, GeoOptions, DETECTOR_PX,
+    PITCH_MM,
+};
 use starcal_core::attitude::quest;
 use starcal_core::calib::{self, CalibOptions, CalibResult, Frame, StarObs};
 use starcal_core::camera::angle;
@@ -12,55 +17,6 @@ use starcal_core::optics::Lens;
 use starcal_core::sim::Rng;
 use starcal_core::{math, Camera, Error, Model, Param, Quaternion, Vec2, Vec3, ARCSEC_PER_RAD};
 use std::fmt::Write as _;
-
-/// Detector of the seed 000 sensor as starcal models it (the paper gives none): 1024 x 1024
-/// pixels of 15 µm, so with f = 45 mm the detector's half side is 9.7° and its half diagonal 13.6°.
-pub const DETECTOR_PX: f64 = 1024.0;
-/// Pixel pitch, mm.
-pub const PITCH_MM: f64 = 0.015;
-
-/// Field angles of the fit, rad: 0 to 12.5° (the 25° field) in 0.25° steps.
-pub fn fit_alphas() -> Vec<f64> {
-    (0..=50)
-        .map(|i| math::deg2rad(0.25 * f64::from(i)))
-        .collect()
-}
-
-/// Temperatures of the fit, °C: 0 to -50 in 5 °C steps (seed 000 sec. 5).
-pub fn fit_temps() -> Vec<f64> {
-    (0..=10).map(|i| -5.0 * f64::from(i)).collect()
-}
-
-/// The angle-model camera of a lens with coefficients `a` (principal point at the centre).
-pub fn angle_camera(lens: &Lens, a: &[f64; 7]) -> Camera {
-    let f_px = lens.focal_mm / PITCH_MM;
-    let mut c = Camera::new(
-        DETECTOR_PX,
-        DETECTOR_PX,
-        f_px,
-        DETECTOR_PX / 2.0,
-        DETECTOR_PX / 2.0,
-        Model::AngleThermal,
-    );
-    for (k, p) in Param::ANGLE.iter().enumerate() {
-        c.set(*p, a[k]);
-    }
-    c
-}
-
-/// Pixel of a star of body direction `w` imaged by the lens at temperature `t` (`None` when it
-/// falls off the detector or beyond the 25° field).
-pub fn lens_pixel(tl: &starcal_core::optics::ThermalLens, w: &Vec3) -> Result<Option<Vec2>, Error> {
-    let r = (w.x * w.x + w.y * w.y).sqrt();
-    let alpha = math::atan2(r, w.z);
-    if !(alpha < math::deg2rad(12.5)) || r == 0.0 {
-        return Ok(None);
-    }
-    let h = tl.chief_ray(alpha)?.h_mm;
-    let c = DETECTOR_PX / 2.0;
-    let px = Vec2::new(c - h * w.x / r / PITCH_MM, c - h * w.y / r / PITCH_MM);
-    Ok((px.x >= 0.0 && px.y >= 0.0 && px.x < DETECTOR_PX && px.y < DETECTOR_PX).then_some(px))
-}
 
 /// One temperature row of the study.
 #[derive(Debug, Clone, Copy)]
@@ -362,425 +318,6 @@ pub fn angle_model(lens: &Lens, fields: usize, seed: u64, as_json: bool) -> Resu
     Ok(())
 }
 
-/// Settings of the GEO scenario of seed 000 sec. 5.
-#[derive(Debug, Clone, Copy)]
-pub struct GeoOptions {
-    /// Target stars per frame (the paper: 3).
-    pub stars: usize,
-    /// Centroid noise, pixels (1-sigma per axis).
-    pub noise_px: f64,
-    /// Faintest magnitude (Hp).
-    pub mag_limit: f64,
-    /// Seconds between frames (the paper: 0.5 s).
-    pub dt_s: f64,
-    /// Keep every `stride`-th frame.
-    pub stride: usize,
-    /// Random seed of the noise.
-    pub seed: u64,
-    /// Image the stars through the fitted angle model (exact truth a1..a7, for NEES) instead
-    /// of the ray-traced lens.
-    pub through_model: bool,
-}
-
-impl Default for GeoOptions {
-    fn default() -> Self {
-        Self {
-            stars: 3,
-            noise_px: 0.02,
-            mag_limit: 6.5,
-            dt_s: 0.5,
-            stride: 1,
-            seed: 2000,
-            through_model: false,
-        }
-    }
-}
-
-/// One frame of the scenario.
-#[derive(Debug, Clone)]
-pub struct GeoFrame {
-    /// Time since the start, s.
-    pub time_s: f64,
-    /// Lens temperature, °C.
-    pub temp_c: f64,
-    /// True attitude `q_body_from_inertial`.
-    pub q: Quaternion,
-    /// `(hip, observed pixel, inertial unit vector)` of the target stars.
-    pub stars: Vec<(u32, Vec2, Vec3)>,
-}
-
-/// The scenario: frames, the true angle-model coefficients and the ground (0 °C) coefficients the
-/// filter starts from.
-pub struct Geo {
-    /// Frames.
-    pub frames: Vec<GeoFrame>,
-    /// a1..a7 fitted to the lens over 0..-50 °C (the truth the EKF should find).
-    pub truth_a: [f64; 7],
-    /// a1..a7 fitted at 0 °C without thermal terms (the ground calibration, `x(0)`).
-    pub ground_a: [f64; 7],
-    /// The angle-model camera with the ground coefficients.
-    pub camera: Camera,
-}
-
-impl Geo {
-    /// The frames as OBS.csv rows (`frame,star,x_px,y_px,ra_deg,dec_deg,temp_c,time_s`).
-    pub fn obs_csv(&self) -> String {
-        let mut obs = String::from("frame,star,x_px,y_px,ra_deg,dec_deg,temp_c,time_s\n");
-        for (k, f) in self.frames.iter().enumerate() {
-            for (hip, px, v) in &f.stars {
-                let (ra, dec) = starcal_core::vec_to_radec(v);
-                let _ = writeln!(
-                    obs,
-                    "{k},{hip},{:.6},{:.6},{:.9},{:.9},{:.4},{:.3}",
-                    px.x,
-                    px.y,
-                    math::rad2deg(ra),
-                    math::rad2deg(dec),
-                    f.temp_c,
-                    f.time_s
-                );
-            }
-        }
-        obs
-    }
-
-    /// The frames as observations, exactly as `starcal ekf` reads them from `obs.csv`.
-    pub fn observations(&self) -> Result<starcal_core::io::Observations, Error> {
-        starcal_core::io::parse_obs(self.obs_csv().as_bytes(), "scenario obs.csv")
-    }
-}
-
-/// Seed 000 sec. 5: a GEO satellite pitching at 360°/24 h from 10° to 16° with yaw = roll = 10°,
-/// a frame every 0.5 s, temperature falling linearly from 0 to -50 °C, the target stars between 3°
-/// and 9° from the boresight imaged through the ray-traced lens at the frame's temperature.
-pub fn geo_scenario(lens: &Lens, o: &GeoOptions) -> Result<Geo, Error> {
-    if !(o.noise_px >= 0.0 && o.noise_px <= starcal_core::ranges::NOISE_PX.1) {
-        return Err(crate::diag::arg_err(
-            "--noise-px",
-            format!("{} must be finite, in [0, 1e4] px", o.noise_px),
-        ));
-    }
-    if o.stars < 2 || o.stars > 1000 {
-        return Err(crate::diag::arg_err(
-            "--stars",
-            format!("{}: from 2 to 1000 stars a frame", o.stars),
-        ));
-    }
-    let samples = lens.sample(&fit_alphas(), &fit_temps())?;
-    let col = |f: fn(&starcal_core::optics::AngleSample) -> f64| {
-        samples.iter().map(f).collect::<Vec<_>>()
-    };
-    let (truth_a, _) = angle::fit(&col(|s| s.alpha), &col(|s| s.beta), &col(|s| s.t_c), true)?;
-    let s0: Vec<_> = samples.iter().filter(|s| s.t_c == 0.0).collect();
-    let (ground_a, _) = angle::fit(
-        &s0.iter().map(|s| s.alpha).collect::<Vec<_>>(),
-        &s0.iter().map(|s| s.beta).collect::<Vec<_>>(),
-        &s0.iter().map(|s| s.t_c).collect::<Vec<_>>(),
-        false,
-    )?;
-    let cat = Catalog::bundled()?.brighter_than(o.mag_limit);
-    let rate = math::deg2rad(360.0 / 86400.0);
-    let span = math::deg2rad(6.0);
-    let n_frames = (span / (rate * o.dt_s)).round() as usize + 1;
-    let (lo, hi) = (math::cos(math::deg2rad(9.0)), math::cos(math::deg2rad(3.0)));
-    let mut rng = Rng::new(o.seed);
-    let mut frames = Vec::new();
-    for k in (0..n_frames).step_by(o.stride.max(1)) {
-        let time_s = k as f64 * o.dt_s;
-        // + 0.0 turns the -0.0 of the first frame into 0.0
-        let temp_c = -50.0 * k as f64 / (n_frames - 1).max(1) as f64 + 0.0;
-        let pitch = math::deg2rad(10.0) + rate * time_s;
-        let q = Quaternion::from_ypr(math::deg2rad(10.0), pitch, math::deg2rad(10.0));
-        let tl = lens.at(temp_c);
-        let model_cam = angle_camera(lens, &truth_a).at_temperature(temp_c);
-        let a = q.to_dcm();
-        let mut cand: Vec<(f64, u32, Vec3, Vec3)> = cat
-            .stars
-            .iter()
-            .filter_map(|s| {
-                let v = s.direction_at(2000.0);
-                let w = a * v;
-                (w.z >= lo && w.z <= hi).then_some((s.mag, s.hip, v, w))
-            })
-            .collect();
-        cand.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
-        let mut stars = Vec::with_capacity(o.stars);
-        for (_, hip, v, w) in cand {
-            if stars.len() == o.stars {
-                break;
-            }
-            let px = if o.through_model {
-                Some(model_cam.vector_to_pixel(&w)?).filter(|p| model_cam.in_image(p))
-            } else {
-                lens_pixel(&tl, &w)?
-            };
-            if let Some(px) = px {
-                let noise = Vec2::new(rng.normal(), rng.normal()) * o.noise_px;
-                stars.push((hip, px + noise, v));
-            }
-        }
-        if stars.len() < 2 {
-            return Err(Error::TooFewStars {
-                needed: 2,
-                got: stars.len(),
-            });
-        }
-        frames.push(GeoFrame {
-            time_s,
-            temp_c,
-            q,
-            stars,
-        });
-    }
-    Ok(Geo {
-        frames,
-        truth_a,
-        ground_a,
-        camera: angle_camera(lens, &ground_a),
-    })
-}
-
-/// Writes the scenario: `DIR/obs.csv` (with `temp_c`, `time_s`), `DIR/camera.toml` (the angle
-/// model with the ground coefficients) and `DIR/truth.csv` (true quaternion and a1..a7 per frame).
-pub fn write_geo(
-    dir: &std::path::Path,
-    geo: &Geo,
-    o: &GeoOptions,
-    lens: &Lens,
-) -> Result<(), Error> {
-    let obs = format!(
-        "# seed 000 GEO scenario: {} frames, {} target stars, centroid noise {} px, lens '{}'\n{}",
-        geo.frames.len(),
-        o.stars,
-        o.noise_px,
-        lens.prescription.name,
-        geo.obs_csv()
-    );
-    let mut truth = String::from("frame,time_s,temp_c,q0,q1,q2,q3,a1,a2,a3,a4,a5,a6,a7\n");
-    for (k, f) in geo.frames.iter().enumerate() {
-        let q = f.q.to_array();
-        let _ = write!(
-            truth,
-            "{k},{:.3},{:.4},{:.15},{:.15},{:.15},{:.15}",
-            f.time_s, f.temp_c, q[0], q[1], q[2], q[3]
-        );
-        for a in geo.truth_a {
-            let _ = write!(truth, ",{a:.15e}");
-        }
-        truth.push('\n');
-    }
-    let mut cam = format!(
-        "# seed 000 star sensor: angle-temperature model, ground coefficients (0 C fit, no thermal terms)\nmodel = \"angle_thermal\"\nwidth = {DETECTOR_PX}\nheight = {DETECTOR_PX}\nfocal_mm = {}\npixel_pitch_um = {}\nx0_px = {}\ny0_px = {}\nnoise_px = {}\nt_ref_c = 0.0\n",
-        lens.focal_mm,
-        PITCH_MM * 1000.0,
-        DETECTOR_PX / 2.0,
-        DETECTOR_PX / 2.0,
-        o.noise_px.max(0.01)
-    );
-    for (k, a) in geo.ground_a.iter().enumerate() {
-        let _ = writeln!(cam, "a{} = {a:.15e}", k + 1);
-    }
-    crate::write_file(&dir.join("obs.csv"), &obs)?;
-    crate::write_file(&dir.join("truth.csv"), &truth)?;
-    crate::write_file(&dir.join("camera.toml"), &cam)?;
-    Ok(())
-}
-
-/// Per-frame result of [`run_ekf`].
-#[derive(Debug, Clone)]
-pub struct EkfFrame {
-    /// Frame label.
-    pub label: String,
-    /// Temperature used, °C.
-    pub temp_c: f64,
-    /// QUEST attitude with the estimate after this frame's update.
-    pub q: Quaternion,
-    /// NIS of the update and pairs used / rejected.
-    pub report: starcal_core::ekf::UpdateReport,
-    /// Estimate after the update.
-    pub a: [f64; 7],
-    /// Its 1-sigma.
-    pub sigma: [f64; 7],
-    /// Its covariance.
-    pub cov: [[f64; 7]; 7],
-}
-
-/// Result of [`run_ekf`].
-pub struct EkfRun {
-    /// Final coefficients.
-    pub a: [f64; 7],
-    /// Final 1-sigma.
-    pub sigma: [f64; 7],
-    /// Frames.
-    pub frames: Vec<EkfFrame>,
-    /// Interstar-angle RMS over all frames with the initial coefficients, arcsec.
-    pub interstar_before: f64,
-    /// Same with the final coefficients, arcsec.
-    pub interstar_after: f64,
-}
-
-/// Compile-time maximum of stars per frame of the CLI's filter.
-pub const EKF_MAX_STARS: usize = 32;
-
-/// Runs the EKF over the frames of `obs` in file order: every star of a frame (a frame of more
-/// than [`EKF_MAX_STARS`] in interleaved groups, [`starcal_core::ekf::Ekf::update_many`]), or
-/// `max_stars` of them, bright and well spread ([`starcal_core::ekf::spread_selection`]).
-pub fn run_ekf(
-    camera: &Camera,
-    obs: &starcal_core::io::Observations,
-    cfg: &starcal_core::ekf::EkfConfig,
-    max_stars: Option<usize>,
-) -> Result<EkfRun, Error> {
-    use starcal_core::ekf::{spread_selection, Ekf, EkfStar};
-    if camera.model != Model::AngleThermal {
-        return Err(Error::InvalidParameter {
-            name: "model",
-            reason: "the EKF estimates the angle_thermal model's a1..a7",
-        });
-    }
-    let x0: [f64; 7] = core::array::from_fn(|k| camera.get(Param::ANGLE[k]));
-    let mut f = Ekf::<EKF_MAX_STARS>::new(x0, *cfg)?;
-    let frames = obs.frames();
-    let mut out = Vec::with_capacity(frames.len());
-    let mut buf = Vec::with_capacity(EKF_MAX_STARS);
-    for ((label, fr), rows) in obs.frame_labels.iter().zip(&frames).zip(&obs.frame_rows) {
-        let t = fr.temp_c.unwrap_or(camera.temp_c);
-        let line = rows.first().map_or(0, |&i| obs.rows[i].line);
-        buf.clear();
-        let keep: Vec<usize> = match max_stars {
-            Some(k) if fr.stars.len() > k => {
-                let px: Vec<_> = fr.stars.iter().map(|s| s.px).collect();
-                let mag: Option<Vec<f64>> = rows.iter().map(|&i| obs.rows[i].mag).collect();
-                spread_selection(&px, mag.as_deref(), k)
-            }
-            _ => (0..fr.stars.len()).collect(),
-        };
-        buf.extend(keep.iter().map(|&i| EkfStar {
-            px: fr.stars[i].px,
-            inertial: fr.stars[i].inertial,
-        }));
-        // the caller names the file (an empty name here)
-        let report = f.update_many(camera, &buf, t).map_err(|e| Error::Input {
-            file: String::new(),
-            line,
-            field: format!("frame {label}"),
-            message: e.to_string(),
-        })?;
-        let cam = f.camera(camera).at_temperature(t);
-        let w: Vec<Vec3> = fr
-            .stars
-            .iter()
-            .map(|s| cam.pixel_to_vector(&s.px))
-            .collect::<Result<_, _>>()?;
-        let v: Vec<Vec3> = fr.stars.iter().map(|s| s.inertial).collect();
-        let q = quest(&w, &v, None)?.quaternion;
-        out.push(EkfFrame {
-            label: label.clone(),
-            temp_c: t,
-            q,
-            report,
-            a: f.x,
-            sigma: f.sigma(),
-            cov: f.covariance(),
-        });
-    }
-    let rms = |c: &Camera| -> Result<f64, Error> {
-        let e = calib::interstar_errors(c, &frames)?;
-        let (s, n) = e
-            .iter()
-            .flatten()
-            .fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
-        Ok((s / n.max(1) as f64).sqrt() * ARCSEC_PER_RAD)
-    };
-    Ok(EkfRun {
-        a: f.x,
-        sigma: f.sigma(),
-        interstar_before: rms(camera)?,
-        interstar_after: rms(&f.camera(camera))?,
-        frames: out,
-    })
-}
-
-/// Attitude error of an EKF run against a truth file's quaternions: RMS over the frames after
-/// convergence (the last 80 % of the sequence), total angle and per yaw/pitch/roll, arcsec.
-pub fn attitude_errors(run: &EkfRun, truth: &[Quaternion]) -> Result<[f64; 4], Error> {
-    if truth.len() != run.frames.len() {
-        return Err(Error::LengthMismatch {
-            expected: run.frames.len(),
-            got: truth.len(),
-        });
-    }
-    let start = run.frames.len() / 5;
-    let mut acc = [0.0f64; 4];
-    let mut n = 0.0f64;
-    let wrap = |x: f64| {
-        (x + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
-    };
-    for (f, qt) in run.frames.iter().zip(truth).skip(start) {
-        let (y, p, r) = f.q.to_ypr();
-        let (yt, pt, rt) = qt.to_ypr();
-        let e = [f.q.angle_to(*qt), wrap(y - yt), wrap(p - pt), wrap(r - rt)];
-        for k in 0..4 {
-            acc[k] += e[k] * e[k];
-        }
-        n += 1.0;
-    }
-    Ok(acc.map(|s| (s / n.max(1.0)).sqrt() * ARCSEC_PER_RAD))
-}
-
-/// Reads the quaternions of a truth.csv written by [`write_geo`].
-pub fn read_truth(path: &std::path::Path) -> Result<Vec<Quaternion>, Error> {
-    let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| Error::Input {
-        file: name.clone(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot read: {e}"),
-    })?;
-    let mut out = Vec::new();
-    let mut cols: Option<[usize; 4]> = None;
-    for (i, line) in text.lines().enumerate() {
-        let l = line.trim();
-        if l.is_empty() || l.starts_with('#') {
-            continue;
-        }
-        let f: Vec<&str> = l.split(',').map(str::trim).collect();
-        let Some(c) = cols else {
-            let find = |n: &str| {
-                f.iter().position(|x| *x == n).ok_or_else(|| Error::Input {
-                    file: name.clone(),
-                    line: i + 1,
-                    field: n.into(),
-                    message: "missing required column".into(),
-                })
-            };
-            cols = Some([find("q0")?, find("q1")?, find("q2")?, find("q3")?]);
-            continue;
-        };
-        let mut q = [0.0; 4];
-        for k in 0..4 {
-            q[k] = f
-                .get(c[k])
-                .and_then(|s| s.parse::<f64>().ok())
-                .ok_or_else(|| Error::Input {
-                    file: name.clone(),
-                    line: i + 1,
-                    field: format!("q{k}"),
-                    message: "not a number".into(),
-                })?;
-        }
-        out.push(
-            Quaternion::try_new(q[0], q[1], q[2], q[3]).map_err(|e| Error::Input {
-                file: name.clone(),
-                line: i + 1,
-                field: "q0".into(),
-                message: e.to_string(),
-            })?,
-        );
-    }
-    Ok(out)
-}
-
 /// `starcal reproduce geo`: the scenario, the EKF, figures like seed 000 Figs. 5-7 and the
 /// coefficient convergence with 3-sigma bounds, and NEES on a run whose data follow the model.
 pub fn reproduce_geo(
@@ -876,7 +413,7 @@ pub fn reproduce_geo(
             }
         }
         let nees_mean = nees / cnt.max(1.0);
-        crate::write_file(&out.join(format!("ekf_{tag}.csv")), &csv)?;
+        starcal::files::write_file(&out.join(format!("ekf_{tag}.csv")), &csv)?;
         let fig5 = [Panel {
             title: format!("attitude error of QUEST with the calibrated model ({tag} data)"),
             x_label: "time (s)".into(),
@@ -1080,10 +617,10 @@ pub fn thermal_diagnosis(
     out: Option<&std::path::Path>,
     as_json: bool,
 ) -> Result<(), Error> {
-    let lens = crate::load_lens_arg(lens_path)?;
+    let lens = starcal::files::load_lens_arg(lens_path)?;
     let (data, cam) = thermal_lens_dataset(&lens, n_frames, noise_px, seed)?;
     if let Some(dir) = out {
-        crate::write_file(
+        starcal::files::write_file(
             &dir.join("obs.csv"),
             &starcal_core::io::dataset_to_obs_csv(
                 &data,
@@ -1100,7 +637,7 @@ pub fn thermal_diagnosis(
             .iter()
             .map(|p| format!("\"{}\"", p.name()))
             .collect();
-        crate::write_file(
+        starcal::files::write_file(
             &dir.join("camera.toml"),
             &format!(
                 "# the conventional model fitted to the lens at 0 C, without temperature\n{}noise_px = {noise_px}\nfree = [{}]\n",
