@@ -3,7 +3,12 @@
 //! `calibrate_multi/40x18`, `ekf_update/3`, `ekf_update/45` (3 and 10 stars, sequential Joseph form) and
 //! `ekf_update_info/3`, `ekf_update_info/45` (information form).
 //! Run: `cargo bench -p starcal-benches` (figures in target/criterion).
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    reason = "a test fails by panicking"
+)]
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use starcal_benches::{calib_columns, calib_frames, quest_input, CalibColumns};

@@ -4,7 +4,11 @@
 //! candidate of the library scored with 5-fold held-out frames, the structured and noise
 //! phases, 20 stability resamples) on blind-suite datasets with a hidden thin prism, none, and
 //! a decentering under anisotropic noise that grows with magnitude.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    reason = "a test fails by panicking"
+)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use starcal_core::catalog::Catalog;

@@ -2,7 +2,11 @@
 //! instruction counting under valgrind (`scripts/icount`): counts do not move with the load of
 //! the machine, so a regression shows without timing noise. `N = 0` runs only the setup, which
 //! the script subtracts.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    reason = "a test fails by panicking"
+)]
 
 use starcal_benches::{calib_frames, ekf_input, ekf_x0, quest_input};
 use starcal_core::attitude::quest;

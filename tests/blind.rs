@@ -4,7 +4,12 @@
 //! `camera.toml` while the answer key is moved out of the suite directory; only the scoring reads
 //! it, and takes the "modelling it lowers -2 ln L by 50 or more" criterion from the diagnosis's
 //! own score of the injected effect.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    reason = "a test fails by panicking"
+)]
 
 use serde_json::Value;
 use starcal_repro::blind as diag;

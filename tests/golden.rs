@@ -1,6 +1,11 @@
 //! Golden data: the seeded simulator must reproduce `tests/golden/*.csv` byte for byte
 //! (regeneration command in `tests/golden/README.md`).
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    reason = "a test fails by panicking"
+)]
 
 use starcal_core::catalog::Catalog;
 use starcal_core::io;

@@ -1,6 +1,11 @@
 //! The diagnosis on the bundled real frames (`data/real/openstartracker`, three ground cameras of
 //! openstartracker, MIT; README there) and on simulated frames with poor nominal values.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    reason = "a test fails by panicking"
+)]
 
 use starcal_core::diagnose::engine::Problem;
 use starcal_core::diagnose::inject::{self, Scenario};

@@ -1,5 +1,10 @@
 //! Seed 000 (Sun, Xiao, Geng): the thermal lens, the angle model and (later) the EKF scenario.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    reason = "a test fails by panicking"
+)]
 
 use starcal_core::io::load_lens;
 use std::path::Path;

@@ -1,6 +1,11 @@
 //! Seed 001 (Yuan & Zhang 2017) reproduced: ZY-3 Table 1-2 and the simulation study.
 //! The same numbers are printed by `starcal-repro zy3|tables|fig2`.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    reason = "a test fails by panicking"
+)]
 
 use starcal_core::Param;
 use starcal_repro::repro::{fig2_compute, tables_compute, zy3_compute, FIG2_PARAMS, ZY3_PAPER};

@@ -1,6 +1,14 @@
 //! Library behind the `starcal` binary: argument types ([`args`]), the commands, and the
 //! reproductions of seed 001 ([`repro`]). `main.rs` only parses and dispatches to [`run`].
-#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+#![cfg_attr(
+    test,
+    allow(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        reason = "a test fails by panicking"
+    )
+)]
 
 /// `println!` onto standard output through [`emit`]: a closed pipe ends quietly, a failed
 /// write (a full disk) is an error of the command (`?` in a function returning `Result<_, Error>`).

@@ -1,6 +1,11 @@
 //! Runs the real `starcal` binary: bad input gives one clear error naming file, line and field,
 //! exit code 2 and no panic; good input gives the documented JSON.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    reason = "a test fails by panicking"
+)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

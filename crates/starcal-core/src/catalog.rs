@@ -123,6 +123,7 @@ impl Catalog {
     }
 
     /// Stars not fainter than `mag_limit`.
+    #[must_use]
     pub fn brighter_than(&self, mag_limit: f64) -> Catalog {
         Catalog {
             stars: self

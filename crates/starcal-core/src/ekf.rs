@@ -984,7 +984,10 @@ impl<const N: usize> StarSoa<N> {
 /// `Σ q qᵀ / r` (packed) and `Σ q ν / r` of the used pairs. Row by row, the pairs `(i, j > i)` are computed elementwise
 /// into arrays (a loop the compiler vectorises) and then summed in order. With `q = g_i B_i +
 /// g_j B_j`, `S = r + g_i² B_iᵀP₄B_i + 2 g_i g_j B_iᵀP₄B_j + g_j² B_jᵀP₄B_j`.
-#[allow(clippy::similar_names)]
+#[allow(
+    clippy::similar_names,
+    reason = "g_i/g_j, b_i/b_j: the pair's two stars, named as in the equations"
+)]
 fn info_pass<const N: usize>(
     st: &StarSoa<N>,
     n: usize,
@@ -1106,9 +1109,10 @@ struct PairPred {
     r: f64,
 }
 
-// always inlined: called once per pair in the update's inner loop (15 % of the update's
-// instructions when it is a call, scripts/icount)
-#[allow(clippy::inline_always)]
+#[allow(
+    clippy::inline_always,
+    reason = "called once per pair in the update's inner loop: 15 % of the update's instructions when it is a call (scripts/icount)"
+)]
 #[inline(always)]
 fn pair_pred(li: &StarLin, lj: &StarLin, sig2: f64) -> PairPred {
     let cphi = li.u.dot(&lj.u);

@@ -65,6 +65,9 @@ pub enum Error {
         /// The effect that needs it.
         effect: &'static str,
     },
+    /// A worker thread of a parallel computation panicked: a bug, reported as an error rather
+    /// than a result computed without that worker's share.
+    WorkerPanicked(&'static str),
     /// Bad content in an input file: names the file, the 1-based line and the field.
     #[cfg(feature = "alloc")]
     Input {
@@ -103,6 +106,9 @@ impl fmt::Display for Error {
                 f,
                 "the camera's effect '{effect}' needs '{column}', which is missing"
             ),
+            Error::WorkerPanicked(what) => {
+                write!(f, "internal error: a worker thread of {what} panicked")
+            }
             Error::NoConvergence { what, iterations } => {
                 write!(f, "{what} did not converge in {iterations} iterations")
             }

@@ -114,6 +114,7 @@ impl Observations {
 
     /// The observations without the rows flagged in `drop` (`[frame][star]`, as from
     /// [`Observations::frames`]); frames left empty disappear.
+    #[must_use]
     pub fn without(&self, drop: &[Vec<bool>]) -> Observations {
         let mut out = Observations::default();
         for (k, (label, idx)) in self.frame_labels.iter().zip(&self.frame_rows).enumerate() {
@@ -530,6 +531,10 @@ pub fn read_text_file(path: &std::path::Path) -> Result<String, Error> {
     String::from_utf8(bytes).map_err(|e| {
         let bytes = e.as_bytes();
         let valid = e.utf8_error().valid_up_to();
+        #[allow(
+            clippy::naive_bytecount,
+            reason = "once, on the error path: not worth the bytecount crate"
+        )]
         let line = bytes[..valid].iter().filter(|&&b| b == b'\n').count() + 1;
         input_err(&name, line, "", "not valid UTF-8")
     })

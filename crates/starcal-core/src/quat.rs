@@ -91,6 +91,7 @@ impl Quaternion {
     }
 
     /// The inverse attitude (`q_a_from_b` from `q_b_from_a`).
+    #[must_use]
     pub fn conjugate(self) -> Self {
         Self {
             w: self.w,
@@ -111,6 +112,7 @@ impl Quaternion {
     }
 
     /// `q_c_from_a` from `q_c_from_b` (self) and `q_b_from_a`: `A(result) = A(self) A(q_b_a)`.
+    #[must_use]
     pub fn compose(self, q_b_from_a: Self) -> Self {
         let p = q_b_from_a.hamilton(self);
         Self::new(p.w, p.x, p.y, p.z)
@@ -211,6 +213,7 @@ impl Quaternion {
     /// Attitude of a body rotated from `self` by the small body-frame rotation vector `dtheta`:
     /// `A(result) = R(dtheta) A(self)` where `R(θ)` is the attitude matrix of rotation vector
     /// `θ` (`≈ I - [θ×]`).
+    #[must_use]
     pub fn perturb(self, dtheta: &Vec3) -> Self {
         let a = dtheta.norm();
         let d = if a < 1e-300 {

@@ -5,7 +5,10 @@
 //! Conventions are those of `starcal_core` (pixels top-left origin, scalar-first
 //! `q_body_from_inertial`). nalgebra is column-major and numpy row-major: every array crossing the
 //! boundary is converted element by element here, never by reinterpreting memory.
-#![allow(clippy::needless_pass_by_value)] // pyo3 extracts arguments by value
+#![allow(
+    clippy::needless_pass_by_value,
+    reason = "pyo3 extracts arguments by value"
+)]
 
 use numpy::ndarray::{Array1, Array2};
 use numpy::{
@@ -556,7 +559,10 @@ fn quest<'py>(
 /// loss (F,). An error names the frame.
 #[pyfunction]
 #[pyo3(signature = (body, inertial, weights=None))]
-#[allow(clippy::type_complexity)]
+#[allow(
+    clippy::type_complexity,
+    reason = "the tuple of numpy arrays Python receives"
+)]
 fn quest_batch<'py>(
     py: Python<'py>,
     body: PyReadonlyArray3<'_, f64>,
@@ -2203,7 +2209,10 @@ impl PyEkf {
 
     /// The filter from the fields of `__reduce__` (unpickling): its settings and [`EkfState`].
     #[staticmethod]
-    #[allow(clippy::large_types_passed_by_value)] // pyo3 extracts arguments by value
+    #[allow(
+        clippy::large_types_passed_by_value,
+        reason = "pyo3 extracts arguments by value"
+    )]
     fn _restore(
         camera: PyCamera,
         centroid_sigma_rad: f64,
@@ -2329,7 +2338,10 @@ impl PyEkf {
     /// a dict of arrays, one entry per frame: frame, pairs_used, pairs_rejected, nis,
     /// rms_before_arcsec, and x, sigma (F, 7) after each frame. On an error the frames before it
     /// stay applied and the error names the frame.
-    #[allow(clippy::too_many_arguments)]
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the Python signature: one argument per column and option"
+    )]
     fn update_batch<'py>(
         &mut self,
         py: Python<'py>,

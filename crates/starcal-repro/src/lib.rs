@@ -7,7 +7,15 @@
 //! - [`repro000`]: seed 000 (Sun, Xiao, Geng): the angle model on the ray-traced thermal lens,
 //!   the GEO scenario's EKF (Figs. 5-7), the thermal diagnosis.
 //! - [`blind`]: the blind suite of the sim-to-real diagnosis.
-#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+#![cfg_attr(
+    test,
+    allow(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        reason = "a test fails by panicking"
+    )
+)]
 
 /// `println!` onto standard output through [`starcal::files::emit`]: a closed pipe ends
 /// quietly, a failed write (a full disk) is an error of the command.

@@ -461,11 +461,7 @@ pub fn tables(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
     for (mn, f) in metrics {
         let (a, sa) = col(&|tr: &Trial| f(&tr.rod_m));
         let (b, sb) = col(&|tr: &Trial| f(&tr.euler_m));
-        let _ = writeln!(
-            s,
-            "{:<32} {:>10.4} ± {:<7.4} {:>10.4} ± {:<7.4}",
-            mn, a, sa, b, sb
-        );
+        let _ = writeln!(s, "{mn:<32} {a:>10.4} ± {sa:<7.4} {b:>10.4} ± {sb:<7.4}");
     }
     let _ = writeln!(s, "\nTable 5: calibration applied to 10 other fields (all trials; first trial's fields listed)");
     for (mn, f) in metrics {
@@ -475,7 +471,7 @@ pub fn tables(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
             .flat_map(|tr| tr.applied.iter().map(f))
             .collect();
         let (a, sa) = mean_std(&all);
-        let _ = writeln!(s, "{:<32} {:>10.4} ± {:<7.4}", mn, a, sa);
+        let _ = writeln!(s, "{mn:<32} {a:>10.4} ± {sa:<7.4}");
     }
     if let Some(first) = t.trials.first() {
         let _ = writeln!(
@@ -867,11 +863,11 @@ pub fn start(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
     let _ = writeln!(s, "success rate (mean iterations of the successes)\n");
     let _ = write!(s, "{:>10}", "start (deg)");
     for m in ["rodrigues/gn", "rodrigues/lm", "euler/gn", "euler/lm"] {
-        let _ = write!(s, " {:>16}", m);
+        let _ = write!(s, " {m:>16}");
     }
     let _ = writeln!(s);
     for a in START_ANGLES_DEG {
-        let _ = write!(s, "{:>10.0} ", a);
+        let _ = write!(s, "{a:>10.0} ");
         for r in rows.iter().filter(|r| r.start_error_deg == a) {
             let _ = write!(s, " {:>8.0}% ({:>4.1})", 100.0 * r.success, r.iterations);
         }

@@ -1,7 +1,12 @@
 //! Runs the real `starcal-repro` binary: its reproductions end cleanly, refuse counts past
 //! their limits with one error line (never an abort), claim their output folders, and need no
 //! repository as working directory.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::panic,
+    reason = "a test fails by panicking"
+)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -16,7 +16,10 @@ use std::path::Path;
 
 /// The diagnosis options from command-line style arguments: `free` overrides the camera file's
 /// list `file_free`, which defaults to everything the model calibrates.
-#[allow(clippy::too_many_arguments)]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one argument per option of the command line and of Python's diagnose"
+)]
 pub fn options(
     camera: &starcal_core::Camera,
     file_free: Option<&[Param]>,

@@ -13,7 +13,15 @@
 //! - [`montecarlo`]: error budgets of the calibration over a grid of settings.
 //! - [`scenario`]: seed 000's sensor and its GEO scenario.
 //! - [`filter`]: the on-orbit EKF over the frames of a file.
-#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+#![cfg_attr(
+    test,
+    allow(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        reason = "a test fails by panicking"
+    )
+)]
 
 pub mod diagnosis;
 pub mod files;

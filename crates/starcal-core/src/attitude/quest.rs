@@ -245,7 +245,7 @@ mod tests {
             let v = stars();
             let w: [Vec3; 5] = core::array::from_fn(|i| q.rotate(&v[i]));
             let sol = quest(&w, &v, None).unwrap_or_else(|_| unreachable_solution());
-            assert!(sol.quaternion.angle_to(q) < 1e-10, "{axis:?}: {:?}", sol);
+            assert!(sol.quaternion.angle_to(q) < 1e-10, "{axis:?}: {sol:?}");
         }
     }
 

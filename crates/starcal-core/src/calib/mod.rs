@@ -271,7 +271,7 @@ impl AttState {
         }
     }
     /// Map from this frame's 3 parameters to the body-frame rotation vector (radians).
-    fn to_rotation_vector(&self) -> Mat3 {
+    fn to_rotation_vector(self) -> Mat3 {
         match self {
             // C(a,b,c) ≈ I + 2Q = I + 2[g×], g = (a,-b,c)  =>  δθ = -2g
             AttState::Rod(_) => Mat3::from_diagonal(&Vec3::new(-2.0, 2.0, -2.0)),
@@ -397,20 +397,19 @@ impl Problem<'_> {
                 for (slot, p) in jt.iter_mut().zip(&free) {
                     *slot = jac.column(*p);
                 }
-                let ja = match (&self.formulation, partials) {
-                    (Formulation::Euler, Some(d)) => [
+                let ja = if let (Formulation::Euler, Some(d)) = (&self.formulation, partials) {
+                    [
                         -(d[0] * s.inertial),
                         -(d[1] * s.inertial),
                         -(d[2] * s.inertial),
-                    ],
-                    _ => {
-                        let sg = jac.s + u;
-                        [
-                            Vec3::new(0.0, sg.z, -sg.y),
-                            Vec3::new(sg.z, 0.0, -sg.x),
-                            Vec3::new(sg.y, -sg.x, 0.0),
-                        ]
-                    }
+                    ]
+                } else {
+                    let sg = jac.s + u;
+                    [
+                        Vec3::new(0.0, sg.z, -sg.y),
+                        Vec3::new(sg.z, 0.0, -sg.x),
+                        Vec3::new(sg.y, -sg.x, 0.0),
+                    ]
                 };
                 for i in 0..NP {
                     for j in 0..=i {

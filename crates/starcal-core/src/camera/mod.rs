@@ -430,9 +430,10 @@ impl Camera {
     /// Ideal offset from an observed offset, with `∂e/∂d` and `∂e/∂(k1..s2)` (7 columns).
     /// The angle model has no ideal offset: it is treated as the pinhole here (see
     /// [`Camera::pixel_to_vector`]).
-    // always inlined: in the calibration's per-star loop the call and its 2x7 return copy cost
-    // about a tenth of the calibration (instruction counts, scripts/icount)
-    #[allow(clippy::inline_always)]
+    #[allow(
+        clippy::inline_always,
+        reason = "in the calibration's per-star loop the call and its 2x7 return copy cost about a tenth of the calibration (scripts/icount)"
+    )]
     #[inline(always)]
     pub fn undistort_offset(
         &self,
@@ -469,7 +470,11 @@ impl Camera {
 
     /// [`Camera::undistort_offset`] on the angle-proportional offset (non-square pixels, see the
     /// module docs), with `∂e/∂q` (`q = fx/fy`; zero for square pixels).
-    #[allow(clippy::inline_always, clippy::type_complexity)]
+    #[allow(
+        clippy::inline_always,
+        clippy::type_complexity,
+        reason = "the per-star loop of the calibration (as undistort_offset); the tuple is (offset, Jacobian, d/dq)"
+    )]
     #[inline(always)]
     pub fn undistort_offset_scaled(
         &self,
@@ -480,7 +485,10 @@ impl Camera {
 
     /// [`Camera::distort_offset`] on the angle-proportional ideal offset (non-square pixels, see
     /// the module docs), with `∂d/∂q` (`q = fx/fy`; zero for square pixels).
-    #[allow(clippy::type_complexity)]
+    #[allow(
+        clippy::type_complexity,
+        reason = "the tuple is (offset, Jacobian, d/dq), as undistort_offset_scaled returns"
+    )]
     pub fn distort_offset_scaled(
         &self,
         e: Vec2,
@@ -492,7 +500,11 @@ impl Camera {
     /// angle-proportional units, `w = S⁻¹ M(S v)`, `S = diag(1, q)`: `∂w/∂v = S⁻¹ J S`,
     /// `∂w/∂c = S⁻¹ C`, `∂w/∂q = S⁻¹ J (0, v_y) - (0, w'_y/q²)`. Without a `q` (square pixels)
     /// the map itself, with `∂w/∂q = 0`.
-    #[allow(clippy::inline_always, clippy::type_complexity)]
+    #[allow(
+        clippy::inline_always,
+        clippy::type_complexity,
+        reason = "the calibration's per-star loop (as undistort_offset); the tuple is the map's value and Jacobians"
+    )]
     #[inline(always)]
     fn in_angle_units(
         &self,
@@ -579,7 +591,10 @@ impl Camera {
 
     /// Body unit vector of a pixel with its derivatives in factored form (the Jacobians of
     /// [`Camera::pixel_to_vector_jac`], a column at a time).
-    #[allow(clippy::inline_always)] // as undistort_offset: the calibration's per-star loop
+    #[allow(
+        clippy::inline_always,
+        reason = "the calibration's per-star loop, as undistort_offset"
+    )]
     #[inline(always)]
     pub fn pixel_to_vector_partials(&self, px: &Vec2) -> Result<VectorPartials, Error> {
         if !px.x.is_finite() || !px.y.is_finite() {

@@ -462,7 +462,10 @@ impl Carried {
     /// time are the means of its finite `temp_c`, `time_s` rows (as the OBS.csv reader takes
     /// them); `mag` is per row (NaN: unknown). A row an effect cannot take (a missing value it
     /// needs, a pixel that does not converge) is an [`Error::Row`] naming it.
-    #[allow(clippy::too_many_arguments)]
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the columns of a table, each a slice, as the readers and Python hold them"
+    )]
     pub fn correct_columns(
         &self,
         frame: &[i64],

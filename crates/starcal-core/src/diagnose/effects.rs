@@ -561,7 +561,10 @@ impl Effect {
     /// [`Effect::basis`] in angle-proportional units: `d` the offset from the nominal principal
     /// point, `r2 = |d|²`, `dt` and `dm` the temperature and magnitude offsets (`px` and `at` as
     /// given to `basis`).
-    #[allow(clippy::too_many_arguments)]
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the per-row inputs of the basis (pixel, offsets, temperature, magnitude), each a scalar of the hot loop"
+    )]
     fn basis_angle(
         self,
         ctx: &Context,

@@ -890,8 +890,14 @@ fn score(
     sc
 }
 
-/// Runs `f` over `items` on up to `threads` threads, keeping the order.
-fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+/// Runs `f` over `items` on up to `threads` threads, keeping the order. Every item gives its
+/// result or the call fails: a worker that panics (a bug) is [`Error::WorkerPanicked`], never
+/// a result without its share of the items.
+fn par_map<T: Sync, R: Send>(
+    items: &[T],
+    threads: usize,
+    f: impl Fn(&T) -> R + Sync,
+) -> Result<Vec<R>, Error> {
     #[cfg(feature = "std")]
     {
         let n = if threads == 0 {
@@ -902,20 +908,24 @@ fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + 
         if n > 1 && items.len() > 1 {
             let chunk = items.len().div_ceil(n);
             let f = &f;
-            let parts: Vec<Vec<R>> = std::thread::scope(|s| {
+            let parts: Vec<std::thread::Result<Vec<R>>> = std::thread::scope(|s| {
                 let hs: Vec<_> = items
                     .chunks(chunk)
                     .map(|c| s.spawn(move || c.iter().map(f).collect::<Vec<R>>()))
                     .collect();
                 hs.into_iter()
-                    .map(|h| h.join().unwrap_or_default())
+                    .map(std::thread::ScopedJoinHandle::join)
                     .collect()
             });
-            return parts.into_iter().flatten().collect();
+            let mut out = Vec::with_capacity(items.len());
+            for part in parts {
+                out.extend(part.map_err(|_| Error::WorkerPanicked("the diagnosis"))?);
+            }
+            return Ok(out);
         }
     }
     let _ = threads;
-    items.iter().map(f).collect()
+    Ok(items.iter().map(f).collect())
 }
 
 /// Replicas of the gap test: the same stars through the fitted model with noise `σ0`.
@@ -956,7 +966,7 @@ fn replicas(
                 inter,
             ))
         },
-    );
+    )?;
     out.into_iter().collect()
 }
 
@@ -1110,7 +1120,10 @@ struct Phase {
 
 /// Greedy forward selection from `start` among `cands` (those not yet in the model), until no
 /// candidate passes or the model has `limit` effects.
-#[allow(clippy::too_many_arguments)]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the selection's state: data, context, the model so far, the candidates and their limits"
+)]
 fn select(
     p: &Problem,
     start: Evaluated,
@@ -1145,7 +1158,7 @@ fn select(
         }
         let scores = par_map(&left, threads, |&e| {
             score(p, &current, e, folds, n_cand, options.alpha, mode)
-        });
+        })?;
         // the most probable model among those that pass: lowest BIC (fewer parameters win
         // when two explain the data alike)
         let best = scores
@@ -1315,7 +1328,7 @@ fn stability(
     options: &DiagnoseOptions,
     near: &[Effect],
     shape: Noise,
-) -> Vec<Option<Vec<Effect>>> {
+) -> Result<Vec<Option<Vec<Effect>>>, Error> {
     let idx: Vec<u64> = (0..options.stability_resamples as u64).collect();
     // the resamples' own stream, apart from the replicas'
     let seed = options.seed ^ 0x5ab1_1e5e_ed00_0001;
@@ -1687,7 +1700,7 @@ fn diagnose_screened(
         near.sort();
         // the resamples weight the structured fits with the noise shape found on all data
         let shape = sel.noise.current.fit.state.noise;
-        let outs = stability(&p, &trusted, &folds, options, &near, shape);
+        let outs = stability(&p, &trusted, &folds, options, &near, shape)?;
         let done: Vec<&Vec<Effect>> = outs.iter().flatten().collect();
         n_resamples = done.len();
         if n_resamples >= MIN_RESAMPLES {
@@ -1797,6 +1810,18 @@ mod tests {
     use super::*;
     use crate::catalog::Catalog;
     use crate::diagnose::inject::{self, Scenario};
+
+    #[test]
+    fn a_worker_that_panics_is_an_error_not_a_missing_share() {
+        let items: Vec<u32> = (0..64).collect();
+        let ok = par_map(&items, 4, |&i| i * 2).unwrap();
+        assert_eq!(ok, items.iter().map(|i| i * 2).collect::<Vec<_>>());
+        let r = par_map(&items, 4, |&i| {
+            assert!(i != 40, "a bug in one worker");
+            i
+        });
+        assert_eq!(r, Err(Error::WorkerPanicked("the diagnosis")));
+    }
 
     fn data(effects: Vec<(Effect, f64)>, n_frames: usize, noise: f64, seed: u64) -> Dataset {
         let cat = Catalog::bundled().unwrap();
