@@ -1,8 +1,9 @@
 //! Sim-to-real gap diagnosis: is there a gap between the real frames and the simulation the
 //! analyst trusts, where does it lie, which unmodelled effect causes it, and how far does it
-//! shrink on held-out frames once that effect is modelled ([`select`] has the method: the gap
-//! test with seeded replicas, the selection, the held-out shrink; [`engine`] the least squares,
-//! [`effects`] the library, [`findings`] the breakdown, [`inject`] the blind-suite simulator).
+//! shrink on held-out frames once that effect is modelled ([`diagnose()`] is the entry point;
+//! [`select`] has the method: the gap test with seeded replicas, the selection, the held-out
+//! shrink; [`engine`] the least squares, [`effects`] the library, [`findings`] the breakdown,
+//! [`inject`] the blind-suite simulator).
 
 pub mod carried;
 pub mod effects;
@@ -14,10 +15,10 @@ pub mod select;
 pub mod stats;
 
 pub use effects::{Effect, Site};
-pub use select::{diagnose, DiagnoseOptions, Diagnosis};
+pub use select::{DiagnoseOptions, Diagnosis};
 
 use crate::calib::{Frame, StarObs};
-use crate::{Camera, Param, Vec2, Vec3};
+use crate::{Camera, Error, Param, Vec2, Vec3};
 use alloc::string::String;
 use alloc::vec::Vec;
 
@@ -140,6 +141,70 @@ impl Dataset {
 }
 
 /// The gap test of [`diagnose`] (trusted model against seeded replicas of the same frames).
+/// Diagnoses the gap between `data` and the trusted simulation (`nominal` camera, `options`).
+///
+/// Gross wrong identifications ([`select::gross_misidentifications`]) are left out first and listed in
+/// [`Diagnosis::excluded`]; the residual arrays keep the input's layout (NaN for those stars).
+pub fn diagnose(
+    nominal: &Camera,
+    data: &Dataset,
+    options: &DiagnoseOptions,
+) -> Result<Diagnosis, Error> {
+    nominal.validate()?;
+    let gross = select::gross_misidentifications(nominal, data);
+    if !gross.iter().flatten().any(|&g| g) {
+        return select::diagnose_screened(nominal, data, options, Vec::new());
+    }
+    let mut kept = Dataset::default();
+    let mut excluded = Vec::new();
+    let mut index = Vec::new();
+    // where each kept frame came from
+    let mut src: Vec<usize> = Vec::new();
+    for (k, (fr, g)) in data.frames.iter().zip(&gross).enumerate() {
+        let mut f = fr.clone();
+        f.stars = fr
+            .stars
+            .iter()
+            .zip(g)
+            .filter(|(_, &x)| !x)
+            .map(|(s, _)| s.clone())
+            .collect();
+        for (i, (s, _)) in fr.stars.iter().zip(g).enumerate().filter(|(_, (_, &x))| x) {
+            excluded.push(alloc::format!("{}/{}", fr.label, s.label));
+            index.push((k, i));
+        }
+        if !f.stars.is_empty() {
+            kept.frames.push(f);
+            src.push(k);
+        }
+    }
+    let mut d = select::diagnose_screened(nominal, &kept, options, excluded)?;
+    // residuals back in the input's layout
+    let expand = |res: &[Vec<Vec2>]| -> Vec<Vec<Vec2>> {
+        let nan = Vec2::new(f64::NAN, f64::NAN);
+        let mut out: Vec<Vec<Vec2>> = data
+            .frames
+            .iter()
+            .map(|f| alloc::vec![nan; f.stars.len()])
+            .collect();
+        for (j, &k) in src.iter().enumerate() {
+            let mut it = res[j].iter();
+            for (i, g) in gross[k].iter().enumerate() {
+                if !g {
+                    if let Some(r) = it.next() {
+                        out[k][i] = *r;
+                    }
+                }
+            }
+        }
+        out
+    };
+    d.trusted_residuals = expand(&d.trusted_residuals);
+    d.final_residuals = expand(&d.final_residuals);
+    d.excluded_index = index;
+    Ok(d)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

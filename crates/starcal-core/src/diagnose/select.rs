@@ -1447,72 +1447,8 @@ pub fn gross_misidentifications(nominal: &Camera, data: &Dataset) -> Vec<Vec<boo
         .collect()
 }
 
-/// Diagnoses the gap between `data` and the trusted simulation (`nominal` camera, `options`).
-///
-/// Gross wrong identifications ([`gross_misidentifications`]) are left out first and listed in
-/// [`Diagnosis::excluded`]; the residual arrays keep the input's layout (NaN for those stars).
-pub fn diagnose(
-    nominal: &Camera,
-    data: &Dataset,
-    options: &DiagnoseOptions,
-) -> Result<Diagnosis, Error> {
-    nominal.validate()?;
-    let gross = gross_misidentifications(nominal, data);
-    if !gross.iter().flatten().any(|&g| g) {
-        return diagnose_screened(nominal, data, options, Vec::new());
-    }
-    let mut kept = Dataset::default();
-    let mut excluded = Vec::new();
-    let mut index = Vec::new();
-    // where each kept frame came from
-    let mut src: Vec<usize> = Vec::new();
-    for (k, (fr, g)) in data.frames.iter().zip(&gross).enumerate() {
-        let mut f = fr.clone();
-        f.stars = fr
-            .stars
-            .iter()
-            .zip(g)
-            .filter(|(_, &x)| !x)
-            .map(|(s, _)| s.clone())
-            .collect();
-        for (i, (s, _)) in fr.stars.iter().zip(g).enumerate().filter(|(_, (_, &x))| x) {
-            excluded.push(alloc::format!("{}/{}", fr.label, s.label));
-            index.push((k, i));
-        }
-        if !f.stars.is_empty() {
-            kept.frames.push(f);
-            src.push(k);
-        }
-    }
-    let mut d = diagnose_screened(nominal, &kept, options, excluded)?;
-    // residuals back in the input's layout
-    let expand = |res: &[Vec<Vec2>]| -> Vec<Vec<Vec2>> {
-        let nan = Vec2::new(f64::NAN, f64::NAN);
-        let mut out: Vec<Vec<Vec2>> = data
-            .frames
-            .iter()
-            .map(|f| vec![nan; f.stars.len()])
-            .collect();
-        for (j, &k) in src.iter().enumerate() {
-            let mut it = res[j].iter();
-            for (i, g) in gross[k].iter().enumerate() {
-                if !g {
-                    if let Some(r) = it.next() {
-                        out[k][i] = *r;
-                    }
-                }
-            }
-        }
-        out
-    };
-    d.trusted_residuals = expand(&d.trusted_residuals);
-    d.final_residuals = expand(&d.final_residuals);
-    d.excluded_index = index;
-    Ok(d)
-}
-
 /// [`diagnose`] of data without gross wrong identifications (`excluded`: those left out).
-fn diagnose_screened(
+pub(crate) fn diagnose_screened(
     nominal: &Camera,
     data: &Dataset,
     options: &DiagnoseOptions,
@@ -1809,6 +1745,7 @@ fn diagnose_screened(
 mod tests {
     use super::*;
     use crate::catalog::Catalog;
+    use crate::diagnose::diagnose;
     use crate::diagnose::inject::{self, Scenario};
 
     #[test]
@@ -1970,6 +1907,7 @@ mod tests {
 mod refraction_tests {
     use super::*;
     use crate::catalog::Catalog;
+    use crate::diagnose::diagnose;
     use crate::diagnose::inject::{self, Scenario};
 
     #[test]
