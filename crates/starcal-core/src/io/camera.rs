@@ -1,0 +1,849 @@
+//! CAMERA.toml: the camera, its noise, the trusted model's free list, a ground test's site
+//! and the effects it carries; read with errors naming line and field, written back in place.
+//!
+//! Required: `width`, `height`, `f_px`, `x0_px`, `y0_px`. Optional: `model`
+//! (`pinhole | radial3 | brown`, default `radial3`), `fy_px` (non-square pixels), `pixel_pitch_um`,
+//! `noise_px` (centroid noise, 1-sigma per axis), `t_ref_c`, the distortion coefficients
+//! `k1 k2 k3 p1 p2 s1 s2` (pixel units), and descriptive `name`/`description`. For the
+//! diagnosis: `free` (the parameters the trusted model calibrates, a list of names such as
+//! `["f_px", "x0_px", "y0_px", "k1"]`; default: all the model has) and the site of a ground test,
+//! `site_lat_deg` with `site_lon_deg` (then `time_s` in OBS.csv is seconds since J2000.0 UT1).
+//! Unknown keys are reported back (the CLI prints them as warnings), so typos do not pass
+//! silently. The effects a camera carries (`starcal diagnose --write-camera`) are an `[effects]`
+//! table of reference values with a sub-table per effect (see `parse_effects`); in them an unknown
+//! effect or parameter is an error, not a warning.
+
+use super::{input_err, key_line, param_from_name, read_text_file};
+use crate::error::short;
+use crate::{Camera, Error, Model, Param};
+use std::string::{String, ToString};
+use std::vec::Vec;
+
+/// A parsed camera file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraFile {
+    /// The camera.
+    pub camera: Camera,
+    /// Centroid noise, pixels (1-sigma per axis), if given.
+    pub noise_px: Option<f64>,
+    /// Pixel pitch, micrometres, if given.
+    pub pixel_pitch_um: Option<f64>,
+    /// Reference temperature, °C, if given.
+    pub t_ref_c: Option<f64>,
+    /// The trusted model's free parameters, if listed.
+    pub free: Option<Vec<Param>>,
+    /// Site of a ground test (latitude, east longitude; degrees), if given.
+    pub site_deg: Option<(f64, f64)>,
+    /// Effects the camera carries (`[effects]` tables written by `starcal diagnose
+    /// --write-camera`), if any.
+    pub effects: Option<crate::diagnose::carried::Carried>,
+    /// Keys that starcal does not know (probably typos).
+    pub unknown_keys: Vec<String>,
+}
+
+/// Reads a CAMERA.toml file.
+pub fn read_camera(path: &std::path::Path) -> Result<CameraFile, Error> {
+    parse_camera(&read_text_file(path)?, &path.display().to_string())
+}
+
+/// Parses CAMERA.toml content; `name` is used in error messages.
+pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        let line = e.span().map_or(0, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        });
+        input_err(name, line, "", e.message().to_string())
+    })?;
+    let get = |key: &str, required: bool| -> Result<Option<f64>, Error> {
+        match table.get(key) {
+            None if required => Err(input_err(name, 0, key, "required key is missing")),
+            None => Ok(None),
+            Some(v) => {
+                let x = match v {
+                    toml::Value::Float(f) => *f,
+                    toml::Value::Integer(i) => *i as f64,
+                    other => {
+                        return Err(input_err(
+                            name,
+                            key_line(text, key),
+                            key,
+                            format!("expected a number, found {}", other.type_str()),
+                        ))
+                    }
+                };
+                if !x.is_finite() {
+                    return Err(input_err(name, key_line(text, key), key, "must be finite"));
+                }
+                Ok(Some(x))
+            }
+        }
+    };
+    let positive = |key: &str, v: Option<f64>| -> Result<Option<f64>, Error> {
+        match v {
+            Some(x) if !(x > 0.0) => Err(input_err(
+                name,
+                key_line(text, key),
+                key,
+                format!("must be positive, found {x}"),
+            )),
+            _ => Ok(v),
+        }
+    };
+    let width = positive("width", get("width", true)?)?.unwrap_or(1.0);
+    let height = positive("height", get("height", true)?)?.unwrap_or(1.0);
+    // f_px, or focal_mm with pixel_pitch_um (the angle model's camera files give those)
+    let f = match (
+        get("f_px", false)?,
+        get("focal_mm", false)?,
+        get("pixel_pitch_um", false)?,
+    ) {
+        (Some(f), _, _) => positive("f_px", Some(f))?.unwrap_or(1.0),
+        (None, Some(fmm), Some(pitch)) => {
+            positive("focal_mm", Some(fmm))?;
+            positive("pixel_pitch_um", Some(pitch))?;
+            fmm * 1000.0 / pitch
+        }
+        _ => {
+            return Err(input_err(
+                name,
+                0,
+                "f_px",
+                "required key is missing (or give focal_mm and pixel_pitch_um)",
+            ))
+        }
+    };
+    // sizes no detector has (a unit error, a typo) are errors here, not a misleading scale
+    // mismatch blamed on the observations
+    let plausible = |key: &str, v: f64, lo: f64, hi: f64| -> Result<(), Error> {
+        if (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            Err(input_err(
+                name,
+                key_line(text, key),
+                key,
+                format!(
+                    "{} is outside the plausible {lo:e}..{hi:e} px",
+                    crate::error::num_text(v)
+                ),
+            ))
+        }
+    };
+    plausible("width", width, 1.0, 1e6)?;
+    plausible("height", height, 1.0, 1e6)?;
+    plausible(
+        if table.contains_key("f_px") {
+            "f_px"
+        } else {
+            "focal_mm"
+        },
+        f,
+        1.0,
+        1e8,
+    )?;
+    let x0 = get("x0_px", true)?.unwrap_or(0.0);
+    let y0 = get("y0_px", true)?.unwrap_or(0.0);
+    plausible("x0_px", x0, -10.0 * width, 11.0 * width)?;
+    plausible("y0_px", y0, -10.0 * height, 11.0 * height)?;
+    let model = match table.get("model") {
+        None => Model::Radial3,
+        Some(toml::Value::String(s)) => Model::from_name(s).ok_or_else(|| {
+            input_err(
+                name,
+                key_line(text, "model"),
+                "model",
+                format!(
+                    "unknown model '{}' (known: pinhole, radial3, brown, angle_thermal)",
+                    short(s)
+                ),
+            )
+        })?,
+        Some(other) => {
+            return Err(input_err(
+                name,
+                key_line(text, "model"),
+                "model",
+                format!("expected a string, found {}", other.type_str()),
+            ))
+        }
+    };
+    let mut camera = Camera::new(width, height, f, x0, y0, model);
+    if let Some(fy) = positive("fy_px", get("fy_px", false)?)? {
+        plausible("fy_px", fy, 1.0, 1e8)?;
+        camera.square_pixels = false;
+        camera.set(Param::Fy, fy);
+    }
+    for p in Param::ALL
+        .into_iter()
+        .filter(|p| p.index() >= Param::K1.index())
+    {
+        if let Some(v) = get(p.name(), false)? {
+            camera.set(p, v);
+        }
+    }
+    let noise_px = positive("noise_px", get("noise_px", false)?)?;
+    for (key, v) in [("noise_px", noise_px), ("t_ref_c", get("t_ref_c", false)?)] {
+        if let Some(what) = v.and_then(|v| crate::ranges::problem(key, v)) {
+            return Err(input_err(
+                name,
+                key_line(text, key),
+                key,
+                format!(
+                    "{} is {what}",
+                    crate::error::num_text(v.unwrap_or(f64::NAN))
+                ),
+            ));
+        }
+    }
+    let pixel_pitch_um = positive("pixel_pitch_um", get("pixel_pitch_um", false)?)?;
+    let t_ref_c = get("t_ref_c", false)?;
+    if let Some(t) = t_ref_c {
+        camera.temp_c = t;
+    }
+    let free = match table.get("free") {
+        None => None,
+        Some(toml::Value::Array(a)) => {
+            let mut v = Vec::new();
+            for x in a {
+                let p = x.as_str().and_then(param_from_name).ok_or_else(|| {
+                    input_err(
+                        name,
+                        key_line(text, "free"),
+                        "free",
+                        format!("{x} is not a camera parameter name (f_px, x0_px, k1, ...)"),
+                    )
+                })?;
+                if !camera.has_param(p) {
+                    return Err(input_err(
+                        name,
+                        key_line(text, "free"),
+                        "free",
+                        format!("the {} model has no parameter {}", model.name(), p.name()),
+                    ));
+                }
+                v.push(p);
+            }
+            Some(v)
+        }
+        Some(other) => {
+            return Err(input_err(
+                name,
+                key_line(text, "free"),
+                "free",
+                format!("expected a list of names, found {}", other.type_str()),
+            ))
+        }
+    };
+    let site_deg = match (get("site_lat_deg", false)?, get("site_lon_deg", false)?) {
+        (None, None) => None,
+        (Some(lat), Some(lon)) if (-90.0..=90.0).contains(&lat) => Some((lat, lon)),
+        (Some(lat), Some(_)) => {
+            return Err(input_err(
+                name,
+                key_line(text, "site_lat_deg"),
+                "site_lat_deg",
+                format!("{lat} is not a latitude in [-90, 90]"),
+            ))
+        }
+        (Some(_), None) => {
+            return Err(input_err(
+                name,
+                0,
+                "site_lon_deg",
+                "site_lat_deg needs site_lon_deg",
+            ))
+        }
+        (None, Some(_)) => {
+            return Err(input_err(
+                name,
+                0,
+                "site_lat_deg",
+                "site_lon_deg needs site_lat_deg",
+            ))
+        }
+    };
+    let site = site_deg.map(|(lat, lon)| crate::diagnose::Site {
+        lat: crate::math::deg2rad(lat),
+        lon: crate::math::deg2rad(lon),
+    });
+    let effects = match table.get("effects") {
+        None => None,
+        Some(toml::Value::Table(t)) => Some(parse_effects(t, text, name, site)?),
+        Some(other) => {
+            return Err(input_err(
+                name,
+                key_line(text, "effects"),
+                "effects",
+                format!("expected a table ([effects]), found {}", other.type_str()),
+            ))
+        }
+    };
+    const KNOWN: [&str; 31] = [
+        "effects",
+        "free",
+        "site_lat_deg",
+        "site_lon_deg",
+        "a1",
+        "a2",
+        "a3",
+        "a4",
+        "a5",
+        "a6",
+        "a7",
+        "width",
+        "height",
+        "f_px",
+        "x0_px",
+        "y0_px",
+        "fy_px",
+        "model",
+        "pixel_pitch_um",
+        "noise_px",
+        "t_ref_c",
+        "k1",
+        "k2",
+        "k3",
+        "p1",
+        "p2",
+        "s1",
+        "s2",
+        "name",
+        "description",
+        "focal_mm",
+    ];
+    let unknown_keys = table
+        .keys()
+        .filter(|k| !KNOWN.contains(&k.as_str()))
+        .cloned()
+        .collect();
+    Ok(CameraFile {
+        camera,
+        noise_px,
+        pixel_pitch_um,
+        t_ref_c,
+        free,
+        site_deg,
+        effects,
+        unknown_keys,
+    })
+}
+
+/// Reference keys of the `[effects]` table.
+const EFFECT_REFS: [&str; 9] = [
+    "x0_px",
+    "y0_px",
+    "f_px",
+    "fx_over_fy",
+    "temp_ref_c",
+    "mag_ref",
+    "time_ref_s",
+    "t0_s",
+    "radial_power",
+];
+
+/// 1-based line of `key =` in the table `[header]` of a TOML text (of the header when `key` is
+/// empty; 0 when not found).
+fn table_key_line(text: &str, header: &str, key: &str) -> usize {
+    let mut inside = false;
+    for (i, l) in text.lines().enumerate() {
+        let t = l.trim();
+        if t.starts_with('[') {
+            let h = t
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim();
+            inside = h == header;
+            if inside && key.is_empty() {
+                return i + 1;
+            }
+            continue;
+        }
+        if inside {
+            if let Some(rest) = t.strip_prefix(key) {
+                if rest.trim_start().starts_with('=') {
+                    return i + 1;
+                }
+            }
+        }
+    }
+    0
+}
+
+/// Parses the `[effects]` table of a camera file: the reference values ([`EFFECT_REFS`]) and a
+/// sub-table per carried effect, e.g.
+///
+/// ```toml
+/// [effects]
+/// x0_px = 512.0        # the bases' principal point and focal length (the diagnosis's)
+/// y0_px = 512.0
+/// f_px = 2886.5
+/// fx_over_fy = 1.0
+/// temp_ref_c = 20.0    # needed by the thermal effects
+///
+/// [effects.pixel_phase_bias]
+/// ax = 0.012
+/// ay = -0.008
+/// bx = 0.0
+/// by = 0.0
+/// ```
+///
+/// Parameters are named as the diagnosis reports them ([`crate::diagnose::carried::Carried::param_names`]);
+/// the optional static terms (`s0`, `dx0`, `dy0`, `dk1`) default to 0. Refraction takes `A`
+/// (radians) and, without a site in the file, the fitted zenith `lat`, `lst0` (radians).
+fn parse_effects(
+    t: &toml::Table,
+    text: &str,
+    name: &str,
+    site: Option<crate::diagnose::Site>,
+) -> Result<crate::diagnose::carried::Carried, Error> {
+    use crate::diagnose::carried::{Carried, Refraction, Refs, Term, Zenith};
+    use crate::diagnose::effects::Kind;
+    use crate::diagnose::Effect;
+    let num = |tab: &toml::Table, header: &str, key: &str| -> Result<Option<f64>, Error> {
+        let line = || table_key_line(text, header, key);
+        match tab.get(key) {
+            None => Ok(None),
+            Some(toml::Value::Float(f)) if f.is_finite() => Ok(Some(*f)),
+            Some(toml::Value::Integer(i)) => Ok(Some(*i as f64)),
+            Some(toml::Value::Float(_)) => Err(input_err(name, line(), key, "must be finite")),
+            Some(other) => Err(input_err(
+                name,
+                line(),
+                key,
+                format!("expected a number, found {}", other.type_str()),
+            )),
+        }
+    };
+    let need = |key: &str, why: &str| -> Result<f64, Error> {
+        num(t, "effects", key)?.ok_or_else(|| {
+            input_err(
+                name,
+                table_key_line(text, "effects", ""),
+                key,
+                format!("[effects] needs {key} ({why})"),
+            )
+        })
+    };
+    let x0 = need("x0_px", "the principal point the effects were fitted about")?;
+    let y0 = need("y0_px", "the principal point the effects were fitted about")?;
+    let f = need("f_px", "the focal length the effects were fitted with")?;
+    let aspect = num(t, "effects", "fx_over_fy")?.unwrap_or(1.0);
+    if !(aspect > 0.0) || !(f > 0.0) {
+        return Err(input_err(
+            name,
+            table_key_line(text, "effects", if f > 0.0 { "fx_over_fy" } else { "f_px" }),
+            if f > 0.0 { "fx_over_fy" } else { "f_px" },
+            "must be positive",
+        ));
+    }
+    let mut refs = Refs {
+        x0,
+        y0,
+        f,
+        aspect,
+        temp_c: num(t, "effects", "temp_ref_c")?.unwrap_or(0.0),
+        mag: num(t, "effects", "mag_ref")?.unwrap_or(0.0),
+        time_s: num(t, "effects", "time_ref_s")?.unwrap_or(0.0),
+        t0_s: num(t, "effects", "t0_s")?,
+        radial_power: 2,
+    };
+    let mut out = Carried {
+        refs,
+        terms: Vec::new(),
+        refraction: None,
+    };
+    for (key, v) in t {
+        if EFFECT_REFS.contains(&key.as_str()) {
+            continue;
+        }
+        let header = format!("effects.{key}");
+        let line = table_key_line(text, &header, "");
+        let Some(effect) = Effect::from_name(key) else {
+            return Err(input_err(
+                name,
+                table_key_line(text, "effects", key).max(line),
+                key,
+                format!(
+                    "'{key}' is neither a reference value ({}) nor an effect of the library",
+                    EFFECT_REFS.join(", ")
+                ),
+            ));
+        };
+        let toml::Value::Table(et) = v else {
+            return Err(input_err(
+                name,
+                table_key_line(text, "effects", key),
+                key,
+                format!("expected a table [effects.{key}]"),
+            ));
+        };
+        if !Carried::carries(effect) {
+            return Err(input_err(
+                name,
+                line,
+                key,
+                format!(
+                    "{key} cannot be carried to new frames (the noise goes in noise_px; wrong identifications are rejected by the robust screen; frame scales belong to the diagnosed frames)"
+                ),
+            ));
+        }
+        let names: &[&str] = if effect.kind() == Kind::Refraction {
+            &["A", "lat", "lst0"]
+        } else {
+            Carried::param_names(effect)
+        };
+        for k in et.keys() {
+            let known = names.contains(&k.as_str())
+                || (effect == Effect::RadialHighOrder && k == "power")
+                || (effect == Effect::AtmosphericRefraction
+                    && (k == "site_lat_deg" || k == "site_lon_deg"));
+            if !known {
+                return Err(input_err(
+                    name,
+                    table_key_line(text, &header, k),
+                    k,
+                    format!(
+                        "[{header}] has no parameter '{k}' (its parameters: {})",
+                        names.join(", ")
+                    ),
+                ));
+            }
+        }
+        let optional = ["s0", "dk1", "dx0", "dy0", "lat", "lst0"];
+        let mut values = [0.0; 4];
+        for (c, p) in names.iter().enumerate() {
+            match num(et, &header, p)? {
+                Some(x) => values[c] = x,
+                None if optional.contains(p) => {}
+                None => return Err(input_err(name, line, p, format!("[{header}] needs {p}"))),
+            }
+        }
+        if effect == Effect::RadialHighOrder {
+            let m = num(et, &header, "power")?.ok_or_else(|| {
+                input_err(
+                    name,
+                    line,
+                    "power",
+                    format!("[{header}] needs power (the m of k r^(2m))"),
+                )
+            })?;
+            if !(1.0..=8.0).contains(&m) || m.fract() != 0.0 {
+                return Err(input_err(
+                    name,
+                    table_key_line(text, &header, "power"),
+                    "power",
+                    format!("must be an integer from 1 to 8, found {m}"),
+                ));
+            }
+            refs.radial_power = m as u32;
+        }
+        if effect.kind() == Kind::Refraction {
+            // the table's own site (written with the effects), else the camera file's
+            let own = match (
+                num(et, &header, "site_lat_deg")?,
+                num(et, &header, "site_lon_deg")?,
+            ) {
+                (Some(lat), Some(lon)) if (-90.0..=90.0).contains(&lat) => {
+                    Some(crate::diagnose::Site {
+                        lat: crate::math::deg2rad(lat),
+                        lon: crate::math::deg2rad(lon),
+                    })
+                }
+                (None, None) => None,
+                _ => {
+                    return Err(input_err(
+                        name,
+                        table_key_line(text, &header, "site_lat_deg").max(line),
+                        "site_lat_deg",
+                        format!(
+                            "[{header}] needs both site_lat_deg (in [-90, 90]) and site_lon_deg"
+                        ),
+                    ))
+                }
+            };
+            let zenith = match (et.get("lat"), et.get("lst0"), own.or(site)) {
+                (Some(_), Some(_), _) => Zenith::Fitted {
+                    lat: values[1],
+                    lst0: values[2],
+                },
+                (None, None, Some(s)) => Zenith::Site(s),
+                _ => {
+                    return Err(input_err(
+                        name,
+                        line,
+                        "lat",
+                        format!("[{header}] needs the fitted zenith (lat and lst0) or a site (site_lat_deg, site_lon_deg)"),
+                    ))
+                }
+            };
+            out.refraction = Some(Refraction {
+                a: values[0],
+                zenith,
+            });
+        } else {
+            out.terms.push(Term { effect, values });
+        }
+    }
+    // the library's order, so a file's order does not change the (commuting) sum's rounding
+    out.terms.sort_by_key(|t| t.effect);
+    out.refs = refs;
+    let needs = out.needs();
+    for (need, key, what) in [
+        (needs.temp_c, "temp_ref_c", "temperature"),
+        (needs.mag, "mag_ref", "magnitude"),
+        (needs.time_s, "time_ref_s", "time"),
+    ] {
+        if let Some(e) = need {
+            if num(t, "effects", key)?.is_none()
+                && !(key == "time_ref_s" && e == Effect::AtmosphericRefraction.name())
+            {
+                return Err(input_err(
+                    name,
+                    table_key_line(text, "effects", ""),
+                    key,
+                    format!("{e} needs the reference {what} {key} in [effects]"),
+                ));
+            }
+        }
+    }
+    out.validate().map_err(|e| {
+        input_err(
+            name,
+            table_key_line(text, "effects", ""),
+            "effects",
+            e.to_string(),
+        )
+    })?;
+    Ok(out)
+}
+
+/// Parses a TOML text holding an `[effects]` table (as [`effects_to_toml`] writes it); `name`
+/// is used in error messages. Refraction with a site's zenith cannot be read this way (the site
+/// is a top-level key of a camera file).
+pub fn parse_effects_toml(
+    text: &str,
+    name: &str,
+) -> Result<crate::diagnose::carried::Carried, Error> {
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        let line = e.span().map_or(0, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        });
+        input_err(name, line, "", e.message().to_string())
+    })?;
+    match table.get("effects") {
+        Some(toml::Value::Table(t)) => parse_effects(t, text, name, None),
+        _ => Err(input_err(name, 0, "effects", "no [effects] table")),
+    }
+}
+
+/// The `[effects]` tables of carried effects (the reference values, then a table per effect;
+/// `sigmas`: a 1-sigma per parameter of each effect, written as comments).
+pub fn effects_to_toml(
+    c: &crate::diagnose::carried::Carried,
+    sigmas: &[(crate::diagnose::Effect, Vec<(String, f64)>)],
+) -> String {
+    use crate::diagnose::carried::{Carried, Zenith};
+    use crate::diagnose::Effect;
+    use std::fmt::Write as _;
+    let r = &c.refs;
+    let mut s = String::from(
+        "\n[effects]\n# the values the effects' bases are taken about (those of the diagnosis)\n",
+    );
+    let _ = writeln!(
+        s,
+        "x0_px = {:?}\ny0_px = {:?}\nf_px = {:?}\nfx_over_fy = {:?}",
+        r.x0, r.y0, r.f, r.aspect
+    );
+    let needs = c.needs();
+    if needs.temp_c.is_some() {
+        let _ = writeln!(s, "temp_ref_c = {:?}", r.temp_c);
+    }
+    if needs.mag.is_some() {
+        let _ = writeln!(s, "mag_ref = {:?}", r.mag);
+    }
+    if c.terms.iter().any(|t| t.effect == Effect::FocalDriftTime) {
+        let _ = writeln!(s, "time_ref_s = {:?}", r.time_s);
+    }
+    if let (Some(t0), Some(rf)) = (r.t0_s, &c.refraction) {
+        if matches!(rf.zenith, Zenith::Fitted { .. }) {
+            let _ = writeln!(s, "t0_s = {t0:?}");
+        }
+    }
+    let sigma = |e: Effect, p: &str| {
+        sigmas
+            .iter()
+            .find(|(x, _)| *x == e)
+            .and_then(|(_, v)| v.iter().find(|(n, _)| n == p))
+            .map(|(_, v)| *v)
+    };
+    let line = |s: &mut String, e: Effect, p: &str, v: f64| {
+        let _ = match sigma(e, p) {
+            Some(sg) => writeln!(s, "{p} = {v:?}  # +- {sg:.3e}"),
+            None => writeln!(s, "{p} = {v:?}"),
+        };
+    };
+    for t in &c.terms {
+        let _ = writeln!(
+            s,
+            "\n[effects.{}]\n# {}",
+            t.effect.name(),
+            t.effect.description()
+        );
+        if t.effect == Effect::RadialHighOrder {
+            let _ = writeln!(s, "power = {}", r.radial_power);
+        }
+        for (k, p) in Carried::param_names(t.effect).iter().enumerate() {
+            line(&mut s, t.effect, p, t.values[k]);
+        }
+    }
+    if let Some(rf) = &c.refraction {
+        let e = Effect::AtmosphericRefraction;
+        let _ = writeln!(
+            s,
+            "\n[effects.{}]\n# {}; A in radians ({:.2} arcsec)",
+            e.name(),
+            e.description(),
+            rf.a * crate::ARCSEC_PER_RAD
+        );
+        line(&mut s, e, "A", rf.a);
+        if let Zenith::Site(site) = rf.zenith {
+            let _ = writeln!(
+                s,
+                "# the zenith of the site at each frame's time_s (seconds since J2000.0 UT1)\nsite_lat_deg = {:?}\nsite_lon_deg = {:?}",
+                crate::math::rad2deg(site.lat),
+                crate::math::rad2deg(site.lon)
+            );
+        }
+        if let Zenith::Fitted { lat, lst0 } = rf.zenith {
+            let _ = writeln!(
+                s,
+                "# the fitted zenith: latitude {:.4} deg, sidereal time {:.4} deg at t0_s",
+                crate::math::rad2deg(lat),
+                crate::math::rad2deg(lst0)
+            );
+            line(&mut s, e, "lat", lat);
+            line(&mut s, e, "lst0", lst0);
+        }
+    }
+    s
+}
+
+/// Writes a camera as CAMERA.toml text.
+pub fn camera_to_toml(camera: &Camera, noise_px: Option<f64>) -> String {
+    let mut s = String::new();
+    s.push_str(&format!("model = \"{}\"\n", camera.model.name()));
+    s.push_str(&format!(
+        "width = {}\nheight = {}\n",
+        camera.width, camera.height
+    ));
+    for p in Param::ALL {
+        if camera.has_param(p) {
+            s.push_str(&format!("{} = {:e}\n", p.name(), camera.get(p)));
+        }
+    }
+    if let Some(n) = noise_px {
+        s.push_str(&format!("noise_px = {n}\n"));
+    }
+    if camera.temp_c != 0.0 {
+        s.push_str(&format!("t_ref_c = {:?}\n", camera.temp_c));
+    }
+    s
+}
+
+/// The camera file text `original` with the values of `camera` (every parameter its model
+/// has, `fy_px` for non-square pixels) and the top-level keys of `set` (`(key, TOML value)`,
+/// such as `noise_px`) written in: a key the file has keeps its place, its spelling (quoted or
+/// bare) and its comment, with the new value; a key it lacks is added after the last top-level
+/// key. Everything else (comments, `name`, `focal_mm`, `pixel_pitch_um`, `t_ref_c`, `free`, the
+/// site, the `[effects]` tables) stays as it was, so reading the result gives the file's camera
+/// with the new values, and read -> write -> read gives the same camera.
+///
+/// The edit is made on the TOML document itself (`toml_edit`), so any spelling TOML allows is
+/// kept. The result is read back and compared with `camera`; should that ever fail (a file
+/// that does not parse as TOML, a key that is not a plain value), the camera is written afresh
+/// rather than left unreadable or wrong, with a comment that says so.
+pub fn update_camera_text(original: &str, camera: &Camera, set: &[(&str, String)]) -> String {
+    let mut values: Vec<(String, String)> = Vec::new();
+    let has = |key: &str| {
+        original
+            .parse::<toml::Table>()
+            .is_ok_and(|t| t.contains_key(key))
+    };
+    if camera.model.name() != "radial3" || has("model") {
+        values.push(("model".into(), format!("\"{}\"", camera.model.name())));
+    }
+    for p in Param::ALL {
+        if camera.has_param(p) && (p != Param::Fy || !camera.square_pixels) {
+            values.push((p.name().into(), format!("{:e}", camera.get(p))));
+        }
+    }
+    if camera.temp_c != 0.0 || has("t_ref_c") {
+        values.push(("t_ref_c".into(), format!("{:?}", camera.temp_c)));
+    }
+    for (k, v) in set {
+        values.push(((*k).into(), v.clone()));
+    }
+    let edited = edit_top_level(original, &values);
+    match edited {
+        Some(out) if parse_camera(&out, "").is_ok_and(|f| same_camera(&f.camera, camera)) => out,
+        _ => {
+            let noise = set
+                .iter()
+                .find(|(k, _)| *k == "noise_px")
+                .and_then(|(_, v)| v.parse::<f64>().ok())
+                .or_else(|| parse_camera(original, "").ok().and_then(|f| f.noise_px));
+            let mut fresh = String::from(
+                "# written afresh: the camera file's keys could not be edited in place\n",
+            );
+            fresh.push_str(&camera_to_toml(camera, noise));
+            for (k, v) in set.iter().filter(|(k, _)| *k != "noise_px") {
+                fresh.push_str(&format!("{k} = {v}\n"));
+            }
+            fresh
+        }
+    }
+}
+
+/// `text` with the top-level keys `values` (`(key, TOML value text)`) set: an existing plain
+/// value is replaced in place with its decor (the spaces and the comment around it) kept; a
+/// missing key is appended to the top-level table. `None` when `text` is not TOML, a value is
+/// not a TOML value, or a key names something other than a plain value (a table).
+fn edit_top_level(text: &str, values: &[(String, String)]) -> Option<String> {
+    let mut doc = text.parse::<toml_edit::DocumentMut>().ok()?;
+    let root = doc.as_table_mut();
+    for (k, v) in values {
+        let mut value = v.parse::<toml_edit::Value>().ok()?;
+        match root.get_mut(k) {
+            Some(item) => {
+                let old = item.as_value()?;
+                *value.decor_mut() = old.decor().clone();
+                *item = toml_edit::Item::Value(value);
+            }
+            None => {
+                root.insert(k, toml_edit::Item::Value(value));
+            }
+        }
+    }
+    let mut out = doc.to_string();
+    if !out.ends_with('\n') {
+        out.push('\n');
+    }
+    Some(out)
+}
+
+/// Whether two cameras are the same camera: the model, detector, reference temperature and
+/// every parameter the model has (`fy_px` only for non-square pixels; a square-pixel camera's
+/// unused `fy` slot does not count).
+pub fn same_camera(a: &Camera, b: &Camera) -> bool {
+    a.model == b.model
+        && a.width == b.width
+        && a.height == b.height
+        && a.square_pixels == b.square_pixels
+        && a.temp_c == b.temp_c
+        && Param::ALL
+            .into_iter()
+            .filter(|p| a.has_param(*p) && (*p != Param::Fy || !a.square_pixels))
+            .all(|p| a.get(p) == b.get(p))
+}
