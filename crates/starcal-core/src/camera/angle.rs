@@ -22,7 +22,9 @@
 //! `β = α`, which converges wherever `dα/dβ = 3 a1 β² + 2 a2 β + a3 > 0` (a monotonic lens);
 //! elsewhere it is an error.
 
-use crate::{math, Error};
+use super::{Param, PixelJacobian, VectorPartials};
+use crate::{math, Error, Vec2, Vec3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3x2, SMatrix};
 
 /// `(∂α/∂a1, ..., ∂α/∂a7) = (β³, β², β, t³, t², t, 1)`.
 #[inline]
@@ -155,6 +157,123 @@ pub fn fit(
         ss += r * r;
     }
     Ok((a, math::sqrt(ss / n as f64)))
+}
+
+/// The angle model's projection (eq. 11-13) as the camera's: pixel to body direction and back,
+/// with the Jacobians the calibration and the EKF use.
+impl super::Camera {
+    /// Seed 000 eq. 11-13: pixel → body vector of the angle model (with derivatives if `jac`).
+    pub(super) fn angle_pixel_to_vector(&self, px: &Vec2, jac: bool) -> VectorPartials {
+        let (fx, fy) = (self.fx(), self.fy());
+        let a = self.angle_a();
+        let t = self.temp_c;
+        let d = px - self.principal_point();
+        let m = Vec2::new(d.x / fx, d.y / fy);
+        let rho = m.norm();
+        let mut out = VectorPartials {
+            s: Vec3::z(),
+            ds_dpx: Matrix3x2::zeros(),
+            dfx: Vec3::zeros(),
+            dfy: Vec3::zeros(),
+            square: self.square_pixels,
+            g: Matrix3x2::zeros(),
+            h: SMatrix::zeros(),
+            coeff0: Param::A1.index(),
+        };
+        if rho < 1e-15 {
+            // on the axis the azimuth is undefined; the model maps the centre to the boresight
+            return out;
+        }
+        let beta = math::atan(rho);
+        let al = alpha(&a, beta, t);
+        let (sa, ca) = math::sin_cos(al);
+        let u = m / rho;
+        out.s = Vec3::new(-u.x * sa, -u.y * sa, ca);
+        if !jac {
+            return out;
+        }
+        let dw_dalpha = Vec3::new(-u.x * ca, -u.y * ca, -sa);
+        let dalpha_drho = dalpha_dbeta(&a, beta) / (1.0 + rho * rho);
+        // ∂W/∂m = ∂W/∂u (I - u uᵀ)/ρ + ∂W/∂α α'(ρ) uᵀ
+        let du_dm = (Matrix2::identity() - u * u.transpose()) / rho;
+        let dw_du = Matrix3x2::new(-sa, 0.0, 0.0, -sa, 0.0, 0.0);
+        let dw_dm = dw_du * du_dm + dw_dalpha * (u.transpose() * dalpha_drho);
+        let dm_dpx = Matrix2::new(1.0 / fx, 0.0, 0.0, 1.0 / fy);
+        out.ds_dpx = dw_dm * dm_dpx;
+        out.dfx = dw_dm.column(0) * (-m.x / fx);
+        out.dfy = dw_dm.column(1) * (-m.y / fy);
+        // ∂S/∂a_k = ∂W/∂α · basis_k: G = (∂W/∂α, 0), H = (basis; 0)
+        out.g.set_column(0, &dw_dalpha);
+        let b = basis(beta, t);
+        for k in 0..7 {
+            out.h[(0, k)] = b[k];
+        }
+        out
+    }
+
+    /// Inverse of [`Camera::angle_pixel_to_vector`]: body direction → pixel.
+    pub(super) fn angle_vector_to_pixel(
+        &self,
+        s: &Vec3,
+        jac: bool,
+    ) -> Result<PixelJacobian, Error> {
+        let (fx, fy) = (self.fx(), self.fy());
+        let a = self.angle_a();
+        let t = self.temp_c;
+        let n2 = s.dot(s);
+        let r = math::sqrt(s.x * s.x + s.y * s.y);
+        let al = math::atan2(r, s.z);
+        let mut out = PixelJacobian {
+            px: self.principal_point(),
+            dpx_ds: Matrix2x3::zeros(),
+            dpx_dp: SMatrix::zeros(),
+        };
+        out.dpx_dp[(0, Param::X0.index())] = 1.0;
+        out.dpx_dp[(1, Param::Y0.index())] = 1.0;
+        if r < 1e-15 * math::sqrt(n2) {
+            return Ok(out);
+        }
+        let beta = beta_of(&a, al, t)?;
+        if !(beta < 1.5) {
+            return Err(Error::BehindCamera);
+        }
+        let rho = math::tan(beta);
+        let u = Vec2::new(-s.x / r, -s.y / r);
+        let m = u * rho;
+        out.px = self.principal_point() + Vec2::new(fx * m.x, fy * m.y);
+        if !jac {
+            return Ok(out);
+        }
+        let dab = dalpha_dbeta(&a, beta);
+        let drho_dalpha = (1.0 + rho * rho) / dab;
+        // ∂α/∂s and ∂u/∂s
+        let dalpha_ds =
+            nalgebra::RowVector3::new(s.x * s.z / (r * n2), s.y * s.z / (r * n2), -r / n2);
+        let proj = (Matrix2::identity() - u * u.transpose()) / r;
+        let mut du_ds = Matrix2x3::zeros();
+        du_ds.fixed_view_mut::<2, 2>(0, 0).copy_from(&(-proj));
+        let dm_ds = u * (dalpha_ds * drho_dalpha) + du_ds * rho;
+        let f = Matrix2::new(fx, 0.0, 0.0, fy);
+        out.dpx_ds = f * dm_ds;
+        if self.square_pixels {
+            out.dpx_dp
+                .set_column(Param::F.index(), &Vec2::new(m.x, m.y));
+        } else {
+            out.dpx_dp
+                .set_column(Param::F.index(), &Vec2::new(m.x, 0.0));
+            out.dpx_dp
+                .set_column(Param::Fy.index(), &Vec2::new(0.0, m.y));
+        }
+        let b = basis(beta, t);
+        let dpx_drho = f * u;
+        for k in 0..7 {
+            // α fixed: ∂β/∂a_k = -b_k / α'(β)
+            let drho = (1.0 + rho * rho) * (-b[k] / dab);
+            out.dpx_dp
+                .set_column(Param::A1.index() + k, &(dpx_drho * drho));
+        }
+        Ok(out)
+    }
 }
 
 #[cfg(test)]

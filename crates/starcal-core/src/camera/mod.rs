@@ -36,6 +36,7 @@
 
 pub mod angle;
 pub mod brown;
+mod pinhole;
 pub mod radial3;
 
 use crate::{math, Error, Vec2, Vec3};
@@ -603,44 +604,7 @@ impl Camera {
         if self.model == Model::AngleThermal {
             return Ok(self.angle_pixel_to_vector(px, true));
         }
-        let (fx, fy) = (self.fx(), self.fy());
-        let d = px - self.principal_point();
-        // (the square-pixel path calls the plain model: this is the calibration's per-star loop)
-        let (e, de_dd, de_dc, de_dq) = if self.aspect().is_some() {
-            self.undistort_offset_scaled(d)?
-        } else {
-            let (e, de_dd, de_dc) = self.undistort_offset(d)?;
-            (e, de_dd, de_dc, Vec2::zeros())
-        };
-        let w = Vec3::new(-e.x / fx, -e.y / fy, 1.0);
-        let n = w.norm();
-        let s = w / n;
-        // ∂S/∂W = (I - S Sᵀ) / |W|; W depends on e, fx, fy through its first two components
-        // only, so only the first two columns of ∂S/∂W are needed.
-        let c0 = (Vec3::x() - s * s.x) / n;
-        let c1 = (Vec3::y() - s * s.y) / n;
-        let ds_de = Matrix3x2::from_columns(&[c0 * (-1.0 / fx), c1 * (-1.0 / fy)]);
-        // non-square pixels: e also depends on q = fx/fy (∂q/∂fx = 1/fy, ∂q/∂fy = -q/fy)
-        let (mut dfx, mut dfy) = (c0 * (e.x / (fx * fx)), c1 * (e.y / (fy * fy)));
-        if !self.square_pixels {
-            let ds_dq = ds_de * de_dq;
-            dfx += ds_dq / fy;
-            dfy -= ds_dq * (fx / (fy * fy));
-        }
-        Ok(VectorPartials {
-            s,
-            ds_dpx: ds_de * de_dd,
-            dfx,
-            dfy,
-            square: self.square_pixels,
-            g: ds_de,
-            h: de_dc,
-            coeff0: if matches!(self.model, Model::Radial3 | Model::Brown) {
-                Param::K1.index()
-            } else {
-                N_PARAMS
-            },
-        })
+        self.pinhole_pixel_to_vector(px)
     }
 
     /// Pixel of a body direction (need not be unit length).
@@ -664,167 +628,7 @@ impl Camera {
         if self.model == Model::AngleThermal {
             return self.angle_vector_to_pixel(s, jac);
         }
-        let (fx, fy) = (self.fx(), self.fy());
-        let iz = 1.0 / s.z;
-        let e = Vec2::new(-fx * s.x * iz, -fy * s.y * iz);
-        let pp = self.principal_point();
-        let mut out = PixelJacobian {
-            px: Vec2::zeros(),
-            dpx_ds: Matrix2x3::zeros(),
-            dpx_dp: SMatrix::zeros(),
-        };
-        if !jac {
-            // angle-proportional offsets for non-square pixels (module docs)
-            let q = self.aspect();
-            let e = q.map_or(e, |q| Vec2::new(e.x, q * e.y));
-            let d = match self.model {
-                Model::Radial3 => radial3::distort(e, &self.radial_k())?,
-                Model::Brown => brown::distort(e, &self.brown_c()).0,
-                _ => e,
-            };
-            let d = q.map_or(d, |q| Vec2::new(d.x, d.y / q));
-            out.px = pp + d;
-            return Ok(out);
-        }
-        let (d, dd_de, dd_dc, dd_dq) = self.distort_offset_scaled(e)?;
-        out.px = pp + d;
-        let de_ds = Matrix2x3::new(
-            -fx * iz,
-            0.0,
-            fx * s.x * iz * iz,
-            0.0,
-            -fy * iz,
-            fy * s.y * iz * iz,
-        );
-        out.dpx_ds = dd_de * de_ds;
-        let mut dfx = dd_de.column(0) * (e.x / fx);
-        let mut dfy = dd_de.column(1) * (e.y / fy);
-        if !self.square_pixels {
-            // d also depends on q = fx/fy
-            dfx += dd_dq / fy;
-            dfy -= dd_dq * (fx / (fy * fy));
-        }
-        if self.square_pixels {
-            out.dpx_dp.set_column(Param::F.index(), &(dfx + dfy));
-        } else {
-            out.dpx_dp.set_column(Param::F.index(), &dfx);
-            out.dpx_dp.set_column(Param::Fy.index(), &dfy);
-        }
-        out.dpx_dp[(0, Param::X0.index())] = 1.0;
-        out.dpx_dp[(1, Param::Y0.index())] = 1.0;
-        if matches!(self.model, Model::Radial3 | Model::Brown) {
-            out.dpx_dp.fixed_view_mut::<2, 7>(0, 4).copy_from(&dd_dc);
-        }
-        Ok(out)
-    }
-
-    /// Seed 000 eq. 11-13: pixel → body vector of the angle model (with derivatives if `jac`).
-    fn angle_pixel_to_vector(&self, px: &Vec2, jac: bool) -> VectorPartials {
-        let (fx, fy) = (self.fx(), self.fy());
-        let a = self.angle_a();
-        let t = self.temp_c;
-        let d = px - self.principal_point();
-        let m = Vec2::new(d.x / fx, d.y / fy);
-        let rho = m.norm();
-        let mut out = VectorPartials {
-            s: Vec3::z(),
-            ds_dpx: Matrix3x2::zeros(),
-            dfx: Vec3::zeros(),
-            dfy: Vec3::zeros(),
-            square: self.square_pixels,
-            g: Matrix3x2::zeros(),
-            h: SMatrix::zeros(),
-            coeff0: Param::A1.index(),
-        };
-        if rho < 1e-15 {
-            // on the axis the azimuth is undefined; the model maps the centre to the boresight
-            return out;
-        }
-        let beta = math::atan(rho);
-        let al = angle::alpha(&a, beta, t);
-        let (sa, ca) = math::sin_cos(al);
-        let u = m / rho;
-        out.s = Vec3::new(-u.x * sa, -u.y * sa, ca);
-        if !jac {
-            return out;
-        }
-        let dw_dalpha = Vec3::new(-u.x * ca, -u.y * ca, -sa);
-        let dalpha_drho = angle::dalpha_dbeta(&a, beta) / (1.0 + rho * rho);
-        // ∂W/∂m = ∂W/∂u (I - u uᵀ)/ρ + ∂W/∂α α'(ρ) uᵀ
-        let du_dm = (Matrix2::identity() - u * u.transpose()) / rho;
-        let dw_du = Matrix3x2::new(-sa, 0.0, 0.0, -sa, 0.0, 0.0);
-        let dw_dm = dw_du * du_dm + dw_dalpha * (u.transpose() * dalpha_drho);
-        let dm_dpx = Matrix2::new(1.0 / fx, 0.0, 0.0, 1.0 / fy);
-        out.ds_dpx = dw_dm * dm_dpx;
-        out.dfx = dw_dm.column(0) * (-m.x / fx);
-        out.dfy = dw_dm.column(1) * (-m.y / fy);
-        // ∂S/∂a_k = ∂W/∂α · basis_k: G = (∂W/∂α, 0), H = (basis; 0)
-        out.g.set_column(0, &dw_dalpha);
-        let b = angle::basis(beta, t);
-        for k in 0..7 {
-            out.h[(0, k)] = b[k];
-        }
-        out
-    }
-
-    /// Inverse of [`Camera::angle_pixel_to_vector`]: body direction → pixel.
-    fn angle_vector_to_pixel(&self, s: &Vec3, jac: bool) -> Result<PixelJacobian, Error> {
-        let (fx, fy) = (self.fx(), self.fy());
-        let a = self.angle_a();
-        let t = self.temp_c;
-        let n2 = s.dot(s);
-        let r = math::sqrt(s.x * s.x + s.y * s.y);
-        let al = math::atan2(r, s.z);
-        let mut out = PixelJacobian {
-            px: self.principal_point(),
-            dpx_ds: Matrix2x3::zeros(),
-            dpx_dp: SMatrix::zeros(),
-        };
-        out.dpx_dp[(0, Param::X0.index())] = 1.0;
-        out.dpx_dp[(1, Param::Y0.index())] = 1.0;
-        if r < 1e-15 * math::sqrt(n2) {
-            return Ok(out);
-        }
-        let beta = angle::beta_of(&a, al, t)?;
-        if !(beta < 1.5) {
-            return Err(Error::BehindCamera);
-        }
-        let rho = math::tan(beta);
-        let u = Vec2::new(-s.x / r, -s.y / r);
-        let m = u * rho;
-        out.px = self.principal_point() + Vec2::new(fx * m.x, fy * m.y);
-        if !jac {
-            return Ok(out);
-        }
-        let dab = angle::dalpha_dbeta(&a, beta);
-        let drho_dalpha = (1.0 + rho * rho) / dab;
-        // ∂α/∂s and ∂u/∂s
-        let dalpha_ds =
-            nalgebra::RowVector3::new(s.x * s.z / (r * n2), s.y * s.z / (r * n2), -r / n2);
-        let proj = (Matrix2::identity() - u * u.transpose()) / r;
-        let mut du_ds = Matrix2x3::zeros();
-        du_ds.fixed_view_mut::<2, 2>(0, 0).copy_from(&(-proj));
-        let dm_ds = u * (dalpha_ds * drho_dalpha) + du_ds * rho;
-        let f = Matrix2::new(fx, 0.0, 0.0, fy);
-        out.dpx_ds = f * dm_ds;
-        if self.square_pixels {
-            out.dpx_dp
-                .set_column(Param::F.index(), &Vec2::new(m.x, m.y));
-        } else {
-            out.dpx_dp
-                .set_column(Param::F.index(), &Vec2::new(m.x, 0.0));
-            out.dpx_dp
-                .set_column(Param::Fy.index(), &Vec2::new(0.0, m.y));
-        }
-        let b = angle::basis(beta, t);
-        let dpx_drho = f * u;
-        for k in 0..7 {
-            // α fixed: ∂β/∂a_k = -b_k / α'(β)
-            let drho = (1.0 + rho * rho) * (-b[k] / dab);
-            out.dpx_dp
-                .set_column(Param::A1.index() + k, &(dpx_drho * drho));
-        }
-        Ok(out)
+        self.pinhole_vector_to_pixel(s, jac)
     }
 
     /// Half-angle of the field of view along the detector diagonal, radians (pinhole estimate).
