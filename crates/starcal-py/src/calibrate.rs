@@ -1,0 +1,704 @@
+//! `calibrate` and its `CalibrationResult`.
+
+use crate::camera::PyCamera;
+use crate::convert::{column, frame_labels, metrics_dict, names, per_row};
+use crate::errors::{detach, err};
+use numpy::ndarray::Array2;
+use numpy::IntoPyArray;
+use pyo3::exceptions::{PyAttributeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use pyo3::IntoPyObjectExt;
+use starcal_core::calib::{self, CalibOptions, Formulation, Solver};
+use starcal_core::diagnose::Effect;
+use starcal_core::{Error, Param};
+
+/// What [`calibrate`] found, kept in Rust.
+pub(crate) struct CalData {
+    pub(crate) report: calib::Report,
+    /// Label of each calibrated frame.
+    pub(crate) labels: Vec<i64>,
+    /// Input rows left out as wrong identifications.
+    pub(crate) rejected: Vec<usize>,
+    /// Stars used in each calibrated frame.
+    pub(crate) n_stars: Vec<usize>,
+    /// The cross-validation, if asked for (folds numbered as the input frames).
+    pub(crate) cross: Option<calib::CrossValidation>,
+    /// Label of every input frame (the folds' frames).
+    pub(crate) all_labels: Vec<i64>,
+    /// What the fit may hide (`calib::fit_warnings`).
+    pub(crate) warnings: Vec<String>,
+    /// The camera fitted with chosen effects (`effects=`), its cross-validation, and the labels
+    /// of its frames.
+    pub(crate) joint: Option<JointData>,
+}
+
+/// `calibrate(..., effects=...)`: the joint fit of the camera and the effects.
+pub(crate) struct JointData {
+    pub(crate) fit: starcal_core::diagnose::joint::JointFit,
+    pub(crate) cross: Option<calib::CrossValidation>,
+    pub(crate) labels: Vec<i64>,
+}
+
+pub(crate) enum CalState {
+    /// As calibrated: each field is built into Python objects when it is read.
+    Rust(Box<CalData>),
+    /// Restored from a pickle: the fields themselves.
+    Fields(Py<PyDict>),
+}
+
+/// The fields of a [`PyCalibration`], in the order of `to_dict()`.
+pub(crate) const CAL_FIELDS: [&str; 20] = [
+    "camera",
+    "params",
+    "sigma",
+    "free",
+    "correlation",
+    "covariance",
+    "frames",
+    "quaternions",
+    "attitude_sigma_arcsec",
+    "n_stars",
+    "before",
+    "after",
+    "sigma0_eq18_arcsec",
+    "noise_px_estimate",
+    "iterations",
+    "converged",
+    "rejected",
+    "cross_validation",
+    "warnings",
+    "effects",
+];
+
+/// The result of a calibration; metric dicts have the keys of the CLI's `metrics`.
+///
+/// The fields stay Rust values until read: turning every field (four arrays, four dicts, the
+/// optional cross-validation) into Python objects costs about 5 µs, more than the rest of the
+/// call's overhead, and most callers read a few. Each read builds a new object (keep it in a variable inside loops).
+#[pyclass(frozen, module = "starcal._starcal", name = "CalibrationResult")]
+pub struct PyCalibration {
+    pub(crate) state: CalState,
+}
+
+impl PyCalibration {
+    pub(crate) fn field<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyAny>> {
+        let d = match &self.state {
+            CalState::Fields(d) => {
+                return d
+                    .bind(py)
+                    .get_item(name)?
+                    .ok_or_else(|| PyAttributeError::new_err(name.to_owned()))
+            }
+            CalState::Rust(d) => d,
+        };
+        let r = &d.report.result;
+        let n = r.free.len();
+        let sigma_of = |p: Param| {
+            r.free
+                .iter()
+                .position(|q| *q == p)
+                .map_or(0.0, |i| r.sigma[i])
+        };
+        let per_param = |value: &dyn Fn(Param) -> f64| -> PyResult<Bound<'py, PyAny>> {
+            let out = PyDict::new(py);
+            for p in Param::ALL {
+                if r.camera.has_param(p) {
+                    out.set_item(p.name(), value(p))?;
+                }
+            }
+            Ok(out.into_any())
+        };
+        let nf = r.attitudes.len();
+        match name {
+            "camera" => Ok(Bound::new(py, PyCamera::plain(r.camera))?.into_any()),
+            "params" => per_param(&|p| r.camera.get(p)),
+            "sigma" => per_param(&sigma_of),
+            "free" => r
+                .free
+                .iter()
+                .map(|p| p.name())
+                .collect::<Vec<_>>()
+                .into_bound_py_any(py),
+            "correlation" => Ok(
+                Array2::from_shape_fn((n, n), |(i, j)| r.correlation[i * n + j])
+                    .into_pyarray(py)
+                    .into_any(),
+            ),
+            "covariance" => Ok(
+                Array2::from_shape_fn((n, n), |(i, j)| r.covariance[i * n + j])
+                    .into_pyarray(py)
+                    .into_any(),
+            ),
+            "frames" => d.labels.as_slice().into_bound_py_any(py),
+            "quaternions" => {
+                Ok(
+                    Array2::from_shape_fn((nf, 4), |(i, k)| r.attitudes[i].to_array()[k])
+                        .into_pyarray(py)
+                        .into_any(),
+                )
+            }
+            "attitude_sigma_arcsec" => {
+                Ok(
+                    Array2::from_shape_fn((nf, 3), |(i, k)| r.attitude_sigma_arcsec[i][k])
+                        .into_pyarray(py)
+                        .into_any(),
+                )
+            }
+            "n_stars" => d.n_stars.as_slice().into_bound_py_any(py),
+            "before" => Ok(metrics_dict(py, &d.report.before)?.into_any()),
+            "after" => Ok(metrics_dict(py, &d.report.after)?.into_any()),
+            "sigma0_eq18_arcsec" => {
+                (r.sigma0_eq18 * starcal_core::ARCSEC_PER_RAD).into_bound_py_any(py)
+            }
+            "noise_px_estimate" => r.noise_px_estimate().into_bound_py_any(py),
+            "iterations" => r.iterations.into_bound_py_any(py),
+            "converged" => r.converged.into_bound_py_any(py),
+            "rejected" => d.rejected.as_slice().into_bound_py_any(py),
+            "warnings" => d.warnings.as_slice().into_bound_py_any(py),
+            "cross_validation" => match &d.cross {
+                None => Ok(py.None().into_bound(py)),
+                Some(cv) => Ok(cross_dict(py, cv, &d.all_labels)?.into_any()),
+            },
+            "effects" => match &d.joint {
+                None => Ok(py.None().into_bound(py)),
+                Some(j) => Ok(joint_dict(py, j)?.into_any()),
+            },
+            _ => Err(PyAttributeError::new_err(name.to_owned())),
+        }
+    }
+}
+
+/// The dict of `CalibrationResult.effects`.
+pub(crate) fn joint_dict<'py>(py: Python<'py>, j: &JointData) -> PyResult<Bound<'py, PyDict>> {
+    let f = &j.fit;
+    let d = PyDict::new(py);
+    d.set_item(
+        "names",
+        f.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
+    )?;
+    let (values, sigma) = (PyDict::new(py), PyDict::new(py));
+    for (e, ps) in &f.params {
+        let (v, s) = (PyDict::new(py), PyDict::new(py));
+        for p in ps {
+            v.set_item(&p.name, p.value)?;
+            s.set_item(&p.name, p.sigma)?;
+        }
+        values.set_item(e.name(), v)?;
+        sigma.set_item(e.name(), s)?;
+    }
+    d.set_item("values", values)?;
+    d.set_item("sigma", sigma)?;
+    d.set_item(
+        "camera",
+        Bound::new(
+            py,
+            PyCamera {
+                inner: f.camera,
+                effects: Some(f.carried.clone()),
+            },
+        )?,
+    )?;
+    d.set_item("rms_px", f.rms_px)?;
+    d.set_item("rms_px_without", f.rms_trusted_px)?;
+    d.set_item("dispersion", f.dispersion)?;
+    d.set_item(
+        "not_carried",
+        f.not_carried.iter().map(|e| e.name()).collect::<Vec<_>>(),
+    )?;
+    match &j.cross {
+        None => d.set_item("cross_validation", py.None())?,
+        Some(cv) => d.set_item("cross_validation", cross_dict(py, cv, &j.labels)?)?,
+    }
+    Ok(d)
+}
+
+#[pymethods]
+impl PyCalibration {
+    /// The calibrated camera.
+    #[getter]
+    pub(crate) fn camera<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "camera")
+    }
+    /// Every parameter of the camera's model, by name.
+    #[getter]
+    pub(crate) fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "params")
+    }
+    /// 1-sigma of each parameter (0 for those held fixed).
+    #[getter]
+    pub(crate) fn sigma<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "sigma")
+    }
+    /// Names of the estimated parameters, the order of `correlation` and `covariance`.
+    #[getter]
+    pub(crate) fn free<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "free")
+    }
+    /// Correlation matrix of the estimated parameters.
+    #[getter]
+    pub(crate) fn correlation<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "correlation")
+    }
+    /// Covariance matrix of the estimated parameters.
+    #[getter]
+    pub(crate) fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "covariance")
+    }
+    /// Label of each calibrated frame.
+    #[getter]
+    pub(crate) fn frames<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "frames")
+    }
+    /// Attitude of each frame, scalar-first `q_body_from_inertial` (F, 4).
+    #[getter]
+    pub(crate) fn quaternions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "quaternions")
+    }
+    /// 1-sigma of each frame's attitude about the body x, y, z axes, arc-seconds (F, 3).
+    #[getter]
+    pub(crate) fn attitude_sigma_arcsec<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "attitude_sigma_arcsec")
+    }
+    /// Stars used in each frame.
+    #[getter]
+    pub(crate) fn n_stars<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "n_stars")
+    }
+    /// Metrics of the nominal camera (with its best attitudes).
+    #[getter]
+    pub(crate) fn before<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "before")
+    }
+    /// Metrics of the calibrated camera.
+    #[getter]
+    pub(crate) fn after<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "after")
+    }
+    /// Unit-weight error of seed 001 eq. 18, arc-seconds.
+    #[getter]
+    pub(crate) fn sigma0_eq18_arcsec<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "sigma0_eq18_arcsec")
+    }
+    /// Centroid noise estimated from the residuals, pixels.
+    #[getter]
+    pub(crate) fn noise_px_estimate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "noise_px_estimate")
+    }
+    /// Iterations performed.
+    #[getter]
+    pub(crate) fn iterations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "iterations")
+    }
+    /// Whether the stopping rule was met.
+    #[getter]
+    pub(crate) fn converged<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "converged")
+    }
+    /// Input rows left out as wrong identifications.
+    #[getter]
+    pub(crate) fn rejected<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "rejected")
+    }
+    /// The cross-validation asked for with `cross_validate` (else None): `by`, the pooled
+    /// held-out `rms_px`, `rms_x_px`, `rms_y_px`, `n_stars`, `n_rejected`, and per fold the
+    /// arrays `frame`, `star` (-1 by frame), `n_stars`, `n_rejected`, `rms_px`, `rms_x_px`,
+    /// `rms_y_px` (pixels).
+    #[getter]
+    pub(crate) fn cross_validation<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "cross_validation")
+    }
+    /// Warnings about a fit that may read well but is not (not converged, stars the camera
+    /// cannot image, residuals far above `noise_px` or any plausible centroid noise), each
+    /// saying what to try; as the CLI prints them.
+    #[getter]
+    pub(crate) fn warnings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "warnings")
+    }
+    /// With `effects=`: the effects fitted with the camera (`names`, `values` and `sigma` by
+    /// effect and parameter, `camera` carrying them, `rms_px` and `rms_px_without` per axis,
+    /// `dispersion`, `not_carried`, `cross_validation` refitting them in each fold); else None.
+    #[getter]
+    pub(crate) fn effects<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.field(py, "effects")
+    }
+
+    /// All fields in a dict.
+    pub(crate) fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let out = PyDict::new(py);
+        for name in CAL_FIELDS {
+            out.set_item(name, self.field(py, name)?)?;
+        }
+        Ok(out)
+    }
+
+    /// The result from the fields of `to_dict()` (unpickling).
+    #[staticmethod]
+    pub(crate) fn _from_fields(fields: Bound<'_, PyDict>) -> PyResult<Self> {
+        for name in CAL_FIELDS {
+            if !fields.contains(name)? {
+                return Err(PyValueError::new_err(format!(
+                    "CalibrationResult fields lack '{name}'"
+                )));
+            }
+        }
+        Ok(Self {
+            state: CalState::Fields(fields.copy()?.unbind()),
+        })
+    }
+
+    pub(crate) fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        Ok((
+            slf.get_type().getattr("_from_fields")?,
+            (slf.get().to_dict(py)?,),
+        ))
+    }
+
+    pub(crate) fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let get =
+            |name: &str| -> PyResult<String> { Ok(self.field(py, name)?.repr()?.to_string()) };
+        Ok(format!(
+            "CalibrationResult(frames={}, converged={}, iterations={}, free={}, params={}, after={})",
+            get("frames")?,
+            get("converged")?,
+            get("iterations")?,
+            get("free")?,
+            get("params")?,
+            get("after")?,
+        ))
+    }
+}
+
+/// The `cross_validation` dict of a [`PyCalibration`].
+pub(crate) fn cross_dict<'py>(
+    py: Python<'py>,
+    cv: &calib::CrossValidation,
+    labels: &[i64],
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("by", cv.by.name())?;
+    d.set_item("n_stars", cv.n_stars)?;
+    d.set_item("n_rejected", cv.n_rejected)?;
+    d.set_item("rms_px", cv.rms_px)?;
+    d.set_item("rms_x_px", cv.rms_x_px)?;
+    d.set_item("rms_y_px", cv.rms_y_px)?;
+    let col = |f: &dyn Fn(&calib::cross::Fold) -> f64| {
+        cv.folds
+            .iter()
+            .map(f)
+            .collect::<Vec<f64>>()
+            .into_pyarray(py)
+    };
+    let folds = PyDict::new(py);
+    folds.set_item(
+        "frame",
+        cv.folds
+            .iter()
+            .map(|f| labels[f.frame])
+            .collect::<Vec<i64>>()
+            .into_pyarray(py),
+    )?;
+    folds.set_item(
+        "star",
+        cv.folds
+            .iter()
+            .map(|f| f.star.map_or(-1, |i| i as i64))
+            .collect::<Vec<i64>>()
+            .into_pyarray(py),
+    )?;
+    folds.set_item("n_stars", col(&|f| f.n_stars as f64))?;
+    folds.set_item("n_rejected", col(&|f| f.n_rejected as f64))?;
+    folds.set_item("rms_px", col(&|f| f.rms_px))?;
+    folds.set_item("rms_x_px", col(&|f| f.rms_x_px))?;
+    folds.set_item("rms_y_px", col(&|f| f.rms_y_px))?;
+    d.set_item("folds", folds)?;
+    Ok(d)
+}
+
+/// calibrate(frame, x_px, y_px, ra_deg, dec_deg, camera, fix=(), formulation="rodrigues",
+/// solver="lm", temp_c=None, free=(), robust=True, cross_validate=None, noise_px=None)
+/// -> CalibrationResult
+///
+/// Batch calibration (seed 001): one attitude per frame label, shared camera parameters.
+///
+/// ``frame`` (N,) integer labels; ``x_px``, ``y_px``, ``ra_deg``, ``dec_deg`` (N,) floats;
+/// ``temp_c`` (N,) optional sensor temperatures (one per frame, for ``angle_thermal``).
+/// ``camera`` is the nominal camera (starting point; holds the fixed values). ``fix`` holds
+/// parameters, ``free`` adds ones beyond the model's default set (e.g. ``a4, a5, a6``).
+/// ``robust`` (default) screens and gates wrong identifications; their input row indices are
+/// in ``rejected`` (like ``starcal calibrate``; ``robust=False`` is ``--no-robust``).
+/// ``noise_px`` (the camera file's centroid noise) sets when ``warnings`` says the fit does not
+/// fit its frames. ``cross_validate="frames"`` (or ``"stars"``) also leaves one frame (star) out at a time,
+/// refitting the held-out frame's attitude with the camera held, like ``starcal calibrate
+/// --cross-validate``: ``cross_validation`` has the held-out RMS in pixels. Any array-like is
+/// accepted; contiguous int64 / float64 arrays are read without conversion.
+#[pyfunction]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, fix=None, formulation="rodrigues", solver="lm", temp_c=None, free=None, robust=None, cross_validate=None, noise_px=None, mag=None, time_s=None, effects=None))]
+pub(crate) fn calibrate(
+    py: Python<'_>,
+    frame: &Bound<'_, PyAny>,
+    x_px: &Bound<'_, PyAny>,
+    y_px: &Bound<'_, PyAny>,
+    ra_deg: &Bound<'_, PyAny>,
+    dec_deg: &Bound<'_, PyAny>,
+    camera: &PyCamera,
+    fix: Option<&Bound<'_, PyAny>>,
+    formulation: &str,
+    solver: &str,
+    temp_c: Option<&Bound<'_, PyAny>>,
+    free: Option<&Bound<'_, PyAny>>,
+    robust: Option<&Bound<'_, PyAny>>,
+    cross_validate: Option<&str>,
+    noise_px: Option<f64>,
+    mag: Option<&Bound<'_, PyAny>>,
+    time_s: Option<&Bound<'_, PyAny>>,
+    effects: Option<&Bound<'_, PyAny>>,
+) -> PyResult<PyCalibration> {
+    let robust = robust.map_or(Ok(true), PyAnyMethods::is_truthy)?;
+    let effects: Vec<Effect> = effects
+        .map(|f| names("effects", f))
+        .transpose()?
+        .unwrap_or_default()
+        .iter()
+        .map(|n| {
+            Effect::from_name(n).ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "unknown effect '{n}' (known: {})",
+                    Effect::ALL.map(Effect::name).join(", ")
+                ))
+            })
+        })
+        .collect::<PyResult<_>>()?;
+    if !effects.is_empty() && camera.carried().is_some() {
+        return Err(PyValueError::new_err(
+            "the camera already carries effects: fit effects= from camera.without_effects()",
+        ));
+    }
+    let hold_out = cross_validate
+        .map(|v| {
+            calib::HoldOut::from_name(v).ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "cross_validate must be 'frames', 'stars' or None, got '{v}'"
+                ))
+            })
+        })
+        .transpose()?;
+    let fix = fix
+        .map(|f| names("fix", f))
+        .transpose()?
+        .unwrap_or_default();
+    let free = free
+        .map(|f| names("free", f))
+        .transpose()?
+        .unwrap_or_default();
+    let f64s = |a: &Bound<'_, PyAny>| column::<f64>(a, "float64");
+    let frame = frame_labels(frame)?;
+    let (mut x, mut y, mut ra, mut dec) = (f64s(x_px)?, f64s(y_px)?, f64s(ra_deg)?, f64s(dec_deg)?);
+    let temp = temp_c.map(f64s).transpose()?;
+    let (mag_col, time_col) = (
+        per_row("mag", mag, frame.len())?,
+        per_row("time_s", time_s, frame.len())?,
+    );
+    // the effects the camera carries: the calibration sees camera pixels and apparent directions
+    if let Some(c) = camera.carried() {
+        let (m, t) = (mag_col.clone(), time_col.clone());
+        let k = c
+            .correct_columns(
+                &frame,
+                &x,
+                &y,
+                &ra,
+                &dec,
+                m.as_deref(),
+                temp.as_deref(),
+                t.as_deref(),
+            )
+            .map_err(err)?;
+        (x, y, ra, dec) = (k.x_px, k.y_px, k.ra_deg, k.dec_deg);
+    }
+    let cols = calib::Columns {
+        frame: &frame,
+        x_px: &x,
+        y_px: &y,
+        ra_deg: &ra,
+        dec_deg: &dec,
+        temp_c: temp.as_deref(),
+    };
+    let n = cols.frame.len();
+    if [cols.x_px, cols.y_px, cols.ra_deg, cols.dec_deg]
+        .iter()
+        .chain(&cols.temp_c)
+        .any(|c| c.len() != n)
+    {
+        return Err(PyValueError::new_err(
+            "frame, x_px, y_px, ra_deg, dec_deg (and temp_c) must all have the same length",
+        ));
+    }
+    let grouped = cols.group().map_err(err)?;
+    let nominal = camera.inner;
+    grouped.check_detector(&nominal).map_err(err)?;
+    grouped.check_scale(&nominal).map_err(err)?;
+    let mut opts = CalibOptions::all_free(&nominal);
+    opts.formulation = match formulation {
+        "rodrigues" => Formulation::Rodrigues,
+        "euler" => Formulation::Euler,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "formulation must be 'rodrigues' or 'euler', got '{other}'"
+            )))
+        }
+    };
+    opts.solver = match solver {
+        "lm" => Solver::LevenbergMarquardt,
+        "gn" => Solver::GaussNewton,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "solver must be 'lm' or 'gn', got '{other}'"
+            )))
+        }
+    };
+    for (list, value) in [(&free, true), (&fix, false)] {
+        for name in list {
+            let p = Param::from_name(name)
+                .ok_or_else(|| PyValueError::new_err(format!("unknown parameter '{name}'")))?;
+            if value && !nominal.has_param(p) {
+                return Err(PyValueError::new_err(format!(
+                    "the {} model has no parameter {name}",
+                    nominal.model.name()
+                )));
+            }
+            opts.free[p.index()] = value;
+        }
+    }
+    let calib::Grouped { labels, frames, .. } = &grouped;
+    let cross = |robust: bool| -> Result<Option<calib::CrossValidation>, Error> {
+        hold_out
+            .map(|by| {
+                let ro = calib::RobustOptions::default();
+                calib::cross_validate(&nominal, frames, &opts, robust.then_some(&ro), by)
+            })
+            .transpose()
+    };
+    // the camera fitted with the chosen effects on the frames `used` without the `rejected`
+    // stars, by the diagnosis's engine
+    let rows = &grouped.rows;
+    let joint_fit = |used: &[usize],
+                     rejected: Option<&Vec<Vec<bool>>>,
+                     estimate: f64|
+     -> Result<Option<JointData>, Error> {
+        if effects.is_empty() {
+            return Ok(None);
+        }
+        use starcal_core::diagnose::{DataFrame, Dataset, Star};
+        let mut data = Dataset::default();
+        for &k in used {
+            let fr = &frames[k];
+            let keep = |j: usize| !rejected.is_some_and(|r| r[k][j]);
+            let times: Vec<f64> = time_col
+                .as_ref()
+                .map(|t| {
+                    rows[k]
+                        .iter()
+                        .map(|&i| t[i])
+                        .filter(|v| v.is_finite())
+                        .collect()
+                })
+                .unwrap_or_default();
+            data.frames.push(DataFrame {
+                label: labels[k].to_string(),
+                stars: fr
+                    .stars
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| keep(*j))
+                    .map(|(j, st)| Star {
+                        px: st.px,
+                        inertial: st.inertial,
+                        mag: mag_col
+                            .as_ref()
+                            .map(|m| m[rows[k][j]])
+                            .filter(|m| m.is_finite()),
+                        label: format!("row{}", rows[k][j]),
+                    })
+                    .collect(),
+                temp_c: fr.temp_c,
+                time_s: (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64),
+            });
+        }
+        let free: Vec<Param> = Param::ALL
+            .into_iter()
+            .filter(|p| opts.free[p.index()] && nominal.has_param(*p))
+            .filter(|p| *p != Param::Fy || !nominal.square_pixels)
+            .collect();
+        // the centroid noise of the dispersion (the sigmas are quasi-likelihood ones either way)
+        let sigma0 = noise_px.unwrap_or(estimate.max(1e-3));
+        let fit = starcal_core::diagnose::joint::fit(
+            &nominal,
+            &data,
+            free.clone(),
+            sigma0,
+            None,
+            &effects,
+        )?;
+        let cross = hold_out
+            .map(|by| {
+                starcal_core::diagnose::joint::cross_validate(
+                    &nominal, &data, free, sigma0, None, &effects, by,
+                )
+            })
+            .transpose()?;
+        Ok(Some(JointData {
+            fit,
+            cross,
+            labels: used.iter().map(|&k| labels[k]).collect(),
+        }))
+    };
+    let data = detach(py, || -> Result<CalData, Error> {
+        if robust {
+            // wrong identifications: screened and gated (calib::robust), reported as input
+            // rows; the robust fit is the calibration of the accepted stars, reported as is
+            let rob =
+                calib::calibrate_robust(&nominal, frames, &opts, &calib::RobustOptions::default())?;
+            let accepted = rob.accepted_frames(frames);
+            let joint = joint_fit(
+                &rob.frames_used,
+                Some(&rob.rejected),
+                rob.result.noise_px_estimate(),
+            )?;
+            let report = calib::report_from(&nominal, &accepted, rob.result)?;
+            Ok(CalData {
+                joint,
+                labels: rob.frames_used.iter().map(|&k| labels[k]).collect(),
+                rejected: grouped.flagged_rows(&rob.rejected),
+                n_stars: accepted.iter().map(|f| f.stars.len()).collect(),
+                warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
+                report,
+                cross: cross(true)?,
+                all_labels: labels.clone(),
+            })
+        } else {
+            let report = calib::calibrate_report(&nominal, frames, &opts)?;
+            let all: Vec<usize> = (0..frames.len()).collect();
+            Ok(CalData {
+                joint: joint_fit(&all, None, report.result.noise_px_estimate())?,
+                warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
+                report,
+                labels: labels.clone(),
+                rejected: Vec::new(),
+                n_stars: frames.iter().map(|f| f.stars.len()).collect(),
+                cross: cross(false)?,
+                all_labels: labels.clone(),
+            })
+        }
+    })?
+    .map_err(err)?;
+    Ok(PyCalibration {
+        state: CalState::Rust(Box::new(data)),
+    })
+}
