@@ -136,14 +136,9 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             let (o, cf) = load(&obs, &camera, model.map(Model::from))?;
             let effects = starcal::options::effects(&effects)?;
             if !effects.is_empty() && cf.effects.as_ref().is_some_and(|e| !e.is_empty()) {
-                return Err(Error::Input {
-                    file: camera.display().to_string(),
-                    line: 0,
-                    field: String::from("effects"),
-                    message: String::from(
+                return Err(Error::input(camera.display().to_string(), 0, "effects", String::from(
                         "the camera already carries effects: fit --effects from a camera file without [effects] tables",
-                    ),
-                });
+                    )));
             }
             let hold_out = cross_validate
                 .as_deref()
@@ -309,14 +304,16 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                         cf.camera
                             .pixel_to_vector(&s.px)
                             .map(|b| (b, s.inertial))
-                            .map_err(|e| Error::Input {
-                                file: obs.display().to_string(),
-                                line: o.rows[o.frame_rows[k][i]].line,
-                                field: String::from("x_px"),
-                                message: format!(
-                                    "the camera of {} cannot take this pixel: {e}",
-                                    camera.display()
-                                ),
+                            .map_err(|e| {
+                                Error::input(
+                                    obs.display().to_string(),
+                                    o.rows[o.frame_rows[k][i]].line,
+                                    "x_px",
+                                    format!(
+                                        "the camera of {} cannot take this pixel: {e}",
+                                        camera.display()
+                                    ),
+                                )
                             })
                     })
                     .collect::<Result<Vec<_>, _>>()?
@@ -442,11 +439,13 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             for &t in &temps {
                 let tl = lens.at(t);
                 for &a in &alphas {
-                    let cr = tl.chief_ray(math::deg2rad(a)).map_err(|e| Error::Input {
-                        file: prescription.display().to_string(),
-                        line: 0,
-                        field: format!("alpha {a} deg"),
-                        message: e.to_string(),
+                    let cr = tl.chief_ray(math::deg2rad(a)).map_err(|e| {
+                        Error::input(
+                            prescription.display().to_string(),
+                            0,
+                            format!("alpha {a} deg"),
+                            e.to_string(),
+                        )
                     })?;
                     let beta = lens.beta(cr.h_mm);
                     // a field along +y images at -y on the detector (see the optics docs)
@@ -566,12 +565,8 @@ fn fit_angle_model_cmd(
             s.iter().map(|x| x.t_c).collect::<Vec<_>>(),
         )
     } else {
-        let text = std::fs::read_to_string(input).map_err(|e| Error::Input {
-            file: name.clone(),
-            line: 0,
-            field: String::new(),
-            message: format!("cannot read: {e}"),
-        })?;
+        let text = std::fs::read_to_string(input)
+            .map_err(|e| Error::input(name.clone(), 0, "", format!("cannot read: {e}")))?;
         let (mut al, mut be, mut te) = (Vec::new(), Vec::new(), Vec::new());
         let mut header: Option<[usize; 3]> = None;
         for (i, line) in text.lines().enumerate() {
@@ -582,11 +577,8 @@ fn fit_angle_model_cmd(
             let f: Vec<&str> = l.split(',').map(str::trim).collect();
             let Some(h) = header else {
                 let col = |c: &str| {
-                    f.iter().position(|x| *x == c).ok_or_else(|| Error::Input {
-                        file: name.clone(),
-                        line: i + 1,
-                        field: c.into(),
-                        message: "missing required column".into(),
+                    f.iter().position(|x| *x == c).ok_or_else(|| {
+                        Error::input(name.clone(), i + 1, c, "missing required column")
                     })
                 };
                 header = Some([col("alpha_deg")?, col("beta_deg")?, col("temp_c")?]);
@@ -598,34 +590,29 @@ fn fit_angle_model_cmd(
                     .get(h[k])
                     .and_then(|s| s.parse::<f64>().ok())
                     .filter(|x| x.is_finite())
-                    .ok_or_else(|| Error::Input {
-                        file: name.clone(),
-                        line: i + 1,
-                        field: (*c).into(),
-                        message: "not a finite number".into(),
-                    })?;
+                    .ok_or_else(|| Error::input(name.clone(), i + 1, *c, "not a finite number"))?;
             }
             // field angles of a lens: 0 to 90 degrees; temperatures plausible
             for (k, c) in ["alpha_deg", "beta_deg"].iter().enumerate() {
                 if !(0.0..90.0).contains(&v[k]) {
-                    return Err(Error::Input {
-                        file: name.clone(),
-                        line: i + 1,
-                        field: (*c).into(),
-                        message: format!(
+                    return Err(Error::input(
+                        name.clone(),
+                        i + 1,
+                        *c,
+                        format!(
                             "{} is outside [0, 90) degrees",
                             starcal_core::error::num_text(v[k])
                         ),
-                    });
+                    ));
                 }
             }
             if let Some(what) = starcal_core::ranges::problem("temp_c", v[2]) {
-                return Err(Error::Input {
-                    file: name.clone(),
-                    line: i + 1,
-                    field: "temp_c".into(),
-                    message: format!("{} is {what}", starcal_core::error::num_text(v[2])),
-                });
+                return Err(Error::input(
+                    name.clone(),
+                    i + 1,
+                    "temp_c",
+                    format!("{} is {what}", starcal_core::error::num_text(v[2])),
+                ));
             }
             al.push(math::deg2rad(v[0]));
             be.push(math::deg2rad(v[1]));
@@ -692,15 +679,15 @@ fn ekf_cmd(
     };
     cfg.q_sigma = core::array::from_fn(|k| cfg.p0_sigma[k] * q_frac);
     if cf.camera.model != Model::AngleThermal {
-        return Err(Error::Input {
-            file: camera.display().to_string(),
-            line: 0,
-            field: "model".into(),
-            message: format!(
+        return Err(Error::input(
+            camera.display().to_string(),
+            0,
+            "model",
+            format!(
                 "is '{}'; the EKF estimates the a1..a7 of model = \"angle_thermal\"",
                 cf.camera.model.name()
             ),
-        });
+        ));
     }
     let run = starcal::filter::run_ekf(&cf.camera, &o, &cfg, max_stars).map_err(|e| match e {
         Error::Input {
@@ -980,12 +967,12 @@ pub fn cross_json(cv: &calib::CrossValidation, o: &Observations) -> Value {
 /// An error of the joint fit: an effect that does not apply names the option.
 fn effect_err(obs: &Path, e: Error) -> Error {
     match e {
-        Error::InvalidParameter { name, reason } => Error::Input {
-            file: String::from("(command line)"),
-            line: 0,
-            field: String::from("--effects"),
-            message: format!("{name}: {reason} ({})", obs.display()),
-        },
+        Error::InvalidParameter { name, reason } => Error::input(
+            "(command line)",
+            0,
+            "--effects",
+            format!("{name}: {reason} ({})", obs.display()),
+        ),
         other => in_file(obs, other),
     }
 }

@@ -146,6 +146,25 @@ impl fmt::Display for Error {
     }
 }
 
+#[cfg(feature = "alloc")]
+impl Error {
+    /// An [`Error::Input`]: bad content of `file` at its 1-based `line` (0: the whole file) in
+    /// `field` (empty: none applies).
+    pub fn input(
+        file: impl Into<String>,
+        line: usize,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> Self {
+        Error::Input {
+            file: file.into(),
+            line,
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
+
 #[cfg(feature = "std")]
 impl std::error::Error for Error {}
 

@@ -63,11 +63,13 @@ pub fn blind_generate(dir: &Path) -> Result<(), Error> {
 }
 
 fn datasets(dir: &Path) -> Result<Vec<std::path::PathBuf>, Error> {
-    let rd = std::fs::read_dir(dir).map_err(|e| Error::Input {
-        file: dir.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot list: {e}"),
+    let rd = std::fs::read_dir(dir).map_err(|e| {
+        Error::input(
+            dir.display().to_string(),
+            0,
+            "",
+            format!("cannot list: {e}"),
+        )
     })?;
     let mut v: Vec<_> = rd
         .filter_map(Result::ok)
@@ -117,17 +119,21 @@ pub fn blind_run(dir: &Path, threads: usize, stability: usize) -> Result<(), Err
 }
 
 fn read_json(path: &Path) -> Result<Value, Error> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::Input {
-        file: path.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot read: {e}"),
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        Error::input(
+            path.display().to_string(),
+            0,
+            "",
+            format!("cannot read: {e}"),
+        )
     })?;
-    serde_json::from_str(&text).map_err(|e| Error::Input {
-        file: path.display().to_string(),
-        line: e.line(),
-        field: String::new(),
-        message: format!("not JSON: {e}"),
+    serde_json::from_str(&text).map_err(|e| {
+        Error::input(
+            path.display().to_string(),
+            e.line(),
+            "",
+            format!("not JSON: {e}"),
+        )
     })
 }
 

@@ -88,14 +88,9 @@ pub fn diagnose_files(
     stability: usize,
 ) -> Result<(Diagnosis, DiagnoseOptions, diagnose::Dataset), Error> {
     let (o, cf) = load(obs, camera, None)?;
-    let noise = noise_px.or(cf.noise_px).ok_or_else(|| Error::Input {
-        file: camera.display().to_string(),
-        line: 0,
-        field: String::from("noise_px"),
-        message: String::from(
+    let noise = noise_px.or(cf.noise_px).ok_or_else(|| Error::input(camera.display().to_string(), 0, "noise_px", String::from(
             "the trusted simulation needs its centroid noise: give noise_px in the camera file or --noise-px",
-        ),
-    })?;
+        )))?;
     let site = cf.site_deg.map(|(lat, lon)| Site {
         lat: math::deg2rad(lat),
         lon: math::deg2rad(lon),
@@ -133,14 +128,9 @@ pub fn carried_camera_toml(
         .map_err(|e| in_file(camera, e))?;
     if let Some(prev) = cf.effects.as_ref().filter(|e| !e.is_empty()) {
         if !carried.is_empty() {
-            return Err(Error::Input {
-                file: camera.display().to_string(),
-                line: 0,
-                field: String::from("effects"),
-                message: String::from(
+            return Err(Error::input(camera.display().to_string(), 0, "effects", String::from(
                     "the camera already carries effects and the diagnosis found more: diagnose with the camera without its [effects] tables to write one that carries them all",
-                ),
-            });
+                )));
         }
         // nothing new: the camera refitted, its effects as they were
         debug_assert!(!prev.is_empty());

@@ -11,12 +11,7 @@ use std::path::Path;
 pub fn in_file(obs: &Path, e: Error) -> Error {
     match e {
         Error::Input { .. } => e,
-        other => Error::Input {
-            file: obs.display().to_string(),
-            line: 0,
-            field: String::new(),
-            message: other.to_string(),
-        },
+        other => Error::input(obs.display().to_string(), 0, "", other.to_string()),
     }
 }
 
@@ -25,12 +20,12 @@ pub fn in_obs(obs: &Path, o: &Observations, e: Error) -> Error {
     match e {
         Error::Star { frame, star, what } => {
             match o.frame_rows.get(frame).and_then(|r| r.get(star)) {
-                Some(&i) => Error::Input {
-                    file: obs.display().to_string(),
-                    line: o.rows[i].line,
-                    field: String::from("ra_deg"),
-                    message: format!("frame '{}': {what}", o.frame_labels[frame]),
-                },
+                Some(&i) => Error::input(
+                    obs.display().to_string(),
+                    o.rows[i].line,
+                    "ra_deg",
+                    format!("frame '{}': {what}", o.frame_labels[frame]),
+                ),
                 None => in_file(obs, e),
             }
         }
@@ -40,11 +35,13 @@ pub fn in_obs(obs: &Path, o: &Observations, e: Error) -> Error {
 
 /// Creates a directory and its parents, with the path in the error.
 pub fn create_dir(dir: &Path) -> Result<(), Error> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::Input {
-        file: dir.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot create directory: {e}"),
+    std::fs::create_dir_all(dir).map_err(|e| {
+        Error::input(
+            dir.display().to_string(),
+            0,
+            "",
+            format!("cannot create directory: {e}"),
+        )
     })
 }
 
@@ -72,15 +69,15 @@ pub fn check_output(out: &Path, inputs: &[&Path]) -> Result<(), Error> {
     if let Some(o) = canon(out) {
         for i in inputs {
             if canon(i).as_ref() == Some(&o) {
-                return Err(Error::Input {
-                    file: out.display().to_string(),
-                    line: 0,
-                    field: String::new(),
-                    message: format!(
+                return Err(Error::input(
+                    out.display().to_string(),
+                    0,
+                    "",
+                    format!(
                         "is an input of this command ({}); write to another file",
                         i.display()
                     ),
-                });
+                ));
             }
         }
     }
@@ -191,15 +188,15 @@ pub fn load(
     o.check_scale(&cf.camera, &obs.display().to_string())?;
     for (label, rows) in o.frame_labels.iter().zip(&o.frame_rows) {
         if rows.len() < 2 {
-            return Err(Error::Input {
-                file: obs.display().to_string(),
-                line: o.rows[rows[0]].line,
-                field: "frame".into(),
-                message: format!(
+            return Err(Error::input(
+                obs.display().to_string(),
+                o.rows[rows[0]].line,
+                "frame",
+                format!(
                     "frame '{label}' has {} star; at least 2 are needed",
                     rows.len()
                 ),
-            });
+            ));
         }
     }
     Ok((o, cf))
@@ -214,11 +211,11 @@ pub fn emit(text: &str) -> Result<(), Error> {
     match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
         Ok(()) => Ok(()),
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(0),
-        Err(e) => Err(Error::Input {
-            file: String::from("(standard output)"),
-            line: 0,
-            field: String::new(),
-            message: format!("cannot write: {e}"),
-        }),
+        Err(e) => Err(Error::input(
+            "(standard output)",
+            0,
+            "",
+            format!("cannot write: {e}"),
+        )),
     }
 }

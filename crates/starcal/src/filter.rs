@@ -169,12 +169,9 @@ pub fn read_truth(path: &std::path::Path) -> Result<Vec<Quaternion>, Error> {
         let f: Vec<&str> = l.split(',').map(str::trim).collect();
         let Some(c) = cols else {
             let find = |n: &str| {
-                f.iter().position(|x| *x == n).ok_or_else(|| Error::Input {
-                    file: name.clone(),
-                    line: i + 1,
-                    field: n.into(),
-                    message: "missing required column".into(),
-                })
+                f.iter()
+                    .position(|x| *x == n)
+                    .ok_or_else(|| Error::input(name.clone(), i + 1, n, "missing required column"))
             };
             cols = Some([find("q0")?, find("q1")?, find("q2")?, find("q3")?]);
             continue;
@@ -184,20 +181,13 @@ pub fn read_truth(path: &std::path::Path) -> Result<Vec<Quaternion>, Error> {
             q[k] = f
                 .get(c[k])
                 .and_then(|s| s.parse::<f64>().ok())
-                .ok_or_else(|| Error::Input {
-                    file: name.clone(),
-                    line: i + 1,
-                    field: format!("q{k}"),
-                    message: "not a number".into(),
+                .ok_or_else(|| {
+                    Error::input(name.clone(), i + 1, format!("q{k}"), "not a number")
                 })?;
         }
         out.push(
-            Quaternion::try_new(q[0], q[1], q[2], q[3]).map_err(|e| Error::Input {
-                file: name.clone(),
-                line: i + 1,
-                field: "q0".into(),
-                message: e.to_string(),
-            })?,
+            Quaternion::try_new(q[0], q[1], q[2], q[3])
+                .map_err(|e| Error::input(name.clone(), i + 1, "q0", e.to_string()))?,
         );
     }
     Ok(out)

@@ -39,12 +39,12 @@ pub struct Panel {
 }
 
 pub(crate) fn plot_err(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::Input {
-        file: path.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot draw the plot: {e}"),
-    }
+    Error::input(
+        path.display().to_string(),
+        0,
+        "",
+        format!("cannot draw the plot: {e}"),
+    )
 }
 
 const COLORS: [RGBColor; 6] = [

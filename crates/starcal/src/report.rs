@@ -254,14 +254,9 @@ pub fn check_report_dir(dir: &Path, force: bool) -> Result<(), Error> {
     }
     if let Ok(mut it) = std::fs::read_dir(dir) {
         if it.next().is_some() {
-            return Err(Error::Input {
-                file: dir.display().to_string(),
-                line: 0,
-                field: String::from("--report"),
-                message: String::from(
+            return Err(Error::input(dir.display().to_string(), 0, "--report", String::from(
                     "the report folder is not empty: give --force (Python: force=True) to replace its files, or name a new folder",
-                ),
-            });
+                )));
         }
     }
     Ok(())
