@@ -29,14 +29,13 @@ pub mod args;
 pub mod check;
 pub mod diag;
 
-pub use starcal::files::{
-    check_output, claim_folder, create_dir, in_file, in_obs, load_lens_arg, warn_unknown,
-    write_bytes, write_file, BUNDLED_LENS, OUTPUT_MARKER,
+use starcal::files::{
+    check_output, claim_folder, emit, in_file, in_obs, load, load_lens_arg, warn_unknown,
+    write_file,
 };
-pub use starcal::files::{emit, load};
-pub use starcal::json::{label_json, metrics_json, params_json, pretty};
+use starcal::json::{label_json, metrics_json, params_json, pretty};
 use starcal::montecarlo;
-pub use starcal::options::{check_trace_grid, parse_range, MAX_TRACE_POINTS};
+use starcal::options::parse_range;
 
 use args::{Cli, Command, FormArg, FormulationArg, LensCmd, ScenarioCmd, SolverArg};
 use serde_json::{json, Map, Value};
@@ -430,8 +429,8 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         } => {
             let lens = io::load_lens(&prescription)?;
             let alphas = parse_range(&alpha_deg, "--alpha-deg")?;
+            // the grid's size and values were checked by check::command
             let temps = parse_range(&temp_c, "--temp-c")?;
-            check_trace_grid(&alphas, &temps)?;
             let mut rows = Vec::new();
             let mut csv = String::from(
                 "alpha_deg,temp_c,x_mm,y_mm,h_mm,beta_deg,alpha_minus_beta_arcsec,exit_angle_deg\n",
@@ -554,8 +553,8 @@ fn fit_angle_model_cmd(
             .into_iter()
             .map(math::deg2rad)
             .collect();
+        // the grid's size and values were checked by check::command
         let temps = parse_range(temp_c, "--temp-c")?;
-        check_trace_grid(&alphas, &temps)?;
         let s = lens
             .sample(&alphas, &temps)
             .map_err(|e| in_file(input, e))?;

@@ -93,12 +93,7 @@ pub const OUTPUT_MARKER: &str = ".starcal-output";
 /// before (no [`OUTPUT_MARKER`] in it) unless `force`; a rerun into its own output folder
 /// replaces its files. The folder is created and marked.
 pub fn claim_folder(dir: &Path, flag: &str, inputs: &[&Path], force: bool) -> Result<(), Error> {
-    let err = |message: String| Error::Input {
-        file: dir.display().to_string(),
-        line: 0,
-        field: flag.to_string(),
-        message,
-    };
+    let err = |message: String| Error::input(dir.display().to_string(), 0, flag, message);
     if let Ok(d) = std::fs::canonicalize(dir) {
         for i in inputs {
             let parent = std::fs::canonicalize(i)
@@ -130,11 +125,13 @@ pub fn claim_folder(dir: &Path, flag: &str, inputs: &[&Path], force: bool) -> Re
 /// old file whole.
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     use std::io::Write as _;
-    let fail = |e: std::io::Error| Error::Input {
-        file: path.display().to_string(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot write: {e}"),
+    let fail = |e: std::io::Error| {
+        Error::input(
+            path.display().to_string(),
+            0,
+            "",
+            format!("cannot write: {e}"),
+        )
     };
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {

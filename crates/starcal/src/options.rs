@@ -10,12 +10,7 @@ use starcal_core::{calib, io, ranges, Error, Param};
 
 /// An error in a command-line argument (or the Python argument of the same name).
 pub fn arg_err(field: &str, message: String) -> Error {
-    Error::Input {
-        file: String::from("(command line)"),
-        line: 0,
-        field: field.to_string(),
-        message,
-    }
+    Error::input("(command line)", 0, field, message)
 }
 
 /// Most worker threads an option may ask for.
@@ -127,7 +122,7 @@ pub fn hold_out(v: &str) -> Result<calib::HoldOut, Error> {
 }
 
 /// Field angles (degrees) and temperatures (°C) of a trace grid: each plausible, the grid
-/// within [`crate::MAX_TRACE_POINTS`].
+/// within [`MAX_TRACE_POINTS`].
 pub fn trace_grid(alpha_deg: &str, temp_c: &str) -> Result<(), Error> {
     let alphas = parse_range(alpha_deg, "--alpha-deg")?;
     let temps = parse_range(temp_c, "--temp-c")?;
@@ -137,18 +132,11 @@ pub fn trace_grid(alpha_deg: &str, temp_c: &str) -> Result<(), Error> {
             format!("{}: a field angle lies in (-90, 90) deg", num_text(*a)),
         ));
     }
-    if let Some(t) = temps
+    if let Some((t, what)) = temps
         .iter()
-        .find(|t| ranges::problem("temp_c", **t).is_some())
+        .find_map(|&t| ranges::problem("temp_c", t).map(|w| (t, w)))
     {
-        return Err(arg_err(
-            "--temp-c",
-            format!(
-                "{} is {}",
-                num_text(*t),
-                ranges::problem("temp_c", *t).unwrap_or("not plausible")
-            ),
-        ));
+        return Err(arg_err("--temp-c", format!("{} is {what}", num_text(t))));
     }
     check_trace_grid(&alphas, &temps)
 }
@@ -187,23 +175,21 @@ pub const MAX_TRACE_POINTS: usize = 1_000_000;
 pub fn check_trace_grid(alphas: &[f64], temps: &[f64]) -> Result<(), Error> {
     let n = alphas.len().saturating_mul(temps.len());
     if n > MAX_TRACE_POINTS {
-        return Err(Error::Input {
-            file: String::from("(command line)"),
-            line: 0,
-            field: String::from("--alpha-deg, --temp-c"),
-            message: format!(
+        return Err(arg_err(
+            "--alpha-deg, --temp-c",
+            format!(
                 "{} field angles x {} temperatures = {n} points; at most {MAX_TRACE_POINTS}",
                 alphas.len(),
                 temps.len()
             ),
-        });
+        ));
     }
     Ok(())
 }
 
 /// Parses `start:stop:step` or a comma-separated list of numbers.
 pub fn parse_range(s: &str, what: &str) -> Result<Vec<f64>, Error> {
-    let bad = |m: &str| arg_err(what, format!("'{}': {m}", starcal_core::error::short(s)));
+    let bad = |m: &str| arg_err(what, format!("'{}': {m}", short(s)));
     let nums = |t: &str| t.trim().parse::<f64>().ok().filter(|v| v.is_finite());
     if s.contains(':') {
         let p: Vec<f64> = s

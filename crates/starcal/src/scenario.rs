@@ -152,18 +152,7 @@ impl Geo {
 /// a frame every 0.5 s, temperature falling linearly from 0 to -50 °C, the target stars between 3°
 /// and 9° from the boresight imaged through the ray-traced lens at the frame's temperature.
 pub fn geo_scenario(lens: &Lens, o: &GeoOptions) -> Result<Geo, Error> {
-    if !(o.noise_px >= 0.0 && o.noise_px <= starcal_core::ranges::NOISE_PX.1) {
-        return Err(crate::options::arg_err(
-            "--noise-px",
-            format!("{} must be finite, in [0, 1e4] px", o.noise_px),
-        ));
-    }
-    if o.stars < 2 || o.stars > 1000 {
-        return Err(crate::options::arg_err(
-            "--stars",
-            format!("{}: from 2 to 1000 stars a frame", o.stars),
-        ));
-    }
+    crate::options::geo(o.stars, o.noise_px, o.stride)?;
     let samples = lens.sample(&fit_alphas(), &fit_temps())?;
     let col = |f: fn(&starcal_core::optics::AngleSample) -> f64| {
         samples.iter().map(f).collect::<Vec<_>>()

@@ -766,11 +766,8 @@ pub fn camera_to_toml(camera: &Camera, noise_px: Option<f64>) -> String {
 /// rather than left unreadable or wrong, with a comment that says so.
 pub fn update_camera_text(original: &str, camera: &Camera, set: &[(&str, String)]) -> String {
     let mut values: Vec<(String, String)> = Vec::new();
-    let has = |key: &str| {
-        original
-            .parse::<toml::Table>()
-            .is_ok_and(|t| t.contains_key(key))
-    };
+    let table = original.parse::<toml::Table>().ok();
+    let has = |key: &str| table.as_ref().is_some_and(|t| t.contains_key(key));
     if camera.model.name() != "radial3" || has("model") {
         values.push(("model".into(), format!("\"{}\"", camera.model.name())));
     }
