@@ -9,170 +9,21 @@
 //! The library functions behind the commands keep their own checks too (Python calls them
 //! without this layer); the limits here are the same constants or tighter.
 
-use crate::args::{Command, LensCmd, ScenarioCmd};
-use starcal::options::{
-    alpha, arg_err, count, effects, folds, geo, hold_out, number, params, sim_noise, stability,
-    threads, trace_grid, trusted_noise, EPOCH_YR,
-};
-use starcal_core::{ranges, Error};
+use crate::args::Command;
+use starcal_core::Error;
 
 /// Checks every option of `cmd` that needs no file.
 pub fn command(cmd: &Command) -> Result<(), Error> {
     match cmd {
-        Command::Diagnose {
-            noise_px,
-            free,
-            effects: e,
-            folds: f,
-            alpha: a,
-            threads: t,
-            stability: st,
-            ..
-        } => {
-            if let Some(n) = noise_px {
-                trusted_noise(*n)?;
-            }
-            params("--free", free)?;
-            effects(e)?;
-            folds(*f)?;
-            alpha(*a)?;
-            threads(*t)?;
-            stability(*st)
-        }
-        Command::Montecarlo {
-            noise_px,
-            stars,
-            temps,
-            models,
-            frames,
-            trials,
-            thermal_ppm_per_c,
-            threads: t,
-            ..
-        } => {
-            for n in noise_px {
-                sim_noise(*n)?;
-            }
-            for s in stars {
-                count(
-                    "--stars",
-                    *s,
-                    3,
-                    starcal::montecarlo::MAX_STARS_PER_FRAME,
-                    "stars per frame",
-                )?;
-            }
-            starcal::montecarlo::parse_temps(temps)?;
-            starcal::montecarlo::parse_models(models)?;
-            count(
-                "--frames",
-                *frames,
-                1,
-                starcal::montecarlo::MAX_FRAMES_PER_TRIAL,
-                "frames per trial",
-            )?;
-            let cells = noise_px
-                .len()
-                .saturating_mul(stars.len())
-                .saturating_mul(temps.len())
-                .saturating_mul(models.len());
-            if cells == 0 {
-                return Err(arg_err(
-                    "--noise-px, --stars, --temps, --models",
-                    String::from("a campaign needs at least one value of each"),
-                ));
-            }
-            let all = cells.saturating_mul(*trials);
-            if *trials == 0 || all > starcal::montecarlo::MAX_TRIALS {
-                return Err(arg_err(
-                    "--trials",
-                    format!(
-                        "{cells} cells x {trials} trials: at least 1 and at most {} trials in all",
-                        starcal::montecarlo::MAX_TRIALS
-                    ),
-                ));
-            }
-            number(
-                "--thermal-ppm-per-c",
-                *thermal_ppm_per_c,
-                -1e4,
-                1e4,
-                " ppm/C",
-            )?;
-            threads(*t)
-        }
-        Command::Calibrate {
-            fix,
-            free,
-            cross_validate,
-            effects: e,
-            ..
-        } => {
-            params("--fix", fix)?;
-            params("--free", free)?;
-            if let Some(v) = cross_validate {
-                hold_out(v)?;
-            }
-            effects(e).map(|_| ())
-        }
-        Command::Attitude { .. } => Ok(()),
-        Command::Simulate {
-            frames,
-            stars,
-            mag_limit,
-            noise_px,
-            epoch,
-            ..
-        } => {
-            starcal_core::sim::check_counts(*frames, *stars)
-                .map_err(|e| arg_err("--frames, --stars", e.to_string()))?;
-            count(
-                "--frames",
-                *frames,
-                1,
-                starcal_core::sim::MAX_FRAMES,
-                "frames",
-            )?;
-            count(
-                "--stars",
-                *stars,
-                3,
-                starcal_core::sim::MAX_STARS_TOTAL,
-                "stars per frame",
-            )?;
-            number("--mag-limit", *mag_limit, ranges::MAG.0, ranges::MAG.1, "")?;
-            number("--epoch", *epoch, EPOCH_YR.0, EPOCH_YR.1, " (Julian years)")?;
-            match noise_px {
-                Some(n) => sim_noise(*n),
-                None => Ok(()),
-            }
-        }
-        Command::Lens {
-            what: LensCmd::Trace {
-                alpha_deg, temp_c, ..
-            },
-        }
-        | Command::FitAngleModel {
-            alpha_deg, temp_c, ..
-        } => trace_grid(alpha_deg, temp_c),
-        Command::Ekf {
-            q_frac, max_stars, ..
-        } => {
-            number("--q-frac", *q_frac, 0.0, 1e6, "")?;
-            match max_stars {
-                Some(k) => count("--max-stars", *k, 2, usize::MAX, "stars (one pair) a frame"),
-                None => Ok(()),
-            }
-        }
-        Command::Scenario {
-            what:
-                ScenarioCmd::Geo {
-                    stars,
-                    noise_px,
-                    stride,
-                    ..
-                },
-        } => geo(*stars, *noise_px, *stride),
+        Command::Diagnose(a) => a.check(),
+        Command::Montecarlo(a) => a.check(),
+        Command::Calibrate(a) => a.check(),
+        Command::Attitude(_) => Ok(()),
+        Command::Simulate(a) => a.check(),
+        Command::Lens { what } => what.check(),
+        Command::FitAngleModel(a) => a.check(),
+        Command::Ekf(a) => a.check(),
+        Command::Scenario { what } => what.check(),
     }
 }
 

@@ -4,9 +4,14 @@
 //! estimate, and the interstar-angle RMS before and after; attitude errors against a truth
 //! file written by `starcal scenario geo`.
 
+use crate::files::{in_file, load};
+use crate::json::label_json;
+use serde_json::{json, Map, Value};
 use starcal_core::attitude::quest;
 use starcal_core::calib;
-use starcal_core::{Camera, Error, Model, Param, Quaternion, Vec3, ARCSEC_PER_RAD};
+use starcal_core::ekf::{EkfConfig, UpdateForm};
+use starcal_core::{math, Camera, Error, Model, Param, Quaternion, Vec3, ARCSEC_PER_RAD};
+use std::path::Path;
 
 /// Per-frame result of [`run_ekf`].
 #[derive(Debug, Clone)]
@@ -191,4 +196,183 @@ pub fn read_truth(path: &std::path::Path) -> Result<Vec<Quaternion>, Error> {
         );
     }
     Ok(out)
+}
+
+/// What `starcal ekf` is asked to do.
+#[derive(Debug, Clone, Copy)]
+pub struct Settings {
+    /// Process noise, per frame, as a fraction of the initial sigmas.
+    pub q_frac: f64,
+    /// The covariance update form.
+    pub form: UpdateForm,
+    /// Reset the covariance on a detected divergence.
+    pub auto_reset: bool,
+    /// At most this many stars of a frame, bright and well spread.
+    pub max_stars: Option<usize>,
+}
+
+/// The EKF over the frames of a file with what its output says (`starcal ekf`).
+pub struct EkfReport {
+    /// The run.
+    pub run: EkfRun,
+    /// The filter's configuration.
+    pub config: EkfConfig,
+    /// Attitude errors against the truth file (total, yaw, pitch, roll; arcsec), if given.
+    pub attitude_errors: Option<[f64; 4]>,
+    /// What the text must say as well as the JSON.
+    pub warnings: Vec<String>,
+}
+
+/// The names of the angle model's coefficients, in the filter's state order.
+const NAMES: [&str; 7] = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
+
+/// Runs the EKF of [`run_ekf`] over the frames of `obs` from the camera of `camera` (model
+/// `angle_thermal`; its centroid noise `noise_px`, else 0.05 px), with the attitude errors
+/// against `truth` when given; errors name the file, line and field.
+pub fn ekf_files(
+    obs: &Path,
+    camera: &Path,
+    truth: Option<&Path>,
+    s: &Settings,
+) -> Result<EkfReport, Error> {
+    let (o, cf) = load(obs, camera, None)?;
+    let mut cfg = EkfConfig {
+        centroid_sigma_rad: cf.noise_px.unwrap_or(0.05) / cf.camera.fx(),
+        form: s.form,
+        auto_reset: s.auto_reset,
+        ..EkfConfig::default()
+    };
+    cfg.q_sigma = core::array::from_fn(|k| cfg.p0_sigma[k] * s.q_frac);
+    if cf.camera.model != Model::AngleThermal {
+        return Err(Error::input(
+            camera.display().to_string(),
+            0,
+            "model",
+            format!(
+                "is '{}'; the EKF estimates the a1..a7 of model = \"angle_thermal\"",
+                cf.camera.model.name()
+            ),
+        ));
+    }
+    let run = run_ekf(&cf.camera, &o, &cfg, s.max_stars).map_err(|e| match e {
+        Error::Input {
+            file,
+            line,
+            field,
+            message,
+        } if file.is_empty() => Error::Input {
+            file: obs.display().to_string(),
+            line,
+            field,
+            message,
+        },
+        other => in_file(obs, other),
+    })?;
+    let errs = match truth {
+        Some(t) => Some(attitude_errors(&run, &read_truth(t)?).map_err(|e| in_file(t, e))?),
+        None => None,
+    };
+    let divergences = run.frames.iter().filter(|f| f.report.diverged).count();
+    let resets = run.frames.iter().filter(|f| f.report.reset).count();
+    let mut warnings = Vec::new();
+    let untimed = o
+        .frame_rows
+        .iter()
+        .filter(|rows| rows.iter().all(|&i| o.rows[i].temp_c.is_none()))
+        .count();
+    if untimed > 0 {
+        warnings.push(format!(
+            "{untimed} of {} frames have no temp_c: they are taken at the camera's t_ref_c = {} C, and the thermal terms a4..a6 are not observed from them",
+            o.frame_rows.len(),
+            cf.camera.temp_c
+        ));
+    }
+    if divergences > 0 {
+        warnings.push(format!(
+            "the filter diverged {divergences} times ({resets} covariance resets{}); see --auto-reset",
+            if cfg.auto_reset { "" } else { ", --auto-reset is off" }
+        ));
+    }
+    Ok(EkfReport {
+        run,
+        config: cfg,
+        attitude_errors: errs,
+        warnings,
+    })
+}
+
+impl EkfReport {
+    fn nis_pairs(&self) -> (f64, usize) {
+        let nis: f64 = self.run.frames.iter().map(|f| f.report.nis).sum();
+        let pairs: usize = self.run.frames.iter().map(|f| f.report.pairs_used).sum();
+        (nis, pairs)
+    }
+
+    /// The `--json` object of `starcal ekf`.
+    pub fn to_json(&self) -> Value {
+        let run = &self.run;
+        let (nis, pairs) = self.nis_pairs();
+        let named = |x: [f64; 7]| -> Map<String, Value> {
+            NAMES
+                .iter()
+                .zip(x)
+                .map(|(k, v)| ((*k).to_string(), json!(v)))
+                .collect()
+        };
+        let frames: Vec<Value> = run
+            .frames
+            .iter()
+            .map(|f| {
+                let (y, p, r) = f.q.to_ypr();
+                json!({"frame": label_json(&f.label), "quaternion": f.q.to_array(), "yaw_deg": math::rad2deg(y),
+                    "pitch_deg": math::rad2deg(p), "roll_deg": math::rad2deg(r), "temp_c": f.temp_c,
+                    "nis": f.report.nis, "pairs_used": f.report.pairs_used, "pairs_rejected": f.report.pairs_rejected,
+                    "stars_rejected": f.report.stars_rejected, "diverged": f.report.diverged, "reset": f.report.reset})
+            })
+            .collect();
+        let mut v = json!({
+            "coefficients": named(run.a), "sigma": named(run.sigma), "frames": frames,
+            "interstar_rms_arcsec": {"before": run.interstar_before, "after": run.interstar_after},
+            "nis_mean_per_pair": nis / pairs.max(1) as f64,
+            "divergences": run.frames.iter().filter(|f| f.report.diverged).count(),
+            "resets": run.frames.iter().filter(|f| f.report.reset).count(),
+            "warnings": self.warnings,
+            "stars_rejected": run.frames.iter().map(|f| f.report.stars_rejected).sum::<usize>(),
+        });
+        if let Some(e) = self.attitude_errors {
+            v["attitude_error_arcsec"] = json!({"total": e[0], "yaw": e[1], "pitch": e[2], "roll": e[3],
+                "frames": "RMS over the last 80% of the frames"});
+        }
+        v
+    }
+
+    /// The text summary of `starcal ekf`.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write as _;
+        let run = &self.run;
+        let (nis, pairs) = self.nis_pairs();
+        let mut t = String::new();
+        let _ = writeln!(
+            t,
+            "starcal ekf: {} frames, {} pairs used; mean NIS per pair {:.3}",
+            run.frames.len(),
+            pairs,
+            nis / pairs.max(1) as f64
+        );
+        let _ = writeln!(
+            t,
+            "interstar RMS: {:.4}\" with the initial coefficients, {:.4}\" with the final ones",
+            run.interstar_before, run.interstar_after
+        );
+        for (k, n) in NAMES.iter().enumerate() {
+            let _ = writeln!(t, "{n} = {:>22.12e}  ± {:.3e}", run.a[k], run.sigma[k]);
+        }
+        if let Some(e) = self.attitude_errors {
+            let _ = writeln!(t, "attitude error (RMS over the last 80% of frames): total {:.4}\", yaw {:.4}\", pitch {:.4}\", roll {:.4}\"", e[0], e[1], e[2], e[3]);
+        }
+        for w in &self.warnings {
+            let _ = writeln!(t, "warning: {w}");
+        }
+        t
+    }
 }

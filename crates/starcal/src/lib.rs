@@ -5,6 +5,11 @@
 //!
 //! - [`options`]: the options of the commands, checked and converted one way
 //!   (counts, plausible ranges, parameter and effect names).
+//! - [`calibration`]: the calibration of files, with its cross-validation, joint fit of
+//!   effects, JSON and text tables.
+//! - [`attitude`]: the QUEST attitude of every frame of a file.
+//! - [`simulate`]: simulated observations as OBS.csv and truth CSV text.
+//! - [`lens`]: chief-ray tables of a prescription and the fit of the angle model.
 //! - [`files`]: reading an OBS.csv with its CAMERA.toml, the bundled lens, and writing outputs
 //!   safely (never onto an input, atomically, into a user's folder only when asked).
 //! - [`json`]: JSON pieces of the outputs (frame labels, parameters, metrics).
@@ -23,12 +28,16 @@
     )
 )]
 
+pub mod attitude;
+pub mod calibration;
 pub mod diagnosis;
 pub mod files;
 pub mod filter;
 pub mod json;
+pub mod lens;
 pub mod montecarlo;
 pub mod options;
 pub mod plot;
 pub mod report;
 pub mod scenario;
+pub mod simulate;

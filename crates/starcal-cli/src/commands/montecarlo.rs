@@ -1,0 +1,145 @@
+//! `starcal montecarlo`: error budgets of the calibration over a grid of settings
+//! ([`starcal::montecarlo`]), parallel and seeded per trial.
+
+use clap::Args;
+use starcal::montecarlo;
+use starcal::options::{arg_err, count, number, sim_noise, threads};
+use starcal_core::Error;
+use std::path::PathBuf;
+
+/// Arguments of `starcal montecarlo`.
+#[derive(Debug, Args)]
+pub struct MontecarloArgs {
+    /// Centroid noise levels, pixels, comma separated.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_delimiter = ',',
+        default_value = "0.05"
+    )]
+    pub noise_px: Vec<f64>,
+    /// Stars per frame, comma separated.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_delimiter = ',',
+        default_value = "18"
+    )]
+    pub stars: Vec<usize>,
+    /// Temperature ranges lo:hi (degrees C), comma separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0:0",
+        allow_hyphen_values = true
+    )]
+    pub temps: Vec<String>,
+    /// Calibrated models, comma separated (pinhole, radial3, brown).
+    #[arg(long, value_delimiter = ',', default_value = "radial3")]
+    pub models: Vec<String>,
+    /// Frames per trial.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
+    pub frames: usize,
+    /// Trials per cell.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 100)]
+    pub trials: usize,
+    /// Seed.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 2017)]
+    pub seed: u64,
+    /// Focal-length drift of the truth, ppm per degree C.
+    #[arg(long, default_value_t = 19.0, allow_negative_numbers = true)]
+    pub thermal_ppm_per_c: f64,
+    /// Worker threads (0: all cores).
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
+    pub threads: usize,
+    /// Write every trial here: Parquet if the name ends in .parquet, CSV otherwise.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+impl MontecarloArgs {
+    /// Checks the options that need no file.
+    pub fn check(&self) -> Result<(), Error> {
+        for n in &self.noise_px {
+            sim_noise(*n)?;
+        }
+        for s in &self.stars {
+            count(
+                "--stars",
+                *s,
+                3,
+                montecarlo::MAX_STARS_PER_FRAME,
+                "stars per frame",
+            )?;
+        }
+        montecarlo::parse_temps(&self.temps)?;
+        montecarlo::parse_models(&self.models)?;
+        count(
+            "--frames",
+            self.frames,
+            1,
+            montecarlo::MAX_FRAMES_PER_TRIAL,
+            "frames per trial",
+        )?;
+        let cells = self
+            .noise_px
+            .len()
+            .saturating_mul(self.stars.len())
+            .saturating_mul(self.temps.len())
+            .saturating_mul(self.models.len());
+        if cells == 0 {
+            return Err(arg_err(
+                "--noise-px, --stars, --temps, --models",
+                String::from("a campaign needs at least one value of each"),
+            ));
+        }
+        let all = cells.saturating_mul(self.trials);
+        if self.trials == 0 || all > montecarlo::MAX_TRIALS {
+            return Err(arg_err(
+                "--trials",
+                format!(
+                    "{cells} cells x {} trials: at least 1 and at most {} trials in all",
+                    self.trials,
+                    montecarlo::MAX_TRIALS
+                ),
+            ));
+        }
+        number(
+            "--thermal-ppm-per-c",
+            self.thermal_ppm_per_c,
+            -1e4,
+            1e4,
+            " ppm/C",
+        )?;
+        threads(self.threads)
+    }
+
+    /// Runs the command.
+    pub fn run(self) -> Result<(), Error> {
+        let grid = montecarlo::cells(
+            &self.noise_px,
+            &self.stars,
+            &montecarlo::parse_temps(&self.temps)?,
+            &montecarlo::parse_models(&self.models)?,
+        );
+        let s = montecarlo::Settings {
+            frames: self.frames,
+            trials: self.trials,
+            seed: self.seed,
+            thermal_ppm_per_c: self.thermal_ppm_per_c,
+        };
+        let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+        let t0 = std::time::Instant::now();
+        let res = montecarlo::run(&grid, &s, None, self.threads, progress)?;
+        if let Some(path) = &self.out {
+            montecarlo::write(path, &grid, &s, &res)?;
+        }
+        out!("{}", montecarlo::summary(&grid, &res));
+        eprintln!(
+            "{} trials in {:.2} s",
+            res.len(),
+            t0.elapsed().as_secs_f64()
+        );
+        Ok(())
+    }
+}

@@ -1,0 +1,216 @@
+//! The thermal lens at the command line: chief-ray tables of a prescription (`starcal lens
+//! trace`, [`starcal_core::optics`]) and the fit of seed 000's angle-temperature model (eq. 11,
+//! [`starcal_core::camera::angle::fit`]) to a traced prescription or to a file of samples
+//! (`starcal fit-angle-model`).
+
+use crate::files::in_file;
+use crate::options::parse_range;
+use serde_json::{json, Map, Value};
+use starcal_core::optics::Lens;
+use starcal_core::{io, math, Error, ARCSEC_PER_RAD};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// The chief rays of `lens` at every field angle of `alpha_deg` and temperature of `temp_c`
+/// (each `start:stop:step` or a comma list, [`parse_range`]): the CSV text and the `--json`
+/// object of `starcal lens trace`. A field along +y images at -y on the detector (see
+/// [`starcal_core::optics`]).
+pub fn trace_table(
+    lens: &Lens,
+    prescription: &Path,
+    alpha_deg: &str,
+    temp_c: &str,
+) -> Result<(String, Value), Error> {
+    let alphas = parse_range(alpha_deg, "--alpha-deg")?;
+    let temps = parse_range(temp_c, "--temp-c")?;
+    let mut rows = Vec::new();
+    let mut csv = String::from(
+        "alpha_deg,temp_c,x_mm,y_mm,h_mm,beta_deg,alpha_minus_beta_arcsec,exit_angle_deg\n",
+    );
+    for &t in &temps {
+        let tl = lens.at(t);
+        for &a in &alphas {
+            let cr = tl.chief_ray(math::deg2rad(a)).map_err(|e| {
+                Error::input(
+                    prescription.display().to_string(),
+                    0,
+                    format!("alpha {a} deg"),
+                    e.to_string(),
+                )
+            })?;
+            let beta = lens.beta(cr.h_mm);
+            let (x, y) = (0.0, -cr.h_mm);
+            let _ = writeln!(
+                csv,
+                "{a},{t},{x:.9},{y:.9},{:.9},{:.9},{:.4},{:.9}",
+                cr.h_mm,
+                math::rad2deg(beta),
+                (math::deg2rad(a) - beta) * ARCSEC_PER_RAD,
+                math::rad2deg(cr.exit_angle)
+            );
+            rows.push(
+                json!({"alpha_deg": a, "temp_c": t, "x_mm": x, "y_mm": y, "h_mm": cr.h_mm,
+                "beta_deg": math::rad2deg(beta), "exit_angle_deg": math::rad2deg(cr.exit_angle)}),
+            );
+        }
+    }
+    let t0 = lens.at(lens.prescription.t_ref_c);
+    let v = json!({"lens": lens.prescription.name, "focal_mm": lens.focal_mm,
+        "paraxial_efl_mm": t0.paraxial_efl(), "paraxial_bfl_mm": t0.paraxial_bfl(), "rays": rows});
+    Ok((csv, v))
+}
+
+/// Samples of the angle model: field angle alpha and image angle beta (radians) at a
+/// temperature (°C).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AngleSamples {
+    /// Field angles, radians.
+    pub alpha: Vec<f64>,
+    /// Image (emergent) angles, radians.
+    pub beta: Vec<f64>,
+    /// Temperatures, °C.
+    pub temp_c: Vec<f64>,
+}
+
+/// The samples of `input`: a lens prescription (`.toml`) traced at the field angles
+/// `alpha_deg` and temperatures `temp_c`, or a CSV with the columns `alpha_deg,beta_deg,temp_c`
+/// (any order, `#` comments); errors name the file, line and field.
+pub fn angle_samples(input: &Path, alpha_deg: &str, temp_c: &str) -> Result<AngleSamples, Error> {
+    if input.extension().is_some_and(|e| e == "toml") {
+        let lens = io::load_lens(input)?;
+        let alphas: Vec<f64> = parse_range(alpha_deg, "--alpha-deg")?
+            .into_iter()
+            .map(math::deg2rad)
+            .collect();
+        let temps = parse_range(temp_c, "--temp-c")?;
+        let s = lens
+            .sample(&alphas, &temps)
+            .map_err(|e| in_file(input, e))?;
+        return Ok(AngleSamples {
+            alpha: s.iter().map(|x| x.alpha).collect(),
+            beta: s.iter().map(|x| x.beta).collect(),
+            temp_c: s.iter().map(|x| x.t_c).collect(),
+        });
+    }
+    let name = input.display().to_string();
+    let text = std::fs::read_to_string(input)
+        .map_err(|e| Error::input(name.clone(), 0, "", format!("cannot read: {e}")))?;
+    let mut out = AngleSamples::default();
+    let mut header: Option<[usize; 3]> = None;
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim();
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let f: Vec<&str> = l.split(',').map(str::trim).collect();
+        let Some(h) = header else {
+            let col = |c: &str| {
+                f.iter()
+                    .position(|x| *x == c)
+                    .ok_or_else(|| Error::input(name.clone(), i + 1, c, "missing required column"))
+            };
+            header = Some([col("alpha_deg")?, col("beta_deg")?, col("temp_c")?]);
+            continue;
+        };
+        let mut v = [0.0; 3];
+        for (k, c) in ["alpha_deg", "beta_deg", "temp_c"].iter().enumerate() {
+            v[k] = f
+                .get(h[k])
+                .and_then(|s| s.parse::<f64>().ok())
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| Error::input(name.clone(), i + 1, *c, "not a finite number"))?;
+        }
+        // field angles of a lens: 0 to 90 degrees; temperatures plausible
+        for (k, c) in ["alpha_deg", "beta_deg"].iter().enumerate() {
+            if !(0.0..90.0).contains(&v[k]) {
+                return Err(Error::input(
+                    name.clone(),
+                    i + 1,
+                    *c,
+                    format!(
+                        "{} is outside [0, 90) degrees",
+                        starcal_core::error::num_text(v[k])
+                    ),
+                ));
+            }
+        }
+        if let Some(what) = starcal_core::ranges::problem("temp_c", v[2]) {
+            return Err(Error::input(
+                name.clone(),
+                i + 1,
+                "temp_c",
+                format!("{} is {what}", starcal_core::error::num_text(v[2])),
+            ));
+        }
+        out.alpha.push(math::deg2rad(v[0]));
+        out.beta.push(math::deg2rad(v[1]));
+        out.temp_c.push(v[2]);
+    }
+    Ok(out)
+}
+
+/// The angle model fitted to samples: a1..a7 of seed 000 eq. 11 and the RMS of alpha - beta
+/// before and after it, radians.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AngleFit {
+    /// Samples fitted.
+    pub samples: usize,
+    /// a1..a7.
+    pub coefficients: [f64; 7],
+    /// RMS of alpha - beta, radians.
+    pub rms_before: f64,
+    /// RMS of alpha - model(beta, t), radians.
+    pub rms_after: f64,
+}
+
+/// Fits the angle model to `s` (without the thermal terms a4..a6 unless `thermal`); errors
+/// name `input`.
+pub fn fit_angle_model(input: &Path, s: &AngleSamples, thermal: bool) -> Result<AngleFit, Error> {
+    let (a, rms) = starcal_core::camera::angle::fit(&s.alpha, &s.beta, &s.temp_c, thermal)
+        .map_err(|e| in_file(input, e))?;
+    let n = s.alpha.len() as f64;
+    let before = (s
+        .alpha
+        .iter()
+        .zip(&s.beta)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    Ok(AngleFit {
+        samples: s.alpha.len(),
+        coefficients: a,
+        rms_before: before,
+        rms_after: rms,
+    })
+}
+
+impl AngleFit {
+    /// The `--json` object of `starcal fit-angle-model`.
+    pub fn to_json(&self) -> Value {
+        let names = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
+        let co: Map<String, Value> = names
+            .iter()
+            .zip(self.coefficients)
+            .map(|(k, v)| ((*k).to_string(), json!(v)))
+            .collect();
+        json!({"samples": self.samples, "coefficients": co,
+            "rmse_alpha_minus_beta_deg": {"before": math::rad2deg(self.rms_before), "after": math::rad2deg(self.rms_after)}})
+    }
+
+    /// The text of `starcal fit-angle-model`.
+    pub fn to_text(&self) -> String {
+        let mut t = String::new();
+        let _ = writeln!(
+            t,
+            "{} samples; RMSE of alpha - beta: {:.6} deg before, {:.6} deg after the model",
+            self.samples,
+            math::rad2deg(self.rms_before),
+            math::rad2deg(self.rms_after)
+        );
+        for (k, v) in self.coefficients.iter().enumerate() {
+            let _ = writeln!(t, "a{} = {v:.15e}", k + 1);
+        }
+        t
+    }
+}
