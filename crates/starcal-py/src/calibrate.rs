@@ -9,7 +9,8 @@ use pyo3::exceptions::{PyAttributeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use pyo3::IntoPyObjectExt;
-use starcal_core::calib::{self, CalibOptions, Formulation, Solver};
+use starcal::options;
+use starcal_core::calib::{self, CalibOptions};
 use starcal_core::diagnose::Effect;
 use starcal_core::{Error, Param};
 
@@ -167,6 +168,12 @@ impl PyCalibration {
             _ => Err(PyAttributeError::new_err(name.to_owned())),
         }
     }
+}
+
+/// A `ValueError` naming the Python argument `what`, with the message of a converter of
+/// [`starcal::options`].
+fn value_err(what: &'static str) -> impl Fn(String) -> PyErr {
+    move |m| PyValueError::new_err(format!("{what}: {m}"))
 }
 
 /// The dict of `CalibrationResult.effects`.
@@ -461,19 +468,13 @@ pub(crate) fn calibrate(
     effects: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyCalibration> {
     let robust = robust.map_or(Ok(true), PyAnyMethods::is_truthy)?;
+    // every name read by the converter the command line uses (starcal::options)
     let effects: Vec<Effect> = effects
         .map(|f| names("effects", f))
         .transpose()?
         .unwrap_or_default()
         .iter()
-        .map(|n| {
-            Effect::from_name(n).ok_or_else(|| {
-                PyValueError::new_err(format!(
-                    "unknown effect '{n}' (known: {})",
-                    Effect::ALL.map(Effect::name).join(", ")
-                ))
-            })
-        })
+        .map(|n| options::effect(n).map_err(value_err("effects")))
         .collect::<PyResult<_>>()?;
     if !effects.is_empty() && camera.carried().is_some() {
         return Err(PyValueError::new_err(
@@ -481,22 +482,17 @@ pub(crate) fn calibrate(
         ));
     }
     let hold_out = cross_validate
-        .map(|v| {
-            calib::HoldOut::from_name(v).ok_or_else(|| {
-                PyValueError::new_err(format!(
-                    "cross_validate must be 'frames', 'stars' or None, got '{v}'"
-                ))
-            })
-        })
+        .map(|v| options::hold_out_name(v).map_err(value_err("cross_validate")))
         .transpose()?;
-    let fix = fix
-        .map(|f| names("fix", f))
-        .transpose()?
-        .unwrap_or_default();
-    let free = free
-        .map(|f| names("free", f))
-        .transpose()?
-        .unwrap_or_default();
+    let params = |what: &'static str, f: Option<&Bound<'_, PyAny>>| -> PyResult<Vec<Param>> {
+        f.map(|f| names(what, f))
+            .transpose()?
+            .unwrap_or_default()
+            .iter()
+            .map(|n| options::param(n).map_err(value_err(what)))
+            .collect()
+    };
+    let (fix, free) = (params("fix", fix)?, params("free", free)?);
     let f64s = |a: &Bound<'_, PyAny>| column::<f64>(a, "float64");
     let frame = frame_labels(frame)?;
     let (mut x, mut y, mut ra, mut dec) = (f64s(x_px)?, f64s(y_px)?, f64s(ra_deg)?, f64s(dec_deg)?);
@@ -545,32 +541,15 @@ pub(crate) fn calibrate(
     grouped.check_detector(&nominal).map_err(err)?;
     grouped.check_scale(&nominal).map_err(err)?;
     let mut opts = CalibOptions::all_free(&nominal);
-    opts.formulation = match formulation {
-        "rodrigues" => Formulation::Rodrigues,
-        "euler" => Formulation::Euler,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "formulation must be 'rodrigues' or 'euler', got '{other}'"
-            )))
-        }
-    };
-    opts.solver = match solver {
-        "lm" => Solver::LevenbergMarquardt,
-        "gn" => Solver::GaussNewton,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "solver must be 'lm' or 'gn', got '{other}'"
-            )))
-        }
-    };
+    opts.formulation = options::formulation(formulation).map_err(value_err("formulation"))?;
+    opts.solver = options::solver(solver).map_err(value_err("solver"))?;
     for (list, value) in [(&free, true), (&fix, false)] {
-        for name in list {
-            let p = Param::from_name(name)
-                .ok_or_else(|| PyValueError::new_err(format!("unknown parameter '{name}'")))?;
+        for &p in list {
             if value && !nominal.has_param(p) {
                 return Err(PyValueError::new_err(format!(
-                    "the {} model has no parameter {name}",
-                    nominal.model.name()
+                    "the {} model has no parameter {}",
+                    nominal.model.name(),
+                    p.name()
                 )));
             }
             opts.free[p.index()] = value;

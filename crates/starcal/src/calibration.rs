@@ -478,8 +478,8 @@ impl CalibReport {
             .collect();
         json!({
             "model": r.camera.model.name(),
-            "formulation": match self.options.formulation { Formulation::Rodrigues => "rodrigues", Formulation::Euler => "euler" },
-            "solver": match self.options.solver { Solver::LevenbergMarquardt => "lm", Solver::GaussNewton => "gn" },
+            "formulation": self.options.formulation.name(),
+            "solver": self.options.solver.name(),
             "quaternion_convention": "scalar-first q_body_from_inertial",
             "params": params_json(&r.camera),
             "nominal": params_json(&self.nominal),

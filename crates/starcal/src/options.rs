@@ -73,52 +73,66 @@ pub fn trusted_noise(v: f64) -> Result<(), Error> {
     }
 }
 
-/// The parameters named in `names` (option `flag`), by [`io::param_from_name`] (`f_px` or `f`).
+/// The camera parameter named `n` ([`io::param_from_name`]: `f_px` or `f`, ...); the message
+/// names the known ones. The one reader of a parameter name, for `--fix`, `--free` and
+/// Python's `fix=`, `free=`.
+pub fn param(n: &str) -> Result<Param, String> {
+    io::param_from_name(n.trim()).ok_or_else(|| {
+        format!(
+            "unknown parameter '{}' (known: {})",
+            short(n),
+            Param::ALL.map(Param::name).join(", ")
+        )
+    })
+}
+
+/// The parameters named in `names` (option `flag`), by [`param`].
 pub fn params(flag: &str, names: &[String]) -> Result<Vec<Param>, Error> {
     names
         .iter()
-        .map(|n| {
-            io::param_from_name(n.trim()).ok_or_else(|| {
-                arg_err(
-                    flag,
-                    format!(
-                        "'{}' is not a camera parameter (known: {})",
-                        short(n),
-                        Param::ALL.map(Param::name).join(", ")
-                    ),
-                )
-            })
-        })
+        .map(|n| param(n).map_err(|m| arg_err(flag, m)))
         .collect()
 }
 
-/// The effects of the diagnosis's library named in `names` (`--effects`).
+/// The attitude formulation named `v` (`rodrigues` or `euler`).
+pub fn formulation(v: &str) -> Result<calib::Formulation, String> {
+    calib::Formulation::from_name(v.trim())
+        .ok_or_else(|| format!("'{}' is not rodrigues or euler", short(v)))
+}
+
+/// The least-squares method named `v` (`lm` or `gn`).
+pub fn solver(v: &str) -> Result<calib::Solver, String> {
+    calib::Solver::from_name(v.trim()).ok_or_else(|| format!("'{}' is not lm or gn", short(v)))
+}
+
+/// The effect of the diagnosis's library named `n`; the message names the known ones.
+pub fn effect(n: &str) -> Result<Effect, String> {
+    Effect::from_name(n.trim()).ok_or_else(|| {
+        format!(
+            "unknown effect '{}' (known: {})",
+            short(n),
+            Effect::ALL.map(Effect::name).join(", ")
+        )
+    })
+}
+
+/// The effects of the diagnosis's library named in `names` (`--effects`), by [`effect`].
 pub fn effects(names: &[String]) -> Result<Vec<Effect>, Error> {
     names
         .iter()
-        .map(|n| {
-            Effect::from_name(n.trim()).ok_or_else(|| {
-                arg_err(
-                    "--effects",
-                    format!(
-                        "unknown effect '{}' (known: {})",
-                        short(n),
-                        Effect::ALL.map(Effect::name).join(", ")
-                    ),
-                )
-            })
-        })
+        .map(|n| effect(n).map_err(|m| arg_err("--effects", m)))
         .collect()
 }
 
-/// The hold-out of `--cross-validate` (`frames` or `stars`).
+/// The hold-out named `v` (`frames` or `stars`).
+pub fn hold_out_name(v: &str) -> Result<calib::HoldOut, String> {
+    calib::HoldOut::from_name(v.trim())
+        .ok_or_else(|| format!("'{}' is not frames or stars", short(v)))
+}
+
+/// The hold-out of `--cross-validate` ([`hold_out_name`]).
 pub fn hold_out(v: &str) -> Result<calib::HoldOut, Error> {
-    calib::HoldOut::from_name(v.trim()).ok_or_else(|| {
-        arg_err(
-            "--cross-validate",
-            format!("'{}' is not frames or stars", short(v)),
-        )
-    })
+    hold_out_name(v).map_err(|m| arg_err("--cross-validate", m))
 }
 
 /// Field angles (degrees) and temperatures (°C) of a trace grid: each plausible, the grid

@@ -116,6 +116,44 @@ pub enum Solver {
     LevenbergMarquardt,
 }
 
+impl Formulation {
+    /// `rodrigues` or `euler`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Rodrigues => "rodrigues",
+            Self::Euler => "euler",
+        }
+    }
+
+    /// The formulation of a name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "rodrigues" => Some(Self::Rodrigues),
+            "euler" => Some(Self::Euler),
+            _ => None,
+        }
+    }
+}
+
+impl Solver {
+    /// `lm` (Levenberg-Marquardt) or `gn` (Gauss-Newton).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::LevenbergMarquardt => "lm",
+            Self::GaussNewton => "gn",
+        }
+    }
+
+    /// The solver of a name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "lm" => Some(Self::LevenbergMarquardt),
+            "gn" => Some(Self::GaussNewton),
+            _ => None,
+        }
+    }
+}
+
 /// Options of [`calibrate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CalibOptions {
