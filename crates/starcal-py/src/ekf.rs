@@ -295,7 +295,7 @@ impl PyEkf {
         dec_deg: PyReadonlyArray1<'_, f64>,
         temp_c: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        use starcal_core::ekf::{EkfStar, UpdateReport};
+        use starcal_core::ekf::{EkfStar, FrameEstimate, FrameSpan, UpdateReport};
         let (fr, x, y, r, d, t) = (
             frame.as_array(),
             x_px.as_array(),
@@ -330,28 +330,31 @@ impl PyEkf {
         let stars: Vec<EkfStar> = (0..m)
             .map(|i| ekf_star(i, x[i], y[i], r[i], d[i]))
             .collect::<PyResult<_>>()?;
-        let temps: Vec<f64> = runs.iter().map(|run| t[run.1]).collect();
+        let spans: Vec<FrameSpan> = runs
+            .iter()
+            .map(|run| FrameSpan {
+                start: run.1,
+                end: run.2,
+                temp_c: t[run.1],
+            })
+            .collect();
         let cam = self.camera;
         let ekf = &mut self.inner;
-        let (reps, xs, sig, failed) = detach(py, || {
-            let mut reps: Vec<UpdateReport> = Vec::with_capacity(runs.len());
-            let mut xs = Vec::with_capacity(runs.len());
-            let mut sig = Vec::with_capacity(runs.len());
-            for (k, run) in runs.iter().enumerate() {
-                match ekf.update_many(&cam, &stars[run.1..run.2], temps[k]) {
-                    Ok(rep) => {
-                        reps.push(rep);
-                        xs.push(ekf.x);
-                        sig.push(ekf.sigma());
-                    }
-                    Err(e) => return (reps, xs, sig, Some((run.0, e))),
-                }
-            }
-            (reps, xs, sig, None)
+        // the filter over the frames in one call of the core, its output in place
+        let (est, failed) = detach(py, || {
+            let mut est = vec![FrameEstimate::default(); spans.len()];
+            let failed = ekf.filter_inplace(&cam, &stars, &spans, &mut est).err();
+            (est, failed)
         })?;
-        if let Some((id, e)) = failed {
-            return Err(StarcalError::new_err(format!("frame {id}: {e}")));
+        if let Some(e) = failed {
+            return Err(StarcalError::new_err(format!(
+                "frame {}: {}",
+                runs[e.frame].0, e.error
+            )));
         }
+        let reps: Vec<UpdateReport> = est.iter().map(|e| e.report).collect();
+        let xs: Vec<[f64; 7]> = est.iter().map(|e| e.x).collect();
+        let sig: Vec<[f64; 7]> = est.iter().map(|e| e.sigma).collect();
         let nf = reps.len();
         let out = PyDict::new(py);
         let ids: Array1<i64> = runs.iter().map(|run| run.0).collect();

@@ -51,14 +51,18 @@ pub const EKF_MAX_STARS: usize = 32;
 
 /// Runs the EKF over the frames of `obs` in file order: every star of a frame (a frame of more
 /// than [`EKF_MAX_STARS`] in interleaved groups, [`starcal_core::ekf::Ekf::update_many`]), or
-/// `max_stars` of them, bright and well spread ([`starcal_core::ekf::spread_selection`]).
+/// `max_stars` of them, bright and well spread ([`starcal_core::ekf::spread_selection`]), in
+/// one call of the core's [`starcal_core::ekf::Ekf::filter_inplace`]; then each frame's
+/// attitude by QUEST through the estimate after its update.
 pub fn run_ekf(
     camera: &Camera,
     obs: &starcal_core::io::Observations,
     cfg: &starcal_core::ekf::EkfConfig,
     max_stars: Option<usize>,
 ) -> Result<EkfRun, Error> {
-    use starcal_core::ekf::{spread_selection, Ekf, EkfStar};
+    use starcal_core::ekf::{
+        angle_camera, spread_selection, Ekf, EkfStar, FrameEstimate, FrameSpan,
+    };
     if camera.model != Model::AngleThermal {
         return Err(Error::InvalidParameter {
             name: "model",
@@ -68,12 +72,10 @@ pub fn run_ekf(
     let x0: [f64; 7] = core::array::from_fn(|k| camera.get(Param::ANGLE[k]));
     let mut f = Ekf::<EKF_MAX_STARS>::new(x0, *cfg)?;
     let frames = obs.frames();
-    let mut out = Vec::with_capacity(frames.len());
-    let mut buf = Vec::with_capacity(EKF_MAX_STARS);
-    for ((label, fr), rows) in obs.frame_labels.iter().zip(&frames).zip(&obs.frame_rows) {
-        let t = fr.temp_c.unwrap_or(camera.temp_c);
-        let line = rows.first().map_or(0, |&i| obs.rows[i].line);
-        buf.clear();
+    // the stars each frame gives the filter, one after the other, and each frame's span
+    let mut stars = Vec::with_capacity(obs.rows.len());
+    let mut spans = Vec::with_capacity(frames.len());
+    for (fr, rows) in frames.iter().zip(&obs.frame_rows) {
         let keep: Vec<usize> = match max_stars {
             Some(k) if fr.stars.len() > k => {
                 let px: Vec<_> = fr.stars.iter().map(|s| s.px).collect();
@@ -82,18 +84,25 @@ pub fn run_ekf(
             }
             _ => (0..fr.stars.len()).collect(),
         };
-        buf.extend(keep.iter().map(|&i| EkfStar {
+        let start = stars.len();
+        stars.extend(keep.iter().map(|&i| EkfStar {
             px: fr.stars[i].px,
             inertial: fr.stars[i].inertial,
         }));
-        // the caller names the file (an empty name here)
-        let report = f.update_many(camera, &buf, t).map_err(|e| Error::Input {
-            file: String::new(),
-            line,
-            field: format!("frame {label}"),
-            message: e.to_string(),
-        })?;
-        let cam = f.camera(camera).at_temperature(t);
+        spans.push(FrameSpan {
+            start,
+            end: stars.len(),
+            temp_c: fr.temp_c.unwrap_or(camera.temp_c),
+        });
+    }
+    let mut est = vec![FrameEstimate::default(); frames.len()];
+    let failed = f.filter_inplace(camera, &stars, &spans, &mut est).err();
+    let done = failed.as_ref().map_or(frames.len(), |e| e.frame);
+    let mut out = Vec::with_capacity(frames.len());
+    for (k, (label, fr)) in obs.frame_labels.iter().zip(&frames).enumerate().take(done) {
+        // the attitude by QUEST through the estimate after this frame's update
+        let (e, t) = (&est[k], spans[k].temp_c);
+        let cam = angle_camera(camera, &e.x).at_temperature(t);
         let w: Vec<Vec3> = fr
             .stars
             .iter()
@@ -105,10 +114,22 @@ pub fn run_ekf(
             label: label.clone(),
             temp_c: t,
             q,
-            report,
-            a: f.x,
-            sigma: f.sigma(),
-            cov: f.covariance(),
+            report: e.report,
+            a: e.x,
+            sigma: e.sigma,
+            cov: e.covariance,
+        });
+    }
+    if let Some(e) = failed {
+        // the caller names the file (an empty name here)
+        let line = obs.frame_rows[e.frame]
+            .first()
+            .map_or(0, |&i| obs.rows[i].line);
+        return Err(Error::Input {
+            file: String::new(),
+            line,
+            field: format!("frame {}", obs.frame_labels[e.frame]),
+            message: e.error.to_string(),
         });
     }
     let rms = |c: &Camera| -> Result<f64, Error> {

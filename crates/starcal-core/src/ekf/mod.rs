@@ -69,6 +69,10 @@
 //! see [`Ekf::update`]): no heap, `no_std`, and the same input gives
 //! bit-identical output (all arithmetic is deterministic, transcendental functions from `libm`).
 
+mod batch;
+
+pub use batch::{FrameError, FrameEstimate, FrameSpan};
+
 use crate::camera::angle;
 use crate::{math, Camera, Error, Param, Vec2, Vec3};
 use nalgebra::{SMatrix, SVector};
@@ -238,6 +242,16 @@ pub struct Ekf<const N: usize> {
     pub frames: usize,
     /// Health of the filter.
     pub health: Health,
+}
+
+/// `camera` with the angle model's coefficients `a1..a7` set to `a` (an estimate of the
+/// filter, [`Ekf::camera`], or one written by [`Ekf::filter_inplace`]).
+pub fn angle_camera(camera: &Camera, a: &[f64; NX]) -> Camera {
+    let mut c = *camera;
+    for (k, p) in Param::ANGLE.iter().enumerate() {
+        c.set(*p, a[k]);
+    }
+    c
 }
 
 /// Most frames a restored filter may have counted (`2^53`: any real count; a wrapped or negative
@@ -420,11 +434,7 @@ impl<const N: usize> Ekf<N> {
 
     /// The camera with the current coefficients (other parameters from `camera`).
     pub fn camera(&self, camera: &Camera) -> Camera {
-        let mut c = *camera;
-        for (k, p) in Param::ANGLE.iter().enumerate() {
-            c.set(*p, self.x[k]);
-        }
-        c
+        angle_camera(camera, &self.x)
     }
 
     /// Time update (`F = I`, `P += Q^w`) and measurement update with one frame of at most `N`
