@@ -2,7 +2,7 @@
 //! allocator in this test binary, and the count must not move while frames are processed.
 #![allow(unsafe_code)] // the GlobalAlloc impl below only forwards to `System`
 
-use starcal_core::ekf::{Ekf, EkfConfig, EkfStar, UpdateForm};
+use starcal_core::ekf::{Ekf, EkfConfig, EkfStar, FrameEstimate, FrameSpan, UpdateForm};
 use starcal_core::{Camera, Model, Param, Vec2, Vec3};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -74,6 +74,22 @@ fn ekf_update_does_not_allocate() {
         let after = ALLOCS.load(Ordering::SeqCst);
         assert_eq!(ok, 1000);
         assert_eq!(after - before, 0, "{form:?}: the update loop allocated");
+        // the sequence in one call, its output in slots the caller owns, allocates nothing
+        let spans: Vec<FrameSpan> = (0..200)
+            .map(|k| FrameSpan {
+                start: 0,
+                end: 2 + k % 9,
+                temp_c: -0.25 * k as f64,
+            })
+            .collect();
+        let mut out = vec![FrameEstimate::default(); spans.len()];
+        let before = ALLOCS.load(Ordering::SeqCst);
+        COUNT_HERE.with(|c| c.set(true));
+        let run = f.filter_inplace(&cam, &stars, &spans, &mut out);
+        COUNT_HERE.with(|c| c.set(false));
+        let after = ALLOCS.load(Ordering::SeqCst);
+        assert!(run.is_ok() && out[199].x == f.x, "{run:?}");
+        assert_eq!(after - before, 0, "{form:?}: filter_inplace allocated");
         // and the counter does count: a Vec allocates
         COUNT_HERE.with(|c| c.set(true));
         let v: Vec<f64> = std::hint::black_box(vec![1.0; 8]);
