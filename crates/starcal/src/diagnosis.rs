@@ -434,7 +434,7 @@ pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
             "interstar_sim_arcsec": g.interstar_sim_arcsec,
         },
         "where": where_.iter().map(|f| json!({
-            "kind": f.kind, "what": f.what, "value": f.value, "z": f.z, "p_value": f.p_value,
+            "kind": f.kind.name(), "what": f.what, "value": f.value, "z": f.z, "p_value": f.p_value,
         })).collect::<Vec<_>>(),
         "effects": d.effects.iter().map(score_json).collect::<Vec<_>>(),
         "skipped": skipped,

@@ -28,11 +28,63 @@ use alloc::vec::Vec;
 use core::f64::consts::PI;
 use nalgebra::{DMatrix, DVector};
 
+/// The family of a [`Finding`]: which test of the breakdown found it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum FindingKind {
+    /// The mean residual of a cell of the detector grid.
+    Bin,
+    /// The mean radial residual of a ring about the principal point.
+    RadialProfile,
+    /// The mean tangential residual of a ring.
+    TangentialProfile,
+    /// A coefficient of the residual field's low-order polynomial modes.
+    Mode,
+    /// A slope of the residuals against a variable (magnitude, temperature, time).
+    Trend,
+    /// The count of residuals beyond the trusted noise's tail.
+    Outliers,
+    /// The trusted model's prediction of held-out stars (an over-fit).
+    HeldOut,
+}
+
+impl FindingKind {
+    /// Every kind, in the order of the breakdown.
+    pub const ALL: [Self; 7] = [
+        Self::Bin,
+        Self::RadialProfile,
+        Self::TangentialProfile,
+        Self::Mode,
+        Self::Trend,
+        Self::Outliers,
+        Self::HeldOut,
+    ];
+
+    /// The name of the kind in the JSON and the text (`bin`, `radial_profile`, ...).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Bin => "bin",
+            Self::RadialProfile => "radial_profile",
+            Self::TangentialProfile => "tangential_profile",
+            Self::Mode => "mode",
+            Self::Trend => "trend",
+            Self::Outliers => "outliers",
+            Self::HeldOut => "held_out",
+        }
+    }
+}
+
+impl core::fmt::Display for FindingKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.pad(self.name())
+    }
+}
+
 /// One piece of the breakdown.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Finding {
-    /// Family: `bin`, `radial_profile`, `tangential_profile`, `mode`, `trend`, `outliers`.
-    pub kind: &'static str,
+    /// Family: which test found it.
+    pub kind: FindingKind,
     /// What was tested, in words.
     pub what: String,
     /// The estimate (mean residual, coefficient or slope), pixels (per unit of the variable).
@@ -179,7 +231,7 @@ fn bins(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown) 
                 p_value: p,
             });
             out.findings.push(Finding {
-                kind: "bin",
+                kind: FindingKind::Bin,
                 what: format!(
                     "cell at ({:.0}, {:.0}) px: mean residual ({:+.4}, {:+.4}) px over {} stars",
                     centre.x, centre.y, m.x, m.y, c
@@ -228,8 +280,8 @@ fn rings(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown)
             n: chunk.len(),
         });
         for (kind, val, word) in [
-            ("radial_profile", rad, "radial"),
-            ("tangential_profile", tan, "tangential"),
+            (FindingKind::RadialProfile, rad, "radial"),
+            (FindingKind::TangentialProfile, tan, "tangential"),
         ] {
             let z = val / se;
             let p = normal_sf2(z);
@@ -309,7 +361,7 @@ fn modes(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown)
             let p = normal_sf2(z);
             let (pa, pb) = MONOMIALS[j];
             out.findings.push(Finding {
-                kind: "mode",
+                kind: FindingKind::Mode,
                 what: format!(
                     "{name} term {}: {:+.4} px (u, v = position / half-size)",
                     monomial_name(pa, pb),
@@ -407,7 +459,7 @@ fn trends(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown
         let z = s / se;
         let p = normal_sf2(z);
         out.findings.push(Finding {
-            kind: "trend",
+            kind: FindingKind::Trend,
             what,
             value: s,
             z,
@@ -433,7 +485,7 @@ fn trends(items: &[Item], sigma: f64, g: &Plane, alpha: f64, out: &mut Breakdown
         t.min(1.0)
     };
     out.findings.push(Finding {
-        kind: "outliers",
+        kind: FindingKind::Outliers,
         what: format!(
             "{n_out} of {} stars with |residual| > {:.3} px (7.1 sigma)",
             items.len(),
@@ -516,14 +568,31 @@ mod tests {
         let top = b
             .findings
             .iter()
-            .filter(|f| f.kind == "mode")
+            .filter(|f| f.kind == FindingKind::Mode)
             .max_by(|a, b| a.z.abs().total_cmp(&b.z.abs()))
             .unwrap();
         assert!(
             top.what.starts_with("dx term u^2") && top.significant,
             "{top:?}"
         );
-        assert!(b.findings.iter().any(|f| f.kind == "bin" && f.significant));
+        assert!(b
+            .findings
+            .iter()
+            .any(|f| f.kind == FindingKind::Bin && f.significant));
+    }
+
+    #[test]
+    fn every_finding_kind_has_its_own_name() {
+        for (i, a) in FindingKind::ALL.iter().enumerate() {
+            assert!(
+                !a.name().is_empty()
+                    && a.name().chars().all(|c| c.is_ascii_lowercase() || c == '_')
+            );
+            for b in &FindingKind::ALL[i + 1..] {
+                assert_ne!(a.name(), b.name());
+            }
+            assert_eq!(alloc::format!("[{a:<20}]").len(), 22);
+        }
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod select;
 pub mod stats;
 
 pub use effects::{Effect, Site};
+pub use findings::{Finding, FindingKind};
 pub use select::{DiagnoseOptions, Diagnosis};
 
 use crate::calib::{Frame, StarObs};

@@ -1581,7 +1581,7 @@ pub(crate) fn diagnose_screened(
         let (suggested_free, suggested_held_out_gap) = suggest_free(&p, &trusted, &folds);
         let ho = &trusted.held_out;
         breakdown.findings.push(Finding {
-            kind: "held_out",
+            kind: super::findings::FindingKind::HeldOut,
             what: alloc::format!(
                 "the trusted model predicts held-out stars with chi2/nu = {:.3} while it fits its own with {:.3}: too many free parameters for these stars",
                 ho.gap_trusted_noise + 1.0,
