@@ -444,26 +444,50 @@ fn diagnose_json_contract_report_and_errors() {
         dir.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
-    // a report folder that is not empty is not replaced without --force
-    let page = std::fs::read(dir.join("index.html")).unwrap();
-    let again = [
-        "diagnose",
-        o,
-        "--camera",
-        c,
-        "--noise-px",
-        "0.05",
-        "--stability",
-        "0",
-        "--report",
-        dir.to_str().unwrap(),
-    ];
-    expect_error(&again, &["not empty", "--force"]);
-    assert_eq!(std::fs::read(dir.join("index.html")).unwrap(), page);
-    let mut forced = again.to_vec();
+    // a rerun into starcal's own report folder replaces its files; a folder of the user's that
+    // holds files is written into only with --force, and never the folder of an input
+    assert!(dir.join(".starcal-output").exists());
+    let report_into = |d: &std::path::Path| {
+        [
+            "diagnose",
+            o,
+            "--camera",
+            c,
+            "--noise-px",
+            "0.05",
+            "--stability",
+            "0",
+            "--report",
+            d.to_str().unwrap(),
+        ]
+        .map(String::from)
+    };
+    fn refs(a: &[String]) -> Vec<&str> {
+        a.iter().map(String::as_str).collect()
+    }
+    let (code, _, err) = run(&refs(&report_into(&dir)));
+    assert_eq!(code, 0, "{err}");
+    let mine = dir.with_extension("mine");
+    std::fs::create_dir_all(&mine).unwrap();
+    std::fs::write(mine.join("notes.txt"), "keep").unwrap();
+    let theirs = report_into(&mine);
+    expect_error(&refs(&theirs), &["not empty", "--force"]);
+    assert!(!mine.join("index.html").exists());
+    let mut forced = refs(&theirs);
     forced.push("--force");
     let (code, _, err) = run(&forced);
     assert_eq!(code, 0, "{err}");
+    assert!(mine.join("index.html").exists());
+    assert_eq!(
+        std::fs::read_to_string(mine.join("notes.txt")).unwrap(),
+        "keep"
+    );
+    let beside_input = std::path::Path::new(o).parent().unwrap().to_path_buf();
+    expect_error(
+        &[refs(&report_into(&beside_input)), vec!["--force"]].concat(),
+        &["holds an input"],
+    );
+    let _ = std::fs::remove_dir_all(&mine);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     for k in ["significant", "chi2_dof_real", "chi2_dof_sim", "p_value"] {
         assert!(

@@ -94,7 +94,8 @@ pub(crate) fn diagnose_files<'py>(
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let (obs_p, cam_p) = (std::path::Path::new(obs), std::path::Path::new(camera));
     if let Some(dir) = report {
-        starcal::report::check_report_dir(std::path::Path::new(dir), force).map_err(err)?;
+        starcal::report::claim_report_dir(std::path::Path::new(dir), &[obs_p, cam_p], force)
+            .map_err(err)?;
     }
     let (d, opts, data) = detach(py, || {
         starcal::diagnosis::diagnose_files(
@@ -132,7 +133,7 @@ pub(crate) fn diagnose_arrays<'py>(
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     use starcal_core::diagnose::{DataFrame, Dataset, Star};
     if let Some(dir) = report {
-        starcal::report::check_report_dir(std::path::Path::new(dir), force).map_err(err)?;
+        starcal::report::claim_report_dir(std::path::Path::new(dir), &[], force).map_err(err)?;
     }
     let n = frame.len();
     let cols = [

@@ -447,9 +447,16 @@ def _cli():
 def test_diagnose_matches_cli_and_array_input(tmp_path):
     obs, cam = ROOT / "data/zy3/obs.csv", ROOT / "data/zy3/camera.toml"
     d = starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "rep"))
-    with pytest.raises(starcal.StarcalError, match="not empty"):
-        starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "rep"), stability=0)
-    starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "rep"), stability=0, force=True)
+    # a rerun into starcal's own report folder replaces its files; a folder of the user's that
+    # holds files is written into only with force=True
+    starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "rep"), stability=0)
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep")
+    with pytest.raises(starcal.StarcalError, match="not empty.*force=True"):
+        starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "mine"), stability=0)
+    assert not (tmp_path / "mine" / "index.html").exists()
+    starcal.diagnose(obs, cam, noise_px=0.05, report=str(tmp_path / "mine"), stability=0, force=True)
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
     for k in ("gap", "where", "effects", "verdict"):
         assert k in d
     assert d["verdict"]["effects"] == ["centroid_noise"]

@@ -245,24 +245,15 @@ fn esc(s: &str) -> String {
         .replace('>', "&gt;")
 }
 
-/// Writes `DIR/index.html` and its figures.
-/// Refuses a report folder that holds files (without `force`): a report replaces its files, and
-/// the folder may be somebody's.
-pub fn check_report_dir(dir: &Path, force: bool) -> Result<(), Error> {
-    if force {
-        return Ok(());
-    }
-    if let Ok(mut it) = std::fs::read_dir(dir) {
-        if it.next().is_some() {
-            return Err(Error::input(dir.display().to_string(), 0, "--report", String::from(
-                    "the report folder is not empty: give --force (Python: force=True) to replace its files, or name a new folder",
-                )));
-        }
-    }
-    Ok(())
+/// Claims `dir` for a report of the diagnosis of `inputs` before the diagnosis runs
+/// ([`crate::files::claim_folder`] with the option `--report`).
+pub fn claim_report_dir(dir: &Path, inputs: &[&Path], force: bool) -> Result<(), Error> {
+    crate::files::claim_folder(dir, "--report", inputs, force)
 }
 
-/// Writes the HTML report into `dir` (an empty or new folder unless `force`).
+/// Writes the HTML report (`DIR/index.html` and its figures) of the diagnosis of `obs` into
+/// `dir`, claimed as an output folder ([`crate::files::claim_folder`]: a new folder or one
+/// starcal wrote; a folder of the user's only with `force`; never the folder of an input).
 pub fn write_report(
     dir: &Path,
     d: &Diagnosis,
@@ -271,8 +262,7 @@ pub fn write_report(
     obs: &Path,
     force: bool,
 ) -> Result<(), Error> {
-    check_report_dir(dir, force)?;
-    crate::files::create_dir(dir)?;
+    claim_report_dir(dir, &[obs], force)?;
     quiver(&dir.join("quiver.png"), d, data)?;
     // radial profile
     let c = Vec2::new(

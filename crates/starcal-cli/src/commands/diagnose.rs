@@ -48,7 +48,7 @@ pub struct DiagnoseArgs {
     /// tables) that calibrate, attitude, ekf, simulate and Python's Camera apply.
     #[arg(long)]
     pub write_camera: Option<PathBuf>,
-    /// Replace the files of a report folder that is not empty.
+    /// Write the report into a folder that is not empty and was not written by starcal.
     #[arg(long)]
     pub force: bool,
 }
@@ -71,7 +71,7 @@ impl DiagnoseArgs {
     pub fn run(self) -> Result<(), Error> {
         let (obs, camera) = (self.obs.as_path(), self.camera.as_path());
         if let Some(dir) = &self.report {
-            starcal::report::check_report_dir(dir, self.force)?;
+            starcal::report::claim_report_dir(dir, &[obs, camera], self.force)?;
         }
         if let Some(out) = &self.write_camera {
             check_output(out, &[obs, camera])?;

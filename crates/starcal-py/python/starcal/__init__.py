@@ -361,8 +361,8 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
     ``verdict["noise_excess"]`` (with ``noise_excess_sigma``) the centroid noise left over the
     trusted one. ``stability`` bootstrap resamples measure each accepted effect's stability
     (``verdict["steps"][i]["stability"]``; below 0.8 the effect is listed in
-    ``verdict["tentative"]``); 0 skips them. ``report`` writes the HTML report there (a new or
-    empty folder; ``force=True`` replaces the files of one that is not).
+    ``verdict["tentative"]``); 0 skips them. ``report`` writes the HTML report there (a new folder or
+    one starcal wrote; ``force=True`` to write into another folder that holds files).
     """
     kw = dict(free=list(free), effects=list(effects), folds=_count("folds", folds),
               alpha=float(alpha), threads=_count("threads", threads),
