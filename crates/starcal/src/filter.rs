@@ -179,41 +179,25 @@ pub fn attitude_errors(run: &EkfRun, truth: &[Quaternion]) -> Result<[f64; 4], E
 /// Reads the quaternions of a truth.csv written by [`write_geo`].
 pub fn read_truth(path: &std::path::Path) -> Result<Vec<Quaternion>, Error> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| Error::Input {
-        file: name.clone(),
-        line: 0,
-        field: String::new(),
-        message: format!("cannot read: {e}"),
-    })?;
+    let bytes = std::fs::read(path)
+        .map_err(|e| Error::input(name.clone(), 0, "", format!("cannot read: {e}")))?;
+    let table = starcal_core::io::csv::Table::parse(&bytes, &name)?;
+    let cols = [
+        table.required_column("q0")?,
+        table.required_column("q1")?,
+        table.required_column("q2")?,
+        table.required_column("q3")?,
+    ];
     let mut out = Vec::new();
-    let mut cols: Option<[usize; 4]> = None;
-    for (i, line) in text.lines().enumerate() {
-        let l = line.trim();
-        if l.is_empty() || l.starts_with('#') {
-            continue;
-        }
-        let f: Vec<&str> = l.split(',').map(str::trim).collect();
-        let Some(c) = cols else {
-            let find = |n: &str| {
-                f.iter()
-                    .position(|x| *x == n)
-                    .ok_or_else(|| Error::input(name.clone(), i + 1, n, "missing required column"))
-            };
-            cols = Some([find("q0")?, find("q1")?, find("q2")?, find("q3")?]);
-            continue;
-        };
+    for rec in table.records() {
+        let rec = rec?;
         let mut q = [0.0; 4];
-        for k in 0..4 {
-            q[k] = f
-                .get(c[k])
-                .and_then(|s| s.parse::<f64>().ok())
-                .ok_or_else(|| {
-                    Error::input(name.clone(), i + 1, format!("q{k}"), "not a number")
-                })?;
+        for (k, c) in cols.iter().enumerate() {
+            q[k] = rec.required(*c, ["q0", "q1", "q2", "q3"][k])?;
         }
         out.push(
             Quaternion::try_new(q[0], q[1], q[2], q[3])
-                .map_err(|e| Error::input(name.clone(), i + 1, "q0", e.to_string()))?,
+                .map_err(|e| rec.error("q0", e.to_string()))?,
         );
     }
     Ok(out)

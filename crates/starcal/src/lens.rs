@@ -74,7 +74,7 @@ pub struct AngleSamples {
 
 /// The samples of `input`: a lens prescription (`.toml`) traced at the field angles
 /// `alpha_deg` and temperatures `temp_c`, or a CSV with the columns `alpha_deg,beta_deg,temp_c`
-/// (any order, `#` comments); errors name the file, line and field.
+/// (any order, `#` comments; read by [`io::csv::Table`]); errors name the file, line and field.
 pub fn angle_samples(input: &Path, alpha_deg: &str, temp_c: &str) -> Result<AngleSamples, Error> {
     if input.extension().is_some_and(|e| e == "toml") {
         let lens = io::load_lens(input)?;
@@ -93,40 +93,27 @@ pub fn angle_samples(input: &Path, alpha_deg: &str, temp_c: &str) -> Result<Angl
         });
     }
     let name = input.display().to_string();
-    let text = std::fs::read_to_string(input)
+    let bytes = std::fs::read(input)
         .map_err(|e| Error::input(name.clone(), 0, "", format!("cannot read: {e}")))?;
+    let table = io::csv::Table::parse(&bytes, &name)?;
+    let names = ["alpha_deg", "beta_deg", "temp_c"];
+    let cols = [
+        table.required_column(names[0])?,
+        table.required_column(names[1])?,
+        table.required_column(names[2])?,
+    ];
     let mut out = AngleSamples::default();
-    let mut header: Option<[usize; 3]> = None;
-    for (i, line) in text.lines().enumerate() {
-        let l = line.trim();
-        if l.is_empty() || l.starts_with('#') {
-            continue;
-        }
-        let f: Vec<&str> = l.split(',').map(str::trim).collect();
-        let Some(h) = header else {
-            let col = |c: &str| {
-                f.iter()
-                    .position(|x| *x == c)
-                    .ok_or_else(|| Error::input(name.clone(), i + 1, c, "missing required column"))
-            };
-            header = Some([col("alpha_deg")?, col("beta_deg")?, col("temp_c")?]);
-            continue;
-        };
+    for rec in table.records() {
+        let rec = rec?;
         let mut v = [0.0; 3];
-        for (k, c) in ["alpha_deg", "beta_deg", "temp_c"].iter().enumerate() {
-            v[k] = f
-                .get(h[k])
-                .and_then(|s| s.parse::<f64>().ok())
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| Error::input(name.clone(), i + 1, *c, "not a finite number"))?;
+        for k in 0..3 {
+            v[k] = rec.required(cols[k], names[k])?;
         }
         // field angles of a lens: 0 to 90 degrees; temperatures plausible
-        for (k, c) in ["alpha_deg", "beta_deg"].iter().enumerate() {
+        for k in 0..2 {
             if !(0.0..90.0).contains(&v[k]) {
-                return Err(Error::input(
-                    name.clone(),
-                    i + 1,
-                    *c,
+                return Err(rec.error(
+                    names[k],
                     format!(
                         "{} is outside [0, 90) degrees",
                         starcal_core::error::num_text(v[k])
@@ -135,9 +122,7 @@ pub fn angle_samples(input: &Path, alpha_deg: &str, temp_c: &str) -> Result<Angl
             }
         }
         if let Some(what) = starcal_core::ranges::problem("temp_c", v[2]) {
-            return Err(Error::input(
-                name.clone(),
-                i + 1,
+            return Err(rec.error(
                 "temp_c",
                 format!("{} is {what}", starcal_core::error::num_text(v[2])),
             ));

@@ -3,12 +3,14 @@
 //! Every problem in an input file is an [`Error::Input`] naming the file, the 1-based line and
 //! the field, never a panic.
 //!
+//! - [`csv`]: the one CSV reader of the input tables, with named columns.
 //! - [`obs`]: OBS.csv (observations).
 //! - [`camera`]: CAMERA.toml (camera, noise, free list, site, carried effects), read and
 //!   written back in place.
 //! - [`lens`]: lens prescriptions.
 
 pub mod camera;
+pub mod csv;
 pub mod lens;
 pub mod obs;
 

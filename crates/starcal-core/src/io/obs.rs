@@ -229,147 +229,55 @@ pub fn read_obs(path: &std::path::Path) -> Result<Observations, Error> {
     parse_obs(&bytes, &name)
 }
 
-/// Parses OBS.csv content; `name` is used in error messages.
+/// Parses OBS.csv content; `name` is used in error messages. The table is read by
+/// [`super::csv::Table`].
 pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
+    let table = super::csv::Table::parse(bytes, name)?;
+    for req in REQUIRED {
+        if !table.header().iter().any(|h| h == req) {
+            return Err(table.missing(req));
+        }
+    }
+    let mut col = [None; 9];
+    for (k, c) in [
+        "frame", "x_px", "y_px", "ra_deg", "dec_deg", "star", "mag", "temp_c", "time_s",
+    ]
+    .iter()
+    .enumerate()
+    {
+        col[k] = table.column(c)?;
+    }
+    let need = |k: usize| col[k].ok_or_else(|| table.missing(REQUIRED[k]));
+    let (c_frame, c_x, c_y, c_ra, c_dec) = (need(0)?, need(1)?, need(2)?, need(3)?, need(4)?);
     let mut obs = Observations::default();
-    let mut header: Option<Vec<String>> = None;
-    let mut col = [usize::MAX; 9];
     // frame label -> index (a long on-orbit file has many frames)
     let mut frame_index = std::collections::HashMap::<String, usize>::new();
-    for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
-        let lineno = i + 1;
-        let text =
-            std::str::from_utf8(raw).map_err(|_| input_err(name, lineno, "", "not valid UTF-8"))?;
-        let text = text.strip_suffix('\r').unwrap_or(text);
-        let text = if lineno == 1 {
-            text.trim_start_matches('\u{feff}')
-        } else {
-            text
+    for rec in table.records() {
+        let rec = rec?;
+        let lineno = rec.line;
+        let Some(frame) = rec.text(Some(c_frame)).map(ToString::to_string) else {
+            return Err(rec.error("frame", "required value is empty"));
         };
-        let trimmed = text.trim();
-        if trimmed.is_empty() || trimmed.starts_with('#') {
-            continue;
-        }
-        let fields: Vec<&str> = trimmed.split(',').map(str::trim).collect();
-        let Some(h) = &header else {
-            let h: Vec<String> = fields.iter().map(|s| s.to_ascii_lowercase()).collect();
-            for req in REQUIRED {
-                if !h.iter().any(|c| c == req) {
-                    return Err(input_err(
-                        name,
-                        lineno,
-                        req,
-                        format!(
-                            "missing required column '{req}' in the header (found: {})",
-                            short(&h.join(","))
-                        ),
-                    ));
-                }
-            }
-            for (k, c) in [
-                "frame", "x_px", "y_px", "ra_deg", "dec_deg", "star", "mag", "temp_c", "time_s",
-            ]
-            .iter()
-            .enumerate()
-            {
-                let matches: Vec<usize> = h
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, x)| x == c)
-                    .map(|(j, _)| j)
-                    .collect();
-                if matches.len() > 1 {
-                    return Err(input_err(
-                        name,
-                        lineno,
-                        c,
-                        "column appears more than once in the header",
-                    ));
-                }
-                if let Some(&j) = matches.first() {
-                    col[k] = j;
-                }
-            }
-            header = Some(h);
-            continue;
-        };
-        if fields.len() != h.len() {
-            return Err(input_err(
-                name,
-                lineno,
-                "",
-                format!(
-                    "expected {} fields as in the header, found {}",
-                    h.len(),
-                    fields.len()
-                ),
-            ));
-        }
-        let num = |k: usize, label: &str| -> Result<Option<f64>, Error> {
-            if col[k] == usize::MAX {
-                return Ok(None);
-            }
-            let s = fields[col[k]];
-            if s.is_empty() {
-                return Ok(None);
-            }
-            let v: f64 = s.parse().map_err(|_| {
-                input_err(
-                    name,
-                    lineno,
-                    label,
-                    format!("'{}' is not a number", short(s)),
-                )
-            })?;
-            if !v.is_finite() {
-                return Err(input_err(
-                    name,
-                    lineno,
-                    label,
-                    format!("'{s}' is not a finite number"),
-                ));
-            }
-            Ok(Some(v))
-        };
-        let need = |k: usize, label: &str| -> Result<f64, Error> {
-            num(k, label)?.ok_or_else(|| input_err(name, lineno, label, "required value is empty"))
-        };
-        let frame = fields[col[0]].to_string();
-        if frame.is_empty() {
-            return Err(input_err(name, lineno, "frame", "required value is empty"));
-        }
-        let x = need(1, "x_px")?;
-        let y = need(2, "y_px")?;
-        let ra = need(3, "ra_deg")?;
-        let dec = need(4, "dec_deg")?;
+        let x = rec.required(c_x, "x_px")?;
+        let y = rec.required(c_y, "y_px")?;
+        let ra = rec.required(c_ra, "ra_deg")?;
+        let dec = rec.required(c_dec, "dec_deg")?;
         if !(0.0..360.0).contains(&ra) {
-            return Err(input_err(
-                name,
-                lineno,
-                "ra_deg",
-                format!("{ra} is outside [0, 360) degrees"),
-            ));
+            return Err(rec.error("ra_deg", format!("{ra} is outside [0, 360) degrees")));
         }
         if !(-90.0..=90.0).contains(&dec) {
-            return Err(input_err(
-                name,
-                lineno,
-                "dec_deg",
-                format!("{dec} is outside [-90, 90] degrees"),
-            ));
+            return Err(rec.error("dec_deg", format!("{dec} is outside [-90, 90] degrees")));
         }
-        let star = (col[5] != usize::MAX && !fields[col[5]].is_empty())
-            .then(|| fields[col[5]].to_string());
         let row = ObsRow {
             line: lineno,
             frame: frame.clone(),
-            star,
+            star: rec.text(col[5]).map(ToString::to_string),
             px: Vec2::new(x, y),
             ra_deg: ra,
             dec_deg: dec,
-            mag: num(6, "mag")?,
-            temp_c: num(7, "temp_c")?,
-            time_s: num(8, "time_s")?,
+            mag: rec.number(col[6], "mag")?,
+            temp_c: rec.number(col[7], "temp_c")?,
+            time_s: rec.number(col[8], "time_s")?,
         };
         for (label, v) in [
             ("mag", row.mag),
@@ -377,9 +285,7 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
             ("time_s", row.time_s),
         ] {
             if let Some(what) = v.and_then(|v| crate::ranges::problem(label, v)) {
-                return Err(input_err(
-                    name,
-                    lineno,
+                return Err(rec.error(
                     label,
                     format!(
                         "{} is {what}",
@@ -398,9 +304,6 @@ pub fn parse_obs(bytes: &[u8], name: &str) -> Result<Observations, Error> {
         };
         obs.frame_rows[fi].push(obs.rows.len());
         obs.rows.push(row);
-    }
-    if header.is_none() {
-        return Err(input_err(name, 0, "", "empty file: no header row"));
     }
     if obs.rows.is_empty() {
         return Err(input_err(
