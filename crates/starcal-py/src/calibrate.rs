@@ -543,18 +543,7 @@ pub(crate) fn calibrate(
     let mut opts = CalibOptions::all_free(&nominal);
     opts.formulation = options::formulation(formulation).map_err(value_err("formulation"))?;
     opts.solver = options::solver(solver).map_err(value_err("solver"))?;
-    for (list, value) in [(&free, true), (&fix, false)] {
-        for &p in list {
-            if value && !nominal.has_param(p) {
-                return Err(PyValueError::new_err(format!(
-                    "the {} model has no parameter {}",
-                    nominal.model.name(),
-                    p.name()
-                )));
-            }
-            opts.free[p.index()] = value;
-        }
-    }
+    options::free_and_fix(&mut opts, &nominal, &free, &fix).map_err(PyValueError::new_err)?;
     let calib::Grouped { labels, frames, .. } = &grouped;
     let cross = |robust: bool| -> Result<Option<calib::CrossValidation>, Error> {
         hold_out
@@ -610,11 +599,7 @@ pub(crate) fn calibrate(
                 time_s: (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64),
             });
         }
-        let free: Vec<Param> = Param::ALL
-            .into_iter()
-            .filter(|p| opts.free[p.index()] && nominal.has_param(*p))
-            .filter(|p| *p != Param::Fy || !nominal.square_pixels)
-            .collect();
+        let free = opts.free_params(&nominal);
         // the centroid noise of the dispersion (the sigmas are quasi-likelihood ones either way)
         let sigma0 = noise_px.unwrap_or(estimate.max(1e-3));
         let fit = starcal_core::diagnose::joint::fit(

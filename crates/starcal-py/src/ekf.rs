@@ -352,17 +352,15 @@ impl PyEkf {
                 runs[e.frame].0, e.error
             )));
         }
-        let reps: Vec<UpdateReport> = est.iter().map(|e| e.report).collect();
-        let xs: Vec<[f64; 7]> = est.iter().map(|e| e.x).collect();
-        let sig: Vec<[f64; 7]> = est.iter().map(|e| e.sigma).collect();
-        let nf = reps.len();
+        let nf = est.len();
         let out = PyDict::new(py);
         let ids: Array1<i64> = runs.iter().map(|run| run.0).collect();
         out.set_item("frame", ids.into_pyarray(py))?;
-        let col =
-            |f: &dyn Fn(&UpdateReport) -> f64| -> Array1<f64> { reps.iter().map(f).collect() };
-        let used: Array1<i64> = reps.iter().map(|r| r.pairs_used as i64).collect();
-        let rejected: Array1<i64> = reps.iter().map(|r| r.pairs_rejected as i64).collect();
+        let col = |f: &dyn Fn(&UpdateReport) -> f64| -> Array1<f64> {
+            est.iter().map(|e| f(&e.report)).collect()
+        };
+        let used: Array1<i64> = est.iter().map(|e| e.report.pairs_used as i64).collect();
+        let rejected: Array1<i64> = est.iter().map(|e| e.report.pairs_rejected as i64).collect();
         out.set_item("pairs_used", used.into_pyarray(py))?;
         out.set_item("pairs_rejected", rejected.into_pyarray(py))?;
         out.set_item("nis", col(&|r| r.nis).into_pyarray(py))?;
@@ -372,11 +370,11 @@ impl PyEkf {
         )?;
         out.set_item(
             "x",
-            Array2::from_shape_fn((nf, 7), |(f, k)| xs[f][k]).into_pyarray(py),
+            Array2::from_shape_fn((nf, 7), |(f, k)| est[f].x[k]).into_pyarray(py),
         )?;
         out.set_item(
             "sigma",
-            Array2::from_shape_fn((nf, 7), |(f, k)| sig[f][k]).into_pyarray(py),
+            Array2::from_shape_fn((nf, 7), |(f, k)| est[f].sigma[k]).into_pyarray(py),
         )?;
         Ok(out)
     }

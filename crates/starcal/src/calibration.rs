@@ -70,21 +70,8 @@ pub fn calibrate_files(obs: &Path, camera: &Path, s: &Settings) -> Result<FileCa
     let mut opts = CalibOptions::all_free(&cf.camera);
     opts.formulation = s.formulation;
     opts.solver = s.solver;
-    for (list, flag, value) in [(&s.free, "--free", true), (&s.fix, "--fix", false)] {
-        for &p in list {
-            if value && !cf.camera.has_param(p) {
-                return Err(crate::options::arg_err(
-                    flag,
-                    format!(
-                        "the {} model has no parameter {}",
-                        cf.camera.model.name(),
-                        p.name()
-                    ),
-                ));
-            }
-            opts.free[p.index()] = value;
-        }
-    }
+    crate::options::free_and_fix(&mut opts, &cf.camera, &s.free, &s.fix)
+        .map_err(|m| crate::options::arg_err("--free", m))?;
     // wrong identifications: screened and gated, reported by frame, star and line
     let mut rms_all = None;
     let (o, rejected, result) = if s.no_robust {
@@ -129,11 +116,7 @@ pub fn calibrate_files(obs: &Path, camera: &Path, s: &Settings) -> Result<FileCa
     let joint = if s.effects.is_empty() {
         None
     } else {
-        let free: Vec<Param> = Param::ALL
-            .into_iter()
-            .filter(|p| opts.free[p.index()] && cf.camera.has_param(*p))
-            .filter(|p| *p != Param::Fy || !cf.camera.square_pixels)
-            .collect();
+        let free = opts.free_params(&cf.camera);
         let sigma0 = cf
             .noise_px
             .unwrap_or((rep.result.noise_px_estimate()).max(1e-3));

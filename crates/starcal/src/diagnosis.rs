@@ -35,28 +35,12 @@ pub fn options(
     crate::options::trusted_noise(noise)?;
     let free: Vec<Param> = if free.is_empty() {
         file_free.map_or_else(
-            || {
-                let o = starcal_core::calib::CalibOptions::all_free(camera);
-                Param::ALL
-                    .into_iter()
-                    .filter(|p| o.free[p.index()] && camera.has_param(*p))
-                    .filter(|p| *p != Param::Fy || !camera.square_pixels)
-                    .collect()
-            },
+            || starcal_core::calib::CalibOptions::all_free(camera).free_params(camera),
             <[Param]>::to_vec,
         )
     } else {
         let ps = crate::options::params("--free", free)?;
-        if let Some(p) = ps.iter().find(|p| !camera.has_param(**p)) {
-            return Err(arg_err(
-                "--free",
-                format!(
-                    "the {} model has no parameter {}",
-                    camera.model.name(),
-                    p.name()
-                ),
-            ));
-        }
+        crate::options::camera_has(camera, &ps).map_err(|m| arg_err("--free", m))?;
         ps
     };
     let mut opts = DiagnoseOptions::new(noise, free);

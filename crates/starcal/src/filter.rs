@@ -220,8 +220,6 @@ pub struct Settings {
 pub struct EkfReport {
     /// The run.
     pub run: EkfRun,
-    /// The filter's configuration.
-    pub config: EkfConfig,
     /// Attitude errors against the truth file (total, yaw, pitch, roll; arcsec), if given.
     pub attitude_errors: Option<[f64; 4]>,
     /// What the text must say as well as the JSON.
@@ -300,7 +298,6 @@ pub fn ekf_files(
     }
     Ok(EkfReport {
         run,
-        config: cfg,
         attitude_errors: errs,
         warnings,
     })

@@ -94,6 +94,37 @@ pub fn params(flag: &str, names: &[String]) -> Result<Vec<Param>, Error> {
         .collect()
 }
 
+/// `ps` are all parameters of `camera` ([`starcal_core::Camera::has_param`]); the message
+/// names the model and the first that is not.
+pub fn camera_has(camera: &starcal_core::Camera, ps: &[Param]) -> Result<(), String> {
+    match ps.iter().find(|p| !camera.has_param(**p)) {
+        Some(p) => Err(format!(
+            "the {} model has no parameter {}",
+            camera.model.name(),
+            p.name()
+        )),
+        None => Ok(()),
+    }
+}
+
+/// `opts` with the parameters of `free` set free, then those of `fix` held fixed: the one
+/// reading of `--free`/`--fix` (Python's `free=`/`fix=`); a parameter of `free` that `camera`
+/// does not have is an error ([`camera_has`]).
+pub fn free_and_fix(
+    opts: &mut calib::CalibOptions,
+    camera: &starcal_core::Camera,
+    free: &[Param],
+    fix: &[Param],
+) -> Result<(), String> {
+    camera_has(camera, free)?;
+    for (list, value) in [(free, true), (fix, false)] {
+        for p in list {
+            opts.free[p.index()] = value;
+        }
+    }
+    Ok(())
+}
+
 /// The attitude formulation named `v` (`rodrigues` or `euler`).
 pub fn formulation(v: &str) -> Result<calib::Formulation, String> {
     calib::Formulation::from_name(v.trim())

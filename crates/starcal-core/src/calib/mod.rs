@@ -211,6 +211,15 @@ impl CalibOptions {
         self.free[p.index()] = false;
         self
     }
+
+    /// The parameters estimated for `camera`, in [`Param`] order: those set free that the camera
+    /// has ([`Camera::has_param`]).
+    pub fn free_params(&self, camera: &Camera) -> Vec<Param> {
+        Param::ALL
+            .into_iter()
+            .filter(|p| self.free[p.index()] && camera.has_param(*p))
+            .collect()
+    }
 }
 
 /// Result of [`calibrate`].
@@ -641,11 +650,7 @@ pub fn calibrate_from(
     if frames.is_empty() {
         return Err(Error::TooFewStars { needed: 2, got: 0 });
     }
-    let free: Vec<Param> = Param::ALL
-        .iter()
-        .copied()
-        .filter(|p| options.free[p.index()] && camera.has_param(*p))
-        .collect();
+    let free = options.free_params(camera);
     if free.len() > NFREE_MAX {
         return Err(Error::InvalidParameter {
             name: "free",

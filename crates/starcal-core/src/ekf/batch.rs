@@ -79,11 +79,13 @@ impl<const N: usize> Ekf<N> {
             let report = self
                 .update_many(camera, &stars[f.start..f.end], f.temp_c)
                 .map_err(|error| FrameError { frame: k, error })?;
+            // one covariance for both (the information form's is an inverse)
+            let p = self.p_scaled();
             *slot = FrameEstimate {
                 report,
                 x: self.x,
-                sigma: self.sigma(),
-                covariance: self.covariance(),
+                sigma: self.sigma_of(&p),
+                covariance: self.unscaled_covariance(&p),
             };
         }
         Ok(())

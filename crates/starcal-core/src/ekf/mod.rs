@@ -343,7 +343,16 @@ impl<const N: usize> Ekf<N> {
 
     /// Covariance of the estimate (unscaled).
     pub fn covariance(&self) -> [[f64; NX]; NX] {
-        let p = self.p_scaled();
+        self.unscaled_covariance(&self.p_scaled())
+    }
+
+    /// 1-sigma of each coefficient.
+    pub fn sigma(&self) -> [f64; NX] {
+        self.sigma_of(&self.p_scaled())
+    }
+
+    /// The covariance of scaled covariance `p`, unscaled.
+    fn unscaled_covariance(&self, p: &Mx) -> [[f64; NX]; NX] {
         let mut c = [[0.0; NX]; NX];
         for i in 0..NX {
             for j in 0..NX {
@@ -353,9 +362,8 @@ impl<const N: usize> Ekf<N> {
         c
     }
 
-    /// 1-sigma of each coefficient.
-    pub fn sigma(&self) -> [f64; NX] {
-        let p = self.p_scaled();
+    /// The 1-sigma of scaled covariance `p`, unscaled.
+    fn sigma_of(&self, p: &Mx) -> [f64; NX] {
         core::array::from_fn(|i| math::sqrt(p[(i, i)].max(0.0)) * self.scale[i])
     }
 
