@@ -9,36 +9,24 @@ use pyo3::exceptions::{PyAttributeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use pyo3::IntoPyObjectExt;
+use starcal::calibration::{calibrate_dataset, Calibrated, Failure, Settings};
 use starcal::options;
-use starcal_core::calib::{self, CalibOptions};
+use starcal_core::calib;
+use starcal_core::diagnose::joint::JointFit;
 use starcal_core::diagnose::Effect;
-use starcal_core::{Error, Param};
+use starcal_core::Param;
 
 /// What [`calibrate`] found, kept in Rust.
 pub(crate) struct CalData {
-    pub(crate) report: calib::Report,
-    /// Label of each calibrated frame.
+    pub(crate) cal: Calibrated,
+    /// Label of each calibrated frame (and of the joint fit's frames).
     pub(crate) labels: Vec<i64>,
     /// Input rows left out as wrong identifications.
     pub(crate) rejected: Vec<usize>,
     /// Stars used in each calibrated frame.
     pub(crate) n_stars: Vec<usize>,
-    /// The cross-validation, if asked for (folds numbered as the input frames).
-    pub(crate) cross: Option<calib::CrossValidation>,
     /// Label of every input frame (the folds' frames).
     pub(crate) all_labels: Vec<i64>,
-    /// What the fit may hide (`calib::fit_warnings`).
-    pub(crate) warnings: Vec<String>,
-    /// The camera fitted with chosen effects (`effects=`), its cross-validation, and the labels
-    /// of its frames.
-    pub(crate) joint: Option<JointData>,
-}
-
-/// `calibrate(..., effects=...)`: the joint fit of the camera and the effects.
-pub(crate) struct JointData {
-    pub(crate) fit: starcal_core::diagnose::joint::JointFit,
-    pub(crate) cross: Option<calib::CrossValidation>,
-    pub(crate) labels: Vec<i64>,
 }
 
 pub(crate) enum CalState {
@@ -93,7 +81,7 @@ impl PyCalibration {
             }
             CalState::Rust(d) => d,
         };
-        let r = &d.report.result;
+        let r = &d.cal.report.result;
         let n = r.free.len();
         let sigma_of = |p: Param| {
             r.free
@@ -147,8 +135,8 @@ impl PyCalibration {
                 )
             }
             "n_stars" => d.n_stars.as_slice().into_bound_py_any(py),
-            "before" => Ok(metrics_dict(py, &d.report.before)?.into_any()),
-            "after" => Ok(metrics_dict(py, &d.report.after)?.into_any()),
+            "before" => Ok(metrics_dict(py, &d.cal.report.before)?.into_any()),
+            "after" => Ok(metrics_dict(py, &d.cal.report.after)?.into_any()),
             "sigma0_eq18_arcsec" => {
                 (r.sigma0_eq18 * starcal_core::ARCSEC_PER_RAD).into_bound_py_any(py)
             }
@@ -156,14 +144,16 @@ impl PyCalibration {
             "iterations" => r.iterations.into_bound_py_any(py),
             "converged" => r.converged.into_bound_py_any(py),
             "rejected" => d.rejected.as_slice().into_bound_py_any(py),
-            "warnings" => d.warnings.as_slice().into_bound_py_any(py),
-            "cross_validation" => match &d.cross {
+            "warnings" => d.cal.warnings.as_slice().into_bound_py_any(py),
+            "cross_validation" => match &d.cal.cross {
                 None => Ok(py.None().into_bound(py)),
                 Some(cv) => Ok(cross_dict(py, cv, &d.all_labels)?.into_any()),
             },
-            "effects" => match &d.joint {
+            "effects" => match &d.cal.joint {
                 None => Ok(py.None().into_bound(py)),
-                Some(j) => Ok(joint_dict(py, j)?.into_any()),
+                Some((fit, cross)) => {
+                    Ok(joint_dict(py, fit, cross.as_ref(), &d.labels)?.into_any())
+                }
             },
             _ => Err(PyAttributeError::new_err(name.to_owned())),
         }
@@ -176,9 +166,13 @@ fn value_err(what: &'static str) -> impl Fn(String) -> PyErr {
     move |m| PyValueError::new_err(format!("{what}: {m}"))
 }
 
-/// The dict of `CalibrationResult.effects`.
-pub(crate) fn joint_dict<'py>(py: Python<'py>, j: &JointData) -> PyResult<Bound<'py, PyDict>> {
-    let f = &j.fit;
+/// The dict of `CalibrationResult.effects` (frames labelled by `labels`).
+pub(crate) fn joint_dict<'py>(
+    py: Python<'py>,
+    f: &JointFit,
+    cross: Option<&calib::CrossValidation>,
+    labels: &[i64],
+) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item(
         "names",
@@ -213,9 +207,9 @@ pub(crate) fn joint_dict<'py>(py: Python<'py>, j: &JointData) -> PyResult<Bound<
         "not_carried",
         f.not_carried.iter().map(|e| e.name()).collect::<Vec<_>>(),
     )?;
-    match &j.cross {
+    match cross {
         None => d.set_item("cross_validation", py.None())?,
-        Some(cv) => d.set_item("cross_validation", cross_dict(py, cv, &j.labels)?)?,
+        Some(cv) => d.set_item("cross_validation", cross_dict(py, cv, labels)?)?,
     }
     Ok(d)
 }
@@ -492,7 +486,16 @@ pub(crate) fn calibrate(
             .map(|n| options::param(n).map_err(value_err(what)))
             .collect()
     };
-    let (fix, free) = (params("fix", fix)?, params("free", free)?);
+    let settings = Settings {
+        model: None,
+        formulation: options::formulation(formulation).map_err(value_err("formulation"))?,
+        solver: options::solver(solver).map_err(value_err("solver"))?,
+        fix: params("fix", fix)?,
+        free: params("free", free)?,
+        no_robust: !robust,
+        hold_out,
+        effects,
+    };
     let f64s = |a: &Bound<'_, PyAny>| column::<f64>(a, "float64");
     let frame = frame_labels(frame)?;
     let (mut x, mut y, mut ra, mut dec) = (f64s(x_px)?, f64s(y_px)?, f64s(ra_deg)?, f64s(dec_deg)?);
@@ -503,7 +506,6 @@ pub(crate) fn calibrate(
     );
     // the effects the camera carries: the calibration sees camera pixels and apparent directions
     if let Some(c) = camera.carried() {
-        let (m, t) = (mag_col.clone(), time_col.clone());
         let k = c
             .correct_columns(
                 &frame,
@@ -511,9 +513,9 @@ pub(crate) fn calibrate(
                 &y,
                 &ra,
                 &dec,
-                m.as_deref(),
+                mag_col.as_deref(),
                 temp.as_deref(),
-                t.as_deref(),
+                time_col.as_deref(),
             )
             .map_err(err)?;
         (x, y, ra, dec) = (k.x_px, k.y_px, k.ra_deg, k.dec_deg);
@@ -540,129 +542,24 @@ pub(crate) fn calibrate(
     let nominal = camera.inner;
     grouped.check_detector(&nominal).map_err(err)?;
     grouped.check_scale(&nominal).map_err(err)?;
-    let mut opts = CalibOptions::all_free(&nominal);
-    opts.formulation = options::formulation(formulation).map_err(value_err("formulation"))?;
-    opts.solver = options::solver(solver).map_err(value_err("solver"))?;
-    options::free_and_fix(&mut opts, &nominal, &free, &fix).map_err(PyValueError::new_err)?;
-    let calib::Grouped { labels, frames, .. } = &grouped;
-    let cross = |robust: bool| -> Result<Option<calib::CrossValidation>, Error> {
-        hold_out
-            .map(|by| {
-                let ro = calib::RobustOptions::default();
-                calib::cross_validate(&nominal, frames, &opts, robust.then_some(&ro), by)
-            })
-            .transpose()
-    };
-    // the camera fitted with the chosen effects on the frames `used` without the `rejected`
-    // stars, by the diagnosis's engine
-    let rows = &grouped.rows;
-    let joint_fit = |used: &[usize],
-                     rejected: Option<&Vec<Vec<bool>>>,
-                     estimate: f64|
-     -> Result<Option<JointData>, Error> {
-        if effects.is_empty() {
-            return Ok(None);
-        }
-        use starcal_core::diagnose::{DataFrame, Dataset, Star};
-        let mut data = Dataset::default();
-        for &k in used {
-            let fr = &frames[k];
-            let keep = |j: usize| !rejected.is_some_and(|r| r[k][j]);
-            let times: Vec<f64> = time_col
-                .as_ref()
-                .map(|t| {
-                    rows[k]
-                        .iter()
-                        .map(|&i| t[i])
-                        .filter(|v| v.is_finite())
-                        .collect()
-                })
-                .unwrap_or_default();
-            data.frames.push(DataFrame {
-                label: labels[k].to_string(),
-                stars: fr
-                    .stars
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| keep(*j))
-                    .map(|(j, st)| Star {
-                        px: st.px,
-                        inertial: st.inertial,
-                        mag: mag_col
-                            .as_ref()
-                            .map(|m| m[rows[k][j]])
-                            .filter(|m| m.is_finite()),
-                        label: format!("row{}", rows[k][j]),
-                    })
-                    .collect(),
-                temp_c: fr.temp_c,
-                time_s: (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64),
-            });
-        }
-        let free = opts.free_params(&nominal);
-        // the centroid noise of the dispersion (the sigmas are quasi-likelihood ones either way)
-        let sigma0 = noise_px.unwrap_or(estimate.max(1e-3));
-        let fit = starcal_core::diagnose::joint::fit(
-            &nominal,
-            &data,
-            free.clone(),
-            sigma0,
-            None,
-            &effects,
-        )?;
-        let cross = hold_out
-            .map(|by| {
-                starcal_core::diagnose::joint::cross_validate(
-                    &nominal, &data, free, sigma0, None, &effects, by,
-                )
-            })
-            .transpose()?;
-        Ok(Some(JointData {
-            fit,
-            cross,
-            labels: used.iter().map(|&k| labels[k]).collect(),
-        }))
-    };
-    let data = detach(py, || -> Result<CalData, Error> {
-        if robust {
-            // wrong identifications: screened and gated (calib::robust), reported as input
-            // rows; the robust fit is the calibration of the accepted stars, reported as is
-            let rob =
-                calib::calibrate_robust(&nominal, frames, &opts, &calib::RobustOptions::default())?;
-            let accepted = rob.accepted_frames(frames);
-            let joint = joint_fit(
-                &rob.frames_used,
-                Some(&rob.rejected),
-                rob.result.noise_px_estimate(),
-            )?;
-            let report = calib::report_from(&nominal, &accepted, rob.result)?;
-            Ok(CalData {
-                joint,
-                labels: rob.frames_used.iter().map(|&k| labels[k]).collect(),
-                rejected: grouped.flagged_rows(&rob.rejected),
-                n_stars: accepted.iter().map(|f| f.stars.len()).collect(),
-                warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
-                report,
-                cross: cross(true)?,
-                all_labels: labels.clone(),
-            })
-        } else {
-            let report = calib::calibrate_report(&nominal, frames, &opts)?;
-            let all: Vec<usize> = (0..frames.len()).collect();
-            Ok(CalData {
-                joint: joint_fit(&all, None, report.result.noise_px_estimate())?,
-                warnings: calib::fit_warnings(&report.result, &report.after, noise_px),
-                report,
-                labels: labels.clone(),
-                rejected: Vec::new(),
-                n_stars: frames.iter().map(|f| f.stars.len()).collect(),
-                cross: cross(false)?,
-                all_labels: labels.clone(),
-            })
-        }
+    let data = grouped.dataset(mag_col.as_deref(), time_col.as_deref());
+    // the flow of `starcal calibrate` (starcal::calibration), on the frames of the columns
+    let cal = detach(py, || {
+        calibrate_dataset(&nominal, &data, &settings, noise_px, None)
     })?
-    .map_err(err)?;
+    .map_err(|f| match f {
+        Failure::Options(m) => PyValueError::new_err(m),
+        Failure::Data(e) | Failure::Effects(e) => err(e),
+        other => PyValueError::new_err(other.to_string()),
+    })?;
+    let labels = &grouped.labels;
     Ok(PyCalibration {
-        state: CalState::Rust(Box::new(data)),
+        state: CalState::Rust(Box::new(CalData {
+            labels: cal.frames_used.iter().map(|&k| labels[k]).collect(),
+            rejected: grouped.flagged_rows(&cal.rejected),
+            n_stars: cal.n_stars(),
+            all_labels: labels.clone(),
+            cal,
+        })),
     })
 }

@@ -1,17 +1,19 @@
-//! The calibration of files (`starcal calibrate`): the batch least-squares fit of seed 001
-//! (eq. 2-18, [`calib`]) on an OBS.csv with its CAMERA.toml, with the screen of wrong
+//! The calibration of a dataset (`starcal calibrate`, Python's `calibrate`): the batch
+//! least-squares fit of seed 001 (eq. 2-18, [`calib`]) with the screen of wrong
 //! identifications ([`calib::calibrate_robust`]), the cross-validation
 //! ([`calib::cross_validate`]), the joint fit of chosen effects of the diagnosis's library
-//! ([`starcal_core::diagnose::joint`]), and the report of it all as JSON and text tables.
+//! ([`starcal_core::diagnose::joint`]): [`calibrate_dataset`], the one flow both front ends
+//! call (the CLI on an OBS.csv with its CAMERA.toml through [`calibrate_files`], Python on
+//! columns), and the report of a calibration of files as JSON and text tables.
 
 use crate::files::{in_file, in_obs, load};
 use crate::json::{label_json, metrics_json, params_json};
 use serde_json::{json, Map, Value};
-use starcal_core::calib::{self, CalibOptions, CalibResult, Formulation, Frame, Metrics, Solver};
-use starcal_core::diagnose::joint::JointFit;
-use starcal_core::diagnose::Effect;
+use starcal_core::calib::{self, CalibOptions, Formulation, Metrics, Solver};
+use starcal_core::diagnose::joint::{self, JointFit};
+use starcal_core::diagnose::{Dataset, Effect, Site};
 use starcal_core::io::{self, Observations};
-use starcal_core::{math, Camera, Error, Model, Param, Quaternion, ARCSEC_PER_RAD};
+use starcal_core::{math, Camera, Error, Model, Param, ARCSEC_PER_RAD};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -36,23 +38,183 @@ pub struct Settings {
     pub effects: Vec<Effect>,
 }
 
-/// A calibration of files: the report of the accepted stars, the cross-validation and the
-/// joint fit with the chosen effects.
+impl Settings {
+    /// The options of the fit of `camera`: every parameter of its model free, then `free`
+    /// and `fix` applied ([`crate::options::free_and_fix`]).
+    pub fn calib_options(&self, camera: &Camera) -> Result<CalibOptions, String> {
+        let mut opts = CalibOptions::all_free(camera);
+        opts.formulation = self.formulation;
+        opts.solver = self.solver;
+        crate::options::free_and_fix(&mut opts, camera, &self.free, &self.fix)?;
+        Ok(opts)
+    }
+}
+
+/// Why [`calibrate_dataset`] failed: each front end names its own option or input.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum Failure {
+    /// `fix`/`free` do not fit the camera's model ([`Settings::calib_options`]).
+    Options(String),
+    /// The data: the screen, the fit or the cross-validation (a star's error numbered as the
+    /// input's frames and stars).
+    Data(Error),
+    /// The joint fit of the effects (an effect that does not apply to these data is an
+    /// [`Error::InvalidParameter`]).
+    Effects(Error),
+}
+
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Failure::Options(m) => f.write_str(m),
+            Failure::Data(e) | Failure::Effects(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+/// A calibration of a dataset: the one flow of `starcal calibrate` and Python's `calibrate`.
+#[derive(Debug, Clone)]
+pub struct Calibrated {
+    /// The options of the fit.
+    pub options: CalibOptions,
+    /// The calibration of the accepted stars of the frames used, with its before/after
+    /// metrics.
+    pub report: calib::Report,
+    /// Indices of the input frames calibrated (every frame without the screen);
+    /// `report.result.attitudes` follows this order.
+    pub frames_used: Vec<usize>,
+    /// Per input frame, per star: left out as a wrong identification (none without the
+    /// screen; every star of a frame not used).
+    pub rejected: Vec<Vec<bool>>,
+    /// With the screen: the 2-D RMS over the accepted stars and over all stars, pixels.
+    pub rms_accepted_all: Option<(f64, f64)>,
+    /// What the fit may hide ([`calib::fit_warnings`]).
+    pub warnings: Vec<String>,
+    /// The cross-validation, if asked for (folds numbered as the input's frames and stars).
+    pub cross: Option<calib::CrossValidation>,
+    /// The joint fit with the chosen effects (on the accepted stars) and its cross-validation.
+    pub joint: Option<(JointFit, Option<calib::CrossValidation>)>,
+}
+
+impl Calibrated {
+    /// Stars calibrated in each frame used.
+    pub fn n_stars(&self) -> Vec<usize> {
+        self.frames_used
+            .iter()
+            .map(|&k| self.rejected[k].iter().filter(|&&r| !r).count())
+            .collect()
+    }
+}
+
+/// Calibrates `nominal` on the stars of `data` as [`Settings`] asks (the model of `nominal`:
+/// [`Settings::model`] is applied by [`calibrate_files`]): the screen of wrong identifications
+/// ([`calib::calibrate_robust`], unless `no_robust`), the batch fit of seed 001 on the
+/// accepted stars and its before/after metrics ([`calib::report_from`]), the warnings judged
+/// against the centroid noise `noise_px` (the camera file's, if known), the cross-validation
+/// ([`calib::cross_validate`]) and the joint fit of the chosen effects
+/// ([`starcal_core::diagnose::joint::fit`], with the dispersion's noise `noise_px` or the
+/// fit's estimate, and the observing `site` of the effects that need one).
+pub fn calibrate_dataset(
+    nominal: &Camera,
+    data: &Dataset,
+    s: &Settings,
+    noise_px: Option<f64>,
+    site: Option<Site>,
+) -> Result<Calibrated, Failure> {
+    let opts = s.calib_options(nominal).map_err(Failure::Options)?;
+    let frames = data.calib_frames();
+    let (report, frames_used, rejected, rms_accepted_all) = if s.no_robust {
+        let report = calib::calibrate_report(nominal, &frames, &opts).map_err(Failure::Data)?;
+        let rejected = frames.iter().map(|f| vec![false; f.stars.len()]).collect();
+        (report, (0..frames.len()).collect(), rejected, None)
+    } else {
+        // wrong identifications screened and gated; the robust fit is the calibration of the
+        // accepted stars: reported, not redone
+        let rob =
+            calib::calibrate_robust(nominal, &frames, &opts, &calib::RobustOptions::default())
+                .map_err(Failure::Data)?;
+        let accepted = rob.accepted_frames(&frames);
+        let rms = (rob.rms_accepted_px, rob.rms_all_px);
+        let report = calib::report_from(nominal, &accepted, rob.result)
+            .map_err(|e| Failure::Data(star_in_input(e, &rob.frames_used, &rob.rejected)))?;
+        (report, rob.frames_used, rob.rejected, Some(rms))
+    };
+    let warnings = calib::fit_warnings(&report.result, &report.after, noise_px);
+    let cross = s
+        .hold_out
+        .map(|by| {
+            let robust = (!s.no_robust).then(calib::RobustOptions::default);
+            calib::cross_validate(nominal, &frames, &opts, robust.as_ref(), by)
+        })
+        .transpose()
+        .map_err(Failure::Data)?;
+    // the camera fitted with the chosen effects of the diagnosis's library
+    let joint = if s.effects.is_empty() {
+        None
+    } else {
+        let free = opts.free_params(nominal);
+        let sigma0 = noise_px.unwrap_or((report.result.noise_px_estimate()).max(1e-3));
+        let data = data.without(&rejected);
+        let jf = joint::fit(nominal, &data, free.clone(), sigma0, site, &s.effects)
+            .map_err(Failure::Effects)?;
+        let jcv = s
+            .hold_out
+            .map(|by| joint::cross_validate(nominal, &data, free, sigma0, site, &s.effects, by))
+            .transpose()
+            .map_err(Failure::Effects)?;
+        Some((jf, jcv))
+    };
+    Ok(Calibrated {
+        options: opts,
+        report,
+        frames_used,
+        rejected,
+        rms_accepted_all,
+        warnings,
+        cross,
+        joint,
+    })
+}
+
+/// An error of one star of the accepted frames ([`calib::RobustResult::accepted_frames`]) with
+/// the star numbered as the input's frames and stars.
+fn star_in_input(e: Error, used: &[usize], rejected: &[Vec<bool>]) -> Error {
+    if let Error::Star { frame, star, what } = e {
+        let input = used.get(frame).and_then(|&k| {
+            let j = rejected[k]
+                .iter()
+                .enumerate()
+                .filter(|(_, &r)| !r)
+                .nth(star)?
+                .0;
+            Some((k, j))
+        });
+        if let Some((frame, star)) = input {
+            return Error::Star { frame, star, what };
+        }
+    }
+    e
+}
+
+/// A calibration of files: the calibration of the accepted stars, the cross-validation and
+/// the joint fit with the chosen effects, with the observations they were made on.
 pub struct FileCalibration {
     /// The observations as read (every star; the cross-validation's folds).
     pub all: Observations,
     /// The observations calibrated: without the stars left out as wrong identifications.
     pub obs: Observations,
-    /// The calibration and its before/after metrics.
-    pub report: CalibReport,
-    /// The cross-validation, if asked for.
-    pub cross: Option<calib::CrossValidation>,
-    /// The joint fit with the chosen effects and its cross-validation.
-    pub joint: Option<(JointFit, Option<calib::CrossValidation>)>,
+    /// The nominal camera (the camera file's, with `--model` applied).
+    pub nominal: Camera,
+    /// The calibration.
+    pub cal: Calibrated,
+    /// Rows left out as wrong identifications.
+    pub rejected: Vec<io::ObsRow>,
 }
 
-/// Calibrates the camera of `camera` on the stars of `obs` ([`Settings`]); errors name the
-/// file, line and field (an effect that does not apply names `--effects`).
+/// Calibrates the camera of `camera` on the stars of `obs` ([`Settings`],
+/// [`calibrate_dataset`]); errors name the file, line and field (an effect that does not
+/// apply names `--effects`).
 pub fn calibrate_files(obs: &Path, camera: &Path, s: &Settings) -> Result<FileCalibration, Error> {
     let (o, cf) = load(obs, camera, s.model)?;
     if !s.effects.is_empty() && cf.effects.as_ref().is_some_and(|e| !e.is_empty()) {
@@ -65,92 +227,30 @@ pub fn calibrate_files(obs: &Path, camera: &Path, s: &Settings) -> Result<FileCa
             ),
         ));
     }
-    let all_frames = o.frames();
-    let o_all = o.clone();
-    let mut opts = CalibOptions::all_free(&cf.camera);
-    opts.formulation = s.formulation;
-    opts.solver = s.solver;
-    crate::options::free_and_fix(&mut opts, &cf.camera, &s.free, &s.fix)
-        .map_err(|m| crate::options::arg_err("--free", m))?;
-    // wrong identifications: screened and gated, reported by frame, star and line
-    let mut rms_all = None;
-    let (o, rejected, result) = if s.no_robust {
-        (o, Vec::new(), None)
-    } else {
-        let rob = calib::calibrate_robust(
-            &cf.camera,
-            &o.frames(),
-            &opts,
-            &calib::RobustOptions::default(),
-        )
-        .map_err(|e| in_file(obs, e))?;
-        let mut rejected = Vec::new();
-        for (k, flags) in rob.rejected.iter().enumerate() {
-            for (i, &r) in flags.iter().enumerate() {
-                if r {
-                    rejected.push(o.rows[o.frame_rows[k][i]].clone());
-                }
+    let site = cf.site_deg.map(|(lat, lon)| Site {
+        lat: math::deg2rad(lat),
+        lon: math::deg2rad(lon),
+    });
+    let cal =
+        calibrate_dataset(&cf.camera, &o.dataset(), s, cf.noise_px, site).map_err(|f| match f {
+            Failure::Options(m) => crate::options::arg_err("--free", m),
+            Failure::Data(e) => in_obs(obs, &o, e),
+            Failure::Effects(e) => effect_err(obs, e),
+        })?;
+    let mut rejected = Vec::new();
+    for (k, flags) in cal.rejected.iter().enumerate() {
+        for (i, &r) in flags.iter().enumerate() {
+            if r {
+                rejected.push(o.rows[o.frame_rows[k][i]].clone());
             }
         }
-        rms_all = Some((rob.rms_accepted_px, rob.rms_all_px));
-        (o.without(&rob.rejected), rejected, Some(rob.result))
-    };
-    // the robust fit is the calibration of the accepted stars: report it, do not redo it
-    let mut rep = match result {
-        Some(r) => report_from(&cf.camera, &o, &opts, r),
-        None => calibrate_report(&cf.camera, &o, &opts),
     }
-    .map_err(|e| in_obs(obs, &o, e))?;
-    rep.rejected = rejected;
-    rep.rms_accepted_all = rms_all;
-    rep.warnings = calib::fit_warnings(&rep.result, &rep.after, cf.noise_px);
-    let cross = s
-        .hold_out
-        .map(|by| {
-            let robust = (!s.no_robust).then(calib::RobustOptions::default);
-            calib::cross_validate(&cf.camera, &all_frames, &opts, robust.as_ref(), by)
-                .map_err(|e| in_file(obs, e))
-        })
-        .transpose()?;
-    // the camera fitted with chosen effects of the diagnosis's library
-    let joint = if s.effects.is_empty() {
-        None
-    } else {
-        let free = opts.free_params(&cf.camera);
-        let sigma0 = cf
-            .noise_px
-            .unwrap_or((rep.result.noise_px_estimate()).max(1e-3));
-        let site = cf.site_deg.map(|(lat, lon)| starcal_core::diagnose::Site {
-            lat: math::deg2rad(lat),
-            lon: math::deg2rad(lon),
-        });
-        let data = o.dataset();
-        let jf = starcal_core::diagnose::joint::fit(
-            &cf.camera,
-            &data,
-            free.clone(),
-            sigma0,
-            site,
-            &s.effects,
-        )
-        .map_err(|e| effect_err(obs, e))?;
-        let jcv = s
-            .hold_out
-            .map(|by| {
-                starcal_core::diagnose::joint::cross_validate(
-                    &cf.camera, &data, free, sigma0, site, &s.effects, by,
-                )
-                .map_err(|e| effect_err(obs, e))
-            })
-            .transpose()?;
-        Some((jf, jcv))
-    };
     Ok(FileCalibration {
-        all: o_all,
-        obs: o,
-        report: rep,
-        cross,
-        joint,
+        obs: o.without(&cal.rejected),
+        all: o,
+        nominal: cf.camera,
+        cal,
+        rejected,
     })
 }
 
@@ -159,11 +259,12 @@ impl FileCalibration {
     /// effects as `[effects.NAME]` tables (`--write-camera`).
     pub fn camera_toml(&self, text: &str) -> String {
         let cam = self
+            .cal
             .joint
             .as_ref()
-            .map_or(self.report.result.camera, |(j, _)| j.camera);
+            .map_or(self.cal.report.result.camera, |(j, _)| j.camera);
         let mut text = io::update_camera_text(text, &cam, &[]);
-        if let Some((j, _)) = &self.joint {
+        if let Some((j, _)) = &self.cal.joint {
             for e in &j.not_carried {
                 let _ = writeln!(
                     text,
@@ -180,11 +281,11 @@ impl FileCalibration {
 
     /// The `--json` object of `starcal calibrate`.
     pub fn to_json(&self) -> Value {
-        let mut v = self.report.to_json(&self.obs);
-        if let Some(cv) = &self.cross {
+        let mut v = self.report_json();
+        if let Some(cv) = &self.cal.cross {
             v["cross_validation"] = cross_json(cv, &self.all);
         }
-        if let Some((j, jcv)) = &self.joint {
+        if let Some((j, jcv)) = &self.cal.joint {
             v["effects"] = joint_json(j, jcv.as_ref(), &self.obs);
         }
         v
@@ -192,11 +293,11 @@ impl FileCalibration {
 
     /// The text tables of `starcal calibrate`.
     pub fn to_text(&self) -> String {
-        let mut t = self.report.to_text(&self.obs);
-        if let Some(cv) = &self.cross {
+        let mut t = self.report_text();
+        if let Some(cv) = &self.cal.cross {
             t.push_str(&cross_text(cv, &self.all));
         }
-        if let Some((j, jcv)) = &self.joint {
+        if let Some((j, jcv)) = &self.cal.joint {
             t.push_str(&joint_text(j));
             if let Some(cv) = jcv {
                 t.push_str(&cross_text(cv, &self.obs).replacen(
@@ -207,71 +308,6 @@ impl FileCalibration {
             }
         }
         t
-    }
-}
-
-/// A calibration with its before/after metrics and the options used.
-pub struct CalibReport {
-    /// Nominal camera.
-    pub nominal: Camera,
-    /// Best attitudes with the nominal camera.
-    pub before_attitudes: Vec<Quaternion>,
-    /// Metrics of the nominal camera.
-    pub before: Metrics,
-    /// The calibration.
-    pub result: CalibResult,
-    /// Metrics of the calibrated camera.
-    pub after: Metrics,
-    /// Options used.
-    pub options: CalibOptions,
-    /// Rows left out as wrong identifications.
-    pub rejected: Vec<io::ObsRow>,
-    /// With the robust screen: the 2-D RMS over the accepted stars and over all stars, pixels.
-    pub rms_accepted_all: Option<(f64, f64)>,
-    /// What the fit may hide ([`calib::fit_warnings`]).
-    pub warnings: Vec<String>,
-}
-
-/// Calibrates and evaluates before/after ([`calib::calibrate_report`]).
-pub fn calibrate_report(
-    nominal: &Camera,
-    o: &Observations,
-    opts: &CalibOptions,
-) -> Result<CalibReport, Error> {
-    let frames: Vec<Frame> = o.frames();
-    Ok(wrap_report(
-        nominal,
-        opts,
-        calib::calibrate_report(nominal, &frames, opts)?,
-    ))
-}
-
-/// The report of a calibration `result` already made on the frames of `o`
-/// ([`calib::report_from`]).
-pub fn report_from(
-    nominal: &Camera,
-    o: &Observations,
-    opts: &CalibOptions,
-    result: CalibResult,
-) -> Result<CalibReport, Error> {
-    Ok(wrap_report(
-        nominal,
-        opts,
-        calib::report_from(nominal, &o.frames(), result)?,
-    ))
-}
-
-fn wrap_report(nominal: &Camera, opts: &CalibOptions, r: calib::Report) -> CalibReport {
-    CalibReport {
-        nominal: *nominal,
-        before_attitudes: r.before_attitudes,
-        before: r.before,
-        result: r.result,
-        after: r.after,
-        options: *opts,
-        rejected: Vec::new(),
-        rms_accepted_all: None,
-        warnings: Vec::new(),
     }
 }
 
@@ -422,10 +458,10 @@ pub fn cross_text(cv: &calib::CrossValidation, o: &Observations) -> String {
     t
 }
 
-impl CalibReport {
-    /// The `--json` object of `starcal calibrate`.
-    pub fn to_json(&self, o: &Observations) -> Value {
-        let r = &self.result;
+impl FileCalibration {
+    /// The calibration's part of the `--json` object.
+    fn report_json(&self) -> Value {
+        let (o, r, c) = (&self.obs, &self.cal.report.result, &self.cal);
         let mut sigma = Map::new();
         for p in Param::ALL {
             if r.camera.has_param(p) {
@@ -461,8 +497,8 @@ impl CalibReport {
             .collect();
         json!({
             "model": r.camera.model.name(),
-            "formulation": self.options.formulation.name(),
-            "solver": self.options.solver.name(),
+            "formulation": c.options.formulation.name(),
+            "solver": c.options.solver.name(),
             "quaternion_convention": "scalar-first q_body_from_inertial",
             "params": params_json(&r.camera),
             "nominal": params_json(&self.nominal),
@@ -470,35 +506,35 @@ impl CalibReport {
             "free": r.free.iter().map(|p| p.name()).collect::<Vec<_>>(),
             "correlation": { "names": r.free.iter().map(|p| p.name()).collect::<Vec<_>>(), "matrix": corr },
             "frames": frames,
-            "metrics": { "before": metrics_json(&self.before), "after": metrics_json(&self.after) },
+            "metrics": { "before": metrics_json(&c.report.before), "after": metrics_json(&c.report.after) },
             "sigma0_eq18_arcsec": r.sigma0_eq18 * ARCSEC_PER_RAD,
             "sigma0_arcsec": r.sigma0 * ARCSEC_PER_RAD,
             "noise_px_estimate": r.noise_px_estimate(),
             "dof": r.dof,
-            "n_stars": self.after.n_stars,
+            "n_stars": c.report.after.n_stars,
             "iterations": r.iterations,
             "converged": r.converged,
             "rejected": self.rejected.iter().map(|row| json!({
                 "frame": label_json(&row.frame), "star": row.star, "line": row.line,
             })).collect::<Vec<_>>(),
             "n_rejected": self.rejected.len(),
-            "warnings": self.warnings,
-            "rms_px_all_stars": self.rms_accepted_all.map(|r| r.1),
+            "warnings": c.warnings,
+            "rms_px_all_stars": c.rms_accepted_all.map(|r| r.1),
         })
     }
 
-    /// Human-readable tables.
-    pub fn to_text(&self, o: &Observations) -> String {
-        let r = &self.result;
+    /// The calibration's tables.
+    fn report_text(&self) -> String {
+        let (o, r, c) = (&self.obs, &self.cal.report.result, &self.cal);
         let mut t = String::new();
         let _ = writeln!(
             t,
             "starcal calibrate: {} frame(s), {} stars, model {}, {:?} / {:?}",
             o.frame_labels.len(),
-            self.after.n_stars,
+            c.report.after.n_stars,
             r.camera.model.name(),
-            self.options.formulation,
-            self.options.solver
+            c.options.formulation,
+            c.options.solver
         );
         let _ = writeln!(
             t,
@@ -508,10 +544,10 @@ impl CalibReport {
             r.sigma0_eq18 * ARCSEC_PER_RAD,
             r.noise_px_estimate()
         );
-        for w in &self.warnings {
+        for w in &c.warnings {
             let _ = writeln!(t, "warning: {w}");
         }
-        if !self.warnings.is_empty() {
+        if !c.warnings.is_empty() {
             let _ = writeln!(t);
         }
         if !self.rejected.is_empty() {
@@ -531,10 +567,10 @@ impl CalibReport {
                 t,
                 "left out as wrong identifications ({} of {} stars): {}",
                 list.len(),
-                list.len() + self.after.n_stars,
+                list.len() + c.report.after.n_stars,
                 list.join(", ")
             );
-            if let Some((acc, all)) = self.rms_accepted_all {
+            if let Some((acc, all)) = c.rms_accepted_all {
                 let _ = writeln!(
                     t,
                     "residual RMS {acc:.4} px over the accepted stars, {all:.4} px over all the stars the camera images"
@@ -581,8 +617,8 @@ impl CalibReport {
                 t,
                 "{:<36} {:>12.4} {:>12.4}",
                 name,
-                f(&self.before),
-                f(&self.after)
+                f(&c.report.before),
+                f(&c.report.after)
             );
         }
         let _ = writeln!(t, "\n{:<9} {:>7}  quaternion q_body_from_inertial (scalar first)          sigma x y z (\")", "frame", "stars");
@@ -619,5 +655,48 @@ impl CalibReport {
             }
         }
         t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_star_of_the_accepted_frames_is_numbered_as_the_input() {
+        // frame 0 dropped; frame 1's star 0 rejected: its accepted star 1 is input star 2
+        let rejected = vec![vec![true, true], vec![true, false, false]];
+        let e = star_in_input(
+            Error::Star {
+                frame: 0,
+                star: 1,
+                what: "x",
+            },
+            &[1],
+            &rejected,
+        );
+        assert!(matches!(
+            e,
+            Error::Star {
+                frame: 1,
+                star: 2,
+                ..
+            }
+        ));
+        // out of range, or another error: as it was
+        let e = star_in_input(
+            Error::Star {
+                frame: 3,
+                star: 0,
+                what: "x",
+            },
+            &[1],
+            &rejected,
+        );
+        assert!(matches!(e, Error::Star { frame: 3, .. }));
+        assert!(matches!(
+            star_in_input(Error::BehindCamera, &[1], &rejected),
+            Error::BehindCamera
+        ));
     }
 }

@@ -13,10 +13,12 @@
 
 use super::{scale_mismatch, Frame, StarObs};
 use crate::catalog::radec_deg_to_vec;
+use crate::diagnose::{DataFrame, Dataset, Star};
 use crate::error::num_text;
 use crate::{Camera, Error, Vec2};
 use alloc::collections::BTreeMap;
 use alloc::format;
+use alloc::string::ToString;
 use alloc::vec::Vec;
 
 /// Star rows as columns of equal length (`temp_c` optional).
@@ -219,6 +221,42 @@ impl Grouped {
         Ok(())
     }
 
+    /// The frames as a diagnosis dataset, with each star's magnitude from `mag` and each
+    /// frame's time (the mean of its rows' finite `time_s`) when those per-row columns are
+    /// given (NaN: not known); frames labelled by their label, stars by their input row
+    /// (`row12`).
+    pub fn dataset(&self, mag: Option<&[f64]>, time_s: Option<&[f64]>) -> Dataset {
+        let finite = |col: Option<&[f64]>, i: usize| col.map(|c| c[i]).filter(|v| v.is_finite());
+        Dataset {
+            frames: self
+                .frames
+                .iter()
+                .zip(&self.rows)
+                .zip(&self.labels)
+                .map(|((fr, rows), label)| {
+                    let times: Vec<f64> = rows.iter().filter_map(|&i| finite(time_s, i)).collect();
+                    DataFrame {
+                        label: label.to_string(),
+                        stars: fr
+                            .stars
+                            .iter()
+                            .zip(rows)
+                            .map(|(st, &i)| Star {
+                                px: st.px,
+                                inertial: st.inertial,
+                                mag: finite(mag, i),
+                                label: format!("row{i}"),
+                            })
+                            .collect(),
+                        temp_c: fr.temp_c,
+                        time_s: (!times.is_empty())
+                            .then(|| times.iter().sum::<f64>() / times.len() as f64),
+                    }
+                })
+                .collect(),
+        }
+    }
+
     /// The input rows of the stars flagged in `flags` (`[frame][star]`, as
     /// [`super::RobustResult::rejected`]), in increasing order.
     pub fn flagged_rows(&self, flags: &[Vec<bool>]) -> Vec<usize> {
@@ -288,6 +326,34 @@ mod tests {
             g.flagged_rows(&[vec![false, true], vec![true, false]]),
             vec![1, 2]
         );
+    }
+
+    #[test]
+    fn dataset_of_the_frames_and_without_flagged_stars() {
+        let g = cols(&[7, 3, 7, 3], &[0.0, 90.0, 180.0, 359.0], None)
+            .group()
+            .unwrap();
+        let mag = [1.0, f64::NAN, 3.0, 4.0];
+        let time = [10.0, f64::NAN, 20.0, 5.0];
+        let d = g.dataset(Some(&mag), Some(&time));
+        assert_eq!(d.frames.len(), 2);
+        assert_eq!(d.frames[0].label, "7");
+        assert_eq!(d.frames[0].stars[1].label, "row2");
+        assert_eq!(d.frames[1].stars[0].mag, None);
+        assert_eq!(d.frames[0].stars[1].mag, Some(3.0));
+        // the mean of the frame's finite times
+        assert_eq!(d.frames[0].time_s, Some(15.0));
+        assert_eq!(d.frames[1].time_s, Some(5.0));
+        assert_eq!(d.calib_frames(), g.frames);
+        assert_eq!(g.dataset(None, None).frames[0].time_s, None);
+        // a frame left with no star is dropped; the others keep their label and time
+        let w = d.without(&[vec![true, true], vec![false, true]]);
+        assert_eq!(w.frames.len(), 1);
+        assert_eq!(w.frames[0].label, "3");
+        assert_eq!(w.frames[0].stars.len(), 1);
+        assert_eq!(w.frames[0].stars[0].label, "row1");
+        assert_eq!(w.frames[0].time_s, Some(5.0));
+        assert_eq!(d.without(&[]), d);
     }
 
     #[test]

@@ -49,6 +49,17 @@ pub struct DataFrame {
     pub time_s: Option<f64>,
 }
 
+impl DataFrame {
+    fn clone_without_stars(&self) -> DataFrame {
+        DataFrame {
+            label: self.label.clone(),
+            stars: Vec::new(),
+            temp_c: self.temp_c,
+            time_s: self.time_s,
+        }
+    }
+}
+
 /// The observations a diagnosis works on.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Dataset {
@@ -60,6 +71,35 @@ impl Dataset {
     /// Total number of stars.
     pub fn n_stars(&self) -> usize {
         self.frames.iter().map(|f| f.stars.len()).sum()
+    }
+
+    /// The dataset without the stars flagged in `drop` (per frame, per star; a frame or star
+    /// beyond `drop` is kept), and without the frames left with no star; each frame keeps its
+    /// label, temperature and time.
+    #[must_use]
+    pub fn without(&self, drop: &[Vec<bool>]) -> Dataset {
+        let dropped =
+            |k: usize, j: usize| drop.get(k).and_then(|d| d.get(j)).copied() == Some(true);
+        Dataset {
+            frames: self
+                .frames
+                .iter()
+                .enumerate()
+                .filter_map(|(k, f)| {
+                    let stars: Vec<Star> = f
+                        .stars
+                        .iter()
+                        .enumerate()
+                        .filter(|(j, _)| !dropped(k, *j))
+                        .map(|(_, s)| s.clone())
+                        .collect();
+                    (!stars.is_empty()).then(|| DataFrame {
+                        stars,
+                        ..f.clone_without_stars()
+                    })
+                })
+                .collect(),
+        }
     }
 
     /// The frames as calibration input.
