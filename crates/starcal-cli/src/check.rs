@@ -39,6 +39,12 @@ mod tests {
     }
 
     #[test]
+    fn the_command_tree_is_well_formed() {
+        // clap's own checks of every subcommand (unique names and groups, defaults that parse)
+        <Cli as clap::CommandFactory>::command().debug_assert();
+    }
+
+    #[test]
     fn counts_and_numbers_outside_their_limits_are_refused_naming_the_option() {
         for (line, flag) in [
             ("starcal scenario geo --out d --stride 0", "--stride"),

@@ -7,6 +7,7 @@ use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use starcal::report::{claim_report_dir, ReportDir};
 use starcal_core::catalog::radec_deg_to_vec;
 use starcal_core::Vec2;
 
@@ -62,14 +63,12 @@ pub(crate) fn diagnosis_out<'py>(
     d: &starcal_core::diagnose::Diagnosis,
     opts: &starcal_core::diagnose::DiagnoseOptions,
     data: &starcal_core::diagnose::Dataset,
-    report: Option<&str>,
-    force: bool,
+    report: Option<&ReportDir>,
     source: &std::path::Path,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let v = starcal::diagnosis::diagnosis_json(d, opts);
     if let Some(dir) = report {
-        starcal::report::write_report(std::path::Path::new(dir), d, data, &v, source, force)
-            .map_err(err)?;
+        starcal::report::write_report(dir, d, data, &v, source).map_err(err)?;
     }
     Ok((v.to_string(), diagnosis_arrays(py, d, data)?))
 }
@@ -93,17 +92,17 @@ pub(crate) fn diagnose_files<'py>(
     force: bool,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let (obs_p, cam_p) = (std::path::Path::new(obs), std::path::Path::new(camera));
-    if let Some(dir) = report {
-        starcal::report::claim_report_dir(std::path::Path::new(dir), &[obs_p, cam_p], force)
-            .map_err(err)?;
-    }
+    let report = report
+        .map(|dir| claim_report_dir(std::path::Path::new(dir), &[obs_p, cam_p], force))
+        .transpose()
+        .map_err(err)?;
     let (d, opts, data) = detach(py, || {
         starcal::diagnosis::diagnose_files(
             obs_p, cam_p, noise_px, &free, &effects, folds, alpha, threads, stability,
         )
     })?
     .map_err(err)?;
-    diagnosis_out(py, &d, &opts, &data, report, force, obs_p)
+    diagnosis_out(py, &d, &opts, &data, report.as_ref(), obs_p)
 }
 
 /// Sim-to-real diagnosis of observations given as arrays (one row per star; NaN in `mag`,
@@ -132,9 +131,10 @@ pub(crate) fn diagnose_arrays<'py>(
     force: bool,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     use starcal_core::diagnose::{DataFrame, Dataset, Star};
-    if let Some(dir) = report {
-        starcal::report::claim_report_dir(std::path::Path::new(dir), &[], force).map_err(err)?;
-    }
+    let report = report
+        .map(|dir| claim_report_dir(std::path::Path::new(dir), &[], force))
+        .transpose()
+        .map_err(err)?;
     let n = frame.len();
     let cols = [
         ("x_px", &x_px),
@@ -244,8 +244,7 @@ pub(crate) fn diagnose_arrays<'py>(
         &d,
         &opts,
         &data,
-        report,
-        force,
+        report.as_ref(),
         std::path::Path::new("(arrays)"),
     )
 }

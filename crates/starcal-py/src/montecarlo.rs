@@ -118,7 +118,8 @@ pub(crate) fn montecarlo(
         &stars,
         &mc::parse_temps(&temps_s).map_err(err)?,
         &mc::parse_models(&models).map_err(err)?,
-    );
+    )
+    .map_err(err)?;
     let s = mc::Settings {
         frames,
         trials,

@@ -70,19 +70,9 @@ pub enum Command {
         /// Output directory for the figures and CSV.
         #[arg(long, default_value = "out/geo")]
         out: PathBuf,
-        /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
-        /// built into the binary).
-        #[arg(long)]
-        lens: Option<PathBuf>,
-        /// Target stars per frame (paper: 3).
-        #[arg(long, allow_negative_numbers = true, default_value_t = 3)]
-        stars: usize,
-        /// Centroid noise, pixels.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 0.02)]
-        noise_px: f64,
-        /// Keep every n-th frame.
-        #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
-        stride: usize,
+        /// The scenario's lens, stars, noise and stride.
+        #[command(flatten)]
+        geo: starcal::scenario::GeoScenarioArgs,
         /// Process noise per frame as a fraction of the initial sigmas.
         #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
         q_frac: f64,

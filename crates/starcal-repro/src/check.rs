@@ -3,7 +3,7 @@
 //! allocation), every number against its range, with errors that name the option.
 
 use crate::args::{BlindCmd, Command};
-use starcal::options::{arg_err, count, geo, number, sim_noise, stability, threads};
+use starcal::options::{arg_err, count, number, sim_noise, stability, threads};
 use starcal_core::Error;
 
 /// Most seeded trials (or random fields) of one reproduction.
@@ -22,14 +22,8 @@ pub fn command(cmd: &Command) -> Result<(), Error> {
         Command::AngleModel { fields, .. } => {
             count("--fields", *fields, 1, MAX_REPRO_TRIALS, "fields")
         }
-        Command::Geo {
-            stars,
-            noise_px,
-            stride,
-            q_frac,
-            ..
-        } => {
-            geo(*stars, *noise_px, *stride)?;
+        Command::Geo { geo, q_frac, .. } => {
+            geo.check()?;
             number("--q-frac", *q_frac, 0.0, 1e6, "")
         }
         Command::ThermalDiagnosis {
@@ -73,6 +67,12 @@ mod tests {
     fn checked(line: &str) -> Result<(), String> {
         let cli = Cli::try_parse_from(line.split_whitespace()).map_err(|e| e.to_string())?;
         command(&cli.command).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_command_tree_is_well_formed() {
+        // clap's own checks of every subcommand (unique names and groups, defaults that parse)
+        <Cli as clap::CommandFactory>::command().debug_assert();
     }
 
     #[test]

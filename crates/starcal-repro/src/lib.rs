@@ -74,23 +74,14 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         Command::Start { trials, seed, json } => repro::start(trials, seed, json),
         Command::Geo {
             out,
-            lens,
-            stars,
-            noise_px,
-            stride,
+            geo,
             q_frac,
             json,
             force,
         } => {
-            let l = load_lens_arg(lens.as_deref())?;
-            let inputs: Vec<&Path> = lens.iter().map(PathBuf::as_path).collect();
-            claim_folder(&out, "--out", &inputs, force)?;
-            let o = starcal::scenario::GeoOptions {
-                stars,
-                noise_px,
-                stride,
-                ..starcal::scenario::GeoOptions::default()
-            };
+            let l = geo.lens()?;
+            claim_folder(&out, "--out", &geo.inputs(), force)?;
+            let o = geo.options(starcal::scenario::GeoOptions::default().seed);
             repro000::reproduce_geo(&l, &out, &o, q_frac, json).map(|_| ())
         }
         Command::AngleModel {

@@ -14,9 +14,11 @@
 //! work, or which process runs it (the Python front end splits trials over Dask workers and
 //! gets the same numbers bit for bit).
 
+use crate::options;
 use rayon::prelude::*;
 use starcal_core::calib::{self, CalibOptions};
 use starcal_core::catalog::Catalog;
+use starcal_core::error::num_text;
 use starcal_core::sim::{simulate_frame, Rng, SimOptions};
 use starcal_core::{math, Camera, Error, Model, Param, Quaternion, ARCSEC_PER_RAD};
 use std::fmt::Write as _;
@@ -229,9 +231,26 @@ pub fn parse_models(items: &[String]) -> Result<Vec<Model>, Error> {
         .collect()
 }
 
-/// The cells of a grid, in the order noise, stars, temperature range, model (last fastest).
-pub fn cells(noise: &[f64], stars: &[usize], temps: &[(f64, f64)], models: &[Model]) -> Vec<Cell> {
-    let mut out = Vec::new();
+/// The cells of a grid, in the order noise, stars, temperature range, model (last fastest);
+/// more cells than [`MAX_TRIALS`] (one trial each) are refused before they are built.
+pub fn cells(
+    noise: &[f64],
+    stars: &[usize],
+    temps: &[(f64, f64)],
+    models: &[Model],
+) -> Result<Vec<Cell>, Error> {
+    let n = noise
+        .len()
+        .saturating_mul(stars.len())
+        .saturating_mul(temps.len())
+        .saturating_mul(models.len());
+    if n > MAX_TRIALS {
+        return Err(options::arg_err(
+            "--noise-px, --stars, --temps, --models",
+            format!("{n} cells: at most {MAX_TRIALS} in all (a trial each)"),
+        ));
+    }
+    let mut out = Vec::with_capacity(n);
     for &n in noise {
         for &k in stars {
             for &(lo, hi) in temps {
@@ -247,7 +266,7 @@ pub fn cells(noise: &[f64], stars: &[usize], temps: &[(f64, f64)], models: &[Mod
             }
         }
     }
-    out
+    Ok(out)
 }
 
 /// Most trials of a campaign, over all cells (about 144 s of work on two cores).
@@ -259,6 +278,67 @@ pub const MAX_FRAMES_PER_TRIAL: usize = 1000;
 /// Most stars per frame of a cell.
 pub const MAX_STARS_PER_FRAME: usize = 10_000;
 
+/// Checks a campaign before it runs (the one check of `starcal montecarlo`'s options, of
+/// Python's `montecarlo` and of [`run`]): each cell's noise ([`options::sim_noise`]), stars
+/// (3 to [`MAX_STARS_PER_FRAME`]) and temperature range (`lo <= hi`), at least one cell,
+/// 1 to [`MAX_FRAMES_PER_TRIAL`] frames, 1 to [`MAX_TRIALS`] trials in all, the thermal
+/// coefficient within +-1e4 ppm/C and the threads ([`options::threads`]).
+pub fn check(grid: &[Cell], s: &Settings, threads: usize) -> Result<(), Error> {
+    for c in grid {
+        options::sim_noise(c.noise_px)?;
+    }
+    for c in grid {
+        options::count(
+            "--stars",
+            c.stars,
+            3,
+            MAX_STARS_PER_FRAME,
+            "stars per frame",
+        )?;
+    }
+    if let Some(c) = grid.iter().find(|c| !(c.t_min_c <= c.t_max_c)) {
+        return Err(options::arg_err(
+            "--temps",
+            format!(
+                "{}:{}: a range lo:hi needs lo <= hi",
+                num_text(c.t_min_c),
+                num_text(c.t_max_c)
+            ),
+        ));
+    }
+    options::count(
+        "--frames",
+        s.frames,
+        1,
+        MAX_FRAMES_PER_TRIAL,
+        "frames per trial",
+    )?;
+    if grid.is_empty() {
+        return Err(options::arg_err(
+            "--noise-px, --stars, --temps, --models",
+            String::from("a campaign needs at least one value of each"),
+        ));
+    }
+    if s.trials == 0 || grid.len().saturating_mul(s.trials) > MAX_TRIALS {
+        return Err(options::arg_err(
+            "--trials",
+            format!(
+                "{} cells x {} trials: at least 1 and at most {MAX_TRIALS} trials in all",
+                grid.len(),
+                s.trials,
+            ),
+        ));
+    }
+    options::number(
+        "--thermal-ppm-per-c",
+        s.thermal_ppm_per_c,
+        -1e4,
+        1e4,
+        " ppm/C",
+    )?;
+    options::threads(threads)
+}
+
 /// Runs trials `range` (default: all) of every cell on `threads` threads (0: all cores), with a
 /// progress bar on stderr when `progress`.
 pub fn run(
@@ -269,40 +349,7 @@ pub fn run(
     progress: bool,
 ) -> Result<Vec<Trial>, Error> {
     // bounded before anything is allocated: the trials' rows and their time
-    if s.frames > MAX_FRAMES_PER_TRIAL {
-        return Err(Error::InvalidParameter {
-            name: "frames",
-            reason: "at most 1000 frames per trial",
-        });
-    }
-    if grid.len().saturating_mul(s.trials) > MAX_TRIALS {
-        return Err(Error::InvalidParameter {
-            name: "trials",
-            reason: "at most 1000000 trials in all (cells x trials per cell)",
-        });
-    }
-    if grid.iter().any(|c| c.stars > MAX_STARS_PER_FRAME) {
-        return Err(Error::InvalidParameter {
-            name: "stars",
-            reason: "at most 10000 stars per frame",
-        });
-    }
-    if s.frames == 0 || grid.is_empty() {
-        return Err(Error::InvalidParameter {
-            name: "frames",
-            reason: "a campaign needs at least one frame and one cell",
-        });
-    }
-    for c in grid {
-        if !(c.noise_px >= 0.0 && c.noise_px.is_finite() && c.stars >= 3 && c.t_max_c >= c.t_min_c)
-        {
-            return Err(Error::InvalidParameter {
-                name: "grid",
-                reason:
-                    "noise must be >= 0, stars >= 3 and each temperature range lo:hi with lo <= hi",
-            });
-        }
-    }
+    check(grid, s, threads)?;
     let cat = Catalog::bundled()?.brighter_than(6.5);
     let (a, b) = range.unwrap_or((0, s.trials));
     let work: Vec<(usize, usize)> = (0..grid.len())
@@ -539,7 +586,7 @@ mod tests {
     fn parquet_holds_the_csv_rows_as_typed_columns() {
         use parquet::file::reader::{FileReader, SerializedFileReader};
         use parquet::record::Field;
-        let grid = cells(&[0.05, 0.2], &[10], &[(0.0, 0.0)], &[Model::Radial3]);
+        let grid = cells(&[0.05, 0.2], &[10], &[(0.0, 0.0)], &[Model::Radial3]).unwrap();
         let s = Settings {
             frames: 1,
             trials: 3,
@@ -578,13 +625,25 @@ mod tests {
     }
 
     #[test]
+    fn a_grid_beyond_the_trials_in_all_is_refused_before_it_is_built() {
+        let noise = vec![0.1; 1000];
+        let stars = vec![10; 1000];
+        let e = cells(&noise, &stars, &[(0.0, 0.0), (1.0, 2.0)], &[Model::Radial3]).unwrap_err();
+        assert!(
+            e.to_string().contains("2000000 cells: at most 1000000"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn trials_do_not_depend_on_threads_or_splitting() {
         let grid = cells(
             &[0.05],
             &[12],
             &[(0.0, 0.0), (-50.0, 0.0)],
             &[Model::Radial3],
-        );
+        )
+        .unwrap();
         let s = Settings {
             frames: 2,
             trials: 6,

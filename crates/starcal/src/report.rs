@@ -8,7 +8,7 @@ use serde_json::Value;
 use starcal_core::diagnose::{Dataset, Diagnosis};
 use starcal_core::{Error, Vec2};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 const BLUE: RGBColor = RGBColor(31, 119, 180);
 const RED: RGBColor = RGBColor(214, 39, 40);
@@ -245,24 +245,35 @@ fn esc(s: &str) -> String {
         .replace('>', "&gt;")
 }
 
+/// A folder claimed for a report ([`claim_report_dir`]): the only way to [`write_report`].
+#[derive(Debug, Clone)]
+pub struct ReportDir(PathBuf);
+
+impl ReportDir {
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
 /// Claims `dir` for a report of the diagnosis of `inputs` before the diagnosis runs
-/// ([`crate::files::claim_folder`] with the option `--report`).
-pub fn claim_report_dir(dir: &Path, inputs: &[&Path], force: bool) -> Result<(), Error> {
-    crate::files::claim_folder(dir, "--report", inputs, force)
+/// ([`crate::files::claim_folder`] with the option `--report`: a new folder or one starcal
+/// wrote; a folder of the user's only with `force`; never the folder of an input).
+pub fn claim_report_dir(dir: &Path, inputs: &[&Path], force: bool) -> Result<ReportDir, Error> {
+    crate::files::claim_folder(dir, "--report", inputs, force)?;
+    Ok(ReportDir(dir.to_path_buf()))
 }
 
 /// Writes the HTML report (`DIR/index.html` and its figures) of the diagnosis of `obs` into
-/// `dir`, claimed as an output folder ([`crate::files::claim_folder`]: a new folder or one
-/// starcal wrote; a folder of the user's only with `force`; never the folder of an input).
+/// the folder claimed for it.
 pub fn write_report(
-    dir: &Path,
+    dir: &ReportDir,
     d: &Diagnosis,
     data: &Dataset,
     v: &Value,
     obs: &Path,
-    force: bool,
 ) -> Result<(), Error> {
-    claim_report_dir(dir, &[obs], force)?;
+    let dir = dir.path();
     quiver(&dir.join("quiver.png"), d, data)?;
     // radial profile
     let c = Vec2::new(

@@ -60,6 +60,55 @@ pub fn lens_pixel(tl: &starcal_core::optics::ThermalLens, w: &Vec3) -> Result<Op
     Ok((px.x >= 0.0 && px.y >= 0.0 && px.x < DETECTOR_PX && px.y < DETECTOR_PX).then_some(px))
 }
 
+/// The GEO scenario's options on a command line (`starcal scenario geo`, `starcal-repro geo`),
+/// flattened into each command's arguments.
+#[cfg(feature = "clap")]
+#[derive(Debug, Clone, clap::Args)]
+pub struct GeoScenarioArgs {
+    /// Lens prescription (default: seed 000's lens, data/lens/sxg_double_gauss_45.toml,
+    /// built into the binary).
+    #[arg(long)]
+    pub lens: Option<std::path::PathBuf>,
+    /// Target stars per frame (paper: 3).
+    #[arg(long, allow_negative_numbers = true, default_value_t = 3)]
+    pub stars: usize,
+    /// Centroid noise, pixels.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.02)]
+    pub noise_px: f64,
+    /// Keep every n-th frame (1: a frame every 0.5 s, 2881 frames).
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
+    pub stride: usize,
+}
+
+#[cfg(feature = "clap")]
+impl GeoScenarioArgs {
+    /// Checks the options ([`crate::options::geo`]).
+    pub fn check(&self) -> Result<(), Error> {
+        crate::options::geo(self.stars, self.noise_px, self.stride)
+    }
+
+    /// The lens (`--lens`, or the bundled one).
+    pub fn lens(&self) -> Result<Lens, Error> {
+        crate::files::load_lens_arg(self.lens.as_deref())
+    }
+
+    /// The files the scenario reads (the lens, if given).
+    pub fn inputs(&self) -> Vec<&std::path::Path> {
+        self.lens.iter().map(std::path::PathBuf::as_path).collect()
+    }
+
+    /// The scenario's settings with these options and the `seed` of the noise.
+    pub fn options(&self, seed: u64) -> GeoOptions {
+        GeoOptions {
+            stars: self.stars,
+            noise_px: self.noise_px,
+            stride: self.stride,
+            seed,
+            ..GeoOptions::default()
+        }
+    }
+}
+
 /// Settings of the GEO scenario of seed 000 sec. 5.
 #[derive(Debug, Clone, Copy)]
 pub struct GeoOptions {

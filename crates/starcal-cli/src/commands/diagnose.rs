@@ -70,9 +70,12 @@ impl DiagnoseArgs {
     /// Runs the command.
     pub fn run(self) -> Result<(), Error> {
         let (obs, camera) = (self.obs.as_path(), self.camera.as_path());
-        if let Some(dir) = &self.report {
-            starcal::report::claim_report_dir(dir, &[obs, camera], self.force)?;
-        }
+        // the report's folder claimed before the diagnosis's minutes, not after
+        let report = self
+            .report
+            .as_deref()
+            .map(|dir| starcal::report::claim_report_dir(dir, &[obs, camera], self.force))
+            .transpose()?;
         if let Some(out) = &self.write_camera {
             check_output(out, &[obs, camera])?;
         }
@@ -94,15 +97,15 @@ impl DiagnoseArgs {
             write_file(out, &text)?;
         }
         let v = diagnosis_json(&d, &opts);
-        if let Some(dir) = &self.report {
-            starcal::report::write_report(dir, &d, &data, &v, obs, self.force)?;
+        if let Some(dir) = &report {
+            starcal::report::write_report(dir, &d, &data, &v, obs)?;
         }
         if self.json {
             outln!("{v}");
         } else {
             out!("{}", diagnosis_text(&d));
-            if let Some(dir) = &self.report {
-                outln!("report: {}", dir.join("index.html").display());
+            if let Some(dir) = &report {
+                outln!("report: {}", dir.path().join("index.html").display());
             }
         }
         Ok(())

@@ -3,7 +3,6 @@
 
 use clap::Args;
 use starcal::montecarlo;
-use starcal::options::{arg_err, count, number, sim_noise, threads};
 use starcal_core::Error;
 use std::path::PathBuf;
 
@@ -60,74 +59,30 @@ pub struct MontecarloArgs {
 impl MontecarloArgs {
     /// Checks the options that need no file.
     pub fn check(&self) -> Result<(), Error> {
-        for n in &self.noise_px {
-            sim_noise(*n)?;
-        }
-        for s in &self.stars {
-            count(
-                "--stars",
-                *s,
-                3,
-                montecarlo::MAX_STARS_PER_FRAME,
-                "stars per frame",
-            )?;
-        }
-        montecarlo::parse_temps(&self.temps)?;
-        montecarlo::parse_models(&self.models)?;
-        count(
-            "--frames",
-            self.frames,
-            1,
-            montecarlo::MAX_FRAMES_PER_TRIAL,
-            "frames per trial",
-        )?;
-        let cells = self
-            .noise_px
-            .len()
-            .saturating_mul(self.stars.len())
-            .saturating_mul(self.temps.len())
-            .saturating_mul(self.models.len());
-        if cells == 0 {
-            return Err(arg_err(
-                "--noise-px, --stars, --temps, --models",
-                String::from("a campaign needs at least one value of each"),
-            ));
-        }
-        let all = cells.saturating_mul(self.trials);
-        if self.trials == 0 || all > montecarlo::MAX_TRIALS {
-            return Err(arg_err(
-                "--trials",
-                format!(
-                    "{cells} cells x {} trials: at least 1 and at most {} trials in all",
-                    self.trials,
-                    montecarlo::MAX_TRIALS
-                ),
-            ));
-        }
-        number(
-            "--thermal-ppm-per-c",
-            self.thermal_ppm_per_c,
-            -1e4,
-            1e4,
-            " ppm/C",
-        )?;
-        threads(self.threads)
+        let (grid, s) = self.campaign()?;
+        montecarlo::check(&grid, &s, self.threads)
     }
 
-    /// Runs the command.
-    pub fn run(self) -> Result<(), Error> {
+    /// The campaign's cells and settings.
+    fn campaign(&self) -> Result<(Vec<montecarlo::Cell>, montecarlo::Settings), Error> {
         let grid = montecarlo::cells(
             &self.noise_px,
             &self.stars,
             &montecarlo::parse_temps(&self.temps)?,
             &montecarlo::parse_models(&self.models)?,
-        );
+        )?;
         let s = montecarlo::Settings {
             frames: self.frames,
             trials: self.trials,
             seed: self.seed,
             thermal_ppm_per_c: self.thermal_ppm_per_c,
         };
+        Ok((grid, s))
+    }
+
+    /// Runs the command.
+    pub fn run(self) -> Result<(), Error> {
+        let (grid, s) = self.campaign()?;
         let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
         let t0 = std::time::Instant::now();
         let res = montecarlo::run(&grid, &s, None, self.threads, progress)?;
