@@ -7,16 +7,13 @@
     reason = "a test fails by panicking"
 )]
 
+/// The binary under test (for the harness).
+const BIN: &str = env!("CARGO_BIN_EXE_starcal");
+
+#[path = "../../../tests/support/harness.rs"]
+mod harness;
+use harness::{bin, expect_error, root, run};
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_starcal"))
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 fn tmp(name: &str, content: &[u8]) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
@@ -27,15 +24,6 @@ fn tmp(name: &str, content: &[u8]) -> PathBuf {
 }
 
 const CAMERA: &str = "width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\n";
-
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = bin().args(args).output().unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
 
 /// `starcal simulate --camera truth --out out --frames F --stars S --seed SEED`, which must succeed.
 fn simulate(truth: &Path, out: &Path, frames: usize, stars: usize, seed: u64) {
@@ -54,17 +42,6 @@ fn simulate(truth: &Path, out: &Path, frames: usize, stars: usize, seed: u64) {
         &seed,
     ]);
     assert_eq!(code, 0, "{err}");
-}
-
-/// Asserts a clean error: exit 2, no panic, stderr mentions every needle.
-fn expect_error(args: &[&str], needles: &[&str]) {
-    let (code, _, err) = run(args);
-    assert_eq!(code, 2, "args {args:?}: stderr {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    for n in needles {
-        assert!(err.contains(n), "expected '{n}' in: {err}");
-    }
-    assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
 }
 
 #[test]

@@ -8,36 +8,13 @@
     reason = "a test fails by panicking"
 )]
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+/// The binary under test (for the harness).
+const BIN: &str = env!("CARGO_BIN_EXE_starcal-repro");
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_starcal-repro"))
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = bin().args(args).output().unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-/// Asserts a clean error: exit 2, no panic, stderr mentions every needle.
-fn expect_error(args: &[&str], needles: &[&str]) {
-    let (code, _, err) = run(args);
-    assert_eq!(code, 2, "args {args:?}: stderr {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    for n in needles {
-        assert!(err.contains(n), "expected '{n}' in: {err}");
-    }
-    assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
-}
+#[path = "../../../tests/support/harness.rs"]
+mod harness;
+use harness::{bin, expect_error, root, run};
+use std::path::Path;
 
 #[test]
 fn fig2_writes_csv_and_png() {
