@@ -1,10 +1,14 @@
 //! Lens prescriptions (TOML): the surfaces, glasses and reference temperature of a lens, and
 //! the lens built from them with the bundled glass catalog.
 
-use super::{input_err, key_line, read_text_file};
+use super::spanned::{line_of, parse, Number};
+use super::{input_err, read_text_file};
+use crate::error::short;
 use crate::Error;
-use std::string::{String, ToString};
+use serde::Deserialize;
+use std::string::String;
 use std::vec::Vec;
+use toml::Spanned;
 
 /// Reads a lens prescription (TOML, see [`parse_prescription`]).
 pub fn read_prescription(path: &std::path::Path) -> Result<crate::optics::Prescription, Error> {
@@ -31,145 +35,141 @@ pub fn read_prescription(path: &std::path::Path) -> Result<crate::optics::Prescr
 /// ```
 pub fn parse_prescription(text: &str, name: &str) -> Result<crate::optics::Prescription, Error> {
     use crate::optics::{lens::ALUMINIUM_CTE, Medium, Prescription, SurfaceSpec};
-    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-        let line = e.span().map_or(0, |s| {
-            text[..s.start.min(text.len())].matches('\n').count() + 1
-        });
-        input_err(name, line, "", e.message().to_string())
-    })?;
-    let num = |t: &toml::Table, key: &str, line: usize| -> Result<Option<f64>, Error> {
-        match t.get(key) {
+    let raw: RawPrescription = parse(text, name)?;
+    let at = |v: &Spanned<Number>| line_of(text, v);
+    // a number that must not be NaN (inf is a plane's radius)
+    let num = |v: &Option<Spanned<Number>>, key: &str| -> Result<Option<f64>, Error> {
+        match v {
+            Some(x) if x.get_ref().0.is_nan() => {
+                Err(input_err(name, at(x), key, "must be a number, not nan"))
+            }
+            Some(x) => Ok(Some(x.get_ref().0)),
             None => Ok(None),
-            Some(toml::Value::Float(f)) if !f.is_nan() => Ok(Some(*f)),
-            Some(toml::Value::Integer(i)) => Ok(Some(*i as f64)),
-            Some(other) => Err(input_err(
+        }
+    };
+    let wavelength_um = num(&raw.wavelength_um, "wavelength_um")?
+        .ok_or_else(|| input_err(name, 0, "wavelength_um", "required key is missing"))?;
+    let t_ref_c = num(&raw.t_ref_c, "t_ref_c")?.unwrap_or(20.0);
+    let medium = match raw
+        .medium
+        .as_ref()
+        .map(|m| (m.get_ref().as_str(), line_of(text, m)))
+    {
+        None | Some(("vacuum", _)) => Medium::Vacuum,
+        Some(("air", _)) => Medium::Air {
+            p_rel: num(&raw.pressure_atm, "pressure_atm")?.unwrap_or(1.0),
+        },
+        Some((other, line)) => {
+            return Err(input_err(
                 name,
                 line,
-                key,
-                format!("expected a number, found {}", other.type_str()),
-            )),
-        }
-    };
-    let string = |key: &str| -> Result<Option<String>, Error> {
-        match table.get(key) {
-            None => Ok(None),
-            Some(toml::Value::String(s)) => Ok(Some(s.clone())),
-            Some(other) => Err(input_err(
-                name,
-                key_line(text, key),
-                key,
-                format!("expected a string, found {}", other.type_str()),
-            )),
-        }
-    };
-    let wavelength_um = num(&table, "wavelength_um", key_line(text, "wavelength_um"))?
-        .ok_or_else(|| input_err(name, 0, "wavelength_um", "required key is missing"))?;
-    let t_ref_c = num(&table, "t_ref_c", key_line(text, "t_ref_c"))?.unwrap_or(20.0);
-    let medium = match string("medium")?.as_deref() {
-        None | Some("vacuum") => Medium::Vacuum,
-        Some("air") => Medium::Air {
-            p_rel: num(&table, "pressure_atm", key_line(text, "pressure_atm"))?.unwrap_or(1.0),
-        },
-        Some(other) => {
-            return Err(input_err(
-                name,
-                key_line(text, "medium"),
                 "medium",
-                format!("unknown medium '{other}' (vacuum or air)"),
+                format!("unknown medium '{}' (vacuum or air)", short(other)),
             ))
         }
     };
-    let housing_cte_per_k = match (num(&table, "housing_cte_per_k", key_line(text, "housing_cte_per_k"))?, string("housing")?.as_deref()) {
+    let housing = raw
+        .housing
+        .as_ref()
+        .map(|h| (h.get_ref().as_str(), line_of(text, h)));
+    let housing_cte_per_k = match (num(&raw.housing_cte_per_k, "housing_cte_per_k")?, housing) {
         (Some(c), _) => c,
-        (None, None | Some("aluminium" | "aluminum")) => ALUMINIUM_CTE,
-        (None, Some("titanium")) => 8.6e-6,
-        (None, Some("invar")) => 1.2e-6,
-        (None, Some(other)) => {
+        (None, None | Some(("aluminium" | "aluminum", _))) => ALUMINIUM_CTE,
+        (None, Some(("titanium", _))) => 8.6e-6,
+        (None, Some(("invar", _))) => 1.2e-6,
+        (None, Some((other, line))) => {
             return Err(input_err(
                 name,
-                key_line(text, "housing"),
+                line,
                 "housing",
-                format!("unknown housing material '{other}' (aluminium, titanium, invar, or give housing_cte_per_k)"),
+                format!(
+                    "unknown housing material '{}' (aluminium, titanium, invar, or give housing_cte_per_k)",
+                    short(other)
+                ),
             ))
         }
     };
-    let refocus = match table.get("refocus") {
-        None => false,
-        Some(toml::Value::Boolean(b)) => *b,
-        Some(_) => {
-            return Err(input_err(
-                name,
-                key_line(text, "refocus"),
-                "refocus",
-                "expected true or false",
-            ))
-        }
-    };
-    let Some(toml::Value::Array(surfs)) = table.get("surface") else {
+    let Some(surfs) = raw.surface.filter(|s| !s.is_empty()) else {
         return Err(input_err(name, 0, "surface", "no [[surface]] tables"));
     };
-    // line of the k-th [[surface]] header, for messages
-    let surface_lines: Vec<usize> = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| l.trim_start().starts_with("[[surface]]"))
-        .map(|(i, _)| i + 1)
-        .collect();
     let mut surfaces = Vec::with_capacity(surfs.len());
-    for (k, v) in surfs.iter().enumerate() {
-        let line = surface_lines.get(k).copied().unwrap_or(0);
-        let toml::Value::Table(t) = v else {
-            return Err(input_err(name, line, "surface", "expected a table"));
+    for sp in &surfs {
+        let line = line_of(text, sp);
+        let t = sp.get_ref();
+        let required = |v: &Option<Spanned<Number>>, key: &str| -> Result<f64, Error> {
+            num(v, key)?.ok_or_else(|| input_err(name, line, key, "required key is missing"))
         };
-        let radius_mm = num(t, "radius_mm", line)?
-            .ok_or_else(|| input_err(name, line, "radius_mm", "required key is missing"))?;
-        let thickness_mm = num(t, "thickness_mm", line)?
-            .ok_or_else(|| input_err(name, line, "thickness_mm", "required key is missing"))?;
+        let radius_mm = required(&t.radius_mm, "radius_mm")?;
+        let thickness_mm = required(&t.thickness_mm, "thickness_mm")?;
         if !thickness_mm.is_finite() || thickness_mm < 0.0 {
             return Err(input_err(
                 name,
-                line,
+                t.thickness_mm.as_ref().map_or(line, at),
                 "thickness_mm",
                 "must be finite and non-negative",
             ));
         }
-        let glass = match t.get("glass") {
-            None => None,
-            Some(toml::Value::String(g)) if g.eq_ignore_ascii_case("air") || g.is_empty() => None,
-            Some(toml::Value::String(g)) => Some(g.clone()),
-            Some(_) => return Err(input_err(name, line, "glass", "expected a glass name")),
-        };
-        let stop = matches!(t.get("stop"), Some(toml::Value::Boolean(true)));
+        let glass = t
+            .glass
+            .clone()
+            .filter(|g| !(g.eq_ignore_ascii_case("air") || g.is_empty()));
         surfaces.push(SurfaceSpec {
             radius_mm,
             thickness_mm,
             glass,
-            stop,
+            stop: t.stop.unwrap_or(false),
         });
     }
     Ok(Prescription {
-        name: string("name")?.unwrap_or_default(),
-        source: string("source")?.unwrap_or_default(),
+        name: raw.name.unwrap_or_default(),
+        source: raw.source.unwrap_or_default(),
         wavelength_um,
         t_ref_c,
         medium,
         housing_cte_per_k,
-        scale_to_efl_mm: num(&table, "scale_to_efl_mm", key_line(text, "scale_to_efl_mm"))?,
-        refocus,
-        focal_mm: match num(&table, "focal_mm", key_line(text, "focal_mm"))? {
-            Some(f) if !(f > 0.0) => {
+        scale_to_efl_mm: num(&raw.scale_to_efl_mm, "scale_to_efl_mm")?,
+        refocus: raw.refocus.unwrap_or(false),
+        focal_mm: match (num(&raw.focal_mm, "focal_mm")?, &raw.focal_mm) {
+            (Some(f), Some(v)) if !(f > 0.0) => {
                 return Err(input_err(
                     name,
-                    key_line(text, "focal_mm"),
+                    at(v),
                     "focal_mm",
                     format!("must be positive, found {f}"),
                 ))
             }
-            f => f,
+            (f, _) => f,
         },
-        f_number: num(&table, "f_number", key_line(text, "f_number"))?,
+        f_number: num(&raw.f_number, "f_number")?,
         surfaces,
     })
+}
+
+/// A prescription as written (see [`parse_prescription`]); other keys are ignored.
+#[derive(Deserialize)]
+struct RawPrescription {
+    name: Option<String>,
+    source: Option<String>,
+    wavelength_um: Option<Spanned<Number>>,
+    t_ref_c: Option<Spanned<Number>>,
+    medium: Option<Spanned<String>>,
+    pressure_atm: Option<Spanned<Number>>,
+    housing: Option<Spanned<String>>,
+    housing_cte_per_k: Option<Spanned<Number>>,
+    scale_to_efl_mm: Option<Spanned<Number>>,
+    refocus: Option<bool>,
+    focal_mm: Option<Spanned<Number>>,
+    f_number: Option<Spanned<Number>>,
+    surface: Option<Vec<Spanned<RawSurface>>>,
+}
+
+/// One `[[surface]]` as written.
+#[derive(Deserialize)]
+struct RawSurface {
+    radius_mm: Option<Spanned<Number>>,
+    thickness_mm: Option<Spanned<Number>>,
+    glass: Option<String>,
+    stop: Option<bool>,
 }
 
 /// Reads a prescription and builds the lens with the bundled glass catalog; a glass that is not

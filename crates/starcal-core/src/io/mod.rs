@@ -13,6 +13,7 @@ pub mod camera;
 pub mod csv;
 pub mod lens;
 pub mod obs;
+mod spanned;
 
 pub use camera::{
     camera_to_toml, effects_to_toml, parse_camera, parse_effects_toml, read_camera, same_camera,
