@@ -13,11 +13,14 @@
 //! table of reference values with a sub-table per effect (see `parse_effects`); in them an unknown
 //! effect or parameter is an error, not a warning.
 
-use super::{input_err, key_line, param_from_name, read_text_file};
+use super::spanned::{line_of, parse, Number};
+use super::{input_err, param_from_name, read_text_file};
 use crate::error::short;
 use crate::{Camera, Error, Model, Param};
+use serde::Deserialize;
 use std::string::{String, ToString};
 use std::vec::Vec;
+use toml::Spanned;
 
 /// A parsed camera file.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,62 +49,141 @@ pub fn read_camera(path: &std::path::Path) -> Result<CameraFile, Error> {
     parse_camera(&read_text_file(path)?, &path.display().to_string())
 }
 
-/// Parses CAMERA.toml content; `name` is used in error messages.
-pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
-    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-        let line = e.span().map_or(0, |s| {
-            text[..s.start.min(text.len())].matches('\n').count() + 1
-        });
-        input_err(name, line, "", e.message().to_string())
-    })?;
-    let get = |key: &str, required: bool| -> Result<Option<f64>, Error> {
-        match table.get(key) {
-            None if required => Err(input_err(name, 0, key, "required key is missing")),
-            None => Ok(None),
-            Some(v) => {
-                let x = match v {
-                    toml::Value::Float(f) => *f,
-                    toml::Value::Integer(i) => *i as f64,
-                    other => {
-                        return Err(input_err(
-                            name,
-                            key_line(text, key),
-                            key,
-                            format!("expected a number, found {}", other.type_str()),
-                        ))
-                    }
-                };
-                if !x.is_finite() {
-                    return Err(input_err(name, key_line(text, key), key, "must be finite"));
-                }
-                Ok(Some(x))
-            }
+/// A camera file as written: every key starcal reads, each value with its place in the text
+/// (the others are listed as unknown keys; `[effects]` is read by [`parse_effects`]).
+#[derive(Deserialize)]
+struct RawCamera {
+    width: Option<Spanned<Number>>,
+    height: Option<Spanned<Number>>,
+    f_px: Option<Spanned<Number>>,
+    focal_mm: Option<Spanned<Number>>,
+    pixel_pitch_um: Option<Spanned<Number>>,
+    x0_px: Option<Spanned<Number>>,
+    y0_px: Option<Spanned<Number>>,
+    fy_px: Option<Spanned<Number>>,
+    model: Option<Spanned<String>>,
+    noise_px: Option<Spanned<Number>>,
+    t_ref_c: Option<Spanned<Number>>,
+    k1: Option<Spanned<Number>>,
+    k2: Option<Spanned<Number>>,
+    k3: Option<Spanned<Number>>,
+    p1: Option<Spanned<Number>>,
+    p2: Option<Spanned<Number>>,
+    s1: Option<Spanned<Number>>,
+    s2: Option<Spanned<Number>>,
+    a1: Option<Spanned<Number>>,
+    a2: Option<Spanned<Number>>,
+    a3: Option<Spanned<Number>>,
+    a4: Option<Spanned<Number>>,
+    a5: Option<Spanned<Number>>,
+    a6: Option<Spanned<Number>>,
+    a7: Option<Spanned<Number>>,
+    free: Option<Spanned<Vec<Spanned<String>>>>,
+    site_lat_deg: Option<Spanned<Number>>,
+    site_lon_deg: Option<Spanned<Number>>,
+    effects: Option<toml::Table>,
+}
+
+impl RawCamera {
+    /// The value of distortion coefficient `p` (`k1` .. `a7`), if written.
+    fn coefficient(&self, p: Param) -> Option<&Spanned<Number>> {
+        match p {
+            Param::K1 => self.k1.as_ref(),
+            Param::K2 => self.k2.as_ref(),
+            Param::K3 => self.k3.as_ref(),
+            Param::P1 => self.p1.as_ref(),
+            Param::P2 => self.p2.as_ref(),
+            Param::S1 => self.s1.as_ref(),
+            Param::S2 => self.s2.as_ref(),
+            Param::A1 => self.a1.as_ref(),
+            Param::A2 => self.a2.as_ref(),
+            Param::A3 => self.a3.as_ref(),
+            Param::A4 => self.a4.as_ref(),
+            Param::A5 => self.a5.as_ref(),
+            Param::A6 => self.a6.as_ref(),
+            Param::A7 => self.a7.as_ref(),
+            _ => None,
         }
-    };
-    let positive = |key: &str, v: Option<f64>| -> Result<Option<f64>, Error> {
-        match v {
+    }
+}
+
+/// The keys of a camera file starcal reads ([`RawCamera`], `[effects]`, and the descriptive
+/// `name` and `description`).
+const KNOWN_KEYS: [&str; 31] = [
+    "effects",
+    "free",
+    "site_lat_deg",
+    "site_lon_deg",
+    "a1",
+    "a2",
+    "a3",
+    "a4",
+    "a5",
+    "a6",
+    "a7",
+    "width",
+    "height",
+    "f_px",
+    "x0_px",
+    "y0_px",
+    "fy_px",
+    "model",
+    "pixel_pitch_um",
+    "noise_px",
+    "t_ref_c",
+    "k1",
+    "k2",
+    "k3",
+    "p1",
+    "p2",
+    "s1",
+    "s2",
+    "name",
+    "description",
+    "focal_mm",
+];
+
+/// Parses CAMERA.toml content; `name` is used in error messages (each on the line of the value
+/// it is about).
+pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
+    let table: toml::Table = parse(text, name)?;
+    let raw: RawCamera = parse(text, name)?;
+    let get =
+        |v: Option<&Spanned<Number>>, key: &str, required: bool| -> Result<Option<f64>, Error> {
+            match v {
+                None if required => Err(input_err(name, 0, key, "required key is missing")),
+                None => Ok(None),
+                Some(x) if !x.get_ref().0.is_finite() => {
+                    Err(input_err(name, line_of(text, x), key, "must be finite"))
+                }
+                Some(x) => Ok(Some(x.get_ref().0)),
+            }
+        };
+    let line = |v: Option<&Spanned<Number>>| v.map_or(0, |x| line_of(text, x));
+    let positive = |v: Option<&Spanned<Number>>, key: &str| -> Result<Option<f64>, Error> {
+        match get(v, key, false)? {
             Some(x) if !(x > 0.0) => Err(input_err(
                 name,
-                key_line(text, key),
+                line(v),
                 key,
                 format!("must be positive, found {x}"),
             )),
-            _ => Ok(v),
+            x => Ok(x),
         }
     };
-    let width = positive("width", get("width", true)?)?.unwrap_or(1.0);
-    let height = positive("height", get("height", true)?)?.unwrap_or(1.0);
+    let required = |v: Option<&Spanned<Number>>, key: &str| -> Result<f64, Error> {
+        get(v, key, true)?;
+        Ok(positive(v, key)?.unwrap_or(1.0))
+    };
+    let width = required(raw.width.as_ref(), "width")?;
+    let height = required(raw.height.as_ref(), "height")?;
     // f_px, or focal_mm with pixel_pitch_um (the angle model's camera files give those)
-    let f = match (
-        get("f_px", false)?,
-        get("focal_mm", false)?,
-        get("pixel_pitch_um", false)?,
-    ) {
-        (Some(f), _, _) => positive("f_px", Some(f))?.unwrap_or(1.0),
+    let (f, f_key) = match (&raw.f_px, &raw.focal_mm, &raw.pixel_pitch_um) {
+        (Some(v), _, _) => (required(Some(v), "f_px")?, v),
         (None, Some(fmm), Some(pitch)) => {
-            positive("focal_mm", Some(fmm))?;
-            positive("pixel_pitch_um", Some(pitch))?;
-            fmm * 1000.0 / pitch
+            let fmm_v = required(Some(fmm), "focal_mm")?;
+            let pitch_v = required(Some(pitch), "pixel_pitch_um")?;
+            (fmm_v * 1000.0 / pitch_v, fmm)
         }
         _ => {
             return Err(input_err(
@@ -114,62 +196,57 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
     };
     // sizes no detector has (a unit error, a typo) are errors here, not a misleading scale
     // mismatch blamed on the observations
-    let plausible = |key: &str, v: f64, lo: f64, hi: f64| -> Result<(), Error> {
-        if (lo..=hi).contains(&v) {
-            Ok(())
-        } else {
-            Err(input_err(
-                name,
-                key_line(text, key),
-                key,
-                format!(
-                    "{} is outside the plausible {lo:e}..{hi:e} px",
-                    crate::error::num_text(v)
-                ),
-            ))
-        }
+    let plausible =
+        |v: Option<&Spanned<Number>>, key: &str, x: f64, lo: f64, hi: f64| -> Result<(), Error> {
+            if (lo..=hi).contains(&x) {
+                Ok(())
+            } else {
+                Err(input_err(
+                    name,
+                    line(v),
+                    key,
+                    format!(
+                        "{} is outside the plausible {lo:e}..{hi:e} px",
+                        crate::error::num_text(x)
+                    ),
+                ))
+            }
+        };
+    plausible(raw.width.as_ref(), "width", width, 1.0, 1e6)?;
+    plausible(raw.height.as_ref(), "height", height, 1.0, 1e6)?;
+    let f_name = if raw.f_px.is_some() {
+        "f_px"
+    } else {
+        "focal_mm"
     };
-    plausible("width", width, 1.0, 1e6)?;
-    plausible("height", height, 1.0, 1e6)?;
+    plausible(Some(f_key), f_name, f, 1.0, 1e8)?;
+    let x0 = get(raw.x0_px.as_ref(), "x0_px", true)?.unwrap_or(0.0);
+    let y0 = get(raw.y0_px.as_ref(), "y0_px", true)?.unwrap_or(0.0);
+    plausible(raw.x0_px.as_ref(), "x0_px", x0, -10.0 * width, 11.0 * width)?;
     plausible(
-        if table.contains_key("f_px") {
-            "f_px"
-        } else {
-            "focal_mm"
-        },
-        f,
-        1.0,
-        1e8,
+        raw.y0_px.as_ref(),
+        "y0_px",
+        y0,
+        -10.0 * height,
+        11.0 * height,
     )?;
-    let x0 = get("x0_px", true)?.unwrap_or(0.0);
-    let y0 = get("y0_px", true)?.unwrap_or(0.0);
-    plausible("x0_px", x0, -10.0 * width, 11.0 * width)?;
-    plausible("y0_px", y0, -10.0 * height, 11.0 * height)?;
-    let model = match table.get("model") {
+    let model = match &raw.model {
         None => Model::Radial3,
-        Some(toml::Value::String(s)) => Model::from_name(s).ok_or_else(|| {
+        Some(m) => Model::from_name(m.get_ref()).ok_or_else(|| {
             input_err(
                 name,
-                key_line(text, "model"),
+                line_of(text, m),
                 "model",
                 format!(
                     "unknown model '{}' (known: pinhole, radial3, brown, angle_thermal)",
-                    short(s)
+                    short(m.get_ref())
                 ),
             )
         })?,
-        Some(other) => {
-            return Err(input_err(
-                name,
-                key_line(text, "model"),
-                "model",
-                format!("expected a string, found {}", other.type_str()),
-            ))
-        }
     };
     let mut camera = Camera::new(width, height, f, x0, y0, model);
-    if let Some(fy) = positive("fy_px", get("fy_px", false)?)? {
-        plausible("fy_px", fy, 1.0, 1e8)?;
+    if let Some(fy) = positive(raw.fy_px.as_ref(), "fy_px")? {
+        plausible(raw.fy_px.as_ref(), "fy_px", fy, 1.0, 1e8)?;
         camera.square_pixels = false;
         camera.set(Param::Fy, fy);
     }
@@ -177,70 +254,62 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
         .into_iter()
         .filter(|p| p.index() >= Param::K1.index())
     {
-        if let Some(v) = get(p.name(), false)? {
+        if let Some(v) = get(raw.coefficient(p), p.name(), false)? {
             camera.set(p, v);
         }
     }
-    let noise_px = positive("noise_px", get("noise_px", false)?)?;
-    for (key, v) in [("noise_px", noise_px), ("t_ref_c", get("t_ref_c", false)?)] {
-        if let Some(what) = v.and_then(|v| crate::ranges::problem(key, v)) {
+    let noise_px = positive(raw.noise_px.as_ref(), "noise_px")?;
+    let t_ref_c = get(raw.t_ref_c.as_ref(), "t_ref_c", false)?;
+    for (key, v, at) in [
+        ("noise_px", noise_px, &raw.noise_px),
+        ("t_ref_c", t_ref_c, &raw.t_ref_c),
+    ] {
+        if let Some((x, what)) = v.and_then(|x| crate::ranges::problem(key, x).map(|w| (x, w))) {
             return Err(input_err(
                 name,
-                key_line(text, key),
+                line(at.as_ref()),
                 key,
-                format!(
-                    "{} is {what}",
-                    crate::error::num_text(v.unwrap_or(f64::NAN))
-                ),
+                format!("{} is {what}", crate::error::num_text(x)),
             ));
         }
     }
-    let pixel_pitch_um = positive("pixel_pitch_um", get("pixel_pitch_um", false)?)?;
-    let t_ref_c = get("t_ref_c", false)?;
+    let pixel_pitch_um = positive(raw.pixel_pitch_um.as_ref(), "pixel_pitch_um")?;
     if let Some(t) = t_ref_c {
         camera.temp_c = t;
     }
-    let free = match table.get("free") {
+    let free = match &raw.free {
         None => None,
-        Some(toml::Value::Array(a)) => {
+        Some(list) => {
             let mut v = Vec::new();
-            for x in a {
-                let p = x.as_str().and_then(param_from_name).ok_or_else(|| {
-                    input_err(
-                        name,
-                        key_line(text, "free"),
-                        "free",
-                        format!("{x} is not a camera parameter name (f_px, x0_px, k1, ...)"),
-                    )
+            for x in list.get_ref() {
+                let err = |m: String| input_err(name, line_of(text, x), "free", m);
+                let p = param_from_name(x.get_ref()).ok_or_else(|| {
+                    err(format!(
+                        "'{}' is not a camera parameter name (f_px, x0_px, k1, ...)",
+                        short(x.get_ref())
+                    ))
                 })?;
                 if !camera.has_param(p) {
-                    return Err(input_err(
-                        name,
-                        key_line(text, "free"),
-                        "free",
-                        format!("the {} model has no parameter {}", model.name(), p.name()),
-                    ));
+                    return Err(err(format!(
+                        "the {} model has no parameter {}",
+                        model.name(),
+                        p.name()
+                    )));
                 }
                 v.push(p);
             }
             Some(v)
         }
-        Some(other) => {
-            return Err(input_err(
-                name,
-                key_line(text, "free"),
-                "free",
-                format!("expected a list of names, found {}", other.type_str()),
-            ))
-        }
     };
-    let site_deg = match (get("site_lat_deg", false)?, get("site_lon_deg", false)?) {
+    let lat = get(raw.site_lat_deg.as_ref(), "site_lat_deg", false)?;
+    let lon = get(raw.site_lon_deg.as_ref(), "site_lon_deg", false)?;
+    let site_deg = match (lat, lon) {
         (None, None) => None,
         (Some(lat), Some(lon)) if (-90.0..=90.0).contains(&lat) => Some((lat, lon)),
         (Some(lat), Some(_)) => {
             return Err(input_err(
                 name,
-                key_line(text, "site_lat_deg"),
+                line(raw.site_lat_deg.as_ref()),
                 "site_lat_deg",
                 format!("{lat} is not a latitude in [-90, 90]"),
             ))
@@ -266,54 +335,14 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
         lat: crate::math::deg2rad(lat),
         lon: crate::math::deg2rad(lon),
     });
-    let effects = match table.get("effects") {
-        None => None,
-        Some(toml::Value::Table(t)) => Some(parse_effects(t, text, name, site)?),
-        Some(other) => {
-            return Err(input_err(
-                name,
-                key_line(text, "effects"),
-                "effects",
-                format!("expected a table ([effects]), found {}", other.type_str()),
-            ))
-        }
-    };
-    const KNOWN: [&str; 31] = [
-        "effects",
-        "free",
-        "site_lat_deg",
-        "site_lon_deg",
-        "a1",
-        "a2",
-        "a3",
-        "a4",
-        "a5",
-        "a6",
-        "a7",
-        "width",
-        "height",
-        "f_px",
-        "x0_px",
-        "y0_px",
-        "fy_px",
-        "model",
-        "pixel_pitch_um",
-        "noise_px",
-        "t_ref_c",
-        "k1",
-        "k2",
-        "k3",
-        "p1",
-        "p2",
-        "s1",
-        "s2",
-        "name",
-        "description",
-        "focal_mm",
-    ];
+    let effects = raw
+        .effects
+        .as_ref()
+        .map(|t| parse_effects(t, text, name, site))
+        .transpose()?;
     let unknown_keys = table
         .keys()
-        .filter(|k| !KNOWN.contains(&k.as_str()))
+        .filter(|k| !KNOWN_KEYS.contains(&k.as_str()))
         .cloned()
         .collect();
     Ok(CameraFile {

@@ -57,19 +57,6 @@ pub fn read_text_file(path: &std::path::Path) -> Result<String, Error> {
     })
 }
 
-/// 1-based line of the first `key =` in a TOML text.
-pub(crate) fn key_line(text: &str, key: &str) -> usize {
-    for (i, l) in text.lines().enumerate() {
-        let t = l.trim_start();
-        if let Some(rest) = t.strip_prefix(key) {
-            if rest.trim_start().starts_with('=') {
-                return i + 1;
-            }
-        }
-    }
-    0
-}
-
 #[cfg(test)]
 mod tests {
     use super::camera::*;
