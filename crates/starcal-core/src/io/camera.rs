@@ -18,6 +18,7 @@ use super::{input_err, param_from_name, read_text_file};
 use crate::error::short;
 use crate::{Camera, Error, Model, Param};
 use serde::Deserialize;
+use std::collections::BTreeMap;
 use std::string::{String, ToString};
 use std::vec::Vec;
 use toml::Spanned;
@@ -81,7 +82,7 @@ struct RawCamera {
     free: Option<Spanned<Vec<Spanned<String>>>>,
     site_lat_deg: Option<Spanned<Number>>,
     site_lon_deg: Option<Spanned<Number>>,
-    effects: Option<toml::Table>,
+    effects: Option<Spanned<RawEffects>>,
 }
 
 impl RawCamera {
@@ -338,7 +339,7 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
     let effects = raw
         .effects
         .as_ref()
-        .map(|t| parse_effects(t, text, name, site))
+        .map(|e| parse_effects(e, text, name, site))
         .transpose()?;
     let unknown_keys = table
         .keys()
@@ -370,34 +371,59 @@ const EFFECT_REFS: [&str; 9] = [
     "radial_power",
 ];
 
-/// 1-based line of `key =` in the table `[header]` of a TOML text (of the header when `key` is
-/// empty; 0 when not found).
-fn table_key_line(text: &str, header: &str, key: &str) -> usize {
-    let mut inside = false;
-    for (i, l) in text.lines().enumerate() {
-        let t = l.trim();
-        if t.starts_with('[') {
-            let h = t
-                .trim_start_matches('[')
-                .split(']')
-                .next()
-                .unwrap_or("")
-                .trim();
-            inside = h == header;
-            if inside && key.is_empty() {
-                return i + 1;
+/// An effect's table as written (`[effects.NAME]`): numbers by key.
+type EffectTable = BTreeMap<Spanned<String>, Spanned<Number>>;
+
+/// The `[effects]` table as written: the reference values ([`EFFECT_REFS`]) and, in the order
+/// of their names, the entries of the effects (`None`: a name that is no effect of the library).
+#[derive(Default)]
+struct RawEffects {
+    refs: Vec<(Spanned<String>, Spanned<Number>)>,
+    entries: Vec<(Spanned<String>, Option<Spanned<EffectTable>>)>,
+}
+
+impl<'de> Deserialize<'de> for RawEffects {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = RawEffects;
+            fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                f.write_str("a table [effects]")
             }
-            continue;
-        }
-        if inside {
-            if let Some(rest) = t.strip_prefix(key) {
-                if rest.trim_start().starts_with('=') {
-                    return i + 1;
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut m: A,
+            ) -> Result<RawEffects, A::Error> {
+                let mut out = RawEffects::default();
+                while let Some(k) = m.next_key::<Spanned<String>>()? {
+                    if EFFECT_REFS.contains(&k.get_ref().as_str()) {
+                        let v = m.next_value()?;
+                        out.refs.push((k, v));
+                    } else if crate::diagnose::Effect::from_name(k.get_ref()).is_some() {
+                        let v = m.next_value()?;
+                        out.entries.push((k, Some(v)));
+                    } else {
+                        let _: toml::Value = m.next_value()?;
+                        out.entries.push((k, None));
+                    }
                 }
+                out.entries.sort_by(|a, b| a.0.get_ref().cmp(b.0.get_ref()));
+                Ok(out)
             }
         }
+        d.deserialize_map(V)
     }
-    0
+}
+
+/// The value of `key` in `entries`, if written.
+fn entry<'a, K: AsRef<str> + 'a, V>(
+    entries: impl IntoIterator<Item = (&'a Spanned<K>, &'a V)>,
+    key: &str,
+) -> Option<&'a V> {
+    entries
+        .into_iter()
+        .find(|(k, _)| k.get_ref().as_ref() == key)
+        .map(|(_, v)| v)
 }
 
 /// Parses the `[effects]` table of a camera file: the reference values ([`EFFECT_REFS`]) and a
@@ -422,7 +448,7 @@ fn table_key_line(text: &str, header: &str, key: &str) -> usize {
 /// the optional static terms (`s0`, `dx0`, `dy0`, `dk1`) default to 0. Refraction takes `A`
 /// (radians) and, without a site in the file, the fitted zenith `lat`, `lst0` (radians).
 fn parse_effects(
-    t: &toml::Table,
+    raw: &Spanned<RawEffects>,
     text: &str,
     name: &str,
     site: Option<crate::diagnose::Site>,
@@ -430,26 +456,25 @@ fn parse_effects(
     use crate::diagnose::carried::{Carried, Refraction, Refs, Term, Zenith};
     use crate::diagnose::effects::Kind;
     use crate::diagnose::Effect;
-    let num = |tab: &toml::Table, header: &str, key: &str| -> Result<Option<f64>, Error> {
-        let line = || table_key_line(text, header, key);
-        match tab.get(key) {
+    // the line of [effects], and a finite number of it or of an effect's table
+    let effects_line = line_of(text, raw);
+    let t = raw.get_ref();
+    let finite = |v: Option<&Spanned<Number>>, key: &str| -> Result<Option<f64>, Error> {
+        match v {
             None => Ok(None),
-            Some(toml::Value::Float(f)) if f.is_finite() => Ok(Some(*f)),
-            Some(toml::Value::Integer(i)) => Ok(Some(*i as f64)),
-            Some(toml::Value::Float(_)) => Err(input_err(name, line(), key, "must be finite")),
-            Some(other) => Err(input_err(
-                name,
-                line(),
-                key,
-                format!("expected a number, found {}", other.type_str()),
-            )),
+            Some(x) if x.get_ref().0.is_finite() => Ok(Some(x.get_ref().0)),
+            Some(x) => Err(input_err(name, line_of(text, x), key, "must be finite")),
         }
     };
+    let reference = |key: &str| finite(entry(t.refs.iter().map(|(k, v)| (k, v)), key), key);
+    let ref_line = |key: &str| {
+        entry(t.refs.iter().map(|(k, v)| (k, v)), key).map_or(effects_line, |v| line_of(text, v))
+    };
     let need = |key: &str, why: &str| -> Result<f64, Error> {
-        num(t, "effects", key)?.ok_or_else(|| {
+        reference(key)?.ok_or_else(|| {
             input_err(
                 name,
-                table_key_line(text, "effects", ""),
+                effects_line,
                 key,
                 format!("[effects] needs {key} ({why})"),
             )
@@ -458,24 +483,20 @@ fn parse_effects(
     let x0 = need("x0_px", "the principal point the effects were fitted about")?;
     let y0 = need("y0_px", "the principal point the effects were fitted about")?;
     let f = need("f_px", "the focal length the effects were fitted with")?;
-    let aspect = num(t, "effects", "fx_over_fy")?.unwrap_or(1.0);
+    let aspect = reference("fx_over_fy")?.unwrap_or(1.0);
     if !(aspect > 0.0) || !(f > 0.0) {
-        return Err(input_err(
-            name,
-            table_key_line(text, "effects", if f > 0.0 { "fx_over_fy" } else { "f_px" }),
-            if f > 0.0 { "fx_over_fy" } else { "f_px" },
-            "must be positive",
-        ));
+        let key = if f > 0.0 { "fx_over_fy" } else { "f_px" };
+        return Err(input_err(name, ref_line(key), key, "must be positive"));
     }
     let mut refs = Refs {
         x0,
         y0,
         f,
         aspect,
-        temp_c: num(t, "effects", "temp_ref_c")?.unwrap_or(0.0),
-        mag: num(t, "effects", "mag_ref")?.unwrap_or(0.0),
-        time_s: num(t, "effects", "time_ref_s")?.unwrap_or(0.0),
-        t0_s: num(t, "effects", "t0_s")?,
+        temp_c: reference("temp_ref_c")?.unwrap_or(0.0),
+        mag: reference("mag_ref")?.unwrap_or(0.0),
+        time_s: reference("time_ref_s")?.unwrap_or(0.0),
+        t0_s: reference("t0_s")?,
         radial_power: 2,
     };
     let mut out = Carried {
@@ -483,16 +504,13 @@ fn parse_effects(
         terms: Vec::new(),
         refraction: None,
     };
-    for (key, v) in t {
-        if EFFECT_REFS.contains(&key.as_str()) {
-            continue;
-        }
+    for (k, v) in &t.entries {
+        let key = k.get_ref().as_str();
         let header = format!("effects.{key}");
-        let line = table_key_line(text, &header, "");
-        let Some(effect) = Effect::from_name(key) else {
+        let (Some(effect), Some(v)) = (Effect::from_name(key), v) else {
             return Err(input_err(
                 name,
-                table_key_line(text, "effects", key).max(line),
+                line_of(text, k),
                 key,
                 format!(
                     "'{key}' is neither a reference value ({}) nor an effect of the library",
@@ -500,14 +518,9 @@ fn parse_effects(
                 ),
             ));
         };
-        let toml::Value::Table(et) = v else {
-            return Err(input_err(
-                name,
-                table_key_line(text, "effects", key),
-                key,
-                format!("expected a table [effects.{key}]"),
-            ));
-        };
+        let line = line_of(text, v);
+        let et = v.get_ref();
+        let num = |key: &str| finite(entry(et, key), key);
         if !Carried::carries(effect) {
             return Err(input_err(
                 name,
@@ -524,14 +537,15 @@ fn parse_effects(
             Carried::param_names(effect)
         };
         for k in et.keys() {
-            let known = names.contains(&k.as_str())
+            let (k_line, k) = (line_of(text, k), k.get_ref().as_str());
+            let known = names.contains(&k)
                 || (effect == Effect::RadialHighOrder && k == "power")
                 || (effect == Effect::AtmosphericRefraction
                     && (k == "site_lat_deg" || k == "site_lon_deg"));
             if !known {
                 return Err(input_err(
                     name,
-                    table_key_line(text, &header, k),
+                    k_line,
                     k,
                     format!(
                         "[{header}] has no parameter '{k}' (its parameters: {})",
@@ -543,14 +557,14 @@ fn parse_effects(
         let optional = ["s0", "dk1", "dx0", "dy0", "lat", "lst0"];
         let mut values = [0.0; 4];
         for (c, p) in names.iter().enumerate() {
-            match num(et, &header, p)? {
+            match num(p)? {
                 Some(x) => values[c] = x,
                 None if optional.contains(p) => {}
                 None => return Err(input_err(name, line, p, format!("[{header}] needs {p}"))),
             }
         }
         if effect == Effect::RadialHighOrder {
-            let m = num(et, &header, "power")?.ok_or_else(|| {
+            let m = num("power")?.ok_or_else(|| {
                 input_err(
                     name,
                     line,
@@ -561,7 +575,7 @@ fn parse_effects(
             if !(1.0..=8.0).contains(&m) || m.fract() != 0.0 {
                 return Err(input_err(
                     name,
-                    table_key_line(text, &header, "power"),
+                    entry(et, "power").map_or(line, |v| line_of(text, v)),
                     "power",
                     format!("must be an integer from 1 to 8, found {m}"),
                 ));
@@ -570,10 +584,7 @@ fn parse_effects(
         }
         if effect.kind() == Kind::Refraction {
             // the table's own site (written with the effects), else the camera file's
-            let own = match (
-                num(et, &header, "site_lat_deg")?,
-                num(et, &header, "site_lon_deg")?,
-            ) {
+            let own = match (num("site_lat_deg")?, num("site_lon_deg")?) {
                 (Some(lat), Some(lon)) if (-90.0..=90.0).contains(&lat) => {
                     Some(crate::diagnose::Site {
                         lat: crate::math::deg2rad(lat),
@@ -584,7 +595,7 @@ fn parse_effects(
                 _ => {
                     return Err(input_err(
                         name,
-                        table_key_line(text, &header, "site_lat_deg").max(line),
+                        entry(et, "site_lat_deg").map_or(line, |v| line_of(text, v)),
                         "site_lat_deg",
                         format!(
                             "[{header}] needs both site_lat_deg (in [-90, 90]) and site_lon_deg"
@@ -592,7 +603,7 @@ fn parse_effects(
                     ))
                 }
             };
-            let zenith = match (et.get("lat"), et.get("lst0"), own.or(site)) {
+            let zenith = match (entry(et, "lat"), entry(et, "lst0"), own.or(site)) {
                 (Some(_), Some(_), _) => Zenith::Fitted {
                     lat: values[1],
                     lst0: values[2],
@@ -625,26 +636,20 @@ fn parse_effects(
         (needs.time_s, "time_ref_s", "time"),
     ] {
         if let Some(e) = need {
-            if num(t, "effects", key)?.is_none()
+            if reference(key)?.is_none()
                 && !(key == "time_ref_s" && e == Effect::AtmosphericRefraction.name())
             {
                 return Err(input_err(
                     name,
-                    table_key_line(text, "effects", ""),
+                    effects_line,
                     key,
                     format!("{e} needs the reference {what} {key} in [effects]"),
                 ));
             }
         }
     }
-    out.validate().map_err(|e| {
-        input_err(
-            name,
-            table_key_line(text, "effects", ""),
-            "effects",
-            e.to_string(),
-        )
-    })?;
+    out.validate()
+        .map_err(|e| input_err(name, effects_line, "effects", e.to_string()))?;
     Ok(out)
 }
 
@@ -655,15 +660,14 @@ pub fn parse_effects_toml(
     text: &str,
     name: &str,
 ) -> Result<crate::diagnose::carried::Carried, Error> {
-    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-        let line = e.span().map_or(0, |s| {
-            text[..s.start.min(text.len())].matches('\n').count() + 1
-        });
-        input_err(name, line, "", e.message().to_string())
-    })?;
-    match table.get("effects") {
-        Some(toml::Value::Table(t)) => parse_effects(t, text, name, None),
-        _ => Err(input_err(name, 0, "effects", "no [effects] table")),
+    /// A file of effects as written (other keys are ignored).
+    #[derive(Deserialize)]
+    struct EffectsFile {
+        effects: Option<Spanned<RawEffects>>,
+    }
+    match parse::<EffectsFile>(text, name)?.effects {
+        Some(e) => parse_effects(&e, text, name, None),
+        None => Err(input_err(name, 0, "effects", "no [effects] table")),
     }
 }
 
