@@ -7,13 +7,15 @@
 //! columns), and the report of a calibration of files as JSON and text tables.
 
 use crate::files::{in_file, in_obs, load};
-use crate::json::{label_json, metrics_json, params_json};
-use serde_json::{json, Map, Value};
+use crate::json::{label_json, params_map, MetricsJson};
+use serde::Serialize;
+use serde_json::Value;
 use starcal_core::calib::{self, CalibOptions, Formulation, Metrics, Solver};
 use starcal_core::diagnose::joint::{self, JointFit};
 use starcal_core::diagnose::{Dataset, Effect, Site};
 use starcal_core::io::{self, Observations};
 use starcal_core::{math, Camera, Error, Model, Param, ARCSEC_PER_RAD};
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -280,15 +282,84 @@ impl FileCalibration {
     }
 
     /// The `--json` object of `starcal calibrate`.
-    pub fn to_json(&self) -> Value {
-        let mut v = self.report_json();
-        if let Some(cv) = &self.cal.cross {
-            v["cross_validation"] = cross_json(cv, &self.all);
+    pub fn to_json(&self) -> CalibrateJson<'_> {
+        let (o, r, c) = (&self.obs, &self.cal.report.result, &self.cal);
+        let sigma = Param::ALL
+            .into_iter()
+            .filter(|p| r.camera.has_param(*p))
+            .map(|p| {
+                let s = r
+                    .free
+                    .iter()
+                    .position(|q| *q == p)
+                    .map_or(0.0, |i| r.sigma[i]);
+                (p.name(), s)
+            })
+            .collect();
+        let n = r.free.len();
+        let names: Vec<&'static str> = r.free.iter().map(|p| p.name()).collect();
+        let frames = o
+            .frame_labels
+            .iter()
+            .enumerate()
+            .map(|(i, label)| {
+                let q = r.attitudes[i];
+                let (y, p, rr) = q.to_ypr();
+                let s = r.attitude_sigma_arcsec[i];
+                FrameJson {
+                    attitude_sigma_arcsec: [s.x, s.y, s.z],
+                    frame: label_json(label),
+                    n_stars: o.frame_rows[i].len(),
+                    pitch_deg: math::rad2deg(p),
+                    quaternion: q.to_array(),
+                    roll_deg: math::rad2deg(rr),
+                    yaw_deg: math::rad2deg(y),
+                }
+            })
+            .collect();
+        CalibrateJson {
+            converged: r.converged,
+            correlation: CorrelationJson {
+                matrix: (0..n).map(|i| &r.correlation[i * n..(i + 1) * n]).collect(),
+                names: names.clone(),
+            },
+            cross_validation: c.cross.as_ref().map(|cv| cross_json(cv, &self.all)),
+            dof: r.dof,
+            effects: c
+                .joint
+                .as_ref()
+                .map(|(j, jcv)| joint_json(j, jcv.as_ref(), &self.obs)),
+            formulation: c.options.formulation.name(),
+            frames,
+            free: names,
+            iterations: r.iterations,
+            metrics: BeforeAfter {
+                after: (&c.report.after).into(),
+                before: (&c.report.before).into(),
+            },
+            model: r.camera.model.name(),
+            n_rejected: self.rejected.len(),
+            n_stars: c.report.after.n_stars,
+            noise_px_estimate: r.noise_px_estimate(),
+            nominal: params_map(&self.nominal),
+            params: params_map(&r.camera),
+            quaternion_convention: "scalar-first q_body_from_inertial",
+            rejected: self
+                .rejected
+                .iter()
+                .map(|row| RejectedJson {
+                    frame: label_json(&row.frame),
+                    line: row.line,
+                    star: row.star.as_deref(),
+                })
+                .collect(),
+            rms_px_all_stars: c.rms_accepted_all.map(|r| r.1),
+            sigma,
+            sigma0_arcsec: r.sigma0 * ARCSEC_PER_RAD,
+            sigma0_eq18_arcsec: r.sigma0_eq18 * ARCSEC_PER_RAD,
+            solver: c.options.solver.name(),
+            warnings: &c.warnings,
         }
-        if let Some((j, jcv)) = &self.cal.joint {
-            v["effects"] = joint_json(j, jcv.as_ref(), &self.obs);
-        }
-        v
     }
 
     /// The text tables of `starcal calibrate`.
@@ -313,30 +384,34 @@ impl FileCalibration {
 
 /// JSON object of a cross-validation (`frame`: the input's frame label; `star`: the star's
 /// `star` column or its line, for leave-one-star-out).
-pub fn cross_json(cv: &calib::CrossValidation, o: &Observations) -> Value {
-    json!({
-        "by": cv.by.name(),
-        "n_stars": cv.n_stars,
-        "n_rejected": cv.n_rejected,
-        "rms_x_px": cv.rms_x_px,
-        "rms_y_px": cv.rms_y_px,
-        "rms_px": cv.rms_px,
-        "folds": cv.folds.iter().map(|f| {
-            let star = f.star.map(|i| {
-                let row = &o.rows[o.frame_rows[f.frame][i]];
-                json!({"star": row.star, "line": row.line})
-            });
-            json!({
-                "frame": label_json(&o.frame_labels[f.frame]),
-                "held_out_star": star,
-                "n_stars": f.n_stars,
-                "n_rejected": f.n_rejected,
-                "rms_x_px": f.rms_x_px,
-                "rms_y_px": f.rms_y_px,
-                "rms_px": f.rms_px,
+pub fn cross_json<'a>(cv: &calib::CrossValidation, o: &'a Observations) -> CrossJson<'a> {
+    CrossJson {
+        by: cv.by.name(),
+        folds: cv
+            .folds
+            .iter()
+            .map(|f| FoldJson {
+                frame: label_json(&o.frame_labels[f.frame]),
+                held_out_star: f.star.map(|i| {
+                    let row = &o.rows[o.frame_rows[f.frame][i]];
+                    HeldOutJson {
+                        line: row.line,
+                        star: row.star.as_deref(),
+                    }
+                }),
+                n_rejected: f.n_rejected,
+                n_stars: f.n_stars,
+                rms_px: f.rms_px,
+                rms_x_px: f.rms_x_px,
+                rms_y_px: f.rms_y_px,
             })
-        }).collect::<Vec<_>>(),
-    })
+            .collect(),
+        n_rejected: cv.n_rejected,
+        n_stars: cv.n_stars,
+        rms_px: cv.rms_px,
+        rms_x_px: cv.rms_x_px,
+        rms_y_px: cv.rms_y_px,
+    }
 }
 
 /// An error of the joint fit: an effect that does not apply names the option.
@@ -360,23 +435,35 @@ fn joint_sigmas(j: &JointFit) -> Vec<(Effect, Vec<(String, f64)>)> {
 }
 
 /// JSON of a joint fit (`calibrate --effects`).
-pub fn joint_json(j: &JointFit, cv: Option<&calib::CrossValidation>, o: &Observations) -> Value {
-    let mut v = json!({
-        "names": j.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
-        "params": j.params.iter().map(|(e, ps)| json!({
-            "effect": e.name(),
-            "params": ps.iter().map(|p| json!({"name": p.name, "value": p.value, "sigma": p.sigma})).collect::<Vec<_>>(),
-        })).collect::<Vec<_>>(),
-        "camera": params_json(&j.camera),
-        "rms_px": j.rms_px,
-        "rms_px_without": j.rms_trusted_px,
-        "dispersion": j.dispersion,
-        "not_carried": j.not_carried.iter().map(|e| e.name()).collect::<Vec<_>>(),
-    });
-    if let Some(cv) = cv {
-        v["cross_validation"] = cross_json(cv, o);
+pub fn joint_json<'a>(
+    j: &'a JointFit,
+    cv: Option<&calib::CrossValidation>,
+    o: &'a Observations,
+) -> JointJson<'a> {
+    JointJson {
+        camera: params_map(&j.camera),
+        cross_validation: cv.map(|cv| cross_json(cv, o)),
+        dispersion: j.dispersion,
+        names: j.effects.iter().map(|e| e.name()).collect(),
+        not_carried: j.not_carried.iter().map(|e| e.name()).collect(),
+        params: j
+            .params
+            .iter()
+            .map(|(e, ps)| EffectParamsJson {
+                effect: e.name(),
+                params: ps
+                    .iter()
+                    .map(|p| EffectParamJson {
+                        name: &p.name,
+                        sigma: p.sigma,
+                        value: p.value,
+                    })
+                    .collect(),
+            })
+            .collect(),
+        rms_px: j.rms_px,
+        rms_px_without: j.rms_trusted_px,
     }
-    v
 }
 
 /// Text of a joint fit (`calibrate --effects`).
@@ -459,70 +546,6 @@ pub fn cross_text(cv: &calib::CrossValidation, o: &Observations) -> String {
 }
 
 impl FileCalibration {
-    /// The calibration's part of the `--json` object.
-    fn report_json(&self) -> Value {
-        let (o, r, c) = (&self.obs, &self.cal.report.result, &self.cal);
-        let mut sigma = Map::new();
-        for p in Param::ALL {
-            if r.camera.has_param(p) {
-                let s = r
-                    .free
-                    .iter()
-                    .position(|q| *q == p)
-                    .map_or(0.0, |i| r.sigma[i]);
-                sigma.insert(p.name().into(), json!(s));
-            }
-        }
-        let n = r.free.len();
-        let corr: Vec<Vec<f64>> = (0..n)
-            .map(|i| r.correlation[i * n..(i + 1) * n].to_vec())
-            .collect();
-        let frames: Vec<Value> = o
-            .frame_labels
-            .iter()
-            .enumerate()
-            .map(|(i, label)| {
-                let q = r.attitudes[i];
-                let (y, p, rr) = q.to_ypr();
-                json!({
-                    "frame": label_json(label),
-                    "quaternion": q.to_array(),
-                    "n_stars": o.frame_rows[i].len(),
-                    "yaw_deg": math::rad2deg(y),
-                    "pitch_deg": math::rad2deg(p),
-                    "roll_deg": math::rad2deg(rr),
-                    "attitude_sigma_arcsec": [r.attitude_sigma_arcsec[i].x, r.attitude_sigma_arcsec[i].y, r.attitude_sigma_arcsec[i].z],
-                })
-            })
-            .collect();
-        json!({
-            "model": r.camera.model.name(),
-            "formulation": c.options.formulation.name(),
-            "solver": c.options.solver.name(),
-            "quaternion_convention": "scalar-first q_body_from_inertial",
-            "params": params_json(&r.camera),
-            "nominal": params_json(&self.nominal),
-            "sigma": sigma,
-            "free": r.free.iter().map(|p| p.name()).collect::<Vec<_>>(),
-            "correlation": { "names": r.free.iter().map(|p| p.name()).collect::<Vec<_>>(), "matrix": corr },
-            "frames": frames,
-            "metrics": { "before": metrics_json(&c.report.before), "after": metrics_json(&c.report.after) },
-            "sigma0_eq18_arcsec": r.sigma0_eq18 * ARCSEC_PER_RAD,
-            "sigma0_arcsec": r.sigma0 * ARCSEC_PER_RAD,
-            "noise_px_estimate": r.noise_px_estimate(),
-            "dof": r.dof,
-            "n_stars": c.report.after.n_stars,
-            "iterations": r.iterations,
-            "converged": r.converged,
-            "rejected": self.rejected.iter().map(|row| json!({
-                "frame": label_json(&row.frame), "star": row.star, "line": row.line,
-            })).collect::<Vec<_>>(),
-            "n_rejected": self.rejected.len(),
-            "warnings": c.warnings,
-            "rms_px_all_stars": c.rms_accepted_all.map(|r| r.1),
-        })
-    }
-
     /// The calibration's tables.
     fn report_text(&self) -> String {
         let (o, r, c) = (&self.obs, &self.cal.report.result, &self.cal);
@@ -699,4 +722,197 @@ mod tests {
             Error::BehindCamera
         ));
     }
+}
+
+/// The `--json` object of `starcal calibrate` (the CLI's contract; fields in the printed order,
+/// alphabetical like every JSON object starcal prints).
+#[derive(Debug, Serialize)]
+pub struct CalibrateJson<'a> {
+    /// Whether the stopping rule was met.
+    pub converged: bool,
+    /// Correlation of the estimated parameters.
+    pub correlation: CorrelationJson<'a>,
+    /// The cross-validation, with `--cross-validate`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cross_validation: Option<CrossJson<'a>>,
+    /// Degrees of freedom of the fit.
+    pub dof: usize,
+    /// The joint fit, with `--effects`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub effects: Option<JointJson<'a>>,
+    /// Attitude parameterisation.
+    pub formulation: &'static str,
+    /// Each calibrated frame's attitude.
+    pub frames: Vec<FrameJson>,
+    /// The estimated parameters.
+    pub free: Vec<&'static str>,
+    /// Iterations performed.
+    pub iterations: usize,
+    /// Metrics of the nominal and the calibrated camera.
+    pub metrics: BeforeAfter,
+    /// Distortion model.
+    pub model: &'static str,
+    /// Stars left out as wrong identifications.
+    pub n_rejected: usize,
+    /// Stars calibrated.
+    pub n_stars: usize,
+    /// Centroid noise estimated from the residuals, pixels.
+    pub noise_px_estimate: f64,
+    /// The nominal camera's parameters.
+    pub nominal: BTreeMap<&'static str, f64>,
+    /// The calibrated camera's parameters.
+    pub params: BTreeMap<&'static str, f64>,
+    /// The quaternions' convention.
+    pub quaternion_convention: &'static str,
+    /// Each star left out as a wrong identification.
+    pub rejected: Vec<RejectedJson<'a>>,
+    /// With the screen: the 2-D residual RMS over all stars the camera images, pixels.
+    pub rms_px_all_stars: Option<f64>,
+    /// 1-sigma of each parameter (0 for those held).
+    pub sigma: BTreeMap<&'static str, f64>,
+    /// Unit-weight error, arc-seconds.
+    pub sigma0_arcsec: f64,
+    /// Unit-weight error of seed 001 eq. 18, arc-seconds.
+    pub sigma0_eq18_arcsec: f64,
+    /// Least-squares method.
+    pub solver: &'static str,
+    /// What the fit may hide.
+    pub warnings: &'a [String],
+}
+
+/// A correlation matrix with the names of its rows.
+#[derive(Debug, Serialize)]
+pub struct CorrelationJson<'a> {
+    /// Rows.
+    pub matrix: Vec<&'a [f64]>,
+    /// Parameter of each row and column.
+    pub names: Vec<&'static str>,
+}
+
+/// Metrics before and after a calibration.
+#[derive(Debug, Serialize)]
+pub struct BeforeAfter {
+    /// Of the calibrated camera.
+    pub after: MetricsJson,
+    /// Of the nominal camera.
+    pub before: MetricsJson,
+}
+
+/// One frame's attitude.
+#[derive(Debug, Serialize)]
+pub struct FrameJson {
+    /// 1-sigma about the body x, y, z axes, arc-seconds.
+    pub attitude_sigma_arcsec: [f64; 3],
+    /// The frame's label (a number when it is an integer).
+    pub frame: Value,
+    /// Stars used.
+    pub n_stars: usize,
+    /// Pitch, degrees.
+    pub pitch_deg: f64,
+    /// Scalar-first `q_body_from_inertial`.
+    pub quaternion: [f64; 4],
+    /// Roll, degrees.
+    pub roll_deg: f64,
+    /// Yaw, degrees.
+    pub yaw_deg: f64,
+}
+
+/// A star left out as a wrong identification.
+#[derive(Debug, Serialize)]
+pub struct RejectedJson<'a> {
+    /// Its frame's label.
+    pub frame: Value,
+    /// Its line in OBS.csv.
+    pub line: usize,
+    /// Its `star` column, if given.
+    pub star: Option<&'a str>,
+}
+
+/// A cross-validation.
+#[derive(Debug, Serialize)]
+pub struct CrossJson<'a> {
+    /// `frames` or `stars`.
+    pub by: &'static str,
+    /// Each fold.
+    pub folds: Vec<FoldJson<'a>>,
+    /// Held-out stars rejected as wrong identifications.
+    pub n_rejected: usize,
+    /// Held-out stars.
+    pub n_stars: usize,
+    /// Pooled held-out 2-D RMS, pixels.
+    pub rms_px: f64,
+    /// Pooled held-out RMS of x, pixels.
+    pub rms_x_px: f64,
+    /// Pooled held-out RMS of y, pixels.
+    pub rms_y_px: f64,
+}
+
+/// One fold of a cross-validation.
+#[derive(Debug, Serialize)]
+pub struct FoldJson<'a> {
+    /// The held-out frame's label.
+    pub frame: Value,
+    /// The held-out star (leave-one-star-out).
+    pub held_out_star: Option<HeldOutJson<'a>>,
+    /// Held-out stars rejected.
+    pub n_rejected: usize,
+    /// Held-out stars.
+    pub n_stars: usize,
+    /// Held-out 2-D RMS, pixels.
+    pub rms_px: f64,
+    /// Held-out RMS of x, pixels.
+    pub rms_x_px: f64,
+    /// Held-out RMS of y, pixels.
+    pub rms_y_px: f64,
+}
+
+/// The star a fold holds out.
+#[derive(Debug, Serialize)]
+pub struct HeldOutJson<'a> {
+    /// Its line in OBS.csv.
+    pub line: usize,
+    /// Its `star` column, if given.
+    pub star: Option<&'a str>,
+}
+
+/// A joint fit of the camera with effects.
+#[derive(Debug, Serialize)]
+pub struct JointJson<'a> {
+    /// The camera fitted with the effects.
+    pub camera: BTreeMap<&'static str, f64>,
+    /// The cross-validation refitting the effects in each fold.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cross_validation: Option<CrossJson<'a>>,
+    /// chi2 / nu.
+    pub dispersion: f64,
+    /// The effects fitted.
+    pub names: Vec<&'static str>,
+    /// The effects not carried to new frames.
+    pub not_carried: Vec<&'static str>,
+    /// Each effect's parameters.
+    pub params: Vec<EffectParamsJson<'a>>,
+    /// Residual RMS per axis, pixels.
+    pub rms_px: f64,
+    /// The same of the camera alone, pixels.
+    pub rms_px_without: f64,
+}
+
+/// One effect's fitted parameters.
+#[derive(Debug, Serialize)]
+pub struct EffectParamsJson<'a> {
+    /// The effect.
+    pub effect: &'static str,
+    /// Its parameters.
+    pub params: Vec<EffectParamJson<'a>>,
+}
+
+/// One fitted parameter of an effect.
+#[derive(Debug, Serialize)]
+pub struct EffectParamJson<'a> {
+    /// Its name.
+    pub name: &'a str,
+    /// 1-sigma.
+    pub sigma: f64,
+    /// Value.
+    pub value: f64,
 }

@@ -1,9 +1,11 @@
 //! JSON pieces shared by the outputs of the commands: frame labels, camera parameters and
 //! calibration metrics as the command line and Python print them.
 
+use serde::Serialize;
 use serde_json::{json, Map, Value};
 use starcal_core::calib::Metrics;
 use starcal_core::{Camera, Param};
+use std::collections::BTreeMap;
 
 /// JSON value of a frame label: a number when it is an integer.
 pub fn label_json(label: &str) -> Value {
@@ -15,32 +17,68 @@ pub fn label_json(label: &str) -> Value {
 }
 
 /// Pretty JSON text.
-pub fn pretty(v: &Value) -> String {
+pub fn pretty<T: Serialize + ?Sized>(v: &T) -> String {
     serde_json::to_string_pretty(v).unwrap_or_default()
 }
 
-/// JSON object of metrics (names as in the CLI contract).
+/// Calibration metrics as printed (names as in the CLI contract; fields in the printed order,
+/// alphabetical like every JSON object starcal prints).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct MetricsJson {
+    /// RMS over all star pairs of the interstar-angle error, arc-seconds.
+    pub delta_r_arcsec: f64,
+    /// The same over the pairs i < j of seed 001 eq. 19, arc-seconds.
+    pub delta_r_eq19_arcsec: f64,
+    /// Largest |x residual|, pixels.
+    pub max_abs_x_px: f64,
+    /// Largest |y residual|, pixels.
+    pub max_abs_y_px: f64,
+    /// Mean |x residual|, pixels.
+    pub mean_abs_x_px: f64,
+    /// Mean |y residual|, pixels.
+    pub mean_abs_y_px: f64,
+    /// Star pairs.
+    pub n_pairs: usize,
+    /// Stars.
+    pub n_stars: usize,
+    /// 2-D pixel residual RMS.
+    pub rms_px: f64,
+}
+
+impl From<&Metrics> for MetricsJson {
+    fn from(m: &Metrics) -> Self {
+        Self {
+            delta_r_arcsec: m.delta_r_arcsec,
+            delta_r_eq19_arcsec: m.delta_r_eq19_arcsec,
+            max_abs_x_px: m.max_abs_x_px,
+            max_abs_y_px: m.max_abs_y_px,
+            mean_abs_x_px: m.mean_abs_x_px,
+            mean_abs_y_px: m.mean_abs_y_px,
+            n_pairs: m.n_pairs,
+            n_stars: m.n_stars,
+            rms_px: m.rms_px,
+        }
+    }
+}
+
+/// JSON object of metrics ([`MetricsJson`]).
 pub fn metrics_json(m: &Metrics) -> Value {
-    json!({
-        "delta_r_arcsec": m.delta_r_arcsec,
-        "delta_r_eq19_arcsec": m.delta_r_eq19_arcsec,
-        "rms_px": m.rms_px,
-        "mean_abs_x_px": m.mean_abs_x_px,
-        "mean_abs_y_px": m.mean_abs_y_px,
-        "max_abs_x_px": m.max_abs_x_px,
-        "max_abs_y_px": m.max_abs_y_px,
-        "n_stars": m.n_stars,
-        "n_pairs": m.n_pairs,
-    })
+    json!(MetricsJson::from(m))
+}
+
+/// The parameters of a camera keyed like the camera file (in the order of their names).
+pub fn params_map(c: &Camera) -> BTreeMap<&'static str, f64> {
+    Param::ALL
+        .into_iter()
+        .filter(|p| c.has_param(*p))
+        .map(|p| (p.name(), c.get(p)))
+        .collect()
 }
 
 /// Parameters of a camera as a JSON object keyed like the camera file.
 pub fn params_json(c: &Camera) -> Map<String, Value> {
-    let mut m = Map::new();
-    for p in Param::ALL {
-        if c.has_param(p) {
-            m.insert(p.name().into(), json!(c.get(p)));
-        }
-    }
-    m
+    params_map(c)
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), json!(v)))
+        .collect()
 }
