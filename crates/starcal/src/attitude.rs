@@ -5,7 +5,8 @@
 
 use crate::files::load;
 use crate::json::label_json;
-use serde_json::{json, Value};
+use serde::Serialize;
+use serde_json::Value;
 use starcal_core::{math, Error, Quaternion, ARCSEC_PER_RAD};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -98,26 +99,73 @@ pub fn attitude_files(obs: &Path, camera: &Path) -> Result<Vec<FrameAttitude>, E
 }
 
 /// The `--json` object of `starcal attitude`.
-pub fn attitudes_json(frames: &[FrameAttitude]) -> Value {
-    let out: Vec<Value> = frames
-        .iter()
-        .map(|f| {
-            let q = f.quaternion;
-            let (y, p, r) = q.to_ypr();
-            json!({
-                "frame": label_json(&f.label),
-                "n_stars": f.n_stars,
-                "quaternion": q.to_array(),
-                "yaw_deg": math::rad2deg(y),
-                "pitch_deg": math::rad2deg(p),
-                "roll_deg": math::rad2deg(r),
-                "loss": f.loss,
-                "sigma_arcsec": f.sigma_arcsec,
-                "rejected": f.rejected.iter().map(|(star, line)| json!({"star": star, "line": line})).collect::<Vec<_>>(),
+pub fn attitudes_json(frames: &[FrameAttitude]) -> AttitudesJson<'_> {
+    AttitudesJson {
+        frames: frames
+            .iter()
+            .map(|f| {
+                let q = f.quaternion;
+                let (y, p, r) = q.to_ypr();
+                AttitudeJson {
+                    frame: label_json(&f.label),
+                    loss: f.loss,
+                    n_stars: f.n_stars,
+                    pitch_deg: math::rad2deg(p),
+                    quaternion: q.to_array(),
+                    rejected: f
+                        .rejected
+                        .iter()
+                        .map(|(star, line)| RejectedStarJson { line: *line, star })
+                        .collect(),
+                    roll_deg: math::rad2deg(r),
+                    sigma_arcsec: f.sigma_arcsec,
+                    yaw_deg: math::rad2deg(y),
+                }
             })
-        })
-        .collect();
-    json!({ "quaternion_convention": "scalar-first q_body_from_inertial", "frames": out })
+            .collect(),
+        quaternion_convention: "scalar-first q_body_from_inertial",
+    }
+}
+
+/// The `--json` object of `starcal attitude` (fields in the printed, alphabetical order).
+#[derive(Debug, Serialize)]
+pub struct AttitudesJson<'a> {
+    /// Each frame's attitude.
+    pub frames: Vec<AttitudeJson<'a>>,
+    /// The quaternions' convention.
+    pub quaternion_convention: &'static str,
+}
+
+/// One frame's QUEST attitude.
+#[derive(Debug, Serialize)]
+pub struct AttitudeJson<'a> {
+    /// The frame's label (a number when it is an integer).
+    pub frame: Value,
+    /// Wahba's loss of the solution.
+    pub loss: f64,
+    /// Stars used.
+    pub n_stars: usize,
+    /// Pitch, degrees.
+    pub pitch_deg: f64,
+    /// Scalar-first `q_body_from_inertial`.
+    pub quaternion: [f64; 4],
+    /// Stars left out by the pair screen.
+    pub rejected: Vec<RejectedStarJson<'a>>,
+    /// Roll, degrees.
+    pub roll_deg: f64,
+    /// 1-sigma about the body x, y, z axes, arc-seconds (null when not determined).
+    pub sigma_arcsec: Option<[f64; 3]>,
+    /// Yaw, degrees.
+    pub yaw_deg: f64,
+}
+
+/// A star the pair screen left out.
+#[derive(Debug, Serialize)]
+pub struct RejectedStarJson<'a> {
+    /// Its line in OBS.csv.
+    pub line: usize,
+    /// Its `star` column, if given.
+    pub star: &'a Option<String>,
 }
 
 /// The text table of `starcal attitude`.

@@ -6,11 +6,13 @@
 
 use crate::files::{in_file, load};
 use crate::json::label_json;
-use serde_json::{json, Map, Value};
+use serde::Serialize;
+use serde_json::Value;
 use starcal_core::attitude::quest;
 use starcal_core::calib;
 use starcal_core::ekf::{EkfConfig, UpdateForm};
 use starcal_core::{math, Camera, Error, Model, Param, Quaternion, Vec3, ARCSEC_PER_RAD};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// Per-frame result of [`run_ekf`].
@@ -311,41 +313,51 @@ impl EkfReport {
     }
 
     /// The `--json` object of `starcal ekf`.
-    pub fn to_json(&self) -> Value {
+    pub fn to_json(&self) -> EkfJson<'_> {
         let run = &self.run;
         let (nis, pairs) = self.nis_pairs();
-        let named = |x: [f64; 7]| -> Map<String, Value> {
-            NAMES
+        let named = |x: [f64; 7]| NAMES.into_iter().zip(x).collect();
+        EkfJson {
+            attitude_error_arcsec: self.attitude_errors.map(|e| AttitudeErrorJson {
+                frames: "RMS over the last 80% of the frames",
+                pitch: e[2],
+                roll: e[3],
+                total: e[0],
+                yaw: e[1],
+            }),
+            coefficients: named(run.a),
+            divergences: run.frames.iter().filter(|f| f.report.diverged).count(),
+            frames: run
+                .frames
                 .iter()
-                .zip(x)
-                .map(|(k, v)| ((*k).to_string(), json!(v)))
-                .collect()
-        };
-        let frames: Vec<Value> = run
-            .frames
-            .iter()
-            .map(|f| {
-                let (y, p, r) = f.q.to_ypr();
-                json!({"frame": label_json(&f.label), "quaternion": f.q.to_array(), "yaw_deg": math::rad2deg(y),
-                    "pitch_deg": math::rad2deg(p), "roll_deg": math::rad2deg(r), "temp_c": f.temp_c,
-                    "nis": f.report.nis, "pairs_used": f.report.pairs_used, "pairs_rejected": f.report.pairs_rejected,
-                    "stars_rejected": f.report.stars_rejected, "diverged": f.report.diverged, "reset": f.report.reset})
-            })
-            .collect();
-        let mut v = json!({
-            "coefficients": named(run.a), "sigma": named(run.sigma), "frames": frames,
-            "interstar_rms_arcsec": {"before": run.interstar_before, "after": run.interstar_after},
-            "nis_mean_per_pair": nis / pairs.max(1) as f64,
-            "divergences": run.frames.iter().filter(|f| f.report.diverged).count(),
-            "resets": run.frames.iter().filter(|f| f.report.reset).count(),
-            "warnings": self.warnings,
-            "stars_rejected": run.frames.iter().map(|f| f.report.stars_rejected).sum::<usize>(),
-        });
-        if let Some(e) = self.attitude_errors {
-            v["attitude_error_arcsec"] = json!({"total": e[0], "yaw": e[1], "pitch": e[2], "roll": e[3],
-                "frames": "RMS over the last 80% of the frames"});
+                .map(|f| {
+                    let (y, p, r) = f.q.to_ypr();
+                    EkfFrameJson {
+                        diverged: f.report.diverged,
+                        frame: label_json(&f.label),
+                        nis: f.report.nis,
+                        pairs_rejected: f.report.pairs_rejected,
+                        pairs_used: f.report.pairs_used,
+                        pitch_deg: math::rad2deg(p),
+                        quaternion: f.q.to_array(),
+                        reset: f.report.reset,
+                        roll_deg: math::rad2deg(r),
+                        stars_rejected: f.report.stars_rejected,
+                        temp_c: f.temp_c,
+                        yaw_deg: math::rad2deg(y),
+                    }
+                })
+                .collect(),
+            interstar_rms_arcsec: InterstarJson {
+                after: run.interstar_after,
+                before: run.interstar_before,
+            },
+            nis_mean_per_pair: nis / pairs.max(1) as f64,
+            resets: run.frames.iter().filter(|f| f.report.reset).count(),
+            sigma: named(run.sigma),
+            stars_rejected: run.frames.iter().map(|f| f.report.stars_rejected).sum(),
+            warnings: &self.warnings,
         }
-        v
     }
 
     /// The text summary of `starcal ekf`.
@@ -377,4 +389,83 @@ impl EkfReport {
         }
         t
     }
+}
+
+/// The `--json` object of `starcal ekf` (fields in the printed, alphabetical order).
+#[derive(Debug, Serialize)]
+pub struct EkfJson<'a> {
+    /// Attitude errors against the truth file (`--truth`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub attitude_error_arcsec: Option<AttitudeErrorJson>,
+    /// The final coefficients a1..a7 of seed 000 eq. 15.
+    pub coefficients: BTreeMap<&'static str, f64>,
+    /// Frames whose update diverged.
+    pub divergences: usize,
+    /// Each frame's estimate.
+    pub frames: Vec<EkfFrameJson>,
+    /// The interstar RMS with the initial and the final coefficients, arc-seconds.
+    pub interstar_rms_arcsec: InterstarJson,
+    /// Mean NIS per star pair used.
+    pub nis_mean_per_pair: f64,
+    /// Frames after which the filter was reset.
+    pub resets: usize,
+    /// 1-sigma of the final coefficients.
+    pub sigma: BTreeMap<&'static str, f64>,
+    /// Stars left out by the screen, over all frames.
+    pub stars_rejected: usize,
+    /// What the text says as well.
+    pub warnings: &'a [String],
+}
+
+/// Attitude errors against the truth, arc-seconds.
+#[derive(Debug, Serialize)]
+pub struct AttitudeErrorJson {
+    /// The frames they are taken over.
+    pub frames: &'static str,
+    /// About pitch.
+    pub pitch: f64,
+    /// About roll.
+    pub roll: f64,
+    /// Total.
+    pub total: f64,
+    /// About yaw.
+    pub yaw: f64,
+}
+
+/// The interstar RMS before and after.
+#[derive(Debug, Serialize)]
+pub struct InterstarJson {
+    /// With the final coefficients, arc-seconds.
+    pub after: f64,
+    /// With the initial coefficients, arc-seconds.
+    pub before: f64,
+}
+
+/// One frame of the filter.
+#[derive(Debug, Serialize)]
+pub struct EkfFrameJson {
+    /// Whether the update diverged.
+    pub diverged: bool,
+    /// The frame's label (a number when it is an integer).
+    pub frame: Value,
+    /// Normalised innovation squared of the update.
+    pub nis: f64,
+    /// Star pairs gated out.
+    pub pairs_rejected: usize,
+    /// Star pairs used.
+    pub pairs_used: usize,
+    /// Pitch, degrees.
+    pub pitch_deg: f64,
+    /// Scalar-first `q_body_from_inertial` (QUEST through the updated camera).
+    pub quaternion: [f64; 4],
+    /// Whether the filter was reset after it.
+    pub reset: bool,
+    /// Roll, degrees.
+    pub roll_deg: f64,
+    /// Stars left out by the screen.
+    pub stars_rejected: usize,
+    /// Sensor temperature, °C.
+    pub temp_c: f64,
+    /// Yaw, degrees.
+    pub yaw_deg: f64,
 }
