@@ -5,12 +5,15 @@
 //! ([`carried_camera_toml`]).
 
 use crate::files::{in_file, load};
+use crate::json::params_map;
 use crate::options::arg_err;
+use serde::Serialize;
 use serde_json::{json, Value};
 use starcal_core::diagnose::select::{Diagnosis, ParamEstimate, Score};
 use starcal_core::diagnose::{self, DiagnoseOptions, Effect, Site};
 use starcal_core::io;
 use starcal_core::{math, Error, Param};
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -165,47 +168,6 @@ pub fn carried_camera_toml(
         s.push_str(&io::effects_to_toml(&carried, &sigmas));
     }
     Ok(s)
-}
-
-fn params_json(ps: &[ParamEstimate]) -> Value {
-    Value::Array(
-        ps.iter()
-            .map(|p| json!({"name": p.name, "value": p.value, "sigma": p.sigma}))
-            .collect(),
-    )
-}
-
-fn num(x: f64) -> Value {
-    if x.is_finite() {
-        json!(x)
-    } else {
-        Value::Null
-    }
-}
-
-fn score_json(s: &Score) -> Value {
-    let ho = s.held_out.as_ref();
-    let fitted = s.skipped.is_none();
-    json!({
-        "name": s.effect.name(),
-        "description": s.effect.description(),
-        "phase": if s.effect.is_structured() { "structured" } else { "noise" },
-        "fitted": fitted,
-        "skipped": s.skipped,
-        "k": s.k,
-        "params": params_json(&s.params),
-        "lrt": num(s.lrt),
-        "lrt_p": num(s.lrt_p),
-        "lrt_raw": if fitted { num(s.lrt_raw) } else { Value::Null },
-        "dispersion": if fitted { num(s.dispersion) } else { Value::Null },
-        "delta_bic": if fitted { num(s.delta_bic) } else { Value::Null },
-        "held_out_rms_px": ho.map(|h| num(h.rms_px)),
-        "held_out_gap": ho.map(|h| num(h.gap)),
-        "held_out_gap_trusted_noise": ho.map(|h| num(h.gap_trusted_noise)),
-        "held_out_improvement": if fitted { num(s.held_out_improvement) } else { Value::Null },
-        "held_out_z": if fitted { num(s.held_out_z) } else { Value::Null },
-        "passes": s.passes,
-    })
 }
 
 /// `value +- sigma` with the sigma to two significant digits and the value to the same place.
@@ -372,103 +334,452 @@ pub fn verdict_sentences(d: &Diagnosis) -> Vec<String> {
     out
 }
 
-/// The JSON object of `starcal diagnose --json`.
+/// The JSON object of `starcal diagnose --json` ([`DiagnosisJson`]).
 pub fn diagnosis_json(d: &Diagnosis, opts: &DiagnoseOptions) -> Value {
-    let g = &d.gap;
-    let v = &d.verdict;
-    let mut where_: Vec<&diagnose::findings::Finding> = d
-        .breakdown
-        .findings
-        .iter()
-        .filter(|f| f.significant)
-        .collect();
-    where_.sort_by(|a, b| a.p_value.total_cmp(&b.p_value));
-    let skipped: Vec<Value> = d
-        .effects
-        .iter()
-        .filter_map(|s| {
-            s.skipped
-                .as_ref()
-                .map(|why| json!({"name": s.effect.name(), "reason": why}))
+    json!(DiagnosisJson::new(d, opts))
+}
+
+/// The phase of an effect in the selection.
+fn phase(e: Effect) -> &'static str {
+    if e.is_structured() {
+        "structured"
+    } else {
+        "noise"
+    }
+}
+
+fn param_list(ps: &[ParamEstimate]) -> Vec<ParamJson<'_>> {
+    ps.iter()
+        .map(|p| ParamJson {
+            name: &p.name,
+            sigma: p.sigma,
+            value: p.value,
         })
-        .collect();
-    json!({
-        "n_frames": d.n_frames,
-        "n_stars": d.n_stars,
-        "trusted": {
-            "noise_px": opts.noise_px,
-            "free": opts.free.iter().map(|p| p.name()).collect::<Vec<_>>(),
-            "model": d.trusted_camera.model.name(),
-        },
-        "held_out": {"by": d.folds_by, "folds": d.folds},
-        "gap": {
-            "significant": g.significant,
-            "omnibus_significant": g.omnibus_significant,
-            "effect_beyond_omnibus": g.effect_beyond_omnibus,
-            "chi2_dof_real": g.chi2_dof_real,
-            "chi2_dof_sim": g.chi2_dof_sim,
-            "chi2_dof_sim_std": g.chi2_dof_sim_std,
-            "chi2_real": g.chi2_real,
-            "dof": g.dof,
-            "p_value": g.p_value,
-            "p_value_sim": g.p_value_sim,
-            "rms_real_px": g.rms_real_px,
-            "rms_sim_px": g.rms_sim_px,
-            "interstar_real_arcsec": g.interstar_real_arcsec,
-            "interstar_sim_arcsec": g.interstar_sim_arcsec,
-        },
-        "where": where_.iter().map(|f| json!({
-            "kind": f.kind.name(), "what": f.what, "value": f.value, "z": f.z, "p_value": f.p_value,
-        })).collect::<Vec<_>>(),
-        "effects": d.effects.iter().map(score_json).collect::<Vec<_>>(),
-        "skipped": skipped,
-        "excluded": d.excluded,
-        "rounds": d.rounds.iter().map(|r| r.iter().map(score_json).collect::<Vec<_>>()).collect::<Vec<_>>(),
-        "verdict": {
-            "summary": verdict_sentences(d),
-            "effects": v.effects.iter().map(|e| e.name()).collect::<Vec<_>>(),
-            "tentative": v.tentative.iter().map(|e| e.name()).collect::<Vec<_>>(),
-            "gap_before": v.gap_before,
-            "gap_after_held_out": v.gap_after_held_out,
-            "gap_noise": v.gap_noise,
-            "shrink_fraction": if v.effects.is_empty() { Value::Null } else { num(v.shrink_fraction) },
-            "shrink_fraction_structured": v.shrink_fraction_structured.map(num),
-            "noise_excess": num(v.noise_excess),
-            "noise_excess_sigma": num(v.noise_excess_sigma),
-            "held_out_rms_before_px": v.rms_before_px,
-            "held_out_rms_after_px": v.rms_after_px,
-            "noise_px": v.noise_px,
-            "noise": {
-                "sigma_x_px": v.noise.sx,
-                "sigma_y_px": v.noise.sy,
-                "beta_per_mag": v.noise.beta,
-                "mag_ref": d.context.m_mean,
+        .collect()
+}
+
+fn effect_params(ps: &[(Effect, Vec<ParamEstimate>)]) -> Vec<EffectParamsJson<'_>> {
+    ps.iter()
+        .map(|(e, ps)| EffectParamsJson {
+            effect: e.name(),
+            params: param_list(ps),
+        })
+        .collect()
+}
+
+fn names(es: &[Effect]) -> Vec<&'static str> {
+    es.iter().map(|e| e.name()).collect()
+}
+
+impl<'a> ScoreJson<'a> {
+    fn new(s: &'a Score) -> Self {
+        let ho = s.held_out.as_ref();
+        let fitted = s.skipped.is_none();
+        let if_fitted = |x: f64| fitted.then_some(x);
+        ScoreJson {
+            delta_bic: if_fitted(s.delta_bic),
+            description: s.effect.description(),
+            dispersion: if_fitted(s.dispersion),
+            fitted,
+            held_out_gap: ho.map(|h| h.gap),
+            held_out_gap_trusted_noise: ho.map(|h| h.gap_trusted_noise),
+            held_out_improvement: if_fitted(s.held_out_improvement),
+            held_out_rms_px: ho.map(|h| h.rms_px),
+            held_out_z: if_fitted(s.held_out_z),
+            k: s.k,
+            lrt: s.lrt,
+            lrt_p: s.lrt_p,
+            lrt_raw: if_fitted(s.lrt_raw),
+            name: s.effect.name(),
+            params: param_list(&s.params),
+            passes: s.passes,
+            phase: phase(s.effect),
+            skipped: s.skipped.as_deref(),
+        }
+    }
+}
+
+impl<'a> DiagnosisJson<'a> {
+    /// The JSON of diagnosis `d` made with `opts`.
+    pub fn new(d: &'a Diagnosis, opts: &'a DiagnoseOptions) -> Self {
+        let g = &d.gap;
+        let v = &d.verdict;
+        let mut where_: Vec<&diagnose::findings::Finding> = d
+            .breakdown
+            .findings
+            .iter()
+            .filter(|f| f.significant)
+            .collect();
+        where_.sort_by(|a, b| a.p_value.total_cmp(&b.p_value));
+        DiagnosisJson {
+            effects: d.effects.iter().map(ScoreJson::new).collect(),
+            excluded: &d.excluded,
+            gap: GapJson {
+                chi2_dof_real: g.chi2_dof_real,
+                chi2_dof_sim: g.chi2_dof_sim,
+                chi2_dof_sim_std: g.chi2_dof_sim_std,
+                chi2_real: g.chi2_real,
+                dof: g.dof,
+                effect_beyond_omnibus: g.effect_beyond_omnibus,
+                interstar_real_arcsec: g.interstar_real_arcsec,
+                interstar_sim_arcsec: g.interstar_sim_arcsec,
+                omnibus_significant: g.omnibus_significant,
+                p_value: g.p_value,
+                p_value_sim: g.p_value_sim,
+                rms_real_px: g.rms_real_px,
+                rms_sim_px: g.rms_sim_px,
+                significant: g.significant,
             },
-            "stability_resamples": v.stability_resamples,
-            "stability_threshold": d.stability_threshold,
-            "overfit": v.overfit.as_ref().map(|o| json!({
-                "held_out_gap": o.held_out_gap,
-                "in_sample_gap": o.in_sample_gap,
-                "suggested_free": o.suggested_free.iter().map(|p| p.name()).collect::<Vec<_>>(),
-                "suggested_held_out_gap": o.suggested_held_out_gap,
-            })),
-            "steps": v.steps.iter().map(|s| json!({
-                "effect": s.effect.name(),
-                "phase": if s.effect.is_structured() { "structured" } else { "noise" },
-                "gap_after_held_out": s.gap_after,
-                "gap_after_held_out_trusted_noise": s.gap_after_trusted_noise,
-                "shrink_fraction": num(s.shrink_fraction),
-                "held_out_rms_px": s.held_out_rms_px,
-                "alternatives": s.alternatives.iter().map(|e| e.name()).collect::<Vec<_>>(),
-                "stability": s.stability.map(num),
-                "tentative": s.tentative,
-            })).collect::<Vec<_>>(),
-            "params": v.params.iter().map(|(e, ps)| json!({"effect": e.name(), "params": params_json(ps)})).collect::<Vec<_>>(),
-            "outliers": v.outliers,
-        },
-        "trusted_camera": Param::ALL.iter().filter(|p| d.trusted_camera.has_param(**p))
-            .map(|p| (p.name().to_string(), json!(d.trusted_camera.get(*p)))).collect::<serde_json::Map<_, _>>(),
-    })
+            held_out: HeldOutJson {
+                by: d.folds_by,
+                folds: d.folds,
+            },
+            n_frames: d.n_frames,
+            n_stars: d.n_stars,
+            rounds: d
+                .rounds
+                .iter()
+                .map(|r| r.iter().map(ScoreJson::new).collect())
+                .collect(),
+            skipped: d
+                .effects
+                .iter()
+                .filter_map(|s| {
+                    s.skipped.as_deref().map(|why| SkippedJson {
+                        name: s.effect.name(),
+                        reason: why,
+                    })
+                })
+                .collect(),
+            trusted: TrustedJson {
+                free: opts.free.iter().map(|p| p.name()).collect(),
+                model: d.trusted_camera.model.name(),
+                noise_px: opts.noise_px,
+            },
+            trusted_camera: params_map(&d.trusted_camera),
+            verdict: VerdictJson {
+                effects: names(&v.effects),
+                gap_after_held_out: v.gap_after_held_out,
+                gap_before: v.gap_before,
+                gap_noise: v.gap_noise,
+                held_out_rms_after_px: v.rms_after_px,
+                held_out_rms_before_px: v.rms_before_px,
+                noise: NoiseJson {
+                    beta_per_mag: v.noise.beta,
+                    mag_ref: d.context.m_mean,
+                    sigma_x_px: v.noise.sx,
+                    sigma_y_px: v.noise.sy,
+                },
+                noise_excess: v.noise_excess,
+                noise_excess_sigma: v.noise_excess_sigma,
+                noise_px: v.noise_px,
+                outliers: &v.outliers,
+                overfit: v.overfit.as_ref().map(|o| OverfitJson {
+                    held_out_gap: o.held_out_gap,
+                    in_sample_gap: o.in_sample_gap,
+                    suggested_free: o.suggested_free.iter().map(|p| p.name()).collect(),
+                    suggested_held_out_gap: o.suggested_held_out_gap,
+                }),
+                params: effect_params(&v.params),
+                shrink_fraction: (!v.effects.is_empty()).then_some(v.shrink_fraction),
+                shrink_fraction_structured: v.shrink_fraction_structured,
+                stability_resamples: v.stability_resamples,
+                stability_threshold: d.stability_threshold,
+                steps: v
+                    .steps
+                    .iter()
+                    .map(|s| StepJson {
+                        alternatives: names(&s.alternatives),
+                        effect: s.effect.name(),
+                        gap_after_held_out: s.gap_after,
+                        gap_after_held_out_trusted_noise: s.gap_after_trusted_noise,
+                        held_out_rms_px: s.held_out_rms_px,
+                        phase: phase(s.effect),
+                        shrink_fraction: s.shrink_fraction,
+                        stability: s.stability,
+                        tentative: s.tentative,
+                    })
+                    .collect(),
+                summary: verdict_sentences(d),
+                tentative: names(&v.tentative),
+            },
+            where_: where_
+                .iter()
+                .map(|f| WhereJson {
+                    kind: f.kind.name(),
+                    p_value: f.p_value,
+                    value: f.value,
+                    what: &f.what,
+                    z: f.z,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// The JSON object of `starcal diagnose --json` (the CLI's contract, Python's `diagnose`, the
+/// report's `diagnosis.json`; fields in the printed, alphabetical order; a number that is not
+/// finite, and one that does not apply, is null).
+#[derive(Debug, Serialize)]
+pub struct DiagnosisJson<'a> {
+    /// Each candidate effect's score (the last round).
+    pub effects: Vec<ScoreJson<'a>>,
+    /// Stars excluded as outliers before the diagnosis.
+    pub excluded: &'a [String],
+    /// The sim-to-real gap test.
+    pub gap: GapJson,
+    /// How the held-out folds are made.
+    pub held_out: HeldOutJson,
+    /// Frames.
+    pub n_frames: usize,
+    /// Stars.
+    pub n_stars: usize,
+    /// Every round's scores.
+    pub rounds: Vec<Vec<ScoreJson<'a>>>,
+    /// The effects not fitted, and why.
+    pub skipped: Vec<SkippedJson<'a>>,
+    /// The trusted simulation.
+    pub trusted: TrustedJson,
+    /// The trusted camera's parameters as calibrated.
+    pub trusted_camera: BTreeMap<&'static str, f64>,
+    /// The verdict.
+    pub verdict: VerdictJson<'a>,
+    /// Where the residuals depart from the simulation (significant findings, most significant
+    /// first).
+    #[serde(rename = "where")]
+    pub where_: Vec<WhereJson<'a>>,
+}
+
+/// One effect's score.
+#[derive(Debug, Serialize)]
+pub struct ScoreJson<'a> {
+    /// BIC change.
+    pub delta_bic: Option<f64>,
+    /// What the effect is.
+    pub description: &'static str,
+    /// chi2 / nu with the effect.
+    pub dispersion: Option<f64>,
+    /// Whether it was fitted.
+    pub fitted: bool,
+    /// Held-out gap with the effect.
+    pub held_out_gap: Option<f64>,
+    /// The same with the trusted noise.
+    pub held_out_gap_trusted_noise: Option<f64>,
+    /// Held-out improvement.
+    pub held_out_improvement: Option<f64>,
+    /// Held-out RMS with the effect, pixels.
+    pub held_out_rms_px: Option<f64>,
+    /// Held-out improvement's z.
+    pub held_out_z: Option<f64>,
+    /// Parameters.
+    pub k: usize,
+    /// Likelihood-ratio statistic.
+    pub lrt: f64,
+    /// Its p-value.
+    pub lrt_p: f64,
+    /// Before the dispersion's correction.
+    pub lrt_raw: Option<f64>,
+    /// The effect.
+    pub name: &'static str,
+    /// The fitted parameters.
+    pub params: Vec<ParamJson<'a>>,
+    /// Whether it passes the tests.
+    pub passes: bool,
+    /// `structured` or `noise`.
+    pub phase: &'static str,
+    /// Why it was not fitted.
+    pub skipped: Option<&'a str>,
+}
+
+/// A fitted parameter.
+#[derive(Debug, Serialize)]
+pub struct ParamJson<'a> {
+    /// Name.
+    pub name: &'a str,
+    /// 1-sigma.
+    pub sigma: f64,
+    /// Value.
+    pub value: f64,
+}
+
+/// An effect's fitted parameters.
+#[derive(Debug, Serialize)]
+pub struct EffectParamsJson<'a> {
+    /// The effect.
+    pub effect: &'static str,
+    /// Its parameters.
+    pub params: Vec<ParamJson<'a>>,
+}
+
+/// The gap test.
+#[derive(Debug, Serialize)]
+pub struct GapJson {
+    /// chi2 / dof of the real frames.
+    pub chi2_dof_real: f64,
+    /// Its mean over the simulated replicas.
+    pub chi2_dof_sim: f64,
+    /// Its spread over them.
+    pub chi2_dof_sim_std: f64,
+    /// chi2 of the real frames.
+    pub chi2_real: f64,
+    /// Degrees of freedom.
+    pub dof: usize,
+    /// Whether an effect is significant beyond the omnibus test.
+    pub effect_beyond_omnibus: bool,
+    /// Interstar RMS of the real frames, arc-seconds.
+    pub interstar_real_arcsec: f64,
+    /// The same of the replicas.
+    pub interstar_sim_arcsec: f64,
+    /// Whether the omnibus test is significant.
+    pub omnibus_significant: bool,
+    /// p-value of the gap.
+    pub p_value: f64,
+    /// p-value by the replicas.
+    pub p_value_sim: f64,
+    /// Residual RMS of the real frames, pixels.
+    pub rms_real_px: f64,
+    /// The same of the replicas.
+    pub rms_sim_px: f64,
+    /// Whether there is a gap.
+    pub significant: bool,
+}
+
+/// The held-out folds.
+#[derive(Debug, Serialize)]
+pub struct HeldOutJson {
+    /// What a fold holds out.
+    pub by: &'static str,
+    /// Folds.
+    pub folds: usize,
+}
+
+/// An effect not fitted.
+#[derive(Debug, Serialize)]
+pub struct SkippedJson<'a> {
+    /// The effect.
+    pub name: &'static str,
+    /// Why.
+    pub reason: &'a str,
+}
+
+/// The trusted simulation.
+#[derive(Debug, Serialize)]
+pub struct TrustedJson {
+    /// Its free parameters.
+    pub free: Vec<&'static str>,
+    /// Its model.
+    pub model: &'static str,
+    /// Its centroid noise, pixels.
+    pub noise_px: f64,
+}
+
+/// The verdict.
+#[derive(Debug, Serialize)]
+pub struct VerdictJson<'a> {
+    /// The effects accepted.
+    pub effects: Vec<&'static str>,
+    /// Held-out gap with them.
+    pub gap_after_held_out: f64,
+    /// The gap before.
+    pub gap_before: f64,
+    /// The gap left to the noise.
+    pub gap_noise: f64,
+    /// Held-out RMS with them, pixels.
+    pub held_out_rms_after_px: f64,
+    /// Held-out RMS before, pixels.
+    pub held_out_rms_before_px: f64,
+    /// The noise model.
+    pub noise: NoiseJson,
+    /// The noise beyond the trusted one.
+    pub noise_excess: f64,
+    /// Its significance.
+    pub noise_excess_sigma: f64,
+    /// The centroid noise found, pixels.
+    pub noise_px: f64,
+    /// Stars left out as outliers.
+    pub outliers: &'a [String],
+    /// When the trusted model overfits.
+    pub overfit: Option<OverfitJson>,
+    /// The accepted effects' parameters.
+    pub params: Vec<EffectParamsJson<'a>>,
+    /// How far the gap shrinks (null without effects).
+    pub shrink_fraction: Option<f64>,
+    /// The same by the structured effects.
+    pub shrink_fraction_structured: Option<f64>,
+    /// Resamples of the stability test.
+    pub stability_resamples: usize,
+    /// Its threshold.
+    pub stability_threshold: f64,
+    /// Each step of the selection.
+    pub steps: Vec<StepJson>,
+    /// The verdict in sentences.
+    pub summary: Vec<String>,
+    /// The tentative effects.
+    pub tentative: Vec<&'static str>,
+}
+
+/// The noise model.
+#[derive(Debug, Serialize)]
+pub struct NoiseJson {
+    /// Noise change per magnitude.
+    pub beta_per_mag: f64,
+    /// Reference magnitude.
+    pub mag_ref: f64,
+    /// Along x, pixels.
+    pub sigma_x_px: f64,
+    /// Along y, pixels.
+    pub sigma_y_px: f64,
+}
+
+/// An overfit trusted model.
+#[derive(Debug, Serialize)]
+pub struct OverfitJson {
+    /// Its held-out gap.
+    pub held_out_gap: f64,
+    /// Its in-sample gap.
+    pub in_sample_gap: f64,
+    /// The free list suggested.
+    pub suggested_free: Vec<&'static str>,
+    /// Its held-out gap.
+    pub suggested_held_out_gap: f64,
+}
+
+/// A step of the selection.
+#[derive(Debug, Serialize)]
+pub struct StepJson {
+    /// Effects that would have done as well.
+    pub alternatives: Vec<&'static str>,
+    /// The effect accepted.
+    pub effect: &'static str,
+    /// Held-out gap after it.
+    pub gap_after_held_out: f64,
+    /// The same with the trusted noise.
+    pub gap_after_held_out_trusted_noise: f64,
+    /// Held-out RMS after it, pixels.
+    pub held_out_rms_px: f64,
+    /// `structured` or `noise`.
+    pub phase: &'static str,
+    /// How far it shrinks the gap.
+    pub shrink_fraction: f64,
+    /// How often resamples choose it.
+    pub stability: Option<f64>,
+    /// Whether it is tentative.
+    pub tentative: bool,
+}
+
+/// A significant finding.
+#[derive(Debug, Serialize)]
+pub struct WhereJson<'a> {
+    /// Its kind.
+    pub kind: &'static str,
+    /// Its p-value.
+    pub p_value: f64,
+    /// Its value.
+    pub value: f64,
+    /// What it is.
+    pub what: &'a str,
+    /// Its z.
+    pub z: f64,
 }
 
 fn score_table(t: &mut String, title: &str, scores: &[&Score]) {

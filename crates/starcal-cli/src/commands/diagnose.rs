@@ -2,7 +2,7 @@
 //! HTML report ([`starcal::report`]) and the camera file carrying the accepted effects.
 
 use clap::Args;
-use starcal::diagnosis::{carried_camera_toml, diagnose_files, diagnosis_json, diagnosis_text};
+use starcal::diagnosis::{carried_camera_toml, diagnose_files, diagnosis_text, DiagnosisJson};
 use starcal::files::{check_output, write_file};
 use starcal::options::{alpha, effects, folds, params, stability, threads, trusted_noise};
 use starcal_core::{io, Error};
@@ -96,12 +96,12 @@ impl DiagnoseArgs {
             let text = carried_camera_toml(&d, &cf, obs, camera)?;
             write_file(out, &text)?;
         }
-        let v = diagnosis_json(&d, &opts);
+        let json = DiagnosisJson::new(&d, &opts);
         if let Some(dir) = &report {
-            starcal::report::write_report(dir, &d, &data, &v, obs)?;
+            starcal::report::write_report(dir, &d, &data, &serde_json::json!(json), obs)?;
         }
         if self.json {
-            outln!("{v}");
+            outln!("{}", serde_json::to_string(&json).unwrap_or_default());
         } else {
             out!("{}", diagnosis_text(&d));
             if let Some(dir) = &report {
