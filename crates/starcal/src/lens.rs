@@ -5,9 +5,10 @@
 
 use crate::files::in_file;
 use crate::options::parse_range;
-use serde_json::{json, Map, Value};
+use serde::Serialize;
 use starcal_core::optics::Lens;
 use starcal_core::{io, math, Error, ARCSEC_PER_RAD};
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -15,12 +16,12 @@ use std::path::Path;
 /// (each `start:stop:step` or a comma list, [`parse_range`]): the CSV text and the `--json`
 /// object of `starcal lens trace`. A field along +y images at -y on the detector (see
 /// [`starcal_core::optics`]).
-pub fn trace_table(
-    lens: &Lens,
+pub fn trace_table<'a>(
+    lens: &'a Lens,
     prescription: &Path,
     alpha_deg: &str,
     temp_c: &str,
-) -> Result<(String, Value), Error> {
+) -> Result<(String, TraceJson<'a>), Error> {
     let alphas = parse_range(alpha_deg, "--alpha-deg")?;
     let temps = parse_range(temp_c, "--temp-c")?;
     let mut rows = Vec::new();
@@ -48,16 +49,60 @@ pub fn trace_table(
                 (math::deg2rad(a) - beta) * ARCSEC_PER_RAD,
                 math::rad2deg(cr.exit_angle)
             );
-            rows.push(
-                json!({"alpha_deg": a, "temp_c": t, "x_mm": x, "y_mm": y, "h_mm": cr.h_mm,
-                "beta_deg": math::rad2deg(beta), "exit_angle_deg": math::rad2deg(cr.exit_angle)}),
-            );
+            rows.push(RayJson {
+                alpha_deg: a,
+                beta_deg: math::rad2deg(beta),
+                exit_angle_deg: math::rad2deg(cr.exit_angle),
+                h_mm: cr.h_mm,
+                temp_c: t,
+                x_mm: x,
+                y_mm: y,
+            });
         }
     }
     let t0 = lens.at(lens.prescription.t_ref_c);
-    let v = json!({"lens": lens.prescription.name, "focal_mm": lens.focal_mm,
-        "paraxial_efl_mm": t0.paraxial_efl(), "paraxial_bfl_mm": t0.paraxial_bfl(), "rays": rows});
+    let v = TraceJson {
+        focal_mm: lens.focal_mm,
+        lens: &lens.prescription.name,
+        paraxial_bfl_mm: t0.paraxial_bfl(),
+        paraxial_efl_mm: t0.paraxial_efl(),
+        rays: rows,
+    };
     Ok((csv, v))
+}
+
+/// The `--json` object of `starcal lens trace` (fields in the printed, alphabetical order).
+#[derive(Debug, Serialize)]
+pub struct TraceJson<'a> {
+    /// Focal length f of seed 000 eq. 12, mm.
+    pub focal_mm: f64,
+    /// The prescription's name.
+    pub lens: &'a str,
+    /// Paraxial back focal length at the reference temperature, mm.
+    pub paraxial_bfl_mm: f64,
+    /// Paraxial effective focal length at the reference temperature, mm.
+    pub paraxial_efl_mm: f64,
+    /// Each chief ray.
+    pub rays: Vec<RayJson>,
+}
+
+/// One chief ray.
+#[derive(Debug, Serialize)]
+pub struct RayJson {
+    /// Field angle, degrees.
+    pub alpha_deg: f64,
+    /// Image angle (seed 000 eq. 12), degrees.
+    pub beta_deg: f64,
+    /// Exit angle of the ray at the detector, degrees.
+    pub exit_angle_deg: f64,
+    /// Image height, mm.
+    pub h_mm: f64,
+    /// Temperature, °C.
+    pub temp_c: f64,
+    /// Image position x, mm.
+    pub x_mm: f64,
+    /// Image position y, mm (a field along +y images at -y).
+    pub y_mm: f64,
 }
 
 /// Samples of the angle model: field angle alpha and image angle beta (radians) at a
@@ -172,15 +217,16 @@ pub fn fit_angle_model(input: &Path, s: &AngleSamples, thermal: bool) -> Result<
 
 impl AngleFit {
     /// The `--json` object of `starcal fit-angle-model`.
-    pub fn to_json(&self) -> Value {
+    pub fn to_json(&self) -> AngleFitJson {
         let names = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
-        let co: Map<String, Value> = names
-            .iter()
-            .zip(self.coefficients)
-            .map(|(k, v)| ((*k).to_string(), json!(v)))
-            .collect();
-        json!({"samples": self.samples, "coefficients": co,
-            "rmse_alpha_minus_beta_deg": {"before": math::rad2deg(self.rms_before), "after": math::rad2deg(self.rms_after)}})
+        AngleFitJson {
+            coefficients: names.into_iter().zip(self.coefficients).collect(),
+            rmse_alpha_minus_beta_deg: BeforeAfterJson {
+                after: math::rad2deg(self.rms_after),
+                before: math::rad2deg(self.rms_before),
+            },
+            samples: self.samples,
+        }
     }
 
     /// The text of `starcal fit-angle-model`.
@@ -198,4 +244,24 @@ impl AngleFit {
         }
         t
     }
+}
+
+/// The `--json` object of `starcal fit-angle-model` (fields in the printed order).
+#[derive(Debug, Serialize)]
+pub struct AngleFitJson {
+    /// a1..a7 of seed 000 eq. 11.
+    pub coefficients: BTreeMap<&'static str, f64>,
+    /// RMS of alpha - beta without and with the model, degrees.
+    pub rmse_alpha_minus_beta_deg: BeforeAfterJson,
+    /// Samples fitted.
+    pub samples: usize,
+}
+
+/// A figure before and after.
+#[derive(Debug, Serialize)]
+pub struct BeforeAfterJson {
+    /// After.
+    pub after: f64,
+    /// Before.
+    pub before: f64,
 }
