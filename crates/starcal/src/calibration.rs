@@ -7,7 +7,7 @@
 //! columns), and the report of a calibration of files as JSON and text tables.
 
 use crate::files::{in_file, in_obs, load};
-use crate::json::{label_json, params_map, MetricsJson};
+use crate::json::{effect_params, label_json, params_map, EffectParamsJson, MetricsJson};
 use serde::Serialize;
 use serde_json::Value;
 use starcal_core::calib::{self, CalibOptions, Formulation, Metrics, Solver};
@@ -446,21 +446,7 @@ pub fn joint_json<'a>(
         dispersion: j.dispersion,
         names: j.effects.iter().map(|e| e.name()).collect(),
         not_carried: j.not_carried.iter().map(|e| e.name()).collect(),
-        params: j
-            .params
-            .iter()
-            .map(|(e, ps)| EffectParamsJson {
-                effect: e.name(),
-                params: ps
-                    .iter()
-                    .map(|p| EffectParamJson {
-                        name: &p.name,
-                        sigma: p.sigma,
-                        value: p.value,
-                    })
-                    .collect(),
-            })
-            .collect(),
+        params: effect_params(&j.params),
         rms_px: j.rms_px,
         rms_px_without: j.rms_trusted_px,
     }
@@ -895,24 +881,4 @@ pub struct JointJson<'a> {
     pub rms_px: f64,
     /// The same of the camera alone, pixels.
     pub rms_px_without: f64,
-}
-
-/// One effect's fitted parameters.
-#[derive(Debug, Serialize)]
-pub struct EffectParamsJson<'a> {
-    /// The effect.
-    pub effect: &'static str,
-    /// Its parameters.
-    pub params: Vec<EffectParamJson<'a>>,
-}
-
-/// One fitted parameter of an effect.
-#[derive(Debug, Serialize)]
-pub struct EffectParamJson<'a> {
-    /// Its name.
-    pub name: &'a str,
-    /// 1-sigma.
-    pub sigma: f64,
-    /// Value.
-    pub value: f64,
 }

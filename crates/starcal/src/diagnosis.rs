@@ -5,11 +5,11 @@
 //! ([`carried_camera_toml`]).
 
 use crate::files::{in_file, load};
-use crate::json::params_map;
+use crate::json::{effect_params, param_list, params_map, EffectParamsJson, ParamJson};
 use crate::options::arg_err;
 use serde::Serialize;
 use serde_json::{json, Value};
-use starcal_core::diagnose::select::{Diagnosis, ParamEstimate, Score};
+use starcal_core::diagnose::select::{Diagnosis, Score};
 use starcal_core::diagnose::{self, DiagnoseOptions, Effect, Site};
 use starcal_core::io;
 use starcal_core::{math, Error, Param};
@@ -348,25 +348,6 @@ fn phase(e: Effect) -> &'static str {
     }
 }
 
-fn param_list(ps: &[ParamEstimate]) -> Vec<ParamJson<'_>> {
-    ps.iter()
-        .map(|p| ParamJson {
-            name: &p.name,
-            sigma: p.sigma,
-            value: p.value,
-        })
-        .collect()
-}
-
-fn effect_params(ps: &[(Effect, Vec<ParamEstimate>)]) -> Vec<EffectParamsJson<'_>> {
-    ps.iter()
-        .map(|(e, ps)| EffectParamsJson {
-            effect: e.name(),
-            params: param_list(ps),
-        })
-        .collect()
-}
-
 fn names(es: &[Effect]) -> Vec<&'static str> {
     es.iter().map(|e| e.name()).collect()
 }
@@ -589,26 +570,6 @@ pub struct ScoreJson<'a> {
     pub phase: &'static str,
     /// Why it was not fitted.
     pub skipped: Option<&'a str>,
-}
-
-/// A fitted parameter.
-#[derive(Debug, Serialize)]
-pub struct ParamJson<'a> {
-    /// Name.
-    pub name: &'a str,
-    /// 1-sigma.
-    pub sigma: f64,
-    /// Value.
-    pub value: f64,
-}
-
-/// An effect's fitted parameters.
-#[derive(Debug, Serialize)]
-pub struct EffectParamsJson<'a> {
-    /// The effect.
-    pub effect: &'static str,
-    /// Its parameters.
-    pub params: Vec<ParamJson<'a>>,
 }
 
 /// The gap test.

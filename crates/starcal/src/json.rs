@@ -4,6 +4,8 @@
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 use starcal_core::calib::Metrics;
+use starcal_core::diagnose::select::ParamEstimate;
+use starcal_core::diagnose::Effect;
 use starcal_core::{Camera, Param};
 use std::collections::BTreeMap;
 
@@ -80,5 +82,46 @@ pub fn params_json(c: &Camera) -> Map<String, Value> {
     params_map(c)
         .into_iter()
         .map(|(k, v)| (k.to_owned(), json!(v)))
+        .collect()
+}
+
+/// A fitted parameter of an effect.
+#[derive(Debug, Serialize)]
+pub struct ParamJson<'a> {
+    /// Name.
+    pub name: &'a str,
+    /// 1-sigma.
+    pub sigma: f64,
+    /// Value.
+    pub value: f64,
+}
+
+/// An effect's fitted parameters.
+#[derive(Debug, Serialize)]
+pub struct EffectParamsJson<'a> {
+    /// The effect.
+    pub effect: &'static str,
+    /// Its parameters.
+    pub params: Vec<ParamJson<'a>>,
+}
+
+/// The parameters `ps` as printed.
+pub fn param_list(ps: &[ParamEstimate]) -> Vec<ParamJson<'_>> {
+    ps.iter()
+        .map(|p| ParamJson {
+            name: &p.name,
+            sigma: p.sigma,
+            value: p.value,
+        })
+        .collect()
+}
+
+/// The parameters of each effect of `ps` as printed.
+pub fn effect_params(ps: &[(Effect, Vec<ParamEstimate>)]) -> Vec<EffectParamsJson<'_>> {
+    ps.iter()
+        .map(|(e, ps)| EffectParamsJson {
+            effect: e.name(),
+            params: param_list(ps),
+        })
         .collect()
 }
