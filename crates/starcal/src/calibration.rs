@@ -399,18 +399,22 @@ pub fn cross_json<'a>(cv: &calib::CrossValidation, o: &'a Observations) -> Cross
                         star: row.star.as_deref(),
                     }
                 }),
-                n_rejected: f.n_rejected,
-                n_stars: f.n_stars,
-                rms_px: f.rms_px,
-                rms_x_px: f.rms_x_px,
-                rms_y_px: f.rms_y_px,
+                held_out: HeldOutRmsJson {
+                    n_rejected: f.n_rejected,
+                    n_stars: f.n_stars,
+                    rms_px: f.rms_px,
+                    rms_x_px: f.rms_x_px,
+                    rms_y_px: f.rms_y_px,
+                },
             })
             .collect(),
-        n_rejected: cv.n_rejected,
-        n_stars: cv.n_stars,
-        rms_px: cv.rms_px,
-        rms_x_px: cv.rms_x_px,
-        rms_y_px: cv.rms_y_px,
+        held_out: HeldOutRmsJson {
+            n_rejected: cv.n_rejected,
+            n_stars: cv.n_stars,
+            rms_px: cv.rms_px,
+            rms_x_px: cv.rms_x_px,
+            rms_y_px: cv.rms_y_px,
+        },
     }
 }
 
@@ -821,15 +825,23 @@ pub struct CrossJson<'a> {
     pub by: &'static str,
     /// Each fold.
     pub folds: Vec<FoldJson<'a>>,
+    /// Pooled over the folds.
+    #[serde(flatten)]
+    pub held_out: HeldOutRmsJson,
+}
+
+/// What a cross-validation, or one fold, holds out, and its residuals.
+#[derive(Debug, Serialize)]
+pub struct HeldOutRmsJson {
     /// Held-out stars rejected as wrong identifications.
     pub n_rejected: usize,
     /// Held-out stars.
     pub n_stars: usize,
-    /// Pooled held-out 2-D RMS, pixels.
+    /// Held-out 2-D RMS, pixels.
     pub rms_px: f64,
-    /// Pooled held-out RMS of x, pixels.
+    /// Held-out RMS of x, pixels.
     pub rms_x_px: f64,
-    /// Pooled held-out RMS of y, pixels.
+    /// Held-out RMS of y, pixels.
     pub rms_y_px: f64,
 }
 
@@ -840,16 +852,9 @@ pub struct FoldJson<'a> {
     pub frame: Value,
     /// The held-out star (leave-one-star-out).
     pub held_out_star: Option<HeldOutJson<'a>>,
-    /// Held-out stars rejected.
-    pub n_rejected: usize,
-    /// Held-out stars.
-    pub n_stars: usize,
-    /// Held-out 2-D RMS, pixels.
-    pub rms_px: f64,
-    /// Held-out RMS of x, pixels.
-    pub rms_x_px: f64,
-    /// Held-out RMS of y, pixels.
-    pub rms_y_px: f64,
+    /// This fold's.
+    #[serde(flatten)]
+    pub held_out: HeldOutRmsJson,
 }
 
 /// The star a fold holds out.
