@@ -2,7 +2,7 @@
 //! analyst trusts, where does it lie, which unmodelled effect causes it, and how far does it
 //! shrink on held-out frames once that effect is modelled ([`diagnose()`] is the entry point;
 //! [`select`] has the method: the gap test with seeded replicas, the selection, the held-out
-//! shrink; [`engine`] the least squares, [`effects`] the library, [`findings`] the breakdown,
+//! shrink; [`outcome`] what it is asked and what it finds; [`engine`] the least squares, [`effects`] the library, [`findings`] the breakdown,
 //! [`inject`] the blind-suite simulator).
 
 pub mod carried;
@@ -11,6 +11,7 @@ pub mod engine;
 pub mod findings;
 pub mod inject;
 pub mod joint;
+pub mod outcome;
 pub mod select;
 pub mod stats;
 
