@@ -83,12 +83,7 @@ impl PyCalibration {
         };
         let r = &d.cal.report.result;
         let n = r.free.len();
-        let sigma_of = |p: Param| {
-            r.free
-                .iter()
-                .position(|q| *q == p)
-                .map_or(0.0, |i| r.sigma[i])
-        };
+        let sigma_of = |p: Param| r.sigma_of(p).unwrap_or(0.0);
         let per_param = |value: &dyn Fn(Param) -> f64| -> PyResult<Bound<'py, PyAny>> {
             let out = PyDict::new(py);
             for p in Param::ALL {

@@ -108,12 +108,7 @@ pub fn zy3(obs: Option<&Path>, as_json: bool) -> Result<(), Error> {
     let _ = writeln!(t, "{:<44} {:>14} {:>14}", "quantity", "paper", "starcal");
     for (name, pv) in ZY3_PAPER {
         let p = Param::from_name(name).unwrap_or(Param::F);
-        let s = z
-            .fit
-            .free
-            .iter()
-            .position(|q| *q == p)
-            .map_or(0.0, |i| z.fit.sigma[i]);
+        let s = z.fit.sigma_of(p).unwrap_or(0.0);
         let _ = writeln!(
             t,
             "{:<44} {:>14.6e} {:>14.6e}  (± {:.2e})",

@@ -287,14 +287,7 @@ impl FileCalibration {
         let sigma = Param::ALL
             .into_iter()
             .filter(|p| r.camera.has_param(*p))
-            .map(|p| {
-                let s = r
-                    .free
-                    .iter()
-                    .position(|q| *q == p)
-                    .map_or(0.0, |i| r.sigma[i]);
-                (p.name(), s)
-            })
+            .map(|p| (p.name(), r.sigma_of(p).unwrap_or(0.0)))
             .collect();
         let n = r.free.len();
         let names: Vec<&'static str> = r.free.iter().map(|p| p.name()).collect();
@@ -601,10 +594,8 @@ impl FileCalibration {
                 continue;
             }
             let s = r
-                .free
-                .iter()
-                .position(|q| *q == p)
-                .map_or_else(|| "fixed".to_string(), |i| format!("{:.4e}", r.sigma[i]));
+                .sigma_of(p)
+                .map_or_else(|| "fixed".to_string(), |s| format!("{s:.4e}"));
             let _ = writeln!(
                 t,
                 "{:<10} {:>16.6e} {:>18.9e} {:>12}",

@@ -255,6 +255,14 @@ pub struct CalibResult {
 }
 
 impl CalibResult {
+    /// The 1-sigma of parameter `p`, if it was estimated (`None`: held fixed).
+    pub fn sigma_of(&self, p: Param) -> Option<f64> {
+        self.free
+            .iter()
+            .position(|q| *q == p)
+            .map(|i| self.sigma[i])
+    }
+
     /// The centroid noise, pixels per axis, that the residuals' angular `sigma0` means: with
     /// square pixels `sigma0 f`; with non-square pixels the per-axis pixel noise `s` isotropic
     /// in pixels whose angular mean square is `sigma0²`, `s = sigma0 / sqrt((1/fx² + 1/fy²)/2)`

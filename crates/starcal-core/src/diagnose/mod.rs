@@ -50,17 +50,6 @@ pub struct DataFrame {
     pub time_s: Option<f64>,
 }
 
-impl DataFrame {
-    fn clone_without_stars(&self) -> DataFrame {
-        DataFrame {
-            label: self.label.clone(),
-            stars: Vec::new(),
-            temp_c: self.temp_c,
-            time_s: self.time_s,
-        }
-    }
-}
-
 /// The observations a diagnosis works on.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Dataset {
@@ -95,8 +84,10 @@ impl Dataset {
                         .map(|(_, s)| s.clone())
                         .collect();
                     (!stars.is_empty()).then(|| DataFrame {
+                        label: f.label.clone(),
                         stars,
-                        ..f.clone_without_stars()
+                        temp_c: f.temp_c,
+                        time_s: f.time_s,
                     })
                 })
                 .collect(),

@@ -13,7 +13,7 @@
 //! table of reference values with a sub-table per effect (see `parse_effects`); in them an unknown
 //! effect or parameter is an error, not a warning.
 
-use super::spanned::{line_of, parse, Number};
+use super::spanned::{finite, line_of, parse, Number};
 use super::{input_err, param_from_name, read_text_file};
 use crate::error::short;
 use crate::{Camera, Error, Model, Param};
@@ -151,14 +151,10 @@ pub fn parse_camera(text: &str, name: &str) -> Result<CameraFile, Error> {
     let raw: RawCamera = parse(text, name)?;
     let get =
         |v: Option<&Spanned<Number>>, key: &str, required: bool| -> Result<Option<f64>, Error> {
-            match v {
-                None if required => Err(input_err(name, 0, key, "required key is missing")),
-                None => Ok(None),
-                Some(x) if !x.get_ref().0.is_finite() => {
-                    Err(input_err(name, line_of(text, x), key, "must be finite"))
-                }
-                Some(x) => Ok(Some(x.get_ref().0)),
+            if required && v.is_none() {
+                return Err(input_err(name, 0, key, "required key is missing"));
             }
+            finite(text, name, key, v)
         };
     let line = |v: Option<&Spanned<Number>>| v.map_or(0, |x| line_of(text, x));
     let positive = |v: Option<&Spanned<Number>>, key: &str| -> Result<Option<f64>, Error> {
@@ -371,15 +367,15 @@ const EFFECT_REFS: [&str; 9] = [
     "radial_power",
 ];
 
-/// An effect's table as written (`[effects.NAME]`): numbers by key.
-type EffectTable = BTreeMap<Spanned<String>, Spanned<Number>>;
+/// A table of numbers as written (the references of `[effects]`, an `[effects.NAME]`), by key.
+type NumberTable = BTreeMap<Spanned<String>, Spanned<Number>>;
 
 /// The `[effects]` table as written: the reference values ([`EFFECT_REFS`]) and, in the order
 /// of their names, the entries of the effects (`None`: a name that is no effect of the library).
 #[derive(Default)]
 struct RawEffects {
-    refs: Vec<(Spanned<String>, Spanned<Number>)>,
-    entries: Vec<(Spanned<String>, Option<Spanned<EffectTable>>)>,
+    refs: NumberTable,
+    entries: Vec<(Spanned<String>, Option<Spanned<NumberTable>>)>,
 }
 
 impl<'de> Deserialize<'de> for RawEffects {
@@ -398,7 +394,7 @@ impl<'de> Deserialize<'de> for RawEffects {
                 while let Some(k) = m.next_key::<Spanned<String>>()? {
                     if EFFECT_REFS.contains(&k.get_ref().as_str()) {
                         let v = m.next_value()?;
-                        out.refs.push((k, v));
+                        out.refs.insert(k, v);
                     } else if crate::diagnose::Effect::from_name(k.get_ref()).is_some() {
                         let v = m.next_value()?;
                         out.entries.push((k, Some(v)));
@@ -415,15 +411,9 @@ impl<'de> Deserialize<'de> for RawEffects {
     }
 }
 
-/// The value of `key` in `entries`, if written.
-fn entry<'a, K: AsRef<str> + 'a, V>(
-    entries: impl IntoIterator<Item = (&'a Spanned<K>, &'a V)>,
-    key: &str,
-) -> Option<&'a V> {
-    entries
-        .into_iter()
-        .find(|(k, _)| k.get_ref().as_ref() == key)
-        .map(|(_, v)| v)
+/// The value of `key` in table `t`, if written.
+fn entry<'a>(t: &'a NumberTable, key: &str) -> Option<&'a Spanned<Number>> {
+    t.iter().find(|(k, _)| k.get_ref() == key).map(|(_, v)| v)
 }
 
 /// Parses the `[effects]` table of a camera file: the reference values ([`EFFECT_REFS`]) and a
@@ -459,17 +449,9 @@ fn parse_effects(
     // the line of [effects], and a finite number of it or of an effect's table
     let effects_line = line_of(text, raw);
     let t = raw.get_ref();
-    let finite = |v: Option<&Spanned<Number>>, key: &str| -> Result<Option<f64>, Error> {
-        match v {
-            None => Ok(None),
-            Some(x) if x.get_ref().0.is_finite() => Ok(Some(x.get_ref().0)),
-            Some(x) => Err(input_err(name, line_of(text, x), key, "must be finite")),
-        }
-    };
-    let reference = |key: &str| finite(entry(t.refs.iter().map(|(k, v)| (k, v)), key), key);
-    let ref_line = |key: &str| {
-        entry(t.refs.iter().map(|(k, v)| (k, v)), key).map_or(effects_line, |v| line_of(text, v))
-    };
+    let finite = |v: Option<&Spanned<Number>>, key: &str| finite(text, name, key, v);
+    let reference = |key: &str| finite(entry(&t.refs, key), key);
+    let ref_line = |key: &str| entry(&t.refs, key).map_or(effects_line, |v| line_of(text, v));
     let need = |key: &str, why: &str| -> Result<f64, Error> {
         reference(key)?.ok_or_else(|| {
             input_err(

@@ -55,6 +55,21 @@ pub(crate) fn parse<T: DeserializeOwned>(text: &str, name: &str) -> Result<T, Er
     })
 }
 
+/// The value of `v` (key `key` of the file `name`, whose text is `text`) when it is finite;
+/// not finite, an error on its line.
+pub(crate) fn finite(
+    text: &str,
+    name: &str,
+    key: &str,
+    v: Option<&Spanned<Number>>,
+) -> Result<Option<f64>, Error> {
+    match v {
+        None => Ok(None),
+        Some(x) if x.get_ref().0.is_finite() => Ok(Some(x.get_ref().0)),
+        Some(x) => Err(input_err(name, line_of(text, x), key, "must be finite")),
+    }
+}
+
 /// A number of a TOML file: a float, or an integer (exact below 2^53), finite or not (the
 /// caller says which it accepts); anything else is a type error that says "expected a number".
 #[derive(Debug, Clone, Copy, PartialEq)]
