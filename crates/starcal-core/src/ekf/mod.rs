@@ -448,6 +448,15 @@ impl<const N: usize> Ekf<N> {
     /// Time update (`F = I`, `P += Q^w`) and measurement update with one frame of at most `N`
     /// stars at temperature `temp_c`. `camera` supplies the principal point and focal length (its
     /// `a1..a7` are ignored). [`Ekf::update_many`] takes a frame of any number of stars.
+    ///
+    /// The steps, each its own function: `linearise` (each star at the current estimate),
+    /// `predict` (the time update, into copies of the filter's matrices), `screened_pass` (one
+    /// pass over the pairs, and a second without the stars the screen flags), the information
+    /// form's solve (`InfoMap::solve`) and `commit` (the last checks, then the filter's state):
+    /// nothing of the filter changes until the frame has passed every check. The steps are
+    /// inlined into `update` and `info_pass` is not, as chosen by instruction count: a call at
+    /// the other boundaries costs the update 5-50 % (the matrices then go through memory), and
+    /// `info_pass` inlined costs the information form 8 % at 45 stars (`scripts/icount`).
     pub fn update(
         &mut self,
         camera: &Camera,
@@ -469,66 +478,315 @@ impl<const N: usize> Ekf<N> {
         if !temp_c.is_finite() {
             return Err(Error::NonFinite("temperature"));
         }
-        // linearisation point
-        let mut lin = [StarLin::default(); N];
+        let lin = self.linearise(camera, stars, temp_c)?;
+        let mut prior = Prior {
+            p: self.p,
+            l: self.l_info,
+            y: self.y_info,
+        };
+        self.predict(&mut prior)?;
+        let n = stars.len();
+        let x_bar = self.x_scaled();
+        let mut sig2 = self.config.centroid_sigma_rad * self.config.centroid_sigma_rad;
+        if self.config.inflate_dense && n > 3 {
+            sig2 *= (n * (n - 1) / 2) as f64 / (2 * n - 3) as f64;
+        }
+        let mut rep = UpdateReport::default();
+        let pm_bar: [[f64; NX]; NX] =
+            core::array::from_fn(|a| core::array::from_fn(|b| prior.p[(a, b)]));
+        let info_form = self.config.form == UpdateForm::Information;
+        let map = info_form.then(|| InfoMap::new(&prior.l, &self.scale, temp_c));
+        // the information form's pass works on per-star arrays (see `info_pass`)
+        let soa = map.as_ref().map(|m| StarSoa::new(&lin, n, &m.p4));
+        let frame = Frame {
+            lin: &lin,
+            n,
+            sig2,
+            soa: soa.as_ref(),
+            x_bar,
+        };
+        let (mut x, mut pm) = (x_bar, pm_bar);
+        let ps = self.screened_pass(&frame, &pm_bar, &mut x, &mut pm, &mut rep);
+        rep.pairs_used = ps.pairs_used;
+        rep.pairs_rejected = ps.pairs_rejected;
+        rep.nis = ps.nis;
+        rep.rms_before = math::sqrt(ps.sum_e2 / (n * (n - 1) / 2) as f64);
+        match &map {
+            None => prior.p = Mx::from_fn(|a, b| pm[a][b]),
+            Some(map) if rep.pairs_used > 0 => x = map.solve(&ps, &mut prior, &x_bar)?,
+            Some(_) => {}
+        }
+        self.commit(&x, &prior, rep)
+    }
+
+    /// The pass over the frame's pairs ([`Ekf::pass`]), screened for wrong identifications on
+    /// the predicted innovations only when some pair is beyond the gate (with every pair within
+    /// it no star can be flagged, and the common case costs one pass); then the pass is redone
+    /// without the flagged stars, which `rep` names. The sequential form's state ends in `x`,
+    /// `pm`, which start at the prediction `frame.x_bar`, `pm_bar` (and restart there for the
+    /// second pass). One call site of `pass`, in a loop of at most two rounds, so that it is
+    /// inlined.
+    #[inline]
+    fn screened_pass(
+        &self,
+        frame: &Frame<'_, N>,
+        pm_bar: &[[f64; NX]; NX],
+        x: &mut Vx,
+        pm: &mut [[f64; NX]; NX],
+        rep: &mut UpdateReport,
+    ) -> Pass {
+        let mut wrong = [false; N];
+        let mut screened = false;
+        loop {
+            let ps = self.pass(frame, &wrong, x, pm);
+            if screened || !(self.config.screen_stars && frame.n >= 4 && ps.beyond) {
+                break ps;
+            }
+            screened = true;
+            // squared normalised innovations (the median commutes with the square, so the
+            // screen runs on squares: floor = gate, factor squared); NaN pairs go to the screen
+            let err = |i: usize, j: usize| {
+                let p = pair_pred(&frame.lin[i], &frame.lin[j], frame.sig2);
+                p.nu * p.nu / p.r
+            };
+            let mut scratch = [0.0; N];
+            let mut scores = [0.0; N];
+            rep.stars_rejected = crate::attitude::screen::screen(
+                frame.n,
+                err,
+                self.config.gate,
+                crate::attitude::SCREEN_FACTOR * crate::attitude::SCREEN_FACTOR,
+                &mut scratch,
+                &mut scores,
+                &mut wrong,
+            );
+            for (i, w) in wrong.iter().enumerate().take(frame.n.min(64)) {
+                if *w {
+                    rep.rejected_mask |= 1 << i;
+                }
+            }
+            if rep.stars_rejected == 0 {
+                break ps;
+            }
+            (*x, *pm) = (frame.x_bar, *pm_bar);
+        }
+    }
+
+    /// The last checks of an update and then the filter's new state (`x` scaled, the
+    /// prediction's matrices as the pass left them), its frame count and health.
+    #[inline]
+    fn commit(
+        &mut self,
+        x: &Vx,
+        prior: &Prior,
+        mut rep: UpdateReport,
+    ) -> Result<UpdateReport, Error> {
+        let x_new: [f64; NX] = core::array::from_fn(|k| x[k] * self.scale[k]);
+        if !x_new.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite("EKF state"));
+        }
+        // every check passed: the frame is committed
+        self.x = x_new;
+        match self.config.form {
+            UpdateForm::SequentialJoseph => self.p = prior.p,
+            UpdateForm::Information => {
+                self.l_info = prior.l;
+                self.y_info = prior.y;
+            }
+        }
+        self.frames += 1;
+        self.check_health(&mut rep);
+        Ok(rep)
+    }
+
+    /// One pass over the pairs of a frame, leaving out the pairs of `wrong` stars: the
+    /// sequential form's scalar updates of the state (in `x`, `pm`, which start at the
+    /// prediction), or the information form's sums ([`info_pass`]), with the counts and the
+    /// interstar error.
+    #[inline]
+    fn pass(
+        &self,
+        frame: &Frame<'_, N>,
+        wrong: &[bool; N],
+        x: &mut Vx,
+        pm: &mut [[f64; NX]; NX],
+    ) -> Pass {
+        let (lin, n, sig2, x_bar) = (frame.lin, frame.n, frame.sig2, &frame.x_bar);
+        if let Some(soa) = frame.soa {
+            return info_pass(soa, n, wrong, sig2, self.config.gate);
+        }
+        let mut ps = Pass::default();
+        for i in 0..n {
+            for j in i + 1..n {
+                if wrong[i] || wrong[j] {
+                    ps.pairs_rejected += 1;
+                    continue;
+                }
+                let (li, lj) = (&lin[i], &lin[j]);
+                let PairPred {
+                    cphi,
+                    nu: nu0,
+                    sin2,
+                    r,
+                } = pair_pred(li, lj, sig2);
+                // beyond the gate on the predicted noise alone: the frame is screened
+                ps.beyond |= nu0 * nu0 > self.config.gate * r;
+                let gi = cphi * li.cos_a * lj.sin_a - li.sin_a * lj.cos_a;
+                let gj = cphi * li.sin_a * lj.cos_a - li.cos_a * lj.sin_a;
+                // interstar-angle error, linearised: Δθ = -Δcos θ / sin θ (no acos in the loop)
+                ps.sum_e2 += nu0 * nu0 / sin2.max(1e-30);
+                // the sequential form (the information form has its own pass, `info_pass`)
+                let hrow: [f64; NX] =
+                    core::array::from_fn(|k| (gi * li.basis[k] + gj * lj.basis[k]) * self.scale[k]);
+                let mut nu = nu0;
+                let mut pht = [0.0; NX];
+                for a in 0..NX {
+                    nu -= hrow[a] * (x[a] - x_bar[a]);
+                    let mut acc = 0.0;
+                    for b in 0..NX {
+                        acc += pm[a][b] * hrow[b];
+                    }
+                    pht[a] = acc;
+                }
+                let mut s = r;
+                for a in 0..NX {
+                    s += hrow[a] * pht[a];
+                }
+                // gate on this pair's NIS against the current covariance
+                if nu * nu > self.config.gate * s {
+                    ps.pairs_rejected += 1;
+                    continue;
+                }
+                let inv_s = 1.0 / s;
+                ps.pairs_used += 1;
+                ps.nis += nu * nu * inv_s;
+                let k: [f64; NX] = core::array::from_fn(|a| pht[a] * inv_s);
+                for a in 0..NX {
+                    x[a] += k[a] * nu;
+                }
+                // Joseph form expanded to O(n²), upper triangle then mirrored so that P
+                // stays exactly symmetric:
+                // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
+                for a in 0..NX {
+                    let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
+                    for b in a..NX {
+                        pm[a][b] += -ka * pht[b] - pa * k[b] + ska * k[b];
+                    }
+                }
+                for a in 1..NX {
+                    for b in 0..a {
+                        pm[a][b] = pm[b][a];
+                    }
+                }
+            }
+        }
+        ps
+    }
+
+    /// The linearisation point of each star of a frame: its azimuth, `sin α, cos α` of the
+    /// predicted angle model at its emergent angle, the model's basis there and its unit catalog
+    /// vector (entries past the frame's stars are zero). Fails on a star that is not finite, off
+    /// the detector by more than its size, or on the optical axis.
+    #[allow(
+        clippy::inline_always,
+        reason = "a step of Ekf::update, kept in it (see its doc)"
+    )]
+    #[inline(always)]
+    fn linearise(
+        &self,
+        camera: &Camera,
+        stars: &[EkfStar],
+        temp_c: f64,
+    ) -> Result<[StarLin; N], Error> {
         let (inv_fx, inv_fy) = (1.0 / camera.fx(), 1.0 / camera.fy());
         let c = camera.principal_point();
-        for (s, l) in stars.iter().zip(lin.iter_mut()) {
-            if !(s.px.x.is_finite()
-                && s.px.y.is_finite()
-                && s.inertial.iter().all(|v| v.is_finite()))
-            {
-                return Err(Error::NonFinite("EKF star"));
-            }
-            // a centroid far off the detector is not a measurement (a unit or sign error)
-            if !(s.px.x > -camera.width
-                && s.px.x < 2.0 * camera.width
-                && s.px.y > -camera.height
-                && s.px.y < 2.0 * camera.height)
-            {
-                return Err(Error::InvalidParameter {
-                    name: "EKF star",
-                    reason: "a pixel more than a detector's size off the detector",
-                });
-            }
-            let m = Vec2::new((s.px.x - c.x) * inv_fx, (s.px.y - c.y) * inv_fy);
-            let rho = m.norm();
-            if rho < 1e-12 {
-                return Err(Error::Degenerate(
-                    "a star on the optical axis has no azimuth",
-                ));
-            }
-            let beta = math::atan(rho);
-            let a = angle::alpha(&self.x, beta, temp_c);
-            let (sa, ca) = math::sin_cos(a);
-            let n2 = s.inertial.dot(&s.inertial);
-            *l = StarLin {
-                u: m * (1.0 / rho),
-                basis: angle::basis(beta, temp_c),
-                sin_a: sa,
-                cos_a: ca,
-                inertial: if math::abs(n2 - 1.0) < 1e-12 {
-                    s.inertial
-                } else {
-                    s.inertial / math::sqrt(n2)
-                },
+        let mut failed = None;
+        let lin = core::array::from_fn(|k| {
+            let Some(s) = stars.get(k).filter(|_| failed.is_none()) else {
+                return StarLin::default();
             };
+            match self.star_lin(s, camera, c, inv_fx, inv_fy, temp_c) {
+                Ok(l) => l,
+                Err(e) => {
+                    failed = Some(e);
+                    StarLin::default()
+                }
+            }
+        });
+        failed.map_or(Ok(lin), Err)
+    }
+
+    /// One star's linearisation point ([`Ekf::linearise`]).
+    #[allow(
+        clippy::inline_always,
+        reason = "a step of Ekf::update, once per star (see its doc)"
+    )]
+    #[inline(always)]
+    fn star_lin(
+        &self,
+        s: &EkfStar,
+        camera: &Camera,
+        c: Vec2,
+        inv_fx: f64,
+        inv_fy: f64,
+        temp_c: f64,
+    ) -> Result<StarLin, Error> {
+        if !(s.px.x.is_finite() && s.px.y.is_finite() && s.inertial.iter().all(|v| v.is_finite())) {
+            return Err(Error::NonFinite("EKF star"));
         }
-        // time update (F = I): P += Q, into copies: nothing of the filter changes until the
-        // frame has passed every check
-        let mut p_bar = self.p;
-        let mut l_bar = self.l_info;
-        let mut y_bar = self.y_info;
+        // a centroid far off the detector is not a measurement (a unit or sign error)
+        if !(s.px.x > -camera.width
+            && s.px.x < 2.0 * camera.width
+            && s.px.y > -camera.height
+            && s.px.y < 2.0 * camera.height)
+        {
+            return Err(Error::InvalidParameter {
+                name: "EKF star",
+                reason: "a pixel more than a detector's size off the detector",
+            });
+        }
+        let m = Vec2::new((s.px.x - c.x) * inv_fx, (s.px.y - c.y) * inv_fy);
+        let rho = m.norm();
+        if rho < 1e-12 {
+            return Err(Error::Degenerate(
+                "a star on the optical axis has no azimuth",
+            ));
+        }
+        let beta = math::atan(rho);
+        let a = angle::alpha(&self.x, beta, temp_c);
+        let (sa, ca) = math::sin_cos(a);
+        let n2 = s.inertial.dot(&s.inertial);
+        Ok(StarLin {
+            u: m * (1.0 / rho),
+            basis: angle::basis(beta, temp_c),
+            sin_a: sa,
+            cos_a: ca,
+            inertial: if math::abs(n2 - 1.0) < 1e-12 {
+                s.inertial
+            } else {
+                s.inertial / math::sqrt(n2)
+            },
+        })
+    }
+
+    /// The time update (`F = I`): `P̄ = P + Q` of the filter's form, on copies of the filter's
+    /// matrices (the information form through its covariance: `Ȳ = (Y⁻¹ + Q)⁻¹` and its factor).
+    #[allow(
+        clippy::inline_always,
+        reason = "a step of Ekf::update, kept in it (see its doc)"
+    )]
+    #[inline(always)]
+    fn predict(&self, prior: &mut Prior) -> Result<(), Error> {
         let has_q = self.config.q_sigma.iter().any(|q| *q > 0.0);
         match self.config.form {
             UpdateForm::SequentialJoseph if has_q => {
                 for k in 0..NX {
                     let q = self.config.q_sigma[k] / self.scale[k];
-                    p_bar[(k, k)] += q * q;
+                    prior.p[(k, k)] += q * q;
                 }
             }
             UpdateForm::Information if has_q => {
-                let mut p = info_to_cov(&l_bar);
+                let mut p = info_to_cov(&prior.l);
                 for k in 0..NX {
                     let q = self.config.q_sigma[k] / self.scale[k];
                     p[(k, k)] += q * q;
@@ -537,238 +795,16 @@ impl<const N: usize> Ekf<N> {
                     .cholesky()
                     .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
                     .inverse();
-                l_bar = y
+                prior.l = y
                     .cholesky()
                     .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?
                     .l();
-                y_bar = y;
+                prior.y = y;
             }
             // no process noise: nothing to add
             UpdateForm::SequentialJoseph | UpdateForm::Information => {}
         }
-        let n = stars.len();
-        let x_bar = self.x_scaled();
-        let mut sig2 = self.config.centroid_sigma_rad * self.config.centroid_sigma_rad;
-        if self.config.inflate_dense && n > 3 {
-            sig2 *= (n * (n - 1) / 2) as f64 / (2 * n - 3) as f64;
-        }
-        let mut rep = UpdateReport::default();
-        // information form accumulators
-        let mut info = Mx::zeros();
-        let mut info_b = Vx::zeros();
-        // information form: Ȳ = L Lᵀ and the reciprocal diagonal for the forward substitutions
-        let info_form = self.config.form == UpdateForm::Information;
-        let inv_diag: [f64; NX] = if info_form {
-            core::array::from_fn(|k| 1.0 / l_bar[(k, k)])
-        } else {
-            [1.0; NX]
-        };
-        let pm_bar: [[f64; NX]; NX] =
-            core::array::from_fn(|a| core::array::from_fn(|b| p_bar[(a, b)]));
-        // Information form: within a frame (one temperature t) the measurement depends on the
-        // state through four combinations only. ∂α/∂a = (β³, β², β, τ) with τ = (t³, t², t, 1)
-        // the same for every star, so a pair's (scaled) row is H = E q with
-        //   q = (g_i β_i³ + g_j β_j³, g_i β_i² + g_j β_j², g_i β_i + g_j β_j, g_i + g_j)
-        // and E the sparse 7x4 map below (row k has the single entry e_val[k] in column
-        // e_col[k]). Then S = r + qᵀ P₄ q with P₄ = Eᵀ P̄ E, and the frame's information
-        // Σ Hᵀ R⁻¹ H = E (Σ q qᵀ / r) Eᵀ: 4x4 sums per pair instead of 7x7.
-        let tau = [temp_c * temp_c * temp_c, temp_c * temp_c, temp_c, 1.0];
-        let e_col: [usize; NX] = [0, 1, 2, 3, 3, 3, 3];
-        let e_val: [f64; NX] =
-            core::array::from_fn(|k| self.scale[k] * if k < 3 { 1.0 } else { tau[k - 3] });
-        let mut p4 = [[0.0; 4]; 4];
-        if info_form {
-            // V = L⁻¹ E by forward substitution (Ȳ = L Lᵀ, P̄ = Ȳ⁻¹), P₄ = Vᵀ V
-            let mut v = [[0.0; 4]; NX];
-            for m in 0..4 {
-                for c in 0..NX {
-                    let mut acc = if e_col[c] == m { e_val[c] } else { 0.0 };
-                    for a in 0..c {
-                        acc -= l_bar[(c, a)] * v[a][m];
-                    }
-                    v[c][m] = acc * inv_diag[c];
-                }
-            }
-            for m in 0..4 {
-                for k in m..4 {
-                    let mut acc = 0.0;
-                    for row in &v {
-                        acc += row[m] * row[k];
-                    }
-                    p4[m][k] = acc;
-                    p4[k][m] = acc;
-                }
-            }
-        }
-        // the information form's pass works on per-star arrays (see `info_pass`)
-        let soa = info_form.then(|| StarSoa::new(&lin, n, &p4));
-        // One pass over the pairs, leaving out the pairs of `wrong` stars: the sequential form's
-        // state (in `x`, `pm`, which start at the prediction), or the information form's sums,
-        // with the counts and the interstar error.
-        let pass = |wrong: &[bool; N], x: &mut Vx, pm: &mut [[f64; NX]; NX]| {
-            if let Some(soa) = &soa {
-                return info_pass(soa, n, wrong, sig2, self.config.gate);
-            }
-            let mut ps = Pass::default();
-            for i in 0..n {
-                for j in i + 1..n {
-                    if wrong[i] || wrong[j] {
-                        ps.pairs_rejected += 1;
-                        continue;
-                    }
-                    let (li, lj) = (&lin[i], &lin[j]);
-                    let PairPred {
-                        cphi,
-                        nu: nu0,
-                        sin2,
-                        r,
-                    } = pair_pred(li, lj, sig2);
-                    // beyond the gate on the predicted noise alone: the frame is screened
-                    ps.beyond |= nu0 * nu0 > self.config.gate * r;
-                    let gi = cphi * li.cos_a * lj.sin_a - li.sin_a * lj.cos_a;
-                    let gj = cphi * li.sin_a * lj.cos_a - li.cos_a * lj.sin_a;
-                    // interstar-angle error, linearised: Δθ = -Δcos θ / sin θ (no acos in the loop)
-                    ps.sum_e2 += nu0 * nu0 / sin2.max(1e-30);
-                    // the sequential form (the information form has its own pass, `info_pass`)
-                    let hrow: [f64; NX] = core::array::from_fn(|k| {
-                        (gi * li.basis[k] + gj * lj.basis[k]) * self.scale[k]
-                    });
-                    let mut nu = nu0;
-                    let mut pht = [0.0; NX];
-                    for a in 0..NX {
-                        nu -= hrow[a] * (x[a] - x_bar[a]);
-                        let mut acc = 0.0;
-                        for b in 0..NX {
-                            acc += pm[a][b] * hrow[b];
-                        }
-                        pht[a] = acc;
-                    }
-                    let mut s = r;
-                    for a in 0..NX {
-                        s += hrow[a] * pht[a];
-                    }
-                    // gate on this pair's NIS against the current covariance
-                    if nu * nu > self.config.gate * s {
-                        ps.pairs_rejected += 1;
-                        continue;
-                    }
-                    let inv_s = 1.0 / s;
-                    ps.pairs_used += 1;
-                    ps.nis += nu * nu * inv_s;
-                    let k: [f64; NX] = core::array::from_fn(|a| pht[a] * inv_s);
-                    for a in 0..NX {
-                        x[a] += k[a] * nu;
-                    }
-                    // Joseph form expanded to O(n²), upper triangle then mirrored so that P
-                    // stays exactly symmetric:
-                    // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
-                    for a in 0..NX {
-                        let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
-                        for b in a..NX {
-                            pm[a][b] += -ka * pht[b] - pa * k[b] + ska * k[b];
-                        }
-                    }
-                    for a in 1..NX {
-                        for b in 0..a {
-                            pm[a][b] = pm[b][a];
-                        }
-                    }
-                }
-            }
-            ps
-        };
-        let mut wrong = [false; N];
-        // Screening of wrong identifications on the predicted innovations, only when some pair
-        // is beyond the gate (with every pair within it no star can be flagged, and the common
-        // case costs one pass); then the pass is redone without the flagged stars. (One call
-        // site of `pass`, in a loop of at most two rounds, so that it is inlined.)
-        let (mut x, mut pm) = (x_bar, pm_bar);
-        let mut screened = false;
-        let ps = loop {
-            let ps = pass(&wrong, &mut x, &mut pm);
-            if screened || !(self.config.screen_stars && n >= 4 && ps.beyond) {
-                break ps;
-            }
-            screened = true;
-            // squared normalised innovations (the median commutes with the square, so the
-            // screen runs on squares: floor = gate, factor squared); NaN pairs go to the screen
-            let err = |i: usize, j: usize| {
-                let p = pair_pred(&lin[i], &lin[j], sig2);
-                p.nu * p.nu / p.r
-            };
-            let mut scratch = [0.0; N];
-            let mut scores = [0.0; N];
-            rep.stars_rejected = crate::attitude::screen::screen(
-                n,
-                err,
-                self.config.gate,
-                crate::attitude::SCREEN_FACTOR * crate::attitude::SCREEN_FACTOR,
-                &mut scratch,
-                &mut scores,
-                &mut wrong,
-            );
-            for (i, w) in wrong.iter().enumerate().take(n.min(64)) {
-                if *w {
-                    rep.rejected_mask |= 1 << i;
-                }
-            }
-            if rep.stars_rejected == 0 {
-                break ps;
-            }
-            (x, pm) = (x_bar, pm_bar);
-        };
-        rep.pairs_used = ps.pairs_used;
-        rep.pairs_rejected = ps.pairs_rejected;
-        rep.nis = ps.nis;
-        let (m4, b4, sum_e2) = (ps.m4, ps.b4, ps.sum_e2);
-        // Σ Hᵀ R⁻¹ H = E M₄ Eᵀ and Σ Hᵀ R⁻¹ ν = E b₄
-        for a in (0..NX).filter(|_| info_form) {
-            for b in a..NX {
-                // e_col is non-decreasing, so (e_col[a], e_col[b]) is in m4's upper triangle
-                let v = e_val[a] * e_val[b] * m4[PACKED4[e_col[a]][e_col[b]]];
-                info[(a, b)] = v;
-                info[(b, a)] = v;
-            }
-            info_b[a] = e_val[a] * b4[e_col[a]];
-        }
-        rep.rms_before = math::sqrt(sum_e2 / (n * (n - 1) / 2) as f64);
-        if self.config.form == UpdateForm::SequentialJoseph {
-            p_bar = Mx::from_fn(|a, b| pm[a][b]);
-        }
-        if self.config.form == UpdateForm::Information && rep.pairs_used > 0 {
-            // Y⁺ = Ȳ + Σ Hᵀ R⁻¹ H, x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν: one Cholesky, no inverse
-            let y_post = y_bar + info;
-            let mut l = y_post;
-            if !math::cholesky_leading(&mut l, NX) {
-                return Err(Error::NotPositiveDefinite("EKF information matrix"));
-            }
-            for a in 0..NX {
-                for b in a + 1..NX {
-                    l[(a, b)] = 0.0;
-                }
-            }
-            let mut dx = info_b;
-            math::cholesky_solve_leading(&l, NX, &mut dx);
-            x = x_bar + dx;
-            l_bar = l;
-            y_bar = y_post;
-        }
-        let x_new: [f64; NX] = core::array::from_fn(|k| x[k] * self.scale[k]);
-        if !x_new.iter().all(|v| v.is_finite()) {
-            return Err(Error::NonFinite("EKF state"));
-        }
-        // every check passed: the frame is committed
-        self.x = x_new;
-        match self.config.form {
-            UpdateForm::SequentialJoseph => self.p = p_bar,
-            UpdateForm::Information => {
-                self.l_info = l_bar;
-                self.y_info = y_bar;
-            }
-        }
-        self.frames += 1;
-        self.check_health(&mut rep);
-        Ok(rep)
+        Ok(())
     }
 
     /// [`Ekf::update`] with a frame of any number of stars, with no heap: up to `N` stars in one update of
@@ -937,6 +973,128 @@ pub fn spread_selection(px: &[Vec2], mag: Option<&[f64]>, k: usize) -> alloc::ve
     chosen
 }
 
+/// The prediction of one update ([`Ekf::update`]): the scaled covariance, the information
+/// factor and matrix after the time update, copies of the filter's own (which change only when
+/// the frame has passed every check), then after the measurement update.
+struct Prior {
+    p: Mx,
+    l: Mx,
+    y: Mx,
+}
+
+/// A frame at its linearisation point, for the passes over its pairs ([`Ekf::update`]): the
+/// stars, their number, the variance `σ²` of a pair's measurement (inflated for a dense frame),
+/// the stars as arrays for the information form, and the predicted (scaled) estimate.
+struct Frame<'a, const N: usize> {
+    lin: &'a [StarLin; N],
+    n: usize,
+    sig2: f64,
+    soa: Option<&'a StarSoa<N>>,
+    x_bar: Vx,
+}
+
+/// The information form's map of a frame's four combinations onto the state. Within a frame
+/// (one temperature t) the measurement depends on the state through four combinations only.
+/// `∂α/∂a = (β³, β², β, τ)` with `τ = (t³, t², t, 1)` the same for every star, so a pair's
+/// (scaled) row is `H = E q` with
+///   `q = (g_i β_i³ + g_j β_j³, g_i β_i² + g_j β_j², g_i β_i + g_j β_j, g_i + g_j)`
+/// and `E` the sparse 7x4 map (row `k` has the single entry `e_val[k]` in column
+/// `E_COL[k]`). Then `S = r + qᵀ P₄ q` with `P₄ = Eᵀ P̄ E`, and the frame's information
+/// `Σ Hᵀ R⁻¹ H = E (Σ q qᵀ / r) Eᵀ`: 4x4 sums per pair instead of 7x7.
+struct InfoMap {
+    e_val: [f64; NX],
+    p4: [[f64; 4]; 4],
+}
+
+/// The column of `E`'s single entry in each row ([`InfoMap`]).
+const E_COL: [usize; NX] = [0, 1, 2, 3, 3, 3, 3];
+
+impl InfoMap {
+    /// `E` at temperature `temp_c` for the state's `scale`, and `P₄ = Eᵀ P̄ E` from the
+    /// predicted information factor `l_bar` (`Ȳ = L Lᵀ`).
+    #[allow(
+        clippy::inline_always,
+        reason = "a step of Ekf::update, kept in it (see its doc)"
+    )]
+    #[inline(always)]
+    fn new(l_bar: &Mx, scale: &Vx, temp_c: f64) -> Self {
+        let tau = [temp_c * temp_c * temp_c, temp_c * temp_c, temp_c, 1.0];
+        let e_val: [f64; NX] =
+            core::array::from_fn(|k| scale[k] * if k < 3 { 1.0 } else { tau[k - 3] });
+        let inv_diag: [f64; NX] = core::array::from_fn(|k| 1.0 / l_bar[(k, k)]);
+        // V = L⁻¹ E by forward substitution (P̄ = Ȳ⁻¹), P₄ = Vᵀ V
+        let mut v = [[0.0; 4]; NX];
+        for m in 0..4 {
+            for c in 0..NX {
+                let mut acc = if E_COL[c] == m { e_val[c] } else { 0.0 };
+                for a in 0..c {
+                    acc -= l_bar[(c, a)] * v[a][m];
+                }
+                v[c][m] = acc * inv_diag[c];
+            }
+        }
+        let mut p4 = [[0.0; 4]; 4];
+        for m in 0..4 {
+            for k in m..4 {
+                let mut acc = 0.0;
+                for row in &v {
+                    acc += row[m] * row[k];
+                }
+                p4[m][k] = acc;
+                p4[k][m] = acc;
+            }
+        }
+        InfoMap { e_val, p4 }
+    }
+
+    /// The information form's measurement update from a pass's sums: `Y⁺ = Ȳ + Σ Hᵀ R⁻¹ H`
+    /// (one Cholesky, no inverse) into `prior`, and `x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν`.
+    #[allow(
+        clippy::inline_always,
+        reason = "a step of Ekf::update, kept in it (see its doc)"
+    )]
+    #[inline(always)]
+    fn solve(&self, ps: &Pass, prior: &mut Prior, x_bar: &Vx) -> Result<Vx, Error> {
+        let (info, info_b) = self.expand(&ps.m4, &ps.b4);
+        let y_post = prior.y + info;
+        let mut l = y_post;
+        if !math::cholesky_leading(&mut l, NX) {
+            return Err(Error::NotPositiveDefinite("EKF information matrix"));
+        }
+        for a in 0..NX {
+            for b in a + 1..NX {
+                l[(a, b)] = 0.0;
+            }
+        }
+        let mut dx = info_b;
+        math::cholesky_solve_leading(&l, NX, &mut dx);
+        prior.l = l;
+        prior.y = y_post;
+        Ok(x_bar + dx)
+    }
+
+    /// The frame's information `E M₄ Eᵀ` and `E b₄` from the pass's 4x4 sums (`m4` packed).
+    #[allow(
+        clippy::inline_always,
+        reason = "a step of Ekf::update, kept in it (see its doc)"
+    )]
+    #[inline(always)]
+    fn expand(&self, m4: &[f64; 10], b4: &[f64; 4]) -> (Mx, Vx) {
+        let (mut info, mut info_b) = (Mx::zeros(), Vx::zeros());
+        let e = &self.e_val;
+        for a in 0..NX {
+            for b in a..NX {
+                // E_COL is non-decreasing, so (E_COL[a], E_COL[b]) is in m4's upper triangle
+                let v = e[a] * e[b] * m4[PACKED4[E_COL[a]][E_COL[b]]];
+                info[(a, b)] = v;
+                info[(b, a)] = v;
+            }
+            info_b[a] = e[a] * b4[E_COL[a]];
+        }
+        (info, info_b)
+    }
+}
+
 /// The per-star quantities of a frame as arrays (one entry per star), for the information
 /// form's pass over the pairs: `u` (azimuth unit vector), `sin α, cos α`, the catalog vector
 /// `v`, `B = (β³, β², β, 1)` and, with `P₄`, `P₄ B` and `Bᵀ P₄ B`.
@@ -1006,6 +1164,8 @@ impl<const N: usize> StarSoa<N> {
     clippy::similar_names,
     reason = "g_i/g_j, b_i/b_j: the pair's two stars, named as in the equations"
 )]
+// a call: inlined, the update's other code changes how its loop is compiled (Ekf::update's doc)
+#[inline(never)]
 fn info_pass<const N: usize>(
     st: &StarSoa<N>,
     n: usize,
