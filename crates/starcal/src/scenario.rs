@@ -26,7 +26,8 @@ pub fn fit_alphas() -> Vec<f64> {
 
 /// Temperatures of the fit, °C: 0 to -50 in 5 °C steps (seed 000 sec. 5).
 pub fn fit_temps() -> Vec<f64> {
-    (0..=10).map(|i| -5.0 * f64::from(i)).collect()
+    // 0 - 5 i, not -5 i: the first is 0 °C, not -0 °C (which prints as "-0")
+    (0..=10).map(|i| 0.0 - 5.0 * f64::from(i)).collect()
 }
 
 /// The angle-model camera of a lens with coefficients `a` (principal point at the centre).
