@@ -29,6 +29,8 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("StarcalError", m.py().get_type::<errors::StarcalError>())?;
+    // the workspace's version, which maturin also gives the wheel (an attribute, not in __all__)
+    m.setattr("__version__", env!("CARGO_PKG_VERSION"))?;
     // the counts' limits, checked in Python before anything is allocated or split
     m.add("MONTECARLO_MAX_TRIALS", starcal::montecarlo::MAX_TRIALS)?;
     m.add("SIM_MAX_FRAMES", starcal_core::sim::MAX_FRAMES)?;

@@ -1,6 +1,7 @@
 """Tests of the Python front end against the Rust core's behaviour and the bundled ZY-3 data."""
 import json
 import pathlib
+import re
 import subprocess
 
 import numpy as np
@@ -702,3 +703,15 @@ def test_montecarlo_on_a_dask_cluster_equals_one_process(tmp_path):
         assert np.array_equal(np.asarray(local[k]), np.asarray(remote[k])), k
     starcal.montecarlo(out=tmp_path / "local.parquet", **kw)
     assert (tmp_path / "remote.parquet").read_bytes() == (tmp_path / "local.parquet").read_bytes()
+
+
+def test_version_is_the_workspace_version():
+    """``starcal.__version__`` is the Rust workspace's version, the same as the installed
+    distribution's (maturin reads it from Cargo.toml)."""
+    import importlib.metadata
+
+    cargo = (ROOT / "Cargo.toml").read_text()
+    m = re.search(r'^version = "([^"]+)"', cargo, re.M)
+    assert m, "no workspace version in Cargo.toml"
+    assert starcal.__version__ == m.group(1)
+    assert importlib.metadata.version("starcal") == starcal.__version__

@@ -17,7 +17,7 @@ from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Uni
 
 import numpy as np
 
-from ._starcal import Camera, Lens, StarcalError
+from ._starcal import Camera, Lens, StarcalError, __version__
 from . import _starcal
 
 __all__ = [
@@ -397,7 +397,7 @@ def _axes(ax):
     try:
         import matplotlib.pyplot as plt
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError("the plotting helpers need matplotlib (pip install matplotlib)") from e
+        raise ImportError("the plotting helpers need matplotlib: pip install 'starcal[plot]'") from e
     return plt.figure().add_subplot(1, 1, 1)
 
 

@@ -6,6 +6,7 @@ import numpy as np
 
 from ._starcal import CalibrationResult as CalibrationResult, Camera as Camera, Lens as Lens, StarcalError as StarcalError
 from ._starcal import calibrate as calibrate
+from ._starcal import __version__ as __version__
 
 __all__ = ["Camera", "Ekf", "Lens", "StarcalError", "fit_angle_model", "QuestResult", "QuestBatchResult", "CalibrationResult", "quest", "quest_batch", "qmethod", "attitude_covariance",
            "attitude_matrix", "ypr_deg", "calibrate", "calibrate_file", "simulate", "read_obs",

@@ -2,6 +2,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, final
 
 import numpy as np
 
+__version__: str
+
 class StarcalError(Exception): ...
 
 __all__ = ["StarcalError", "Camera", "Lens", "Ekf", "fit_angle_model", "quest", "quest_batch", "write_montecarlo", "qmethod", "attitude_covariance", "attitude_matrix", "ypr_deg",
