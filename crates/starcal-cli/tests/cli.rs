@@ -265,6 +265,26 @@ fn simulate_then_calibrate_and_attitude() {
 }
 
 #[test]
+fn lens_trace_defaults_to_the_lens_reference_temperature() {
+    // the published Double Gauss is specified at 20 C: without --temp-c it is traced there
+    let lens = root().join("data/lens/double_gauss_28.toml");
+    let (code, out, err) = run(&[
+        "lens",
+        "trace",
+        lens.to_str().unwrap(),
+        "--alpha-deg",
+        "0,5",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let temps: Vec<&str> = out
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap())
+        .collect();
+    assert_eq!(temps, ["20", "20"], "{out}");
+}
+
+#[test]
 fn lens_trace_fit_scenario_and_ekf() {
     let r = root();
     let lens = r.join("data/lens/sxg_double_gauss_45.toml");

@@ -49,10 +49,10 @@ pub fn blind_generate(dir: &Path) -> Result<(), Error> {
         )?;
         key.push(key_json(&s));
         eprintln!(
-            "{}: {} frames, {} stars",
+            "{}: {}, {}",
             s.name,
-            data.frames.len(),
-            data.n_stars()
+            starcal::text::count(data.frames.len(), "frame", "frames"),
+            starcal::text::count(data.n_stars(), "star", "stars")
         );
     }
     write_file(
@@ -296,6 +296,28 @@ pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
             r["outcome"].as_str().unwrap_or("")
         );
     }
-    outln!("{summary}");
+    let n = |k: &str| summary[k].as_u64().unwrap_or(0);
+    outln!(
+        "{} datasets: {} right, {} wrong, {} missed, {} false alarms; quiet on {} null and {} too weak to detect; of the {} detectable, {} right; {} with tentative findings",
+        n("datasets"),
+        n("right"),
+        n("wrong"),
+        n("missed"),
+        n("false_alarm"),
+        n("quiet_null"),
+        n("quiet_weak"),
+        n("detectable"),
+        n("detectable_right"),
+        n("tentative")
+    );
+    if let Some(m) = summary["min_shrink_right"]
+        .as_f64()
+        .filter(|m| m.is_finite())
+    {
+        outln!(
+            "smallest gap shrink of a right answer (where measurable): {:.1}%",
+            100.0 * m
+        );
+    }
     Ok(())
 }

@@ -558,7 +558,58 @@ pub fn fig2(out: &Path, trials: usize, step: f64, seed: u64) -> Result<(), Error
     let png = out.join("fig2.png");
     fig2_png(&png, &rows)?;
     eprintln!("wrote {}", png.display());
+    outln!("{}", fig2_summary(&rows).trim_end());
     Ok(())
+}
+
+/// A few rows of the sweep (the noise levels nearest 0.01, 0.1, 0.2, 0.33, 0.5 and 1 px): the
+/// interstar statistic against the noise-free and the observed positions, and for each
+/// parameter the empirical RMS error over its Cramér-Rao bound (1: an efficient estimator).
+pub fn fig2_summary(rows: &[Fig2Row]) -> String {
+    let mut t = format!(
+        "Fig. 2 sweep: {} noise levels, {} trials each (the same fields at every level)\n\n{:>9} {:>12} {:>12}",
+        rows.len(),
+        rows.first().map_or(0, |r| r.trials),
+        "noise px",
+        "eq19 clean\"",
+        "eq19 obs\""
+    );
+    for p in FIG2_PARAMS {
+        let _ = write!(
+            t,
+            " {:>9}",
+            format!("{}/crb", p.name().trim_end_matches("_px"))
+        );
+    }
+    t.push('\n');
+    let mut shown: Vec<usize> = Vec::new();
+    for want in [0.01, 0.1, 0.2, 0.33, 0.5, 1.0] {
+        let Some(i) = (0..rows.len())
+            .filter(|&i| rows[i].noise > 0.0)
+            .min_by(|&a, &b| {
+                (rows[a].noise - want)
+                    .abs()
+                    .total_cmp(&(rows[b].noise - want).abs())
+            })
+        else {
+            continue;
+        };
+        if shown.contains(&i) {
+            continue;
+        }
+        shown.push(i);
+        let r = &rows[i];
+        let _ = write!(
+            t,
+            "{:>9.2} {:>12.3} {:>12.3}",
+            r.noise, r.dr_clean, r.dr_obs
+        );
+        for k in 0..FIG2_PARAMS.len() {
+            let _ = write!(t, " {:>9.2}", r.rmse[k] / r.crb[k]);
+        }
+        t.push('\n');
+    }
+    t
 }
 
 /// Draws Fig. 2: (a) interstar statistic, (b) mean |residual|, (c) parameter error against the

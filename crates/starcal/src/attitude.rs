@@ -192,5 +192,9 @@ pub fn attitudes_text(frames: &[FrameAttitude]) -> String {
             )
         );
     }
+    text.push_str(ATTITUDE_CONVENTION);
     text
 }
+
+/// What the columns of [`attitudes_text`] hold, printed under the table.
+pub const ATTITUDE_CONVENTION: &str = "q: scalar first, q_body_from_inertial; yaw, pitch, roll: seed 000 eq. 31, the 3-1-2 sequence A = R2(pitch) R1(roll) R3(yaw), so roll (the middle rotation) lies in [-90, 90] deg and yaw and pitch in (-180, 180] (the angles of that sequence: a pitch beyond 90 deg is not an error, as it would be in the 3-2-1 sequence of aircraft); sigma_xyz: the attitude's 1-sigma about the body x, y, z axes (z the boresight), arcsec\n";

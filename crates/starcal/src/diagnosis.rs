@@ -180,6 +180,20 @@ fn pm(value: f64, sigma: f64) -> String {
     format!("{value:.d$} +- {sigma:.d$}")
 }
 
+/// [`pm`] with the unit after it; small or large values in scientific notation.
+fn pm_unit(value: f64, sigma: f64, unit: &str) -> String {
+    let s = if value != 0.0 && !(1e-3..1e5).contains(&value.abs()) {
+        format!("{value:.2e} +- {sigma:.1e}")
+    } else {
+        pm(value, sigma)
+    };
+    if unit.is_empty() {
+        s
+    } else {
+        format!("{s} {unit}")
+    }
+}
+
 fn free_list(free: &[Param]) -> String {
     let names: Vec<String> = free.iter().map(|p| format!("\"{}\"", p.name())).collect();
     format!("[{}]", names.join(", "))
@@ -215,6 +229,22 @@ pub fn verdict_sentences(d: &Diagnosis) -> Vec<String> {
     } else {
         let names: Vec<&str> = v.effects.iter().map(|e| e.name()).collect();
         out.push(format!("effects: {}", names.join(" + ")));
+        // each structured effect in words, its parameters with their units (the noise
+        // effects' sentences follow below)
+        for (e, ps) in v.params.iter().filter(|(e, _)| e.is_structured()) {
+            let list: Vec<String> = ps
+                .iter()
+                .take(4)
+                .map(|p| format!("{} = {}", p.name, pm_unit(p.value, p.sigma, &p.unit)))
+                .collect();
+            out.push(format!(
+                "{}: {}{}{}",
+                e.name(),
+                e.description(),
+                if list.is_empty() { "" } else { ", " },
+                list.join(", ")
+            ));
+        }
         if g.effect_beyond_omnibus && v.effects.iter().any(|e| e.is_structured()) {
             out.push(String::from(
                 "the omnibus chi2 test does not reject the trusted model; the likelihood-ratio tests of these effects do (they are far more sensitive to a specific effect)",
@@ -352,8 +382,62 @@ fn names(es: &[Effect]) -> Vec<&'static str> {
     es.iter().map(|e| e.name()).collect()
 }
 
+/// Why candidate `s` of diagnosis `d` (scored in the first round of its phase) was not
+/// accepted: the tests it fails, or, when it passes them, the effect chosen instead (lower BIC)
+/// and that it was not chosen in a later round either. `None` for an accepted effect or one that
+/// was not fitted (its `skipped` says why).
+pub fn not_chosen(d: &Diagnosis, s: &Score) -> Option<String> {
+    let v = &d.verdict;
+    if s.skipped.is_some() || v.effects.contains(&s.effect) {
+        return None;
+    }
+    let failed = s.failed_tests();
+    if !failed.is_empty() {
+        return Some(format!("fails: {}", failed.join("; ")));
+    }
+    // it passes: the effect of its phase chosen in the same round
+    let chosen = v
+        .steps
+        .iter()
+        .find(|st| st.effect.is_structured() == s.effect.is_structured());
+    let score_of = |e: Effect| d.effects.iter().find(|x| x.effect == e);
+    Some(match chosen {
+        Some(st) if st.alternatives.contains(&s.effect) => format!(
+            "passes every test and explains the data as well as {} (BIC within 2): these data cannot tell them apart; {} was chosen",
+            st.effect.name(),
+            st.effect.name()
+        ),
+        Some(st) => {
+            // the last round that scored it, with the chosen effects in the model
+            let later = d
+                .rounds
+                .iter()
+                .filter_map(|r| r.iter().find(|x| x.effect == s.effect))
+                .next_back()
+                .filter(|x| *x != s);
+            let then = match later {
+                Some(x) if !x.passes => format!(
+                    "; with it in the model this effect no longer passes ({})",
+                    x.failed_tests().join("; ")
+                ),
+                Some(_) => String::from("; in later rounds other effects explained the data better"),
+                None => String::new(),
+            };
+            format!(
+                "passes every test, but {} explains the data better (delta BIC {:.1} against {:.1}) and was chosen{then}",
+                st.effect.name(),
+                score_of(st.effect).map_or(f64::NAN, |c| c.delta_bic),
+                s.delta_bic
+            )
+        }
+        None => String::from("passes every test, but the model reached its limit of effects"),
+    })
+}
+
 impl<'a> ScoreJson<'a> {
-    fn new(s: &'a Score) -> Self {
+    /// The JSON of score `s`; `first_round`: the diagnosis whose first round of a phase `s` is
+    /// from, which says why it was not chosen (the later rounds' scores do not).
+    fn new(s: &'a Score, first_round: Option<&Diagnosis>) -> Self {
         let ho = s.held_out.as_ref();
         let fitted = s.skipped.is_none();
         let if_fitted = |x: f64| fitted.then_some(x);
@@ -372,6 +456,8 @@ impl<'a> ScoreJson<'a> {
             lrt_p: s.lrt_p,
             lrt_raw: if_fitted(s.lrt_raw),
             name: s.effect.name(),
+            not_chosen: first_round.and_then(|d| not_chosen(d, s)),
+            p_threshold: s.p_threshold,
             params: param_list(&s.params),
             passes: s.passes,
             phase: phase(s.effect),
@@ -393,7 +479,11 @@ impl<'a> DiagnosisJson<'a> {
             .collect();
         where_.sort_by(|a, b| a.p_value.total_cmp(&b.p_value));
         DiagnosisJson {
-            effects: d.effects.iter().map(ScoreJson::new).collect(),
+            effects: d
+                .effects
+                .iter()
+                .map(|s| ScoreJson::new(s, Some(d)))
+                .collect(),
             excluded: &d.excluded,
             gap: GapJson {
                 chi2_dof_real: g.chi2_dof_real,
@@ -420,7 +510,7 @@ impl<'a> DiagnosisJson<'a> {
             rounds: d
                 .rounds
                 .iter()
-                .map(|r| r.iter().map(ScoreJson::new).collect())
+                .map(|r| r.iter().map(|s| ScoreJson::new(s, None)).collect())
                 .collect(),
             skipped: d
                 .effects
@@ -562,6 +652,10 @@ pub struct ScoreJson<'a> {
     pub lrt_raw: Option<f64>,
     /// The effect.
     pub name: &'static str,
+    /// Why a fitted candidate was not accepted, in words with its figures ([`not_chosen`]).
+    pub not_chosen: Option<String>,
+    /// The likelihood-ratio test's threshold on `lrt_p` (alpha over the candidates).
+    pub p_threshold: f64,
     /// The fitted parameters.
     pub params: Vec<ParamJson<'a>>,
     /// Whether it passes the tests.
@@ -780,8 +874,11 @@ pub fn diagnosis_text(d: &Diagnosis) -> String {
     let g = &d.gap;
     let _ = writeln!(
         t,
-        "{} frames, {} stars; held out by {} ({} folds)",
-        d.n_frames, d.n_stars, d.folds_by, d.folds
+        "{}, {}; held out by {} ({})",
+        crate::text::count(d.n_frames, "frame", "frames"),
+        crate::text::count(d.n_stars, "star", "stars"),
+        d.folds_by,
+        crate::text::count(d.folds, "fold", "folds")
     );
     let _ = writeln!(
         t,
@@ -907,7 +1004,14 @@ pub fn diagnosis_text(d: &Diagnosis) -> String {
         let list: Vec<String> = ps
             .iter()
             .take(TEXT_PARAMS)
-            .map(|p| format!("{} = {:.4e} +- {:.1e}", p.name, p.value, p.sigma))
+            .map(|p| {
+                let unit = if p.unit.is_empty() {
+                    String::new()
+                } else {
+                    format!(" {}", p.unit)
+                };
+                format!("{} = {:.4e} +- {:.1e}{unit}", p.name, p.value, p.sigma)
+            })
             .collect();
         let more = if ps.len() > TEXT_PARAMS {
             format!(", ... ({} more in --json)", ps.len() - TEXT_PARAMS)

@@ -109,7 +109,7 @@ pub fn claim_folder(dir: &Path, flag: &str, inputs: &[&Path], force: bool) -> Re
         let mut entries = std::fs::read_dir(&d).map_err(|e| err(format!("cannot read: {e}")))?;
         if !force && !d.join(OUTPUT_MARKER).exists() && entries.next().is_some() {
             return Err(err(String::from(
-                "is not empty and was not written by starcal: give --force (Python: force=True) to write into it (files of the same names are replaced), or name a new folder",
+                "is not empty and was not written by starcal: give --force to write into it (files of the same names are replaced), or name a new folder",
             )));
         }
     }

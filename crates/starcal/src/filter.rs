@@ -368,9 +368,9 @@ impl EkfReport {
         let mut t = String::new();
         let _ = writeln!(
             t,
-            "starcal ekf: {} frames, {} pairs used; mean NIS per pair {:.3}",
-            run.frames.len(),
-            pairs,
+            "starcal ekf: {}, {} used; mean NIS per pair {:.3}",
+            crate::text::count(run.frames.len(), "frame", "frames"),
+            crate::text::count(pairs, "pair", "pairs"),
             nis / pairs.max(1) as f64
         );
         let _ = writeln!(

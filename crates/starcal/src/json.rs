@@ -92,6 +92,8 @@ pub struct ParamJson<'a> {
     pub name: &'a str,
     /// 1-sigma.
     pub sigma: f64,
+    /// Unit of the value and the sigma (empty for a pure number).
+    pub unit: &'a str,
     /// Value.
     pub value: f64,
 }
@@ -111,6 +113,7 @@ pub fn param_list(ps: &[ParamEstimate]) -> Vec<ParamJson<'_>> {
         .map(|p| ParamJson {
             name: &p.name,
             sigma: p.sigma,
+            unit: &p.unit,
             value: p.value,
         })
         .collect()

@@ -13,17 +13,21 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 /// The chief rays of `lens` at every field angle of `alpha_deg` and temperature of `temp_c`
-/// (each `start:stop:step` or a comma list, [`parse_range`]): the CSV text and the `--json`
+/// (each `start:stop:step` or a comma list, [`parse_range`]; no `temp_c`: the prescription's
+/// reference temperature `t_ref_c`): the CSV text and the `--json`
 /// object of `starcal lens trace`. A field along +y images at -y on the detector (see
 /// [`starcal_core::optics`]).
 pub fn trace_table<'a>(
     lens: &'a Lens,
     prescription: &Path,
     alpha_deg: &str,
-    temp_c: &str,
+    temp_c: Option<&str>,
 ) -> Result<(String, TraceJson<'a>), Error> {
     let alphas = parse_range(alpha_deg, "--alpha-deg")?;
-    let temps = parse_range(temp_c, "--temp-c")?;
+    let temps = match temp_c {
+        Some(t) => parse_range(t, "--temp-c")?,
+        None => vec![lens.prescription.t_ref_c],
+    };
     let mut rows = Vec::new();
     let mut csv = String::from(
         "alpha_deg,temp_c,x_mm,y_mm,h_mm,beta_deg,alpha_minus_beta_arcsec,exit_angle_deg\n",

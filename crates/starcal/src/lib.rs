@@ -41,3 +41,4 @@ pub mod plot;
 pub mod report;
 pub mod scenario;
 pub mod simulate;
+pub mod text;

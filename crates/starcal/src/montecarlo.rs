@@ -380,9 +380,34 @@ pub fn run(
     Ok(out)
 }
 
+/// The columns of a campaign's file, one row per trial ([`to_csv`], [`to_parquet`]): name and
+/// meaning with its unit, in file order (the CLI's `--out` help and its message after writing
+/// print them).
+pub const COLUMNS: [(&str, &str); 15] = [
+    ("noise_px", "the cell's centroid noise, px (1-sigma, each axis)"),
+    ("stars", "the cell's stars per frame"),
+    ("t_min_c", "the cell's lowest frame temperature, C"),
+    ("t_max_c", "the cell's highest frame temperature, C"),
+    ("model", "the calibrated model (radial3, brown, ...)"),
+    ("frames", "frames per trial"),
+    ("seed", "the campaign's seed"),
+    ("trial", "the trial's number within its cell"),
+    ("converged", "the calibration converged"),
+    ("f_err_px", "calibrated minus true focal length at the middle temperature, px"),
+    ("x0_err_px", "calibrated minus true principal point x, px"),
+    ("y0_err_px", "calibrated minus true principal point y, px"),
+    ("interstar_arcsec", "interstar statistic after the calibration (seed 001 eq. 19), arcsec"),
+    ("rms_px", "RMS pixel residual after the calibration, px"),
+    (
+        "attitude_err_arcsec",
+        "RMS over the trial's frames of the angle between the attitude fitted with the camera and the true attitude, arcsec (it absorbs a principal-point error: not the attitude accuracy of the calibrated sensor)",
+    ),
+];
+
 /// The trials as CSV.
 pub fn to_csv(grid: &[Cell], s: &Settings, trials: &[Trial]) -> String {
-    let mut t = String::from("noise_px,stars,t_min_c,t_max_c,model,frames,seed,trial,converged,f_err_px,x0_err_px,y0_err_px,interstar_arcsec,rms_px,attitude_err_arcsec\n");
+    let names: Vec<&str> = COLUMNS.iter().map(|c| c.0).collect();
+    let mut t = names.join(",") + "\n";
     for r in trials {
         let c = &grid[r.cell];
         let _ = writeln!(

@@ -115,8 +115,12 @@ pub fn panels_png(path: &Path, panels: &[Panel], width: u32, height: u32) -> Res
                     .label(&s.label)
                     .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
             } else {
+                // a dense curve with sharp turns is drawn 1 px wide: plotters joins the segments
+                // of a wider line with miters, which spike far past the plot area at every
+                // sharp turn (over the axes and their labels)
+                let w = if pts.len() > 200 { 1 } else { 2 };
                 chart
-                    .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+                    .draw_series(LineSeries::new(pts, c.stroke_width(w)))
                     .map_err(|e| plot_err(path, e))?
                     .label(&s.label)
                     .legend(move |(x, y)| {

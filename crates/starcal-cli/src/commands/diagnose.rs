@@ -44,6 +44,9 @@ pub struct DiagnoseArgs {
     /// Write an HTML report with PNG figures into this directory.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// Embed the figures in the report's index.html (one file to send on).
+    #[arg(long, requires = "report")]
+    pub self_contained: bool,
     /// Write the final model's camera, carrying the accepted effects (`[effects.NAME]`
     /// tables) that calibrate, attitude, ekf, simulate and Python's Camera apply.
     #[arg(long)]
@@ -74,7 +77,10 @@ impl DiagnoseArgs {
         let report = self
             .report
             .as_deref()
-            .map(|dir| starcal::report::claim_report_dir(dir, &[obs, camera], self.force))
+            .map(|dir| {
+                starcal::report::claim_report_dir(dir, &[obs, camera], self.force)
+                    .map(|r| r.self_contained(self.self_contained))
+            })
             .transpose()?;
         if let Some(out) = &self.write_camera {
             check_output(out, &[obs, camera])?;

@@ -23,9 +23,10 @@ pub struct TraceArgs {
     /// Field angles, degrees: start:stop:step or a comma list.
     #[arg(long, default_value = "0:12.5:0.5", allow_hyphen_values = true)]
     pub alpha_deg: String,
-    /// Temperatures, °C: start:stop:step or a comma list.
-    #[arg(long, default_value = "0", allow_hyphen_values = true)]
-    pub temp_c: String,
+    /// Temperatures, °C: start:stop:step or a comma list [default: the prescription's
+    /// reference temperature, t_ref_c].
+    #[arg(long, allow_hyphen_values = true)]
+    pub temp_c: Option<String>,
     /// Print JSON instead of CSV.
     #[arg(long)]
     pub json: bool,
@@ -35,7 +36,8 @@ impl LensCmd {
     /// Checks the options that need no file.
     pub fn check(&self) -> Result<(), Error> {
         match self {
-            Self::Trace(a) => trace_grid(&a.alpha_deg, &a.temp_c),
+            // without --temp-c, the one temperature is the lens's (read with the file)
+            Self::Trace(a) => trace_grid(&a.alpha_deg, a.temp_c.as_deref().unwrap_or("0")),
         }
     }
 
@@ -44,7 +46,8 @@ impl LensCmd {
         match self {
             Self::Trace(a) => {
                 let lens = io::load_lens(&a.prescription)?;
-                let (csv, v) = trace_table(&lens, &a.prescription, &a.alpha_deg, &a.temp_c)?;
+                let (csv, v) =
+                    trace_table(&lens, &a.prescription, &a.alpha_deg, a.temp_c.as_deref())?;
                 if a.json {
                     outln!("{}", pretty(&v));
                 } else {

@@ -51,7 +51,16 @@ pub struct MontecarloArgs {
     /// Worker threads (0: all cores).
     #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub threads: usize,
-    /// Write every trial here: Parquet if the name ends in .parquet, CSV otherwise.
+    /// Write every trial here, one row per trial: Parquet if the name ends in .parquet, CSV
+    /// otherwise.
+    ///
+    /// The columns: noise_px, stars, t_min_c, t_max_c, model (the cell); frames, seed (the
+    /// campaign); trial (its number in the cell); converged; f_err_px, x0_err_px, y0_err_px
+    /// (calibrated minus true focal length at the middle temperature and principal point, px);
+    /// interstar_arcsec (seed 001 eq. 19 after the calibration); rms_px (RMS pixel residual after
+    /// it); attitude_err_arcsec (RMS over the frames of the angle between the attitude fitted with
+    /// the camera and the true one: it absorbs a principal-point error, so it is not the attitude
+    /// accuracy of the calibrated sensor).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -88,11 +97,19 @@ impl MontecarloArgs {
         let res = montecarlo::run(&grid, &s, None, self.threads, progress)?;
         if let Some(path) = &self.out {
             montecarlo::write(path, &grid, &s, &res)?;
+            let names: Vec<&str> = montecarlo::COLUMNS.iter().map(|c| c.0).collect();
+            eprintln!(
+                "wrote {} to {} ({}), one row per trial: {} (`starcal montecarlo --help` says what each holds)",
+                starcal::text::count(res.len(), "trial", "trials"),
+                path.display(),
+                if path.extension().is_some_and(|e| e == "parquet") { "Parquet" } else { "CSV" },
+                names.join(", ")
+            );
         }
         out!("{}", montecarlo::summary(&grid, &res));
         eprintln!(
-            "{} trials in {:.2} s",
-            res.len(),
+            "{} in {:.2} s",
+            starcal::text::count(res.len(), "trial", "trials"),
             t0.elapsed().as_secs_f64()
         );
         Ok(())

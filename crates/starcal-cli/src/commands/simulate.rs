@@ -111,9 +111,9 @@ impl SimulateArgs {
             write_file(t, &tcsv)?;
         }
         eprintln!(
-            "wrote {} frames of {} stars to {}",
-            self.frames,
-            self.stars,
+            "wrote {} of {} to {}",
+            starcal::text::count(self.frames, "frame", "frames"),
+            starcal::text::count(self.stars, "star", "stars"),
             self.out.display()
         );
         Ok(())

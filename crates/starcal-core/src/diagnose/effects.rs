@@ -58,6 +58,7 @@
 //! `I + ∂correction/∂x`, [`phase_gradient`]).
 
 use crate::{math, Camera, Param, Vec2, Vec3};
+use alloc::string::String;
 use core::f64::consts::PI;
 
 /// Sidereal rotation rate of the Earth, rad/s (IERS Conventions 2010, `ω = 7.292115e-5`).
@@ -314,6 +315,40 @@ impl Effect {
                 }
             }
         }
+    }
+
+    /// The unit of the effect's parameter `name` as the diagnosis reports it ([`ParamEstimate`]
+    /// names; empty for a pure number): what one unit of it displaces a star by follows from
+    /// [`Effect::basis`] (pixel offsets `d` from the principal point, temperatures in °C,
+    /// magnitudes, hours).
+    ///
+    /// [`ParamEstimate`]: super::outcome::ParamEstimate
+    pub fn param_unit(self, name: &str, ctx: &Context) -> String {
+        let unit = match (self, name) {
+            // (3 dx² + dy², 2 dx dy) p: per pixel
+            (Effect::Decentering | Effect::ThinPrism, _) => "1/px",
+            (Effect::RadialHighOrder, _) => {
+                return alloc::format!("px^-{}", 2 * ctx.radial_power);
+            }
+            (Effect::DetectorTilt, _) => "rad",
+            (Effect::ThermalFocal, "c") => "1/C",
+            (Effect::FocalDriftTime, "c_per_hour" | "c") => "1/h",
+            (Effect::ThermalPrincipalPoint, "ax" | "ay") => "px/C",
+            (Effect::ThermalDistortion, "c") => "1/(px^2 C)",
+            (Effect::ThermalDistortion, _) => "1/px^2",
+            (Effect::CentroidMagnitudeBias, "br") => "1/mag",
+            (Effect::CentroidMagnitudeBias, _) => "px/mag",
+            // offsets of the principal point, the sub-pixel bias's amplitudes, the noise
+            (Effect::ThermalPrincipalPoint | Effect::PixelPhaseBias, _)
+            | (_, "sigma_px" | "sigma_x_px" | "sigma_y_px") => "px",
+            (Effect::MisidentifiedStars, "n_wrong") => "stars",
+            (_, "beta_per_mag") => "1/mag",
+            (Effect::AtmosphericRefraction, "A_arcsec") => "arcsec",
+            (Effect::AtmosphericRefraction, _) => "deg",
+            // relative scales (s0, e, fy_over_fx, scale_rms, scale[..]), fractions and R^2
+            _ => "",
+        };
+        String::from(unit)
     }
 
     /// Number of least-squares parameters.

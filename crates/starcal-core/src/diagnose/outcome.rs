@@ -73,6 +73,8 @@ pub struct ParamEstimate {
     pub value: f64,
     /// 1-sigma.
     pub sigma: f64,
+    /// Unit of the value and the sigma ([`Effect::param_unit`]; empty for a pure number).
+    pub unit: String,
 }
 
 /// Held-out evaluation of a model.
@@ -144,8 +146,48 @@ pub struct Score {
     pub held_out_improvement: f64,
     /// Paired z of the per-group decreases.
     pub held_out_z: f64,
+    /// The likelihood-ratio test's threshold on `lrt_p`: `α / m` (Bonferroni over the `m`
+    /// candidates of the round).
+    pub p_threshold: f64,
     /// Passed every test.
     pub passes: bool,
+}
+
+impl Score {
+    /// The held-out improvement an effect of `k` parameters must exceed to pass: `6 √k`.
+    pub fn held_out_needed(&self) -> f64 {
+        6.0 * crate::math::sqrt(self.k as f64)
+    }
+
+    /// The tests a fitted candidate fails, each in words with its figures (empty when it passes
+    /// or was not fitted).
+    pub fn failed_tests(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.skipped.is_some() || self.passes {
+            return out;
+        }
+        if !(self.lrt_p < self.p_threshold) {
+            out.push(alloc::format!(
+                "likelihood-ratio p = {:.2e}, not below {:.2e} (alpha over the candidates)",
+                self.lrt_p,
+                self.p_threshold
+            ));
+        }
+        if !(self.delta_bic < 0.0) {
+            out.push(alloc::format!(
+                "delta BIC = {:.1}, not below 0",
+                self.delta_bic
+            ));
+        }
+        if self.held_out.is_some() && !(self.held_out_improvement > self.held_out_needed()) {
+            out.push(alloc::format!(
+                "held-out improvement {:.1}, not above 6 sqrt(k) = {:.1}",
+                self.held_out_improvement,
+                self.held_out_needed()
+            ));
+        }
+        out
+    }
 }
 
 /// One accepted effect and what it did to the held-out gap.

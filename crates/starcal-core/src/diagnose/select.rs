@@ -323,6 +323,7 @@ pub(crate) fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEsti
         name: String::from(name),
         value,
         sigma,
+        unit: String::new(),
     };
     let mut out: Vec<ParamEstimate> = names
         .iter()
@@ -387,6 +388,7 @@ pub(crate) fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEsti
                     name,
                     value: *d,
                     sigma: ev.fit.sigma_local[k] * q,
+                    unit: String::new(),
                 });
             }
         }
@@ -422,6 +424,9 @@ pub(crate) fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEsti
             }
         }
         _ => {}
+    }
+    for pe in &mut out {
+        pe.unit = e.param_unit(&pe.name, &p.ctx);
     }
     out
 }
@@ -522,6 +527,7 @@ fn score(
         held_out: None,
         held_out_improvement: 0.0,
         held_out_z: 0.0,
+        p_threshold: alpha / n_cand.max(1) as f64,
         passes: false,
     };
     if let Some(why) = e.not_applicable(&p.ctx, p.data.frames.len(), &p.free) {
@@ -586,7 +592,7 @@ fn score(
         sc.held_out_z = if v > 0.0 { m / math::sqrt(v / n) } else { 0.0 };
     }
     sc.params = params_of(p, &ev, e);
-    sc.passes = sc.lrt_p < alpha / n_cand as f64
+    sc.passes = sc.lrt_p < sc.p_threshold
         && sc.delta_bic < 0.0
         && (mode == Mode::InSample || sc.held_out_improvement > 6.0 * math::sqrt(k as f64));
     sc.held_out = (mode == Mode::Full).then_some(ev.held_out);
