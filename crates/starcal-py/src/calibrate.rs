@@ -2,7 +2,7 @@
 
 use crate::camera::PyCamera;
 use crate::convert::{column, frame_labels, metrics_dict, names, per_row};
-use crate::errors::{detach, err};
+use crate::errors::{detach, err, value_err};
 use numpy::ndarray::Array2;
 use numpy::IntoPyArray;
 use pyo3::exceptions::{PyAttributeError, PyValueError};
@@ -157,8 +157,8 @@ impl PyCalibration {
 
 /// A `ValueError` naming the Python argument `what`, with the message of a converter of
 /// [`starcal::options`].
-fn value_err(what: &'static str) -> impl Fn(String) -> PyErr {
-    move |m| PyValueError::new_err(format!("{what}: {m}"))
+fn arg_value_err(what: &'static str) -> impl Fn(String) -> PyErr {
+    move |m| value_err(format!("{what}: {m}"))
 }
 
 /// The dict of `CalibrationResult.effects` (frames labelled by `labels`).
@@ -463,7 +463,7 @@ pub(crate) fn calibrate(
         .transpose()?
         .unwrap_or_default()
         .iter()
-        .map(|n| options::effect(n).map_err(value_err("effects")))
+        .map(|n| options::effect(n).map_err(arg_value_err("effects")))
         .collect::<PyResult<_>>()?;
     if !effects.is_empty() && camera.carried().is_some() {
         return Err(PyValueError::new_err(
@@ -471,20 +471,20 @@ pub(crate) fn calibrate(
         ));
     }
     let hold_out = cross_validate
-        .map(|v| options::hold_out_name(v).map_err(value_err("cross_validate")))
+        .map(|v| options::hold_out_name(v).map_err(arg_value_err("cross_validate")))
         .transpose()?;
     let params = |what: &'static str, f: Option<&Bound<'_, PyAny>>| -> PyResult<Vec<Param>> {
         f.map(|f| names(what, f))
             .transpose()?
             .unwrap_or_default()
             .iter()
-            .map(|n| options::param(n).map_err(value_err(what)))
+            .map(|n| options::param(n).map_err(arg_value_err(what)))
             .collect()
     };
     let settings = Settings {
         model: None,
-        formulation: options::formulation(formulation).map_err(value_err("formulation"))?,
-        solver: options::solver(solver).map_err(value_err("solver"))?,
+        formulation: options::formulation(formulation).map_err(arg_value_err("formulation"))?,
+        solver: options::solver(solver).map_err(arg_value_err("solver"))?,
         fix: params("fix", fix)?,
         free: params("free", free)?,
         no_robust: !robust,
@@ -543,9 +543,9 @@ pub(crate) fn calibrate(
         calibrate_dataset(&nominal, &data, &settings, noise_px, None)
     })?
     .map_err(|f| match f {
-        Failure::Options(m) => PyValueError::new_err(m),
+        Failure::Options(m) => value_err(m),
         Failure::Data(e) | Failure::Effects(e) => err(e),
-        other => PyValueError::new_err(other.to_string()),
+        other => value_err(other),
     })?;
     let labels = &grouped.labels;
     Ok(PyCalibration {

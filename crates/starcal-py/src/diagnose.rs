@@ -76,7 +76,7 @@ pub(crate) fn diagnosis_out<'py>(
 /// Sim-to-real diagnosis of an OBS.csv against a CAMERA.toml (exactly `starcal diagnose`);
 /// returns the JSON text of `--json` and the per-star arrays.
 #[pyfunction]
-#[pyo3(signature = (obs, camera, noise_px=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20, force=false))]
+#[pyo3(signature = (obs, camera, noise_px=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20, force=false, self_contained=false))]
 pub(crate) fn diagnose_files<'py>(
     py: Python<'py>,
     obs: &str,
@@ -90,10 +90,14 @@ pub(crate) fn diagnose_files<'py>(
     report: Option<&str>,
     stability: usize,
     force: bool,
+    self_contained: bool,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     let (obs_p, cam_p) = (std::path::Path::new(obs), std::path::Path::new(camera));
     let report = report
-        .map(|dir| claim_report_dir(std::path::Path::new(dir), &[obs_p, cam_p], force))
+        .map(|dir| {
+            claim_report_dir(std::path::Path::new(dir), &[obs_p, cam_p], force)
+                .map(|r| r.self_contained(self_contained))
+        })
         .transpose()
         .map_err(err)?;
     let (d, opts, data) = detach(py, || {
@@ -108,7 +112,7 @@ pub(crate) fn diagnose_files<'py>(
 /// Sim-to-real diagnosis of observations given as arrays (one row per star; NaN in `mag`,
 /// `temp_c`, `time_s` for unknown) against the trusted `camera` and `noise_px`.
 #[pyfunction]
-#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, noise_px, mag=None, temp_c=None, time_s=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20, force=false))]
+#[pyo3(signature = (frame, x_px, y_px, ra_deg, dec_deg, camera, noise_px, mag=None, temp_c=None, time_s=None, free=Vec::new(), effects=Vec::new(), folds=5, alpha=1e-4, threads=0, report=None, stability=20, force=false, self_contained=false))]
 pub(crate) fn diagnose_arrays<'py>(
     py: Python<'py>,
     frame: Vec<String>,
@@ -129,10 +133,14 @@ pub(crate) fn diagnose_arrays<'py>(
     report: Option<&str>,
     stability: usize,
     force: bool,
+    self_contained: bool,
 ) -> PyResult<(String, Bound<'py, PyDict>)> {
     use starcal_core::diagnose::{DataFrame, Dataset, Star};
     let report = report
-        .map(|dir| claim_report_dir(std::path::Path::new(dir), &[], force))
+        .map(|dir| {
+            claim_report_dir(std::path::Path::new(dir), &[], force)
+                .map(|r| r.self_contained(self_contained))
+        })
         .transpose()
         .map_err(err)?;
     let n = frame.len();

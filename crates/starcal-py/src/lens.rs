@@ -6,8 +6,21 @@ use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 use starcal_core::{io, math};
 
-/// Two 1-D arrays returned together.
-pub(crate) type ArrayPair<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
+/// The named tuple `ChiefRays(h_mm, beta_rad)` that [`PyLens::trace`] returns: the units in the
+/// field names (it takes the field angle in degrees, `alpha_deg`, and returns the emergent angle
+/// in radians, as `fit_angle_model` takes it).
+pub(crate) fn chief_rays_type(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+    let nt = py
+        .import("collections")?
+        .getattr("namedtuple")?
+        .call1(("ChiefRays", ["h_mm", "beta_rad"]))?;
+    nt.setattr("__module__", "starcal._starcal")?;
+    nt.setattr(
+        "__doc__",
+        "Chief rays of Lens.trace: image height h_mm (N,), mm, and emergent angle beta_rad (N,), rad.",
+    )?;
+    Ok(nt)
+}
 
 /// A lens prescription with its thermal model (the ray tracer of seed 000's ZEMAX stand-in).
 #[pyclass(module = "starcal._starcal", name = "Lens", from_py_object)]
@@ -57,14 +70,15 @@ impl PyLens {
         self.inner.at(temp_c).paraxial_efl()
     }
 
-    /// Chief rays: image height h_mm (N,) and emergent angle beta_rad (N,) of eq. 12 for field
-    /// angles alpha_deg (N,) at temperature temp_c.
+    /// Chief rays for field angles alpha_deg (N,), degrees, at temperature temp_c, °C: a named
+    /// tuple ChiefRays(h_mm, beta_rad) of the image height h_mm (N,), mm, and the emergent angle
+    /// beta_rad (N,) of seed 000 eq. 12, radians (the unit fit_angle_model takes).
     pub(crate) fn trace<'py>(
         &self,
         py: Python<'py>,
         alpha_deg: PyReadonlyArray1<'_, f64>,
         temp_c: f64,
-    ) -> PyResult<ArrayPair<'py>> {
+    ) -> PyResult<Bound<'py, PyAny>> {
         let tl = self.inner.at(temp_c);
         let a = alpha_deg.as_array();
         let mut h = Vec::with_capacity(a.len());
@@ -74,7 +88,7 @@ impl PyLens {
             h.push(cr.h_mm);
             b.push(self.inner.beta(cr.h_mm));
         }
-        Ok((
+        py.import("starcal._starcal")?.getattr("ChiefRays")?.call1((
             Array1::from(h).into_pyarray(py),
             Array1::from(b).into_pyarray(py),
         ))

@@ -36,6 +36,7 @@ fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SIM_MAX_FRAMES", starcal_core::sim::MAX_FRAMES)?;
     m.add_class::<camera::PyCamera>()?;
     m.add_class::<lens::PyLens>()?;
+    m.add("ChiefRays", lens::chief_rays_type(m.py())?)?;
     m.add_class::<ekf::PyEkf>()?;
     m.add_class::<calibrate::PyCalibration>()?;
     m.add_function(wrap_pyfunction!(lens::fit_angle_model, m)?)?;

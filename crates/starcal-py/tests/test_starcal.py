@@ -568,6 +568,27 @@ def test_plot_helpers_draw():
     with pytest.raises(ValueError, match="no mag"):
         starcal.plot_trend(d, var="mag")
     plt.close(fig)
+    # before and after on one scale, with a key arrow in px; error bars on the radial profile
+    fig, (before, after, radial) = plt.subplots(1, 3)
+    qb = starcal.plot_quiver(d, which="trusted", ax=before, bins=3).collections[0]
+    qa = starcal.plot_quiver(d, which="final", ax=after, bins=3).collections[0]
+    assert qb.scale == qa.scale and qb.scale_units == "xy"
+    keys = [a for a in before.artists if type(a).__name__ == "QuiverKey"]
+    assert keys and keys[0].label.endswith(" px")
+    starcal.plot_radial_profile(d, ax=radial, bins=3)
+    assert radial.containers, "no error bars"
+    plt.close(fig)
+    # a value far larger than the others gets a symmetric-log axis; names laid out in full
+    ax = starcal.plot_effects(d)
+    vals = [abs(e["held_out_improvement"]) for e in d["effects"] if e["fitted"] and e["held_out_improvement"]]
+    if vals and max(vals) > 100 * max(min(vals), 1.0):
+        assert ax.get_xscale() == "symlog"
+    fig = ax.figure
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    left = min(l.get_window_extent(renderer).x0 for l in ax.get_yticklabels())
+    assert left >= 0, "the effect names run off the figure"
+    plt.close(fig)
 
 
 def test_calibrate_rejects_wrong_identifications_by_row():
@@ -715,3 +736,56 @@ def test_version_is_the_workspace_version():
     assert m, "no workspace version in Cargo.toml"
     assert starcal.__version__ == m.group(1)
     assert importlib.metadata.version("starcal") == starcal.__version__
+
+
+def test_errors_name_python_arguments():
+    """A library message names the Python argument that sets an option (``noise_px=``), never the
+    CLI's flag (``--noise-px``)."""
+    obs, cam = ROOT / "data/zy3/obs.csv", ROOT / "data/zy3/camera.toml"
+    with pytest.raises(starcal.StarcalError) as e:
+        starcal.diagnose(str(obs), str(cam))
+    assert "noise_px=" in str(e.value) and "--" not in str(e.value), str(e.value)
+    with pytest.raises((ValueError, starcal.StarcalError)) as e:
+        starcal.montecarlo(trials=0)
+    assert "trials=" in str(e.value) and "--" not in str(e.value), str(e.value)
+
+
+def test_lens_trace_and_read_obs_name_their_units_and_return_arrays():
+    """``Lens.trace`` returns ``ChiefRays(h_mm, beta_rad)`` (field angle in degrees in, emergent
+    angle in radians out, as ``fit_angle_model`` takes it); ``read_obs`` returns numpy arrays
+    throughout, the frame labels as written."""
+    lens = starcal.Lens(str(LENS))
+    rays = lens.trace(np.array([0.0, 5.0, 10.0]), 0.0)
+    assert isinstance(rays, starcal.ChiefRays) and rays._fields == ("h_mm", "beta_rad")
+    assert rays.beta_rad[0] == 0.0 and 0.05 < rays.beta_rad[2] < 0.3  # 10 deg is 0.17 rad
+    assert rays.h_mm[2] > rays.h_mm[1] > 0.0
+    o = starcal.read_obs(str(ROOT / "data/zy3/obs.csv"))
+    assert all(isinstance(v, np.ndarray) for v in o.values()), {k: type(v) for k, v in o.items()}
+    assert o["frame"].dtype.kind == "U" and len(o["frame"]) == len(o["x_px"]) == 15
+
+
+def test_dataframes_in_and_out():
+    """A pandas DataFrame is accepted wherever a dict of columns is, and the per-row results
+    convert to one with ``starcal.to_pandas``."""
+    pd = pytest.importorskip("pandas")
+    o = starcal.read_obs(str(ROOT / "data/zy3/obs.csv"))
+    df = starcal.to_pandas(o)
+    assert list(df.columns) == list(o) and len(df) == 15
+    cam = starcal.Camera.from_toml(str(ROOT / "data/zy3/camera.toml"))
+    by_dict = starcal.diagnose(o, cam, noise_px=0.05, stability=0, folds=3)
+    by_frame = starcal.diagnose(df, cam, noise_px=0.05, stability=0, folds=3)
+    assert by_frame["gap"] == by_dict["gap"]
+    sim = starcal.simulate(starcal.Camera(1024, 1024, 2886.5, 512, 512, k1=3e-8), n_frames=2, seed=1)
+    assert len(starcal.to_pandas(sim)) == len(sim["x_px"])
+    start = starcal.Camera(1024, 1024, 3000.0, 512.0, 512.0, model="angle_thermal", a1=0.47, a3=1.0005)
+    frames = _ekf_frames(n_frames=3)
+    by_dict = starcal.Ekf(start, centroid_sigma_rad=1e-5).update_batch(frames)
+    hist = starcal.to_pandas(starcal.Ekf(start, centroid_sigma_rad=1e-5).update_batch(pd.DataFrame(frames)))
+    assert len(hist) == 3 and "x_1" in hist.columns and "sigma_7" in hist.columns
+    assert np.array_equal(hist[[f"x_{k}" for k in range(1, 8)]].to_numpy(), by_dict["x"])
+
+
+def test_every_public_function_has_a_docstring():
+    """``help()`` shows a description for everything the package exports."""
+    missing = [n for n in starcal.__all__ if not (getattr(starcal, n).__doc__ or "").strip()]
+    assert not missing, missing

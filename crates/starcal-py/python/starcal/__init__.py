@@ -17,11 +17,12 @@ from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Uni
 
 import numpy as np
 
-from ._starcal import Camera, Lens, StarcalError, __version__
+from ._starcal import Camera, ChiefRays, Lens, StarcalError, __version__
 from . import _starcal
 
 __all__ = [
     "Camera",
+    "ChiefRays",
     "Ekf",
     "Lens",
     "StarcalError",
@@ -39,6 +40,7 @@ __all__ = [
     "calibrate_file",
     "simulate",
     "read_obs",
+    "to_pandas",
     "diagnose",
     "montecarlo",
     "plot_quiver",
@@ -67,6 +69,37 @@ def _f64_2d(name: str, a, cols: int) -> np.ndarray:
     if arr.ndim != 2 or arr.shape[1] != cols:
         raise ValueError(f"{name} must have shape (N, {cols}), got {arr.shape}")
     return arr
+
+
+def _is_table(obj) -> bool:
+    """A table of named columns: a mapping (a dict of arrays) or a pandas DataFrame (columns by
+    name; pandas is not imported)."""
+    return isinstance(obj, Mapping) or (hasattr(obj, "columns") and hasattr(obj, "__getitem__"))
+
+
+def to_pandas(result: Mapping[str, Any]):
+    """A pandas DataFrame of a result's per-row arrays: the dict of :func:`read_obs`,
+    :func:`simulate`, :meth:`Ekf.update_batch` or :func:`montecarlo` (one row per star, frame or
+    trial). 1-D arrays of the common length become columns as they are; an (n, k) array becomes
+    k columns ``name_1 .. name_k`` (``Ekf.update_batch``'s ``x``: ``x_1`` is a1); other entries
+    (scalars, nested results) are left out. Needs pandas: ``pip install pandas``."""
+    try:
+        import pandas as pd
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError("to_pandas needs pandas: pip install pandas") from e
+    arrays = {k: np.asarray(v) for k, v in result.items() if isinstance(v, (np.ndarray, list))}
+    lengths = [a.shape[0] for a in arrays.values() if a.ndim >= 1]
+    if not lengths:
+        return pd.DataFrame()
+    n = max(set(lengths), key=lengths.count)
+    cols: Dict[str, Any] = {}
+    for k, a in arrays.items():
+        if a.ndim == 1 and a.shape[0] == n:
+            cols[k] = a
+        elif a.ndim == 2 and a.shape[0] == n:
+            for j in range(a.shape[1]):
+                cols[f"{k}_{j + 1}"] = a[:, j]
+    return pd.DataFrame(cols)
 
 
 def _frame_ids(labels):
@@ -187,8 +220,14 @@ calibrate = _starcal.calibrate
 
 
 def read_obs(path: str) -> dict:
-    """Reads an OBS.csv file into a dict of arrays (``frame`` labels as strings)."""
-    return _starcal.read_obs(str(path))
+    """Reads an OBS.csv file into a dict of numpy arrays, one entry per row: ``frame`` (the labels
+    as written, str), ``x_px``, ``y_px`` (pixels, origin at the top-left corner), ``ra_deg``,
+    ``dec_deg`` (degrees), ``mag``, ``temp_c`` (°C) and ``time_s`` (seconds since J2000.0), NaN
+    where the file has no such column. Bad input raises ``StarcalError`` naming the file, line and
+    field."""
+    o = _starcal.read_obs(str(path))
+    o["frame"] = np.asarray(o["frame"], dtype=str)
+    return o
 
 
 def _camera_noise(camera_path: str) -> Optional[float]:
@@ -344,12 +383,14 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
              noise_px: Optional[float] = None, free: Sequence[str] = (),
              effects: Sequence[str] = (), folds: int = 5, alpha: float = 1e-4,
              threads: int = 0, report: Optional[str] = None,
-             stability: int = 20, force: bool = False) -> Dict[str, Any]:
+             stability: int = 20, force: bool = False,
+             self_contained: bool = False) -> Dict[str, Any]:
     """Sim-to-real gap diagnosis, the same as ``starcal diagnose --json``.
 
-    ``obs`` is an OBS.csv path, or a mapping of (N,) arrays with ``frame`` (labels),
-    ``x_px, y_px, ra_deg, dec_deg`` and optionally ``mag, temp_c, time_s`` (NaN: unknown), such
-    as :func:`read_obs` returns. ``camera`` is the trusted CAMERA.toml path (its ``noise_px``,
+    ``obs`` is an OBS.csv path, or a table of (N,) columns, a mapping of arrays or a pandas
+    DataFrame, with ``frame`` (labels), ``x_px, y_px`` (px), ``ra_deg, dec_deg`` (deg) and
+    optionally ``mag, temp_c`` (°C), ``time_s`` (s since J2000; NaN: unknown), such as
+    :func:`read_obs` returns. ``camera`` is the trusted CAMERA.toml path (its ``noise_px``,
     ``free`` and site are used) or, with array input, a :class:`Camera` (then ``noise_px`` is
     required and ``free`` defaults to every parameter the model calibrates).
 
@@ -362,13 +403,15 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
     trusted one. ``stability`` bootstrap resamples measure each accepted effect's stability
     (``verdict["steps"][i]["stability"]``; below 0.8 the effect is listed in
     ``verdict["tentative"]``); 0 skips them. ``report`` writes the HTML report there (a new folder or
-    one starcal wrote; ``force=True`` to write into another folder that holds files).
+    one starcal wrote; ``force=True`` to write into another folder that holds files;
+    ``self_contained=True`` embeds the figures in its ``index.html``, one file to send on).
     """
     kw = dict(free=list(free), effects=list(effects), folds=_count("folds", folds),
               alpha=float(alpha), threads=_count("threads", threads),
               report=None if report is None else str(report),
-              stability=_count("stability", stability), force=bool(force))
-    if isinstance(obs, Mapping):
+              stability=_count("stability", stability), force=bool(force),
+              self_contained=bool(self_contained))
+    if _is_table(obs):
         if isinstance(camera, Camera):
             cam = camera
         else:
@@ -392,13 +435,14 @@ def diagnose(obs: Union[str, "os.PathLike[str]", Mapping[str, Any]],
 
 
 def _axes(ax):
+    """``ax``, or the axes of a new figure (which the helper may lay out: ``owned``)."""
     if ax is not None:
-        return ax
+        return ax, False
     try:
         import matplotlib.pyplot as plt
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise ImportError("the plotting helpers need matplotlib: pip install 'starcal[plot]'") from e
-    return plt.figure().add_subplot(1, 1, 1)
+    return plt.figure().add_subplot(1, 1, 1), True
 
 
 def _residuals(diag: Mapping[str, Any], which: str) -> np.ndarray:
@@ -407,9 +451,8 @@ def _residuals(diag: Mapping[str, Any], which: str) -> np.ndarray:
     return np.asarray(diag["arrays"][f"residual_{which}_px"])
 
 
-def plot_quiver(diag: Mapping[str, Any], which: str = "trusted", bins: int = 10, ax=None):
-    """Binned mean residual vectors over the detector (``which``: trusted or final model)."""
-    ax = _axes(ax)
+def _cell_means(diag: Mapping[str, Any], which: str, bins: int):
+    """Cell centres and mean residual vectors of a ``bins`` x ``bins`` grid over the stars."""
     a = diag["arrays"]
     r = _residuals(diag, which)
     x, y = np.asarray(a["x_px"]), np.asarray(a["y_px"])
@@ -424,16 +467,46 @@ def plot_quiver(diag: Mapping[str, Any], which: str = "trusted", bins: int = 10,
             if m.any():
                 cx.append(x[m].mean()); cy.append(y[m].mean())
                 u.append(r[m, 0].mean()); v.append(r[m, 1].mean())
-    ax.quiver(cx, cy, u, v, angles="xy")
+    cell = max((x.max() - x.min()) / bins, (y.max() - y.min()) / bins, 1.0)
+    return np.array(cx), np.array(cy), np.array(u), np.array(v), cell
+
+
+def _nice(v: float) -> float:
+    """The largest 1, 2 or 5 times a power of ten not above ``v`` (a key arrow's length)."""
+    if not v > 0:
+        return 1.0
+    p = 10.0 ** np.floor(np.log10(v))
+    return max(m * p for m in (1.0, 2.0, 5.0) if m * p <= v)
+
+
+def plot_quiver(diag: Mapping[str, Any], which: str = "trusted", bins: int = 10, ax=None,
+                scale_px: Optional[float] = None):
+    """Binned mean residual vectors (observed minus model, px) over the detector, ``which``:
+    the trusted or the final model.
+
+    The arrows of both models share one scale, so a before (``trusted``) and an after
+    (``final``) panel of the same diagnosis compare directly: by default the longest mean vector
+    of either model spans 0.8 of a cell; ``scale_px`` sets the residual, px, that spans one cell
+    instead. A key arrow gives the length in px."""
+    ax, _ = _axes(ax)
+    cx, cy, u, v, cell = _cell_means(diag, which, bins)
+    if scale_px is None:
+        longest = max(float(np.hypot(*_cell_means(diag, w, bins)[2:4]).max(initial=0.0))
+                      for w in ("trusted", "final"))
+        scale_px = longest / 0.8 if longest > 0 else 1.0
+    q = ax.quiver(cx, cy, u, v, angles="xy", scale_units="xy", scale=scale_px / cell)
+    key = _nice(0.8 * scale_px)
+    ax.quiverkey(q, 0.85, 1.03, key, f"{key:g} px", labelpos="E", coordinates="axes")
     ax.set_xlabel("x (px)"); ax.set_ylabel("y (px)")
     ax.invert_yaxis()
-    ax.set_title(f"mean residual per cell ({which} model)")
+    ax.set_title(f"mean residual per cell ({which} model)", loc="left")
     return ax
 
 
 def plot_radial_profile(diag: Mapping[str, Any], which: str = "trusted", bins: int = 8, ax=None):
-    """Mean radial and tangential residual in rings about the detector centre."""
-    ax = _axes(ax)
+    """Mean radial and tangential residual (px) in rings about the principal point, each with
+    its standard error (the ring's standard deviation over the square root of its stars)."""
+    ax, _ = _axes(ax)
     a = diag["arrays"]
     r = _residuals(diag, which)
     cam = diag.get("trusted_camera", {})
@@ -444,18 +517,21 @@ def plot_radial_profile(diag: Mapping[str, Any], which: str = "trusted", bins: i
     e = d / np.maximum(rad, 1e-9)[:, None]
     radial = (r * e).sum(axis=1)
     tangential = r[:, 1] * e[:, 0] - r[:, 0] * e[:, 1]
-    order = np.argsort(rad)
-    chunks = np.array_split(order, bins)
-    ax.plot([rad[c].mean() for c in chunks], [radial[c].mean() for c in chunks], "o-", label="radial")
-    ax.plot([rad[c].mean() for c in chunks], [tangential[c].mean() for c in chunks], "s-", label="tangential")
+    chunks = [c for c in np.array_split(np.argsort(rad), bins) if len(c)]
+    rc = [rad[c].mean() for c in chunks]
+    sem = lambda s, c: s[c].std(ddof=1) / np.sqrt(len(c)) if len(c) > 1 else 0.0
+    ax.errorbar(rc, [radial[c].mean() for c in chunks], yerr=[sem(radial, c) for c in chunks],
+                fmt="o-", capsize=3, label="radial")
+    ax.errorbar(rc, [tangential[c].mean() for c in chunks], yerr=[sem(tangential, c) for c in chunks],
+                fmt="s-", capsize=3, label="tangential")
     ax.axhline(0.0, color="grey", lw=0.5)
     ax.set_xlabel("r (px)"); ax.set_ylabel("mean residual (px)"); ax.legend()
     return ax
 
 
 def plot_trend(diag: Mapping[str, Any], var: str = "mag", which: str = "trusted", ax=None):
-    """Residual length against ``var`` (``mag`` or ``temp_c``), with binned means."""
-    ax = _axes(ax)
+    """Residual length (px) against ``var`` (``mag``, or ``temp_c`` in °C), with binned means."""
+    ax, _ = _axes(ax)
     a = diag["arrays"]
     if var not in ("mag", "temp_c"):
         raise ValueError("var must be 'mag' or 'temp_c'")
@@ -468,19 +544,29 @@ def plot_trend(diag: Mapping[str, Any], var: str = "mag", which: str = "trusted"
     order = np.argsort(xv[ok])
     chunks = np.array_split(order, 8)
     ax.plot([xv[ok][c].mean() for c in chunks], [r[ok][c].mean() for c in chunks], "o-", color="C3")
-    ax.set_xlabel(var); ax.set_ylabel("|residual| (px)")
+    ax.set_xlabel("mag" if var == "mag" else "temp_c (°C)"); ax.set_ylabel("|residual| (px)")
     return ax
 
 
 def plot_effects(diag: Mapping[str, Any], ax=None):
-    """Held-out improvement of each candidate effect (accepted ones highlighted)."""
-    ax = _axes(ax)
+    """Held-out improvement of -2 ln L of each fitted candidate effect (accepted ones in green).
+
+    The names are laid out in full; when the values span more than a factor of 100 (or have
+    both signs far apart) the axis is symmetric-logarithmic, so that a huge value does not hide
+    the others."""
+    ax, owned = _axes(ax)
     rows = [e for e in diag["effects"] if e["fitted"]]
     names = [e["name"] for e in rows][::-1]
-    vals = [e["held_out_improvement"] for e in rows][::-1]
+    vals = np.array([e["held_out_improvement"] for e in rows][::-1], dtype=float)
     colors = ["C2" if e["passes"] else "0.6" for e in rows][::-1]
     ax.barh(names, vals, color=colors)
+    finite = np.abs(vals[np.isfinite(vals) & (vals != 0)])
+    if finite.size and finite.max() > 100 * max(finite.min(), 1.0):
+        ax.set_xscale("symlog", linthresh=max(finite.min(), 1.0))
+    ax.axvline(0.0, color="grey", lw=0.5)
     ax.set_xlabel("held-out improvement of -2 ln L")
+    if owned:
+        ax.figure.tight_layout()
     return ax
 
 

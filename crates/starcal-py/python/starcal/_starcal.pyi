@@ -1,4 +1,4 @@
-from typing import Any, Dict, List, Optional, Sequence, Tuple, final
+from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple, final
 
 import numpy as np
 
@@ -6,7 +6,7 @@ __version__: str
 
 class StarcalError(Exception): ...
 
-__all__ = ["StarcalError", "Camera", "Lens", "Ekf", "fit_angle_model", "quest", "quest_batch", "write_montecarlo", "qmethod", "attitude_covariance", "attitude_matrix", "ypr_deg",
+__all__ = ["StarcalError", "Camera", "ChiefRays", "Lens", "Ekf", "fit_angle_model", "quest", "quest_batch", "write_montecarlo", "qmethod", "attitude_covariance", "attitude_matrix", "ypr_deg",
            "calibrate", "CalibrationResult", "simulate", "read_obs", "diagnose_files", "diagnose_arrays", "montecarlo",
            "MONTECARLO_MAX_TRIALS", "SIM_MAX_FRAMES"]
 
@@ -108,13 +108,17 @@ def simulate(camera: Camera, n_frames: int = ..., n_stars: int = ..., mag_limit:
              seed: int = ..., epoch: float = ...) -> dict: ...
 def read_obs(path: str) -> dict: ...
 
+class ChiefRays(NamedTuple):
+    h_mm: np.ndarray
+    beta_rad: np.ndarray
+
 @final
 class Lens:
     def __new__(cls, path: str) -> Lens: ...
     @property
     def focal_mm(self) -> float: ...
     def paraxial_efl(self, temp_c: float) -> float: ...
-    def trace(self, alpha_deg: np.ndarray, temp_c: float) -> Tuple[np.ndarray, np.ndarray]: ...
+    def trace(self, alpha_deg: np.ndarray, temp_c: float) -> ChiefRays: ...
 
 @final
 class Ekf:
@@ -137,12 +141,12 @@ def fit_angle_model(alpha_rad: np.ndarray, beta_rad: np.ndarray, temp_c: np.ndar
 
 def diagnose_files(obs: str, camera: str, noise_px: Optional[float] = ..., free: List[str] = ..., effects: List[str] = ...,
                    folds: int = ..., alpha: float = ..., threads: int = ..., report: Optional[str] = ...,
-                   stability: int = ..., force: bool = ...) -> Tuple[str, dict]: ...
+                   stability: int = ..., force: bool = ..., self_contained: bool = ...) -> Tuple[str, dict]: ...
 def diagnose_arrays(frame: List[str], x_px: np.ndarray, y_px: np.ndarray, ra_deg: np.ndarray, dec_deg: np.ndarray,
                     camera: Camera, noise_px: float, mag: Optional[np.ndarray] = ..., temp_c: Optional[np.ndarray] = ...,
                     time_s: Optional[np.ndarray] = ..., free: List[str] = ..., effects: List[str] = ..., folds: int = ...,
                     alpha: float = ..., threads: int = ..., report: Optional[str] = ...,
-                    stability: int = ..., force: bool = ...) -> Tuple[str, dict]: ...
+                    stability: int = ..., force: bool = ..., self_contained: bool = ...) -> Tuple[str, dict]: ...
 def montecarlo(noise_px: List[float], stars: List[int], temps: List[Tuple[float, float]], models: List[str],
                frames: int = ..., trials: int = ..., seed: int = ..., thermal_ppm_per_c: float = ...,
                threads: int = ..., trial_range: Optional[Tuple[int, int]] = ...) -> dict: ...
