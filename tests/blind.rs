@@ -143,8 +143,105 @@ fn blind_suite_names_the_right_effect_and_raises_no_false_alarm() {
             e.name()
         );
     }
+    readme_has_the_suite_figures(&rows);
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&key_dir);
+}
+
+/// The README's figures of the blind suite are this run's: its outcome table, the noise
+/// excess of the centroid-noise datasets and the range of the held-out gap's shrink (the
+/// README's text with its whitespace collapsed must hold each sentence as printed here).
+fn readme_has_the_suite_figures(rows: &[Value]) {
+    let readme = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"),
+    )
+    .unwrap();
+    let text = readme.split_whitespace().collect::<Vec<_>>().join(" ");
+    let count = |f: &dyn Fn(&Value) -> bool| rows.iter().filter(|r| f(r)).count();
+    let null = |r: &Value| r["injected"].as_array().is_some_and(Vec::is_empty);
+    let lrts = |r: &Value| -> Vec<f64> {
+        r["lrt_of_injected"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(Value::as_f64)
+            .collect()
+    };
+    let quiet_weak: Vec<f64> = rows
+        .iter()
+        .filter(|r| r["outcome"] == "quiet" && !null(r))
+        .flat_map(lrts)
+        .collect();
+    let mut excess: Vec<f64> = rows
+        .iter()
+        .filter(|r| r["injected"] == Value::from(vec!["centroid_noise"]))
+        .filter_map(|r| r["noise_excess"].as_f64())
+        .collect();
+    excess.sort_by(f64::total_cmp);
+    let shrink: Vec<f64> = rows
+        .iter()
+        .filter(|r| r["outcome"] == "right" && r["shrink_measurable"] == true)
+        .filter_map(|r| r["shrink_fraction"].as_f64())
+        .collect();
+    let lo = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let pct = |x: f64| {
+        let s = format!("{:.1}", 100.0 * x);
+        s.strip_suffix(".0").map_or(s.clone(), str::to_string)
+    };
+    let expected = [
+        format!("{} datasets of 40 frames x 60 stars", rows.len()),
+        format!(
+            "| right effect(s) named | {} (",
+            count(&|r| r["outcome"] == "right")
+        ),
+        format!(
+            "| wrong effect named | {} |",
+            count(&|r| r["outcome"] == "wrong")
+        ),
+        format!(
+            "| effect missed | {} |",
+            count(&|r| r["outcome"] == "missed")
+        ),
+        format!(
+            "| false alarm on null data | {} of {} (",
+            count(&|r| r["outcome"] == "falsealarm"),
+            count(&null)
+        ),
+        format!(
+            "| \"no significant gap\" (null, or weak with LRT {:.0}-{:.0}) | {} + {} |",
+            lo(&quiet_weak),
+            hi(&quiet_weak),
+            count(&|r| r["outcome"] == "quiet" && null(r)),
+            count(&|r| r["outcome"] == "quiet" && !null(r))
+        ),
+        format!(
+            "| tentative | {} |",
+            count(&|r| r["tentative"].as_array().is_some_and(|a| !a.is_empty()))
+        ),
+        format!(
+            "`noise_excess` of the centroid-noise datasets is {}",
+            excess
+                .iter()
+                .map(|e| format!("{e:.3}"))
+                .collect::<Vec<_>>()
+                .join(" and ")
+        ),
+        format!(
+            "shrinks by {}-{} % after the right effect(s) in the {} datasets",
+            pct(lo(&shrink)),
+            pct(hi(&shrink)),
+            shrink.len()
+        ),
+    ];
+    let missing: Vec<&String> = expected
+        .iter()
+        .filter(|s| !text.contains(s.as_str()))
+        .collect();
+    assert!(
+        missing.is_empty(),
+        "README.md's blind-suite figures differ from this run: it lacks {missing:#?}"
+    );
 }
 
 #[test]

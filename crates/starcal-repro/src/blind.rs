@@ -22,7 +22,7 @@ fn key_json(s: &Scenario) -> Value {
     })
 }
 
-/// `starcal blind generate DIR`.
+/// `starcal-repro blind generate DIR`.
 pub fn blind_generate(dir: &Path) -> Result<(), Error> {
     let cat = Catalog::bundled()?;
     let mut key = Vec::new();
@@ -80,7 +80,7 @@ fn datasets(dir: &Path) -> Result<Vec<std::path::PathBuf>, Error> {
     Ok(v)
 }
 
-/// `starcal blind run DIR`: diagnoses each dataset from its obs.csv and camera.toml only
+/// `starcal-repro blind run DIR`: diagnoses each dataset from its obs.csv and camera.toml only
 /// (`stability` bootstrap resamples per diagnosis).
 pub fn blind_run(dir: &Path, threads: usize, stability: usize) -> Result<(), Error> {
     for sub in datasets(dir)? {
@@ -152,7 +152,7 @@ pub enum Outcome {
     Quiet,
 }
 
-/// `starcal blind score DIR` as data: per dataset the outcome and its figures.
+/// `starcal-repro blind score DIR` as data: per dataset the outcome and its figures.
 pub fn blind_table(dir: &Path) -> Result<Vec<Value>, Error> {
     let key = read_json(&dir.join("key.json"))?;
     let empty = Vec::new();
@@ -230,7 +230,7 @@ pub fn blind_table(dir: &Path) -> Result<Vec<Value>, Error> {
     Ok(rows)
 }
 
-/// `starcal blind score DIR`.
+/// `starcal-repro blind score DIR`.
 pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
     let rows = blind_table(dir)?;
     let count = |f: &dyn Fn(&Value) -> bool| rows.iter().filter(|r| f(r)).count();

@@ -9,7 +9,7 @@ use starcal_core::Error;
 /// Most seeded trials (or random fields) of one reproduction.
 pub const MAX_REPRO_TRIALS: usize = 100_000;
 
-/// Most frames of `reproduce thermal-diagnosis`.
+/// Most frames of `starcal-repro thermal-diagnosis`.
 pub const MAX_REPRO_FRAMES: usize = 10_000;
 
 /// Checks every option of `cmd` that needs no file.

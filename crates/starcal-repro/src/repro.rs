@@ -36,7 +36,7 @@ pub fn zy3_camera(f: f64) -> Camera {
     Camera::new(1024.0, 1024.0, f, 512.0, 512.0, Model::Radial3)
 }
 
-/// Everything `reproduce zy3` computes.
+/// Everything `starcal-repro zy3` computes.
 pub struct Zy3 {
     /// Calibration from f = 2886.5 (text).
     pub fit: CalibResult,
@@ -79,7 +79,7 @@ pub fn zy3_compute(obs: Option<&Path>) -> Result<Zy3, Error> {
     })
 }
 
-/// `starcal reproduce zy3`.
+/// `starcal-repro zy3`.
 pub fn zy3(obs: Option<&Path>, as_json: bool) -> Result<(), Error> {
     let z = zy3_compute(obs)?;
     let sqrt2 = std::f64::consts::SQRT_2;
@@ -336,7 +336,7 @@ pub fn tables_compute(trials: usize, seed: u64) -> Result<Tables, Error> {
     Ok(Tables { trials: out })
 }
 
-/// `starcal reproduce tables`.
+/// `starcal-repro tables`.
 pub fn tables(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
     let t = tables_compute(trials, seed)?;
     let params = [
@@ -525,7 +525,7 @@ pub fn crb_unit(
         .collect())
 }
 
-/// `starcal reproduce fig2`: noise sweep with empirical spread and Cramér-Rao bound.
+/// `starcal-repro fig2`: noise sweep with empirical spread and Cramér-Rao bound.
 pub fn fig2(out: &Path, trials: usize, step: f64, seed: u64) -> Result<(), Error> {
     let rows = fig2_compute(trials, step, seed)?;
     let mut csv = String::from("noise_px,trials,delta_r_eq19_clean_arcsec,delta_r_eq19_observed_arcsec,delta_r_rms_clean_arcsec,mean_abs_x_clean_px,mean_abs_y_clean_px,mean_abs_x_observed_px,mean_abs_y_observed_px");
@@ -890,10 +890,10 @@ pub fn start_compute(trials: usize, seed: u64, angles_deg: &[f64]) -> Result<Vec
     Ok(rows)
 }
 
-/// Start-error angles of `reproduce start`, degrees.
+/// Start-error angles of `starcal-repro start`, degrees.
 pub const START_ANGLES_DEG: [f64; 9] = [0.0, 1.0, 5.0, 10.0, 20.0, 45.0, 90.0, 135.0, 170.0];
 
-/// `starcal reproduce start`.
+/// `starcal-repro start`.
 pub fn start(trials: usize, seed: u64, as_json: bool) -> Result<(), Error> {
     let rows = start_compute(trials, seed, &START_ANGLES_DEG)?;
     if as_json {

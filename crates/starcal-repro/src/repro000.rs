@@ -37,7 +37,7 @@ pub struct TempRow {
     pub att_brown: f64,
 }
 
-/// Everything `reproduce angle-model` computes.
+/// Everything `starcal-repro angle-model` computes.
 pub struct AngleStudy {
     /// Number of (α, t) samples of the fit.
     pub n_samples: usize,
@@ -228,7 +228,7 @@ pub fn angle_study(lens: &Lens, fields: usize, seed: u64) -> Result<AngleStudy, 
     })
 }
 
-/// `starcal reproduce angle-model`.
+/// `starcal-repro angle-model`.
 pub fn angle_model(lens: &Lens, fields: usize, seed: u64, as_json: bool) -> Result<(), Error> {
     let s = angle_study(lens, fields, seed)?;
     if as_json {
@@ -318,7 +318,7 @@ pub fn angle_model(lens: &Lens, fields: usize, seed: u64, as_json: bool) -> Resu
     Ok(())
 }
 
-/// `starcal reproduce geo`: the scenario, the EKF, figures like seed 000 Figs. 5-7 and the
+/// `starcal-repro geo`: the scenario, the EKF, figures like seed 000 Figs. 5-7 and the
 /// coefficient convergence with 3-sigma bounds, and NEES on a run whose data follow the model.
 pub fn reproduce_geo(
     lens: &Lens,
@@ -608,7 +608,7 @@ pub fn thermal_lens_dataset(
 /// The trusted model's free parameters in the thermal-lens case.
 pub const THERMAL_FREE: [Param; 5] = [Param::F, Param::X0, Param::Y0, Param::K1, Param::K2];
 
-/// `starcal reproduce thermal-diagnosis`.
+/// `starcal-repro thermal-diagnosis`.
 pub fn thermal_diagnosis(
     lens_path: Option<&std::path::Path>,
     n_frames: usize,

@@ -232,8 +232,11 @@ pub fn verdict_sentences(d: &Diagnosis) -> Vec<String> {
         // each structured effect in words, its parameters with their units (the noise
         // effects' sentences follow below)
         for (e, ps) in v.params.iter().filter(|(e, _)| e.is_structured()) {
+            // the effect's own parameters (a frame's scale and the fits of the scales to
+            // temperature and time are in the table and have a sentence of their own)
             let list: Vec<String> = ps
                 .iter()
+                .filter(|p| !p.name.starts_with("scale[") && !p.name.starts_with("r2_vs_"))
                 .take(4)
                 .map(|p| format!("{} = {}", p.name, pm_unit(p.value, p.sigma, &p.unit)))
                 .collect();
