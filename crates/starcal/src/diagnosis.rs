@@ -1027,3 +1027,46 @@ pub fn diagnosis_text(d: &Diagnosis) -> String {
 }
 
 // ---------------------------------------------------------------- blind suite
+
+#[cfg(test)]
+mod tests {
+    use super::{diagnose_files, not_chosen, verdict_sentences};
+    use std::path::Path;
+
+    /// On the ZY-3 frame at a 0.05 px trusted noise: the accepted effect has no reason, a
+    /// failing candidate names its failed tests with their figures, the passing alternative
+    /// says it could not be told from the chosen one, and the verdict carries units.
+    #[test]
+    fn every_candidate_not_chosen_says_why() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let (d, _, _) = diagnose_files(
+            &root.join("data/zy3/obs.csv"),
+            &root.join("data/zy3/camera.toml"),
+            Some(0.05),
+            &[],
+            &[],
+            5,
+            1e-4,
+            1,
+            0,
+        )
+        .unwrap();
+        let why = |name: &str| {
+            let s = d.effects.iter().find(|s| s.effect.name() == name).unwrap();
+            not_chosen(&d, s)
+        };
+        assert_eq!(why("centroid_noise"), None);
+        let dec = why("decentering").unwrap();
+        assert!(dec.starts_with("fails: likelihood-ratio p = "), "{dec}");
+        assert!(
+            dec.contains("delta BIC") && dec.contains("6 sqrt(k) = 8.5"),
+            "{dec}"
+        );
+        let aniso = why("anisotropic_noise").unwrap();
+        assert!(aniso.contains("as well as centroid_noise"), "{aniso}");
+        // skipped candidates say why in `skipped`, not here
+        assert_eq!(why("thermal_focal"), None);
+        let v = verdict_sentences(&d).join("\n");
+        assert!(v.contains("0.125 +- 0.019 px"), "{v}");
+    }
+}
