@@ -189,36 +189,27 @@ fn readme_has_the_suite_figures(rows: &[Value]) {
         let s = format!("{:.1}", 100.0 * x);
         s.strip_suffix(".0").map_or(s.clone(), str::to_string)
     };
+    // the counts as `blind score` gives them
+    let summary = diag::blind_summary(rows);
+    let n = |k: &str| summary[k].as_u64().unwrap();
     let expected = [
-        format!("{} datasets of 40 frames x 60 stars", rows.len()),
-        format!(
-            "| right effect(s) named | {} (",
-            count(&|r| r["outcome"] == "right")
-        ),
-        format!(
-            "| wrong effect named | {} |",
-            count(&|r| r["outcome"] == "wrong")
-        ),
-        format!(
-            "| effect missed | {} |",
-            count(&|r| r["outcome"] == "missed")
-        ),
+        format!("{} datasets of 40 frames x 60 stars", n("datasets")),
+        format!("| right effect(s) named | {} (", n("right")),
+        format!("| wrong effect named | {} |", n("wrong")),
+        format!("| effect missed | {} |", n("missed")),
         format!(
             "| false alarm on null data | {} of {} (",
-            count(&|r| r["outcome"] == "falsealarm"),
+            n("false_alarm"),
             count(&null)
         ),
         format!(
             "| \"no significant gap\" (null, or weak with LRT {:.0}-{:.0}) | {} + {} |",
             lo(&quiet_weak),
             hi(&quiet_weak),
-            count(&|r| r["outcome"] == "quiet" && null(r)),
-            count(&|r| r["outcome"] == "quiet" && !null(r))
+            n("quiet_null"),
+            n("quiet_weak")
         ),
-        format!(
-            "| tentative | {} |",
-            count(&|r| r["tentative"].as_array().is_some_and(|a| !a.is_empty()))
-        ),
+        format!("| tentative | {} |", n("tentative")),
         format!(
             "`noise_excess` of the centroid-noise datasets is {}",
             excess

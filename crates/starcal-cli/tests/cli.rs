@@ -1906,3 +1906,15 @@ fn an_output_folder_is_claimed_before_anything_is_written() {
         .starts_with("# seed 000 GEO"));
     let _ = std::fs::remove_dir_all(&base);
 }
+
+#[test]
+fn montecarlo_help_lists_every_column_of_its_file() {
+    let (code, out, err) = run(&["montecarlo", "--help"]);
+    assert_eq!(code, 0, "{err}");
+    for (name, what) in starcal::montecarlo::COLUMNS {
+        assert!(
+            out.contains(&format!("{name}: {what}")),
+            "{name} missing:\n{out}"
+        );
+    }
+}

@@ -230,11 +230,11 @@ pub fn blind_table(dir: &Path) -> Result<Vec<Value>, Error> {
     Ok(rows)
 }
 
-/// `starcal-repro blind score DIR`.
-pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
-    let rows = blind_table(dir)?;
+/// The counts of the suite's outcomes over the rows of [`blind_table`] (the `summary` of
+/// `blind score`, which the blind test checks the README against).
+pub fn blind_summary(rows: &[Value]) -> Value {
     let count = |f: &dyn Fn(&Value) -> bool| rows.iter().filter(|r| f(r)).count();
-    let summary = json!({
+    json!({
         "datasets": rows.len(),
         "right": count(&|r| r["outcome"] == "right"),
         "wrong": count(&|r| r["outcome"] == "wrong"),
@@ -249,7 +249,13 @@ pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
         "tentative": count(&|r| r["tentative"].as_array().is_some_and(|a| !a.is_empty())),
         "min_shrink_right": rows.iter().filter(|r| r["outcome"] == "right" && r["shrink_measurable"] == true)
             .filter_map(|r| r["shrink_fraction"].as_f64()).fold(f64::INFINITY, f64::min),
-    });
+    })
+}
+
+/// `starcal-repro blind score DIR`.
+pub fn blind_score(dir: &Path, json_out: bool) -> Result<(), Error> {
+    let rows = blind_table(dir)?;
+    let summary = blind_summary(&rows);
     if json_out {
         outln!("{}", json!({"summary": summary, "datasets": rows}));
         return Ok(());

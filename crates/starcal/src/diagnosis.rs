@@ -187,10 +187,15 @@ fn pm_unit(value: f64, sigma: f64, unit: &str) -> String {
     } else {
         pm(value, sigma)
     };
+    format!("{s}{}", unit_suffix(unit))
+}
+
+/// ` UNIT` after a value (nothing for a pure number; the text, the verdict and the report).
+pub(crate) fn unit_suffix(unit: &str) -> String {
     if unit.is_empty() {
-        s
+        String::new()
     } else {
-        format!("{s} {unit}")
+        format!(" {unit}")
     }
 }
 
@@ -1008,11 +1013,7 @@ pub fn diagnosis_text(d: &Diagnosis) -> String {
             .iter()
             .take(TEXT_PARAMS)
             .map(|p| {
-                let unit = if p.unit.is_empty() {
-                    String::new()
-                } else {
-                    format!(" {}", p.unit)
-                };
+                let unit = unit_suffix(&p.unit);
                 format!("{} = {:.4e} +- {:.1e}{unit}", p.name, p.value, p.sigma)
             })
             .collect();

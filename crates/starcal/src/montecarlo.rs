@@ -404,6 +404,17 @@ pub const COLUMNS: [(&str, &str); 15] = [
     ),
 ];
 
+/// The long help of `--out`: the file's format and [`COLUMNS`], one line each.
+pub fn columns_help() -> String {
+    let mut t = String::from(
+        "Write every trial here, one row per trial: Parquet if the name ends in .parquet, CSV otherwise.\n\nThe columns, in file order:",
+    );
+    for (name, what) in COLUMNS {
+        let _ = write!(t, "\n  {name}: {what}");
+    }
+    t
+}
+
 /// The trials as CSV.
 pub fn to_csv(grid: &[Cell], s: &Settings, trials: &[Trial]) -> String {
     let names: Vec<&str> = COLUMNS.iter().map(|c| c.0).collect();

@@ -312,10 +312,9 @@ fn ranking(path: &Path, d: &Diagnosis) -> Result<(), Error> {
 
 /// ` UNIT` of a parameter of the JSON (nothing for a pure number).
 fn unit_text(p: &Value) -> String {
-    p["unit"]
-        .as_str()
-        .filter(|u| !u.is_empty())
-        .map_or_else(String::new, |u| format!(" {}", esc(u)))
+    esc(&crate::diagnosis::unit_suffix(
+        p["unit"].as_str().unwrap_or(""),
+    ))
 }
 
 fn esc(s: &str) -> String {

@@ -52,16 +52,8 @@ pub struct MontecarloArgs {
     #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub threads: usize,
     /// Write every trial here, one row per trial: Parquet if the name ends in .parquet, CSV
-    /// otherwise.
-    ///
-    /// The columns: noise_px, stars, t_min_c, t_max_c, model (the cell); frames, seed (the
-    /// campaign); trial (its number in the cell); converged; f_err_px, x0_err_px, y0_err_px
-    /// (calibrated minus true focal length at the middle temperature and principal point, px);
-    /// interstar_arcsec (seed 001 eq. 19 after the calibration); rms_px (RMS pixel residual after
-    /// it); attitude_err_arcsec (RMS over the frames of the angle between the attitude fitted with
-    /// the camera and the true one: it absorbs a principal-point error, so it is not the attitude
-    /// accuracy of the calibrated sensor).
-    #[arg(long)]
+    /// otherwise (`--help` lists the columns).
+    #[arg(long, long_help = montecarlo::columns_help())]
     pub out: Option<PathBuf>,
 }
 

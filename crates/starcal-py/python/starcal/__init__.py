@@ -489,10 +489,11 @@ def plot_quiver(diag: Mapping[str, Any], which: str = "trusted", bins: int = 10,
     of either model spans 0.8 of a cell; ``scale_px`` sets the residual, px, that spans one cell
     instead. A key arrow gives the length in px."""
     ax, _ = _axes(ax)
-    cx, cy, u, v, cell = _cell_means(diag, which, bins)
+    _residuals(diag, which)  # checks `which`
+    means = {w: _cell_means(diag, w, bins) for w in ("trusted", "final")}
+    cx, cy, u, v, cell = means[which]
     if scale_px is None:
-        longest = max(float(np.hypot(*_cell_means(diag, w, bins)[2:4]).max(initial=0.0))
-                      for w in ("trusted", "final"))
+        longest = max(float(np.hypot(m[2], m[3]).max(initial=0.0)) for m in means.values())
         scale_px = longest / 0.8 if longest > 0 else 1.0
     q = ax.quiver(cx, cy, u, v, angles="xy", scale_units="xy", scale=scale_px / cell)
     key = _nice(0.8 * scale_px)
