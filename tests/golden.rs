@@ -22,8 +22,16 @@ fn simulator_reproduces_golden_files() {
         margin_px: 2.0,
     };
     let cat = Catalog::bundled().unwrap();
-    let (csv, truth) =
-        starcal::simulate::simulate_csv(&cf.camera, None, &cat, &opts, 3, 12, 1).unwrap();
+    let (csv, truth) = starcal::simulate::simulate_csv(
+        &cf.camera,
+        None,
+        starcal_core::sim::Sky::Catalog(&cat),
+        &opts,
+        3,
+        12,
+        1,
+    )
+    .unwrap();
     assert_eq!(csv, include_str!("golden/sim_seed1.csv"));
     assert_eq!(truth, include_str!("golden/sim_seed1_truth.csv"));
 }

@@ -212,6 +212,52 @@ fn calibrate_zy3_json_contract() {
     assert!(out.contains("p1") && out.contains("s2") && out.contains("interstar"));
 }
 
+/// `simulate --synthetic`: exactly the stars asked for in each frame (more than the catalog has
+/// in any field), numbered 1..N, said in the header, and a calibration recovers the truth.
+#[test]
+fn synthetic_fields_are_dense_and_calibrate() {
+    let cam = tmp(
+        "syncam.toml",
+        format!("{CAMERA}k1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
+    );
+    let nominal = tmp("synnominal.toml", CAMERA.as_bytes());
+    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let obs = dir.join("synthetic.csv");
+    let (code, _, err) = run(&[
+        "simulate",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--out",
+        obs.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--stars",
+        "3000",
+        "--synthetic",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&obs).unwrap();
+    assert!(
+        text.starts_with("# simulated by starcal")
+            && text.lines().next().unwrap().contains("synthetic")
+    );
+    let rows: Vec<&str> = text.lines().skip(2).collect();
+    assert_eq!(rows.len(), 6000);
+    assert!(rows[2999].starts_with("0,3000,") && rows[3000].starts_with("1,1,"));
+    let (code, out, err) = run(&[
+        "calibrate",
+        obs.to_str().unwrap(),
+        "--camera",
+        nominal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let k1 = v["params"]["k1"].as_f64().unwrap();
+    let s1 = v["sigma"]["k1"].as_f64().unwrap();
+    assert!((k1 - 3e-8).abs() < 5.0 * s1 && s1 < 1e-9, "{k1} +- {s1}");
+}
+
 #[test]
 fn simulate_then_calibrate_and_attitude() {
     let cam = tmp(

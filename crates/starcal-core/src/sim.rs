@@ -296,6 +296,113 @@ pub fn random_frame(
     })
 }
 
+/// Where the stars of a simulated frame come from.
+#[derive(Debug, Clone, Copy)]
+pub enum Sky<'a> {
+    /// A star catalog: the brightest stars of the field ([`random_frame`]).
+    Catalog(&'a Catalog),
+    /// Stars at uniformly random pixels ([`synthetic_frame`]), as many as asked for.
+    Synthetic,
+}
+
+/// Brightest magnitude of a synthetic star: [`SimOptions::mag_limit`] minus this.
+pub const SYNTHETIC_MAG_RANGE: f64 = 8.0;
+
+/// A frame of `n` synthetic stars at a random attitude: pixels uniform over the detector inside
+/// [`SimOptions::margin_px`], each star's inertial direction the camera's direction of its pixel
+/// rotated to the inertial frame (`v = Aᵀ s(x)`, so the camera's model holds exactly), its
+/// noise-free pixel that direction imaged again (`x = h(A v)`), and its magnitude drawn from the
+/// bright-star count law `N(< m) ∝ 10^(0.5 m)` (the bundled Hipparcos-2 catalog's counts grow
+/// 3.06-3.10 times per magnitude from Hp 4 to 7; `10^0.5` = 3.16), `m = m_lim + 2 log10 u`,
+/// `u` uniform in (0, 1], at most
+/// [`SYNTHETIC_MAG_RANGE`] brighter than the limit. Stars are numbered 1..n (`hip`), not
+/// catalog stars. For fields denser than any catalog holds (scale tests, 10^5 stars in a frame);
+/// the real sky's clustering is not modelled.
+pub fn synthetic_frame(
+    camera: &Camera,
+    options: &SimOptions,
+    n: usize,
+    rng: &mut Rng,
+) -> Result<(Quaternion, Vec<SimStar>), Error> {
+    camera.validate()?;
+    options.validate()?;
+    let m = options.margin_px;
+    if !(camera.width > 2.0 * m && camera.height > 2.0 * m) {
+        return Err(Error::InvalidParameter {
+            name: "margin_px",
+            reason: "the margin leaves no detector to put stars on",
+        });
+    }
+    let q = rng.attitude();
+    let a = q.to_dcm();
+    let mut out = Vec::with_capacity(n);
+    let mut k = 0u32;
+    while out.len() < n {
+        let x = Vec2::new(
+            rng.uniform_in(m, camera.width - m),
+            rng.uniform_in(m, camera.height - m),
+        );
+        let u = 1.0 - rng.uniform(); // (0, 1]
+        let mag = (options.mag_limit + 2.0 * math::ln(u) / core::f64::consts::LN_10)
+            .max(options.mag_limit - SYNTHETIC_MAG_RANGE);
+        let noise = Vec2::new(rng.normal(), rng.normal()) * options.noise_px;
+        k = k.saturating_add(1);
+        if k as usize > 4 * n + 1000 {
+            return Err(Error::Degenerate(
+                "the camera maps too few pixels to directions and back",
+            ));
+        }
+        // a pixel the camera cannot take (beyond a fold of the distortion) is drawn again
+        let Ok(s) = camera.pixel_to_vector(&x) else {
+            continue;
+        };
+        let v = a.transpose() * s;
+        let Ok(px) = camera.vector_to_pixel(&(a * v)) else {
+            continue;
+        };
+        out.push(SimStar {
+            hip: u32::try_from(out.len() + 1).unwrap_or(u32::MAX),
+            mag,
+            inertial: v,
+            true_px: px,
+            observed_px: px + noise,
+        });
+    }
+    Ok((q, out))
+}
+
+/// `frames` simulated frames of `stars` stars each from `sky` ([`random_frame`] or
+/// [`synthetic_frame`]), the camera's carried effects applied ([`apply_effects`], at the effects'
+/// simulation conditions), after [`check_counts`]: what `starcal simulate` writes and Python's
+/// `simulate` returns.
+pub fn simulate(
+    camera: &Camera,
+    effects: Option<&crate::diagnose::carried::Carried>,
+    sky: Sky<'_>,
+    options: &SimOptions,
+    frames: usize,
+    stars: usize,
+    rng: &mut Rng,
+) -> Result<Vec<(Quaternion, Vec<SimStar>)>, Error> {
+    check_counts(frames, stars)?;
+    let (temp_c, time_s) = effects.map_or(
+        (None, None),
+        crate::diagnose::carried::Carried::simulation_conditions,
+    );
+    let mut out = Vec::with_capacity(frames);
+    for _ in 0..frames {
+        let (q, mut st) = match sky {
+            Sky::Catalog(cat) => random_frame(camera, cat, options, stars, rng)?,
+            Sky::Synthetic => synthetic_frame(camera, options, stars, rng)?,
+        };
+        if let Some(e) = effects {
+            apply_effects(camera, q, &mut st, e, temp_c, time_s)?;
+        }
+        out.push((q, st));
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -333,6 +440,44 @@ mod tests {
             mean.abs() < 0.01 && (var - 1.0).abs() < 0.01,
             "{mean} {var}"
         );
+    }
+
+    #[test]
+    fn synthetic_frames_have_n_stars_on_the_camera_model() {
+        let cam = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3)
+            .with(crate::Param::K1, 3e-8)
+            .with(crate::Param::K2, 1e-13);
+        let opts = SimOptions {
+            noise_px: 0.0,
+            ..SimOptions::default()
+        };
+        let n = 20_000;
+        let (q, stars) = synthetic_frame(&cam, &opts, n, &mut Rng::new(5)).unwrap_or_default();
+        assert_eq!(stars.len(), n);
+        let a = q.to_dcm();
+        let m = opts.margin_px;
+        let mut brighter = 0usize;
+        for (k, s) in stars.iter().enumerate() {
+            assert_eq!(s.hip as usize, k + 1);
+            let px = cam.vector_to_pixel(&(a * s.inertial)).unwrap_or_default();
+            assert!((px - s.true_px).norm() < 1e-9, "{px} {}", s.true_px);
+            assert!(s.true_px.x > m - 1e-6 && s.true_px.x < cam.width - m + 1e-6);
+            assert!(s.true_px.y > m - 1e-6 && s.true_px.y < cam.height - m + 1e-6);
+            assert!((s.inertial.norm() - 1.0).abs() < 1e-15);
+            assert!(s.mag <= opts.mag_limit && s.mag >= opts.mag_limit - SYNTHETIC_MAG_RANGE);
+            brighter += usize::from(s.mag < opts.mag_limit - 1.0);
+        }
+        // the count law: a tenth of a decade per fifth of a magnitude, 10^-0.5 brighter than
+        // one magnitude above the limit (binomial sd 0.0033 at 20 000 stars)
+        let frac = brighter as f64 / n as f64;
+        assert!((frac - 0.316).abs() < 0.015, "{frac}");
+        // the same seed, the same frame
+        let (q2, again) = synthetic_frame(&cam, &opts, n, &mut Rng::new(5)).unwrap_or_default();
+        assert_eq!(q2, q);
+        assert!(again
+            .iter()
+            .zip(&stars)
+            .all(|(x, y)| x.observed_px == y.observed_px && x.mag.to_bits() == y.mag.to_bits()));
     }
 
     #[test]

@@ -8,13 +8,15 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use starcal_core::catalog::Catalog;
-use starcal_core::sim::{random_frame, Rng, SimOptions};
+use starcal_core::sim::{Rng, SimOptions, Sky};
 use starcal_core::{io, math, Error};
 
-/// Simulates frames at random attitudes from the bundled Hipparcos-2 catalog; returns a dict of
-/// arrays (one row per star) and the true quaternions (F, 4).
+/// Simulates frames at random attitudes from the bundled Hipparcos-2 catalog (or synthetic
+/// stars, `starcal_core::sim::synthetic_frame`); returns a dict of arrays (one row per star) and
+/// the true quaternions (F, 4).
 #[pyfunction]
-#[pyo3(signature = (camera, n_frames=1, n_stars=18, mag_limit=6.5, noise_px=0.05, seed=0, epoch=2000.0))]
+#[pyo3(signature = (camera, n_frames=1, n_stars=18, mag_limit=6.5, noise_px=0.05, seed=0, epoch=2000.0, synthetic=false))]
+#[allow(clippy::too_many_arguments, reason = "the Python signature's keywords")]
 pub(crate) fn simulate<'py>(
     py: Python<'py>,
     camera: &PyCamera,
@@ -24,6 +26,7 @@ pub(crate) fn simulate<'py>(
     noise_px: f64,
     seed: u64,
     epoch: f64,
+    synthetic: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     if !(noise_px >= 0.0 && noise_px.is_finite()) {
         return Err(PyValueError::new_err(
@@ -34,7 +37,12 @@ pub(crate) fn simulate<'py>(
     let cam = camera.inner;
     let effects = camera.carried().cloned();
     let result = detach(py, || -> Result<_, Error> {
-        let cat = Catalog::bundled()?;
+        let cat = if synthetic {
+            None
+        } else {
+            Some(Catalog::bundled()?)
+        };
+        let sky = cat.as_ref().map_or(Sky::Synthetic, Sky::Catalog);
         let opts = SimOptions {
             mag_limit,
             noise_px,
@@ -43,16 +51,15 @@ pub(crate) fn simulate<'py>(
             margin_px: 2.0,
         };
         let mut rng = Rng::new(seed);
-        let mut out = Vec::with_capacity(n_frames);
-        for _ in 0..n_frames {
-            let (q, mut st) = random_frame(&cam, &cat, &opts, n_stars, &mut rng)?;
-            if let Some(e) = &effects {
-                let (t, tm) = e.simulation_conditions();
-                starcal_core::sim::apply_effects(&cam, q, &mut st, e, t, tm)?;
-            }
-            out.push((q, st));
-        }
-        Ok(out)
+        starcal_core::sim::simulate(
+            &cam,
+            effects.as_ref(),
+            sky,
+            &opts,
+            n_frames,
+            n_stars,
+            &mut rng,
+        )
     })?;
     let frames = result.map_err(err)?;
     let total: usize = frames.iter().map(|f| f.1.len()).sum();

@@ -107,6 +107,16 @@ def test_zy3_calibration_matches_paper_and_cli():
         assert j["metrics"]["after"]["delta_r_eq19_arcsec"] == r.after["delta_r_eq19_arcsec"]
 
 
+def test_synthetic_fields_have_the_stars_asked_for():
+    truth = starcal.Camera(1024, 1024, 2886.5, 512.0, 512.0, k1=3e-8)
+    s = starcal.simulate(truth, n_frames=2, n_stars=2500, noise_px=0.05, seed=3, synthetic=True)
+    assert len(s["x_px"]) == 5000
+    assert np.array_equal(s["star"][:3], [1, 2, 3]) and s["star"][2500] == 1
+    assert (s["mag"] <= 6.5).all() and (s["mag"] >= 6.5 - 8.0).all()
+    r = starcal.calibrate(s["frame"], s["x_px"], s["y_px"], s["ra_deg"], s["dec_deg"], zy3_camera())
+    assert abs(r.params["k1"] - 3e-8) < 5 * r.sigma["k1"]
+
+
 def test_simulate_is_seeded_and_calibrates():
     truth = starcal.Camera(1024, 1024, 2886.5, 512.0, 512.0, k1=3e-8, k2=1e-13)
     a = starcal.simulate(truth, n_frames=3, n_stars=20, noise_px=0.05, seed=7)

@@ -1,9 +1,8 @@
 //! Simulated observations (`starcal simulate`): random attitudes over the bundled Hipparcos-2
-//! catalog ([`starcal_core::sim::random_frame`]), the camera's carried effects applied to the
-//! pixels ([`starcal_core::sim::apply_effects`]), written as an OBS.csv and a truth CSV.
+//! catalog or a synthetic sky, the camera's carried effects applied to the pixels
+//! ([`starcal_core::sim::simulate`]), written as an OBS.csv and a truth CSV.
 
-use starcal_core::catalog::Catalog;
-use starcal_core::sim::{random_frame, Rng, SimOptions};
+use starcal_core::sim::{Rng, SimOptions, Sky};
 use starcal_core::{math, Camera, Error};
 use std::fmt::Write as _;
 
@@ -11,14 +10,14 @@ use std::fmt::Write as _;
 pub fn simulate_csv(
     camera: &Camera,
     effects: Option<&starcal_core::diagnose::carried::Carried>,
-    cat: &Catalog,
+    sky: Sky<'_>,
     opts: &SimOptions,
     frames: usize,
     stars: usize,
     seed: u64,
 ) -> Result<(String, String), Error> {
-    starcal_core::sim::check_counts(frames, stars)?;
     let mut rng = Rng::new(seed);
+    let sim = starcal_core::sim::simulate(camera, effects, sky, opts, frames, stars, &mut rng)?;
     // frames at the effects' reference temperature and time, written when an effect needs them
     let (temp_c, time_s) = effects.map_or(
         (None, None),
@@ -34,17 +33,17 @@ pub fn simulate_csv(
     let carried = effects.map_or(String::new(), |e| {
         format!(", the camera's effects {}", e.names().join(" + "))
     });
+    let what = match sky {
+        Sky::Catalog(_) => "",
+        Sky::Synthetic => ", synthetic stars numbered per frame",
+    };
     let mut csv = format!(
-        "# simulated by starcal (seed {seed}, noise {} px, Hp <= {}, epoch {}{carried})\n{header}\n",
+        "# simulated by starcal (seed {seed}, noise {} px, Hp <= {}, epoch {}{carried}{what})\n{header}\n",
         opts.noise_px, opts.mag_limit, opts.epoch
     );
     let mut tcsv = String::from("frame,star,x_true_px,y_true_px,q0,q1,q2,q3\n");
-    for f in 0..frames {
-        let (q, mut st) = random_frame(camera, cat, opts, stars, &mut rng)?;
-        if let Some(e) = effects {
-            starcal_core::sim::apply_effects(camera, q, &mut st, e, temp_c, time_s)?;
-        }
-        for s in &st {
+    for (f, (q, st)) in sim.iter().enumerate() {
+        for s in st {
             let (ra, dec) = starcal_core::vec_to_radec(&s.inertial);
             let _ = write!(
                 csv,

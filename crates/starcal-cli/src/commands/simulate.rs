@@ -6,7 +6,7 @@ use starcal::files::{check_output, in_file, warn_unknown, write_file};
 use starcal::options::{arg_err, count, number, sim_noise, EPOCH_YR};
 use starcal::simulate::simulate_csv;
 use starcal_core::catalog::Catalog;
-use starcal_core::sim::SimOptions;
+use starcal_core::sim::{SimOptions, Sky};
 use starcal_core::{io, ranges, Error};
 use std::path::PathBuf;
 
@@ -22,7 +22,8 @@ pub struct SimulateArgs {
     /// Number of frames (random attitudes).
     #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     pub frames: usize,
-    /// Stars per frame (the brightest in the field); frames with fewer are redrawn.
+    /// Stars per frame (the brightest in the field); frames with fewer are redrawn (with
+    /// --synthetic: exactly this many).
     #[arg(long, allow_negative_numbers = true, default_value_t = 18)]
     pub stars: usize,
     /// Faintest magnitude (Hipparcos Hp).
@@ -40,6 +41,11 @@ pub struct SimulateArgs {
     /// Also write the true attitudes and noise-free pixels (CSV).
     #[arg(long)]
     pub truth: Option<PathBuf>,
+    /// Synthetic stars instead of catalog stars: uniform over the detector, directions through
+    /// the camera, magnitudes by the bright-star count law up to --mag-limit, numbered 1..N in
+    /// each frame (fields denser than the sky, for scale tests).
+    #[arg(long)]
+    pub synthetic: bool,
 }
 
 impl SimulateArgs {
@@ -85,7 +91,12 @@ impl SimulateArgs {
     pub fn run(self) -> Result<(), Error> {
         let cf = io::read_camera(&self.camera)?;
         warn_unknown(&self.camera, &cf);
-        let cat = Catalog::bundled()?;
+        let cat = if self.synthetic {
+            None
+        } else {
+            Some(Catalog::bundled()?)
+        };
+        let sky = cat.as_ref().map_or(Sky::Synthetic, Sky::Catalog);
         let opts = SimOptions {
             mag_limit: self.mag_limit,
             noise_px: self.noise_px.or(cf.noise_px).unwrap_or(0.05),
@@ -97,7 +108,7 @@ impl SimulateArgs {
         let (csv, tcsv) = simulate_csv(
             &cf.camera,
             effects,
-            &cat,
+            sky,
             &opts,
             self.frames,
             self.stars,

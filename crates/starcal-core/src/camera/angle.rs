@@ -216,14 +216,15 @@ impl super::Camera {
         &self,
         s: &Vec3,
         jac: bool,
-    ) -> Result<PixelJacobian, Error> {
+        out: &mut PixelJacobian,
+    ) -> Result<(), Error> {
         let (fx, fy) = (self.fx(), self.fy());
         let a = self.angle_a();
         let t = self.temp_c;
         let n2 = s.dot(s);
         let r = math::sqrt(s.x * s.x + s.y * s.y);
         let al = math::atan2(r, s.z);
-        let mut out = PixelJacobian {
+        *out = PixelJacobian {
             px: self.principal_point(),
             dpx_ds: Matrix2x3::zeros(),
             dpx_dp: SMatrix::zeros(),
@@ -231,7 +232,7 @@ impl super::Camera {
         out.dpx_dp[(0, Param::X0.index())] = 1.0;
         out.dpx_dp[(1, Param::Y0.index())] = 1.0;
         if r < 1e-15 * math::sqrt(n2) {
-            return Ok(out);
+            return Ok(());
         }
         let beta = beta_of(&a, al, t)?;
         if !(beta < 1.5) {
@@ -242,7 +243,7 @@ impl super::Camera {
         let m = u * rho;
         out.px = self.principal_point() + Vec2::new(fx * m.x, fy * m.y);
         if !jac {
-            return Ok(out);
+            return Ok(());
         }
         let dab = dalpha_dbeta(&a, beta);
         let drho_dalpha = (1.0 + rho * rho) / dab;
@@ -272,7 +273,7 @@ impl super::Camera {
             out.dpx_dp
                 .set_column(Param::A1.index() + k, &(dpx_drho * drho));
         }
-        Ok(out)
+        Ok(())
     }
 }
 

@@ -294,6 +294,15 @@ pub struct PixelJacobian {
     pub dpx_dp: SMatrix<f64, 2, N_PARAMS>,
 }
 
+impl PixelJacobian {
+    /// All zeros (a buffer to write into).
+    pub const ZERO: PixelJacobian = PixelJacobian {
+        px: Vec2::new(0.0, 0.0),
+        dpx_ds: Matrix2x3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        dpx_dp: SMatrix::from_array_storage(nalgebra::ArrayStorage([[0.0; 2]; N_PARAMS])),
+    };
+}
+
 impl Camera {
     /// A square-pixel camera with no distortion coefficients set.
     pub fn new(width: f64, height: f64, f: f64, x0: f64, y0: f64, model: Model) -> Self {
@@ -609,15 +618,30 @@ impl Camera {
 
     /// Pixel of a body direction (need not be unit length).
     pub fn vector_to_pixel(&self, s: &Vec3) -> Result<Vec2, Error> {
-        Ok(self.vector_to_pixel_impl(s, false)?.px)
+        let mut out = PixelJacobian::ZERO;
+        self.vector_to_pixel_impl(s, false, &mut out)?;
+        Ok(out.px)
     }
 
     /// Pixel of a body direction with its Jacobians.
     pub fn vector_to_pixel_jac(&self, s: &Vec3) -> Result<PixelJacobian, Error> {
-        self.vector_to_pixel_impl(s, true)
+        let mut out = PixelJacobian::ZERO;
+        self.vector_to_pixel_impl(s, true, &mut out)?;
+        Ok(out)
     }
 
-    fn vector_to_pixel_impl(&self, s: &Vec3, jac: bool) -> Result<PixelJacobian, Error> {
+    /// [`Camera::vector_to_pixel_jac`] into `out` (all of it written on success): a loop over
+    /// many stars keeps one `out` instead of moving the 44 numbers of each result.
+    pub fn vector_to_pixel_jac_into(&self, s: &Vec3, out: &mut PixelJacobian) -> Result<(), Error> {
+        self.vector_to_pixel_impl(s, true, out)
+    }
+
+    fn vector_to_pixel_impl(
+        &self,
+        s: &Vec3,
+        jac: bool,
+        out: &mut PixelJacobian,
+    ) -> Result<(), Error> {
         if !s.x.is_finite() || !s.y.is_finite() || !s.z.is_finite() {
             return Err(Error::NonFinite("direction"));
         }
@@ -626,9 +650,9 @@ impl Camera {
             return Err(Error::BehindCamera);
         }
         if self.model == Model::AngleThermal {
-            return self.angle_vector_to_pixel(s, jac);
+            return self.angle_vector_to_pixel(s, jac, out);
         }
-        self.pinhole_vector_to_pixel(s, jac)
+        self.pinhole_vector_to_pixel(s, jac, out)
     }
 
     /// Half-angle of the field of view along the detector diagonal, radians (pinhole estimate).

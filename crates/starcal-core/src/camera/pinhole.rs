@@ -58,16 +58,18 @@ impl Camera {
 
     /// Pixel of a body direction in front of the camera (with its Jacobians if `jac`), for the
     /// pinhole models.
+    #[inline]
     pub(super) fn pinhole_vector_to_pixel(
         &self,
         s: &Vec3,
         jac: bool,
-    ) -> Result<PixelJacobian, Error> {
+        out: &mut PixelJacobian,
+    ) -> Result<(), Error> {
         let (fx, fy) = (self.fx(), self.fy());
         let iz = 1.0 / s.z;
         let e = Vec2::new(-fx * s.x * iz, -fy * s.y * iz);
         let pp = self.principal_point();
-        let mut out = PixelJacobian {
+        *out = PixelJacobian {
             px: Vec2::zeros(),
             dpx_ds: Matrix2x3::zeros(),
             dpx_dp: SMatrix::zeros(),
@@ -83,7 +85,7 @@ impl Camera {
             };
             let d = q.map_or(d, |q| Vec2::new(d.x, d.y / q));
             out.px = pp + d;
-            return Ok(out);
+            return Ok(());
         }
         let (d, dd_de, dd_dc, dd_dq) = self.distort_offset_scaled(e)?;
         out.px = pp + d;
@@ -114,6 +116,6 @@ impl Camera {
         if matches!(self.model, Model::Radial3 | Model::Brown) {
             out.dpx_dp.fixed_view_mut::<2, 7>(0, 4).copy_from(&dd_dc);
         }
-        Ok(out)
+        Ok(())
     }
 }

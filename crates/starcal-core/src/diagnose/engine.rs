@@ -37,6 +37,7 @@
 
 use super::effects::{self, At, Context, Effect, Kind};
 use super::Dataset;
+use crate::camera::PixelJacobian;
 use crate::{math, Camera, Error, Param, Quaternion, Vec2, Vec3};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -290,6 +291,8 @@ struct Row {
     r: Vec2,
     ja: Matrix2x4<f64>,
     jg: [Vec2; MAX_GLOBALS],
+    /// The camera's pixel and Jacobians (a buffer).
+    pj: PixelJacobian,
 }
 
 /// Smallest noise the noise effects estimate, pixels.
@@ -385,6 +388,35 @@ fn zenith(p: &Problem, th: &[f64], k: usize) -> Vec3 {
     }
 }
 
+/// What the stars of frame `k` share in [`predict_into`]: the camera at the frame's
+/// temperature and the attitude matrix, made once per frame.
+struct FrameView {
+    cam: Camera,
+    a: Matrix3<f64>,
+}
+
+impl FrameView {
+    fn new(p: &Problem, st: &State, k: usize) -> Self {
+        let cam = match p.data.frames[k].temp_c {
+            Some(t) => st.camera.at_temperature(t),
+            None => st.camera,
+        };
+        FrameView {
+            cam,
+            a: st.att[k].to_dcm(),
+        }
+    }
+}
+
+impl Row {
+    const ZERO: Row = Row {
+        r: Vec2::new(0.0, 0.0),
+        ja: Matrix2x4::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        jg: [Vec2::new(0.0, 0.0); MAX_GLOBALS],
+        pj: PixelJacobian::ZERO,
+    };
+}
+
 /// Predicted pixel of star `i` of frame `k`, and optionally its Jacobians (of the residual).
 fn predict(
     p: &Problem,
@@ -394,6 +426,30 @@ fn predict(
     i: usize,
     jac: bool,
 ) -> Result<Row, Error> {
+    let mut row = Row::ZERO;
+    predict_into(p, spec, st, &FrameView::new(p, st, k), k, i, jac, &mut row)?;
+    Ok(row)
+}
+
+/// [`predict`] into `row`, with what the frame's stars share in `view`: the loops over many
+/// stars call it with one `row` (a return by value copies the 600 bytes of its Jacobians, which
+/// cost a quarter of a diagnosis). `row.ja` and the first [`n_globals`] columns of `row.jg`
+/// must be zero on entry; `row.r` is written.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the loop's state, passed to the inlined body"
+)]
+#[inline]
+fn predict_into(
+    p: &Problem,
+    spec: &Spec,
+    st: &State,
+    view: &FrameView,
+    k: usize,
+    i: usize,
+    jac: bool,
+    row: &mut Row,
+) -> Result<(), Error> {
     let fr = &p.data.frames[k];
     let star = &fr.stars[i];
     let mut v = star.inertial;
@@ -407,19 +463,16 @@ fn predict(
             refr = Some((off, th));
         }
     }
-    let cam = match fr.temp_c {
-        Some(t) => st.camera.at_temperature(t),
-        None => st.camera,
-    };
-    let a = st.att[k].to_dcm();
+    let a = view.a;
     let s = a * v;
-    let pj = cam.vector_to_pixel_jac(&s)?;
+    // the pixel alone when no Jacobian is wanted (the same operations give the same pixel)
+    if jac {
+        view.cam.vector_to_pixel_jac_into(&s, &mut row.pj)?;
+    } else {
+        row.pj.px = view.cam.vector_to_pixel(&s)?;
+    }
+    let pj = &row.pj;
     let mut px = pj.px;
-    let mut row = Row {
-        r: Vec2::zeros(),
-        ja: Matrix2x4::zeros(),
-        jg: [Vec2::zeros(); MAX_GLOBALS],
-    };
     let nf = p.free.len();
     let at = At {
         temp_c: fr.temp_c,
@@ -499,7 +552,7 @@ fn predict(
         }
     }
     row.r = star.px - px;
-    Ok(row)
+    Ok(())
 }
 
 /// Pixel residuals of every star of every frame under `st`.
@@ -1223,6 +1276,18 @@ fn normal_equations(
         n_inliers: 0,
         w_inliers: 0.0,
     };
+    if ng > MAX_GLOBALS {
+        return Err(Error::InvalidParameter {
+            name: "effects",
+            reason: "too many parameters in one model",
+        });
+    }
+    // the sums in arrays of fixed size (the same additions in the same order as into the
+    // matrices, without their bounds checks), copied into the system at the end
+    let mut hgg = [[0.0; MAX_GLOBALS]; MAX_GLOBALS];
+    let mut bg = [0.0; MAX_GLOBALS];
+    let nglob = n_globals(p, spec).min(MAX_GLOBALS);
+    let mut row = Row::ZERO;
     for (k, fr) in p.data.frames.iter().enumerate() {
         if !subset.frame(k) {
             continue;
@@ -1230,6 +1295,8 @@ fn normal_equations(
         let local = local_on && reference != Some(k);
         sys.local[k] = local;
         let mut n_in = 0;
+        let view = FrameView::new(p, st, k);
+        let mut hag = [[0.0; MAX_GLOBALS]; 4];
         for i in 0..fr.stars.len() {
             if !subset.star(k, i) {
                 continue;
@@ -1241,7 +1308,9 @@ fn normal_equations(
             n_in += 1;
             let wt = p.weight(k, i);
             sys.w_inliers += wt;
-            let mut row = predict(p, spec, st, k, i, true)?;
+            row.ja = Matrix2x4::zeros();
+            row.jg[..nglob].fill(Vec2::zeros());
+            predict_into(p, spec, st, &view, k, i, true, &mut row)?;
             sys.sum_sq += wt * row.r.dot(&row.r);
             // whiten: divide each axis by its 1-sigma (and weight the star)
             let sig = star_sigma(p, st, k, i);
@@ -1264,13 +1333,18 @@ fn normal_equations(
             sys.ba[k] -= row.ja.transpose() * row.r;
             for c in 0..ng {
                 let gc = row.jg[c];
-                for d in 0..4 {
-                    sys.hag[k][(d, c)] += row.ja[(0, d)] * gc.x + row.ja[(1, d)] * gc.y;
+                for (d, h) in hag.iter_mut().enumerate() {
+                    h[c] += row.ja[(0, d)] * gc.x + row.ja[(1, d)] * gc.y;
                 }
-                sys.bg[c] -= gc.dot(&row.r);
-                for c2 in c..ng {
-                    sys.hgg[(c, c2)] += gc.dot(&row.jg[c2]);
+                bg[c] -= gc.dot(&row.r);
+                for (c2, g2) in row.jg.iter().enumerate().take(ng).skip(c) {
+                    hgg[c][c2] += gc.dot(g2);
                 }
+            }
+        }
+        for (d, h) in hag.iter().enumerate() {
+            for (c, v) in h.iter().enumerate().take(ng) {
+                sys.hag[k][(d, c)] = *v;
             }
         }
         sys.n_inliers += n_in;
@@ -1281,8 +1355,9 @@ fn normal_equations(
         }
     }
     for c in 0..ng {
-        for c2 in 0..c {
-            sys.hgg[(c, c2)] = sys.hgg[(c2, c)];
+        sys.bg[c] = bg[c];
+        for c2 in 0..ng {
+            sys.hgg[(c, c2)] = if c2 >= c { hgg[c][c2] } else { hgg[c2][c] };
         }
     }
     Ok(sys)

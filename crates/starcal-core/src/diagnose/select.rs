@@ -642,6 +642,7 @@ fn replicas(
     p: &Problem,
     trusted: &Evaluated,
     options: &DiagnoseOptions,
+    catalog: &[Vec<f64>],
 ) -> Result<Vec<(f64, f64, f64)>, Error> {
     let res = engine::residuals(p, &trusted.spec, &trusted.fit.state)?;
     let idx: Vec<usize> = (0..options.n_sim).collect();
@@ -668,7 +669,7 @@ fn replicas(
                 &trusted.fit.state,
                 &FitOptions::default(),
             )?;
-            let inter = interstar(&q, &fit.state)?;
+            let inter = interstar(&q, &fit.state, catalog)?;
             Ok((
                 fit.sum_sq / (p.sigma0 * p.sigma0) / fit.dof(),
                 fit.rms_px(),
@@ -682,10 +683,14 @@ fn replicas(
 /// The interstar-angle statistic (seed 001 eq. 19, pairs i<j, RMS over frames' pairs) of the
 /// fitted camera: observed pixels back to directions through the camera (ignoring the effects'
 /// corrections, which the trusted model does not have), compared with the catalog.
-fn interstar(p: &Problem, st: &State) -> Result<f64, Error> {
+///
+/// `catalog` holds each frame's catalog separations in the order of
+/// [`crate::calib::pairs`] ([`catalog_angles`]): the replicas of the gap test move the pixels,
+/// not the catalog, so the separations are computed once.
+fn interstar(p: &Problem, st: &State, catalog: &[Vec<f64>]) -> Result<f64, Error> {
     let mut sum = 0.0;
     let mut n = 0usize;
-    for fr in &p.data.frames {
+    for (fr, cat) in p.data.frames.iter().zip(catalog) {
         let cam = match fr.temp_c {
             Some(t) => st.camera.at_temperature(t),
             None => st.camera,
@@ -696,14 +701,25 @@ fn interstar(p: &Problem, st: &State) -> Result<f64, Error> {
             .map(|s| cam.pixel_to_vector(&s.px))
             .collect::<Result<_, _>>()?;
         // every pair i < j (a sample of them in very large frames)
-        for (i, j) in crate::calib::pairs(dirs.len()) {
+        for ((i, j), b) in crate::calib::pairs(dirs.len()).zip(cat) {
             let a = crate::angle_between(&dirs[i], &dirs[j]);
-            let b = crate::angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial);
             sum += (a - b) * (a - b);
             n += 1;
         }
     }
     Ok(math::sqrt(sum / n.max(1) as f64) * crate::ARCSEC_PER_RAD)
+}
+
+/// The catalog separations of each frame's pairs, radians, in the order [`interstar`] takes them.
+fn catalog_angles(data: &Dataset) -> Vec<Vec<f64>> {
+    data.frames
+        .iter()
+        .map(|fr| {
+            crate::calib::pairs(fr.stars.len())
+                .map(|(i, j)| crate::angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial))
+                .collect()
+        })
+        .collect()
 }
 
 /// The calibration options of the trusted model's free parameters.
@@ -1238,7 +1254,8 @@ pub(crate) fn diagnose_screened(
     let fit = &trusted.fit;
     let dof = fit.dof() as usize;
     let chi2_real = fit.sum_sq / (p.sigma0 * p.sigma0);
-    let sims = replicas(&p, &trusted, options)?;
+    let catalog = catalog_angles(p.data);
+    let sims = replicas(&p, &trusted, options, &catalog)?;
     let ns = sims.len().max(1) as f64;
     let mean = sims.iter().map(|s| s.0).sum::<f64>() / ns;
     let var = sims
@@ -1263,7 +1280,7 @@ pub(crate) fn diagnose_screened(
         p_value_sim: (1 + exceed) as f64 / (sims.len() + 1) as f64,
         rms_real_px: fit.rms_px(),
         rms_sim_px: sims.iter().map(|s| s.1).sum::<f64>() / ns,
-        interstar_real_arcsec: interstar(&p, &fit.state)?,
+        interstar_real_arcsec: interstar(&p, &fit.state, &catalog)?,
         interstar_sim_arcsec: sims.iter().map(|s| s.2).sum::<f64>() / ns,
     };
 

@@ -261,18 +261,23 @@ def calibrate_file(obs_path: str, camera_path: str, **kw) -> CalibrationResult:
 
 
 def simulate(camera: Camera, n_frames: int = 1, n_stars: int = 18, mag_limit: float = 6.5,
-             noise_px: float = 0.05, seed: Optional[int] = None, epoch: float = 2000.0) -> dict:
+             noise_px: float = 0.05, seed: Optional[int] = None, epoch: float = 2000.0,
+             synthetic: bool = False) -> dict:
     """Seeded star fields at random attitudes from the bundled Hipparcos-2 catalog.
 
     Returns a dict of (N,) arrays ``frame, star, x_px, y_px, x_true_px, y_true_px, ra_deg,
     dec_deg, mag`` and ``quaternions`` (F, 4). ``seed=None`` draws a seed from the OS.
+    ``synthetic=True``: exactly ``n_stars`` stars per frame at uniformly random pixels
+    (directions through the camera, magnitudes by the bright-star count law up to
+    ``mag_limit``, numbered 1..n), as ``starcal simulate --synthetic``: fields denser than the
+    sky, for scale tests.
     """
     if seed is None:
         seed = int(np.random.SeedSequence().entropy % (1 << 63))
     n_frames = _count("n_frames", n_frames, _starcal.SIM_MAX_FRAMES)
     n_stars = _count("n_stars", n_stars)
     return _starcal.simulate(camera, n_frames, n_stars, float(mag_limit), float(noise_px),
-                             _count("seed", seed, (1 << 64) - 1), float(epoch))
+                             _count("seed", seed, (1 << 64) - 1), float(epoch), bool(synthetic))
 
 
 def fit_angle_model(alpha_rad, beta_rad, temp_c, thermal: bool = True):
