@@ -11,7 +11,9 @@
 //! ```
 //!
 //! with the bases `B_e` of every linear effect but the sub-pixel phase evaluated at the observed
-//! pixel and the phase bias at the camera pixel (see the module docs of [`effects`] for why).
+//! pixel and the phase bias at the camera pixel (see the module docs of [`effects`] for why);
+//! the diagnosis fits it by predicting `x` from `h` ([`Carried::to_observed`]'s Newton
+//! iteration), never with a measured pixel inside `c`.
 //! Refraction acts on the catalog direction instead: the camera sees the apparent direction
 //! [`effects::refract`]`(v, A, ẑ(t))`.
 //!

@@ -2,7 +2,8 @@
 //! parameters.
 //!
 //! Most effects are *correction terms* added to the predicted pixel, linear in their parameters,
-//! with the basis evaluated at the observed pixel `x` (the phase: at the predicted one) relative to the nominal principal point,
+//! with the basis evaluated at the (noise-free) observed pixel `x` (the phase: at the camera's
+//! pixel) relative to the nominal principal point,
 //! `d = x - (x0, y0)`, `r² = |d|²` (pixels), `ΔT = T - T̄` (frame temperature minus the mean over
 //! frames, °C) and `Δm = m - m̄` (magnitude minus the mean):
 //!
@@ -51,11 +52,17 @@
 //! - the noise effects (above): the centroid noise is estimated (`σ̂² = χ²σ0² / ν` for one
 //!   level) instead of taken from the camera file.
 //!
-//! Evaluating the bases at the observed instead of the true pixel changes them by `σ ∂g/∂x`, far
-//! below the noise for every effect but the pixel phase: `sin 2πφ` of a noisy phase would add
-//! `2π a σ` of noise to the residuals and dilute `a` by `exp(-(2πσ)²/2)`, so that basis is taken
-//! at the *predicted* pixel of the camera model (and its Jacobian carries the chain factor
-//! `I + ∂correction/∂x`, [`phase_gradient`]).
+//! The model is `x = h + c(x) + P(h)` ([`carried`](super::carried)): `h` the camera's pixel,
+//! `c` the corrections at the pixel itself, `P` the sub-pixel phase at the camera pixel. The
+//! engine predicts `x` by solving that equation (Newton, from `h + c(h)`), and the residual is
+//! the observation minus the prediction. It never puts the *measured* pixel into a basis: with
+//! `c(x_obs)` the residual of a star with noise `n` is `(I - C) n` (`C = ∂c/∂x`), and a fit lowers
+//! `χ²` by about `2 tr C` per star by choosing a `C` that shrinks the noise, a gain the likelihood
+//! would have to pay back through its Jacobian `|I - C|` (it found `radial_high_order` at 5-7
+//! sigma in noise-only frames of 3e4-1e5 stars, where a linear fit of the same residuals gives
+//! 0.9). The sub-pixel phase is taken at the camera pixel because `sin 2πφ` of a measured phase
+//! would add `2π a σ` of noise and dilute `a` by `exp(-(2πσ)²/2)`; its Jacobian carries the
+//! chain factor `I + ∂P/∂h` ([`phase_gradient`]).
 
 use crate::{math, Camera, Param, Vec2, Vec3};
 use alloc::string::String;

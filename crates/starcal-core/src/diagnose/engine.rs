@@ -479,22 +479,25 @@ fn predict_into(
         time_s: fr.time_s,
         mag: star.mag,
     };
-    // effects' corrections; the sub-pixel phase is that of the predicted (camera) pixel, so its
-    // correction also moves with the attitude and camera: chain factor (I + D)
+    // effects' corrections (the model of `carried`): the observed pixel `x` of a star whose
+    // camera pixel is `h` satisfies x = g + c(x), g = h + P(h) + s (h - c0), with c the linear
+    // effects' correction at the pixel itself and P the sub-pixel phase of the camera pixel. The
+    // prediction solves for x (Newton); the Jacobians are those of the implicit x:
+    // ∂x = (I - ∂c/∂x)⁻¹ (∂g + ∂c|x), the chain factor of g being I + D + s I (D = ∂P/∂h). The
+    // bases are never taken at the observed pixel: a correction c(x_obs) makes the residual
+    // (I - C) n of the noise n, which a fit shrinks by choosing C, without the likelihood's
+    // Jacobian |I - C| to pay for it (radial_high_order at 5-7 sigma on noise-only frames of
+    // 3e4-1e5 stars, where a linear fit of the same residuals gives LRT 0.9).
     let mut off = nf;
     let mut basis = [Vec2::zeros(); 4];
     let mut dphase = Vec2::zeros(); // diagonal of D
     let mut local = false;
+    let mut implicit = false;
     for e in &spec.effects {
         let n = e.n_ls_params(&p.ctx);
         match e.kind() {
-            Kind::Linear => {
-                let at_px = if *e == Effect::PixelPhaseBias {
-                    pj.px
-                } else {
-                    star.px
-                };
-                let m = e.basis(&p.ctx, &at_px, &at, &mut basis);
+            Kind::Linear if *e == Effect::PixelPhaseBias => {
+                let m = e.basis(&p.ctx, &pj.px, &at, &mut basis);
                 let th = &st.theta[off - nf..off - nf + m];
                 for c in 0..m {
                     px += basis[c] * th[c];
@@ -502,10 +505,9 @@ fn predict_into(
                         row.jg[off + c] = -basis[c];
                     }
                 }
-                if *e == Effect::PixelPhaseBias {
-                    dphase = effects::phase_gradient(&at_px, th);
-                }
+                dphase = effects::phase_gradient(&pj.px, th);
             }
+            Kind::Linear => implicit = true,
             Kind::Local => local = true,
             _ => {}
         }
@@ -522,6 +524,39 @@ fn predict_into(
             row.ja[(0, 3)] = -d.x;
             row.ja[(1, 3)] = -d.y;
         }
+    }
+    // x = g + c(x) by Newton from g + c(g), as `carried` applies the effects
+    let mut inv = nalgebra::Matrix2::identity();
+    if implicit {
+        let g = px;
+        let (c0, _) = correction(p, spec, st, &at, &g, None);
+        let mut x = g + c0;
+        let mut converged = false;
+        for _ in 0..MAX_NEWTON {
+            let (c, jc) = correction(p, spec, st, &at, &x, None);
+            let a = nalgebra::Matrix2::identity() - jc;
+            let step = a.try_inverse().ok_or(Error::Degenerate(
+                "the effects fold the image (I - dc/dx is singular)",
+            ))? * (x - c - g);
+            x -= step;
+            if step.norm() <= NEWTON_TOL_PX {
+                converged = true;
+                break;
+            }
+        }
+        if !converged {
+            return Err(Error::Degenerate(
+                "the effects' correction of a pixel does not converge",
+            ));
+        }
+        let jg = if jac { Some(&mut row.jg) } else { None };
+        let (_, jc) = correction(p, spec, st, &at, &x, jg);
+        inv = (nalgebra::Matrix2::identity() - jc)
+            .try_inverse()
+            .ok_or(Error::Degenerate(
+                "the effects fold the image (I - dc/dx is singular)",
+            ))?;
+        px = x;
     }
     if jac {
         let chain =
@@ -550,9 +585,60 @@ fn predict_into(
                 row.jg[nf + toff + c] = -(dpx_ds * (a * dv));
             }
         }
+        if implicit {
+            // every column through the implicit function: (I - C)⁻¹
+            let ja = row.ja;
+            row.ja = inv * ja;
+            for g in row.jg.iter_mut().take(n_globals(p, spec).min(MAX_GLOBALS)) {
+                *g = inv * *g;
+            }
+        }
     }
     row.r = star.px - px;
     Ok(())
+}
+
+/// Most Newton steps of the effects' implicit correction (it contracts by `|∂c/∂x|`, about 1e-3
+/// for any effect a diagnosis accepts, so three or four steps reach the tolerance).
+const MAX_NEWTON: usize = 50;
+
+/// Newton's tolerance on the predicted pixel, pixels.
+const NEWTON_TOL_PX: f64 = 1e-10;
+
+/// The linear effects' correction `c(x) = Σ B(x) θ` at pixel `x` (all but the sub-pixel phase,
+/// which is taken at the camera pixel) with `∂c/∂x`; with `jg`, also writes each parameter's
+/// column `-B(x)` of the residual's Jacobian.
+fn correction(
+    p: &Problem,
+    spec: &Spec,
+    st: &State,
+    at: &At,
+    x: &Vec2,
+    mut jg: Option<&mut [Vec2; MAX_GLOBALS]>,
+) -> (Vec2, nalgebra::Matrix2<f64>) {
+    let nf = p.free.len();
+    let mut off = nf;
+    let mut c = Vec2::zeros();
+    let mut jc = nalgebra::Matrix2::zeros();
+    let mut b = [Vec2::zeros(); 4];
+    let mut j = [nalgebra::Matrix2::zeros(); 4];
+    for e in &spec.effects {
+        let n = e.n_ls_params(&p.ctx);
+        if e.kind() == Kind::Linear && *e != Effect::PixelPhaseBias {
+            let m = e.basis(&p.ctx, x, at, &mut b);
+            e.basis_jacobian(&p.ctx, x, at, &mut j);
+            let th = &st.theta[off - nf..off - nf + m];
+            for k in 0..m {
+                c += b[k] * th[k];
+                jc += j[k] * th[k];
+                if let Some(g) = jg.as_deref_mut() {
+                    g[off + k] = -b[k];
+                }
+            }
+        }
+        off += n;
+    }
+    (c, jc)
 }
 
 /// Pixel residuals of every star of every frame under `st`.
@@ -1432,6 +1518,40 @@ mod tests {
             0.05,
             None,
         )
+    }
+
+    /// The prediction does not look at the observed pixel: moving an observation by `δ` moves its
+    /// residual by exactly `δ`, whatever the effects. (With the bases at the observed pixel it
+    /// moved by `(I - C) δ`, so a fit could shrink the noise through `C`: radial_high_order at
+    /// 5-7 sigma on noise-only frames of 3e4-1e5 stars.)
+    #[test]
+    fn the_prediction_does_not_depend_on_the_observation() {
+        let mut d = data(Vec::new(), 2, 8);
+        let spec = Spec::trusted()
+            .with(Effect::RadialHighOrder)
+            .with(Effect::DetectorTilt)
+            .with(Effect::CentroidMagnitudeBias)
+            .with(Effect::PixelPhaseBias);
+        let (r0, r1) = {
+            let p = problem(&d);
+            let mut st = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+            let n = st.theta.len();
+            st.theta.copy_from_slice(
+                &[
+                    1e-24, 2e-3, -1e-3, 0.01, -0.02, 0.005, 0.01, -0.01, 0.004, 0.002,
+                ][..n],
+            );
+            let r0 = predict(&p, &spec, &st, 1, 5, true).unwrap();
+            (r0.r, st)
+        };
+        let delta = Vec2::new(0.37, -0.21);
+        d.frames[1].stars[5].px += delta;
+        let p = problem(&d);
+        let moved = predict(&p, &spec, &r1, 1, 5, true).unwrap().r;
+        assert!(
+            (moved - r0 - delta).norm() < 1e-12,
+            "{moved} vs {r0} + {delta}"
+        );
     }
 
     #[test]
