@@ -43,6 +43,7 @@ fn _starcal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(attitude::quest, m)?)?;
     m.add_function(wrap_pyfunction!(attitude::quest_batch, m)?)?;
     m.add_function(wrap_pyfunction!(montecarlo::write_montecarlo, m)?)?;
+    m.add_class::<montecarlo::PyTrialWriter>()?;
     m.add_function(wrap_pyfunction!(attitude::qmethod, m)?)?;
     m.add_function(wrap_pyfunction!(attitude::attitude_covariance, m)?)?;
     m.add_function(wrap_pyfunction!(attitude::attitude_matrix, m)?)?;

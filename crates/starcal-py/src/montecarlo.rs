@@ -8,15 +8,14 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use starcal_core::Model;
 
-/// Writes a Monte Carlo result (the dict of `montecarlo`, possibly merged from a cluster) to
-/// `path` with the CLI's writers: Parquet if the name ends in `.parquet`, CSV otherwise.
-#[pyfunction]
-pub(crate) fn write_montecarlo(
-    path: &str,
+/// The cells and trials of a Monte Carlo result dict (the dict of `montecarlo`, possibly merged
+/// from a cluster): one cell per row.
+fn from_dict(
     result: &Bound<'_, PyDict>,
-    frames: usize,
-    seed: u64,
-) -> PyResult<()> {
+) -> PyResult<(
+    Vec<starcal::montecarlo::Cell>,
+    Vec<starcal::montecarlo::Trial>,
+)> {
     use starcal::montecarlo as mc;
     let get = |k: &str| -> PyResult<Bound<'_, PyAny>> {
         result
@@ -85,13 +84,83 @@ pub(crate) fn write_montecarlo(
             attitude_err_arcsec: cols[5][i],
         });
     }
-    let s = mc::Settings {
+    Ok((grid, trials))
+}
+
+fn settings(frames: usize, seed: u64, n: usize) -> starcal::montecarlo::Settings {
+    starcal::montecarlo::Settings {
         frames,
         trials: n,
         seed,
         thermal_ppm_per_c: 0.0,
-    };
-    mc::write(std::path::Path::new(path), &grid, &s, &trials).map_err(err)
+    }
+}
+
+/// Writes a Monte Carlo result (the dict of `montecarlo`, possibly merged from a cluster) to
+/// `path` with the CLI's writers: Parquet if the name ends in `.parquet`, CSV otherwise.
+#[pyfunction]
+pub(crate) fn write_montecarlo(
+    path: &str,
+    result: &Bound<'_, PyDict>,
+    frames: usize,
+    seed: u64,
+) -> PyResult<()> {
+    let (grid, trials) = from_dict(result)?;
+    let s = settings(frames, seed, trials.len());
+    starcal::montecarlo::write(std::path::Path::new(path), &grid, &s, &trials).map_err(err)
+}
+
+/// A Monte Carlo file written piece by piece (`starcal::montecarlo::TrialWriter`): `write` adds
+/// the rows of a result dict, `close` completes the file and returns its number of trials. The
+/// file appears at `path` only when closed; a writer dropped unclosed leaves none.
+#[pyclass(module = "starcal._starcal", name = "MontecarloWriter")]
+pub(crate) struct PyTrialWriter {
+    inner: Option<starcal::montecarlo::TrialWriter>,
+    frames: usize,
+    seed: u64,
+}
+
+#[pymethods]
+impl PyTrialWriter {
+    #[new]
+    fn new(path: &str, frames: usize, seed: u64) -> PyResult<Self> {
+        Ok(PyTrialWriter {
+            inner: Some(
+                starcal::montecarlo::TrialWriter::create(std::path::Path::new(path))
+                    .map_err(err)?,
+            ),
+            frames,
+            seed,
+        })
+    }
+
+    /// Adds the trials of `result` (a dict of `montecarlo`).
+    fn write(&mut self, py: Python<'_>, result: &Bound<'_, PyDict>) -> PyResult<()> {
+        let (grid, trials) = from_dict(result)?;
+        let s = settings(self.frames, self.seed, trials.len());
+        let w = self
+            .inner
+            .as_mut()
+            .ok_or_else(|| PyValueError::new_err("the writer is closed"))?;
+        detach(py, || w.write(&grid, &s, &trials))?.map_err(err)
+    }
+
+    /// Trials written so far.
+    #[getter]
+    fn rows(&self) -> usize {
+        self.inner
+            .as_ref()
+            .map_or(0, starcal::montecarlo::TrialWriter::rows)
+    }
+
+    /// Completes the file; returns the number of trials in it.
+    fn close(&mut self) -> PyResult<usize> {
+        let w = self
+            .inner
+            .take()
+            .ok_or_else(|| PyValueError::new_err("the writer is closed"))?;
+        w.finish().map_err(err)
+    }
 }
 
 /// Monte Carlo error budget (`starcal montecarlo`): trials `trial_range` (default all) of every

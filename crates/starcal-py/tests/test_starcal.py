@@ -736,6 +736,32 @@ def test_montecarlo_on_a_dask_cluster_equals_one_process(tmp_path):
     assert (tmp_path / "remote.parquet").read_bytes() == (tmp_path / "local.parquet").read_bytes()
 
 
+def test_a_streamed_campaign_writes_the_collected_rows(tmp_path):
+    kw = dict(noise_px=[0.02, 0.05], stars=[10, 12], temps=[(0.0, 0.0)], models=["radial3"],
+              frames=1, trials=9, seed=6)
+    starcal.montecarlo(out=tmp_path / "all.csv", **kw)
+    starcal.montecarlo(out=tmp_path / "all.parquet", **kw)
+    r = starcal.montecarlo(out=tmp_path / "streamed.csv", collect=False, chunk=4, **kw)
+    assert r == {"path": str(tmp_path / "streamed.csv"), "trials": 36}
+    assert (tmp_path / "streamed.csv").read_bytes() == (tmp_path / "all.csv").read_bytes()
+    starcal.montecarlo(out=tmp_path / "streamed.parquet", collect=False, chunk=4, threads=1, **kw)
+    pq = pytest.importorskip("pyarrow.parquet")
+    a, b = pq.read_table(tmp_path / "streamed.parquet"), pq.read_table(tmp_path / "all.parquet")
+    assert a.equals(b) and pq.ParquetFile(tmp_path / "streamed.parquet").num_row_groups == 12
+    with pytest.raises(ValueError, match="give out"):
+        starcal.montecarlo(collect=False, **kw)
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        starcal.montecarlo(out=tmp_path / "dask.csv", collect=False, chunk=2, client=client, **kw)
+    assert (tmp_path / "dask.csv").read_bytes() == (tmp_path / "all.csv").read_bytes()
+    # a writer closed twice, or written after closing, is an error, not a crash
+    w = starcal._starcal.MontecarloWriter(str(tmp_path / "w.csv"), 1, 6)
+    assert w.close() == 0
+    with pytest.raises(ValueError, match="closed"):
+        w.close()
+
+
 def test_version_is_the_workspace_version():
     """``starcal.__version__`` is the Rust workspace's version, the same as the installed
     distribution's (maturin reads it from Cargo.toml)."""

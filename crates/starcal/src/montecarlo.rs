@@ -417,8 +417,19 @@ pub fn columns_help() -> String {
 
 /// The trials as CSV.
 pub fn to_csv(grid: &[Cell], s: &Settings, trials: &[Trial]) -> String {
+    let mut t = csv_header();
+    csv_rows(&mut t, grid, s, trials);
+    t
+}
+
+/// The CSV header line of [`to_csv`].
+fn csv_header() -> String {
     let names: Vec<&str> = COLUMNS.iter().map(|c| c.0).collect();
-    let mut t = names.join(",") + "\n";
+    names.join(",") + "\n"
+}
+
+/// The CSV rows of [`to_csv`], appended to `t`.
+fn csv_rows(t: &mut String, grid: &[Cell], s: &Settings, trials: &[Trial]) {
     for r in trials {
         let c = &grid[r.cell];
         let _ = writeln!(
@@ -441,7 +452,6 @@ pub fn to_csv(grid: &[Cell], s: &Settings, trials: &[Trial]) -> String {
             r.attitude_err_arcsec
         );
     }
-    t
 }
 
 /// The Parquet schema of [`to_parquet`]: the columns of [`to_csv`], typed.
@@ -466,21 +476,48 @@ const PARQUET_SCHEMA: &str = "message montecarlo {
 /// The trials as a Parquet file (one row group, uncompressed, plain encoding; the columns and
 /// order of [`to_csv`], floats as full doubles rather than the CSV's ten digits).
 pub fn to_parquet(grid: &[Cell], s: &Settings, trials: &[Trial]) -> Result<Vec<u8>, Error> {
-    use parquet::data_type::{BoolType, ByteArray, ByteArrayType, DoubleType, Int64Type};
-    use parquet::file::properties::WriterProperties;
-    use parquet::file::writer::SerializedFileWriter;
-    use std::sync::Arc;
-    let fail = |e: parquet::errors::ParquetError| Error::Input {
+    let mut buf = Vec::new();
+    let mut w = parquet_writer(&mut buf)?;
+    parquet_row_group(&mut w, grid, s, trials)?;
+    w.close().map_err(parquet_error)?;
+    Ok(buf)
+}
+
+#[allow(
+    clippy::needless_pass_by_value,
+    reason = "the error of map_err, taken as it comes"
+)]
+fn parquet_error(e: parquet::errors::ParquetError) -> Error {
+    Error::Input {
         file: "(parquet output)".into(),
         line: 0,
         field: String::new(),
         message: e.to_string(),
-    };
-    let schema =
-        Arc::new(parquet::schema::parser::parse_message_type(PARQUET_SCHEMA).map_err(fail)?);
+    }
+}
+
+/// A Parquet writer of [`PARQUET_SCHEMA`] into `sink`.
+fn parquet_writer<W: std::io::Write + Send>(
+    sink: W,
+) -> Result<parquet::file::writer::SerializedFileWriter<W>, Error> {
+    use parquet::file::properties::WriterProperties;
+    use std::sync::Arc;
+    let schema = Arc::new(
+        parquet::schema::parser::parse_message_type(PARQUET_SCHEMA).map_err(parquet_error)?,
+    );
     let props = Arc::new(WriterProperties::builder().build());
-    let mut buf = Vec::new();
-    let mut w = SerializedFileWriter::new(&mut buf, schema, props).map_err(fail)?;
+    parquet::file::writer::SerializedFileWriter::new(sink, schema, props).map_err(parquet_error)
+}
+
+/// Writes `trials` as one row group of `w`.
+fn parquet_row_group<W: std::io::Write + Send>(
+    w: &mut parquet::file::writer::SerializedFileWriter<W>,
+    grid: &[Cell],
+    s: &Settings,
+    trials: &[Trial],
+) -> Result<(), Error> {
+    use parquet::data_type::{BoolType, ByteArray, ByteArrayType, DoubleType, Int64Type};
+    let fail = parquet_error;
     let mut rg = w.next_row_group().map_err(fail)?;
     let cell = |r: &Trial| &grid[r.cell];
     /// How each column of the schema is filled.
@@ -544,8 +581,131 @@ pub fn to_parquet(grid: &[Cell], s: &Settings, trials: &[Trial]) -> Result<Vec<u
         col.close().map_err(fail)?;
     }
     rg.close().map_err(fail)?;
-    w.close().map_err(fail)?;
-    Ok(buf)
+    Ok(())
+}
+
+/// A Monte Carlo file written in pieces (Parquet if the name ends in `.parquet`, CSV otherwise;
+/// the bytes of [`write`] when given all the trials in one piece): each [`TrialWriter::write`]
+/// adds trials (a Parquet row group, or CSV rows), so a campaign streamed to disk holds one piece
+/// in memory. The file is written beside `path` and renamed onto it by
+/// [`TrialWriter::finish`]; a writer dropped before that leaves no file.
+pub struct TrialWriter {
+    path: std::path::PathBuf,
+    tmp: std::path::PathBuf,
+    inner: Option<Sink>,
+    rows: usize,
+}
+
+enum Sink {
+    Csv(std::io::BufWriter<std::fs::File>),
+    Parquet(Box<parquet::file::writer::SerializedFileWriter<std::fs::File>>),
+}
+
+impl TrialWriter {
+    /// Starts the file at `path` (its directory made if missing).
+    pub fn create(path: &std::path::Path) -> Result<Self, Error> {
+        let fail = |e: std::io::Error| {
+            Error::input(
+                path.display().to_string(),
+                0,
+                "",
+                format!("cannot write: {e}"),
+            )
+        };
+        if let Some(dir) = path.parent() {
+            if !dir.as_os_str().is_empty() {
+                crate::files::create_dir(dir)?;
+            }
+        }
+        let mut name = std::ffi::OsString::from(".");
+        name.push(
+            path.file_name()
+                .unwrap_or_else(|| std::ffi::OsStr::new("out")),
+        );
+        name.push(format!(".{}.tmp", std::process::id()));
+        let tmp = path.with_file_name(name);
+        let file = std::fs::File::create(&tmp).map_err(fail)?;
+        let parquet = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
+        let inner = if parquet {
+            match parquet_writer(file) {
+                Ok(w) => Sink::Parquet(Box::new(w)),
+                Err(e) => {
+                    let _ = std::fs::remove_file(&tmp);
+                    return Err(e);
+                }
+            }
+        } else {
+            use std::io::Write as _;
+            let mut w = std::io::BufWriter::new(file);
+            w.write_all(csv_header().as_bytes()).map_err(fail)?;
+            Sink::Csv(w)
+        };
+        Ok(TrialWriter {
+            path: path.to_path_buf(),
+            tmp,
+            inner: Some(inner),
+            rows: 0,
+        })
+    }
+
+    /// Adds `trials` (cells indexed into `grid`).
+    pub fn write(&mut self, grid: &[Cell], s: &Settings, trials: &[Trial]) -> Result<(), Error> {
+        if trials.iter().any(|r| r.cell >= grid.len()) {
+            return Err(Error::InvalidParameter {
+                name: "trials",
+                reason: "a trial's cell is not in the grid",
+            });
+        }
+        let path = self.path.display().to_string();
+        match &mut self.inner {
+            Some(Sink::Csv(w)) => {
+                use std::io::Write as _;
+                let mut t = String::new();
+                csv_rows(&mut t, grid, s, trials);
+                w.write_all(t.as_bytes())
+                    .map_err(|e| Error::input(path, 0, "", format!("cannot write: {e}")))?;
+            }
+            Some(Sink::Parquet(w)) => parquet_row_group(w, grid, s, trials)?,
+            None => {
+                return Err(Error::InvalidParameter {
+                    name: "trials",
+                    reason: "the file is already finished",
+                })
+            }
+        }
+        self.rows += trials.len();
+        Ok(())
+    }
+
+    /// Trials written so far.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Completes the file and puts it at its path; returns the number of trials in it.
+    pub fn finish(mut self) -> Result<usize, Error> {
+        let path = self.path.display().to_string();
+        let fail =
+            |e: std::io::Error| Error::input(path.clone(), 0, "", format!("cannot write: {e}"));
+        let file = match self.inner.take() {
+            Some(Sink::Csv(w)) => w.into_inner().map_err(|e| fail(e.into_error()))?,
+            Some(Sink::Parquet(w)) => w.into_inner().map_err(parquet_error)?,
+            None => return Ok(self.rows),
+        };
+        file.sync_all().map_err(fail)?;
+        std::fs::rename(&self.tmp, &self.path).map_err(fail)?;
+        Ok(self.rows)
+    }
+}
+
+impl Drop for TrialWriter {
+    fn drop(&mut self) {
+        if self.inner.is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 /// Writes the trials to `path`: Parquet if its name ends in `.parquet`, CSV otherwise.
@@ -658,6 +818,59 @@ mod tests {
             assert_eq!(field("rms_px"), Field::Double(t.rms_px));
             assert!(line.contains(&format!("{:.9e}", t.rms_px)));
         }
+    }
+
+    #[test]
+    fn a_file_written_in_pieces_holds_the_trials_of_one_write() {
+        use parquet::file::reader::{FileReader, SerializedFileReader};
+        let grid = cells(&[0.05, 0.2], &[10], &[(0.0, 0.0)], &[Model::Radial3]).unwrap();
+        let s = Settings {
+            frames: 1,
+            trials: 4,
+            seed: 9,
+            thermal_ppm_per_c: 19.0,
+        };
+        let trials = run(&grid, &s, None, 1, false).unwrap();
+        let dir = std::env::temp_dir().join(format!("starcal-mc-pieces-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        for name in ["t.csv", "t.parquet"] {
+            let path = dir.join(name);
+            let mut w = TrialWriter::create(&path).unwrap();
+            for piece in trials.chunks(3) {
+                w.write(&grid, &s, piece).unwrap();
+            }
+            assert!(!path.exists(), "the file appears only when finished");
+            assert_eq!(w.finish().unwrap(), 8);
+            let bytes = std::fs::read(&path).unwrap();
+            if name == "t.csv" {
+                assert_eq!(bytes, to_csv(&grid, &s, &trials).into_bytes());
+            } else {
+                let reader = SerializedFileReader::new(bytes::Bytes::from(bytes)).unwrap();
+                assert_eq!(reader.metadata().num_row_groups(), 3);
+                let whole = SerializedFileReader::new(bytes::Bytes::from(
+                    to_parquet(&grid, &s, &trials).unwrap(),
+                ))
+                .unwrap();
+                let a: Vec<_> = reader
+                    .get_row_iter(None)
+                    .unwrap()
+                    .map(|r| r.unwrap())
+                    .collect();
+                let b: Vec<_> = whole
+                    .get_row_iter(None)
+                    .unwrap()
+                    .map(|r| r.unwrap())
+                    .collect();
+                assert_eq!(a, b);
+            }
+        }
+        // a writer dropped unfinished leaves nothing
+        let path = dir.join("dropped.parquet");
+        let mut w = TrialWriter::create(&path).unwrap();
+        w.write(&grid, &s, &trials).unwrap();
+        drop(w);
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 2);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

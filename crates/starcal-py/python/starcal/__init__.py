@@ -9,6 +9,8 @@ Arrays: ``body``/``inertial`` are (N, 3) float64, pixels (N, 2), quaternions (4,
 """
 from __future__ import annotations
 
+import collections
+import itertools
 import json
 import os
 import re
@@ -580,7 +582,8 @@ def montecarlo(noise_px: Sequence[float] = (0.05,), stars: Sequence[int] = (18,)
                temps: Sequence[Sequence[float]] = ((0.0, 0.0),), models: Sequence[str] = ("radial3",),
                frames: int = 1, trials: int = 100, seed: int = 2017, thermal_ppm_per_c: float = 19.0,
                threads: int = 0, client: Any = None, chunk: int = 25,
-               out: Optional[Union[str, "os.PathLike[str]"]] = None) -> Dict[str, Any]:
+               out: Optional[Union[str, "os.PathLike[str]"]] = None,
+               collect: bool = True) -> Dict[str, Any]:
     """Error budget of the calibration over a grid, like ``starcal montecarlo``.
 
     Every cell (noise x stars x temperature range ``(lo, hi)`` x model) runs ``trials`` trials,
@@ -589,6 +592,12 @@ def montecarlo(noise_px: Sequence[float] = (0.05,), stars: Sequence[int] = (18,)
     on the cluster's workers; the result is the same, bit for bit. Returns a dict of (N,) arrays
     ordered by cell then trial. With ``out``, also writes every trial there like the CLI's
     ``--out``: Parquet if the name ends in ``.parquet``, CSV otherwise.
+
+    ``collect=False`` (with ``out``) streams instead: the campaign runs in pieces of one cell and
+    up to ``chunk`` trials, in the file's order (cell, then trial), each written to ``out`` as it
+    arrives (a Parquet row group, or CSV rows) and dropped, with at most ``2 x workers + 2``
+    pieces in flight on a cluster, so memory does not grow with the trials. The rows are those of
+    the collected run. Returns ``{"path": out, "trials": N}``; ``out`` appears only once complete.
     """
     args = (list(map(float, noise_px)), [_count("stars", x) for x in stars],
             [(float(a), float(b)) for a, b in temps], [str(m) for m in models])
@@ -602,6 +611,10 @@ def montecarlo(noise_px: Sequence[float] = (0.05,), stars: Sequence[int] = (18,)
         raise ValueError("chunk must be at least 1")
     kw = dict(frames=_count("frames", frames), trials=trials, seed=_count("seed", seed, (1 << 64) - 1),
               thermal_ppm_per_c=float(thermal_ppm_per_c))
+    if not collect:
+        if out is None:
+            raise ValueError("collect=False writes the trials to out: give out")
+        return _montecarlo_stream(args, kw, chunk, _count("threads", threads), client, os.fspath(out))
     if client is None:
         result = _starcal.montecarlo(*args, threads=_count("threads", threads), **kw)
     else:
@@ -615,6 +628,41 @@ def montecarlo(noise_px: Sequence[float] = (0.05,), stars: Sequence[int] = (18,)
     if out is not None:
         _starcal.write_montecarlo(os.fspath(out), result, int(frames), int(seed))
     return result
+
+
+def _montecarlo_stream(args, kw, chunk, threads, client, out):
+    """``montecarlo(collect=False)``: pieces of (one cell, a trial range) in the order of the
+    grid (noise, stars, temperature range, model, the last fastest, as ``starcal montecarlo``)
+    and of the trials; a one-cell grid draws the same trials as the cell in the full grid (a
+    trial's stream depends on its cell's settings, not on its index)."""
+    noise, stars, temps, models = args
+    trials = kw["trials"]
+    pieces = [(([n], [s], [t], [m]), (a, min(a + chunk, trials)))
+              for n, s, t, m in itertools.product(noise, stars, temps, models)
+              for a in range(0, trials, chunk)]
+    writer = _starcal.MontecarloWriter(out, kw["frames"], kw["seed"])
+    if client is None:
+        for cell, rng in pieces:
+            writer.write(_starcal.montecarlo(*cell, threads=threads, trial_range=rng, **kw))
+    else:
+        window = 2 * max(1, len(client.scheduler_info().get("workers", {}))) + 2
+        todo = iter(pieces)
+        flight = collections.deque()
+        for cell, rng in itertools.islice(todo, window):
+            flight.append(client.submit(_montecarlo_piece, cell, rng, kw, pure=False))
+        while flight:
+            part = flight.popleft().result()
+            writer.write(part)
+            del part
+            nxt = next(todo, None)
+            if nxt is not None:
+                flight.append(client.submit(_montecarlo_piece, nxt[0], nxt[1], kw, pure=False))
+    return {"path": out, "trials": writer.close()}
+
+
+def _montecarlo_piece(cell, trial_range, kw):
+    """One piece of a streamed campaign on a worker (single-threaded there)."""
+    return _starcal.montecarlo(*cell, threads=1, trial_range=tuple(trial_range), **kw)
 
 
 def _montecarlo_chunk(trial_range, args, kw):
