@@ -28,7 +28,13 @@ fuzz_target!(|data: &[u8]| {
         return;
     }
     let out = io::update_camera_text(text, &c, &[("noise_px", "0.07".into())]);
-    assert!(!out.starts_with("# written afresh"), "{text}\n->\n{out}");
+    // edited in place: the output begins as the input does (an input may itself begin with the
+    // comment a fresh file starts with; the fuzzer found one)
+    const FRESH: &str = "# written afresh: the camera file's keys could not be edited in place\n";
+    assert!(
+        !out.starts_with(FRESH) || text.starts_with(FRESH),
+        "{text}\n->\n{out}"
+    );
     let g = io::parse_camera(&out, "fuzz").unwrap_or_else(|e| panic!("{e}\n{out}"));
     assert!(io::same_camera(&g.camera, &c), "{out}");
     assert_eq!(g.noise_px, Some(0.07));
