@@ -120,19 +120,19 @@ pub fn claim_folder(dir: &Path, flag: &str, inputs: &[&Path], force: bool) -> Re
     )
 }
 
-/// Writes `bytes` to `path`, creating its directory; an error names the file. The bytes go to a
-/// temporary file beside it, renamed over `path` once complete, so an interrupted run leaves the
-/// old file whole.
-pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
-    use std::io::Write as _;
-    let fail = |e: std::io::Error| {
-        Error::input(
-            path.display().to_string(),
-            0,
-            "",
-            format!("cannot write: {e}"),
-        )
-    };
+/// The error of a failed write to `path`.
+pub fn write_error(path: &Path, e: &std::io::Error) -> Error {
+    Error::input(
+        path.display().to_string(),
+        0,
+        "",
+        format!("cannot write: {e}"),
+    )
+}
+
+/// The temporary file beside `path` that a write goes to before it is renamed onto `path`
+/// (`.NAME.PID.tmp`), after creating `path`'s directory.
+pub fn temp_beside(path: &Path) -> Result<std::path::PathBuf, Error> {
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {
             create_dir(dir)?;
@@ -145,13 +145,21 @@ pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     let mut tmp_name = std::ffi::OsString::from(".");
     tmp_name.push(&name);
     tmp_name.push(format!(".{}.tmp", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
+    Ok(path.with_file_name(tmp_name))
+}
+
+/// Writes `bytes` to `path`, creating its directory; an error names the file. The bytes go to a
+/// temporary file beside it ([`temp_beside`]), renamed over `path` once complete, so an
+/// interrupted run leaves the old file whole.
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
+    use std::io::Write as _;
+    let tmp = temp_beside(path)?;
     let written = std::fs::File::create(&tmp)
         .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
         .and_then(|()| std::fs::rename(&tmp, path));
     if let Err(e) = written {
         let _ = std::fs::remove_file(&tmp);
-        return Err(fail(e));
+        return Err(write_error(path, &e));
     }
     Ok(())
 }
