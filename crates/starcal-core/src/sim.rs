@@ -147,6 +147,35 @@ pub struct SimStar {
     pub observed_px: Vec2,
 }
 
+/// The stars of a catalog that a simulation can see: those no fainter than its magnitude limit,
+/// in catalog order, with their directions at its epoch, computed once. Projecting a frame is
+/// then a rotation per star: a campaign of many random attitudes spent 85 % of its time on the
+/// sines and cosines of [`CatalogStar::direction_at`](crate::catalog::CatalogStar::direction_at)
+/// when each frame computed them again.
+#[derive(Debug, Clone)]
+pub struct SkyAt {
+    /// (magnitude, Hipparcos number, direction at the epoch) of each star.
+    stars: Vec<(f64, u32, Vec3)>,
+    mag_limit: f64,
+    epoch: f64,
+}
+
+impl SkyAt {
+    /// The stars of `catalog` for `options` (its magnitude limit and epoch).
+    pub fn new(catalog: &Catalog, options: &SimOptions) -> Self {
+        SkyAt {
+            stars: catalog
+                .stars
+                .iter()
+                .filter(|s| !(s.mag > options.mag_limit))
+                .map(|s| (s.mag, s.hip, s.direction_at(options.epoch)))
+                .collect(),
+            mag_limit: options.mag_limit,
+            epoch: options.epoch,
+        }
+    }
+}
+
 /// Simulates one frame: stars of `catalog` visible through `camera` at attitude `q`
 /// (`q_body_from_inertial`), brightest first.
 pub fn simulate_frame(
@@ -156,16 +185,32 @@ pub fn simulate_frame(
     options: &SimOptions,
     rng: &mut Rng,
 ) -> Result<Vec<SimStar>, Error> {
+    options.validate()?;
+    simulate_frame_at(camera, q, &SkyAt::new(catalog, options), options, rng)
+}
+
+/// [`simulate_frame`] from a [`SkyAt`] made for the same `options` (magnitude limit and epoch).
+pub fn simulate_frame_at(
+    camera: &Camera,
+    q: Quaternion,
+    sky: &SkyAt,
+    options: &SimOptions,
+    rng: &mut Rng,
+) -> Result<Vec<SimStar>, Error> {
     camera.validate()?;
     options.validate()?;
+    if sky.mag_limit.to_bits() != options.mag_limit.to_bits()
+        || sky.epoch.to_bits() != options.epoch.to_bits()
+    {
+        return Err(Error::InvalidParameter {
+            name: "options",
+            reason: "the sky was made for another magnitude limit or epoch",
+        });
+    }
     let a = q.to_dcm();
     let cos_max = math::cos(camera.half_diagonal_fov() * 1.2 + 0.02);
     let mut visible = Vec::new();
-    for s in &catalog.stars {
-        if s.mag > options.mag_limit {
-            continue;
-        }
-        let v = s.direction_at(options.epoch);
+    for &(mag, hip, v) in &sky.stars {
         let b = a * v;
         if b.z < cos_max {
             continue;
@@ -177,7 +222,7 @@ pub fn simulate_frame(
         if px.x < m || px.y < m || px.x > camera.width - m || px.y > camera.height - m {
             continue;
         }
-        visible.push((s.mag, s.hip, v, px));
+        visible.push((mag, hip, v, px));
     }
     visible.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
     if let Some(n) = options.max_stars {
@@ -283,9 +328,27 @@ pub fn random_frame(
     min_stars: usize,
     rng: &mut Rng,
 ) -> Result<(Quaternion, Vec<SimStar>), Error> {
+    options.validate()?;
+    random_frame_at(
+        camera,
+        &SkyAt::new(catalog, options),
+        options,
+        min_stars,
+        rng,
+    )
+}
+
+/// [`random_frame`] from a [`SkyAt`] made for the same `options`.
+pub fn random_frame_at(
+    camera: &Camera,
+    sky: &SkyAt,
+    options: &SimOptions,
+    min_stars: usize,
+    rng: &mut Rng,
+) -> Result<(Quaternion, Vec<SimStar>), Error> {
     for _ in 0..10_000 {
         let q = rng.attitude();
-        let stars = simulate_frame(camera, q, catalog, options, rng)?;
+        let stars = simulate_frame_at(camera, q, sky, options, rng)?;
         if stars.len() >= min_stars {
             return Ok((q, stars));
         }
@@ -389,11 +452,16 @@ pub fn simulate(
         (None, None),
         crate::diagnose::carried::Carried::simulation_conditions,
     );
+    options.validate()?;
+    let seen = match sky {
+        Sky::Catalog(cat) => Some(SkyAt::new(cat, options)),
+        Sky::Synthetic => None,
+    };
     let mut out = Vec::with_capacity(frames);
     for _ in 0..frames {
-        let (q, mut st) = match sky {
-            Sky::Catalog(cat) => random_frame(camera, cat, options, stars, rng)?,
-            Sky::Synthetic => synthetic_frame(camera, options, stars, rng)?,
+        let (q, mut st) = match &seen {
+            Some(at) => random_frame_at(camera, at, options, stars, rng)?,
+            None => synthetic_frame(camera, options, stars, rng)?,
         };
         if let Some(e) = effects {
             apply_effects(camera, q, &mut st, e, temp_c, time_s)?;

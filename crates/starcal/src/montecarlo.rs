@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use starcal_core::calib::{self, CalibOptions};
 use starcal_core::catalog::Catalog;
 use starcal_core::error::num_text;
-use starcal_core::sim::{simulate_frame, Rng, SimOptions};
+use starcal_core::sim::{simulate_frame_at, Rng, SimOptions, SkyAt};
 use starcal_core::{math, Camera, Error, Model, Param, Quaternion, ARCSEC_PER_RAD};
 use std::fmt::Write as _;
 
@@ -97,16 +97,30 @@ fn cell_hash(c: &Cell) -> u64 {
 }
 
 /// Runs trial `trial` of `cell`.
-pub fn run_trial(cat: &Catalog, cell: &Cell, s: &Settings, index: usize, trial: usize) -> Trial {
+/// The sky every trial's frames are drawn from: the bundled catalog's stars to [`MAG_LIMIT`] at
+/// the default epoch.
+pub fn sky() -> Result<SkyAt, Error> {
+    Ok(SkyAt::new(&Catalog::bundled()?, &sim_options(0.0, 0)))
+}
+
+/// Faintest magnitude of a trial's stars.
+pub const MAG_LIMIT: f64 = 6.5;
+
+fn sim_options(noise_px: f64, stars: usize) -> SimOptions {
+    SimOptions {
+        mag_limit: MAG_LIMIT,
+        noise_px,
+        max_stars: Some(stars),
+        ..SimOptions::default()
+    }
+}
+
+/// Runs trial `trial` of `cell` on [`sky`].
+pub fn run_trial(sky: &SkyAt, cell: &Cell, s: &Settings, index: usize, trial: usize) -> Trial {
     let mut rng = Rng::for_trial(s.seed ^ cell_hash(cell), trial as u64);
     let truth = truth_camera();
     let t_mid = 0.5 * (cell.t_min_c + cell.t_max_c);
-    let opts = SimOptions {
-        mag_limit: 6.5,
-        noise_px: cell.noise_px,
-        max_stars: Some(cell.stars),
-        ..SimOptions::default()
-    };
+    let opts = sim_options(cell.noise_px, cell.stars);
     let mut frames = Vec::with_capacity(s.frames);
     let mut qs: Vec<Quaternion> = Vec::with_capacity(s.frames);
     let mut tries = 0;
@@ -119,7 +133,7 @@ pub fn run_trial(cat: &Catalog, cell: &Cell, s: &Settings, index: usize, trial: 
             Param::F,
             truth.get(Param::F) * (1.0 + s.thermal_ppm_per_c * 1e-6 * (t - t_mid)),
         );
-        let Ok(st) = simulate_frame(&cam, q, cat, &opts, &mut rng) else {
+        let Ok(st) = simulate_frame_at(&cam, q, sky, &opts, &mut rng) else {
             continue;
         };
         if st.len() < cell.stars {
@@ -350,7 +364,7 @@ pub fn run(
 ) -> Result<Vec<Trial>, Error> {
     // bounded before anything is allocated: the trials' rows and their time
     check(grid, s, threads)?;
-    let cat = Catalog::bundled()?.brighter_than(6.5);
+    let sky = sky()?;
     let (a, b) = range.unwrap_or((0, s.trials));
     let work: Vec<(usize, usize)> = (0..grid.len())
         .flat_map(|c| (a..b.min(s.trials)).map(move |t| (c, t)))
@@ -370,7 +384,7 @@ pub fn run(
     let out = pool.install(|| {
         work.par_iter()
             .map(|&(c, t)| {
-                let r = run_trial(&cat, &grid[c], s, c, t);
+                let r = run_trial(&sky, &grid[c], s, c, t);
                 bar.inc(1);
                 r
             })
@@ -604,26 +618,8 @@ enum Sink {
 impl TrialWriter {
     /// Starts the file at `path` (its directory made if missing).
     pub fn create(path: &std::path::Path) -> Result<Self, Error> {
-        let fail = |e: std::io::Error| {
-            Error::input(
-                path.display().to_string(),
-                0,
-                "",
-                format!("cannot write: {e}"),
-            )
-        };
-        if let Some(dir) = path.parent() {
-            if !dir.as_os_str().is_empty() {
-                crate::files::create_dir(dir)?;
-            }
-        }
-        let mut name = std::ffi::OsString::from(".");
-        name.push(
-            path.file_name()
-                .unwrap_or_else(|| std::ffi::OsStr::new("out")),
-        );
-        name.push(format!(".{}.tmp", std::process::id()));
-        let tmp = path.with_file_name(name);
+        let fail = |e: std::io::Error| crate::files::write_error(path, &e);
+        let tmp = crate::files::temp_beside(path)?;
         let file = std::fs::File::create(&tmp).map_err(fail)?;
         let parquet = path
             .extension()
@@ -639,7 +635,10 @@ impl TrialWriter {
         } else {
             use std::io::Write as _;
             let mut w = std::io::BufWriter::new(file);
-            w.write_all(csv_header().as_bytes()).map_err(fail)?;
+            if let Err(e) = w.write_all(csv_header().as_bytes()) {
+                let _ = std::fs::remove_file(&tmp);
+                return Err(fail(e));
+            }
             Sink::Csv(w)
         };
         Ok(TrialWriter {
@@ -658,14 +657,13 @@ impl TrialWriter {
                 reason: "a trial's cell is not in the grid",
             });
         }
-        let path = self.path.display().to_string();
         match &mut self.inner {
             Some(Sink::Csv(w)) => {
                 use std::io::Write as _;
                 let mut t = String::new();
                 csv_rows(&mut t, grid, s, trials);
                 w.write_all(t.as_bytes())
-                    .map_err(|e| Error::input(path, 0, "", format!("cannot write: {e}")))?;
+                    .map_err(|e| crate::files::write_error(&self.path, &e))?;
             }
             Some(Sink::Parquet(w)) => parquet_row_group(w, grid, s, trials)?,
             None => {
