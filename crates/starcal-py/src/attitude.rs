@@ -1,7 +1,7 @@
 //! Attitude: QUEST (single and batched), the q-method, covariance, attitude matrix, yaw/pitch/roll.
 
 use crate::convert::{column, lanes3, quat_array, quat_from, vecs3};
-use crate::errors::{detach, err, shape_err, StarcalError};
+use crate::errors::{detach, detach_if, err, shape_err, StarcalError};
 use numpy::ndarray::{Array1, Array2};
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
@@ -22,7 +22,7 @@ pub(crate) fn quest<'py>(
     let b = vecs3("body", &body)?;
     let v = vecs3("inertial", &inertial)?;
     let w: Option<Vec<f64>> = weights.map(|w| w.as_array().to_vec());
-    let s = detach(py, || attitude::quest(&b, &v, w.as_deref()))?.map_err(err)?;
+    let s = detach_if(py, b.len(), || attitude::quest(&b, &v, w.as_deref()))?.map_err(err)?;
     Ok((quat_array(py, s.quaternion), s.lambda_max, s.loss))
 }
 

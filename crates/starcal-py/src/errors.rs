@@ -17,16 +17,40 @@ pyo3::create_exception!(
 /// Exception` handlers.
 pub(crate) fn detach<T: Send>(py: Python<'_>, f: impl FnOnce() -> T + Send) -> PyResult<T> {
     py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)))
-        .map_err(|p| {
-            let what = p
-                .downcast_ref::<&str>()
-                .map(|s| (*s).to_owned())
-                .or_else(|| p.downcast_ref::<String>().cloned())
-                .unwrap_or_default();
-            StarcalError::new_err(format!(
-                "internal error (a bug in starcal; please report it with the input): {what}"
-            ))
-        })
+        .map_err(internal)
+}
+
+/// Inputs below this many items run with the GIL held ([`detach_if`]): releasing and taking it
+/// back costs about 0.2 µs, more than QUEST on ten stars.
+pub(crate) const DETACH_MIN_ITEMS: usize = 1000;
+
+/// [`detach`] for `n` items of work: with the GIL held below [`DETACH_MIN_ITEMS`] (the same
+/// panic handling).
+pub(crate) fn detach_if<T: Send>(
+    py: Python<'_>,
+    n: usize,
+    f: impl FnOnce() -> T + Send,
+) -> PyResult<T> {
+    if n >= DETACH_MIN_ITEMS {
+        return detach(py, f);
+    }
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(internal)
+}
+
+/// The `StarcalError` of a panic's payload.
+#[allow(
+    clippy::needless_pass_by_value,
+    reason = "the payload catch_unwind gives"
+)]
+fn internal(p: Box<dyn std::any::Any + Send>) -> PyErr {
+    let what = p
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_default();
+    StarcalError::new_err(format!(
+        "internal error (a bug in starcal; please report it with the input): {what}"
+    ))
 }
 
 /// The one place where core errors become Python exceptions (options named as Python's
