@@ -308,17 +308,12 @@ impl Carried {
         let mut c = Vec2::zeros();
         let mut jc = Matrix2::zeros();
         let mut b = [Vec2::zeros(); 4];
-        let mut j = [Matrix2::zeros(); 4];
         for t in &self.terms {
             if t.effect == Effect::PixelPhaseBias {
                 continue;
             }
-            let n = t.effect.basis(ctx, x, at, &mut b);
-            t.effect.basis_jacobian(ctx, x, at, &mut j);
-            for k in 0..n {
-                c += b[k] * t.values[k];
-                jc += j[k] * t.values[k];
-            }
+            t.effect
+                .add_correction(ctx, x, at, &t.values, &mut c, &mut jc, &mut b);
         }
         (c, jc)
     }
@@ -382,29 +377,14 @@ impl Carried {
             None => (*h, Vec2::zeros()),
         };
         // Newton on x - c(x) = g from x = g + c(g)
-        let mut x = g + self.shift(&ctx, &g, at).0;
-        for _ in 0..MAX_NEWTON {
-            let (c, jc) = self.shift(&ctx, &x, at);
-            let a = Matrix2::identity() - jc;
-            let r = x - c - g;
-            let step = a.try_inverse().ok_or(Error::Degenerate(
-                "the carried effects fold the image (I - dc/dx is singular)",
-            ))? * r;
-            x -= step;
-            if step.norm() <= NEWTON_TOL_PX {
-                let (_, jc) = self.shift(&ctx, &x, at);
-                let a = Matrix2::identity() - jc;
-                let inv = a.try_inverse().ok_or(Error::Degenerate(
-                    "the carried effects fold the image (I - dc/dx is singular)",
-                ))?;
-                let dd = Matrix2::new(1.0 + d.x, 0.0, 0.0, 1.0 + d.y);
-                return Ok((x, inv * dd));
-            }
-        }
-        Err(Error::NoConvergence {
-            what: "carried effects, camera to observed pixel",
-            iterations: MAX_NEWTON,
-        })
+        let (x, inv) = effects::solve_observed(
+            g,
+            NEWTON_TOL_PX,
+            "carried effects, camera to observed pixel",
+            |x| self.shift(&ctx, x, at),
+        )?;
+        let dd = Matrix2::new(1.0 + d.x, 0.0, 0.0, 1.0 + d.y);
+        Ok((x, inv * dd))
     }
 
     /// The apparent direction of a catalog direction `v` (refraction; `v` itself without it).

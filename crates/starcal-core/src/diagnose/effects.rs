@@ -738,6 +738,72 @@ pub fn noise_dof(effects: &[Effect]) -> usize {
     usize::from(level) + usize::from(aniso) + usize::from(mag)
 }
 
+impl Effect {
+    /// Adds this effect's correction at pixel `x` with parameters `th`, `Σ B(x) θ`, to `c` and
+    /// its `∂/∂x` to `jc` (a linear effect but the sub-pixel phase: the `c(x)` of the module
+    /// docs); leaves the bases in `b` and returns their number. The engine's prediction and
+    /// [`carried`](super::carried) both sum `c(x)` with it.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the sums it adds to and the buffer it leaves the bases in"
+    )]
+    pub fn add_correction(
+        self,
+        ctx: &Context,
+        x: &Vec2,
+        at: &At,
+        th: &[f64],
+        c: &mut Vec2,
+        jc: &mut nalgebra::Matrix2<f64>,
+        b: &mut [Vec2; 4],
+    ) -> usize {
+        let mut j = [nalgebra::Matrix2::zeros(); 4];
+        let m = self.basis(ctx, x, at, b);
+        self.basis_jacobian(ctx, x, at, &mut j);
+        for k in 0..m {
+            *c += b[k] * th[k];
+            *jc += j[k] * th[k];
+        }
+        m
+    }
+}
+
+/// Most Newton steps of [`solve_observed`] (it contracts by `|∂c/∂x|`, about 1e-3 for any
+/// effect a diagnosis accepts, so three or four steps reach the tolerance).
+const MAX_NEWTON: usize = 50;
+
+/// The observed pixel `x` of the model `x - c(x) = g` (module docs; `g` the camera pixel with
+/// the phase bias), by Newton's method from `g + c(g)` until a step is below `tol_px`;
+/// `shift(x)` gives `c(x)` and `C = ∂c/∂x`. Returns `x` and `(I - C(x))⁻¹`, with `shift` called
+/// last at that `x`. The engine's prediction and [`Carried::to_observed`](super::carried::Carried::to_observed)
+/// both solve it here; `what` names the solve in the error of no convergence.
+pub fn solve_observed(
+    g: Vec2,
+    tol_px: f64,
+    what: &'static str,
+    mut shift: impl FnMut(&Vec2) -> (Vec2, nalgebra::Matrix2<f64>),
+) -> Result<(Vec2, nalgebra::Matrix2<f64>), crate::Error> {
+    let singular = crate::Error::Degenerate("the effects fold the image (I - dc/dx is singular)");
+    let mut x = g + shift(&g).0;
+    for _ in 0..MAX_NEWTON {
+        let (c, jc) = shift(&x);
+        let a = nalgebra::Matrix2::identity() - jc;
+        let step = a.try_inverse().ok_or(singular.clone())? * (x - c - g);
+        x -= step;
+        if step.norm() <= tol_px {
+            let (_, jc) = shift(&x);
+            let inv = (nalgebra::Matrix2::identity() - jc)
+                .try_inverse()
+                .ok_or(singular)?;
+            return Ok((x, inv));
+        }
+    }
+    Err(crate::Error::NoConvergence {
+        what,
+        iterations: MAX_NEWTON,
+    })
+}
+
 /// Derivative of the `pixel_phase_bias` correction with respect to the pixel it is evaluated
 /// at (the diagonal of a diagonal 2 × 2 matrix), for parameters `th = [ax, ay, bx, by]`.
 pub fn phase_gradient(px: &Vec2, th: &[f64]) -> Vec2 {

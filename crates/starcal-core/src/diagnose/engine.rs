@@ -528,34 +528,14 @@ fn predict_into(
     // x = g + c(x) by Newton from g + c(g), as `carried` applies the effects
     let mut inv = nalgebra::Matrix2::identity();
     if implicit {
-        let g = px;
-        let (c0, _) = correction(p, spec, st, &at, &g, None);
-        let mut x = g + c0;
-        let mut converged = false;
-        for _ in 0..MAX_NEWTON {
-            let (c, jc) = correction(p, spec, st, &at, &x, None);
-            let a = nalgebra::Matrix2::identity() - jc;
-            let step = a.try_inverse().ok_or(Error::Degenerate(
-                "the effects fold the image (I - dc/dx is singular)",
-            ))? * (x - c - g);
-            x -= step;
-            if step.norm() <= NEWTON_TOL_PX {
-                converged = true;
-                break;
-            }
-        }
-        if !converged {
-            return Err(Error::Degenerate(
-                "the effects' correction of a pixel does not converge",
-            ));
-        }
-        let jg = if jac { Some(&mut row.jg) } else { None };
-        let (_, jc) = correction(p, spec, st, &at, &x, jg);
-        inv = (nalgebra::Matrix2::identity() - jc)
-            .try_inverse()
-            .ok_or(Error::Degenerate(
-                "the effects fold the image (I - dc/dx is singular)",
-            ))?;
+        let mut jg = if jac { Some(&mut row.jg) } else { None };
+        let (x, i) = effects::solve_observed(
+            px,
+            NEWTON_TOL_PX,
+            "the effects' correction, camera to observed pixel",
+            |x| correction(p, spec, st, &at, x, jg.as_deref_mut()),
+        )?;
+        inv = i;
         px = x;
     }
     if jac {
@@ -598,16 +578,12 @@ fn predict_into(
     Ok(())
 }
 
-/// Most Newton steps of the effects' implicit correction (it contracts by `|∂c/∂x|`, about 1e-3
-/// for any effect a diagnosis accepts, so three or four steps reach the tolerance).
-const MAX_NEWTON: usize = 50;
-
-/// Newton's tolerance on the predicted pixel, pixels.
+/// Newton's tolerance on the predicted pixel, pixels ([`effects::solve_observed`]).
 const NEWTON_TOL_PX: f64 = 1e-10;
 
 /// The linear effects' correction `c(x) = Σ B(x) θ` at pixel `x` (all but the sub-pixel phase,
-/// which is taken at the camera pixel) with `∂c/∂x`; with `jg`, also writes each parameter's
-/// column `-B(x)` of the residual's Jacobian.
+/// which is taken at the camera pixel) with `∂c/∂x` ([`Effect::add_correction`]); with `jg`,
+/// also writes each parameter's column `-B(x)` of the residual's Jacobian.
 fn correction(
     p: &Problem,
     spec: &Spec,
@@ -621,17 +597,13 @@ fn correction(
     let mut c = Vec2::zeros();
     let mut jc = nalgebra::Matrix2::zeros();
     let mut b = [Vec2::zeros(); 4];
-    let mut j = [nalgebra::Matrix2::zeros(); 4];
     for e in &spec.effects {
         let n = e.n_ls_params(&p.ctx);
         if e.kind() == Kind::Linear && *e != Effect::PixelPhaseBias {
-            let m = e.basis(&p.ctx, x, at, &mut b);
-            e.basis_jacobian(&p.ctx, x, at, &mut j);
-            let th = &st.theta[off - nf..off - nf + m];
-            for k in 0..m {
-                c += b[k] * th[k];
-                jc += j[k] * th[k];
-                if let Some(g) = jg.as_deref_mut() {
+            let th = &st.theta[off - nf..off - nf + n];
+            let m = e.add_correction(&p.ctx, x, at, th, &mut c, &mut jc, &mut b);
+            if let Some(g) = jg.as_deref_mut() {
+                for k in 0..m {
                     g[off + k] = -b[k];
                 }
             }
@@ -1161,12 +1133,6 @@ fn lm_tol(
 ) -> Result<Fit, Error> {
     let nf = p.free.len();
     let ng = if opts.globals { n_globals(p, spec) } else { 0 };
-    if ng > MAX_GLOBALS {
-        return Err(Error::InvalidParameter {
-            name: "effects",
-            reason: "too many parameters in one model",
-        });
-    }
     let nk = p.data.frames.len();
     let reference = reference_frame(p, spec, subset, opts);
     let local_on = spec.has(Kind::Local);
