@@ -185,7 +185,6 @@ pub fn simulate_frame(
     options: &SimOptions,
     rng: &mut Rng,
 ) -> Result<Vec<SimStar>, Error> {
-    options.validate()?;
     simulate_frame_at(camera, q, &SkyAt::new(catalog, options), options, rng)
 }
 
@@ -328,7 +327,6 @@ pub fn random_frame(
     min_stars: usize,
     rng: &mut Rng,
 ) -> Result<(Quaternion, Vec<SimStar>), Error> {
-    options.validate()?;
     random_frame_at(
         camera,
         &SkyAt::new(catalog, options),
@@ -452,7 +450,6 @@ pub fn simulate(
         (None, None),
         crate::diagnose::carried::Carried::simulation_conditions,
     );
-    options.validate()?;
     let seen = match sky {
         Sky::Catalog(cat) => Some(SkyAt::new(cat, options)),
         Sky::Synthetic => None,
