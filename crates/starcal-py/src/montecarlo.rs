@@ -145,14 +145,6 @@ impl PyTrialWriter {
         detach(py, || w.write(&grid, &s, &trials))?.map_err(err)
     }
 
-    /// Trials written so far.
-    #[getter]
-    fn rows(&self) -> usize {
-        self.inner
-            .as_ref()
-            .map_or(0, starcal::montecarlo::TrialWriter::rows)
-    }
-
     /// Completes the file; returns the number of trials in it.
     fn close(&mut self) -> PyResult<usize> {
         let w = self

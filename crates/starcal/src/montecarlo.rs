@@ -96,7 +96,6 @@ fn cell_hash(c: &Cell) -> u64 {
     h
 }
 
-/// Runs trial `trial` of `cell`.
 /// The sky every trial's frames are drawn from: the bundled catalog's stars to [`MAG_LIMIT`] at
 /// the default epoch.
 pub fn sky() -> Result<SkyAt, Error> {
@@ -621,10 +620,7 @@ impl TrialWriter {
         let fail = |e: std::io::Error| crate::files::write_error(path, &e);
         let tmp = crate::files::temp_beside(path)?;
         let file = std::fs::File::create(&tmp).map_err(fail)?;
-        let parquet = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
-        let inner = if parquet {
+        let inner = if is_parquet(path) {
             match parquet_writer(file) {
                 Ok(w) => Sink::Parquet(Box::new(w)),
                 Err(e) => {
@@ -677,16 +673,10 @@ impl TrialWriter {
         Ok(())
     }
 
-    /// Trials written so far.
-    pub fn rows(&self) -> usize {
-        self.rows
-    }
-
     /// Completes the file and puts it at its path; returns the number of trials in it.
     pub fn finish(mut self) -> Result<usize, Error> {
-        let path = self.path.display().to_string();
-        let fail =
-            |e: std::io::Error| Error::input(path.clone(), 0, "", format!("cannot write: {e}"));
+        let path = self.path.clone();
+        let fail = |e: std::io::Error| crate::files::write_error(&path, &e);
         let file = match self.inner.take() {
             Some(Sink::Csv(w)) => w.into_inner().map_err(|e| fail(e.into_error()))?,
             Some(Sink::Parquet(w)) => w.into_inner().map_err(parquet_error)?,
@@ -706,6 +696,12 @@ impl Drop for TrialWriter {
     }
 }
 
+/// A campaign's file is Parquet if its name ends in `.parquet` (any case), CSV otherwise.
+fn is_parquet(path: &std::path::Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("parquet"))
+}
+
 /// Writes the trials to `path`: Parquet if its name ends in `.parquet`, CSV otherwise.
 pub fn write(
     path: &std::path::Path,
@@ -713,10 +709,7 @@ pub fn write(
     s: &Settings,
     trials: &[Trial],
 ) -> Result<(), Error> {
-    let parquet = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
-    if parquet {
+    if is_parquet(path) {
         crate::files::write_bytes(path, &to_parquet(grid, s, trials)?)
     } else {
         crate::files::write_bytes(path, to_csv(grid, s, trials).as_bytes())

@@ -649,22 +649,18 @@ def _montecarlo_stream(args, kw, chunk, threads, client, out):
         todo = iter(pieces)
         flight = collections.deque()
         for cell, rng in itertools.islice(todo, window):
-            flight.append(client.submit(_montecarlo_piece, cell, rng, kw, pure=False))
+            flight.append(client.submit(_montecarlo_chunk, rng, cell, kw, pure=False))
         while flight:
             part = flight.popleft().result()
             writer.write(part)
             del part
             nxt = next(todo, None)
             if nxt is not None:
-                flight.append(client.submit(_montecarlo_piece, nxt[0], nxt[1], kw, pure=False))
+                flight.append(client.submit(_montecarlo_chunk, nxt[1], nxt[0], kw, pure=False))
     return {"path": out, "trials": writer.close()}
 
 
-def _montecarlo_piece(cell, trial_range, kw):
-    """One piece of a streamed campaign on a worker (single-threaded there)."""
-    return _starcal.montecarlo(*cell, threads=1, trial_range=tuple(trial_range), **kw)
-
-
 def _montecarlo_chunk(trial_range, args, kw):
-    """One chunk of trials on a worker (single-threaded there; the cluster parallelises)."""
+    """One chunk of trials of the grid ``args`` (one cell of it when streaming) on a worker
+    (single-threaded there; the cluster parallelises)."""
     return _starcal.montecarlo(*args, threads=1, trial_range=tuple(trial_range), **kw)
