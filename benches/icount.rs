@@ -8,11 +8,11 @@
     reason = "a test fails by panicking"
 )]
 
-use starcal_benches::{calib_frames, ekf_input, ekf_x0, quest_input};
+use starcal_benches::{calib_frames, ekf_input, ekf_x0, plain, quest_input};
 use starcal_core::attitude::quest;
 use starcal_core::calib::{calibrate, CalibOptions};
 use starcal_core::ekf::{Ekf, EkfConfig, UpdateForm};
-use starcal_core::{Camera, Model};
+use starcal_core::{Camera, Model, Param};
 use std::hint::black_box;
 
 fn main() {
@@ -21,7 +21,7 @@ fn main() {
         args.get(1),
         args.get(2).and_then(|s| s.parse::<usize>().ok()),
     ) else {
-        eprintln!("usage: starcal-icount OP N   (OP: quest/3 quest/10 quest/50 ekf_update/3 ekf_update/45 ekf_update_info/3 ekf_update_info/45 calibrate/18)");
+        eprintln!("usage: starcal-icount OP N   (OP: quest/3 quest/10 quest/50 ekf_update/3 ekf_update/45 ekf_update_info/3 ekf_update_info/45 calibrate/18, and plain_quest/10 plain_ekf_update/3 plain_ekf_update/45 plain_calibrate/18 of the plain Rust floor)");
         std::process::exit(2);
     };
     match op.as_str() {
@@ -53,6 +53,31 @@ fn main() {
                 black_box(calibrate(black_box(&nominal), black_box(&one), &opts).unwrap());
             }
         }
+        "plain_quest/10" => {
+            let (b, v) = quest_input(10, 7);
+            let a = |x: &starcal_core::Vec3| [x.x, x.y, x.z];
+            let (w, v): (Vec<plain::V3>, Vec<plain::V3>) =
+                (b.iter().map(a).collect(), v.iter().map(a).collect());
+            for _ in 0..n {
+                black_box(plain::quest(black_box(&w), black_box(&v)));
+            }
+        }
+        "plain_ekf_update/3" => plain_ekf_runs::<3>(n),
+        "plain_ekf_update/45" => plain_ekf_runs::<10>(n),
+        "plain_calibrate/18" => {
+            let one = calib_frames(1, 18, 3);
+            let stars: Vec<plain::CalStar> = one[0]
+                .stars
+                .iter()
+                .map(|s| ([s.px.x, s.px.y], [s.inertial.x, s.inertial.y, s.inertial.z]))
+                .collect();
+            for _ in 0..n {
+                black_box(plain::calibrate(
+                    black_box([2886.5, 512.0, 512.0, 0.0, 0.0, 0.0]),
+                    black_box(&stars),
+                ));
+            }
+        }
         other => {
             eprintln!("unknown operation {other}");
             std::process::exit(2);
@@ -74,5 +99,33 @@ fn ekf_runs<const N: usize>(form: UpdateForm, n: usize) {
     for _ in 0..n {
         let mut f = f0.clone();
         black_box(f.update(&cam, black_box(&stars[..N]), -10.0).unwrap());
+        // the updated filter is used, as in the criterion benchmark: its state is written
+        black_box(&f);
+    }
+}
+
+/// `n` updates of a fresh plain filter ([`plain::Ekf`], the same filter as [`ekf_runs`]'s)
+/// with the benchmark frame's first `N` stars.
+fn plain_ekf_runs<const N: usize>(n: usize) {
+    let (cam, stars) = ekf_input();
+    let cfg = EkfConfig::default();
+    let m = (N * (N - 1) / 2) as f64 / (2 * N - 3) as f64;
+    let sigma = cfg.centroid_sigma_rad * if N > 3 { m.sqrt() } else { 1.0 };
+    let p0 = plain::Ekf::new(ekf_x0(), cfg.p0_sigma, sigma);
+    let ps: Vec<plain::Star> = stars[..N]
+        .iter()
+        .map(|s| plain::Star {
+            px: [s.px.x, s.px.y],
+            inertial: [s.inertial.x, s.inertial.y, s.inertial.z],
+        })
+        .collect();
+    let (f, c) = (
+        [cam.fx(), cam.fy()],
+        [cam.params[Param::X0.index()], cam.params[Param::Y0.index()]],
+    );
+    for _ in 0..n {
+        let mut e = p0.clone();
+        black_box(e.update::<N>(f, c, black_box(&ps), -10.0));
+        black_box(&e);
     }
 }

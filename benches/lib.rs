@@ -1,6 +1,8 @@
 //! Shared inputs of the starcal benchmarks (the benchmarks are in `core.rs`).
 //! Run them with `cargo bench -p starcal-benches`.
 
+pub mod plain;
+
 use starcal_core::calib::Frame;
 use starcal_core::catalog::Catalog;
 use starcal_core::ekf::EkfStar;

@@ -138,29 +138,37 @@ pub(crate) fn profile(
             });
         }
     }
-    // Plain scalar accumulation: the compiler keeps the nine sums in registers.
-    let mut m = [0.0f64; 9];
-    let mut total = 0.0;
-    for i in 0..body.len() {
-        let a = weights.map_or(1.0, |w| w[i]);
-        if !(a >= 0.0 && a.is_finite()) {
-            return Err(Error::InvalidParameter {
-                name: "weights",
-                reason: "must be finite and non-negative",
-            });
+    // The common case, equal weights and unit vectors, in one branch-free pass: the nine sums
+    // and the summed departures of the body and of the inertial vectors from unit length. With
+    // both sums below 1e-12 every vector is within 1e-12 of unit length (a non-finite one makes
+    // its sum NaN or infinite), the input the checked pass below takes untouched with `a = 1`,
+    // so the sums are the same to the bit; anything else takes the checked pass, which names
+    // what is wrong. (The checks per vector cost QUEST a third of its instructions at 10 stars.)
+    let (mut m, mut total) = ([0.0f64; 9], 0.0);
+    let fast = weights.is_none() && {
+        let (mut dev_w, mut dev_v) = (0.0, 0.0);
+        for (w, v) in body.iter().zip(inertial) {
+            dev_w += crate::math::abs(w.x * w.x + w.y * w.y + w.z * w.z - 1.0);
+            dev_v += crate::math::abs(v.x * v.x + v.y * v.y + v.z * v.z - 1.0);
+            accumulate(&mut m, w, v);
         }
-        let w = unit(&body[i])? * a;
-        let v = unit(&inertial[i])?;
-        m[0] += w.x * v.x;
-        m[1] += w.x * v.y;
-        m[2] += w.x * v.z;
-        m[3] += w.y * v.x;
-        m[4] += w.y * v.y;
-        m[5] += w.y * v.z;
-        m[6] += w.z * v.x;
-        m[7] += w.z * v.y;
-        m[8] += w.z * v.z;
-        total += a;
+        total = body.len() as f64;
+        dev_w < 1e-12 && dev_v < 1e-12
+    };
+    if !fast {
+        m = [0.0; 9];
+        total = 0.0;
+        for i in 0..body.len() {
+            let a = weights.map_or(1.0, |w| w[i]);
+            if !(a >= 0.0 && a.is_finite()) {
+                return Err(Error::InvalidParameter {
+                    name: "weights",
+                    reason: "must be finite and non-negative",
+                });
+            }
+            accumulate(&mut m, &(unit(&body[i])? * a), &unit(&inertial[i])?);
+            total += a;
+        }
     }
     let b = Mat3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]);
     if !(total > 0.0) {
@@ -173,6 +181,25 @@ pub(crate) fn profile(
         return Err(Error::Degenerate("all star vectors are parallel"));
     }
     Ok(b * (1.0 / total))
+}
+
+/// Adds `w vᵀ` to the nine sums `m` (row by row). Plain scalars: the compiler keeps them in
+/// registers.
+#[allow(
+    clippy::inline_always,
+    reason = "the per-star step of the attitude profile, in both of its loops"
+)]
+#[inline(always)]
+fn accumulate(m: &mut [f64; 9], w: &Vec3, v: &Vec3) {
+    m[0] += w.x * v.x;
+    m[1] += w.x * v.y;
+    m[2] += w.x * v.z;
+    m[3] += w.y * v.x;
+    m[4] += w.y * v.y;
+    m[5] += w.y * v.z;
+    m[6] += w.z * v.x;
+    m[7] += w.z * v.y;
+    m[8] += w.z * v.z;
 }
 
 /// Attitude error covariance of QUEST's measurement model (Shuster & Oh 1981):

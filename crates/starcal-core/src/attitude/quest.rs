@@ -47,7 +47,8 @@ pub fn quest(
     weights: Option<&[f64]>,
 ) -> Result<QuestSolution, Error> {
     let b = profile(body, inertial, weights)?;
-    quest_from_profile(&b)
+    // without weights the profile is a mean of products of unit vectors: finite
+    solve(&b, weights.is_some())
 }
 
 struct Invariants {
@@ -91,7 +92,10 @@ fn eigvec(inv: &Invariants, sz: &Vec3, lambda: f64) -> (f64, Vec3) {
 }
 
 /// Shuster's method of sequential rotations: solves in the reference frame turned by 180° about
-/// the axis that makes the rotation smallest. Returns `(γ, X, axis)`.
+/// the axis that makes the rotation smallest. Returns `(γ, X, axis)`. Off the common path (kept
+/// out of line so that the common path keeps its values in registers).
+#[cold]
+#[inline(never)]
 fn sequential_rotation(b: &Mat3, lambda: f64) -> (f64, Vec3, Option<usize>) {
     // The unrotated (γ, X) is no candidate: this path is taken because γ / P says q0² < 1e-4,
     // so a large γ² / (γ² + |X|²) there is rounding noise. One of the three rotated frames has
@@ -120,7 +124,13 @@ fn sequential_rotation(b: &Mat3, lambda: f64) -> (f64, Vec3, Option<usize>) {
 
 /// QUEST on a given attitude profile matrix `B = Σ a_i W_i V_iᵀ` (weights summing to 1).
 pub fn quest_from_profile(b: &Mat3) -> Result<QuestSolution, Error> {
-    if !b.iter().all(|x| x.is_finite()) {
+    solve(b, true)
+}
+
+/// [`quest_from_profile`], checking that `b` is finite only when `check` is set.
+#[inline]
+fn solve(b: &Mat3, check: bool) -> Result<QuestSolution, Error> {
+    if check && !b.iter().all(|x| x.is_finite()) {
         return Err(Error::NonFinite("attitude profile matrix"));
     }
     let inv = invariants(b);
