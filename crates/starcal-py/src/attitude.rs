@@ -4,26 +4,109 @@ use crate::convert::{column, lanes3, quat_array, quat_from, vecs3};
 use crate::errors::{detach, detach_if, err, shape_err, StarcalError};
 use numpy::ndarray::{Array1, Array2};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+    IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1,
+    PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use starcal_core::{attitude, math};
+use pyo3::sync::PyOnceLock;
+use pyo3::types::{IntoPyDict, PyTuple};
+use starcal_core::{attitude, math, Vec3};
 
-/// QUEST: returns (quaternion (4,), lambda_max, loss).
+/// Optimal attitude by QUEST from body (N, 3) and inertial (N, 3) unit vectors, weights (N,) or
+/// None (equal); float64 arrays go straight in, anything else numpy converts. Returns
+/// `starcal.QuestResult(quaternion, lambda_max, loss)`.
+///
+/// This is `starcal.quest` itself (no Python wrapper): a call from Python costs little more than
+/// the work. The arrays are copied out without numpy's borrow tracking (`to_vec`, the data of a
+/// C-contiguous array), and the result is made as its named tuple's `__new__` makes it.
 #[pyfunction]
 #[pyo3(signature = (body, inertial, weights=None))]
 pub(crate) fn quest<'py>(
     py: Python<'py>,
-    body: PyReadonlyArray2<'_, f64>,
-    inertial: PyReadonlyArray2<'_, f64>,
-    weights: Option<PyReadonlyArray1<'_, f64>>,
-) -> PyResult<(Bound<'py, PyArray1<f64>>, f64, f64)> {
-    let b = vecs3("body", &body)?;
-    let v = vecs3("inertial", &inertial)?;
-    let w: Option<Vec<f64>> = weights.map(|w| w.as_array().to_vec());
+    body: &Bound<'py, PyAny>,
+    inertial: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let b = vectors3(py, "body", body)?;
+    let v = vectors3(py, "inertial", inertial)?;
+    let w = match weights.filter(|w| !w.is_none()) {
+        Some(w) => Some(values(py, "weights", w, b.len())?),
+        None => None,
+    };
     let s = detach_if(py, b.len(), || attitude::quest(&b, &v, w.as_deref()))?.map_err(err)?;
-    Ok((quat_array(py, s.quaternion), s.lambda_max, s.loss))
+    static RESULT: PyOnceLock<Py<PyAny>> = PyOnceLock::new();
+    static TUPLE_NEW: PyOnceLock<Py<PyAny>> = PyOnceLock::new();
+    let cls = RESULT.import(py, "starcal", "QuestResult")?;
+    let tuple_new = TUPLE_NEW
+        .get_or_try_init(py, || {
+            PyResult::Ok(
+                py.import("builtins")?
+                    .getattr("tuple")?
+                    .getattr("__new__")?
+                    .unbind(),
+            )
+        })?
+        .bind(py);
+    let q = PyArray1::from_slice(py, &s.quaternion.to_array());
+    let fields = PyTuple::new(
+        py,
+        [
+            q.into_any(),
+            s.lambda_max.into_pyobject(py)?.into_any(),
+            s.loss.into_pyobject(py)?.into_any(),
+        ],
+    )?;
+    tuple_new.call1((cls, fields))
+}
+
+/// The float64 data of `a` (an array of `ndim` dimensions, or anything numpy makes one of),
+/// C order, with its shape.
+fn flat_f64_shape(
+    py: Python<'_>,
+    a: &Bound<'_, PyAny>,
+    ndim: usize,
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    if let Ok(arr) = a.cast::<PyArrayDyn<f64>>() {
+        // (`to_vec` copies the memory of any contiguous array: C order is checked here)
+        if arr.ndim() == ndim && arr.is_c_contiguous() {
+            if let Ok(data) = arr.to_vec() {
+                return Ok((data, arr.shape().to_vec()));
+            }
+        }
+    }
+    static ASCONTIGUOUS: PyOnceLock<Py<PyAny>> = PyOnceLock::new();
+    let conv = ASCONTIGUOUS.import(py, "numpy", "ascontiguousarray")?;
+    let kwargs = [("dtype", "float64")].into_py_dict(py)?;
+    let arr = conv.call((a,), Some(&kwargs))?;
+    let arr = arr.cast::<PyArrayDyn<f64>>()?;
+    let data = arr
+        .to_vec()
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok((data, arr.shape().to_vec()))
+}
+
+/// The values of a 1-D input (an array or anything numpy makes one of) of `n` values; another
+/// shape is a `ValueError` naming `name`.
+fn values(py: Python<'_>, name: &str, a: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<f64>> {
+    let (data, shape) = flat_f64_shape(py, a, 1)?;
+    if shape.len() != 1 || shape[0] != n {
+        return Err(shape_err(name, &format!("({n},)"), &shape));
+    }
+    Ok(data)
+}
+
+/// Unit vectors from an (N, 3) array (or anything numpy makes one of); a wrong shape is a
+/// `ValueError` naming `name`.
+fn vectors3(py: Python<'_>, name: &str, a: &Bound<'_, PyAny>) -> PyResult<Vec<Vec3>> {
+    let (data, shape) = flat_f64_shape(py, a, 2)?;
+    if shape.len() != 2 || shape[1] != 3 {
+        return Err(shape_err(name, "(N, 3)", &shape));
+    }
+    Ok(data
+        .chunks_exact(3)
+        .map(|r| Vec3::new(r[0], r[1], r[2]))
+        .collect())
 }
 
 /// QUEST on many frames in one call (the batch form of `quest`, GIL released): body and

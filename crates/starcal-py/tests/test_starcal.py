@@ -44,6 +44,13 @@ def test_quest_errors():
     par = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]])
     with pytest.raises(starcal.StarcalError, match="parallel"):
         starcal.quest(par, par)
+    # weights: one per star, one-dimensional
+    good = np.array([[0.0, 0.0, 1.0], [0.0, 0.1, 1.0], [0.1, 0.0, 1.0]])
+    for w in ([1.0, 2.0], np.ones((3, 1)), [[1.0, 1.0, 1.0]]):
+        with pytest.raises(ValueError, match=r"weights must have shape \(3,\)"):
+            starcal.quest(good, good, w)
+    with pytest.raises(ValueError):
+        starcal.quest([[0.0, 0.0, 1.0], [0.0, 1.0]], good)  # ragged: numpy cannot make an array
 
 
 def test_quest_takes_any_array_like_with_the_same_result():

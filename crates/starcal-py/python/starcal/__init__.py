@@ -120,7 +120,7 @@ def _frame_ids(labels):
 
 class QuestResult(NamedTuple):
     """Result of :func:`quest` (a named tuple: ``q, lam, loss = starcal.quest(b, v)`` works too;
-    cheaper to make than a dataclass, which is most of the Python cost of one call)."""
+    the binding makes it as the tuple's ``__new__`` does)."""
 
     quaternion: np.ndarray
     """Scalar-first ``q_body_from_inertial``, shape (4,), q0 >= 0."""
@@ -135,16 +135,9 @@ class QuestResult(NamedTuple):
         return attitude_matrix(self.quaternion)
 
 
-def quest(body, inertial, weights: Optional[Sequence[float]] = None) -> QuestResult:
-    """Optimal attitude by QUEST from body (N, 3) and inertial (N, 3) unit vectors."""
-    try:  # float64 arrays go straight through (the binding checks shapes and values)
-        q, lam, loss = _starcal.quest(body, inertial, weights)
-    except TypeError:  # lists, other dtypes: converted here
-        b = _f64_2d("body", body, 3)
-        v = _f64_2d("inertial", inertial, 3)
-        w = None if weights is None else np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
-        q, lam, loss = _starcal.quest(b, v, w)
-    return QuestResult(q, lam, loss)
+# QUEST from body (N, 3) and inertial (N, 3) unit vectors: the binding itself, which makes the
+# QuestResult (a Python wrapper here cost more than the work)
+quest = _starcal.quest
 
 
 @dataclass(frozen=True)

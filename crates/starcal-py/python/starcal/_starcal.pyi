@@ -2,6 +2,8 @@ from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple, final
 
 import numpy as np
 
+from starcal import QuestResult
+
 __version__: str
 
 class StarcalError(Exception): ...
@@ -44,7 +46,7 @@ class Camera:
     def vector_to_pixel(self, v: np.ndarray, mag: Optional[Any] = ..., temp_c: Optional[Any] = ...,
                         time_s: Optional[Any] = ...) -> np.ndarray: ...
 
-def quest(body: np.ndarray, inertial: np.ndarray, weights: Optional[np.ndarray] = ...) -> Tuple[np.ndarray, float, float]: ...
+def quest(body: Any, inertial: Any, weights: Optional[Any] = ...) -> QuestResult: ...
 def write_montecarlo(path: str, result: dict, frames: int, seed: int) -> None: ...
 @final
 class MontecarloWriter:
