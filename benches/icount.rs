@@ -12,7 +12,7 @@ use starcal_benches::{calib_frames, ekf_input, ekf_x0, plain, quest_input};
 use starcal_core::attitude::quest;
 use starcal_core::calib::{calibrate, CalibOptions};
 use starcal_core::ekf::{Ekf, EkfConfig, UpdateForm};
-use starcal_core::{Camera, Model, Param};
+use starcal_core::{Camera, Model};
 use std::hint::black_box;
 
 fn main() {
@@ -65,17 +65,9 @@ fn main() {
         "plain_ekf_update/3" => plain_ekf_runs::<3>(n),
         "plain_ekf_update/45" => plain_ekf_runs::<10>(n),
         "plain_calibrate/18" => {
-            let one = calib_frames(1, 18, 3);
-            let stars: Vec<plain::CalStar> = one[0]
-                .stars
-                .iter()
-                .map(|s| ([s.px.x, s.px.y], [s.inertial.x, s.inertial.y, s.inertial.z]))
-                .collect();
+            let (stars, cam0) = plain::calib_case();
             for _ in 0..n {
-                black_box(plain::calibrate(
-                    black_box([2886.5, 512.0, 512.0, 0.0, 0.0, 0.0]),
-                    black_box(&stars),
-                ));
+                black_box(plain::calibrate(black_box(cam0), black_box(&stars)));
             }
         }
         other => {
@@ -107,22 +99,7 @@ fn ekf_runs<const N: usize>(form: UpdateForm, n: usize) {
 /// `n` updates of a fresh plain filter ([`plain::Ekf`], the same filter as [`ekf_runs`]'s)
 /// with the benchmark frame's first `N` stars.
 fn plain_ekf_runs<const N: usize>(n: usize) {
-    let (cam, stars) = ekf_input();
-    let cfg = EkfConfig::default();
-    let m = (N * (N - 1) / 2) as f64 / (2 * N - 3) as f64;
-    let sigma = cfg.centroid_sigma_rad * if N > 3 { m.sqrt() } else { 1.0 };
-    let p0 = plain::Ekf::new(ekf_x0(), cfg.p0_sigma, sigma);
-    let ps: Vec<plain::Star> = stars[..N]
-        .iter()
-        .map(|s| plain::Star {
-            px: [s.px.x, s.px.y],
-            inertial: [s.inertial.x, s.inertial.y, s.inertial.z],
-        })
-        .collect();
-    let (f, c) = (
-        [cam.fx(), cam.fy()],
-        [cam.params[Param::X0.index()], cam.params[Param::Y0.index()]],
-    );
+    let (p0, ps, f, c) = plain::ekf_case(N);
     for _ in 0..n {
         let mut e = p0.clone();
         black_box(e.update::<N>(f, c, black_box(&ps), -10.0));

@@ -317,6 +317,46 @@ fn cholesky_solve(a: &mut [[f64; 9]; 9], mut b: [f64; 9]) -> [f64; 9] {
     b
 }
 
+/// The plain filter of the EKF benchmark for a frame of `n` stars, as starcal's `Ekf` is set
+/// up there (`EkfConfig::default()`, whose pair variance is inflated by `M / (2n - 3)` for
+/// `n > 3`), with the frame's first `n` stars, the focal lengths and the principal point.
+pub fn ekf_case(n: usize) -> (Ekf, Vec<Star>, [f64; 2], [f64; 2]) {
+    let (cam, stars) = crate::ekf_input();
+    let cfg = starcal_core::ekf::EkfConfig::default();
+    let m = (n * (n - 1) / 2) as f64 / (2 * n - 3) as f64;
+    let sigma = cfg.centroid_sigma_rad * if n > 3 { m.sqrt() } else { 1.0 };
+    let stars = stars[..n]
+        .iter()
+        .map(|s| Star {
+            px: [s.px.x, s.px.y],
+            inertial: [s.inertial.x, s.inertial.y, s.inertial.z],
+        })
+        .collect();
+    let x0 = starcal_core::Param::X0.index();
+    (
+        Ekf::new(crate::ekf_x0(), cfg.p0_sigma, sigma),
+        stars,
+        [cam.fx(), cam.fy()],
+        [cam.params[x0], cam.params[x0 + 1]],
+    )
+}
+
+/// The stars of one frame of the calibration benchmark (`calib_frames(1, 18, 3)`) as plain
+/// arrays, and the nominal intrinsics it starts from.
+pub fn calib_case() -> (Vec<CalStar>, [f64; 6]) {
+    let one = crate::calib_frames(1, 18, 3);
+    let stars = one
+        .first()
+        .map(|f| {
+            f.stars
+                .iter()
+                .map(|s| ([s.px.x, s.px.y], [s.inertial.x, s.inertial.y, s.inertial.z]))
+                .collect()
+        })
+        .unwrap_or_default();
+    (stars, [2886.5, 512.0, 512.0, 0.0, 0.0, 0.0])
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used, reason = "a test fails by panicking")]
@@ -355,23 +395,8 @@ mod tests {
             let mut e = starcal_core::ekf::Ekf::<10>::new(ekf_x0(), cfg).unwrap();
             let rep = e.update(&cam, &stars[..n], -10.0).unwrap();
             assert_eq!(rep.pairs_used, n * (n - 1) / 2, "every pair is used");
-            // starcal inflates each pair's variance by M / (2n - 3) for n > 3 stars
-            let m = (n * (n - 1) / 2) as f64 / (2 * n - 3) as f64;
-            let sigma = cfg.centroid_sigma_rad * if n > 3 { m.sqrt() } else { 1.0 };
-            let mut p = Ekf::new(ekf_x0(), cfg.p0_sigma, sigma);
-            let s: Vec<Star> = stars[..n]
-                .iter()
-                .map(|s| Star {
-                    px: [s.px.x, s.px.y],
-                    inertial: [s.inertial.x, s.inertial.y, s.inertial.z],
-                })
-                .collect();
-            let nis = p.update::<10>(
-                [cam.fx(), cam.fy()],
-                [cam.params[Param::X0.index()], cam.params[Param::Y0.index()]],
-                &s,
-                -10.0,
-            );
+            let (mut p, s, f, c) = ekf_case(n);
+            let nis = p.update::<10>(f, c, &s, -10.0);
             assert!(
                 (nis - rep.nis).abs() < 1e-9 * rep.nis.max(1.0),
                 "{nis} vs {}",
@@ -396,12 +421,8 @@ mod tests {
         let one = calib_frames(1, 18, 3);
         let r = starcal_core::calib::calibrate(&nominal, &one, &CalibOptions::all_free(&nominal))
             .unwrap();
-        let stars: Vec<CalStar> = one[0]
-            .stars
-            .iter()
-            .map(|s| ([s.px.x, s.px.y], [s.inertial.x, s.inertial.y, s.inertial.z]))
-            .collect();
-        let p = calibrate([2886.5, 512.0, 512.0, 0.0, 0.0, 0.0], &stars);
+        let (stars, cam0) = calib_case();
+        let p = calibrate(cam0, &stars);
         let ps = [
             Param::F,
             Param::X0,

@@ -16,7 +16,7 @@ use starcal_benches::{calib_frames, ekf_input, ekf_x0, quest_input};
 use starcal_core::attitude::quest;
 use starcal_core::calib::{calibrate, CalibOptions};
 use starcal_core::ekf::{Ekf, EkfConfig};
-use starcal_core::{Camera, Model, Param};
+use starcal_core::{Camera, Model};
 use std::hint::black_box;
 
 fn bench_quest(c: &mut Criterion) {
@@ -51,21 +51,7 @@ fn ekf_case<const N: usize>(c: &mut Criterion) {
     let (cam, stars) = ekf_input();
     let cfg = EkfConfig::default();
     let f0 = Ekf::<N>::new(ekf_x0(), cfg).unwrap();
-    // the same filter: starcal inflates a dense frame's pair variance by M / (2n - 3)
-    let m = (N * (N - 1) / 2) as f64 / (2 * N - 3) as f64;
-    let sigma = cfg.centroid_sigma_rad * if N > 3 { m.sqrt() } else { 1.0 };
-    let p0 = plain::Ekf::new(ekf_x0(), cfg.p0_sigma, sigma);
-    let ps: Vec<plain::Star> = stars[..N]
-        .iter()
-        .map(|s| plain::Star {
-            px: [s.px.x, s.px.y],
-            inertial: [s.inertial.x, s.inertial.y, s.inertial.z],
-        })
-        .collect();
-    let (f, pp) = (
-        [cam.fx(), cam.fy()],
-        [cam.params[Param::X0.index()], cam.params[Param::Y0.index()]],
-    );
+    let (p0, ps, f, pp) = plain::ekf_case(N);
     let mut g = c.benchmark_group(format!("vs_plain_ekf_update/{}", N * (N - 1) / 2));
     g.bench_function("starcal", |b| {
         b.iter(|| {
@@ -90,12 +76,7 @@ fn bench_calibrate(c: &mut Criterion) {
     let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
     let opts = CalibOptions::all_free(&nominal);
     let one = calib_frames(1, 18, 3);
-    let stars: Vec<plain::CalStar> = one[0]
-        .stars
-        .iter()
-        .map(|s| ([s.px.x, s.px.y], [s.inertial.x, s.inertial.y, s.inertial.z]))
-        .collect();
-    let cam0 = [2886.5, 512.0, 512.0, 0.0, 0.0, 0.0];
+    let (stars, cam0) = plain::calib_case();
     let mut g = c.benchmark_group("vs_plain_calibrate/18");
     g.bench_function("starcal", |b| {
         b.iter(|| calibrate(black_box(&nominal), black_box(&one), &opts));
