@@ -1,17 +1,16 @@
 //! Attitude: QUEST (single and batched), the q-method, covariance, attitude matrix, yaw/pitch/roll.
 
-use crate::convert::{column, lanes3, quat_array, quat_from, vecs3};
+use crate::convert::{column, lanes3, quat_array, quat_from, values_of, vecs3, vecs3_of};
 use crate::errors::{detach, detach_if, err, shape_err, StarcalError};
 use numpy::ndarray::{Array1, Array2};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1,
-    PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
-use pyo3::types::{IntoPyDict, PyTuple};
-use starcal_core::{attitude, math, Vec3};
+use pyo3::types::PyTuple;
+use starcal_core::{attitude, math};
 
 /// Optimal attitude by QUEST from body (N, 3) and inertial (N, 3) unit vectors, weights (N,) or
 /// None (equal); float64 arrays go straight in, anything else numpy converts. Returns
@@ -28,10 +27,10 @@ pub(crate) fn quest<'py>(
     inertial: &Bound<'py, PyAny>,
     weights: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let b = vectors3(py, "body", body)?;
-    let v = vectors3(py, "inertial", inertial)?;
+    let b = vecs3_of("body", body)?;
+    let v = vecs3_of("inertial", inertial)?;
     let w = match weights.filter(|w| !w.is_none()) {
-        Some(w) => Some(values(py, "weights", w, b.len())?),
+        Some(w) => Some(values_of("weights", w, b.len())?),
         None => None,
     };
     let s = detach_if(py, b.len(), || attitude::quest(&b, &v, w.as_deref()))?.map_err(err)?;
@@ -58,55 +57,6 @@ pub(crate) fn quest<'py>(
         ],
     )?;
     tuple_new.call1((cls, fields))
-}
-
-/// The float64 data of `a` (an array of `ndim` dimensions, or anything numpy makes one of),
-/// C order, with its shape.
-fn flat_f64_shape(
-    py: Python<'_>,
-    a: &Bound<'_, PyAny>,
-    ndim: usize,
-) -> PyResult<(Vec<f64>, Vec<usize>)> {
-    if let Ok(arr) = a.cast::<PyArrayDyn<f64>>() {
-        // (`to_vec` copies the memory of any contiguous array: C order is checked here)
-        if arr.ndim() == ndim && arr.is_c_contiguous() {
-            if let Ok(data) = arr.to_vec() {
-                return Ok((data, arr.shape().to_vec()));
-            }
-        }
-    }
-    static ASCONTIGUOUS: PyOnceLock<Py<PyAny>> = PyOnceLock::new();
-    let conv = ASCONTIGUOUS.import(py, "numpy", "ascontiguousarray")?;
-    let kwargs = [("dtype", "float64")].into_py_dict(py)?;
-    let arr = conv.call((a,), Some(&kwargs))?;
-    let arr = arr.cast::<PyArrayDyn<f64>>()?;
-    let data = arr
-        .to_vec()
-        .map_err(|e| PyValueError::new_err(e.to_string()))?;
-    Ok((data, arr.shape().to_vec()))
-}
-
-/// The values of a 1-D input (an array or anything numpy makes one of) of `n` values; another
-/// shape is a `ValueError` naming `name`.
-fn values(py: Python<'_>, name: &str, a: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<f64>> {
-    let (data, shape) = flat_f64_shape(py, a, 1)?;
-    if shape.len() != 1 || shape[0] != n {
-        return Err(shape_err(name, &format!("({n},)"), &shape));
-    }
-    Ok(data)
-}
-
-/// Unit vectors from an (N, 3) array (or anything numpy makes one of); a wrong shape is a
-/// `ValueError` naming `name`.
-fn vectors3(py: Python<'_>, name: &str, a: &Bound<'_, PyAny>) -> PyResult<Vec<Vec3>> {
-    let (data, shape) = flat_f64_shape(py, a, 2)?;
-    if shape.len() != 2 || shape[1] != 3 {
-        return Err(shape_err(name, "(N, 3)", &shape));
-    }
-    Ok(data
-        .chunks_exact(3)
-        .map(|r| Vec3::new(r[0], r[1], r[2]))
-        .collect())
 }
 
 /// QUEST on many frames in one call (the batch form of `quest`, GIL released): body and

@@ -2,7 +2,10 @@
 
 use crate::errors::{err, shape_err};
 use numpy::ndarray::Array1;
-use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{
+    IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -132,23 +135,62 @@ pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<
     Ok(d)
 }
 
-/// A column of any array-like, as numpy functions take them: a contiguous 1-D numpy array of
-/// the dtype is copied as is (cheaper for a frame of stars than numpy's borrow tracking), and
-/// anything else (lists, other dtypes, strided, misaligned or 2-D arrays) goes through
-/// `numpy.array(a, dtype).ravel()` first.
-pub(crate) fn column<T: numpy::Element>(a: &Bound<'_, PyAny>, dtype: &str) -> PyResult<Vec<T>> {
-    if let Ok(Ok(v)) = a.cast::<PyArray1<T>>().map(PyArrayMethods::to_vec) {
-        return Ok(v);
+/// The data (C order) and the shape of any array-like, as numpy functions take them: a
+/// C-contiguous numpy array of the dtype with `ndim` dimensions is copied as is (cheaper for a
+/// frame of stars than numpy's borrow tracking), and anything else (lists, other dtypes,
+/// strided, Fortran-ordered, misaligned arrays or another number of dimensions) goes through a
+/// fresh `numpy.array(a, dtype, order="C")` first (a fresh copy is also aligned: arrays that
+/// arrive through a pickle, e.g. from Dask, can be misaligned views of the message buffer).
+pub(crate) fn array_data<T: numpy::Element>(
+    a: &Bound<'_, PyAny>,
+    dtype: &str,
+    ndim: usize,
+) -> PyResult<(Vec<T>, Vec<usize>)> {
+    if let Ok(arr) = a.cast::<PyArrayDyn<T>>() {
+        // (`to_vec` copies the memory of any contiguous array: C order is checked here)
+        if arr.ndim() == ndim && arr.is_c_contiguous() {
+            if let Ok(v) = arr.to_vec() {
+                return Ok((v, arr.shape().to_vec()));
+            }
+        }
     }
-    // a fresh copy: also aligned (arrays that arrive through a pickle, e.g. from Dask, can be
-    // misaligned views of the message buffer)
     let np = a.py().import("numpy")?;
-    let flat = np
-        .call_method1("array", (a, dtype))?
-        .call_method0("ravel")?
-        .cast_into::<PyArray1<T>>()?;
-    flat.to_vec()
-        .map_err(|e| PyValueError::new_err(format!("cannot read the column: {e}")))
+    let order = PyDict::new(a.py());
+    order.set_item("order", "C")?;
+    let fresh = np
+        .call_method("array", (a, dtype), Some(&order))?
+        .cast_into::<PyArrayDyn<T>>()?;
+    let v = fresh
+        .to_vec()
+        .map_err(|e| PyValueError::new_err(format!("cannot read the array: {e}")))?;
+    Ok((v, fresh.shape().to_vec()))
+}
+
+/// A column of any array-like ([`array_data`]): its values in C order, whatever its shape.
+pub(crate) fn column<T: numpy::Element>(a: &Bound<'_, PyAny>, dtype: &str) -> PyResult<Vec<T>> {
+    Ok(array_data(a, dtype, 1)?.0)
+}
+
+/// The `n` values of a one-dimensional array-like ([`array_data`]); another shape is a
+/// `ValueError` naming `name`.
+pub(crate) fn values_of(name: &str, a: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<f64>> {
+    let (v, shape) = array_data(a, "float64", 1)?;
+    if shape.len() != 1 || shape[0] != n {
+        return Err(shape_err(name, &format!("({n},)"), &shape));
+    }
+    Ok(v)
+}
+
+/// Vectors from an (N, 3) array-like ([`array_data`]); another shape is a `ValueError` naming
+/// `name`. ([`vecs3`] takes a float64 array through numpy's borrow tracking.)
+pub(crate) fn vecs3_of(name: &str, a: &Bound<'_, PyAny>) -> PyResult<Vec<Vec3>> {
+    let (v, shape) = array_data(a, "float64", 2)?;
+    if shape.len() != 2 || shape[1] != 3 {
+        return Err(shape_err(name, "(N, 3)", &shape));
+    }
+    Ok(v.chunks_exact(3)
+        .map(|r| Vec3::new(r[0], r[1], r[2]))
+        .collect())
 }
 
 /// Integer frame labels: integer arrays as they are; float arrays only when every value is a

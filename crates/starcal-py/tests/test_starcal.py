@@ -67,6 +67,10 @@ def test_quest_takes_any_array_like_with_the_same_result():
         q = starcal.quest(bb, vv, ww).quaternion
         assert np.allclose(q, ref, atol=1e-6 if bb is not wide[:, ::2] else 0.0)
     assert np.array_equal(starcal.quest(wide[:, ::2], v, np.array(w)).quaternion, ref)
+    raw = bytearray(b.nbytes + 1)  # a misaligned view, as a pickle's buffer can give
+    mis = np.frombuffer(raw, dtype=np.float64, count=b.size, offset=1).reshape(b.shape)
+    mis[:] = b
+    assert np.array_equal(starcal.quest(mis, v, np.array(w)).quaternion, ref)
     assert np.array_equal(starcal.quest(b.tolist(), v.tolist(), w).quaternion, ref)
     # the other attitude functions take the same inputs; one sigma is broadcast to every star
     assert np.array_equal(starcal.qmethod(b.tolist(), v.tolist(), w), starcal.qmethod(b, v, np.array(w)))
