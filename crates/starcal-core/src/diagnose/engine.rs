@@ -158,6 +158,8 @@ pub struct Problem<'a> {
     /// Per frame, per star: the weight of the star's likelihood (a Bayesian-bootstrap
     /// resample, [`select`](super::select)); `None`: every star 1.
     pub weights: Option<Vec<Vec<f64>>>,
+    /// Threads of the held-out folds of one model ([`select`](super::select); 0: one a core).
+    pub threads: usize,
 }
 
 impl<'a> Problem<'a> {
@@ -179,6 +181,7 @@ impl<'a> Problem<'a> {
             noise0: Noise::isotropic(sigma0),
             ctx,
             weights: None,
+            threads: 1,
         }
     }
 

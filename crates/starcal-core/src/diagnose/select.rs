@@ -172,15 +172,17 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
         ho.chi2 += (r.x / sig.x) * (r.x / sig.x) + (r.y / sig.y) * (r.y / sig.y);
         ho.sum_sq += r.dot(r);
     };
+    // the folds' fits side by side, their sums in the folds' order
     match folds {
         Folds::Frames(fold, k) => {
             let mut groups = vec![0.0; nf];
             let mut local = vec![0.0; nf];
-            for f in 0..*k {
+            let idx: Vec<usize> = (0..*k).collect();
+            let fitted = par_map(&idx, p.threads, |&f| -> Result<_, Error> {
                 let train: Vec<bool> = fold.iter().map(|&x| x != f).collect();
                 let test: Vec<bool> = fold.iter().map(|&x| x == f).collect();
                 if !test.iter().any(|&t| t) {
-                    continue;
+                    return Ok(None);
                 }
                 let tr = engine::fit(
                     p,
@@ -199,8 +201,13 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                         ..FitOptions::default()
                     },
                 )?;
-                let st = &te.state;
-                let res = engine::residuals(p, spec, st)?;
+                let res = engine::residuals(p, spec, &te.state)?;
+                Ok(Some((test, te.state, res)))
+            })?;
+            for one in fitted {
+                let Some((test, st, res)) = one? else {
+                    continue;
+                };
                 let has_local = spec.has(Kind::Local);
                 for (kf, fr) in res.iter().enumerate() {
                     if !test[kf] {
@@ -208,7 +215,7 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                     }
                     let mut n_frame = 0usize;
                     for (i, r) in fr.iter().enumerate() {
-                        let sig = engine::star_sigma(p, st, kf, i);
+                        let sig = engine::star_sigma(p, &st, kf, i);
                         groups[kf] += engine::nll_star(r, &sig, st.eps, area);
                         if !st.outlier[kf][i] {
                             add(&mut ho, r, &sig);
@@ -226,20 +233,24 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
         }
         Folds::Stars(fold, k) => {
             let mut groups = vec![0.0; *k];
-            for f in 0..*k {
+            let idx: Vec<usize> = (0..*k).collect();
+            let fitted = par_map(&idx, p.threads, |&f| -> Result<_, Error> {
                 let train: Vec<Vec<bool>> = fold
                     .iter()
                     .map(|fr| fr.iter().map(|&x| x != f).collect())
                     .collect();
                 let tr = engine::fit(p, spec, Subset::Stars(&train), full, &FitOptions::default())?;
-                let st = &tr.state;
-                let res = engine::residuals(p, spec, st)?;
+                let res = engine::residuals(p, spec, &tr.state)?;
+                Ok((tr.state, res))
+            })?;
+            for (f, one) in fitted.into_iter().enumerate() {
+                let (st, res) = one?;
                 for (kf, fr) in res.iter().enumerate() {
                     for (i, r) in fr.iter().enumerate() {
                         if fold[kf][i] != f {
                             continue;
                         }
-                        let sig = engine::star_sigma(p, st, kf, i);
+                        let sig = engine::star_sigma(p, &st, kf, i);
                         groups[f] += engine::nll_star(r, &sig, st.eps, area);
                         // classify the held-out star by the trained mixture
                         if !engine::is_outlier(r, &sig, st.eps, area) {
@@ -599,10 +610,13 @@ fn score(
     sc
 }
 
-/// Runs `f` over `items` on up to `threads` threads, keeping the order. Every item gives its
-/// result or the call fails: a worker that panics (a bug) is [`Error::WorkerPanicked`], never
-/// a result without its share of the items.
-fn par_map<T: Sync, R: Send>(
+/// Runs `f` over `items` on up to `threads` threads (0: one a core), keeping the order. The
+/// threads take the next item as they finish one (items cost unequal times: an effect's fit
+/// with its folds against another that is skipped at once), and each result goes to its item's
+/// place, so the output does not depend on the thread count or the schedule. Every item gives
+/// its result or the call fails: a worker that panics (a bug) is [`Error::WorkerPanicked`],
+/// never a result without its share of the items.
+pub(crate) fn par_map<T: Sync, R: Send>(
     items: &[T],
     threads: usize,
     f: impl Fn(&T) -> R + Sync,
@@ -613,24 +627,39 @@ fn par_map<T: Sync, R: Send>(
             std::thread::available_parallelism().map_or(1, core::num::NonZeroUsize::get)
         } else {
             threads
-        };
-        if n > 1 && items.len() > 1 {
-            let chunk = items.len().div_ceil(n);
-            let f = &f;
-            let parts: Vec<std::thread::Result<Vec<R>>> = std::thread::scope(|s| {
-                let hs: Vec<_> = items
-                    .chunks(chunk)
-                    .map(|c| s.spawn(move || c.iter().map(f).collect::<Vec<R>>()))
+        }
+        .min(items.len());
+        if n > 1 {
+            let next = core::sync::atomic::AtomicUsize::new(0);
+            let (f, next) = (&f, &next);
+            let parts: Vec<std::thread::Result<Vec<(usize, R)>>> = std::thread::scope(|s| {
+                let hs: Vec<_> = (0..n)
+                    .map(|_| {
+                        s.spawn(move || {
+                            let mut done = Vec::new();
+                            loop {
+                                let i = next.fetch_add(1, core::sync::atomic::Ordering::Relaxed);
+                                let Some(item) = items.get(i) else { break };
+                                done.push((i, f(item)));
+                            }
+                            done
+                        })
+                    })
                     .collect();
                 hs.into_iter()
                     .map(std::thread::ScopedJoinHandle::join)
                     .collect()
             });
-            let mut out = Vec::with_capacity(items.len());
+            let mut slots: Vec<Option<R>> = (0..items.len()).map(|_| None).collect();
             for part in parts {
-                out.extend(part.map_err(|_| Error::WorkerPanicked("the diagnosis"))?);
+                for (i, r) in part.map_err(|_| Error::WorkerPanicked("the diagnosis"))? {
+                    slots[i] = Some(r);
+                }
             }
-            return Ok(out);
+            return slots
+                .into_iter()
+                .collect::<Option<Vec<R>>>()
+                .ok_or(Error::WorkerPanicked("the diagnosis"));
         }
     }
     let _ = threads;
@@ -1245,7 +1274,8 @@ pub(crate) fn diagnose_screened(
             reason: "more folds than stars to hold out",
         });
     }
-    let p = Problem::new(data, nominal, free, options.noise_px, options.site);
+    let mut p = Problem::new(data, nominal, free, options.noise_px, options.site);
+    p.threads = options.threads;
     let folds = plan(data, options.folds);
     let init = trusted_start(&p)?.state;
     let trusted = evaluate(&p, Spec::trusted(), &init, &folds)?;
