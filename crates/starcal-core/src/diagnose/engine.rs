@@ -311,11 +311,28 @@ const BETA_MAX: f64 = 3.0;
 /// far below its own uncertainty `1/√(2ν)`.
 const IRLS_TOL: f64 = 1e-4;
 
-/// The least squares end when a step gains less than this in `χ²` (`-2 ln L` units): the
-/// statistics built on the fits are differences of order 1, and Gauss-Newton converges only
-/// linearly on residuals this large (the neglected second-order term), so chasing `1e-10` costs
-/// ten more iterations for nothing.
+/// The least squares end when the next step would gain less than this in `χ²` (`-2 ln L`
+/// units), as the linearised model predicts it for the damped step and, when that is short,
+/// for the undamped one ([`lm_tol`]): the statistics built on the fits are differences of order
+/// 1, and Gauss-Newton converges only linearly on residuals this large (the neglected
+/// second-order term), so chasing `1e-10` costs ten more iterations for nothing.
 const LM_GAIN_TOL: f64 = 1e-5;
+
+/// Marquardt's damping `λ` (relative to the diagonal) of a fit's first step: Gauss-Newton in
+/// effect. The fits start near their minimum (the trusted fit's state, a model with one effect
+/// more at zero, a held-out fold from the fit to all stars), where damping only slows the
+/// ill-determined directions (the radial terms against the focal length, a detector tilt): at
+/// the classic `1e-3` a fit needed two or three extra steps, and one with a detector tilt
+/// stopped after a first step that gained less than the tolerance because it was damped,
+/// reporting no improvement where the converged fit gains 0.9 in `χ²`.
+const LM_LAMBDA_START: f64 = 1e-9;
+
+/// The damping after a step that raised `χ²`: at least Marquardt's usual start, then x10.
+const LM_LAMBDA_RETRY: f64 = 1e-3;
+
+/// The smallest damping, also the "undamped" step of the convergence test (a positive floor
+/// keeps a direction the stars do not determine from a singular solve).
+const LM_LAMBDA_MIN: f64 = 1e-12;
 
 /// The same, in the reweighting rounds before the noise has converged.
 const IRLS_LM_GAIN_TOL: f64 = 1e-2;
@@ -1140,52 +1157,39 @@ fn lm_tol(
     let reference = reference_frame(p, spec, subset, opts);
     let local_on = spec.has(Kind::Local);
     let mut st = init.clone();
-    let mut lambda = 1e-3;
+    let mut lambda = LM_LAMBDA_START;
     let mut iterations = 0;
     let mut sys = normal_equations(p, spec, subset, &st, ng, local_on, reference)?;
     let mut cost = sys.cost;
+    // an undamped step taken because the damped one was short raised the cost
+    let mut undamped_failed = false;
     for it in 0..opts.max_iterations {
         iterations = it + 1;
-        // reduced system with damping
-        let mut s = sys.hgg.clone();
-        let mut rhs = sys.bg.clone();
-        for d in 0..ng {
-            s[(d, d)] += lambda * sys.hgg[(d, d)].max(1e-30);
+        let mut step = damped_step(&sys, lambda, ng)?;
+        let mut undamped = false;
+        let enough = tol.max(1e-10 * cost);
+        if step.gain < enough {
+            // the damped step would gain nothing: at the minimum if the undamped one would not
+            // either (a damped step is short along the ill-determined directions, which is no
+            // sign of convergence); otherwise take the Gauss-Newton step
+            if undamped_failed {
+                // the linear model does not hold as far as the undamped step goes (a direction
+                // the stars barely determine, as a detector tilt against the attitude and the
+                // principal point): no better step than the damped one
+                break;
+            }
+            let gn = damped_step(&sys, LM_LAMBDA_MIN, ng)?;
+            if gn.gain < enough {
+                break;
+            }
+            lambda = LM_LAMBDA_MIN;
+            step = gn;
+            undamped = true;
         }
-        let mut inv_blocks: Vec<Option<Matrix4<f64>>> = vec![None; nk];
-        for k in 0..nk {
-            if !sys.active[k] {
-                continue;
-            }
-            let mut h = sys.haa[k];
-            for d in 0..4 {
-                h[(d, d)] += lambda * sys.haa[k][(d, d)].max(1e-30);
-            }
-            let Some(hi) = h.try_inverse() else { continue };
-            if ng > 0 {
-                let hag = &sys.hag[k]; // 4 x ng
-                let t = hi * hag;
-                s -= hag.transpose() * &t;
-                rhs -= hag.transpose() * (hi * sys.ba[k]);
-            }
-            inv_blocks[k] = Some(hi);
-        }
-        let dg = if ng > 0 {
-            solve_scaled(&s, &rhs)
-                .ok_or(Error::NotPositiveDefinite("diagnosis normal equations"))?
-        } else {
-            DVector::zeros(0)
-        };
         // candidate state
         let mut cand = st.clone();
         for k in 0..nk {
-            if let Some(hi) = inv_blocks[k] {
-                let mut b = sys.ba[k];
-                if ng > 0 {
-                    let v = &sys.hag[k] * &dg;
-                    b -= Vector4::new(v[0], v[1], v[2], v[3]);
-                }
-                let da = hi * b;
+            if let Some(da) = step.da[k] {
                 cand.att[k] = cand.att[k].perturb(&Vec3::new(da[0], da[1], da[2]));
                 if sys.local[k] {
                     cand.local[k] += da[3];
@@ -1194,32 +1198,28 @@ fn lm_tol(
         }
         if ng > 0 {
             for (c, q) in p.free.iter().enumerate() {
-                let v = cand.camera.get(*q) + dg[c];
+                let v = cand.camera.get(*q) + step.dg[c];
                 cand.camera.set(*q, v);
             }
             for c in nf..ng {
-                cand.theta[c - nf] += dg[c];
+                cand.theta[c - nf] += step.dg[c];
             }
         }
         match normal_equations(p, spec, subset, &cand, ng, local_on, reference) {
             Ok(nsys) if nsys.cost <= cost => {
-                // converged when the step gains less than LM_GAIN_TOL of chi2 or a relative
-                // 1e-10
-                let gain = cost - nsys.cost;
                 st = cand;
                 cost = nsys.cost;
                 sys = nsys;
-                lambda = (lambda * 0.1).max(1e-12);
-                if gain < tol || gain < 1e-10 * cost {
-                    break;
-                }
+                lambda = (lambda * 0.1).max(LM_LAMBDA_MIN);
             }
             Ok(nsys) if (nsys.cost - cost) <= 1e-12 * cost.max(1e-300) => {
                 // a step that changes the cost by rounding only: at the minimum
                 break;
             }
             _ => {
-                lambda *= 10.0;
+                // the linear model is poor this far out: from Marquardt's usual start up
+                undamped_failed |= undamped;
+                lambda = (lambda * 10.0).max(LM_LAMBDA_RETRY);
                 if lambda > 1e12 {
                     break;
                 }
@@ -1286,6 +1286,70 @@ fn lm_tol(
         w_inliers: sys.w_inliers,
         iterations,
     })
+}
+
+/// A damped Gauss-Newton step of [`lm_tol`]: per frame its `Δa` (`None`: the frame is not
+/// estimated), the globals' `Δg`, and the decrease of `χ²` the linearised model predicts.
+struct Step {
+    da: Vec<Option<Vector4<f64>>>,
+    dg: DVector<f64>,
+    /// `2 bᵀΔx - ΔxᵀHΔx = bᵀΔx + λ ΔxᵀDΔx` for `(H + λD) Δx = b`, `D = diag H`.
+    gain: f64,
+}
+
+/// The step of Marquardt's damped normal equations `(H + λ diag H) Δx = b`, the frame blocks
+/// eliminated (Schur complement on the globals).
+fn damped_step(sys: &System, lambda: f64, ng: usize) -> Result<Step, Error> {
+    let nk = sys.haa.len();
+    let mut s = sys.hgg.clone();
+    let mut rhs = sys.bg.clone();
+    for d in 0..ng {
+        s[(d, d)] += lambda * sys.hgg[(d, d)].max(1e-30);
+    }
+    let mut inv_blocks: Vec<Option<Matrix4<f64>>> = vec![None; nk];
+    for k in 0..nk {
+        if !sys.active[k] {
+            continue;
+        }
+        let mut h = sys.haa[k];
+        for d in 0..4 {
+            h[(d, d)] += lambda * sys.haa[k][(d, d)].max(1e-30);
+        }
+        let Some(hi) = h.try_inverse() else { continue };
+        if ng > 0 {
+            let hag = &sys.hag[k]; // 4 x ng
+            let t = hi * hag;
+            s -= hag.transpose() * &t;
+            rhs -= hag.transpose() * (hi * sys.ba[k]);
+        }
+        inv_blocks[k] = Some(hi);
+    }
+    let dg = if ng > 0 {
+        solve_scaled(&s, &rhs).ok_or(Error::NotPositiveDefinite("diagnosis normal equations"))?
+    } else {
+        DVector::zeros(0)
+    };
+    let mut gain = 0.0;
+    for d in 0..ng {
+        gain += sys.bg[d] * dg[d] + lambda * sys.hgg[(d, d)].max(1e-30) * dg[d] * dg[d];
+    }
+    let da = (0..nk)
+        .map(|k| {
+            let hi = inv_blocks[k]?;
+            let mut b = sys.ba[k];
+            if ng > 0 {
+                let v = &sys.hag[k] * &dg;
+                b -= Vector4::new(v[0], v[1], v[2], v[3]);
+            }
+            let da = hi * b;
+            for d in 0..4 {
+                gain +=
+                    sys.ba[k][d] * da[d] + lambda * sys.haa[k][(d, d)].max(1e-30) * da[d] * da[d];
+            }
+            Some(da)
+        })
+        .collect();
+    Ok(Step { da, dg, gain })
 }
 
 struct System {
@@ -1521,6 +1585,77 @@ mod tests {
             (moved - r0 - delta).norm() < 1e-12,
             "{moved} vs {r0} + {delta}"
         );
+    }
+
+    /// The step's predicted gain is the decrease of `χ²` the linearised model gives: for the
+    /// undamped step from the trusted start on data with a tilt and a prism it is the decrease
+    /// the step makes (the model is nearly linear there), and a damped step predicts less.
+    #[test]
+    fn the_predicted_gain_is_the_decrease_of_the_step() {
+        let d = data(
+            vec![(Effect::DetectorTilt, 2e-3), (Effect::ThinPrism, 2.5e-7)],
+            6,
+            3,
+        );
+        let p = problem(&d);
+        let spec = Spec::trusted()
+            .with(Effect::DetectorTilt)
+            .with(Effect::ThinPrism);
+        let init = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+        let ng = n_globals(&p, &spec);
+        let sys = normal_equations(&p, &spec, Subset::All, &init, ng, false, None).unwrap();
+        let step = damped_step(&sys, LM_LAMBDA_MIN, ng).unwrap();
+        let mut cand = init.clone();
+        for (k, da) in step.da.iter().enumerate() {
+            let da = da.unwrap();
+            cand.att[k] = cand.att[k].perturb(&Vec3::new(da[0], da[1], da[2]));
+        }
+        for (c, q) in p.free.iter().enumerate() {
+            let v = cand.camera.get(*q) + step.dg[c];
+            cand.camera.set(*q, v);
+        }
+        for c in p.free.len()..ng {
+            cand.theta[c - p.free.len()] += step.dg[c];
+        }
+        let after = normal_equations(&p, &spec, Subset::All, &cand, ng, false, None).unwrap();
+        let gain = sys.cost - after.cost;
+        assert!(gain > 10.0, "the step gains {gain}");
+        assert!(
+            (step.gain - gain).abs() < 1e-2 * gain,
+            "predicted {} vs {gain}",
+            step.gain
+        );
+        let damped = damped_step(&sys, 1e-1, ng).unwrap();
+        assert!(damped.gain > 0.0 && damped.gain < step.gain);
+    }
+
+    /// A fit ends at the minimum, not where a damped step gains little: from its result the
+    /// undamped step predicts less than the tolerance.
+    #[test]
+    fn a_fit_ends_where_the_undamped_step_gains_nothing() {
+        let d = data(vec![(Effect::Decentering, 1.5e-7)], 6, 4);
+        let p = problem(&d);
+        let init = initial_state(&p).unwrap();
+        for spec in [
+            Spec::trusted(),
+            Spec::trusted().with(Effect::Decentering),
+            Spec::trusted().with(Effect::RadialHighOrder),
+            Spec::trusted().with(Effect::DetectorTilt),
+            Spec::trusted().with(Effect::PixelScaleAsymmetry),
+        ] {
+            let st = State::extend(&init, &Spec::trusted(), &spec, &p);
+            let f = fit(&p, &spec, Subset::All, &st, &FitOptions::default()).unwrap();
+            let ng = n_globals(&p, &spec);
+            let sys = normal_equations(&p, &spec, Subset::All, &f.state, ng, false, None).unwrap();
+            let gn = damped_step(&sys, LM_LAMBDA_MIN, ng).unwrap();
+            assert!(
+                gn.gain < LM_GAIN_TOL.max(1e-10 * sys.cost),
+                "{:?}: the undamped step still gains {} after {} iterations",
+                spec.effects,
+                gn.gain,
+                f.iterations
+            );
+        }
     }
 
     #[test]
