@@ -292,6 +292,8 @@ impl Fit {
 /// Residual of one star with its Jacobians (attitude in columns 0-2, the frame's scale in 3).
 struct Row {
     r: Vec2,
+    /// The predicted pixel (`r` is the observed one minus it).
+    px: Vec2,
     ja: Matrix2x4<f64>,
     jg: [Vec2; MAX_GLOBALS],
     /// The camera's pixel and Jacobians (a buffer).
@@ -431,6 +433,7 @@ impl FrameView {
 impl Row {
     const ZERO: Row = Row {
         r: Vec2::new(0.0, 0.0),
+        px: Vec2::new(0.0, 0.0),
         ja: Matrix2x4::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         jg: [Vec2::new(0.0, 0.0); MAX_GLOBALS],
         pj: PixelJacobian::ZERO,
@@ -594,8 +597,99 @@ fn predict_into(
             }
         }
     }
+    row.px = px;
     row.r = star.px - px;
     Ok(())
+}
+
+/// Every star's predicted pixel and Jacobians (before the whitening) at one state of one model,
+/// for the first build of the normal equations of fits that start there: the held-out folds
+/// start from the fit to all stars, the gap's replicas from the trusted fit. A prediction does
+/// not depend on the observed pixels, the noise or the weights
+/// (`the_prediction_does_not_depend_on_the_observation`), so the rows serve any problem with the
+/// same stars (the replicas move only the observed pixels), and a build from them gives the
+/// same sums as one that predicts: the residual is taken against the problem's own pixel, the
+/// whitening and the sums are the build's. They are used only at the state and model they were
+/// made for ([`Rows::serves`]); a star that could not be predicted there is predicted again
+/// (and gives its error in the build).
+pub struct Rows {
+    spec: Spec,
+    att: Vec<Quaternion>,
+    camera: Camera,
+    theta: Vec<f64>,
+    local: Vec<f64>,
+    /// Columns of the globals kept a star.
+    nglob: usize,
+    /// Index of each frame's first star.
+    start: Vec<usize>,
+    /// Per star: predicted pixel and attitude/scale columns (`None`: not predicted).
+    stars: Vec<Option<(Vec2, Matrix2x4<f64>)>>,
+    /// Per star, `nglob` columns of the globals.
+    jg: Vec<Vec2>,
+}
+
+impl Rows {
+    /// The rows of every star of `p` under `spec` at `st`.
+    pub fn at(p: &Problem, spec: &Spec, st: &State) -> Rows {
+        let nglob = n_globals(p, spec).min(MAX_GLOBALS);
+        let n: usize = p.data.frames.iter().map(|f| f.stars.len()).sum();
+        let mut out = Rows {
+            spec: spec.clone(),
+            att: st.att.clone(),
+            camera: st.camera,
+            theta: st.theta.clone(),
+            local: st.local.clone(),
+            nglob,
+            start: Vec::with_capacity(p.data.frames.len()),
+            stars: Vec::with_capacity(n),
+            jg: Vec::with_capacity(n * nglob),
+        };
+        let mut row = Row::ZERO;
+        for (k, fr) in p.data.frames.iter().enumerate() {
+            out.start.push(out.stars.len());
+            let view = FrameView::new(p, st, k);
+            for i in 0..fr.stars.len() {
+                row.ja = Matrix2x4::zeros();
+                row.jg[..nglob].fill(Vec2::zeros());
+                let ok = predict_into(p, spec, st, &view, k, i, true, &mut row).is_ok();
+                out.stars.push(ok.then_some((row.px, row.ja)));
+                out.jg.extend_from_slice(&row.jg[..nglob]);
+            }
+        }
+        out
+    }
+
+    /// Whether the rows are those of `spec` at `st` (for a problem with as many frames).
+    fn serves(&self, spec: &Spec, st: &State) -> bool {
+        self.spec == *spec
+            && self.att == st.att
+            && self.camera == st.camera
+            && self.theta == st.theta
+            && self.local == st.local
+    }
+
+    /// Star `i` of frame `k` into `row` (its residual against `observed`); `false` when the rows
+    /// do not hold it.
+    fn fill(&self, k: usize, i: usize, observed: &Vec2, row: &mut Row) -> bool {
+        let Some(&s) = self.start.get(k) else {
+            return false;
+        };
+        let end = self.start.get(k + 1).copied().unwrap_or(self.stars.len());
+        if s + i >= end {
+            return false;
+        }
+        let j = (s + i) * self.nglob;
+        let (Some(&Some((px, ja))), Some(jg)) =
+            (self.stars.get(s + i), self.jg.get(j..j + self.nglob))
+        else {
+            return false;
+        };
+        row.px = px;
+        row.r = observed - px;
+        row.ja = ja;
+        row.jg[..self.nglob].copy_from_slice(jg);
+        true
+    }
 }
 
 /// Newton's tolerance on the predicted pixel, pixels ([`effects::solve_observed`]).
@@ -706,6 +800,19 @@ pub fn fit(
     init: &State,
     opts: &FitOptions,
 ) -> Result<Fit, Error> {
+    fit_from(p, spec, subset, init, opts, None)
+}
+
+/// [`fit`], its first normal equations built from `rows` where they serve ([`Rows`]): the same
+/// fit.
+pub fn fit_from(
+    p: &Problem,
+    spec: &Spec,
+    subset: Subset,
+    init: &State,
+    opts: &FitOptions,
+    rows: Option<&Rows>,
+) -> Result<Fit, Error> {
     let mut st = init.clone();
     let mixture = spec.has(Kind::Mixture);
     let area = p.ctx.width * p.ctx.height;
@@ -736,7 +843,7 @@ pub fn fit(
             f.fill(false);
         }
     }
-    let mut fit = lm(p, spec, subset, &st, opts)?;
+    let mut fit = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, rows)?;
     if mixture {
         // classification EM; start by flagging gross outliers (10x the median residual, and
         // 5 sigma) so that a few wrong stars do not drag the attitudes of their frames
@@ -759,7 +866,7 @@ pub fn fit(
             }
         }
         for _ in 0..10 {
-            fit = lm(p, spec, subset, &st, opts)?;
+            fit = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, None)?;
             st = fit.state.clone();
             let res = residuals(p, spec, &st)?;
             let mut n_out = 0.0;
@@ -784,7 +891,7 @@ pub fn fit(
                 break;
             }
         }
-        fit = lm(p, spec, subset, &st, opts)?;
+        fit = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, None)?;
     }
     if spec.has(Kind::Noise) && opts.globals {
         // iteratively reweighted least squares: the noise from the residuals, the fit with
@@ -842,7 +949,7 @@ pub fn fit(
             // until then
             let last = change < IRLS_TOL || round + 1 == MAX_IRLS;
             let tol = if last { LM_GAIN_TOL } else { IRLS_LM_GAIN_TOL };
-            fit = lm_tol(p, spec, subset, &s2, opts, tol)?;
+            fit = lm_tol(p, spec, subset, &s2, opts, tol, None)?;
             if change < IRLS_TOL {
                 break;
             }
@@ -1131,18 +1238,9 @@ fn reference_frame(p: &Problem, spec: &Spec, subset: Subset, opts: &FitOptions) 
     (0..p.data.frames.len()).find(|&k| subset.frame(k))
 }
 
-/// Levenberg-Marquardt with the current outlier classification and noise.
-fn lm(
-    p: &Problem,
-    spec: &Spec,
-    subset: Subset,
-    init: &State,
-    opts: &FitOptions,
-) -> Result<Fit, Error> {
-    lm_tol(p, spec, subset, init, opts, LM_GAIN_TOL)
-}
-
-/// [`lm`], ending when a step gains less than `tol` in `χ²`.
+/// Levenberg-Marquardt with the current outlier classification and noise, ending when the next
+/// step would gain less than `tol` in `χ²` ([`LM_GAIN_TOL`] once the noise is settled); the
+/// first normal equations from `rows` where they serve.
 fn lm_tol(
     p: &Problem,
     spec: &Spec,
@@ -1150,6 +1248,7 @@ fn lm_tol(
     init: &State,
     opts: &FitOptions,
     tol: f64,
+    rows: Option<&Rows>,
 ) -> Result<Fit, Error> {
     let nf = p.free.len();
     let ng = if opts.globals { n_globals(p, spec) } else { 0 };
@@ -1159,7 +1258,7 @@ fn lm_tol(
     let mut st = init.clone();
     let mut lambda = LM_LAMBDA_START;
     let mut iterations = 0;
-    let mut sys = normal_equations(p, spec, subset, &st, ng, local_on, reference)?;
+    let mut sys = normal_equations(p, spec, subset, &st, ng, local_on, reference, rows)?;
     let mut cost = sys.cost;
     // an undamped step taken because the damped one was short raised the cost
     let mut undamped_failed = false;
@@ -1205,7 +1304,7 @@ fn lm_tol(
                 cand.theta[c - nf] += step.dg[c];
             }
         }
-        match normal_equations(p, spec, subset, &cand, ng, local_on, reference) {
+        match normal_equations(p, spec, subset, &cand, ng, local_on, reference, None) {
             Ok(nsys) if nsys.cost <= cost => {
                 st = cand;
                 cost = nsys.cost;
@@ -1379,8 +1478,10 @@ fn normal_equations(
     ng: usize,
     local_on: bool,
     reference: Option<usize>,
+    rows: Option<&Rows>,
 ) -> Result<System, Error> {
     let nk = p.data.frames.len();
+    let rows = rows.filter(|r| r.serves(spec, st) && r.start.len() == nk);
     let mut sys = System {
         haa: vec![Matrix4::zeros(); nk],
         hag: (0..nk).map(|_| DMatrix::zeros(4, ng)).collect(),
@@ -1407,6 +1508,8 @@ fn normal_equations(
     let mut bg = [0.0; MAX_GLOBALS];
     let nglob = n_globals(p, spec).min(MAX_GLOBALS);
     let mut row = Row::ZERO;
+    let mut gx = [0.0; MAX_GLOBALS];
+    let mut gy = [0.0; MAX_GLOBALS];
     for (k, fr) in p.data.frames.iter().enumerate() {
         if !subset.frame(k) {
             continue;
@@ -1427,9 +1530,11 @@ fn normal_equations(
             n_in += 1;
             let wt = p.weight(k, i);
             sys.w_inliers += wt;
-            row.ja = Matrix2x4::zeros();
-            row.jg[..nglob].fill(Vec2::zeros());
-            predict_into(p, spec, st, &view, k, i, true, &mut row)?;
+            if !rows.is_some_and(|r| r.fill(k, i, &fr.stars[i].px, &mut row)) {
+                row.ja = Matrix2x4::zeros();
+                row.jg[..nglob].fill(Vec2::zeros());
+                predict_into(p, spec, st, &view, k, i, true, &mut row)?;
+            }
             sys.sum_sq += wt * row.r.dot(&row.r);
             // whiten: divide each axis by its 1-sigma (and weight the star)
             let sig = star_sigma(p, st, k, i);
@@ -1444,20 +1549,30 @@ fn normal_equations(
                 row.ja[(0, 3)] = 0.0;
                 row.ja[(1, 3)] = 0.0;
             }
-            for g in row.jg.iter_mut().take(ng) {
-                g.component_mul_assign(&w);
+            // the globals' columns by component (x and y apart), so that the sums over them
+            // run on whole rows: each entry gets the same `a x + b y` as before, in the same
+            // order over the stars, and the compiler works on two entries at a time
+            for (c, g) in row.jg.iter().enumerate().take(ng) {
+                gx[c] = g.x * w.x;
+                gy[c] = g.y * w.y;
             }
+            let (gx, gy) = (&gx[..ng], &gy[..ng]);
             sys.cost += row.r.dot(&row.r);
             sys.haa[k] += row.ja.transpose() * row.ja;
             sys.ba[k] -= row.ja.transpose() * row.r;
-            for c in 0..ng {
-                let gc = row.jg[c];
-                for (d, h) in hag.iter_mut().enumerate() {
-                    h[c] += row.ja[(0, d)] * gc.x + row.ja[(1, d)] * gc.y;
+            for (d, h) in hag.iter_mut().enumerate() {
+                let (a, b) = (row.ja[(0, d)], row.ja[(1, d)]);
+                for ((h, x), y) in h.iter_mut().zip(gx).zip(gy) {
+                    *h += a * x + b * y;
                 }
-                bg[c] -= gc.dot(&row.r);
-                for (c2, g2) in row.jg.iter().enumerate().take(ng).skip(c) {
-                    hgg[c][c2] += gc.dot(g2);
+            }
+            for ((b, x), y) in bg.iter_mut().zip(gx).zip(gy) {
+                *b -= x * row.r.x + y * row.r.y;
+            }
+            for (c, h) in hgg.iter_mut().enumerate().take(ng) {
+                let (a, b) = (gx[c], gy[c]);
+                for ((h, x), y) in h[c..ng].iter_mut().zip(&gx[c..]).zip(&gy[c..]) {
+                    *h += a * x + b * y;
                 }
             }
         }
@@ -1603,7 +1718,7 @@ mod tests {
             .with(Effect::ThinPrism);
         let init = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
         let ng = n_globals(&p, &spec);
-        let sys = normal_equations(&p, &spec, Subset::All, &init, ng, false, None).unwrap();
+        let sys = normal_equations(&p, &spec, Subset::All, &init, ng, false, None, None).unwrap();
         let step = damped_step(&sys, LM_LAMBDA_MIN, ng).unwrap();
         let mut cand = init.clone();
         for (k, da) in step.da.iter().enumerate() {
@@ -1617,7 +1732,7 @@ mod tests {
         for c in p.free.len()..ng {
             cand.theta[c - p.free.len()] += step.dg[c];
         }
-        let after = normal_equations(&p, &spec, Subset::All, &cand, ng, false, None).unwrap();
+        let after = normal_equations(&p, &spec, Subset::All, &cand, ng, false, None, None).unwrap();
         let gain = sys.cost - after.cost;
         assert!(gain > 10.0, "the step gains {gain}");
         assert!(
@@ -1646,7 +1761,8 @@ mod tests {
             let st = State::extend(&init, &Spec::trusted(), &spec, &p);
             let f = fit(&p, &spec, Subset::All, &st, &FitOptions::default()).unwrap();
             let ng = n_globals(&p, &spec);
-            let sys = normal_equations(&p, &spec, Subset::All, &f.state, ng, false, None).unwrap();
+            let sys =
+                normal_equations(&p, &spec, Subset::All, &f.state, ng, false, None, None).unwrap();
             let gn = damped_step(&sys, LM_LAMBDA_MIN, ng).unwrap();
             assert!(
                 gn.gain < LM_GAIN_TOL.max(1e-10 * sys.cost),
@@ -1656,6 +1772,54 @@ mod tests {
                 f.iterations
             );
         }
+    }
+
+    /// A fit whose first normal equations come from [`Rows`] is the fit that predicts them, bit
+    /// for bit: on a subset of the stars (a held-out fold), on data whose observed pixels moved
+    /// (a replica), and with rows of another state, which are not used.
+    #[test]
+    fn a_fit_from_rows_is_the_fit() {
+        let mut d = data(vec![(Effect::ThinPrism, 2.5e-7)], 5, 6);
+        let spec = Spec::trusted().with(Effect::ThinPrism);
+        let (full, rows, other) = {
+            let p = problem(&d);
+            let init = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+            let full = fit(&p, &spec, Subset::All, &init, &FitOptions::default()).unwrap();
+            let rows = Rows::at(&p, &spec, &full.state);
+            (full.state, rows, Rows::at(&p, &spec, &init))
+        };
+        let same = |a: &Fit, b: &Fit| {
+            assert_eq!(a.state, b.state);
+            assert_eq!(a.chi2.to_bits(), b.chi2.to_bits());
+            assert_eq!(a.sigma_globals, b.sigma_globals);
+            assert_eq!(a.iterations, b.iterations);
+        };
+        let train: Vec<Vec<bool>> = d
+            .frames
+            .iter()
+            .map(|f| (0..f.stars.len()).map(|i| i % 3 != 1).collect())
+            .collect();
+        {
+            let p = problem(&d);
+            let o = FitOptions::default();
+            assert!(rows.serves(&spec, &full) && !other.serves(&spec, &full));
+            let plain = fit(&p, &spec, Subset::Stars(&train), &full, &o).unwrap();
+            let from = fit_from(&p, &spec, Subset::Stars(&train), &full, &o, Some(&rows)).unwrap();
+            same(&plain, &from);
+            let wrong =
+                fit_from(&p, &spec, Subset::Stars(&train), &full, &o, Some(&other)).unwrap();
+            same(&plain, &wrong);
+        }
+        for (k, f) in d.frames.iter_mut().enumerate() {
+            for (i, s) in f.stars.iter_mut().enumerate() {
+                s.px += Vec2::new(0.03 * ((k + i) % 5) as f64, -0.02 * (i % 3) as f64);
+            }
+        }
+        let p = problem(&d);
+        let o = FitOptions::default();
+        let plain = fit(&p, &spec, Subset::All, &full, &o).unwrap();
+        let from = fit_from(&p, &spec, Subset::All, &full, &o, Some(&rows)).unwrap();
+        same(&plain, &from);
     }
 
     #[test]

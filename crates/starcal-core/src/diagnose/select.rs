@@ -172,7 +172,10 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
         ho.chi2 += (r.x / sig.x) * (r.x / sig.x) + (r.y / sig.y) * (r.y / sig.y);
         ho.sum_sq += r.dot(r);
     };
-    // the folds' fits side by side, their sums in the folds' order
+    // the folds' fits side by side, their sums in the folds' order; each starts from `full`,
+    // where the stars' rows are the same for every fold
+    let rows = engine::Rows::at(p, spec, full);
+    let rows = Some(&rows);
     match folds {
         Folds::Frames(fold, k) => {
             let mut groups = vec![0.0; nf];
@@ -184,12 +187,13 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                 if !test.iter().any(|&t| t) {
                     return Ok(None);
                 }
-                let tr = engine::fit(
+                let tr = engine::fit_from(
                     p,
                     spec,
                     Subset::Frames(&train),
                     full,
                     &FitOptions::default(),
+                    rows,
                 )?;
                 let te = engine::fit(
                     p,
@@ -239,7 +243,14 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                     .iter()
                     .map(|fr| fr.iter().map(|&x| x != f).collect())
                     .collect();
-                let tr = engine::fit(p, spec, Subset::Stars(&train), full, &FitOptions::default())?;
+                let tr = engine::fit_from(
+                    p,
+                    spec,
+                    Subset::Stars(&train),
+                    full,
+                    &FitOptions::default(),
+                    rows,
+                )?;
                 let res = engine::residuals(p, spec, &tr.state)?;
                 Ok((tr.state, res))
             })?;
@@ -674,6 +685,8 @@ fn replicas(
     catalog: &[Vec<f64>],
 ) -> Result<Vec<(f64, f64, f64)>, Error> {
     let res = engine::residuals(p, &trusted.spec, &trusted.fit.state)?;
+    // every replica's fit starts from the trusted state with the same stars: the same rows
+    let rows = engine::Rows::at(p, &trusted.spec, &trusted.fit.state);
     let idx: Vec<usize> = (0..options.n_sim).collect();
     let out = par_map(
         &idx,
@@ -691,12 +704,13 @@ fn replicas(
                 data: &data,
                 ..p.clone()
             };
-            let fit = engine::fit(
+            let fit = engine::fit_from(
                 &q,
                 &trusted.spec,
                 Subset::All,
                 &trusted.fit.state,
                 &FitOptions::default(),
+                Some(&rows),
             )?;
             let inter = interstar(&q, &fit.state, catalog)?;
             Ok((
