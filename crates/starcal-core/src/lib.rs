@@ -136,7 +136,60 @@ pub fn vec_to_radec(v: &Vec3) -> (f64, f64) {
 
 /// Angle between two unit vectors, radians, accurate for small and large angles
 /// (`atan2(|a×b|, a·b)` rather than `acos`).
+///
+/// Up to 45° (`0 <= |a×b| <= a·b`) it is `atan(|a×b| / a·b)`, which is what `atan2` computes
+/// there (fdlibm's, as the `libm` crate has it: for `x > 0` and `0 <= y/x <= 1` it returns
+/// `atan(|y/x|)`), without its tests of the special cases, which cost as many instructions as
+/// the arc tangent itself in the interstar statistics' millions of pairs; the same bits
+/// (test `angle_between_is_atan2`).
+#[inline]
 pub fn angle_between(a: &Vec3, b: &Vec3) -> f64 {
     let c = a.cross(b);
-    math::atan2(math::sqrt(c.dot(&c)), a.dot(b))
+    let (y, x) = (math::sqrt(c.dot(&c)), a.dot(b));
+    if x > 0.0 && y <= x {
+        math::atan(y / x)
+    } else {
+        math::atan2(y, x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn unit(ra: f64, dec: f64) -> Vec3 {
+        Vec3::new(
+            math::cos(dec) * math::cos(ra),
+            math::cos(dec) * math::sin(ra),
+            math::sin(dec),
+        )
+    }
+
+    fn by_atan2(a: &Vec3, b: &Vec3) -> f64 {
+        let c = a.cross(b);
+        math::atan2(math::sqrt(c.dot(&c)), a.dot(b))
+    }
+
+    proptest! {
+        /// The shortcut below 45° gives atan2's bits, for separations from 0 to 180°.
+        #[test]
+        fn angle_between_is_atan2(
+            ra in 0.0..6.3f64, dec in -1.5..1.5f64,
+            sep in prop_oneof![0.0..1e-9f64, 0.0..0.8f64, 0.78..0.79f64, 0.0..3.15f64],
+            turn in 0.0..6.3f64,
+        ) {
+            let a = unit(ra, dec);
+            let b = unit(ra + sep * math::cos(turn) / math::cos(dec).max(0.1), dec + sep * math::sin(turn));
+            prop_assert_eq!(angle_between(&a, &b).to_bits(), by_atan2(&a, &b).to_bits());
+        }
+    }
+
+    #[test]
+    fn angle_between_at_the_edges() {
+        let x = Vec3::x();
+        for b in [x, -x, Vec3::y(), Vec3::new(1.0, 1.0, 0.0) / math::sqrt(2.0)] {
+            assert_eq!(angle_between(&x, &b).to_bits(), by_atan2(&x, &b).to_bits());
+        }
+    }
 }
