@@ -1250,7 +1250,6 @@ fn lm_tol(
     tol: f64,
     rows: Option<&Rows>,
 ) -> Result<Fit, Error> {
-    let nf = p.free.len();
     let ng = if opts.globals { n_globals(p, spec) } else { 0 };
     let nk = p.data.frames.len();
     let reference = reference_frame(p, spec, subset, opts);
@@ -1285,25 +1284,7 @@ fn lm_tol(
             step = gn;
             undamped = true;
         }
-        // candidate state
-        let mut cand = st.clone();
-        for k in 0..nk {
-            if let Some(da) = step.da[k] {
-                cand.att[k] = cand.att[k].perturb(&Vec3::new(da[0], da[1], da[2]));
-                if sys.local[k] {
-                    cand.local[k] += da[3];
-                }
-            }
-        }
-        if ng > 0 {
-            for (c, q) in p.free.iter().enumerate() {
-                let v = cand.camera.get(*q) + step.dg[c];
-                cand.camera.set(*q, v);
-            }
-            for c in nf..ng {
-                cand.theta[c - nf] += step.dg[c];
-            }
-        }
+        let cand = step.apply(p, &st, &sys.local);
         match normal_equations(p, spec, subset, &cand, ng, local_on, reference, None) {
             Ok(nsys) if nsys.cost <= cost => {
                 st = cand;
@@ -1394,6 +1375,33 @@ struct Step {
     dg: DVector<f64>,
     /// `2 bᵀΔx - ΔxᵀHΔx = bᵀΔx + λ ΔxᵀDΔx` for `(H + λD) Δx = b`, `D = diag H`.
     gain: f64,
+}
+
+impl Step {
+    /// `st` moved by the step: attitudes, the scales of the frames where `local`, and the
+    /// globals (the camera's free parameters, then the effects').
+    fn apply(&self, p: &Problem, st: &State, local: &[bool]) -> State {
+        let mut cand = st.clone();
+        for (k, da) in self.da.iter().enumerate() {
+            if let Some(da) = da {
+                cand.att[k] = cand.att[k].perturb(&Vec3::new(da[0], da[1], da[2]));
+                if local[k] {
+                    cand.local[k] += da[3];
+                }
+            }
+        }
+        let nf = p.free.len();
+        if !self.dg.is_empty() {
+            for (c, q) in p.free.iter().enumerate() {
+                let v = cand.camera.get(*q) + self.dg[c];
+                cand.camera.set(*q, v);
+            }
+            for c in nf..self.dg.len() {
+                cand.theta[c - nf] += self.dg[c];
+            }
+        }
+        cand
+    }
 }
 
 /// The step of Marquardt's damped normal equations `(H + λ diag H) Δx = b`, the frame blocks
@@ -1720,18 +1728,8 @@ mod tests {
         let ng = n_globals(&p, &spec);
         let sys = normal_equations(&p, &spec, Subset::All, &init, ng, false, None, None).unwrap();
         let step = damped_step(&sys, LM_LAMBDA_MIN, ng).unwrap();
-        let mut cand = init.clone();
-        for (k, da) in step.da.iter().enumerate() {
-            let da = da.unwrap();
-            cand.att[k] = cand.att[k].perturb(&Vec3::new(da[0], da[1], da[2]));
-        }
-        for (c, q) in p.free.iter().enumerate() {
-            let v = cand.camera.get(*q) + step.dg[c];
-            cand.camera.set(*q, v);
-        }
-        for c in p.free.len()..ng {
-            cand.theta[c - p.free.len()] += step.dg[c];
-        }
+        assert!(step.da.iter().all(Option::is_some));
+        let cand = step.apply(&p, &init, &sys.local);
         let after = normal_equations(&p, &spec, Subset::All, &cand, ng, false, None, None).unwrap();
         let gain = sys.cost - after.cost;
         assert!(gain > 10.0, "the step gains {gain}");
