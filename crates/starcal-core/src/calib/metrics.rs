@@ -15,7 +15,7 @@
 //! pixel.
 
 use super::Frame;
-use crate::{angle_between, math, Camera, Error, Quaternion, Vec2, ARCSEC_PER_RAD};
+use crate::{angle_between, math, Camera, Error, Quaternion, Vec2, Vec3, ARCSEC_PER_RAD};
 use alloc::vec::Vec;
 
 /// Accuracy figures of a camera + attitudes on a set of frames.
@@ -86,6 +86,55 @@ pub fn pairs(n: usize) -> impl Iterator<Item = (usize, usize)> {
     })
 }
 
+/// Stars of a sampled frame whose pair angles [`pair_angles`] computes together: their
+/// [`SAMPLED_PARTNERS`] angles each fill a 16 kB block, which stays in the level-1 cache.
+const PAIR_BLOCK: usize = 32;
+
+/// The angles `∠(d_i, d_j)` of the pairs [`pairs`]`(d.len())`, handed to `f(index, angle)` in
+/// that order (`index` counts the pairs from 0), the same values as
+/// `angle_between(&d[i], &d[j])` in a loop over [`pairs`].
+///
+/// Every pair `i < j` walks `d` in order. In a sampled frame the partners `j = i + k s (mod n)`
+/// of consecutive stars lie `s` apart for each `k`: taken star by star (`k` inner) each pair
+/// loads a direction from another part of the frame, which for 10⁵ stars (2.4 MB of
+/// directions) misses the cache at about every third pair, half of the time of the interstar
+/// statistics. Here a block of [`PAIR_BLOCK`] stars is taken partner by partner (`k` outer,
+/// the stars inner, so each `k` reads a run of consecutive directions) into a buffer that is
+/// then handed out star by star: the order of `f`'s calls, and so any sum it forms, is that of
+/// [`pairs`].
+pub fn pair_angles(d: &[Vec3], mut f: impl FnMut(usize, f64)) {
+    let n = d.len();
+    if n <= ALL_PAIRS_MAX_STARS {
+        let mut idx = 0;
+        for (i, a) in d.iter().enumerate() {
+            for b in &d[i + 1..] {
+                f(idx, angle_between(a, b));
+                idx += 1;
+            }
+        }
+        return;
+    }
+    let stride = (n - 1) / SAMPLED_PARTNERS;
+    let mut buf = [0.0; PAIR_BLOCK * SAMPLED_PARTNERS];
+    let mut i0 = 0;
+    while i0 < n {
+        let m = PAIR_BLOCK.min(n - i0);
+        for k in 1..=SAMPLED_PARTNERS {
+            // i + k s < 2n: k s <= n - 1
+            let off = k * stride;
+            for (r, a) in d[i0..i0 + m].iter().enumerate() {
+                let j = i0 + r + off;
+                let j = if j >= n { j - n } else { j };
+                buf[r * SAMPLED_PARTNERS + k - 1] = angle_between(a, &d[j]);
+            }
+        }
+        for (r, &a) in buf[..m * SAMPLED_PARTNERS].iter().enumerate() {
+            f(i0 * SAMPLED_PARTNERS + r, a);
+        }
+        i0 += m;
+    }
+}
+
 /// The median, over pairs of the frame's first 12 stars, of the catalog's interstar separation
 /// over the image's through `camera`: 1 for a consistent frame, 1/57.3 for a catalog given in
 /// radians where degrees were meant. Separations are chords `|a - b|` of the unit vectors, which
@@ -149,11 +198,13 @@ pub fn interstar_errors(camera: &Camera, frames: &[Frame]) -> Result<Vec<Vec<f64
             .map(|o| cam.pixel_to_vector(&o.px))
             .collect::<Result<_, _>>()?;
         let mut e = Vec::new();
-        for (i, j) in pairs(s.len()) {
-            let chi = angle_between(&s[i], &s[j]);
-            let gamma = angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial);
-            e.push(chi - gamma);
-        }
+        pair_angles(&s, |_, chi| e.push(chi));
+        let v: Vec<_> = fr.stars.iter().map(|o| o.inertial).collect();
+        pair_angles(&v, |k, gamma| {
+            if let Some(x) = e.get_mut(k) {
+                *x -= gamma;
+            }
+        });
         out.push(e);
     }
     Ok(out)
@@ -286,4 +337,41 @@ pub fn metrics(
         m.delta_r_eq19_arcsec = math::sqrt(eq19_w / m.n_pairs as f64) * ARCSEC_PER_RAD;
     }
     Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` unit directions scattered over a cap of about 10 degrees.
+    fn dirs(n: usize) -> Vec<Vec3> {
+        (0..n)
+            .map(|i| {
+                let (a, b) = (i as f64 * 0.618_034, i as f64 * 0.414_214);
+                let (x, y) = (0.1 * math::sin(a * 7.0), 0.1 * math::cos(b * 5.0));
+                Vec3::new(x, y, 1.0).normalize()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn pair_angles_are_the_angles_of_the_pairs_in_their_order() {
+        // all pairs, a sampled frame, and a sampled frame whose last block is short
+        for n in [2, 10, ALL_PAIRS_MAX_STARS + 1, 3 * PAIR_BLOCK * 41 + 7] {
+            let d = dirs(n);
+            let want: Vec<f64> = pairs(n).map(|(i, j)| angle_between(&d[i], &d[j])).collect();
+            let mut got = Vec::new();
+            pair_angles(&d, |k, a| {
+                assert_eq!(k, got.len(), "n = {n}: the pairs come in order");
+                got.push(a);
+            });
+            assert_eq!(got.len(), want.len(), "n = {n}");
+            assert!(
+                got.iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "n = {n}: the same bits"
+            );
+        }
+    }
 }

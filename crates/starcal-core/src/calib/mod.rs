@@ -55,7 +55,8 @@ pub use columns::{Columns, Grouped};
 pub(crate) use columns::off_detector;
 pub use cross::{cross_validate, CrossValidation, HoldOut};
 pub use metrics::{
-    imaged_residuals, interstar_errors, metrics, pairs, residuals, scale_ratio, Metrics, Residual,
+    imaged_residuals, interstar_errors, metrics, pair_angles, pairs, residuals, scale_ratio,
+    Metrics, Residual,
 };
 pub(crate) use metrics::{scale_mismatch, SCALE_BAND};
 pub use robust::{calibrate_robust, RobustOptions, RobustResult};

@@ -744,11 +744,12 @@ fn interstar(p: &Problem, st: &State, catalog: &[Vec<f64>]) -> Result<f64, Error
             .map(|s| cam.pixel_to_vector(&s.px))
             .collect::<Result<_, _>>()?;
         // every pair i < j (a sample of them in very large frames)
-        for ((i, j), b) in crate::calib::pairs(dirs.len()).zip(cat) {
-            let a = crate::angle_between(&dirs[i], &dirs[j]);
-            sum += (a - b) * (a - b);
-            n += 1;
-        }
+        crate::calib::pair_angles(&dirs, |k, a| {
+            if let Some(&b) = cat.get(k) {
+                sum += (a - b) * (a - b);
+                n += 1;
+            }
+        });
     }
     Ok(math::sqrt(sum / n.max(1) as f64) * crate::ARCSEC_PER_RAD)
 }
@@ -758,9 +759,10 @@ fn catalog_angles(data: &Dataset) -> Vec<Vec<f64>> {
     data.frames
         .iter()
         .map(|fr| {
-            crate::calib::pairs(fr.stars.len())
-                .map(|(i, j)| crate::angle_between(&fr.stars[i].inertial, &fr.stars[j].inertial))
-                .collect()
+            let v: Vec<_> = fr.stars.iter().map(|s| s.inertial).collect();
+            let mut out = Vec::new();
+            crate::calib::pair_angles(&v, |_, a| out.push(a));
+            out
         })
         .collect()
 }
