@@ -36,18 +36,14 @@ pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Resul
     let n = body.len();
     let w: alloc::vec::Vec<Vec3> = body.iter().map(unit).collect::<Result<_, _>>()?;
     let v: alloc::vec::Vec<Vec3> = inertial.iter().map(unit).collect::<Result<_, _>>()?;
-    let mut scratch = alloc::vec![0.0; n.min(screen::MAX_PARTNERS + 1)];
-    let mut scores = alloc::vec![0.0; n];
     let err = |i: usize, j: usize| {
         crate::math::abs(crate::angle_between(&w[i], &w[j]) - crate::angle_between(&v[i], &v[j]))
     };
-    Ok(screen::screen(
+    Ok(screen::screen_alloc(
         n,
         err,
         SCREEN_FLOOR_RAD,
         SCREEN_FACTOR,
-        &mut scratch,
-        &mut scores,
         out,
     ))
 }

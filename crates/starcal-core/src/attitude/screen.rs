@@ -21,19 +21,16 @@
 /// Most partners a star is compared with.
 pub const MAX_PARTNERS: usize = 63;
 
-/// Median of `v` (sorted in place; the lower middle element for an even count).
+/// Stars of a large frame whose partners [`screen_alloc`] takes together (see [`partner_scores`]).
+#[cfg(feature = "alloc")]
+const PARTNER_BLOCK: usize = 32;
+
+/// Median of `v` (reordered in place; the lower middle element for an even count).
 fn median(v: &mut [f64]) -> f64 {
-    // insertion sort: the slices are short
-    for i in 1..v.len() {
-        let x = v[i];
-        let mut j = i;
-        while j > 0 && v[j - 1] > x {
-            v[j] = v[j - 1];
-            j -= 1;
-        }
-        v[j] = x;
-    }
-    v[(v.len() - 1) / 2]
+    let mid = (v.len() - 1) / 2;
+    // the element a sort would put in the middle, found without sorting the rest
+    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
 }
 
 /// Flags the outliers among `n` stars from the pair errors `err(i, j)` (symmetric, finite, ≥ 0;
@@ -54,24 +51,95 @@ pub fn screen(
     if n < 4 || scores.len() < n || out.len() < n || scratch.len() < n.min(MAX_PARTNERS + 1) {
         return 0;
     }
+    partner_scores(n, &err, scratch, scores, &mut []);
+    flag(n, floor, factor, scratch, scores, out)
+}
+
+/// [`screen`] with buffers of its own, and the partners of a large frame taken in blocks of
+/// stars (see [`partner_scores`]): the same flags.
+#[cfg(feature = "alloc")]
+pub(crate) fn screen_alloc(
+    n: usize,
+    err: impl Fn(usize, usize) -> f64,
+    floor: f64,
+    factor: f64,
+    out: &mut [bool],
+) -> usize {
+    for o in out.iter_mut().take(n) {
+        *o = false;
+    }
+    if n < 4 || out.len() < n {
+        return 0;
+    }
+    let mut scratch = alloc::vec![0.0; n.min(MAX_PARTNERS + 1)];
+    let mut scores = alloc::vec![0.0; n];
+    let mut block = if n - 1 > MAX_PARTNERS {
+        alloc::vec![0.0; PARTNER_BLOCK * MAX_PARTNERS]
+    } else {
+        alloc::vec::Vec::new()
+    };
+    partner_scores(n, &err, &mut scratch, &mut scores, &mut block);
+    flag(n, floor, factor, &mut scratch, &scores, out)
+}
+
+/// Each star's score `s_i`, the median of its errors to its partners `j = i + k (mod n)`,
+/// `k = 1, 1 + s, 1 + 2s, ...` (at most [`MAX_PARTNERS`] of them, `s` spreading them over the
+/// frame). Star by star the partners of a large frame lie far apart in its data, and each error
+/// loads theirs from another part of memory; with a `block` of room for the errors of several
+/// stars they are taken partner by partner over consecutive stars (`err` is a function of the
+/// pair, so the order of its calls changes nothing), each `k` reading consecutive stars.
+fn partner_scores(
+    n: usize,
+    err: &impl Fn(usize, usize) -> f64,
+    scratch: &mut [f64],
+    scores: &mut [f64],
+    block: &mut [f64],
+) {
     let stride = if n - 1 > MAX_PARTNERS {
         (n - 1).div_ceil(MAX_PARTNERS)
     } else {
         1
     };
-    for i in 0..n {
-        let mut m = 0;
-        let mut k = 1;
-        while k < n && m < MAX_PARTNERS {
-            // (i + k) mod n without a division
-            let j = if i + k >= n { i + k - n } else { i + k };
-            let e = err(i, j);
-            scratch[m] = if e.is_finite() { e.max(0.0) } else { f64::MAX };
-            m += 1;
-            k += stride;
+    // the partners' offsets k: the same for every star
+    let m = (n - 1).div_ceil(stride).min(MAX_PARTNERS);
+    let clean = |e: f64| if e.is_finite() { e.max(0.0) } else { f64::MAX };
+    // (i + k) mod n without a division
+    let partner = |i: usize, k: usize| if i + k >= n { i + k - n } else { i + k };
+    let rows = block.len() / m;
+    if rows < 2 {
+        for (i, score) in scores.iter_mut().enumerate().take(n) {
+            for (t, x) in scratch[..m].iter_mut().enumerate() {
+                *x = clean(err(i, partner(i, 1 + t * stride)));
+            }
+            *score = median(&mut scratch[..m]);
         }
-        scores[i] = median(&mut scratch[..m]);
+        return;
     }
+    let mut i0 = 0;
+    while i0 < n {
+        let r = rows.min(n - i0);
+        for t in 0..m {
+            let k = 1 + t * stride;
+            for a in 0..r {
+                block[a * m + t] = clean(err(i0 + a, partner(i0 + a, k)));
+            }
+        }
+        for (a, row) in block[..r * m].chunks_exact_mut(m).enumerate() {
+            scores[i0 + a] = median(row);
+        }
+        i0 += r;
+    }
+}
+
+/// The flags of [`screen`] from the stars' scores: above `max(floor, factor · median score)`.
+fn flag(
+    n: usize,
+    floor: f64,
+    factor: f64,
+    scratch: &mut [f64],
+    scores: &[f64],
+    out: &mut [bool],
+) -> usize {
     let len = n.min(scratch.len());
     scratch[..len].copy_from_slice(&scores[..len]);
     let reference = if n <= scratch.len() {
@@ -156,5 +224,30 @@ mod tests {
         let k = screen(n, err, 0.0, 5.0, &mut s, &mut sc, &mut out);
         assert_eq!(k, 100);
         assert!(out.iter().enumerate().all(|(i, &o)| o == (i % 10 == 0)));
+    }
+
+    #[cfg(feature = "alloc")]
+    #[test]
+    fn blocks_of_stars_flag_what_star_by_star_flags() {
+        // errors that differ from pair to pair, every 7th star wrong; frames of one block, of
+        // several with a short last one, and below the sampling
+        let err = |i: usize, j: usize| {
+            let base = 1e-4 * (1.0 + ((i * 31 + j * 17) % 13) as f64 / 13.0);
+            if i % 7 == 3 || j % 7 == 3 {
+                base + 1e-2
+            } else {
+                base
+            }
+        };
+        for n in [40, 64, 65, 1000, 32 * 5 + 9] {
+            let mut s = [0.0; MAX_PARTNERS + 1];
+            let mut sc = vec![0.0; n];
+            let mut want = vec![false; n];
+            let k = screen(n, err, 0.0, 5.0, &mut s, &mut sc, &mut want);
+            let mut got = vec![true; n];
+            assert_eq!(screen_alloc(n, err, 0.0, 5.0, &mut got), k, "n = {n}");
+            assert_eq!(got, want, "n = {n}");
+            assert_eq!(k, (0..n).filter(|i| i % 7 == 3).count(), "n = {n}");
+        }
     }
 }
