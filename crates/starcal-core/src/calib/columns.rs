@@ -273,7 +273,10 @@ impl Grouped {
 
 /// The first coordinate of `px` outside the detector of `camera` (`[0, width] x [0, height]`):
 /// its column and what is wrong, the one test of the OBS reader's and [`Grouped`]'s checks.
-pub(crate) fn off_detector(camera: &Camera, px: &Vec2) -> Option<(&'static str, String)> {
+pub(crate) fn off_detector(
+    camera: &Camera,
+    px: &Vec2,
+) -> Option<(&'static str, alloc::string::String)> {
     [
         ("x_px", px.x, camera.width, "width"),
         ("y_px", px.y, camera.height, "height"),

@@ -52,13 +52,17 @@ pub mod robust;
 
 pub use columns::{Columns, Grouped};
 
+// the OBS reader's checks (`std`) share these with `Grouped`'s
+#[cfg(feature = "std")]
 pub(crate) use columns::off_detector;
 pub use cross::{cross_validate, CrossValidation, HoldOut};
+pub(crate) use metrics::scale_mismatch;
+#[cfg(feature = "std")]
+pub(crate) use metrics::SCALE_BAND;
 pub use metrics::{
     imaged_residuals, interstar_errors, metrics, pair_angles, pairs, residuals, scale_ratio,
     Metrics, Residual,
 };
-pub(crate) use metrics::{scale_mismatch, SCALE_BAND};
 pub use robust::{calibrate_robust, RobustOptions, RobustResult};
 
 use crate::attitude::quest;

@@ -106,8 +106,8 @@ impl HeldOut {
     pub(crate) fn none(groups: usize) -> Self {
         Self {
             nll: 0.0,
-            groups: vec![0.0; groups],
-            local: vec![0.0; groups],
+            groups: alloc::vec![0.0; groups],
+            local: alloc::vec![0.0; groups],
             chi2: 0.0,
             sum_sq: 0.0,
             dof: 0.0,

@@ -387,7 +387,10 @@ pub(crate) fn params_of(p: &Problem, ev: &Evaluated, e: Effect) -> Vec<ParamEsti
             let var = idx
                 .iter()
                 .zip(&dev)
-                .map(|(&k, d)| d * d * (ev.fit.sigma_local[k] * q).powi(2))
+                .map(|(&k, d)| {
+                    let s = ev.fit.sigma_local[k] * q;
+                    d * d * (s * s)
+                })
                 .sum::<f64>();
             let s_rms = if rms > 0.0 {
                 math::sqrt(var) / (n * rms)
