@@ -153,6 +153,74 @@ pub fn angle_between(a: &Vec3, b: &Vec3) -> f64 {
     }
 }
 
+/// fdlibm's coefficients of `atan t = t - t³ (a₁ + t² (a₂ + ... + t² a₁₁))` on `[0, 7/16]`, by
+/// their bits (FreeBSD `s_atan.c`, as the `libm` crate's `atan` has them; `a₁ ≈ 1/3`,
+/// `a₂ ≈ -1/5`, ...).
+const ATAN_COEFFS: [f64; 11] = [
+    f64::from_bits(0x3FD5_5555_5555_550D),
+    f64::from_bits(0xBFC9_9999_9998_EBC4),
+    f64::from_bits(0x3FC2_4924_9200_83FF),
+    f64::from_bits(0xBFBC_71C6_FE23_1671),
+    f64::from_bits(0x3FB7_45CD_C54C_206E),
+    f64::from_bits(0xBFB3_B0F2_AF74_9A6D),
+    f64::from_bits(0x3FB1_0D66_A0D0_3D51),
+    f64::from_bits(0xBFAD_DE2D_52DE_FD9A),
+    f64::from_bits(0x3FA9_7B4B_2476_0DEB),
+    f64::from_bits(0xBFA2_B444_2C6A_6C2F),
+    f64::from_bits(0x3F90_AD3A_E322_DA11),
+];
+
+/// `libm::atan(t)` for `t` in `[2⁻²⁷, 7/16)` (the range [`atan_poly_serves`] tests): fdlibm's
+/// polynomial, the operations libm's `atan` performs there in the same order, so the same bits.
+#[inline]
+fn atan_poly(t: f64) -> f64 {
+    let c = &ATAN_COEFFS;
+    let z = t * t;
+    let w = z * z;
+    let s1 = z * (c[0] + w * (c[2] + w * (c[4] + w * (c[6] + w * (c[8] + w * c[10])))));
+    let s2 = w * (c[1] + w * (c[3] + w * (c[5] + w * (c[7] + w * c[9]))));
+    t - t * (s1 + s2)
+}
+
+/// Whether `t` is in `[2⁻²⁷, 7/16)`, by the high word of its bits as libm's `atan` tests it
+/// (a negative or non-finite `t` is not).
+#[inline]
+fn atan_poly_serves(t: f64) -> bool {
+    let hi = (t.to_bits() >> 32) as u32;
+    (0x3e40_0000..0x3fdc_0000).contains(&hi)
+}
+
+/// [`angle_between`] of the pairs `pair(r)`, `r < out.len()`, into `out`: the same bits, in
+/// batches. The quotients `|a×b| / a·b` of a batch first, then [`atan_poly`] over all of them
+/// in one loop without branches (which the compiler runs two pairs at a time), then
+/// [`angle_between`] itself for the few whose quotient is outside the polynomial's range
+/// (angles over 23.6°, pairs under 1.5e-8 rad or degenerate). For the interstar statistics'
+/// millions of pairs.
+pub(crate) fn angles_between<'a>(out: &mut [f64], pair: impl Fn(usize) -> (&'a Vec3, &'a Vec3)) {
+    const BATCH: usize = 32;
+    let (mut y, mut x) = ([0.0; BATCH], [0.0; BATCH]);
+    for (c, chunk) in out.chunks_mut(BATCH).enumerate() {
+        let base = c * BATCH;
+        let (y, x) = (&mut y[..chunk.len()], &mut x[..chunk.len()]);
+        for (r, (yr, xr)) in y.iter_mut().zip(x.iter_mut()).enumerate() {
+            let (a, b) = pair(base + r);
+            let c = a.cross(b);
+            (*yr, *xr) = (math::sqrt(c.dot(&c)), a.dot(b));
+        }
+        // the quotients into y
+        for ((o, yr), &xr) in chunk.iter_mut().zip(y.iter_mut()).zip(x.iter()) {
+            *yr /= xr;
+            *o = atan_poly(*yr);
+        }
+        for (r, (o, &t)) in chunk.iter_mut().zip(y.iter()).enumerate() {
+            if !atan_poly_serves(t) {
+                let (a, b) = pair(base + r);
+                *o = angle_between(a, b);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,6 +251,64 @@ mod tests {
             let b = unit(ra + sep * math::cos(turn) / math::cos(dec).max(0.1), dec + sep * math::sin(turn));
             prop_assert_eq!(angle_between(&a, &b).to_bits(), by_atan2(&a, &b).to_bits());
         }
+    }
+
+    proptest! {
+        /// fdlibm's polynomial is libm's arc tangent wherever it is taken.
+        #[test]
+        fn atan_poly_is_atan(t in prop_oneof![
+            7.4e-9..7.5e-9f64, 0.0..1e-6f64, 0.0..0.4375f64, 0.4374..0.4376f64, -1.0..3.0f64,
+        ]) {
+            if atan_poly_serves(t) {
+                prop_assert_eq!(atan_poly(t).to_bits(), math::atan(t).to_bits());
+            }
+        }
+
+        /// The batches give each pair's [`angle_between`], across the polynomial's range and
+        /// outside it.
+        #[test]
+        fn angles_between_is_angle_between(
+            pts in proptest::collection::vec(
+                (0.0..6.3f64, -1.5..1.5f64,
+                 prop_oneof![0.0..1e-8f64, 0.0..0.5f64, 0.3..0.5f64, 0.0..3.15f64], 0.0..6.3f64),
+                1..80,
+            ),
+        ) {
+            let pairs: Vec<(Vec3, Vec3)> = pts
+                .iter()
+                .map(|&(ra, dec, sep, turn)| {
+                    let a = unit(ra, dec);
+                    let b = unit(
+                        ra + sep * math::cos(turn) / math::cos(dec).max(0.1),
+                        dec + sep * math::sin(turn),
+                    );
+                    (a, b)
+                })
+                .collect();
+            let mut out = vec![f64::NAN; pairs.len()];
+            angles_between(&mut out, |r| (&pairs[r].0, &pairs[r].1));
+            for ((a, b), o) in pairs.iter().zip(&out) {
+                prop_assert_eq!(o.to_bits(), angle_between(a, b).to_bits());
+            }
+        }
+    }
+
+    #[test]
+    fn the_polynomial_range_is_libms() {
+        // libm's atan takes the polynomial from 2^-27 up to 7/16, exclusive
+        let lo = f64::from_bits(0x3e40_0000_0000_0000);
+        let hi = f64::from_bits(0x3fdc_0000_0000_0000);
+        assert_eq!((lo, hi), (2f64.powi(-27), 0.4375));
+        assert!(atan_poly_serves(lo) && !atan_poly_serves(hi) && atan_poly_serves(hi.next_down()));
+        assert!(!atan_poly_serves(lo.next_down()) && !atan_poly_serves(-0.1));
+        for t in [f64::NAN, f64::INFINITY, 0.0, -0.0] {
+            assert!(!atan_poly_serves(t));
+        }
+        assert_eq!(
+            atan_poly(hi.next_down()).to_bits(),
+            math::atan(hi.next_down()).to_bits()
+        );
+        assert_eq!(atan_poly(lo).to_bits(), math::atan(lo).to_bits());
     }
 
     #[test]

@@ -15,7 +15,7 @@
 //! pixel.
 
 use super::Frame;
-use crate::{angle_between, math, Camera, Error, Quaternion, Vec2, Vec3, ARCSEC_PER_RAD};
+use crate::{angles_between, math, Camera, Error, Quaternion, Vec2, Vec3, ARCSEC_PER_RAD};
 use alloc::vec::Vec;
 
 /// Accuracy figures of a camera + attitudes on a set of frames.
@@ -90,9 +90,10 @@ pub fn pairs(n: usize) -> impl Iterator<Item = (usize, usize)> {
 /// [`SAMPLED_PARTNERS`] angles each fill a 16 kB block, which stays in the level-1 cache.
 const PAIR_BLOCK: usize = 32;
 
-/// The angles `∠(d_i, d_j)` of the pairs [`pairs`]`(d.len())`, handed to `f(index, angle)` in
-/// that order (`index` counts the pairs from 0), the same values as
-/// `angle_between(&d[i], &d[j])` in a loop over [`pairs`].
+/// The angles `∠(d_i, d_j)` of the pairs [`pairs`]`(d.len())` in that order, handed to
+/// `f(index, angles)` a run of consecutive pairs at a time (`index`: the first one's, counting
+/// the pairs from 0): the same values as `angle_between(&d[i], &d[j])` in a loop over [`pairs`]
+/// (computed by [`angles_between`]).
 ///
 /// Every pair `i < j` walks `d` in order. In a sampled frame the partners `j = i + k s (mod n)`
 /// of consecutive stars lie `s` apart for each `k`: taken star by star (`k` inner) each pair
@@ -100,37 +101,43 @@ const PAIR_BLOCK: usize = 32;
 /// directions) misses the cache at about every third pair, half of the time of the interstar
 /// statistics. Here a block of [`PAIR_BLOCK`] stars is taken partner by partner (`k` outer,
 /// the stars inner, so each `k` reads a run of consecutive directions) into a buffer that is
-/// then handed out star by star: the order of `f`'s calls, and so any sum it forms, is that of
-/// [`pairs`].
-pub fn pair_angles(d: &[Vec3], mut f: impl FnMut(usize, f64)) {
+/// then handed out star by star: the order of the angles, and so any sum `f` forms over them,
+/// is that of [`pairs`].
+pub fn pair_angles(d: &[Vec3], mut f: impl FnMut(usize, &[f64])) {
     let n = d.len();
+    let mut buf = [0.0; PAIR_BLOCK * SAMPLED_PARTNERS];
     if n <= ALL_PAIRS_MAX_STARS {
         let mut idx = 0;
         for (i, a) in d.iter().enumerate() {
-            for b in &d[i + 1..] {
-                f(idx, angle_between(a, b));
-                idx += 1;
+            let rest = &d[i + 1..];
+            for (c, part) in rest.chunks(buf.len()).enumerate() {
+                let out = &mut buf[..part.len()];
+                let base = c * PAIR_BLOCK * SAMPLED_PARTNERS;
+                angles_between(out, |r| (a, &rest[base + r]));
+                f(idx, out);
+                idx += out.len();
             }
         }
         return;
     }
     let stride = (n - 1) / SAMPLED_PARTNERS;
-    let mut buf = [0.0; PAIR_BLOCK * SAMPLED_PARTNERS];
+    let mut col = [0.0; PAIR_BLOCK];
     let mut i0 = 0;
     while i0 < n {
         let m = PAIR_BLOCK.min(n - i0);
+        let stars = &d[i0..i0 + m];
         for k in 1..=SAMPLED_PARTNERS {
             // i + k s < 2n: k s <= n - 1
             let off = k * stride;
-            for (r, a) in d[i0..i0 + m].iter().enumerate() {
+            angles_between(&mut col[..m], |r| {
                 let j = i0 + r + off;
-                let j = if j >= n { j - n } else { j };
-                buf[r * SAMPLED_PARTNERS + k - 1] = angle_between(a, &d[j]);
+                (&stars[r], &d[if j >= n { j - n } else { j }])
+            });
+            for (r, &x) in col[..m].iter().enumerate() {
+                buf[r * SAMPLED_PARTNERS + k - 1] = x;
             }
         }
-        for (r, &a) in buf[..m * SAMPLED_PARTNERS].iter().enumerate() {
-            f(i0 * SAMPLED_PARTNERS + r, a);
-        }
+        f(i0 * SAMPLED_PARTNERS, &buf[..m * SAMPLED_PARTNERS]);
         i0 += m;
     }
 }
@@ -198,11 +205,11 @@ pub fn interstar_errors(camera: &Camera, frames: &[Frame]) -> Result<Vec<Vec<f64
             .map(|o| cam.pixel_to_vector(&o.px))
             .collect::<Result<_, _>>()?;
         let mut e = Vec::new();
-        pair_angles(&s, |_, chi| e.push(chi));
+        pair_angles(&s, |_, chi| e.extend_from_slice(chi));
         let v: Vec<_> = fr.stars.iter().map(|o| o.inertial).collect();
         pair_angles(&v, |k, gamma| {
-            if let Some(x) = e.get_mut(k) {
-                *x -= gamma;
+            for (x, g) in e.iter_mut().skip(k).zip(gamma) {
+                *x -= g;
             }
         });
         out.push(e);
@@ -342,6 +349,7 @@ pub fn metrics(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::angle_between;
 
     /// `n` unit directions scattered over a cap of about 10 degrees.
     fn dirs(n: usize) -> Vec<Vec3> {
@@ -363,7 +371,7 @@ mod tests {
             let mut got = Vec::new();
             pair_angles(&d, |k, a| {
                 assert_eq!(k, got.len(), "n = {n}: the pairs come in order");
-                got.push(a);
+                got.extend_from_slice(a);
             });
             assert_eq!(got.len(), want.len(), "n = {n}");
             assert!(

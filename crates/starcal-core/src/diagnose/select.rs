@@ -747,8 +747,8 @@ fn interstar(p: &Problem, st: &State, catalog: &[Vec<f64>]) -> Result<f64, Error
             .map(|s| cam.pixel_to_vector(&s.px))
             .collect::<Result<_, _>>()?;
         // every pair i < j (a sample of them in very large frames)
-        crate::calib::pair_angles(&dirs, |k, a| {
-            if let Some(&b) = cat.get(k) {
+        crate::calib::pair_angles(&dirs, |k, angles| {
+            for (a, b) in angles.iter().zip(cat.iter().skip(k)) {
                 sum += (a - b) * (a - b);
                 n += 1;
             }
@@ -764,7 +764,7 @@ fn catalog_angles(data: &Dataset) -> Vec<Vec<f64>> {
         .map(|fr| {
             let v: Vec<_> = fr.stars.iter().map(|s| s.inertial).collect();
             let mut out = Vec::new();
-            crate::calib::pair_angles(&v, |_, a| out.push(a));
+            crate::calib::pair_angles(&v, |_, a| out.extend_from_slice(a));
             out
         })
         .collect()
