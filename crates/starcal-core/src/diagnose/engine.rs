@@ -730,10 +730,15 @@ fn correction(
 /// Pixel residuals of every star of every frame under `st`.
 pub fn residuals(p: &Problem, spec: &Spec, st: &State) -> Result<Vec<Vec<Vec2>>, Error> {
     let mut out = Vec::with_capacity(p.data.frames.len());
+    // one row for all stars, one view a frame (`predict` makes both for its star); without
+    // Jacobians `predict_into` writes only the row's pixels
+    let mut row = Row::ZERO;
     for (k, fr) in p.data.frames.iter().enumerate() {
+        let view = FrameView::new(p, st, k);
         let mut f = Vec::with_capacity(fr.stars.len());
         for i in 0..fr.stars.len() {
-            f.push(predict(p, spec, st, k, i, false)?.r);
+            predict_into(p, spec, st, &view, k, i, false, &mut row)?;
+            f.push(row.r);
         }
         out.push(f);
     }
