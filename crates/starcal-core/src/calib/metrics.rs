@@ -68,22 +68,23 @@ pub const SAMPLED_PARTNERS: usize = 64;
 /// [`ALL_PAIRS_MAX_STARS`] stars, else each star with [`SAMPLED_PARTNERS`] partners spread evenly
 /// over the frame (so a frame of 10⁵ stars costs 6.4 × 10⁶ pairs instead of 5 × 10⁹).
 pub fn pairs(n: usize) -> impl Iterator<Item = (usize, usize)> {
-    let sampled = n > ALL_PAIRS_MAX_STARS;
-    let stride = if sampled {
-        (n - 1) / SAMPLED_PARTNERS
-    } else {
-        1
-    };
+    let stride = partner_stride(n);
     (0..n).flat_map(move |i| {
-        let all = (i + 1..n).map(move |j| (i, j));
-        let some = (1..=SAMPLED_PARTNERS).map(move |k| (i, (i + k * stride) % n));
-        let (a, b): (Option<_>, Option<_>) = if sampled {
-            (None, Some(some))
-        } else {
-            (Some(all), None)
+        let (all, some) = match stride {
+            None => (Some((i + 1..n).map(move |j| (i, j))), None),
+            Some(s) => (
+                None,
+                Some((1..=SAMPLED_PARTNERS).map(move |k| (i, (i + k * s) % n))),
+            ),
         };
-        a.into_iter().flatten().chain(b.into_iter().flatten())
+        all.into_iter().flatten().chain(some.into_iter().flatten())
     })
+}
+
+/// The spacing `s` of the partners `i + k s (mod n)`, `k = 1..=`[`SAMPLED_PARTNERS`], of each
+/// star of a frame of `n` stars whose pairs are sampled; `None` when every pair is taken.
+fn partner_stride(n: usize) -> Option<usize> {
+    (n > ALL_PAIRS_MAX_STARS).then(|| (n - 1) / SAMPLED_PARTNERS)
 }
 
 /// Stars of a sampled frame whose pair angles [`pair_angles`] computes together: their
@@ -106,21 +107,18 @@ const PAIR_BLOCK: usize = 32;
 pub fn pair_angles(d: &[Vec3], mut f: impl FnMut(usize, &[f64])) {
     let n = d.len();
     let mut buf = [0.0; PAIR_BLOCK * SAMPLED_PARTNERS];
-    if n <= ALL_PAIRS_MAX_STARS {
+    let Some(stride) = partner_stride(n) else {
         let mut idx = 0;
         for (i, a) in d.iter().enumerate() {
-            let rest = &d[i + 1..];
-            for (c, part) in rest.chunks(buf.len()).enumerate() {
+            for part in d[i + 1..].chunks(buf.len()) {
                 let out = &mut buf[..part.len()];
-                let base = c * PAIR_BLOCK * SAMPLED_PARTNERS;
-                angles_between(out, |r| (a, &rest[base + r]));
+                angles_between(out, |r| (a, &part[r]));
                 f(idx, out);
                 idx += out.len();
             }
         }
         return;
-    }
-    let stride = (n - 1) / SAMPLED_PARTNERS;
+    };
     let mut col = [0.0; PAIR_BLOCK];
     let mut i0 = 0;
     while i0 < n {
