@@ -51,7 +51,7 @@ pub fn screen(
     if n < 4 || scores.len() < n || out.len() < n || scratch.len() < n.min(MAX_PARTNERS + 1) {
         return 0;
     }
-    partner_scores(n, &err, scratch, scores, &mut []);
+    partner_scores(n, &err, scratch, scores);
     flag(n, floor, factor, scratch, scores, out)
 }
 
@@ -73,12 +73,9 @@ pub(crate) fn screen_alloc(
     }
     let mut scratch = alloc::vec![0.0; n.min(MAX_PARTNERS + 1)];
     let mut scores = alloc::vec![0.0; n];
-    let mut block = if n - 1 > MAX_PARTNERS {
-        alloc::vec![0.0; PARTNER_BLOCK * MAX_PARTNERS]
-    } else {
-        alloc::vec::Vec::new()
-    };
-    partner_scores(n, &err, &mut scratch, &mut scores, &mut block);
+    // room for the partners' errors of PARTNER_BLOCK stars (of all stars in a small frame)
+    let mut block = alloc::vec![0.0; n.min(PARTNER_BLOCK) * (n - 1).min(MAX_PARTNERS)];
+    partner_scores(n, &err, &mut block, &mut scores);
     flag(n, floor, factor, &mut scratch, &scores, out)
 }
 
@@ -88,12 +85,12 @@ pub(crate) fn screen_alloc(
 /// loads theirs from another part of memory; with a `block` of room for the errors of several
 /// stars they are taken partner by partner over consecutive stars (`err` is a function of the
 /// pair, so the order of its calls changes nothing), each `k` reading consecutive stars.
+/// `block` needs room for one star's errors, `min(n - 1, MAX_PARTNERS)`.
 fn partner_scores(
     n: usize,
     err: &impl Fn(usize, usize) -> f64,
-    scratch: &mut [f64],
-    scores: &mut [f64],
     block: &mut [f64],
+    scores: &mut [f64],
 ) {
     let stride = if n - 1 > MAX_PARTNERS {
         (n - 1).div_ceil(MAX_PARTNERS)
@@ -106,15 +103,6 @@ fn partner_scores(
     // (i + k) mod n without a division
     let partner = |i: usize, k: usize| if i + k >= n { i + k - n } else { i + k };
     let rows = block.len() / m;
-    if rows < 2 {
-        for (i, score) in scores.iter_mut().enumerate().take(n) {
-            for (t, x) in scratch[..m].iter_mut().enumerate() {
-                *x = clean(err(i, partner(i, 1 + t * stride)));
-            }
-            *score = median(&mut scratch[..m]);
-        }
-        return;
-    }
     let mut i0 = 0;
     while i0 < n {
         let r = rows.min(n - i0);
