@@ -175,7 +175,8 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
     // the folds' fits side by side, their sums in the folds' order; each starts from `full`,
     // where the stars' rows are the same for every fold
     let rows = engine::Rows::at(p, spec, full);
-    let rows = Some(&rows);
+    let train_fit =
+        |train: Subset| engine::fit_from(p, spec, train, full, &FitOptions::default(), Some(&rows));
     match folds {
         Folds::Frames(fold, k) => {
             let mut groups = vec![0.0; nf];
@@ -187,14 +188,7 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                 if !test.iter().any(|&t| t) {
                     return Ok(None);
                 }
-                let tr = engine::fit_from(
-                    p,
-                    spec,
-                    Subset::Frames(&train),
-                    full,
-                    &FitOptions::default(),
-                    rows,
-                )?;
+                let tr = train_fit(Subset::Frames(&train))?;
                 let te = engine::fit(
                     p,
                     spec,
@@ -243,14 +237,7 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                     .iter()
                     .map(|fr| fr.iter().map(|&x| x != f).collect())
                     .collect();
-                let tr = engine::fit_from(
-                    p,
-                    spec,
-                    Subset::Stars(&train),
-                    full,
-                    &FitOptions::default(),
-                    rows,
-                )?;
+                let tr = train_fit(Subset::Stars(&train))?;
                 let res = engine::residuals(p, spec, &tr.state)?;
                 Ok((tr.state, res))
             })?;
