@@ -1569,25 +1569,15 @@ fn normal_equations(
                 gx[c] = g.x * w.x;
                 gy[c] = g.y * w.y;
             }
-            let (gx, gy) = (&gx[..ng], &gy[..ng]);
             sys.cost += row.r.dot(&row.r);
             sys.haa[k] += row.ja.transpose() * row.ja;
             sys.ba[k] -= row.ja.transpose() * row.r;
-            for (d, h) in hag.iter_mut().enumerate() {
-                let (a, b) = (row.ja[(0, d)], row.ja[(1, d)]);
-                for ((h, x), y) in h.iter_mut().zip(gx).zip(gy) {
-                    *h += a * x + b * y;
-                }
-            }
-            for ((b, x), y) in bg.iter_mut().zip(gx).zip(gy) {
-                *b -= x * row.r.x + y * row.r.y;
-            }
-            for (c, h) in hgg.iter_mut().enumerate().take(ng) {
-                let (a, b) = (gx[c], gy[c]);
-                for ((h, x), y) in h[c..ng].iter_mut().zip(&gx[c..]).zip(&gy[c..]) {
-                    *h += a * x + b * y;
-                }
-            }
+            let sums = GlobalSums {
+                hag: &mut hag,
+                bg: &mut bg,
+                hgg: &mut hgg,
+            };
+            sums.add(ng, &gx, &gy, &row.ja, &row.r);
         }
         for (d, h) in hag.iter().enumerate() {
             for (c, v) in h.iter().enumerate().take(ng) {
@@ -1608,6 +1598,77 @@ fn normal_equations(
         }
     }
     Ok(sys)
+}
+
+/// The sums of the normal equations over the globals' columns, in the fixed-size arrays of
+/// [`normal_equations`]: `hag[d][c]`, `bg[c]` and the upper triangle of `hgg` (`c2 >= c`).
+struct GlobalSums<'a> {
+    hag: &'a mut [[f64; MAX_GLOBALS]; 4],
+    bg: &'a mut [f64; MAX_GLOBALS],
+    hgg: &'a mut [[f64; MAX_GLOBALS]; MAX_GLOBALS],
+}
+
+impl GlobalSums<'_> {
+    /// Adds one whitened star (the globals' columns `gx`, `gy` by component, zero from `ng`
+    /// on; attitude columns `ja`; residual `r`) to the sums of its first `ng` globals. Each entry
+    /// gets `a x + b y` as a loop to `ng` would give it, but the loops run to a constant: the
+    /// compiler unrolls them, where the loops to `ng` spent their time on bounds, counters and
+    /// the scalar ends of the triangle's rows. Above 12 globals the loops run to 16, 24 or 32
+    /// over the zero columns, whose sums are never read.
+    #[inline]
+    fn add(
+        self,
+        ng: usize,
+        gx: &[f64; MAX_GLOBALS],
+        gy: &[f64; MAX_GLOBALS],
+        ja: &Matrix2x4<f64>,
+        r: &Vec2,
+    ) {
+        match ng {
+            0 => {}
+            1 => self.add_n::<1>(gx, gy, ja, r),
+            2 => self.add_n::<2>(gx, gy, ja, r),
+            3 => self.add_n::<3>(gx, gy, ja, r),
+            4 => self.add_n::<4>(gx, gy, ja, r),
+            5 => self.add_n::<5>(gx, gy, ja, r),
+            6 => self.add_n::<6>(gx, gy, ja, r),
+            7 => self.add_n::<7>(gx, gy, ja, r),
+            8 => self.add_n::<8>(gx, gy, ja, r),
+            9 => self.add_n::<9>(gx, gy, ja, r),
+            10 => self.add_n::<10>(gx, gy, ja, r),
+            11 => self.add_n::<11>(gx, gy, ja, r),
+            12 => self.add_n::<12>(gx, gy, ja, r),
+            13..=16 => self.add_n::<16>(gx, gy, ja, r),
+            17..=24 => self.add_n::<24>(gx, gy, ja, r),
+            _ => self.add_n::<MAX_GLOBALS>(gx, gy, ja, r),
+        }
+    }
+
+    #[inline]
+    fn add_n<const N: usize>(
+        self,
+        gx: &[f64; MAX_GLOBALS],
+        gy: &[f64; MAX_GLOBALS],
+        ja: &Matrix2x4<f64>,
+        r: &Vec2,
+    ) {
+        let (gx, gy) = (&gx[..N], &gy[..N]);
+        for (d, h) in self.hag.iter_mut().enumerate() {
+            let (a, b) = (ja[(0, d)], ja[(1, d)]);
+            for ((h, x), y) in h[..N].iter_mut().zip(gx).zip(gy) {
+                *h += a * x + b * y;
+            }
+        }
+        for ((b, x), y) in self.bg[..N].iter_mut().zip(gx).zip(gy) {
+            *b -= x * r.x + y * r.y;
+        }
+        for (c, h) in self.hgg[..N].iter_mut().enumerate() {
+            let (a, b) = (gx[c], gy[c]);
+            for ((h, x), y) in h[c..N].iter_mut().zip(&gx[c..]).zip(&gy[c..]) {
+                *h += a * x + b * y;
+            }
+        }
+    }
 }
 
 fn scale_of(s: &DMatrix<f64>) -> DVector<f64> {
@@ -1679,6 +1740,61 @@ mod tests {
             0.05,
             None,
         )
+    }
+
+    /// The unrolled sums of the globals are the loops to `ng`, bit for bit, for every number of
+    /// globals (the exact ones and those run over zero columns to 16, 24 or 32), over many stars.
+    #[test]
+    fn the_globals_sums_are_the_loops_to_ng() {
+        let mut x = 0.123_f64;
+        let mut next = move || {
+            // a small deterministic sequence of values of mixed sign and size
+            x = (x * 3.7 + 0.31).fract();
+            (x - 0.5) * 10f64.powi((x * 7.0) as i32 - 3)
+        };
+        for ng in 0..=MAX_GLOBALS {
+            let (mut hag, mut bg, mut hgg) = (
+                [[0.0; MAX_GLOBALS]; 4],
+                [0.0; MAX_GLOBALS],
+                [[0.0; MAX_GLOBALS]; MAX_GLOBALS],
+            );
+            let (mut hag0, mut bg0, mut hgg0) = (hag, bg, hgg);
+            for _ in 0..5 {
+                let (mut gx, mut gy) = ([0.0; MAX_GLOBALS], [0.0; MAX_GLOBALS]);
+                for c in 0..ng {
+                    gx[c] = next();
+                    gy[c] = next();
+                }
+                let ja = Matrix2x4::from_fn(|_, _| next());
+                let r = Vec2::new(next(), next());
+                GlobalSums {
+                    hag: &mut hag,
+                    bg: &mut bg,
+                    hgg: &mut hgg,
+                }
+                .add(ng, &gx, &gy, &ja, &r);
+                for d in 0..4 {
+                    for c in 0..ng {
+                        hag0[d][c] += ja[(0, d)] * gx[c] + ja[(1, d)] * gy[c];
+                    }
+                }
+                for c in 0..ng {
+                    bg0[c] -= gx[c] * r.x + gy[c] * r.y;
+                    for c2 in c..ng {
+                        hgg0[c][c2] += gx[c] * gx[c2] + gy[c] * gy[c2];
+                    }
+                }
+            }
+            for c in 0..ng {
+                assert_eq!(bg[c].to_bits(), bg0[c].to_bits(), "ng {ng}, bg[{c}]");
+                for d in 0..4 {
+                    assert_eq!(hag[d][c].to_bits(), hag0[d][c].to_bits(), "ng {ng}");
+                }
+                for c2 in c..ng {
+                    assert_eq!(hgg[c][c2].to_bits(), hgg0[c][c2].to_bits(), "ng {ng}");
+                }
+            }
+        }
     }
 
     /// The prediction does not look at the observed pixel: moving an observation by `δ` moves its
