@@ -745,6 +745,44 @@ pub fn residuals(p: &Problem, spec: &Spec, st: &State) -> Result<Vec<Vec<Vec2>>,
     Ok(out)
 }
 
+/// Pixel residual of star `i` of frame `k` under `st` (a leave-one-out fold's held-out star).
+pub fn residual(p: &Problem, spec: &Spec, st: &State, k: usize, i: usize) -> Result<Vec2, Error> {
+    if p.data.frames.get(k).is_none_or(|f| i >= f.stars.len()) {
+        return Err(Error::InvalidParameter {
+            name: "star",
+            reason: "no such star in the data",
+        });
+    }
+    Ok(predict(p, spec, st, k, i, false)?.r)
+}
+
+/// Pixel residuals under `st` of the stars in `subset` (`None` for the others, which are not
+/// predicted): what a held-out evaluation needs of a fold, without predicting the stars the
+/// fold trained on. A star of the subset that cannot be predicted is the error.
+pub fn residuals_in(
+    p: &Problem,
+    spec: &Spec,
+    st: &State,
+    subset: Subset,
+) -> Result<Vec<Vec<Option<Vec2>>>, Error> {
+    let mut out = Vec::with_capacity(p.data.frames.len());
+    let mut row = Row::ZERO;
+    for (k, fr) in p.data.frames.iter().enumerate() {
+        let mut f = vec![None; fr.stars.len()];
+        if subset.frame(k) {
+            let view = FrameView::new(p, st, k);
+            for (i, r) in f.iter_mut().enumerate() {
+                if subset.star(k, i) {
+                    predict_into(p, spec, st, &view, k, i, false, &mut row)?;
+                    *r = Some(row.r);
+                }
+            }
+        }
+        out.push(f);
+    }
+    Ok(out)
+}
+
 /// Per-axis 1-sigma of star `i` of frame `k` under the state's noise, pixels.
 pub fn star_sigma(p: &Problem, st: &State, k: usize, i: usize) -> Vec2 {
     st.noise.sigma(p.dmag(k, i))
@@ -1740,6 +1778,40 @@ mod tests {
             0.05,
             None,
         )
+    }
+
+    /// A subset's residuals are those of all stars at its stars, and absent elsewhere; one
+    /// star's is its entry; a star the data do not have is an error.
+    #[test]
+    fn residuals_of_a_subset_are_the_residuals_of_its_stars() {
+        let d = data(vec![(Effect::DetectorTilt, 2e-3)], 3, 5);
+        let p = problem(&d);
+        let spec = Spec::trusted().with(Effect::DetectorTilt);
+        let mut st = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+        st.theta.iter_mut().for_each(|t| *t = 1e-3);
+        let all = residuals(&p, &spec, &st).unwrap();
+        let frames = [false, true, false];
+        let stars: Vec<Vec<bool>> = all
+            .iter()
+            .map(|f| (0..f.len()).map(|i| i % 3 == 1).collect())
+            .collect();
+        type Keep<'a> = &'a dyn Fn(usize, usize) -> bool;
+        let cases: [(Subset, Keep); 3] = [
+            (Subset::All, &|_, _| true),
+            (Subset::Frames(&frames), &|k, _| k == 1),
+            (Subset::Stars(&stars), &|_, i| i % 3 == 1),
+        ];
+        for (subset, keep) in cases {
+            let got = residuals_in(&p, &spec, &st, subset).unwrap();
+            for (k, f) in all.iter().enumerate() {
+                for (i, r) in f.iter().enumerate() {
+                    assert_eq!(got[k][i], keep(k, i).then_some(*r), "frame {k}, star {i}");
+                }
+            }
+        }
+        assert_eq!(residual(&p, &spec, &st, 2, 4).unwrap(), all[2][4]);
+        assert!(residual(&p, &spec, &st, 2, all[2].len()).is_err());
+        assert!(residual(&p, &spec, &st, 3, 0).is_err());
     }
 
     /// The unrolled sums of the globals are the loops to `ng`, bit for bit, for every number of

@@ -176,8 +176,9 @@ pub fn cross_validate(
                         ..FitOptions::default()
                     },
                 )?;
-                let res = engine::residuals(&p, &spec, &te.state)?;
-                push(&mut folds, k, None, &res[k]);
+                let res = engine::residuals_in(&p, &spec, &te.state, Subset::Frames(&test))?;
+                let held: Vec<Vec2> = res[k].iter().flatten().copied().collect();
+                push(&mut folds, k, None, &held);
             }
         }
         HoldOut::Stars => {
@@ -196,8 +197,8 @@ pub fn cross_validate(
                         &full.state,
                         &FitOptions::default(),
                     )?;
-                    let res = engine::residuals(&p, &spec, &tr.state)?;
-                    push(&mut folds, k, Some(i), &[res[k][i]]);
+                    let r = engine::residual(&p, &spec, &tr.state, k, i)?;
+                    push(&mut folds, k, Some(i), &[r]);
                 }
             }
         }

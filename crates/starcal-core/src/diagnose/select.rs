@@ -199,7 +199,7 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                         ..FitOptions::default()
                     },
                 )?;
-                let res = engine::residuals(p, spec, &te.state)?;
+                let res = engine::residuals_in(p, spec, &te.state, Subset::Frames(&test))?;
                 Ok(Some((test, te.state, res)))
             })?;
             for one in fitted {
@@ -213,6 +213,7 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                     }
                     let mut n_frame = 0usize;
                     for (i, r) in fr.iter().enumerate() {
+                        let Some(r) = r else { continue };
                         let sig = engine::star_sigma(p, &st, kf, i);
                         groups[kf] += engine::nll_star(r, &sig, st.eps, area);
                         if !st.outlier[kf][i] {
@@ -238,16 +239,19 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
                     .map(|fr| fr.iter().map(|&x| x != f).collect())
                     .collect();
                 let tr = train_fit(Subset::Stars(&train))?;
-                let res = engine::residuals(p, spec, &tr.state)?;
+                let test: Vec<Vec<bool>> = train
+                    .iter()
+                    .map(|fr| fr.iter().map(|&t| !t).collect())
+                    .collect();
+                let res = engine::residuals_in(p, spec, &tr.state, Subset::Stars(&test))?;
                 Ok((tr.state, res))
             })?;
             for (f, one) in fitted.into_iter().enumerate() {
                 let (st, res) = one?;
                 for (kf, fr) in res.iter().enumerate() {
                     for (i, r) in fr.iter().enumerate() {
-                        if fold[kf][i] != f {
-                            continue;
-                        }
+                        // the fold's held-out stars (the others were not predicted)
+                        let Some(r) = r else { continue };
                         let sig = engine::star_sigma(p, &st, kf, i);
                         groups[f] += engine::nll_star(r, &sig, st.eps, area);
                         // classify the held-out star by the trained mixture
