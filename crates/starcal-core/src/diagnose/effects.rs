@@ -783,18 +783,20 @@ pub fn solve_observed(
     what: &'static str,
     mut shift: impl FnMut(&Vec2) -> (Vec2, nalgebra::Matrix2<f64>),
 ) -> Result<(Vec2, nalgebra::Matrix2<f64>), crate::Error> {
-    let singular = crate::Error::Degenerate("the effects fold the image (I - dc/dx is singular)");
+    // (made only when it happens: an eager error is a clone a step)
+    let singular =
+        || crate::Error::Degenerate("the effects fold the image (I - dc/dx is singular)");
     let mut x = g + shift(&g).0;
     for _ in 0..MAX_NEWTON {
         let (c, jc) = shift(&x);
         let a = nalgebra::Matrix2::identity() - jc;
-        let step = a.try_inverse().ok_or(singular.clone())? * (x - c - g);
+        let step = a.try_inverse().ok_or_else(singular)? * (x - c - g);
         x -= step;
         if step.norm() <= tol_px {
             let (_, jc) = shift(&x);
             let inv = (nalgebra::Matrix2::identity() - jc)
                 .try_inverse()
-                .ok_or(singular)?;
+                .ok_or_else(singular)?;
             return Ok((x, inv));
         }
     }
