@@ -81,6 +81,7 @@ use super::Dataset;
 use crate::calib::{calibrate_robust, CalibOptions, RobustOptions};
 use crate::sim::Rng;
 use crate::{math, Camera, Error, Param, Vec2};
+use alloc::boxed::Box;
 use alloc::string::String;
 use alloc::vec;
 use alloc::vec::Vec;
@@ -748,6 +749,14 @@ fn interstar(p: &Problem, st: &State, catalog: &[Vec<f64>]) -> Result<f64, Error
     Ok(math::sqrt(sum / n.max(1) as f64) * crate::ARCSEC_PER_RAD)
 }
 
+/// The two first parts of a diagnosis, which [`diagnose_screened`] runs side by side.
+enum StartPart {
+    /// [`trusted_start`].
+    Trusted(Box<Result<Fit, Error>>),
+    /// [`catalog_angles`].
+    Catalog(Vec<Vec<f64>>),
+}
+
 /// The catalog separations of each frame's pairs, radians, in the order [`interstar`] takes them.
 fn catalog_angles(data: &Dataset) -> Vec<Vec<f64>> {
     data.frames
@@ -1287,14 +1296,31 @@ pub(crate) fn diagnose_screened(
     let mut p = Problem::new(data, nominal, free, options.noise_px, options.site);
     p.threads = options.threads;
     let folds = plan(data, options.folds);
-    let init = trusted_start(&p)?.state;
+    // the catalog separations of the interstar statistics on a thread of their own while the
+    // trusted model is sought, whose calibration keeps one thread busy
+    let (mut start, mut catalog) = (None, None);
+    for part in par_map(&[false, true], p.threads, |&cat| {
+        if cat {
+            StartPart::Catalog(catalog_angles(p.data))
+        } else {
+            StartPart::Trusted(Box::new(trusted_start(&p)))
+        }
+    })? {
+        match part {
+            StartPart::Trusted(f) => start = Some(f),
+            StartPart::Catalog(c) => catalog = Some(c),
+        }
+    }
+    let (Some(start), Some(catalog)) = (start, catalog) else {
+        return Err(Error::WorkerPanicked("the diagnosis"));
+    };
+    let init = (*start)?.state;
     let trusted = evaluate(&p, Spec::trusted(), &init, &folds)?;
 
     // the gap
     let fit = &trusted.fit;
     let dof = fit.dof() as usize;
     let chi2_real = fit.sum_sq / (p.sigma0 * p.sigma0);
-    let catalog = catalog_angles(p.data);
     let sims = replicas(&p, &trusted, options, &catalog)?;
     let ns = sims.len().max(1) as f64;
     let mean = sims.iter().map(|s| s.0).sum::<f64>() / ns;
