@@ -729,19 +729,13 @@ fn correction(
 
 /// Pixel residuals of every star of every frame under `st`.
 pub fn residuals(p: &Problem, spec: &Spec, st: &State) -> Result<Vec<Vec<Vec2>>, Error> {
-    let mut out = Vec::with_capacity(p.data.frames.len());
-    // one row for all stars, one view a frame (`predict` makes both for its star); without
-    // Jacobians `predict_into` writes only the row's pixels
-    let mut row = Row::ZERO;
-    for (k, fr) in p.data.frames.iter().enumerate() {
-        let view = FrameView::new(p, st, k);
-        let mut f = Vec::with_capacity(fr.stars.len());
-        for i in 0..fr.stars.len() {
-            predict_into(p, spec, st, &view, k, i, false, &mut row)?;
-            f.push(row.r);
-        }
-        out.push(f);
-    }
+    let mut out: Vec<Vec<Vec2>> = p
+        .data
+        .frames
+        .iter()
+        .map(|fr| Vec::with_capacity(fr.stars.len()))
+        .collect();
+    each_residual(p, spec, st, Subset::All, |k, _, r| out[k].push(r))?;
     Ok(out)
 }
 
@@ -765,22 +759,41 @@ pub fn residuals_in(
     st: &State,
     subset: Subset,
 ) -> Result<Vec<Vec<Option<Vec2>>>, Error> {
-    let mut out = Vec::with_capacity(p.data.frames.len());
+    let mut out: Vec<Vec<Option<Vec2>>> = p
+        .data
+        .frames
+        .iter()
+        .map(|fr| vec![None; fr.stars.len()])
+        .collect();
+    each_residual(p, spec, st, subset, |k, i, r| out[k][i] = Some(r))?;
+    Ok(out)
+}
+
+/// Predicts the stars of `subset` under `st` without Jacobians, frame by frame and star by star,
+/// handing each residual to `f(k, i, r)`: the loop of [`residuals`] and [`residuals_in`]. One
+/// row for all stars and one view a frame (`predict` makes both for its star); without
+/// Jacobians `predict_into` writes only the row's pixels.
+fn each_residual(
+    p: &Problem,
+    spec: &Spec,
+    st: &State,
+    subset: Subset,
+    mut f: impl FnMut(usize, usize, Vec2),
+) -> Result<(), Error> {
     let mut row = Row::ZERO;
     for (k, fr) in p.data.frames.iter().enumerate() {
-        let mut f = vec![None; fr.stars.len()];
-        if subset.frame(k) {
-            let view = FrameView::new(p, st, k);
-            for (i, r) in f.iter_mut().enumerate() {
-                if subset.star(k, i) {
-                    predict_into(p, spec, st, &view, k, i, false, &mut row)?;
-                    *r = Some(row.r);
-                }
+        if !subset.frame(k) {
+            continue;
+        }
+        let view = FrameView::new(p, st, k);
+        for i in 0..fr.stars.len() {
+            if subset.star(k, i) {
+                predict_into(p, spec, st, &view, k, i, false, &mut row)?;
+                f(k, i, row.r);
             }
         }
-        out.push(f);
     }
-    Ok(out)
+    Ok(())
 }
 
 /// Per-axis 1-sigma of star `i` of frame `k` under the state's noise, pixels.
