@@ -81,7 +81,6 @@ use super::Dataset;
 use crate::calib::{calibrate_robust, CalibOptions, RobustOptions};
 use crate::sim::Rng;
 use crate::{math, Camera, Error, Param, Vec2};
-use alloc::boxed::Box;
 use alloc::string::String;
 use alloc::vec;
 use alloc::vec::Vec;
@@ -629,12 +628,7 @@ pub(crate) fn par_map<T: Sync, R: Send>(
 ) -> Result<Vec<R>, Error> {
     #[cfg(feature = "std")]
     {
-        let n = if threads == 0 {
-            std::thread::available_parallelism().map_or(1, core::num::NonZeroUsize::get)
-        } else {
-            threads
-        }
-        .min(items.len());
+        let n = thread_count(threads).min(items.len());
         if n > 1 {
             let next = core::sync::atomic::AtomicUsize::new(0);
             let (f, next) = (&f, &next);
@@ -670,6 +664,36 @@ pub(crate) fn par_map<T: Sync, R: Send>(
     }
     let _ = threads;
     Ok(items.iter().map(f).collect())
+}
+
+/// The threads `threads` asks for (0: one a core).
+#[cfg(feature = "std")]
+fn thread_count(threads: usize) -> usize {
+    if threads == 0 {
+        std::thread::available_parallelism().map_or(1, core::num::NonZeroUsize::get)
+    } else {
+        threads
+    }
+}
+
+/// `(a(), b())`, side by side on two threads when `threads` allows more than one ([`par_map`]'s
+/// count), else one after the other. A worker that panics is [`Error::WorkerPanicked`].
+pub(crate) fn par_join<A: Send, B: Send>(
+    threads: usize,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> Result<(A, B), Error> {
+    #[cfg(feature = "std")]
+    if thread_count(threads) > 1 {
+        let (ra, rb) = std::thread::scope(|s| {
+            let (ha, hb) = (s.spawn(a), s.spawn(b));
+            (ha.join(), hb.join())
+        });
+        let panicked = |_| Error::WorkerPanicked("the diagnosis");
+        return Ok((ra.map_err(panicked)?, rb.map_err(panicked)?));
+    }
+    let _ = threads;
+    Ok((a(), b()))
 }
 
 /// Replicas of the gap test: the same stars through the fitted model with noise `σ0`.
@@ -747,14 +771,6 @@ fn interstar(p: &Problem, st: &State, catalog: &[Vec<f64>]) -> Result<f64, Error
         });
     }
     Ok(math::sqrt(sum / n.max(1) as f64) * crate::ARCSEC_PER_RAD)
-}
-
-/// The two first parts of a diagnosis, which [`diagnose_screened`] runs side by side.
-enum StartPart {
-    /// [`trusted_start`].
-    Trusted(Box<Result<Fit, Error>>),
-    /// [`catalog_angles`].
-    Catalog(Vec<Vec<f64>>),
 }
 
 /// The catalog separations of each frame's pairs, radians, in the order [`interstar`] takes them.
@@ -1298,23 +1314,8 @@ pub(crate) fn diagnose_screened(
     let folds = plan(data, options.folds);
     // the catalog separations of the interstar statistics on a thread of their own while the
     // trusted model is sought, whose calibration keeps one thread busy
-    let (mut start, mut catalog) = (None, None);
-    for part in par_map(&[false, true], p.threads, |&cat| {
-        if cat {
-            StartPart::Catalog(catalog_angles(p.data))
-        } else {
-            StartPart::Trusted(Box::new(trusted_start(&p)))
-        }
-    })? {
-        match part {
-            StartPart::Trusted(f) => start = Some(f),
-            StartPart::Catalog(c) => catalog = Some(c),
-        }
-    }
-    let (Some(start), Some(catalog)) = (start, catalog) else {
-        return Err(Error::WorkerPanicked("the diagnosis"));
-    };
-    let init = (*start)?.state;
+    let (start, catalog) = par_join(p.threads, || trusted_start(&p), || catalog_angles(p.data))?;
+    let init = start?.state;
     let trusted = evaluate(&p, Spec::trusted(), &init, &folds)?;
 
     // the gap
@@ -1549,6 +1550,15 @@ mod tests {
             assert!(i != 40, "a bug in one worker");
             i
         });
+        assert_eq!(r, Err(Error::WorkerPanicked("the diagnosis")));
+    }
+
+    #[test]
+    fn two_tasks_side_by_side_give_their_results_in_order_or_the_panic() {
+        for threads in [0, 1, 2] {
+            assert_eq!(par_join(threads, || 3, || "b"), Ok((3, "b")));
+        }
+        let r = par_join(2, || 1, || -> u32 { panic!("a bug in one worker") });
         assert_eq!(r, Err(Error::WorkerPanicked("the diagnosis")));
     }
 
