@@ -156,6 +156,7 @@ pub fn angle_between(a: &Vec3, b: &Vec3) -> f64 {
 /// fdlibm's coefficients of `atan t = t - t³ (a₁ + t² (a₂ + ... + t² a₁₁))` on `[0, 7/16]`, by
 /// their bits (FreeBSD `s_atan.c`, as the `libm` crate's `atan` has them; `a₁ ≈ 1/3`,
 /// `a₂ ≈ -1/5`, ...).
+#[cfg(feature = "alloc")]
 const ATAN_COEFFS: [f64; 11] = [
     f64::from_bits(0x3FD5_5555_5555_550D),
     f64::from_bits(0xBFC9_9999_9998_EBC4),
@@ -172,6 +173,7 @@ const ATAN_COEFFS: [f64; 11] = [
 
 /// `libm::atan(t)` for `t` in `[2⁻²⁷, 7/16)` (the range [`atan_poly_serves`] tests): fdlibm's
 /// polynomial, the operations libm's `atan` performs there in the same order, so the same bits.
+#[cfg(feature = "alloc")]
 #[inline]
 fn atan_poly(t: f64) -> f64 {
     let c = &ATAN_COEFFS;
@@ -184,6 +186,7 @@ fn atan_poly(t: f64) -> f64 {
 
 /// Whether `t` is in `[2⁻²⁷, 7/16)`, by the high word of its bits as libm's `atan` tests it
 /// (a negative or non-finite `t` is not).
+#[cfg(feature = "alloc")]
 #[inline]
 fn atan_poly_serves(t: f64) -> bool {
     let hi = (t.to_bits() >> 32) as u32;
@@ -196,6 +199,7 @@ fn atan_poly_serves(t: f64) -> bool {
 /// [`angle_between`] itself for the few whose quotient is outside the polynomial's range
 /// (angles over 23.6°, pairs under 1.5e-8 rad or degenerate). For the interstar statistics'
 /// millions of pairs.
+#[cfg(feature = "alloc")]
 pub(crate) fn angles_between<'a>(out: &mut [f64], pair: impl Fn(usize) -> (&'a Vec3, &'a Vec3)) {
     const BATCH: usize = 32;
     let (mut y, mut x) = ([0.0; BATCH], [0.0; BATCH]);

@@ -36,16 +36,36 @@ pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Resul
     let n = body.len();
     let w: alloc::vec::Vec<Vec3> = body.iter().map(unit).collect::<Result<_, _>>()?;
     let v: alloc::vec::Vec<Vec3> = inertial.iter().map(unit).collect::<Result<_, _>>()?;
-    let err = |i: usize, j: usize| {
-        crate::math::abs(crate::angle_between(&w[i], &w[j]) - crate::angle_between(&v[i], &v[j]))
-    };
-    Ok(screen::screen_alloc(
+    // a column's angles in batches (`angles_between`: the bits of `angle_between`), the
+    // screen's millions of pairs in a frame of 10^5 stars
+    Ok(screen::screen_columns(
         n,
-        err,
+        pair_errors(&w, &v),
         SCREEN_FLOOR_RAD,
         SCREEN_FACTOR,
         out,
     ))
+}
+
+/// The pair errors of [`screen_pairs`], `|∠(w_i, w_j) - ∠(v_i, v_j)|`, a [`screen::Column`] at
+/// a time.
+#[cfg(feature = "alloc")]
+fn pair_errors<'a>(w: &'a [Vec3], v: &'a [Vec3]) -> impl FnMut(screen::Column, &mut [f64]) + 'a {
+    let (mut aw, mut av) = ([0.0; screen::PARTNER_BLOCK], [0.0; screen::PARTNER_BLOCK]);
+    move |col: screen::Column, out: &mut [f64]| {
+        let r = out.len();
+        crate::angles_between(&mut aw[..r], |a| {
+            let (i, j) = col.pair(a);
+            (&w[i], &w[j])
+        });
+        crate::angles_between(&mut av[..r], |a| {
+            let (i, j) = col.pair(a);
+            (&v[i], &v[j])
+        });
+        for ((o, x), y) in out.iter_mut().zip(&aw).zip(&av) {
+            *o = crate::math::abs(x - y);
+        }
+    }
 }
 
 /// QUEST that survives wrong identifications: the stars flagged by [`screen_pairs`] are left
@@ -308,5 +328,53 @@ mod robust_tests {
             worst_plain > 10.0 * worst_clean,
             "{worst_plain} {worst_clean}"
         );
+    }
+
+    #[test]
+    fn the_screens_batched_angles_give_the_scores_of_angle_between() {
+        // frames below and above the sampling of partners, with short last blocks; stars over
+        // 40 degrees (angles beyond the polynomial's range), repeated stars (zero angles) and
+        // every fifth star wrong
+        let mut rng = Rng::new(11);
+        for n in [4, 5, 33, 64, 65, 200, 32 * 40 + 7] {
+            let q = rng.attitude();
+            let a = q.to_dcm();
+            let (mut w, mut v) = (Vec::new(), Vec::new());
+            for i in 0..n {
+                let b = if i % 9 == 8 {
+                    w[i - 1]
+                } else {
+                    Vec3::new(rng.uniform_in(-0.4, 0.4), rng.uniform_in(-0.4, 0.4), 1.0).normalize()
+                };
+                let mut c = a.transpose() * b;
+                if i % 5 == 2 {
+                    c = (c + Vec3::new(0.01, -0.02, 0.005)).normalize();
+                }
+                w.push((b + Vec3::new(rng.normal(), rng.normal(), 0.0) * 1e-5).normalize());
+                v.push(c);
+            }
+            let err = |i: usize, j: usize| {
+                crate::math::abs(
+                    crate::angle_between(&w[i], &w[j]) - crate::angle_between(&v[i], &v[j]),
+                )
+            };
+            let m = (n - 1).min(screen::MAX_PARTNERS);
+            let (mut one, mut batched) = (alloc::vec![0.0; n], alloc::vec![0.0; n]);
+            screen::partner_scores(
+                n,
+                &mut screen::by_pair(&err),
+                &mut alloc::vec![0.0; m],
+                &mut one,
+            );
+            let mut block = alloc::vec![0.0; n.min(screen::PARTNER_BLOCK) * m];
+            screen::partner_scores(n, &mut pair_errors(&w, &v), &mut block, &mut batched);
+            let bits = |s: &[f64]| s.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&one), bits(&batched), "n = {n}");
+            let mut out = alloc::vec![false; n];
+            screen_pairs(&w, &v, &mut out).unwrap();
+            if n >= 33 {
+                assert!((0..n).all(|i| out[i] == (i % 5 == 2)), "n = {n}: {out:?}");
+            }
+        }
     }
 }

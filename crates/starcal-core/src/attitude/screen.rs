@@ -21,9 +21,35 @@
 /// Most partners a star is compared with.
 pub const MAX_PARTNERS: usize = 63;
 
-/// Stars of a large frame whose partners [`screen_alloc`] takes together (see [`partner_scores`]).
-#[cfg(feature = "alloc")]
-const PARTNER_BLOCK: usize = 32;
+/// Most stars whose partners [`partner_scores`] takes together: the length of a [`Column`].
+pub(crate) const PARTNER_BLOCK: usize = 32;
+
+/// The pairs of one partner offset `k` over consecutive stars `i0, i0 + 1, ...` of a frame of
+/// `n` stars: pair `a` is `(i0 + a, (i0 + a + k) mod n)`. [`partner_scores`] asks for the errors
+/// of a column of pairs at a time, so that a screen whose error is costly can compute a
+/// column's errors together (the interstar angles of [`super::screen_pairs`], in batches).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Column {
+    i0: usize,
+    k: usize,
+    n: usize,
+}
+
+impl Column {
+    /// Pair `a` of the column (`(i + k) mod n` without a division).
+    #[inline]
+    pub(crate) fn pair(&self, a: usize) -> (usize, usize) {
+        let i = self.i0 + a;
+        (
+            i,
+            if i + self.k >= self.n {
+                i + self.k - self.n
+            } else {
+                i + self.k
+            },
+        )
+    }
+}
 
 /// Median of `v` (reordered in place; the lower middle element for an even count).
 fn median(v: &mut [f64]) -> f64 {
@@ -51,16 +77,40 @@ pub fn screen(
     if n < 4 || scores.len() < n || out.len() < n || scratch.len() < n.min(MAX_PARTNERS + 1) {
         return 0;
     }
-    partner_scores(n, &err, scratch, scores);
+    partner_scores(n, &mut by_pair(&err), scratch, scores);
     flag(n, floor, factor, scratch, scores, out)
+}
+
+/// A column's errors ([`Column`]) from the error of one pair.
+pub(super) fn by_pair(err: &impl Fn(usize, usize) -> f64) -> impl FnMut(Column, &mut [f64]) + '_ {
+    move |col, out| {
+        for (a, o) in out.iter_mut().enumerate() {
+            let (i, j) = col.pair(a);
+            *o = err(i, j);
+        }
+    }
 }
 
 /// [`screen`] with buffers of its own, and the partners of a large frame taken in blocks of
 /// stars (see [`partner_scores`]): the same flags.
-#[cfg(feature = "alloc")]
+#[cfg(all(feature = "alloc", test))]
 pub(crate) fn screen_alloc(
     n: usize,
     err: impl Fn(usize, usize) -> f64,
+    floor: f64,
+    factor: f64,
+    out: &mut [bool],
+) -> usize {
+    screen_columns(n, by_pair(&err), floor, factor, out)
+}
+
+/// [`screen_alloc`] with the errors asked for a [`Column`] of pairs at a time (`errs(col, out)`
+/// fills `out[a]` with the error of `col.pair(a)`, `out.len() <= PARTNER_BLOCK`): the same
+/// flags as [`screen`] with that error.
+#[cfg(feature = "alloc")]
+pub(crate) fn screen_columns(
+    n: usize,
+    mut errs: impl FnMut(Column, &mut [f64]),
     floor: f64,
     factor: f64,
     out: &mut [bool],
@@ -75,7 +125,7 @@ pub(crate) fn screen_alloc(
     let mut scores = alloc::vec![0.0; n];
     // room for the partners' errors of PARTNER_BLOCK stars (of all stars in a small frame)
     let mut block = alloc::vec![0.0; n.min(PARTNER_BLOCK) * (n - 1).min(MAX_PARTNERS)];
-    partner_scores(n, &err, &mut block, &mut scores);
+    partner_scores(n, &mut errs, &mut block, &mut scores);
     flag(n, floor, factor, &mut scratch, &scores, out)
 }
 
@@ -84,11 +134,12 @@ pub(crate) fn screen_alloc(
 /// frame). Star by star the partners of a large frame lie far apart in its data, and each error
 /// loads theirs from another part of memory; with a `block` of room for the errors of several
 /// stars they are taken partner by partner over consecutive stars (`err` is a function of the
-/// pair, so the order of its calls changes nothing), each `k` reading consecutive stars.
-/// `block` needs room for one star's errors, `min(n - 1, MAX_PARTNERS)`.
-fn partner_scores(
+/// pair, so the order of its calls changes nothing), each `k` reading consecutive stars: a
+/// [`Column`] of at most [`PARTNER_BLOCK`] pairs, whose errors `errs` gives together. `block`
+/// needs room for one star's errors, `min(n - 1, MAX_PARTNERS)`.
+pub(super) fn partner_scores(
     n: usize,
-    err: &impl Fn(usize, usize) -> f64,
+    errs: &mut impl FnMut(Column, &mut [f64]),
     block: &mut [f64],
     scores: &mut [f64],
 ) {
@@ -100,16 +151,16 @@ fn partner_scores(
     // the partners' offsets k: the same for every star
     let m = (n - 1).div_ceil(stride).min(MAX_PARTNERS);
     let clean = |e: f64| if e.is_finite() { e.max(0.0) } else { f64::MAX };
-    // (i + k) mod n without a division
-    let partner = |i: usize, k: usize| if i + k >= n { i + k - n } else { i + k };
-    let rows = block.len() / m;
+    let rows = (block.len() / m).min(PARTNER_BLOCK);
+    let mut col = [0.0; PARTNER_BLOCK];
     let mut i0 = 0;
     while i0 < n {
         let r = rows.min(n - i0);
         for t in 0..m {
             let k = 1 + t * stride;
-            for a in 0..r {
-                block[a * m + t] = clean(err(i0 + a, partner(i0 + a, k)));
+            errs(Column { i0, k, n }, &mut col[..r]);
+            for (a, &e) in col[..r].iter().enumerate() {
+                block[a * m + t] = clean(e);
             }
         }
         for (a, row) in block[..r * m].chunks_exact_mut(m).enumerate() {
