@@ -851,14 +851,22 @@ pub fn calibrate_cost(p: &Problem) -> Option<f64> {
 ///    eight directions.
 pub fn trusted_start(p: &Problem) -> Result<Fit, Error> {
     let nominal = p.nominal;
-    let first = engine::initial_state(p)?;
-    let mut best = engine::fit(
-        p,
-        &Spec::trusted(),
-        Subset::All,
-        &first,
-        &FitOptions::default(),
+    // the first two starts do not depend on each other: side by side
+    let (first, cal) = par_join(
+        p.threads,
+        || {
+            let first = engine::initial_state(p)?;
+            engine::fit(
+                p,
+                &Spec::trusted(),
+                Subset::All,
+                &first,
+                &FitOptions::default(),
+            )
+        },
+        || calibrated(p, &nominal),
     )?;
+    let mut best = first?;
     let consider = |fit: Option<Fit>, best: &mut Fit| {
         if let Some(f) = fit {
             if f.sum_sq < best.sum_sq * (1.0 - 1e-9) {
@@ -866,14 +874,13 @@ pub fn trusted_start(p: &Problem) -> Result<Fit, Error> {
             }
         }
     };
-    let cal = calibrated(p, &nominal);
     let from_cal = cal.and_then(|c| fit_from(p, &c));
     let several = from_cal
         .as_ref()
         .is_some_and(|f| (f.sum_sq - best.sum_sq).abs() > 1e-6 * best.sum_sq.max(1e-300));
     consider(from_cal, &mut best);
     if several && p.free.contains(&Param::X0) && p.free.contains(&Param::Y0) {
-        for (i, j) in [
+        let offsets = [
             (-1, -1),
             (0, -1),
             (1, -1),
@@ -882,7 +889,9 @@ pub fn trusted_start(p: &Problem) -> Result<Fit, Error> {
             (-1, 1),
             (0, 1),
             (1, 1),
-        ] {
+        ];
+        // the eight starts side by side, considered in their order
+        let fits = par_map(&offsets, p.threads, |&(i, j)| {
             let mut c = nominal;
             c.set(
                 Param::X0,
@@ -892,7 +901,9 @@ pub fn trusted_start(p: &Problem) -> Result<Fit, Error> {
                 Param::Y0,
                 nominal.get(Param::Y0) + 0.25 * nominal.height * f64::from(j),
             );
-            let fit = calibrated(p, &c).and_then(|c| fit_from(p, &c));
+            calibrated(p, &c).and_then(|c| fit_from(p, &c))
+        })?;
+        for fit in fits {
             consider(fit, &mut best);
         }
     }
