@@ -1,7 +1,8 @@
 //! criterion benchmarks: `quest/3`, `quest/10`, `quest/50`, `quest_from_profile/10`, `qmethod/3`,
 //! `attitude_covariance/3`, `calibrate/18`,
 //! `calibrate_multi/40x18`, `ekf_update/3`, `ekf_update/45` (3 and 10 stars, sequential Joseph form) and
-//! `ekf_update_info/3`, `ekf_update_info/45` (information form).
+//! `ekf_update_info/3`, `ekf_update_info/45` (information form), `screen_pairs/1000` and
+//! `screen_pairs/100000` (the interstar-angle screen of one frame).
 //! Run: `cargo bench -p starcal-benches` (figures in target/criterion).
 #![allow(
     clippy::unwrap_used,
@@ -45,6 +46,45 @@ fn bench_quest(c: &mut Criterion) {
     c.bench_function("attitude_covariance/3", |bch| {
         bch.iter(|| starcal_core::attitude::covariance(black_box(&b), black_box(&sigma)));
     });
+}
+
+/// The interstar-angle screen of one frame of `n` stars in a 17° field, every tenth star's
+/// catalog direction 0.6° off (the frames of 10^5 stars a diagnosis screens twice).
+fn bench_screen(c: &mut Criterion) {
+    let mut g = c.benchmark_group("screen_pairs");
+    g.sample_size(10);
+    for n in [1000usize, 100_000] {
+        let mut rng = starcal_core::sim::Rng::new(5);
+        let (mut body, mut inertial) = (Vec::new(), Vec::new());
+        for i in 0..n {
+            let b = starcal_core::Vec3::new(
+                rng.uniform_in(-0.15, 0.15),
+                rng.uniform_in(-0.15, 0.15),
+                1.0,
+            )
+            .normalize();
+            let off = if i % 10 == 3 { 0.01 } else { 0.0 };
+            body.push(b);
+            inertial.push(starcal_core::Vec3::new(b.z, b.x + off, b.y).normalize());
+        }
+        let mut out = vec![false; n];
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |bch, _| {
+            bch.iter(|| {
+                starcal_core::attitude::screen_pairs(
+                    black_box(&body),
+                    black_box(&inertial),
+                    &mut out,
+                )
+                .unwrap()
+            });
+        });
+        assert_eq!(
+            out.iter().filter(|&&o| o).count(),
+            n / 10,
+            "the screen flags the stars moved"
+        );
+    }
+    g.finish();
 }
 
 /// Rows to frames, detector and units checks, calibration and before/after metrics: the Rust work of
@@ -194,6 +234,7 @@ criterion_group!(
     bench_quest,
     bench_calibrate,
     bench_ekf,
-    bench_ekf_sequence
+    bench_ekf_sequence,
+    bench_screen
 );
 criterion_main!(benches);

@@ -34,13 +34,16 @@ pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Resul
         });
     }
     let n = body.len();
-    let w: alloc::vec::Vec<Vec3> = body.iter().map(unit).collect::<Result<_, _>>()?;
-    let v: alloc::vec::Vec<Vec3> = inertial.iter().map(unit).collect::<Result<_, _>>()?;
+    let wv: alloc::vec::Vec<[Vec3; 2]> = body
+        .iter()
+        .zip(inertial)
+        .map(|(b, i)| Ok([unit(b)?, unit(i)?]))
+        .collect::<Result<_, Error>>()?;
     // a column's angles in batches (`angles_between`: the bits of `angle_between`), the
     // screen's millions of pairs in a frame of 10^5 stars
     Ok(screen::screen_columns(
         n,
-        pair_errors(&w, &v),
+        pair_errors(&wv),
         SCREEN_FLOOR_RAD,
         SCREEN_FACTOR,
         out,
@@ -50,20 +53,20 @@ pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Resul
 /// The pair errors of [`screen_pairs`], `|∠(w_i, w_j) - ∠(v_i, v_j)|`, a [`screen::Column`] at
 /// a time.
 #[cfg(feature = "alloc")]
-fn pair_errors<'a>(w: &'a [Vec3], v: &'a [Vec3]) -> impl FnMut(screen::Column, &mut [f64]) + 'a {
-    let (mut aw, mut av) = ([0.0; screen::PARTNER_BLOCK], [0.0; screen::PARTNER_BLOCK]);
+fn pair_errors(wv: &[[Vec3; 2]]) -> impl FnMut(screen::Column, &mut [f64]) + '_ {
+    let mut av = [0.0; screen::PARTNER_BLOCK];
     move |col: screen::Column, out: &mut [f64]| {
-        let r = out.len();
-        crate::angles_between(&mut aw[..r], |a| {
+        crate::angles_between(out, |a| {
             let (i, j) = col.pair(a);
-            (&w[i], &w[j])
+            (&wv[i][0], &wv[j][0])
         });
-        crate::angles_between(&mut av[..r], |a| {
+        let av = &mut av[..out.len()];
+        crate::angles_between(av, |a| {
             let (i, j) = col.pair(a);
-            (&v[i], &v[j])
+            (&wv[i][1], &wv[j][1])
         });
-        for ((o, x), y) in out.iter_mut().zip(&aw).zip(&av) {
-            *o = crate::math::abs(x - y);
+        for (o, y) in out.iter_mut().zip(av.iter()) {
+            *o = crate::math::abs(*o - y);
         }
     }
 }
@@ -367,7 +370,8 @@ mod robust_tests {
                 &mut one,
             );
             let mut block = alloc::vec![0.0; n.min(screen::PARTNER_BLOCK) * m];
-            screen::partner_scores(n, &mut pair_errors(&w, &v), &mut block, &mut batched);
+            let wv: Vec<[Vec3; 2]> = w.iter().zip(&v).map(|(a, b)| [*a, *b]).collect();
+            screen::partner_scores(n, &mut pair_errors(&wv), &mut block, &mut batched);
             let bits = |s: &[f64]| s.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&one), bits(&batched), "n = {n}");
             let mut out = alloc::vec![false; n];

@@ -21,8 +21,8 @@
 /// Most partners a star is compared with.
 pub const MAX_PARTNERS: usize = 63;
 
-/// Most stars whose partners [`partner_scores`] takes together: the length of a [`Column`].
-pub(crate) const PARTNER_BLOCK: usize = 32;
+/// Most stars whose partners [`partner_scores`] takes together: the longest [`Column`].
+pub(crate) const PARTNER_BLOCK: usize = 256;
 
 /// The pairs of one partner offset `k` over consecutive stars `i0, i0 + 1, ...` of a frame of
 /// `n` stars: pair `a` is `(i0 + a, (i0 + a + k) mod n)`. [`partner_scores`] asks for the errors
@@ -137,6 +137,13 @@ pub(crate) fn screen_columns(
 /// pair, so the order of its calls changes nothing), each `k` reading consecutive stars: a
 /// [`Column`] of at most [`PARTNER_BLOCK`] pairs, whose errors `errs` gives together. `block`
 /// needs room for one star's errors, `min(n - 1, MAX_PARTNERS)`.
+///
+/// The block is stored by columns, each column's errors written where `errs` puts them, and a
+/// star's errors gathered for its median (the median of the same values, whatever their order).
+/// Long columns let the processor fetch a partner run ahead of its use: the screen of 10⁵ stars
+/// (`cargo bench -p starcal-benches --bench core -- screen_pairs`) took 233-260 ms with columns
+/// of 256 stars stored so, against 392 ms with columns of 32 written into rows, for 2 % fewer
+/// instructions.
 pub(super) fn partner_scores(
     n: usize,
     errs: &mut impl FnMut(Column, &mut [f64]),
@@ -152,19 +159,29 @@ pub(super) fn partner_scores(
     let m = (n - 1).div_ceil(stride).min(MAX_PARTNERS);
     let clean = |e: f64| if e.is_finite() { e.max(0.0) } else { f64::MAX };
     let rows = (block.len() / m).min(PARTNER_BLOCK);
-    let mut col = [0.0; PARTNER_BLOCK];
+    let mut row = [0.0; MAX_PARTNERS];
     let mut i0 = 0;
     while i0 < n {
         let r = rows.min(n - i0);
-        for t in 0..m {
-            let k = 1 + t * stride;
-            errs(Column { i0, k, n }, &mut col[..r]);
-            for (a, &e) in col[..r].iter().enumerate() {
-                block[a * m + t] = clean(e);
+        // the block by columns, partner t of its r stars at t r..(t + 1) r
+        for (t, col) in block[..r * m].chunks_exact_mut(r).enumerate() {
+            errs(
+                Column {
+                    i0,
+                    k: 1 + t * stride,
+                    n,
+                },
+                col,
+            );
+            for e in col.iter_mut() {
+                *e = clean(*e);
             }
         }
-        for (a, row) in block[..r * m].chunks_exact_mut(m).enumerate() {
-            scores[i0 + a] = median(row);
+        for a in 0..r {
+            for (t, x) in row[..m].iter_mut().enumerate() {
+                *x = block[t * r + a];
+            }
+            scores[i0 + a] = median(&mut row[..m]);
         }
         i0 += r;
     }
