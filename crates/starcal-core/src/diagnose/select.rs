@@ -77,7 +77,7 @@ use super::effects::{self, Effect, Kind};
 use super::engine::{self, Fit, FitOptions, Noise, Problem, Spec, State, Subset};
 use super::findings::{self, Finding};
 use super::stats::chi2_sf;
-use super::Dataset;
+use super::{DataFrame, Dataset, Star};
 use crate::calib::{calibrate_robust, CalibOptions, RobustOptions};
 use crate::sim::Rng;
 use crate::{math, Camera, Error, Param, Vec2};
@@ -712,13 +712,35 @@ fn replicas(
         options.threads,
         |&k| -> Result<(f64, f64, f64), Error> {
             let mut rng = Rng::for_trial(options.seed, k as u64);
-            let mut data = p.data.clone();
-            for (fr, rf) in data.frames.iter_mut().zip(&res) {
-                for (s, r) in fr.stars.iter_mut().zip(rf) {
-                    let noise = Vec2::new(rng.normal(), rng.normal()) * p.sigma0;
-                    s.px = s.px - r + noise;
-                }
-            }
+            // the fitted pixels with new noise, star by star in order; without the labels,
+            // which a replica's fit and interstar statistic never report (a copy of each label
+            // would cost a replica of 10^5 stars as many allocations)
+            let data = Dataset {
+                frames: p
+                    .data
+                    .frames
+                    .iter()
+                    .zip(&res)
+                    .map(|(fr, rf)| DataFrame {
+                        label: String::new(),
+                        stars: fr
+                            .stars
+                            .iter()
+                            .zip(rf)
+                            .map(|(s, r)| {
+                                let noise = Vec2::new(rng.normal(), rng.normal()) * p.sigma0;
+                                Star {
+                                    px: s.px - r + noise,
+                                    label: String::new(),
+                                    ..*s
+                                }
+                            })
+                            .collect(),
+                        temp_c: fr.temp_c,
+                        time_s: fr.time_s,
+                    })
+                    .collect(),
+            };
             let q = Problem {
                 data: &data,
                 ..p.clone()
