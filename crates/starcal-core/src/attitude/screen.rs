@@ -91,8 +91,8 @@ pub(super) fn by_pair(err: &impl Fn(usize, usize) -> f64) -> impl FnMut(Column, 
     }
 }
 
-/// [`screen`] with buffers of its own, and the partners of a large frame taken in blocks of
-/// stars (see [`partner_scores`]): the same flags.
+/// [`screen_columns`] with the error of one pair (the tests' check of the blocks against
+/// [`screen`]).
 #[cfg(all(feature = "alloc", test))]
 pub(crate) fn screen_alloc(
     n: usize,
@@ -104,9 +104,10 @@ pub(crate) fn screen_alloc(
     screen_columns(n, by_pair(&err), floor, factor, out)
 }
 
-/// [`screen_alloc`] with the errors asked for a [`Column`] of pairs at a time (`errs(col, out)`
-/// fills `out[a]` with the error of `col.pair(a)`, `out.len() <= PARTNER_BLOCK`): the same
-/// flags as [`screen`] with that error.
+/// [`screen`] with buffers of its own, the partners of a large frame taken in blocks of stars
+/// (see [`partner_scores`]) and the errors asked for a [`Column`] of pairs at a time
+/// (`errs(col, out)` fills `out[a]` with the error of `col.pair(a)`, `out.len() <=
+/// PARTNER_BLOCK`): the same flags as [`screen`] with that error.
 #[cfg(feature = "alloc")]
 pub(crate) fn screen_columns(
     n: usize,
