@@ -91,19 +91,6 @@ pub(super) fn by_pair(err: &impl Fn(usize, usize) -> f64) -> impl FnMut(Column, 
     }
 }
 
-/// [`screen_columns`] with the error of one pair (the tests' check of the blocks against
-/// [`screen`]).
-#[cfg(all(feature = "alloc", test))]
-pub(crate) fn screen_alloc(
-    n: usize,
-    err: impl Fn(usize, usize) -> f64,
-    floor: f64,
-    factor: f64,
-    out: &mut [bool],
-) -> usize {
-    screen_columns(n, by_pair(&err), floor, factor, out)
-}
-
 /// [`screen`] with buffers of its own, the partners of a large frame taken in blocks of stars
 /// (see [`partner_scores`]) and the errors asked for a [`Column`] of pairs at a time
 /// (`errs(col, out)` fills `out[a]` with the error of `col.pair(a)`, `out.len() <=
@@ -134,8 +121,8 @@ pub(crate) fn screen_columns(
 /// `k = 1, 1 + s, 1 + 2s, ...` (at most [`MAX_PARTNERS`] of them, `s` spreading them over the
 /// frame). Star by star the partners of a large frame lie far apart in its data, and each error
 /// loads theirs from another part of memory; with a `block` of room for the errors of several
-/// stars they are taken partner by partner over consecutive stars (`err` is a function of the
-/// pair, so the order of its calls changes nothing), each `k` reading consecutive stars: a
+/// stars they are taken partner by partner over consecutive stars (an error is a function of
+/// its pair, so the order of its calls changes nothing), each `k` reading consecutive stars: a
 /// [`Column`] of at most [`PARTNER_BLOCK`] pairs, whose errors `errs` gives together. `block`
 /// needs room for one star's errors, `min(n - 1, MAX_PARTNERS)`.
 ///
@@ -302,7 +289,11 @@ mod tests {
             let mut want = vec![false; n];
             let k = screen(n, err, 0.0, 5.0, &mut s, &mut sc, &mut want);
             let mut got = vec![true; n];
-            assert_eq!(screen_alloc(n, err, 0.0, 5.0, &mut got), k, "n = {n}");
+            assert_eq!(
+                screen_columns(n, by_pair(&err), 0.0, 5.0, &mut got),
+                k,
+                "n = {n}"
+            );
             assert_eq!(got, want, "n = {n}");
             assert_eq!(k, (0..n).filter(|i| i % 7 == 3).count(), "n = {n}");
         }
