@@ -1,5 +1,6 @@
 """Tests of the Python front end against the Rust core's behaviour and the bundled ZY-3 data."""
 import json
+import os
 import pathlib
 import re
 import subprocess
@@ -106,9 +107,7 @@ def test_zy3_calibration_matches_paper_and_cli():
     assert r.correlation.shape == (6, 6)
     assert np.allclose(np.diag(r.correlation), 1.0)
     # Same numbers as the Rust CLI, bit for bit in the printed JSON.
-    cli = ROOT / "target" / "release" / "starcal"
-    if not cli.exists():
-        cli = ROOT / "target" / "debug" / "starcal"
+    cli = _cli()
     if cli.exists():
         out = subprocess.run([str(cli), "calibrate", str(ROOT / "data/zy3/obs.csv"), "--camera",
                               str(ROOT / "data/zy3/camera.toml"), "--json"], capture_output=True, check=True, text=True)
@@ -462,6 +461,13 @@ def test_calibrate_angle_model_with_temperatures():
 
 
 def _cli():
+    """The CLI to compare with: STARCAL_BIN/starcal when set (scripts/test sets it to the binaries
+    its `cargo test` built), else target/release's, else target/debug's."""
+    if os.environ.get("STARCAL_BIN"):
+        cli = pathlib.Path(os.environ["STARCAL_BIN"]) / "starcal"
+        if not cli.exists():
+            pytest.fail(f"STARCAL_BIN is set but {cli} does not exist")
+        return cli
     cli = ROOT / "target" / "release" / "starcal"
     return cli if cli.exists() else ROOT / "target" / "debug" / "starcal"
 
