@@ -2,7 +2,8 @@
 //! `attitude_covariance/3`, `calibrate/18`,
 //! `calibrate_multi/40x18`, `ekf_update/3`, `ekf_update/45` (3 and 10 stars, sequential Joseph form) and
 //! `ekf_update_info/3`, `ekf_update_info/45` (information form), `screen_pairs/1000` and
-//! `screen_pairs/100000` (the interstar-angle screen of one frame).
+//! `screen_pairs/100000` (the interstar-angle screen of one frame), `pair_angles/1000` and
+//! `pair_angles/100000` (the interstar statistic's pair angles of one frame against its catalog's).
 //! Run: `cargo bench -p starcal-benches` (figures in target/criterion).
 #![allow(
     clippy::unwrap_used,
@@ -68,6 +69,13 @@ fn bench_screen(c: &mut Criterion) {
             inertial.push(starcal_core::Vec3::new(b.z, b.x + off, b.y).normalize());
         }
         let mut out = vec![false; n];
+        // checked before the benchmark, which a filter may skip
+        starcal_core::attitude::screen_pairs(&body, &inertial, &mut out).unwrap();
+        assert_eq!(
+            out.iter().filter(|&&o| o).count(),
+            n / 10,
+            "the screen flags the stars moved"
+        );
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |bch, _| {
             bch.iter(|| {
                 starcal_core::attitude::screen_pairs(
@@ -78,11 +86,44 @@ fn bench_screen(c: &mut Criterion) {
                 .unwrap()
             });
         });
-        assert_eq!(
-            out.iter().filter(|&&o| o).count(),
-            n / 10,
-            "the screen flags the stars moved"
-        );
+    }
+    g.finish();
+}
+
+/// The interstar statistic's inner loop: the angles of a frame's pairs (every pair of 1000
+/// stars, 64 partners each of 10^5) summed against the catalog's, as `diagnose` does it for
+/// every replica of the gap test.
+fn bench_pair_angles(c: &mut Criterion) {
+    let mut g = c.benchmark_group("pair_angles");
+    g.sample_size(10);
+    for n in [1000usize, 100_000] {
+        let mut rng = starcal_core::sim::Rng::new(7);
+        let dirs: Vec<starcal_core::Vec3> = (0..n)
+            .map(|_| {
+                starcal_core::Vec3::new(
+                    rng.uniform_in(-0.15, 0.15),
+                    rng.uniform_in(-0.15, 0.15),
+                    1.0,
+                )
+                .normalize()
+            })
+            .collect();
+        let mut cat = Vec::new();
+        starcal_core::calib::pair_angles(&dirs, |_, a| cat.extend_from_slice(a));
+        for (i, c) in cat.iter_mut().enumerate() {
+            *c += 1e-6 * (i % 7) as f64;
+        }
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |bch, _| {
+            bch.iter(|| {
+                let mut sum = 0.0;
+                starcal_core::calib::pair_angles(black_box(&dirs), |k, angles| {
+                    for (a, b) in angles.iter().zip(&cat[k..]) {
+                        sum += (a - b) * (a - b);
+                    }
+                });
+                sum
+            });
+        });
     }
     g.finish();
 }
@@ -235,6 +276,7 @@ criterion_group!(
     bench_calibrate,
     bench_ekf,
     bench_ekf_sequence,
-    bench_screen
+    bench_screen,
+    bench_pair_angles
 );
 criterion_main!(benches);
