@@ -193,37 +193,134 @@ fn atan_poly_serves(t: f64) -> bool {
     (0x3e40_0000..0x3fdc_0000).contains(&hi)
 }
 
-/// [`angle_between`] of the pairs `pair(r)`, `r < out.len()`, into `out`: the same bits, in
-/// batches. The quotients `|a×b| / a·b` of a batch first, then [`atan_poly`] over all of them
-/// in one loop without branches (which the compiler runs two pairs at a time), then
-/// [`angle_between`] itself for the few whose quotient is outside the polynomial's range
-/// (angles over 23.6°, pairs under 1.5e-8 rad or degenerate). For the interstar statistics'
-/// millions of pairs.
+/// Unit directions by component (`x`, `y`, `z` each in one array), for the pair angles of runs
+/// of consecutive directions: [`angle_between`]'s bits, two pairs at a time. A batch takes the
+/// quotients `|a×b| / a·b` (the cross and dot products in the order `nalgebra`'s `cross` and
+/// `dot` take them, each component's run loaded as consecutive numbers, and a square root the
+/// compiler can take on a vector of two, [`vector_sqrt`]), then fdlibm's arc tangent
+/// polynomial over the batch without branches ([`atan_poly`], libm's `atan` on
+/// `[2^-27, 7/16)`, so the same bits), and
+/// [`angle_between`] itself for the few quotients outside that range (angles over 23.6°, pairs
+/// under 1.5e-8 rad or degenerate). For the interstar statistics' and the screen's millions of
+/// pairs (`cargo bench -p starcal-benches --bench core -- pair_angles`).
 #[cfg(feature = "alloc")]
-pub(crate) fn angles_between<'a>(out: &mut [f64], pair: impl Fn(usize) -> (&'a Vec3, &'a Vec3)) {
-    const BATCH: usize = 32;
-    let (mut y, mut x) = ([0.0; BATCH], [0.0; BATCH]);
-    for (c, chunk) in out.chunks_mut(BATCH).enumerate() {
-        let base = c * BATCH;
-        let (y, x) = (&mut y[..chunk.len()], &mut x[..chunk.len()]);
-        for (r, (yr, xr)) in y.iter_mut().zip(x.iter_mut()).enumerate() {
-            let (a, b) = pair(base + r);
-            let c = a.cross(b);
-            (*yr, *xr) = (math::sqrt(c.dot(&c)), a.dot(b));
+pub(crate) struct Components {
+    x: alloc::vec::Vec<f64>,
+    y: alloc::vec::Vec<f64>,
+    z: alloc::vec::Vec<f64>,
+}
+
+#[cfg(feature = "alloc")]
+impl Components {
+    /// The components of `d`.
+    pub(crate) fn of(d: &[Vec3]) -> Self {
+        Self {
+            x: d.iter().map(|v| v.x).collect(),
+            y: d.iter().map(|v| v.y).collect(),
+            z: d.iter().map(|v| v.z).collect(),
         }
-        // the quotients into y
-        for ((o, yr), &xr) in chunk.iter_mut().zip(y.iter_mut()).zip(x.iter()) {
-            *yr /= xr;
-            *o = atan_poly(*yr);
+    }
+
+    fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    fn at(&self, i: usize) -> Vec3 {
+        Vec3::new(self.x[i], self.y[i], self.z[i])
+    }
+
+    /// Directions `start..start + len`, by component.
+    fn run(&self, start: usize, len: usize) -> [&[f64]; 3] {
+        let r = start..start + len;
+        [&self.x[r.clone()], &self.y[r.clone()], &self.z[r]]
+    }
+
+    /// The angles of the pairs `(i0 + r, (i0 + r + off) mod n)`, `r < out.len()`, into `out`
+    /// (`i0 + out.len() <= n`, `off < n`): the partners run to the end of the directions, then
+    /// on from the start.
+    pub(crate) fn angles_offset(&self, out: &mut [f64], i0: usize, off: usize) {
+        let (n, m) = (self.len(), out.len());
+        let j0 = i0 + off;
+        let first = if j0 < n { m.min(n - j0) } else { 0 };
+        let (head, tail) = out.split_at_mut(first);
+        for (o, (a, b)) in [
+            (head, (i0, j0)),
+            (tail, (i0 + first, (j0 + first).wrapping_sub(n))),
+        ] {
+            for (c, chunk) in o.chunks_mut(BATCH).enumerate() {
+                let (a, b) = (a + c * BATCH, b + c * BATCH);
+                let len = chunk.len();
+                Self::batch(chunk, self.run(a, len), self.run(b, len), |r| {
+                    (self.at(a + r), self.at(b + r))
+                });
+            }
         }
-        for (r, (o, &t)) in chunk.iter_mut().zip(y.iter()).enumerate() {
+    }
+
+    /// The angles of the pairs `(a, j0 + r)`, `r < out.len()`, into `out`.
+    pub(crate) fn angles_from(&self, out: &mut [f64], a: &Vec3, j0: usize) {
+        let same = [[a.x; BATCH], [a.y; BATCH], [a.z; BATCH]];
+        for (c, chunk) in out.chunks_mut(BATCH).enumerate() {
+            let (b, len) = (j0 + c * BATCH, chunk.len());
+            let a_run = [&same[0][..len], &same[1][..len], &same[2][..len]];
+            Self::batch(chunk, a_run, self.run(b, len), |r| (*a, self.at(b + r)));
+        }
+    }
+
+    /// The angles of a batch of at most [`BATCH`] pairs `(a_r, b_r)` into `out`: the quotients
+    /// `|a×b| / a·b`, then the arc tangent's polynomial over all of them without branches, then
+    /// [`angle_between`] itself (on `pair(r)`) where the polynomial does not serve.
+    #[inline]
+    fn batch(
+        out: &mut [f64],
+        [ax, ay, az]: [&[f64]; 3],
+        [bx, by, bz]: [&[f64]; 3],
+        pair: impl Fn(usize) -> (Vec3, Vec3),
+    ) {
+        let mut q = [0.0; BATCH];
+        let n = out.len().min(BATCH);
+        let (q, out) = (&mut q[..n], &mut out[..n]);
+        let (ax, ay, az, bx, by, bz) = (&ax[..n], &ay[..n], &az[..n], &bx[..n], &by[..n], &bz[..n]);
+        for r in 0..n {
+            let (cx, cy, cz) = (
+                ay[r] * bz[r] - az[r] * by[r],
+                az[r] * bx[r] - ax[r] * bz[r],
+                ax[r] * by[r] - ay[r] * bx[r],
+            );
+            q[r] = vector_sqrt(cx * cx + cy * cy + cz * cz)
+                / (ax[r] * bx[r] + ay[r] * by[r] + az[r] * bz[r]);
+        }
+        for (o, &t) in out.iter_mut().zip(q.iter()) {
+            *o = atan_poly(t);
+        }
+        for (r, (o, &t)) in out.iter_mut().zip(q.iter()).enumerate() {
             if !atan_poly_serves(t) {
-                let (a, b) = pair(base + r);
-                *o = angle_between(a, b);
+                let (a, b) = pair(r);
+                *o = angle_between(&a, &b);
             }
         }
     }
 }
+
+/// Square root, correctly rounded (IEEE 754) as [`math::sqrt`] is, so the same bits; with `std`
+/// the compiler's own (`f64::sqrt`), which it takes on a vector of two in [`Components`]'s
+/// batches, where `libm`'s (an opaque `sqrtsd` on x86-64) keeps the loop scalar.
+#[cfg(feature = "alloc")]
+#[inline]
+fn vector_sqrt(x: f64) -> f64 {
+    #[cfg(feature = "std")]
+    {
+        x.sqrt()
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        math::sqrt(x)
+    }
+}
+
+/// Pairs whose angles [`Components`] computes together.
+#[cfg(feature = "alloc")]
+const BATCH: usize = 32;
 
 #[cfg(test)]
 mod tests {
@@ -268,31 +365,42 @@ mod tests {
             }
         }
 
-        /// The batches give each pair's [`angle_between`], across the polynomial's range and
-        /// outside it.
+        /// The batches by component give each pair's [`angle_between`], across the
+        /// polynomial's range and outside it, in runs that wrap around the directions or not,
+        /// from one direction or from a run.
         #[test]
-        fn angles_between_is_angle_between(
+        fn components_give_angle_between(
             pts in proptest::collection::vec(
                 (0.0..6.3f64, -1.5..1.5f64,
                  prop_oneof![0.0..1e-8f64, 0.0..0.5f64, 0.3..0.5f64, 0.0..3.15f64], 0.0..6.3f64),
                 1..80,
             ),
         ) {
-            let pairs: Vec<(Vec3, Vec3)> = pts
-                .iter()
-                .map(|&(ra, dec, sep, turn)| {
-                    let a = unit(ra, dec);
-                    let b = unit(
-                        ra + sep * math::cos(turn) / math::cos(dec).max(0.1),
-                        dec + sep * math::sin(turn),
-                    );
-                    (a, b)
-                })
-                .collect();
-            let mut out = vec![f64::NAN; pairs.len()];
-            angles_between(&mut out, |r| (&pairs[r].0, &pairs[r].1));
-            for ((a, b), o) in pairs.iter().zip(&out) {
-                prop_assert_eq!(o.to_bits(), angle_between(a, b).to_bits());
+            // pair r is (d[r], d[m + r])
+            let m = pts.len();
+            let mut d: Vec<Vec3> = pts.iter().map(|&(ra, dec, _, _)| unit(ra, dec)).collect();
+            d.extend(pts.iter().map(|&(ra, dec, sep, turn)| {
+                unit(
+                    ra + sep * math::cos(turn) / math::cos(dec).max(0.1),
+                    dec + sep * math::sin(turn),
+                )
+            }));
+            let n = 2 * m;
+            let c = Components::of(&d);
+            for (i0, off, len) in [(0, m, m), (m, m, m), (m / 2, m, m), (1, n - 1, n - 1), (0, 1, n - 1)] {
+                let mut out = vec![f64::NAN; len];
+                c.angles_offset(&mut out, i0, off);
+                for (r, o) in out.iter().enumerate() {
+                    let (i, j) = (i0 + r, (i0 + r + off) % n);
+                    prop_assert_eq!(o.to_bits(), angle_between(&d[i], &d[j]).to_bits(), "{} {} {}", i0, off, r);
+                }
+            }
+            for (i, a) in d.iter().enumerate().take(m) {
+                let mut out = vec![f64::NAN; n - i - 1];
+                c.angles_from(&mut out, a, i + 1);
+                for (r, o) in out.iter().enumerate() {
+                    prop_assert_eq!(o.to_bits(), angle_between(a, &d[i + 1 + r]).to_bits());
+                }
             }
         }
     }

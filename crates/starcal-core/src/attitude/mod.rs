@@ -34,16 +34,19 @@ pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Resul
         });
     }
     let n = body.len();
-    let wv: alloc::vec::Vec<[Vec3; 2]> = body
+    let (w, v): (alloc::vec::Vec<Vec3>, alloc::vec::Vec<Vec3>) = body
         .iter()
         .zip(inertial)
-        .map(|(b, i)| Ok([unit(b)?, unit(i)?]))
-        .collect::<Result<_, Error>>()?;
-    // a column's angles in batches (`angles_between`: the bits of `angle_between`), the
-    // screen's millions of pairs in a frame of 10^5 stars
+        .map(|(b, i)| Ok((unit(b)?, unit(i)?)))
+        .collect::<Result<alloc::vec::Vec<_>, Error>>()?
+        .into_iter()
+        .unzip();
+    // a column's angles together (`Components`: the bits of `angle_between`), the screen's
+    // millions of pairs in a frame of 10^5 stars
+    let (w, v) = (crate::Components::of(&w), crate::Components::of(&v));
     Ok(screen::screen_columns(
         n,
-        pair_errors(&wv),
+        pair_errors(&w, &v),
         SCREEN_FLOOR_RAD,
         SCREEN_FACTOR,
         out,
@@ -53,18 +56,16 @@ pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Resul
 /// The pair errors of [`screen_pairs`], `|∠(w_i, w_j) - ∠(v_i, v_j)|`, a [`screen::Column`] at
 /// a time.
 #[cfg(feature = "alloc")]
-fn pair_errors(wv: &[[Vec3; 2]]) -> impl FnMut(screen::Column, &mut [f64]) + '_ {
+fn pair_errors<'a>(
+    w: &'a crate::Components,
+    v: &'a crate::Components,
+) -> impl FnMut(screen::Column, &mut [f64]) + 'a {
     let mut av = [0.0; screen::PARTNER_BLOCK];
     move |col: screen::Column, out: &mut [f64]| {
-        crate::angles_between(out, |a| {
-            let (i, j) = col.pair(a);
-            (&wv[i][0], &wv[j][0])
-        });
+        let (i0, k) = col.start();
+        w.angles_offset(out, i0, k);
         let av = &mut av[..out.len()];
-        crate::angles_between(av, |a| {
-            let (i, j) = col.pair(a);
-            (&wv[i][1], &wv[j][1])
-        });
+        v.angles_offset(av, i0, k);
         for (o, y) in out.iter_mut().zip(av.iter()) {
             *o = crate::math::abs(*o - y);
         }
@@ -370,8 +371,8 @@ mod robust_tests {
                 &mut one,
             );
             let mut block = alloc::vec![0.0; n.min(screen::PARTNER_BLOCK) * m];
-            let wv: Vec<[Vec3; 2]> = w.iter().zip(&v).map(|(a, b)| [*a, *b]).collect();
-            screen::partner_scores(n, &mut pair_errors(&wv), &mut block, &mut batched);
+            let (cw, cv) = (crate::Components::of(&w), crate::Components::of(&v));
+            screen::partner_scores(n, &mut pair_errors(&cw, &cv), &mut block, &mut batched);
             let bits = |s: &[f64]| s.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&one), bits(&batched), "n = {n}");
             let mut out = alloc::vec![false; n];

@@ -36,6 +36,12 @@ pub(crate) struct Column {
 }
 
 impl Column {
+    /// The column's first star `i0` and its partner offset `k`.
+    #[cfg(feature = "alloc")]
+    pub(crate) fn start(&self) -> (usize, usize) {
+        (self.i0, self.k)
+    }
+
     /// Pair `a` of the column (`(i + k) mod n` without a division).
     #[inline]
     pub(crate) fn pair(&self, a: usize) -> (usize, usize) {

@@ -15,7 +15,7 @@
 //! pixel.
 
 use super::Frame;
-use crate::{angles_between, math, Camera, Error, Quaternion, Vec2, Vec3, ARCSEC_PER_RAD};
+use crate::{math, Camera, Components, Error, Quaternion, Vec2, Vec3, ARCSEC_PER_RAD};
 use alloc::vec::Vec;
 
 /// Accuracy figures of a camera + attitudes on a set of frames.
@@ -94,7 +94,7 @@ const PAIR_BLOCK: usize = 32;
 /// The angles `∠(d_i, d_j)` of the pairs [`pairs`]`(d.len())` in that order, handed to
 /// `f(index, angles)` a run of consecutive pairs at a time (`index`: the first one's, counting
 /// the pairs from 0): the same values as `angle_between(&d[i], &d[j])` in a loop over [`pairs`]
-/// (computed by [`angles_between`]).
+/// (computed by [`crate::Components`]).
 ///
 /// Every pair `i < j` walks `d` in order. In a sampled frame the partners `j = i + k s (mod n)`
 /// of consecutive stars lie `s` apart for each `k`: taken star by star (`k` inner) each pair
@@ -107,14 +107,17 @@ const PAIR_BLOCK: usize = 32;
 pub fn pair_angles(d: &[Vec3], mut f: impl FnMut(usize, &[f64])) {
     let n = d.len();
     let mut buf = [0.0; PAIR_BLOCK * SAMPLED_PARTNERS];
+    let comp = Components::of(d);
     let Some(stride) = partner_stride(n) else {
         let mut idx = 0;
         for (i, a) in d.iter().enumerate() {
-            for part in d[i + 1..].chunks(buf.len()) {
-                let out = &mut buf[..part.len()];
-                angles_between(out, |r| (a, &part[r]));
+            let mut j = i + 1;
+            while j < n {
+                let out = &mut buf[..(n - j).min(PAIR_BLOCK * SAMPLED_PARTNERS)];
+                comp.angles_from(out, a, j);
                 f(idx, out);
                 idx += out.len();
+                j += out.len();
             }
         }
         return;
@@ -123,14 +126,9 @@ pub fn pair_angles(d: &[Vec3], mut f: impl FnMut(usize, &[f64])) {
     let mut i0 = 0;
     while i0 < n {
         let m = PAIR_BLOCK.min(n - i0);
-        let stars = &d[i0..i0 + m];
         for k in 1..=SAMPLED_PARTNERS {
             // i + k s < 2n: k s <= n - 1
-            let off = k * stride;
-            angles_between(&mut col[..m], |r| {
-                let j = i0 + r + off;
-                (&stars[r], &d[if j >= n { j - n } else { j }])
-            });
+            comp.angles_offset(&mut col[..m], i0, k * stride);
             for (r, &x) in col[..m].iter().enumerate() {
                 buf[r * SAMPLED_PARTNERS + k - 1] = x;
             }
