@@ -63,7 +63,7 @@ pub use metrics::{
     imaged_residuals, interstar_errors, metrics, pair_angles, pairs, residuals, scale_ratio,
     Metrics, Residual,
 };
-pub use robust::{calibrate_robust, RobustOptions, RobustResult};
+pub use robust::{calibrate_robust, calibrate_robust_screened, RobustOptions, RobustResult};
 
 use crate::attitude::quest;
 use crate::camera::N_PARAMS;

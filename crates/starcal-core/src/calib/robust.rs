@@ -141,12 +141,7 @@ pub fn calibrate_robust(
     options: &CalibOptions,
     robust: &RobustOptions,
 ) -> Result<RobustResult, Error> {
-    if !(robust.gate > 0.0 && robust.sigma_floor_px > 0.0) {
-        return Err(Error::InvalidParameter {
-            name: "gate",
-            reason: "the gate and the noise floor must be positive",
-        });
-    }
+    check(robust)?;
     // 1. screening through the nominal camera
     let mut rejected: Vec<Vec<bool>> = Vec::with_capacity(frames.len());
     for fr in frames {
@@ -161,6 +156,59 @@ pub fn calibrate_robust(
         attitude::screen_pairs(&body, &inertial, &mut out)?;
         rejected.push(out);
     }
+    gate_rounds(camera, frames, options, robust, rejected)
+}
+
+/// [`calibrate_robust`] with its first step's flags given: `screened[k][i]` as
+/// [`attitude::screen_pairs`] flags star `i` of frame `k` through `camera` at the frame's
+/// temperature (for a caller that has screened the frames already, as `diagnose` does for its
+/// gross wrong identifications); the same result from the same flags.
+///
+/// Errors: flags not of the frames' shape, and those of [`calibrate_robust`].
+pub fn calibrate_robust_screened(
+    camera: &Camera,
+    frames: &[Frame],
+    options: &CalibOptions,
+    robust: &RobustOptions,
+    screened: Vec<Vec<bool>>,
+) -> Result<RobustResult, Error> {
+    check(robust)?;
+    if screened.len() != frames.len() {
+        return Err(Error::LengthMismatch {
+            expected: frames.len(),
+            got: screened.len(),
+        });
+    }
+    for (f, s) in frames.iter().zip(&screened) {
+        if s.len() != f.stars.len() {
+            return Err(Error::LengthMismatch {
+                expected: f.stars.len(),
+                got: s.len(),
+            });
+        }
+    }
+    gate_rounds(camera, frames, options, robust, screened)
+}
+
+fn check(robust: &RobustOptions) -> Result<(), Error> {
+    if robust.gate > 0.0 && robust.sigma_floor_px > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::InvalidParameter {
+            name: "gate",
+            reason: "the gate and the noise floor must be positive",
+        })
+    }
+}
+
+/// 2. The calibrate-and-gate rounds of [`calibrate_robust`] from the screen's flags.
+fn gate_rounds(
+    camera: &Camera,
+    frames: &[Frame],
+    options: &CalibOptions,
+    robust: &RobustOptions,
+    mut rejected: Vec<Vec<bool>>,
+) -> Result<RobustResult, Error> {
     let usable = |rej: &[Vec<bool>]| -> Vec<usize> {
         (0..frames.len())
             .filter(|&k| rej[k].iter().filter(|&&r| !r).count() >= robust.min_stars.max(2))
@@ -296,6 +344,48 @@ mod tests {
             bad.push(b);
         }
         (out, bad)
+    }
+
+    #[test]
+    fn the_screen_given_gives_the_result_of_the_screen_computed() {
+        let nominal = Camera::new(1024.0, 1024.0, 2886.5, 512.0, 512.0, Model::Radial3);
+        let opts = CalibOptions::all_free(&nominal);
+        let (dirty, _) = frames(11, 0.1);
+        let robust = RobustOptions::default();
+        let flags: Vec<Vec<bool>> = dirty
+            .iter()
+            .map(|f| {
+                let cam = f.camera(&nominal);
+                let body: Vec<Vec3> = f
+                    .stars
+                    .iter()
+                    .map(|s| cam.pixel_to_vector(&s.px).unwrap())
+                    .collect();
+                let inertial: Vec<Vec3> = f.stars.iter().map(|s| s.inertial).collect();
+                let mut out = vec![false; body.len()];
+                attitude::screen_pairs(&body, &inertial, &mut out).unwrap();
+                out
+            })
+            .collect();
+        assert!(
+            flags.iter().flatten().any(|&f| f),
+            "the screen flags some star"
+        );
+        let computed = calibrate_robust(&nominal, &dirty, &opts, &robust).unwrap();
+        let given =
+            calibrate_robust_screened(&nominal, &dirty, &opts, &robust, flags.clone()).unwrap();
+        assert_eq!(computed, given);
+        // flags of another shape are an error, not a guess
+        let mut short = flags.clone();
+        short[3].pop();
+        assert!(matches!(
+            calibrate_robust_screened(&nominal, &dirty, &opts, &robust, short),
+            Err(Error::LengthMismatch { .. })
+        ));
+        assert!(matches!(
+            calibrate_robust_screened(&nominal, &dirty[1..], &opts, &robust, flags),
+            Err(Error::LengthMismatch { .. })
+        ));
     }
 
     #[test]

@@ -160,6 +160,29 @@ pub struct Problem<'a> {
     pub weights: Option<Vec<Vec<f64>>>,
     /// Threads of the held-out folds of one model ([`select`](super::select); 0: one a core).
     pub threads: usize,
+    /// The interstar-angle screen of `data` through a camera, when the diagnosis has it (from
+    /// its check for gross wrong identifications): the first step of the trusted model's robust
+    /// calibration from that camera, which then need not screen the frames again.
+    pub(crate) screened: Option<Screened<'a>>,
+}
+
+/// The flags of [`crate::attitude::screen_pairs`] on every frame of `data` through `camera`
+/// ([`Problem::screened`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Screened<'a> {
+    /// The frames screened.
+    pub(crate) data: &'a Dataset,
+    /// The camera they were screened through.
+    pub(crate) camera: Camera,
+    /// Per frame, per star: flagged.
+    pub(crate) flags: &'a [Vec<bool>],
+}
+
+impl Screened<'_> {
+    /// The flags, if they are those of the frames of `p` through `camera`.
+    pub(crate) fn of(&self, p: &Problem, camera: &Camera) -> Option<&[Vec<bool>]> {
+        (core::ptr::eq(self.data, p.data) && self.camera == *camera).then_some(self.flags)
+    }
 }
 
 impl<'a> Problem<'a> {
@@ -182,6 +205,7 @@ impl<'a> Problem<'a> {
             ctx,
             weights: None,
             threads: 1,
+            screened: None,
         }
     }
 

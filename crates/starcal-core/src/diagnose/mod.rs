@@ -184,9 +184,10 @@ pub fn diagnose(
     options: &DiagnoseOptions,
 ) -> Result<Diagnosis, Error> {
     nominal.validate()?;
-    let gross = select::gross_misidentifications(nominal, data);
+    let (gross, screened) = select::gross_and_screened(nominal, data);
     if !gross.iter().flatten().any(|&g| g) {
-        return select::diagnose_screened(nominal, data, options, Vec::new());
+        // the frames as they are: their screen serves the trusted model's calibration
+        return select::diagnose_screened(nominal, data, options, Vec::new(), screened.as_deref());
     }
     let mut kept = Dataset::default();
     let mut excluded = Vec::new();
@@ -211,7 +212,7 @@ pub fn diagnose(
             src.push(k);
         }
     }
-    let mut d = select::diagnose_screened(nominal, &kept, options, excluded)?;
+    let mut d = select::diagnose_screened(nominal, &kept, options, excluded, None)?;
     // residuals back in the input's layout
     let expand = |res: &[Vec<Vec2>]| -> Vec<Vec<Vec2>> {
         let nan = Vec2::new(f64::NAN, f64::NAN);

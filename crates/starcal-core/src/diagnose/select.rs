@@ -78,7 +78,7 @@ use super::engine::{self, Fit, FitOptions, Noise, Problem, Spec, State, Subset};
 use super::findings::{self, Finding};
 use super::stats::chi2_sf;
 use super::{DataFrame, Dataset, Star};
-use crate::calib::{calibrate_robust, CalibOptions, RobustOptions};
+use crate::calib::{calibrate_robust, calibrate_robust_screened, CalibOptions, RobustOptions};
 use crate::sim::Rng;
 use crate::{math, Camera, Error, Param, Vec2};
 use alloc::string::String;
@@ -821,9 +821,14 @@ fn calib_options(p: &Problem) -> CalibOptions {
 /// converges to anything.
 fn calibrated(p: &Problem, start: &Camera) -> Option<Camera> {
     let frames = p.data.calib_frames();
-    calibrate_robust(start, &frames, &calib_options(p), &RobustOptions::default())
-        .ok()
-        .map(|r| r.result.camera)
+    let (opts, robust) = (calib_options(p), RobustOptions::default());
+    // the frames screened through `start` already: the same flags, not computed again
+    match p.screened.as_ref().and_then(|s| s.of(p, start)) {
+        Some(flags) => calibrate_robust_screened(start, &frames, &opts, &robust, flags.to_vec()),
+        None => calibrate_robust(start, &frames, &opts, &robust),
+    }
+    .ok()
+    .map(|r| r.result.camera)
 }
 
 /// The trusted model fitted from `camera` (attitudes by QUEST through it), if the fit succeeds.
@@ -1233,10 +1238,21 @@ pub const GROSS_MARGIN: f64 = 0.1;
 /// the detector's size beyond an edge; a frame left with fewer than two stars goes whole.
 /// Returns `[frame][star]` flags.
 pub fn gross_misidentifications(nominal: &Camera, data: &Dataset) -> Vec<Vec<bool>> {
+    gross_and_screened(nominal, data).0
+}
+
+/// [`gross_misidentifications`], and the interstar-angle screen's flags of every frame through
+/// `nominal` (those [`calibrate_robust`] starts from) when the screen ran on every frame.
+pub(crate) fn gross_and_screened(
+    nominal: &Camera,
+    data: &Dataset,
+) -> (Vec<Vec<bool>>, Option<Vec<Vec<bool>>>) {
     // a tenth of the detector beyond each edge: true stars through a nominal camera a few per
     // cent off land well inside
     let (mx, my) = (GROSS_MARGIN * nominal.width, GROSS_MARGIN * nominal.height);
-    data.frames
+    let mut all_screened = true;
+    let (gross, screens) = data
+        .frames
         .iter()
         .map(|fr| {
             let cam = fr.temp_c.map_or(*nominal, |t| nominal.at_temperature(t));
@@ -1247,10 +1263,14 @@ pub fn gross_misidentifications(nominal: &Camera, data: &Dataset) -> Vec<Vec<boo
                 .collect();
             let inertial: Vec<crate::Vec3> = fr.stars.iter().map(|s| s.inertial).collect();
             let mut out = vec![false; fr.stars.len()];
-            let Some(body) = body else { return out };
+            let Some(body) = body else {
+                all_screened = false;
+                return (out, Vec::new());
+            };
             let mut screened = vec![false; body.len()];
             let Ok(q) = crate::attitude::quest_robust(&body, &inertial, None, &mut screened) else {
-                return out;
+                all_screened = false;
+                return (out, Vec::new());
             };
             let a = q.quaternion.to_dcm();
             for (o, v) in out.iter_mut().zip(&inertial) {
@@ -1264,18 +1284,22 @@ pub fn gross_misidentifications(nominal: &Camera, data: &Dataset) -> Vec<Vec<boo
             if out.iter().filter(|&&x| !x).count() < 2 {
                 out.fill(true);
             }
-            out
+            (out, screened)
         })
-        .collect()
+        .unzip();
+    (gross, all_screened.then_some(screens))
 }
 
-/// [`diagnose`] of data without gross wrong identifications (`excluded`: those left out).
+/// [`diagnose`] of data without gross wrong identifications (`excluded`: those left out);
+/// `screened`: the interstar-angle screen's flags of `data` through `nominal`, if known.
 pub(crate) fn diagnose_screened(
     nominal: &Camera,
     data: &Dataset,
     options: &DiagnoseOptions,
     excluded: Vec<String>,
+    screened: Option<&[Vec<bool>]>,
 ) -> Result<Diagnosis, Error> {
+    let given = *nominal;
     if !(options.noise_px > 0.0 && options.noise_px.is_finite()) {
         return Err(Error::InvalidParameter {
             name: "noise_px",
@@ -1344,6 +1368,11 @@ pub(crate) fn diagnose_screened(
     }
     let mut p = Problem::new(data, nominal, free, options.noise_px, options.site);
     p.threads = options.threads;
+    p.screened = screened.map(|flags| engine::Screened {
+        data,
+        camera: given,
+        flags,
+    });
     let folds = plan(data, options.folds);
     // the catalog separations of the interstar statistics on a thread of their own while the
     // trusted model is sought, whose calibration keeps one thread busy
