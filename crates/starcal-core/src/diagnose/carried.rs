@@ -304,7 +304,7 @@ impl Carried {
     }
 
     /// `c(x)` and `C = ∂c/∂x`: every correction but the phase bias, at the observed pixel.
-    fn shift(&self, ctx: &Context, x: &Vec2, at: &At) -> (Vec2, Matrix2<f64>) {
+    fn shift(&self, ctx: &Context, x: &Vec2, at: &At, jac: bool) -> (Vec2, Matrix2<f64>) {
         let mut c = Vec2::zeros();
         let mut jc = Matrix2::zeros();
         let mut b = [Vec2::zeros(); 4];
@@ -312,8 +312,12 @@ impl Carried {
             if t.effect == Effect::PixelPhaseBias {
                 continue;
             }
-            t.effect
-                .add_correction(ctx, x, at, &t.values, &mut c, &mut jc, &mut b);
+            if jac {
+                t.effect
+                    .add_correction(ctx, x, at, &t.values, &mut c, &mut jc, &mut b);
+            } else {
+                t.effect.add_shift(ctx, x, at, &t.values, &mut c, &mut b);
+            }
         }
         (c, jc)
     }
@@ -337,7 +341,7 @@ impl Carried {
         }
         self.check(at)?;
         let ctx = self.ctx();
-        let (c, jc) = self.shift(&ctx, x, at);
+        let (c, jc) = self.shift(&ctx, x, at, true);
         let u = x - c;
         let (h, d) = match self.phase() {
             Some(th) => {
@@ -381,7 +385,7 @@ impl Carried {
             g,
             NEWTON_TOL_PX,
             "carried effects, camera to observed pixel",
-            |x| self.shift(&ctx, x, at),
+            |x, jac| self.shift(&ctx, x, at, jac),
         )?;
         let dd = Matrix2::new(1.0 + d.x, 0.0, 0.0, 1.0 + d.y);
         Ok((x, inv * dd))

@@ -766,6 +766,24 @@ impl Effect {
         }
         m
     }
+
+    /// [`Effect::add_correction`] without `∂c/∂x`: the same `c` (the same additions in the
+    /// same order), for the start of [`solve_observed`], which takes no derivative there.
+    pub fn add_shift(
+        self,
+        ctx: &Context,
+        x: &Vec2,
+        at: &At,
+        th: &[f64],
+        c: &mut Vec2,
+        b: &mut [Vec2; 4],
+    ) -> usize {
+        let m = self.basis(ctx, x, at, b);
+        for k in 0..m {
+            *c += b[k] * th[k];
+        }
+        m
+    }
 }
 
 /// Most Newton steps of [`solve_observed`] (it contracts by `|∂c/∂x|`, about 1e-3 for any
@@ -774,26 +792,27 @@ const MAX_NEWTON: usize = 50;
 
 /// The observed pixel `x` of the model `x - c(x) = g` (module docs; `g` the camera pixel with
 /// the phase bias), by Newton's method from `g + c(g)` until a step is below `tol_px`;
-/// `shift(x)` gives `c(x)` and `C = ∂c/∂x`. Returns `x` and `(I - C(x))⁻¹`, with `shift` called
-/// last at that `x`. The engine's prediction and [`Carried::to_observed`](super::carried::Carried::to_observed)
+/// `shift(x, jac)` gives `c(x)` and, when `jac` is set, `C = ∂c/∂x` (zero otherwise: it is not
+/// wanted at the start `g`). Returns `x` and `(I - C(x))⁻¹`, with `shift` called last at that
+/// `x`. The engine's prediction and [`Carried::to_observed`](super::carried::Carried::to_observed)
 /// both solve it here; `what` names the solve in the error of no convergence.
 pub fn solve_observed(
     g: Vec2,
     tol_px: f64,
     what: &'static str,
-    mut shift: impl FnMut(&Vec2) -> (Vec2, nalgebra::Matrix2<f64>),
+    mut shift: impl FnMut(&Vec2, bool) -> (Vec2, nalgebra::Matrix2<f64>),
 ) -> Result<(Vec2, nalgebra::Matrix2<f64>), crate::Error> {
     // (made only when it happens: an eager error is a clone a step)
     let singular =
         || crate::Error::Degenerate("the effects fold the image (I - dc/dx is singular)");
-    let mut x = g + shift(&g).0;
+    let mut x = g + shift(&g, false).0;
     for _ in 0..MAX_NEWTON {
-        let (c, jc) = shift(&x);
+        let (c, jc) = shift(&x, true);
         let a = nalgebra::Matrix2::identity() - jc;
         let step = a.try_inverse().ok_or_else(singular)? * (x - c - g);
         x -= step;
         if step.norm() <= tol_px {
-            let (_, jc) = shift(&x);
+            let (_, jc) = shift(&x, true);
             let inv = (nalgebra::Matrix2::identity() - jc)
                 .try_inverse()
                 .ok_or_else(singular)?;

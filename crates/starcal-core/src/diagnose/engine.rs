@@ -580,7 +580,7 @@ fn predict_into(
             px,
             NEWTON_TOL_PX,
             "the effects' correction, camera to observed pixel",
-            |x| correction(p, spec, st, &at, x, jg.as_deref_mut()),
+            |x, d| correction(p, spec, st, &at, x, d, jg.as_deref_mut()),
         )?;
         inv = i;
         px = x;
@@ -720,14 +720,16 @@ impl Rows {
 const NEWTON_TOL_PX: f64 = 1e-10;
 
 /// The linear effects' correction `c(x) = Σ B(x) θ` at pixel `x` (all but the sub-pixel phase,
-/// which is taken at the camera pixel) with `∂c/∂x` ([`Effect::add_correction`]); with `jg`,
-/// also writes each parameter's column `-B(x)` of the residual's Jacobian.
+/// which is taken at the camera pixel) with `∂c/∂x` ([`Effect::add_correction`]; zero without
+/// `dc_dx`, [`Effect::add_shift`]); with `jg`, also writes each parameter's column `-B(x)` of
+/// the residual's Jacobian.
 fn correction(
     p: &Problem,
     spec: &Spec,
     st: &State,
     at: &At,
     x: &Vec2,
+    dc_dx: bool,
     mut jg: Option<&mut [Vec2; MAX_GLOBALS]>,
 ) -> (Vec2, nalgebra::Matrix2<f64>) {
     let nf = p.free.len();
@@ -739,7 +741,11 @@ fn correction(
         let n = e.n_ls_params(&p.ctx);
         if e.kind() == Kind::Linear && *e != Effect::PixelPhaseBias {
             let th = &st.theta[off - nf..off - nf + n];
-            let m = e.add_correction(&p.ctx, x, at, th, &mut c, &mut jc, &mut b);
+            let m = if dc_dx {
+                e.add_correction(&p.ctx, x, at, th, &mut c, &mut jc, &mut b)
+            } else {
+                e.add_shift(&p.ctx, x, at, th, &mut c, &mut b)
+            };
             if let Some(g) = jg.as_deref_mut() {
                 for k in 0..m {
                     g[off + k] = -b[k];
