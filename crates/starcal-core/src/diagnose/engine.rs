@@ -692,6 +692,27 @@ impl Rows {
             && self.local == st.local
     }
 
+    /// Every star's residual (observed minus predicted pixel, [`residuals`]'s values) for the
+    /// problem `p` they were made for, by frame; `None` when some star could not be predicted
+    /// (for [`residuals`] to name the error).
+    pub fn residuals(&self, p: &Problem) -> Option<Vec<Vec<Vec2>>> {
+        if self.start.len() != p.data.frames.len() {
+            return None;
+        }
+        let mut out = Vec::with_capacity(p.data.frames.len());
+        for (fr, &s) in p.data.frames.iter().zip(&self.start) {
+            let rows = self.stars.get(s..s + fr.stars.len())?;
+            let f: Option<Vec<Vec2>> = fr
+                .stars
+                .iter()
+                .zip(rows)
+                .map(|(star, row)| row.as_ref().map(|(px, _)| star.px - px))
+                .collect();
+            out.push(f?);
+        }
+        Some(out)
+    }
+
     /// Star `i` of frame `k` into `row` (its residual against `observed`); `false` when the rows
     /// do not hold it.
     fn fill(&self, k: usize, i: usize, observed: &Vec2, row: &mut Row) -> bool {
@@ -1943,6 +1964,37 @@ mod tests {
         assert!(
             (moved - r0 - delta).norm() < 1e-12,
             "{moved} vs {r0} + {delta}"
+        );
+    }
+
+    /// The rows' residuals (the pixels predicted with the Jacobians) are those `residuals`
+    /// predicts without them, to the bit, with implicit and phase effects and a frame scale.
+    #[test]
+    fn the_rows_residuals_are_the_residuals() {
+        let d = data(Vec::new(), 3, 8);
+        let p = problem(&d);
+        let spec = Spec::trusted()
+            .with(Effect::Decentering)
+            .with(Effect::DetectorTilt)
+            .with(Effect::PixelPhaseBias)
+            .with(Effect::FrameScaleVariation);
+        let mut st = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+        for (k, t) in st.theta.iter_mut().enumerate() {
+            *t = [3e-7, -2e-7, 2e-3, -1e-3, 0.01, -0.02, 0.005, 0.01][k % 8];
+        }
+        st.local = vec![1e-4, -2e-4, 3e-4];
+        let want = residuals(&p, &spec, &st).unwrap();
+        let got = Rows::at(&p, &spec, &st).residuals(&p).unwrap();
+        let bits = |r: &Vec<Vec<Vec2>>| -> Vec<u64> {
+            r.iter()
+                .flatten()
+                .flat_map(|v| [v.x.to_bits(), v.y.to_bits()])
+                .collect()
+        };
+        assert_eq!(bits(&got), bits(&want));
+        assert!(
+            want.iter().flatten().any(|r| r.norm() > 1e-3),
+            "effects move the pixels"
         );
     }
 

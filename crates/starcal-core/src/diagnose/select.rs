@@ -142,28 +142,34 @@ fn plan(data: &Dataset, k: usize) -> Folds {
     }
 }
 
-fn nll_of(p: &Problem, spec: &Spec, st: &State, subset: Subset) -> Result<f64, Error> {
-    let res = engine::residuals(p, spec, st)?;
+/// `-ln L` of all the stars of `p` under `spec` at `st`, from the rows made there when given
+/// (every star's predicted pixel, as the residuals predict it), else predicted.
+fn nll_of(p: &Problem, spec: &Spec, st: &State, rows: Option<&engine::Rows>) -> Result<f64, Error> {
+    let from_rows = rows.and_then(|r| r.residuals(p));
+    let res = match from_rows {
+        Some(res) => res,
+        None => engine::residuals(p, spec, st)?,
+    };
     let area = p.ctx.width * p.ctx.height;
     let mut t = 0.0;
     for (k, f) in res.iter().enumerate() {
         for (i, r) in f.iter().enumerate() {
-            let used = match subset {
-                Subset::All => true,
-                Subset::Frames(m) => m[k],
-                Subset::Stars(m) => m[k][i],
-            };
-            if used {
-                let sig = engine::star_sigma(p, st, k, i);
-                t += p.weight(k, i) * engine::nll_star(r, &sig, st.eps, area);
-            }
+            let sig = engine::star_sigma(p, st, k, i);
+            t += p.weight(k, i) * engine::nll_star(r, &sig, st.eps, area);
         }
     }
     Ok(t)
 }
 
-/// Held-out evaluation of `spec` starting from its all-frames fit `full`.
-fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<HeldOut, Error> {
+/// Held-out evaluation of `spec` starting from its all-frames fit `full` (`rows`: every star's
+/// rows there, [`engine::Rows::at`]).
+fn held_out(
+    p: &Problem,
+    spec: &Spec,
+    full: &State,
+    folds: &Folds,
+    rows: &engine::Rows,
+) -> Result<HeldOut, Error> {
     let area = p.ctx.width * p.ctx.height;
     let mut ho = HeldOut::none(0);
     let mut n_in = 0usize;
@@ -174,9 +180,8 @@ fn held_out(p: &Problem, spec: &Spec, full: &State, folds: &Folds) -> Result<Hel
     };
     // the folds' fits side by side, their sums in the folds' order; each starts from `full`,
     // where the stars' rows are the same for every fold
-    let rows = engine::Rows::at(p, spec, full);
     let train_fit =
-        |train: Subset| engine::fit_from(p, spec, train, full, &FitOptions::default(), Some(&rows));
+        |train: Subset| engine::fit_from(p, spec, train, full, &FitOptions::default(), Some(rows));
     match folds {
         Folds::Frames(fold, k) => {
             let mut groups = vec![0.0; nf];
@@ -305,10 +310,18 @@ fn evaluate_with(
     folds: Option<&Folds>,
 ) -> Result<Evaluated, Error> {
     let fit = engine::fit(p, &spec, Subset::All, init, &FitOptions::default())?;
-    let nll = nll_of(p, &spec, &fit.state, Subset::All)?;
-    let held_out = match folds {
-        Some(folds) => held_out(p, &spec, &fit.state, folds)?,
-        None => HeldOut::none(p.data.frames.len()),
+    // the held-out folds start from every star's rows at the fit, whose predicted pixels are
+    // those of the fit's residuals
+    let (nll, held_out) = match folds {
+        Some(folds) => {
+            let rows = engine::Rows::at(p, &spec, &fit.state);
+            let nll = nll_of(p, &spec, &fit.state, Some(&rows))?;
+            (nll, held_out(p, &spec, &fit.state, folds, &rows)?)
+        }
+        None => (
+            nll_of(p, &spec, &fit.state, None)?,
+            HeldOut::none(p.data.frames.len()),
+        ),
     };
     Ok(Evaluated {
         spec,
