@@ -716,9 +716,13 @@ fn replicas(
     options: &DiagnoseOptions,
     catalog: &[Vec<f64>],
 ) -> Result<Vec<(f64, f64, f64)>, Error> {
-    let res = engine::residuals(p, &trusted.spec, &trusted.fit.state)?;
-    // every replica's fit starts from the trusted state with the same stars: the same rows
+    // every replica's fit starts from the trusted state with the same stars: the same rows,
+    // whose predicted pixels give the fitted pixels
     let rows = engine::Rows::at(p, &trusted.spec, &trusted.fit.state);
+    let res = match rows.residuals(p) {
+        Some(res) => res,
+        None => engine::residuals(p, &trusted.spec, &trusted.fit.state)?,
+    };
     let idx: Vec<usize> = (0..options.n_sim).collect();
     let out = par_map(
         &idx,
