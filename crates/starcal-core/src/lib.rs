@@ -199,10 +199,10 @@ fn atan_poly_serves(t: f64) -> bool {
 /// `dot` take them, each component's run loaded as consecutive numbers, and a square root the
 /// compiler can take on a vector of two, [`vector_sqrt`]), then fdlibm's arc tangent
 /// polynomial over the batch without branches ([`atan_poly`], libm's `atan` on
-/// `[2^-27, 7/16)`, so the same bits), and
-/// [`angle_between`] itself for the few quotients outside that range (angles over 23.6°, pairs
-/// under 1.5e-8 rad or degenerate). For the interstar statistics' and the screen's millions of
-/// pairs (`cargo bench -p starcal-benches --bench core -- pair_angles`).
+/// `[2^-27, 7/16)`, so the same bits), and [`angle_between`] itself for the few quotients
+/// outside that range (angles over 23.6°, pairs under 1.5e-8 rad or degenerate). For the
+/// interstar statistics' and the screen's millions of pairs (`cargo bench -p starcal-benches
+/// --bench core -- pair_angles`).
 #[cfg(feature = "alloc")]
 pub(crate) struct Components {
     x: alloc::vec::Vec<f64>,

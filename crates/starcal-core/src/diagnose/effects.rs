@@ -757,18 +757,17 @@ impl Effect {
         jc: &mut nalgebra::Matrix2<f64>,
         b: &mut [Vec2; 4],
     ) -> usize {
+        let m = self.add_shift(ctx, x, at, th, c, b);
         let mut j = [nalgebra::Matrix2::zeros(); 4];
-        let m = self.basis(ctx, x, at, b);
         self.basis_jacobian(ctx, x, at, &mut j);
         for k in 0..m {
-            *c += b[k] * th[k];
             *jc += j[k] * th[k];
         }
         m
     }
 
-    /// [`Effect::add_correction`] without `∂c/∂x`: the same `c` (the same additions in the
-    /// same order), for the start of [`solve_observed`], which takes no derivative there.
+    /// [`Effect::add_correction`] without `∂c/∂x`, for the start of [`solve_observed`], which
+    /// takes no derivative there.
     pub fn add_shift(
         self,
         ctx: &Context,
