@@ -745,8 +745,11 @@ impl Effect {
     /// [`carried`](super::carried) both sum `c(x)` with it.
     #[allow(
         clippy::too_many_arguments,
-        reason = "the sums it adds to and the buffer it leaves the bases in"
+        clippy::inline_always,
+        reason = "the sums it adds to and the buffer it leaves the bases in; inlined into the \
+                  prediction's Newton steps (a call costs a diagnosis 1.6 % of its instructions)"
     )]
+    #[inline(always)]
     pub fn add_correction(
         self,
         ctx: &Context,
