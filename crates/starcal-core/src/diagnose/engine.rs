@@ -655,9 +655,40 @@ pub struct Rows {
 impl Rows {
     /// The rows of every star of `p` under `spec` at `st`.
     pub fn at(p: &Problem, spec: &Spec, st: &State) -> Rows {
+        let mut out = Rows::recording(p, spec, st, None);
+        let mut row = Row::ZERO;
+        for (k, fr) in p.data.frames.iter().enumerate() {
+            out.start.push(out.stars.len());
+            let view = FrameView::new(p, st, k);
+            for i in 0..fr.stars.len() {
+                row.ja = Matrix2x4::zeros();
+                row.jg[..out.nglob].fill(Vec2::zeros());
+                let ok = predict_into(p, spec, st, &view, k, i, true, &mut row).is_ok();
+                out.push(ok, &row);
+            }
+        }
+        out
+    }
+
+    /// Rows of `spec` at `st` without stars yet, for [`Rows::at`] or a build of the normal
+    /// equations to fill star by star ([`normal_equations`]); the vectors of `reuse` (rows no
+    /// longer wanted) are kept for it, not their contents.
+    fn recording(p: &Problem, spec: &Spec, st: &State, reuse: Option<Rows>) -> Rows {
         let nglob = n_globals(p, spec).min(MAX_GLOBALS);
-        let n: usize = p.data.frames.iter().map(|f| f.stars.len()).sum();
-        let mut out = Rows {
+        if let Some(mut r) = reuse {
+            r.spec.clone_from(spec);
+            r.att.clone_from(&st.att);
+            r.camera = st.camera;
+            r.theta.clone_from(&st.theta);
+            r.local.clone_from(&st.local);
+            r.nglob = nglob;
+            r.start.clear();
+            r.stars.clear();
+            r.jg.clear();
+            return r;
+        }
+        let n = p.data.n_stars();
+        Rows {
             spec: spec.clone(),
             att: st.att.clone(),
             camera: st.camera,
@@ -667,20 +698,49 @@ impl Rows {
             start: Vec::with_capacity(p.data.frames.len()),
             stars: Vec::with_capacity(n),
             jg: Vec::with_capacity(n * nglob),
-        };
+        }
+    }
+
+    /// The next star: its pixel and columns from `row` as [`predict_into`] left them when
+    /// `predicted`, else none.
+    #[inline]
+    fn push(&mut self, predicted: bool, row: &Row) {
+        self.stars.push(predicted.then_some((row.px, row.ja)));
+        self.jg.extend_from_slice(&row.jg[..self.nglob]);
+    }
+
+    /// The next star, not predicted.
+    #[inline]
+    fn push_none(&mut self) {
+        self.stars.push(None);
+        self.jg
+            .extend(core::iter::repeat_n(Vec2::zeros(), self.nglob));
+    }
+
+    /// Predicts the stars the rows do not hold (those a build skipped: outliers, stars outside
+    /// its subset), so that they are [`Rows::at`] of the state they serve, `st`. A star that
+    /// cannot be predicted stays without its rows, as in [`Rows::at`].
+    fn complete(&mut self, p: &Problem, spec: &Spec, st: &State) {
         let mut row = Row::ZERO;
         for (k, fr) in p.data.frames.iter().enumerate() {
-            out.start.push(out.stars.len());
-            let view = FrameView::new(p, st, k);
+            let Some(&s) = self.start.get(k) else {
+                return;
+            };
+            let mut view = None;
             for i in 0..fr.stars.len() {
+                if !matches!(self.stars.get(s + i), Some(None)) {
+                    continue;
+                }
+                let view = view.get_or_insert_with(|| FrameView::new(p, st, k));
                 row.ja = Matrix2x4::zeros();
-                row.jg[..nglob].fill(Vec2::zeros());
-                let ok = predict_into(p, spec, st, &view, k, i, true, &mut row).is_ok();
-                out.stars.push(ok.then_some((row.px, row.ja)));
-                out.jg.extend_from_slice(&row.jg[..nglob]);
+                row.jg[..self.nglob].fill(Vec2::zeros());
+                if predict_into(p, spec, st, view, k, i, true, &mut row).is_ok() {
+                    self.stars[s + i] = Some((row.px, row.ja));
+                    let j = (s + i) * self.nglob;
+                    self.jg[j..j + self.nglob].copy_from_slice(&row.jg[..self.nglob]);
+                }
             }
         }
-        out
     }
 
     /// Whether the rows are those of `spec` at `st` (for a problem with as many frames).
@@ -920,6 +980,24 @@ pub fn fit_from(
     opts: &FitOptions,
     rows: Option<&Rows>,
 ) -> Result<Fit, Error> {
+    fit_kept(p, spec, subset, init, opts, rows, false).map(|(fit, _)| fit)
+}
+
+/// [`fit_from`], with `keep` also the rows of every star at the fit's end state ([`Rows::at`]
+/// there: from its last build that predicted, the stars it skipped predicted), or `None` when
+/// no build predicted there (`rows` served the end). The rounds of a fit (the classification of
+/// the outliers, the reweighting for the noise) start from the rows of the round before and take
+/// their residuals from them, where each predicted every star at the same state once more.
+pub(crate) fn fit_kept(
+    p: &Problem,
+    spec: &Spec,
+    subset: Subset,
+    init: &State,
+    opts: &FitOptions,
+    rows: Option<&Rows>,
+    keep: bool,
+) -> Result<(Fit, Option<Rows>), Error> {
+    let record = keep || spec.has(Kind::Mixture) || (spec.has(Kind::Noise) && opts.globals);
     let mut st = init.clone();
     let mixture = spec.has(Kind::Mixture);
     let area = p.ctx.width * p.ctx.height;
@@ -950,12 +1028,16 @@ pub fn fit_from(
             f.fill(false);
         }
     }
-    let mut fit = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, rows)?;
+    let (mut fit, mut own) = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, rows, record)?;
+    // the rows of the latest round's end, where they serve the state `st` given
+    let serving = |own: &Option<Rows>, st: &State| -> bool {
+        own.as_ref().is_some_and(|r| r.serves(spec, st))
+    };
     if mixture {
         // classification EM; start by flagging gross outliers (10x the median residual, and
         // 5 sigma) so that a few wrong stars do not drag the attitudes of their frames
         st = fit.state.clone();
-        let res = residuals(p, spec, &st)?;
+        let res = residuals_at(p, spec, &st, &mut own, rows)?;
         let mut norms: Vec<f64> = Vec::new();
         for (k, f) in res.iter().enumerate() {
             for (i, r) in f.iter().enumerate() {
@@ -973,9 +1055,14 @@ pub fn fit_from(
             }
         }
         for _ in 0..10 {
-            fit = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, None)?;
+            let from = start_rows(own.as_ref(), rows, spec, &st);
+            let (f, o) = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, from, record)?;
+            fit = f;
+            if o.is_some() || !serving(&own, &fit.state) {
+                own = o;
+            }
             st = fit.state.clone();
-            let res = residuals(p, spec, &st)?;
+            let res = residuals_at(p, spec, &st, &mut own, rows)?;
             let mut n_out = 0.0;
             let mut n = 0.0;
             let mut changed = false;
@@ -998,7 +1085,12 @@ pub fn fit_from(
                 break;
             }
         }
-        fit = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, None)?;
+        let from = start_rows(own.as_ref(), rows, spec, &st);
+        let (f, o) = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, from, record)?;
+        fit = f;
+        if o.is_some() || !serving(&own, &fit.state) {
+            own = o;
+        }
     }
     if spec.has(Kind::Noise) && opts.globals {
         // iteratively reweighted least squares: the noise from the residuals, the fit with
@@ -1011,7 +1103,8 @@ pub fn fit_from(
         let mut hist: Vec<[f64; 3]> = Vec::new();
         for round in 0..MAX_IRLS {
             let old = fit.state.noise;
-            let mut new = estimate_noise(p, spec, subset, &fit)?;
+            let res = residuals_at(p, spec, &fit.state, &mut own, rows)?;
+            let mut new = noise_of(p, spec, subset, &fit, &res);
             if reweight {
                 hist.push([math::ln(new.sx), math::ln(new.sy), new.beta]);
                 if hist.len() == 3 {
@@ -1056,13 +1149,60 @@ pub fn fit_from(
             // until then
             let last = change < IRLS_TOL || round + 1 == MAX_IRLS;
             let tol = if last { LM_GAIN_TOL } else { IRLS_LM_GAIN_TOL };
-            fit = lm_tol(p, spec, subset, &s2, opts, tol, None)?;
+            let from = start_rows(own.as_ref(), rows, spec, &s2);
+            let (f, o) = lm_tol(p, spec, subset, &s2, opts, tol, from, record)?;
+            fit = f;
+            if o.is_some() || !serving(&own, &fit.state) {
+                own = o;
+            }
             if change < IRLS_TOL {
                 break;
             }
         }
     }
-    Ok(fit)
+    if !keep {
+        return Ok((fit, None));
+    }
+    let mut own = own.filter(|r| r.serves(spec, &fit.state));
+    if let Some(r) = own.as_mut() {
+        r.complete(p, spec, &fit.state);
+    }
+    Ok((fit, own))
+}
+
+/// The rows a round of [`fit_kept`] starts from at `st`: those of the round before (`own`) or
+/// the fit's own `rows`, whichever serve.
+fn start_rows<'a>(
+    own: Option<&'a Rows>,
+    rows: Option<&'a Rows>,
+    spec: &Spec,
+    st: &State,
+) -> Option<&'a Rows> {
+    own.filter(|r| r.serves(spec, st))
+        .or_else(|| rows.filter(|r| r.serves(spec, st)))
+}
+
+/// Every star's residual at `st` ([`residuals`]), from the rows that serve it (`own`, completed
+/// for the stars its builds skipped, or `rows`) when they hold every star.
+fn residuals_at(
+    p: &Problem,
+    spec: &Spec,
+    st: &State,
+    own: &mut Option<Rows>,
+    rows: Option<&Rows>,
+) -> Result<Vec<Vec<Vec2>>, Error> {
+    if let Some(r) = own.as_mut().filter(|r| r.serves(spec, st)) {
+        r.complete(p, spec, st);
+        if let Some(res) = r.residuals(p) {
+            return Ok(res);
+        }
+    } else if let Some(res) = rows
+        .filter(|r| r.serves(spec, st))
+        .and_then(|r| r.residuals(p))
+    {
+        return Ok(res);
+    }
+    residuals(p, spec, st)
 }
 
 /// Maximum-likelihood noise of the model's noise effects from the residuals of `fit` (inliers
@@ -1071,9 +1211,19 @@ pub fn fit_from(
 /// profile likelihood `ν_x ln σx²(β) + ν_y ln σy²(β) + 4 β Σ Δm` on `|β| <= 3`. Parameters the
 /// effects do not free are those of the trusted noise (`σ0` on both axes, `β = 0`).
 pub fn estimate_noise(p: &Problem, spec: &Spec, subset: Subset, fit: &Fit) -> Result<Noise, Error> {
+    Ok(noise_of(
+        p,
+        spec,
+        subset,
+        fit,
+        &residuals(p, spec, &fit.state)?,
+    ))
+}
+
+/// [`estimate_noise`] from every star's residual at the fit, `res`.
+fn noise_of(p: &Problem, spec: &Spec, subset: Subset, fit: &Fit, res: &[Vec<Vec2>]) -> Noise {
     let (level, aniso, mag) = effects::noise_flags(&spec.effects);
     let st = &fit.state;
-    let res = residuals(p, spec, st)?;
     // (w rx², w ry², Δm, w) of the inliers used
     let mut items: Vec<(f64, f64, f64, f64)> = Vec::new();
     for (k, f) in res.iter().enumerate() {
@@ -1121,7 +1271,7 @@ pub fn estimate_noise(p: &Problem, spec: &Spec, subset: Subset, fit: &Fit) -> Re
     } else {
         (p.sigma0, p.sigma0)
     };
-    Ok(Noise { sx, sy, beta })
+    Noise { sx, sy, beta }
 }
 
 /// The noise parameters a model's noise effects estimate, with their 1-sigma: `(name, value,
@@ -1347,7 +1497,15 @@ fn reference_frame(p: &Problem, spec: &Spec, subset: Subset, opts: &FitOptions) 
 
 /// Levenberg-Marquardt with the current outlier classification and noise, ending when the next
 /// step would gain less than `tol` in `χ²` ([`LM_GAIN_TOL`] once the noise is settled); the
-/// first normal equations from `rows` where they serve.
+/// first normal equations from `rows` where they serve. With `record`, the builds that predict
+/// keep their rows (before the whitening, as [`Rows::at`] makes them) and the fit returns those
+/// of its end state, when a build there predicted (not when the end is the start and `rows`
+/// served it): what [`fit_from`]'s next rounds and [`fit_kept`]'s caller start from, instead of
+/// predicting every star once more at the same state.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the fit's settings, passed down from fit_from"
+)]
 fn lm_tol(
     p: &Problem,
     spec: &Spec,
@@ -1356,7 +1514,8 @@ fn lm_tol(
     opts: &FitOptions,
     tol: f64,
     rows: Option<&Rows>,
-) -> Result<Fit, Error> {
+    record: bool,
+) -> Result<(Fit, Option<Rows>), Error> {
     let ng = if opts.globals { n_globals(p, spec) } else { 0 };
     let nk = p.data.frames.len();
     let reference = reference_frame(p, spec, subset, opts);
@@ -1364,7 +1523,21 @@ fn lm_tol(
     let mut st = init.clone();
     let mut lambda = LM_LAMBDA_START;
     let mut iterations = 0;
-    let mut sys = normal_equations(p, spec, subset, &st, ng, local_on, reference, rows)?;
+    // the rows of `st` (recorded by its build) and a buffer for the next build's
+    let served = rows.is_some_and(|r| r.serves(spec, &st) && r.start.len() == nk);
+    let mut kept = (record && !served).then(|| Rows::recording(p, spec, &st, None));
+    let mut spare: Option<Rows> = None;
+    let mut sys = normal_equations(
+        p,
+        spec,
+        subset,
+        &st,
+        ng,
+        local_on,
+        reference,
+        rows,
+        kept.as_mut(),
+    )?;
     let mut cost = sys.cost;
     // an undamped step taken because the damped one was short raised the cost
     let mut undamped_failed = false;
@@ -1392,12 +1565,27 @@ fn lm_tol(
             undamped = true;
         }
         let cand = step.apply(p, &st, &sys.local);
-        match normal_equations(p, spec, subset, &cand, ng, local_on, reference, None) {
+        let mut buf = record.then(|| Rows::recording(p, spec, &cand, spare.take()));
+        let built = normal_equations(
+            p,
+            spec,
+            subset,
+            &cand,
+            ng,
+            local_on,
+            reference,
+            None,
+            buf.as_mut(),
+        );
+        match built {
             Ok(nsys) if nsys.cost <= cost => {
                 st = cand;
                 cost = nsys.cost;
                 sys = nsys;
                 lambda = (lambda * 0.1).max(LM_LAMBDA_MIN);
+                if let Some(b) = buf {
+                    spare = kept.replace(b);
+                }
             }
             Ok(nsys) if (nsys.cost - cost) <= 1e-12 * cost.max(1e-300) => {
                 // a step that changes the cost by rounding only: at the minimum
@@ -1405,6 +1593,7 @@ fn lm_tol(
             }
             _ => {
                 // the linear model is poor this far out: from Marquardt's usual start up
+                spare = buf;
                 undamped_failed |= undamped;
                 lambda = (lambda * 10.0).max(LM_LAMBDA_RETRY);
                 if lambda > 1e12 {
@@ -1460,7 +1649,7 @@ fn lm_tol(
         .zip(&sys.active)
         .filter(|(l, a)| **l && **a)
         .count();
-    Ok(Fit {
+    let fit = Fit {
         n_unknowns: 3 * n_active_frames + n_local + ng,
         n_local,
         state: st,
@@ -1472,7 +1661,8 @@ fn lm_tol(
         n_inliers: sys.n_inliers,
         w_inliers: sys.w_inliers,
         iterations,
-    })
+    };
+    Ok((fit, kept))
 }
 
 /// A damped Gauss-Newton step of [`lm_tol`]: per frame its `Δa` (`None`: the frame is not
@@ -1594,6 +1784,7 @@ fn normal_equations(
     local_on: bool,
     reference: Option<usize>,
     rows: Option<&Rows>,
+    mut rec: Option<&mut Rows>,
 ) -> Result<System, Error> {
     let nk = p.data.frames.len();
     let rows = rows.filter(|r| r.serves(spec, st) && r.start.len() == nk);
@@ -1626,6 +1817,12 @@ fn normal_equations(
     let mut gx = [0.0; MAX_GLOBALS];
     let mut gy = [0.0; MAX_GLOBALS];
     for (k, fr) in p.data.frames.iter().enumerate() {
+        if let Some(r) = rec.as_deref_mut() {
+            r.start.push(r.stars.len());
+            if !subset.frame(k) {
+                (0..fr.stars.len()).for_each(|_| r.push_none());
+            }
+        }
         if !subset.frame(k) {
             continue;
         }
@@ -1635,13 +1832,14 @@ fn normal_equations(
         let view = FrameView::new(p, st, k);
         let mut hag = [[0.0; MAX_GLOBALS]; 4];
         for i in 0..fr.stars.len() {
-            if !subset.star(k, i) {
+            if !subset.star(k, i) || st.outlier[k][i] {
+                if let Some(r) = rec.as_deref_mut() {
+                    r.push_none();
+                }
+                sys.n_used += usize::from(subset.star(k, i));
                 continue;
             }
             sys.n_used += 1;
-            if st.outlier[k][i] {
-                continue;
-            }
             n_in += 1;
             let wt = p.weight(k, i);
             sys.w_inliers += wt;
@@ -1649,6 +1847,9 @@ fn normal_equations(
                 row.ja = Matrix2x4::zeros();
                 row.jg[..nglob].fill(Vec2::zeros());
                 predict_into(p, spec, st, &view, k, i, true, &mut row)?;
+            }
+            if let Some(r) = rec.as_deref_mut() {
+                r.push(true, &row);
             }
             sys.sum_sq += wt * row.r.dot(&row.r);
             // whiten: divide each axis by its 1-sigma (and weight the star)
@@ -1967,6 +2168,74 @@ mod tests {
         );
     }
 
+    /// A fit that keeps its rows is the fit, bit for bit, and the rows it keeps are
+    /// [`Rows::at`] its end state: with a structured effect, with the outlier mixture (whose
+    /// builds skip the outliers, which the rows then predict), with a noise effect (whose
+    /// reweighting rounds start from the rows), on all stars and on a fold.
+    #[test]
+    fn a_fit_keeps_the_rows_of_its_end_state() {
+        let d = data(
+            vec![
+                (Effect::MisidentifiedStars, 0.05),
+                (Effect::AnisotropicNoise, 1.6),
+                (Effect::ThinPrism, 2.5e-7),
+            ],
+            4,
+            9,
+        );
+        let p = problem(&d);
+        let train: Vec<Vec<bool>> = d
+            .frames
+            .iter()
+            .map(|f| (0..f.stars.len()).map(|i| i % 5 != 2).collect())
+            .collect();
+        let bits = |r: &Rows| -> (Vec<usize>, Vec<Option<Vec<u64>>>, Vec<u64>) {
+            let stars = r
+                .stars
+                .iter()
+                .map(|s| {
+                    s.map(|(px, ja)| px.iter().chain(ja.iter()).map(|v| v.to_bits()).collect())
+                })
+                .collect();
+            let jg =
+                r.jg.iter()
+                    .flat_map(|v| [v.x.to_bits(), v.y.to_bits()])
+                    .collect();
+            (r.start.clone(), stars, jg)
+        };
+        let o = FitOptions::default();
+        for e in [
+            Effect::ThinPrism,
+            Effect::MisidentifiedStars,
+            Effect::AnisotropicNoise,
+        ] {
+            let spec = Spec::trusted().with(e);
+            let init = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+            for subset in [Subset::All, Subset::Stars(&train)] {
+                let plain = fit(&p, &spec, subset, &init, &o).unwrap();
+                let (kept, rows) = fit_kept(&p, &spec, subset, &init, &o, None, true).unwrap();
+                assert_eq!(kept.state, plain.state, "{e:?}");
+                assert_eq!(kept.chi2.to_bits(), plain.chi2.to_bits(), "{e:?}");
+                assert_eq!(kept.sigma_globals, plain.sigma_globals, "{e:?}");
+                assert_eq!(kept.iterations, plain.iterations, "{e:?}");
+                let rows = rows.unwrap();
+                assert!(rows.serves(&spec, &kept.state));
+                assert_eq!(
+                    bits(&rows),
+                    bits(&Rows::at(&p, &spec, &kept.state)),
+                    "{e:?}"
+                );
+            }
+            if e == Effect::MisidentifiedStars {
+                let f = fit(&p, &spec, Subset::All, &init, &o).unwrap();
+                assert!(
+                    f.state.outlier.iter().flatten().any(|&x| x),
+                    "outliers flagged"
+                );
+            }
+        }
+    }
+
     /// The rows' residuals (the pixels predicted with the Jacobians) are those `residuals`
     /// predicts without them, to the bit, with implicit and phase effects and a frame scale.
     #[test]
@@ -2014,11 +2283,13 @@ mod tests {
             .with(Effect::ThinPrism);
         let init = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
         let ng = n_globals(&p, &spec);
-        let sys = normal_equations(&p, &spec, Subset::All, &init, ng, false, None, None).unwrap();
+        let sys =
+            normal_equations(&p, &spec, Subset::All, &init, ng, false, None, None, None).unwrap();
         let step = damped_step(&sys, LM_LAMBDA_MIN, ng).unwrap();
         assert!(step.da.iter().all(Option::is_some));
         let cand = step.apply(&p, &init, &sys.local);
-        let after = normal_equations(&p, &spec, Subset::All, &cand, ng, false, None, None).unwrap();
+        let after =
+            normal_equations(&p, &spec, Subset::All, &cand, ng, false, None, None, None).unwrap();
         let gain = sys.cost - after.cost;
         assert!(gain > 10.0, "the step gains {gain}");
         assert!(
@@ -2047,8 +2318,18 @@ mod tests {
             let st = State::extend(&init, &Spec::trusted(), &spec, &p);
             let f = fit(&p, &spec, Subset::All, &st, &FitOptions::default()).unwrap();
             let ng = n_globals(&p, &spec);
-            let sys =
-                normal_equations(&p, &spec, Subset::All, &f.state, ng, false, None, None).unwrap();
+            let sys = normal_equations(
+                &p,
+                &spec,
+                Subset::All,
+                &f.state,
+                ng,
+                false,
+                None,
+                None,
+                None,
+            )
+            .unwrap();
             let gn = damped_step(&sys, LM_LAMBDA_MIN, ng).unwrap();
             assert!(
                 gn.gain < LM_GAIN_TOL.max(1e-10 * sys.cost),

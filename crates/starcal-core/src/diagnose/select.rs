@@ -309,26 +309,43 @@ fn evaluate_with(
     init: &State,
     folds: Option<&Folds>,
 ) -> Result<Evaluated, Error> {
-    let fit = engine::fit(p, &spec, Subset::All, init, &FitOptions::default())?;
-    // the held-out folds start from every star's rows at the fit, whose predicted pixels are
-    // those of the fit's residuals
-    let (nll, held_out) = match folds {
+    evaluate_keeping(p, spec, init, folds).map(|(ev, _)| ev)
+}
+
+/// [`evaluate_with`] that also gives every star's rows at the fit ([`engine::Rows::at`] there)
+/// with `folds`, which the held-out folds start from, for the gap's replicas to start from as
+/// well.
+fn evaluate_keeping(
+    p: &Problem,
+    spec: Spec,
+    init: &State,
+    folds: Option<&Folds>,
+) -> Result<(Evaluated, Option<engine::Rows>), Error> {
+    let o = FitOptions::default();
+    let keep = folds.is_some();
+    let (fit, kept) = engine::fit_kept(p, &spec, Subset::All, init, &o, None, keep)?;
+    let (nll, held_out, rows) = match folds {
         Some(folds) => {
-            let rows = engine::Rows::at(p, &spec, &fit.state);
+            // the rows of the fit's last build, which predicted every star at the end state
+            // (else made there): their predicted pixels are those of the fit's residuals
+            let rows = kept.unwrap_or_else(|| engine::Rows::at(p, &spec, &fit.state));
             let nll = nll_of(p, &spec, &fit.state, Some(&rows))?;
-            (nll, held_out(p, &spec, &fit.state, folds, &rows)?)
+            let ho = held_out(p, &spec, &fit.state, folds, &rows)?;
+            (nll, ho, Some(rows))
         }
         None => (
             nll_of(p, &spec, &fit.state, None)?,
             HeldOut::none(p.data.frames.len()),
+            None,
         ),
     };
-    Ok(Evaluated {
+    let ev = Evaluated {
         spec,
         fit,
         nll,
         held_out,
-    })
+    };
+    Ok((ev, rows))
 }
 
 /// The parameters of effect `e` in the evaluated model, their 1-sigma multiplied by `√ĉ` (the
@@ -713,12 +730,13 @@ pub(crate) fn par_join<A: Send, B: Send>(
 fn replicas(
     p: &Problem,
     trusted: &Evaluated,
+    rows: Option<engine::Rows>,
     options: &DiagnoseOptions,
     catalog: &[Vec<f64>],
 ) -> Result<Vec<(f64, f64, f64)>, Error> {
-    // every replica's fit starts from the trusted state with the same stars: the same rows,
-    // whose predicted pixels give the fitted pixels
-    let rows = engine::Rows::at(p, &trusted.spec, &trusted.fit.state);
+    // every replica's fit starts from the trusted state with the same stars: the same rows (the
+    // trusted evaluation's), whose predicted pixels give the fitted pixels
+    let rows = rows.unwrap_or_else(|| engine::Rows::at(p, &trusted.spec, &trusted.fit.state));
     let res = match rows.residuals(p) {
         Some(res) => res,
         None => engine::residuals(p, &trusted.spec, &trusted.fit.state)?,
@@ -1395,13 +1413,13 @@ pub(crate) fn diagnose_screened(
     // trusted model is sought, whose calibration keeps one thread busy
     let (start, catalog) = par_join(p.threads, || trusted_start(&p), || catalog_angles(p.data))?;
     let init = start?.state;
-    let trusted = evaluate(&p, Spec::trusted(), &init, &folds)?;
+    let (trusted, trusted_rows) = evaluate_keeping(&p, Spec::trusted(), &init, Some(&folds))?;
 
     // the gap
     let fit = &trusted.fit;
     let dof = fit.dof() as usize;
     let chi2_real = fit.sum_sq / (p.sigma0 * p.sigma0);
-    let sims = replicas(&p, &trusted, options, &catalog)?;
+    let sims = replicas(&p, &trusted, trusted_rows, options, &catalog)?;
     let ns = sims.len().max(1) as f64;
     let mean = sims.iter().map(|s| s.0).sum::<f64>() / ns;
     let var = sims
