@@ -558,7 +558,7 @@ fn score(
     n_cand: usize,
     alpha: f64,
     mode: Mode,
-) -> Score {
+) -> (Score, Option<Evaluated>) {
     let k = added_params(p, &base.spec, e);
     let mut sc = Score {
         effect: e,
@@ -578,17 +578,17 @@ fn score(
     };
     if let Some(why) = e.not_applicable(&p.ctx, p.data.frames.len(), &p.free) {
         sc.skipped = Some(String::from(why));
-        return sc;
+        return (sc, None);
     }
     if k == 0 {
         sc.skipped = Some(String::from(
             "adds no parameter to the noise model already estimated",
         ));
-        return sc;
+        return (sc, None);
     }
     if let Some(why) = overlap(&base.spec, e) {
         sc.skipped = Some(String::from(why));
-        return sc;
+        return (sc, None);
     }
     let spec = base.spec.with(e);
     let init = State::extend(&base.fit.state, &base.spec, &spec, p);
@@ -597,17 +597,17 @@ fn score(
         Ok(ev) => ev,
         Err(Error::Degenerate(why)) => {
             sc.skipped = Some(String::from(why));
-            return sc;
+            return (sc, None);
         }
         Err(Error::BehindCamera) if e == Effect::AtmosphericRefraction => {
             sc.skipped = Some(String::from(
                 "not a ground test: refraction toward any fitted zenith moves stars off the detector",
             ));
-            return sc;
+            return (sc, None);
         }
         Err(err) => {
             sc.skipped = Some(alloc::format!("fit failed: {err}"));
-            return sc;
+            return (sc, None);
         }
     };
     let n_obs = 2.0 * p.data.n_stars() as f64;
@@ -641,8 +641,10 @@ fn score(
     sc.passes = sc.lrt_p < sc.p_threshold
         && sc.delta_bic < 0.0
         && (mode == Mode::InSample || sc.held_out_improvement > 6.0 * math::sqrt(k as f64));
-    sc.held_out = (mode == Mode::Full).then_some(ev.held_out);
-    sc
+    sc.held_out = (mode == Mode::Full).then_some(ev.held_out.clone());
+    // the model with the effect, for the selection to go on from if the effect is chosen
+    let passing = sc.passes.then_some(ev);
+    (sc, passing)
 }
 
 /// Runs `f` over `items` on up to `threads` threads (0: one a core), keeping the order. The
@@ -1018,9 +1020,12 @@ fn select(
         if left.is_empty() || current.spec.effects.len() >= limit {
             break;
         }
-        let scores = par_map(&left, threads, |&e| {
-            score(p, &current, e, folds, n_cand, options.alpha, mode)
-        })?;
+        let (scores, mut evaluated): (Vec<Score>, Vec<Option<Evaluated>>) =
+            par_map(&left, threads, |&e| {
+                score(p, &current, e, folds, n_cand, options.alpha, mode)
+            })?
+            .into_iter()
+            .unzip();
         // the most probable model among those that pass: lowest BIC (fewer parameters win
         // when two explain the data alike)
         let best = scores
@@ -1037,9 +1042,20 @@ fn select(
         let best = best.map(|s| s.effect);
         rounds.push(scores);
         let Some(e) = best else { break };
-        let spec = current.spec.with(e);
-        let init = State::extend(&current.fit.state, &current.spec, &spec, p);
-        current = evaluate_with(p, spec, &init, (mode == Mode::Full).then_some(folds))?;
+        // the chosen effect's model as its score evaluated it (the same call, so the same
+        // result as evaluating it again)
+        let chosen = left
+            .iter()
+            .position(|&c| c == e)
+            .and_then(|i| evaluated[i].take());
+        current = if let Some(ev) = chosen {
+            ev
+        } else {
+            let spec = current.spec.with(e);
+            let init = State::extend(&current.fit.state, &current.spec, &spec, p);
+            evaluate_with(p, spec, &init, (mode == Mode::Full).then_some(folds))?
+        };
+        drop(evaluated);
         steps.push(Step {
             effect: e,
             gap_after: current.held_out.gap,
