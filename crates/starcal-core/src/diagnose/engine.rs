@@ -435,21 +435,79 @@ fn zenith(p: &Problem, th: &[f64], k: usize) -> Vec3 {
 }
 
 /// What the stars of frame `k` share in [`predict_into`]: the camera at the frame's
-/// temperature and the attitude matrix, made once per frame.
+/// temperature, the attitude matrix and, with refraction, the zeniths its stars are refracted
+/// toward, made once per frame.
 struct FrameView {
     cam: Camera,
     a: Matrix3<f64>,
+    refraction: Option<FrameRefraction>,
+}
+
+/// The refraction of a frame's stars ([`FrameView`]): the offset and number of the effect's
+/// parameters `θ`, the zenith at `θ`, and (for a view of predictions with the Jacobians) at
+/// `θ ± h e_c` for the central differences of each parameter's column (`h` =
+/// [`refraction_step`]). The zenith depends on the frame's time and the parameters only, not on
+/// the star: its sines and cosines, seven pairs a star with the Jacobians, are taken once a
+/// frame.
+struct FrameRefraction {
+    off: usize,
+    n: usize,
+    z: Vec3,
+    dz: Option<[(Vec3, Vec3); 3]>,
+}
+
+/// The step of the central difference of the refracted direction in parameter `c`.
+fn refraction_step(c: usize) -> f64 {
+    if c == 0 {
+        1e-6
+    } else {
+        1e-5
+    }
+}
+
+/// The zeniths of frame `k` at the refraction parameters `th` moved by `± h` in each
+/// ([`FrameRefraction`]).
+fn refraction_zeniths(p: &Problem, th: &[f64], k: usize) -> [(Vec3, Vec3); 3] {
+    let mut t0 = [0.0; 3];
+    t0[..th.len()].copy_from_slice(th);
+    let mut dz = [(Vec3::zeros(), Vec3::zeros()); 3];
+    for (c, d) in dz.iter_mut().enumerate().take(th.len()) {
+        let h = refraction_step(c);
+        let (mut tp, mut tm) = (t0, t0);
+        tp[c] += h;
+        tm[c] -= h;
+        *d = (zenith(p, &tp, k), zenith(p, &tm, k));
+    }
+    dz
 }
 
 impl FrameView {
-    fn new(p: &Problem, st: &State, k: usize) -> Self {
+    /// The view of frame `k` under `spec` at `st`, for predictions with the Jacobians when `jac`
+    /// (a view without serves them too, taking the refraction's zeniths star by star).
+    fn new(p: &Problem, spec: &Spec, st: &State, k: usize, jac: bool) -> Self {
         let cam = match p.data.frames[k].temp_c {
             Some(t) => st.camera.at_temperature(t),
             None => st.camera,
         };
+        let refraction = spec
+            .effects
+            .iter()
+            .position(|e| *e == Effect::AtmosphericRefraction)
+            .map(|j| {
+                let off = State::theta_offset(spec, p, j);
+                let n = Effect::AtmosphericRefraction.n_ls_params(&p.ctx);
+                let th = &st.theta[off..off + n];
+                FrameRefraction {
+                    off,
+                    n,
+                    z: zenith(p, th, k),
+                    dz: jac.then(|| refraction_zeniths(p, th, k)),
+                }
+            });
         FrameView {
             cam,
             a: st.att[k].to_dcm(),
+            refraction,
         }
     }
 }
@@ -474,7 +532,16 @@ fn predict(
     jac: bool,
 ) -> Result<Row, Error> {
     let mut row = Row::ZERO;
-    predict_into(p, spec, st, &FrameView::new(p, st, k), k, i, jac, &mut row)?;
+    predict_into(
+        p,
+        spec,
+        st,
+        &FrameView::new(p, spec, st, k, jac),
+        k,
+        i,
+        jac,
+        &mut row,
+    )?;
     Ok(row)
 }
 
@@ -500,15 +567,8 @@ fn predict_into(
     let fr = &p.data.frames[k];
     let star = &fr.stars[i];
     let mut v = star.inertial;
-    let mut refr: Option<(usize, &[f64])> = None;
-    for (j, e) in spec.effects.iter().enumerate() {
-        if *e == Effect::AtmosphericRefraction {
-            let off = State::theta_offset(spec, p, j);
-            let th = &st.theta[off..off + e.n_ls_params(&p.ctx)];
-            let z = zenith(p, th, k);
-            v = effects::refract(&v, th[0], &z).ok_or(Error::BehindCamera)?;
-            refr = Some((off, th));
-        }
+    if let Some(rf) = &view.refraction {
+        v = effects::refract(&v, st.theta[rf.off], &rf.z).ok_or(Error::BehindCamera)?;
     }
     let a = view.a;
     let s = a * v;
@@ -594,22 +654,19 @@ fn predict_into(
         for (c, q) in p.free.iter().enumerate() {
             row.jg[c] = -(chain * pj.dpx_dp.column(q.index()));
         }
-        if let Some((toff, th)) = refr {
+        if let Some(rf) = &view.refraction {
             // numerical derivative of the refracted direction (central differences)
-            let mut t0 = [0.0; 3];
-            t0[..th.len()].copy_from_slice(th);
-            for c in 0..th.len() {
-                let h = if c == 0 { 1e-6 } else { 1e-5 };
-                let mut tp = t0;
-                let mut tm = t0;
-                tp[c] += h;
-                tm[c] -= h;
-                let vp = effects::refract(&star.inertial, tp[0], &zenith(p, &tp, k))
-                    .ok_or(Error::BehindCamera)?;
-                let vm = effects::refract(&star.inertial, tm[0], &zenith(p, &tm, k))
-                    .ok_or(Error::BehindCamera)?;
+            let a0 = st.theta[rf.off];
+            let dz = rf
+                .dz
+                .unwrap_or_else(|| refraction_zeniths(p, &st.theta[rf.off..rf.off + rf.n], k));
+            for (c, (zp, zm)) in dz.iter().enumerate().take(rf.n) {
+                let h = refraction_step(c);
+                let (ap, am) = if c == 0 { (a0 + h, a0 - h) } else { (a0, a0) };
+                let vp = effects::refract(&star.inertial, ap, zp).ok_or(Error::BehindCamera)?;
+                let vm = effects::refract(&star.inertial, am, zm).ok_or(Error::BehindCamera)?;
                 let dv = (vp - vm) / (2.0 * h);
-                row.jg[nf + toff + c] = -(dpx_ds * (a * dv));
+                row.jg[nf + rf.off + c] = -(dpx_ds * (a * dv));
             }
         }
         if implicit {
@@ -659,7 +716,7 @@ impl Rows {
         let mut row = Row::ZERO;
         for (k, fr) in p.data.frames.iter().enumerate() {
             out.start.push(out.stars.len());
-            let view = FrameView::new(p, st, k);
+            let view = FrameView::new(p, spec, st, k, true);
             for i in 0..fr.stars.len() {
                 row.ja = Matrix2x4::zeros();
                 row.jg[..out.nglob].fill(Vec2::zeros());
@@ -731,7 +788,7 @@ impl Rows {
                 if !matches!(self.stars.get(s + i), Some(None)) {
                     continue;
                 }
-                let view = view.get_or_insert_with(|| FrameView::new(p, st, k));
+                let view = view.get_or_insert_with(|| FrameView::new(p, spec, st, k, true));
                 row.ja = Matrix2x4::zeros();
                 row.jg[..self.nglob].fill(Vec2::zeros());
                 if predict_into(p, spec, st, view, k, i, true, &mut row).is_ok() {
@@ -896,7 +953,7 @@ fn each_residual(
         if !subset.frame(k) {
             continue;
         }
-        let view = FrameView::new(p, st, k);
+        let view = FrameView::new(p, spec, st, k, false);
         for i in 0..fr.stars.len() {
             if subset.star(k, i) {
                 predict_into(p, spec, st, &view, k, i, false, &mut row)?;
@@ -1407,11 +1464,13 @@ fn search_zenith(p: &Problem, spec: &Spec, subset: Subset, st: &mut State) -> Re
             continue;
         }
         let mut f = Vec::new();
+        let view = FrameView::new(p, spec, &st0, k, true);
         for i in 0..fr.stars.len() {
             if !subset.star(k, i) || st.outlier[k][i] {
                 continue;
             }
-            if let Ok(row) = predict(p, spec, &st0, k, i, true) {
+            let mut row = Row::ZERO;
+            if predict_into(p, spec, &st0, &view, k, i, true, &mut row).is_ok() {
                 let ja: nalgebra::Matrix2x3<f64> = row.ja.fixed_columns::<3>(0).into_owned();
                 f.push((row.r, ja, fr.stars[i].inertial));
             }
@@ -1829,7 +1888,7 @@ fn normal_equations(
         let local = local_on && reference != Some(k);
         sys.local[k] = local;
         let mut n_in = 0;
-        let view = FrameView::new(p, st, k);
+        let view = FrameView::new(p, spec, st, k, true);
         let mut hag = [[0.0; MAX_GLOBALS]; 4];
         for i in 0..fr.stars.len() {
             if !subset.star(k, i) || st.outlier[k][i] {
