@@ -1086,10 +1086,6 @@ pub(crate) fn fit_kept(
         }
     }
     let (mut fit, mut own) = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, rows, record)?;
-    // the rows of the latest round's end, where they serve the state `st` given
-    let serving = |own: &Option<Rows>, st: &State| -> bool {
-        own.as_ref().is_some_and(|r| r.serves(spec, st))
-    };
     if mixture {
         // classification EM; start by flagging gross outliers (10x the median residual, and
         // 5 sigma) so that a few wrong stars do not drag the attitudes of their frames
@@ -1115,9 +1111,7 @@ pub(crate) fn fit_kept(
             let from = start_rows(own.as_ref(), rows, spec, &st);
             let (f, o) = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, from, record)?;
             fit = f;
-            if o.is_some() || !serving(&own, &fit.state) {
-                own = o;
-            }
+            latest(&mut own, o, spec, &fit.state);
             st = fit.state.clone();
             let res = residuals_at(p, spec, &st, &mut own, rows)?;
             let mut n_out = 0.0;
@@ -1145,9 +1139,7 @@ pub(crate) fn fit_kept(
         let from = start_rows(own.as_ref(), rows, spec, &st);
         let (f, o) = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, from, record)?;
         fit = f;
-        if o.is_some() || !serving(&own, &fit.state) {
-            own = o;
-        }
+        latest(&mut own, o, spec, &fit.state);
     }
     if spec.has(Kind::Noise) && opts.globals {
         // iteratively reweighted least squares: the noise from the residuals, the fit with
@@ -1209,9 +1201,7 @@ pub(crate) fn fit_kept(
             let from = start_rows(own.as_ref(), rows, spec, &s2);
             let (f, o) = lm_tol(p, spec, subset, &s2, opts, tol, from, record)?;
             fit = f;
-            if o.is_some() || !serving(&own, &fit.state) {
-                own = o;
-            }
+            latest(&mut own, o, spec, &fit.state);
             if change < IRLS_TOL {
                 break;
             }
@@ -1225,6 +1215,14 @@ pub(crate) fn fit_kept(
         r.complete(p, spec, &fit.state);
     }
     Ok((fit, own))
+}
+
+/// After a round of [`fit_kept`] that ended at `st`: its rows `new` where it recorded them, else
+/// the rows of the round before where they still serve (the round took no step from them).
+fn latest(own: &mut Option<Rows>, new: Option<Rows>, spec: &Spec, st: &State) {
+    if new.is_some() || !own.as_ref().is_some_and(|r| r.serves(spec, st)) {
+        *own = new;
+    }
 }
 
 /// The rows a round of [`fit_kept`] starts from at `st`: those of the round before (`own`) or
