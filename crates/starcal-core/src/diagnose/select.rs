@@ -732,13 +732,12 @@ pub(crate) fn par_join<A: Send, B: Send>(
 fn replicas(
     p: &Problem,
     trusted: &Evaluated,
-    rows: Option<engine::Rows>,
+    rows: &engine::Rows,
     options: &DiagnoseOptions,
     catalog: &[Vec<f64>],
 ) -> Result<Vec<(f64, f64, f64)>, Error> {
     // every replica's fit starts from the trusted state with the same stars: the same rows (the
     // trusted evaluation's), whose predicted pixels give the fitted pixels
-    let rows = rows.unwrap_or_else(|| engine::Rows::at(p, &trusted.spec, &trusted.fit.state));
     let res = match rows.residuals(p) {
         Some(res) => res,
         None => engine::residuals(p, &trusted.spec, &trusted.fit.state)?,
@@ -788,7 +787,7 @@ fn replicas(
                 Subset::All,
                 &trusted.fit.state,
                 &FitOptions::default(),
-                Some(&rows),
+                Some(rows),
             )?;
             let inter = interstar(&q, &fit.state, catalog)?;
             Ok((
@@ -1435,7 +1434,16 @@ pub(crate) fn diagnose_screened(
     let fit = &trusted.fit;
     let dof = fit.dof() as usize;
     let chi2_real = fit.sum_sq / (p.sigma0 * p.sigma0);
-    let sims = replicas(&p, &trusted, trusted_rows, options, &catalog)?;
+    // the trusted model's rows at its fit (the gap's replicas start from them, and they give
+    // its residuals), and the real frames' interstar statistic beside the replicas
+    let rows =
+        trusted_rows.unwrap_or_else(|| engine::Rows::at(&p, &trusted.spec, &trusted.fit.state));
+    let (sims, interstar_real) = par_join(
+        p.threads,
+        || replicas(&p, &trusted, &rows, options, &catalog),
+        || interstar(&p, &fit.state, &catalog),
+    )?;
+    let (sims, interstar_real) = (sims?, interstar_real?);
     let ns = sims.len().max(1) as f64;
     let mean = sims.iter().map(|s| s.0).sum::<f64>() / ns;
     let var = sims
@@ -1460,12 +1468,16 @@ pub(crate) fn diagnose_screened(
         p_value_sim: (1 + exceed) as f64 / (sims.len() + 1) as f64,
         rms_real_px: fit.rms_px(),
         rms_sim_px: sims.iter().map(|s| s.1).sum::<f64>() / ns,
-        interstar_real_arcsec: interstar(&p, &fit.state, &catalog)?,
+        interstar_real_arcsec: interstar_real,
         interstar_sim_arcsec: sims.iter().map(|s| s.2).sum::<f64>() / ns,
     };
 
     // where
-    let trusted_residuals = engine::residuals(&p, &trusted.spec, &fit.state)?;
+    let trusted_residuals = match rows.residuals(&p) {
+        Some(res) => res,
+        None => engine::residuals(&p, &trusted.spec, &fit.state)?,
+    };
+    drop(rows);
     let mut breakdown = findings::breakdown(
         data,
         &trusted_residuals
