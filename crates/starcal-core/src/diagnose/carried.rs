@@ -312,12 +312,15 @@ impl Carried {
             if t.effect == Effect::PixelPhaseBias {
                 continue;
             }
-            if jac {
-                t.effect
-                    .add_correction(ctx, x, at, &t.values, &mut c, &mut jc, &mut b);
-            } else {
-                t.effect.add_shift(ctx, x, at, &t.values, &mut c, &mut b);
-            }
+            t.effect.add_to(
+                ctx,
+                x,
+                at,
+                &t.values,
+                &mut c,
+                jac.then_some(&mut jc),
+                &mut b,
+            );
         }
         (c, jc)
     }

@@ -769,6 +769,29 @@ impl Effect {
         m
     }
 
+    /// [`Effect::add_correction`] when `jc` is given, else [`Effect::add_shift`]: the sums of
+    /// a step of [`solve_observed`], whose start takes no derivative.
+    #[allow(
+        clippy::inline_always,
+        reason = "as add_correction, in the prediction's Newton steps"
+    )]
+    #[inline(always)]
+    pub fn add_to(
+        self,
+        ctx: &Context,
+        x: &Vec2,
+        at: &At,
+        th: &[f64],
+        c: &mut Vec2,
+        jc: Option<&mut nalgebra::Matrix2<f64>>,
+        b: &mut [Vec2; 4],
+    ) -> usize {
+        match jc {
+            Some(jc) => self.add_correction(ctx, x, at, th, c, jc, b),
+            None => self.add_shift(ctx, x, at, th, c, b),
+        }
+    }
+
     /// [`Effect::add_correction`] without `∂c/∂x`, for the start of [`solve_observed`], which
     /// takes no derivative there.
     pub fn add_shift(

@@ -713,17 +713,11 @@ impl Rows {
     /// The rows of every star of `p` under `spec` at `st`.
     pub fn at(p: &Problem, spec: &Spec, st: &State) -> Rows {
         let mut out = Rows::recording(p, spec, st, None);
-        let mut row = Row::ZERO;
-        for (k, fr) in p.data.frames.iter().enumerate() {
+        for fr in &p.data.frames {
             out.start.push(out.stars.len());
-            let view = FrameView::new(p, spec, st, k, true);
-            for i in 0..fr.stars.len() {
-                row.ja = Matrix2x4::zeros();
-                row.jg[..out.nglob].fill(Vec2::zeros());
-                let ok = predict_into(p, spec, st, &view, k, i, true, &mut row).is_ok();
-                out.push(ok, &row);
-            }
+            (0..fr.stars.len()).for_each(|_| out.push_none());
         }
+        out.complete(p, spec, st);
         out
     }
 
@@ -758,11 +752,10 @@ impl Rows {
         }
     }
 
-    /// The next star: its pixel and columns from `row` as [`predict_into`] left them when
-    /// `predicted`, else none.
+    /// The next star: its pixel and columns from `row` as [`predict_into`] left them.
     #[inline]
-    fn push(&mut self, predicted: bool, row: &Row) {
-        self.stars.push(predicted.then_some((row.px, row.ja)));
+    fn push(&mut self, row: &Row) {
+        self.stars.push(Some((row.px, row.ja)));
         self.jg.extend_from_slice(&row.jg[..self.nglob]);
     }
 
@@ -798,6 +791,12 @@ impl Rows {
                 }
             }
         }
+    }
+
+    /// Whether the rows serve a build of `p`'s normal equations under `spec` at `st`: those of
+    /// `spec` at `st`, of as many frames.
+    fn serves_in(&self, p: &Problem, spec: &Spec, st: &State) -> bool {
+        self.serves(spec, st) && self.start.len() == p.data.frames.len()
     }
 
     /// Whether the rows are those of `spec` at `st` (for a problem with as many frames).
@@ -879,11 +878,7 @@ fn correction(
         let n = e.n_ls_params(&p.ctx);
         if e.kind() == Kind::Linear && *e != Effect::PixelPhaseBias {
             let th = &st.theta[off - nf..off - nf + n];
-            let m = if dc_dx {
-                e.add_correction(&p.ctx, x, at, th, &mut c, &mut jc, &mut b)
-            } else {
-                e.add_shift(&p.ctx, x, at, th, &mut c, &mut b)
-            };
+            let m = e.add_to(&p.ctx, x, at, th, &mut c, dc_dx.then_some(&mut jc), &mut b);
             if let Some(g) = jg.as_deref_mut() {
                 for k in 0..m {
                     g[off + k] = -b[k];
@@ -1054,9 +1049,10 @@ pub(crate) fn fit_kept(
     rows: Option<&Rows>,
     keep: bool,
 ) -> Result<(Fit, Option<Rows>), Error> {
-    let record = keep || spec.has(Kind::Mixture) || (spec.has(Kind::Noise) && opts.globals);
     let mut st = init.clone();
     let mixture = spec.has(Kind::Mixture);
+    // the builds keep their rows when the caller wants them or later rounds start from them
+    let record = keep || mixture || (spec.has(Kind::Noise) && opts.globals);
     let area = p.ctx.width * p.ctx.height;
     if spec.has(Kind::Noise) {
         // start from the current noise, restricted to what the effects free
@@ -1246,18 +1242,30 @@ fn residuals_at(
     own: &mut Option<Rows>,
     rows: Option<&Rows>,
 ) -> Result<Vec<Vec<Vec2>>, Error> {
-    if let Some(r) = own.as_mut().filter(|r| r.serves(spec, st)) {
-        r.complete(p, spec, st);
-        if let Some(res) = r.residuals(p) {
-            return Ok(res);
+    match own.as_mut().filter(|r| r.serves(spec, st)) {
+        Some(r) => {
+            r.complete(p, spec, st);
+            residuals_from(p, spec, st, Some(r))
         }
-    } else if let Some(res) = rows
+        None => residuals_from(p, spec, st, rows),
+    }
+}
+
+/// Every star's residual at `st` ([`residuals`]'s values), from `rows` when they serve `st`
+/// and hold every star ([`Rows::residuals`]), else predicted.
+pub(crate) fn residuals_from(
+    p: &Problem,
+    spec: &Spec,
+    st: &State,
+    rows: Option<&Rows>,
+) -> Result<Vec<Vec<Vec2>>, Error> {
+    match rows
         .filter(|r| r.serves(spec, st))
         .and_then(|r| r.residuals(p))
     {
-        return Ok(res);
+        Some(res) => Ok(res),
+        None => residuals(p, spec, st),
     }
-    residuals(p, spec, st)
 }
 
 /// Maximum-likelihood noise of the model's noise effects from the residuals of `fit` (inliers
@@ -1581,7 +1589,7 @@ fn lm_tol(
     let mut lambda = LM_LAMBDA_START;
     let mut iterations = 0;
     // the rows of `st` (recorded by its build) and a buffer for the next build's
-    let served = rows.is_some_and(|r| r.serves(spec, &st) && r.start.len() == nk);
+    let served = rows.is_some_and(|r| r.serves_in(p, spec, &st));
     let mut kept = (record && !served).then(|| Rows::recording(p, spec, &st, None));
     let mut spare: Option<Rows> = None;
     let mut sys = normal_equations(
@@ -1844,7 +1852,7 @@ fn normal_equations(
     mut rec: Option<&mut Rows>,
 ) -> Result<System, Error> {
     let nk = p.data.frames.len();
-    let rows = rows.filter(|r| r.serves(spec, st) && r.start.len() == nk);
+    let rows = rows.filter(|r| r.serves_in(p, spec, st));
     let mut sys = System {
         haa: vec![Matrix4::zeros(); nk],
         hag: (0..nk).map(|_| DMatrix::zeros(4, ng)).collect(),
@@ -1876,11 +1884,11 @@ fn normal_equations(
     for (k, fr) in p.data.frames.iter().enumerate() {
         if let Some(r) = rec.as_deref_mut() {
             r.start.push(r.stars.len());
-            if !subset.frame(k) {
-                (0..fr.stars.len()).for_each(|_| r.push_none());
-            }
         }
         if !subset.frame(k) {
+            if let Some(r) = rec.as_deref_mut() {
+                (0..fr.stars.len()).for_each(|_| r.push_none());
+            }
             continue;
         }
         let local = local_on && reference != Some(k);
@@ -1906,7 +1914,7 @@ fn normal_equations(
                 predict_into(p, spec, st, &view, k, i, true, &mut row)?;
             }
             if let Some(r) = rec.as_deref_mut() {
-                r.push(true, &row);
+                r.push(&row);
             }
             sys.sum_sq += wt * row.r.dot(&row.r);
             // whiten: divide each axis by its 1-sigma (and weight the star)

@@ -145,11 +145,7 @@ fn plan(data: &Dataset, k: usize) -> Folds {
 /// `-ln L` of all the stars of `p` under `spec` at `st`, from the rows made there when given
 /// (every star's predicted pixel, as the residuals predict it), else predicted.
 fn nll_of(p: &Problem, spec: &Spec, st: &State, rows: Option<&engine::Rows>) -> Result<f64, Error> {
-    let from_rows = rows.and_then(|r| r.residuals(p));
-    let res = match from_rows {
-        Some(res) => res,
-        None => engine::residuals(p, spec, st)?,
-    };
+    let res = engine::residuals_from(p, spec, st, rows)?;
     let area = p.ctx.width * p.ctx.height;
     let mut t = 0.0;
     for (k, f) in res.iter().enumerate() {
@@ -290,7 +286,7 @@ pub(crate) struct Evaluated {
 }
 
 fn evaluate(p: &Problem, spec: Spec, init: &State, folds: &Folds) -> Result<Evaluated, Error> {
-    evaluate_with(p, spec, init, Some(folds))
+    evaluate_keeping(p, spec, init, folds).map(|(ev, _)| ev)
 }
 
 /// A model fitted to all frames, without held-out evaluation ([`super::joint`]).
@@ -309,36 +305,34 @@ fn evaluate_with(
     init: &State,
     folds: Option<&Folds>,
 ) -> Result<Evaluated, Error> {
-    evaluate_keeping(p, spec, init, folds).map(|(ev, _)| ev)
+    if let Some(folds) = folds {
+        return evaluate(p, spec, init, folds);
+    }
+    let fit = engine::fit(p, &spec, Subset::All, init, &FitOptions::default())?;
+    let nll = nll_of(p, &spec, &fit.state, None)?;
+    Ok(Evaluated {
+        spec,
+        fit,
+        nll,
+        held_out: HeldOut::none(p.data.frames.len()),
+    })
 }
 
-/// [`evaluate_with`] that also gives every star's rows at the fit ([`engine::Rows::at`] there)
-/// with `folds`, which the held-out folds start from, for the gap's replicas to start from as
-/// well.
+/// [`evaluate`], which also gives every star's rows at the fit ([`engine::Rows::at`] there),
+/// which the held-out folds start from, for the gap's replicas to start from as well.
 fn evaluate_keeping(
     p: &Problem,
     spec: Spec,
     init: &State,
-    folds: Option<&Folds>,
-) -> Result<(Evaluated, Option<engine::Rows>), Error> {
+    folds: &Folds,
+) -> Result<(Evaluated, engine::Rows), Error> {
     let o = FitOptions::default();
-    let keep = folds.is_some();
-    let (fit, kept) = engine::fit_kept(p, &spec, Subset::All, init, &o, None, keep)?;
-    let (nll, held_out, rows) = match folds {
-        Some(folds) => {
-            // the rows of the fit's last build, which predicted every star at the end state
-            // (else made there): their predicted pixels are those of the fit's residuals
-            let rows = kept.unwrap_or_else(|| engine::Rows::at(p, &spec, &fit.state));
-            let nll = nll_of(p, &spec, &fit.state, Some(&rows))?;
-            let ho = held_out(p, &spec, &fit.state, folds, &rows)?;
-            (nll, ho, Some(rows))
-        }
-        None => (
-            nll_of(p, &spec, &fit.state, None)?,
-            HeldOut::none(p.data.frames.len()),
-            None,
-        ),
-    };
+    let (fit, kept) = engine::fit_kept(p, &spec, Subset::All, init, &o, None, true)?;
+    // the rows of the fit's last build, which predicted every star at the end state (else made
+    // there): their predicted pixels are those of the fit's residuals
+    let rows = kept.unwrap_or_else(|| engine::Rows::at(p, &spec, &fit.state));
+    let nll = nll_of(p, &spec, &fit.state, Some(&rows))?;
+    let held_out = held_out(p, &spec, &fit.state, folds, &rows)?;
     let ev = Evaluated {
         spec,
         fit,
@@ -738,10 +732,7 @@ fn replicas(
 ) -> Result<Vec<(f64, f64, f64)>, Error> {
     // every replica's fit starts from the trusted state with the same stars: the same rows (the
     // trusted evaluation's), whose predicted pixels give the fitted pixels
-    let res = match rows.residuals(p) {
-        Some(res) => res,
-        None => engine::residuals(p, &trusted.spec, &trusted.fit.state)?,
-    };
+    let res = engine::residuals_from(p, &trusted.spec, &trusted.fit.state, Some(rows))?;
     let idx: Vec<usize> = (0..options.n_sim).collect();
     let out = par_map(
         &idx,
@@ -1054,7 +1045,6 @@ fn select(
             let init = State::extend(&current.fit.state, &current.spec, &spec, p);
             evaluate_with(p, spec, &init, (mode == Mode::Full).then_some(folds))?
         };
-        drop(evaluated);
         steps.push(Step {
             effect: e,
             gap_after: current.held_out.gap,
@@ -1428,16 +1418,14 @@ pub(crate) fn diagnose_screened(
     // trusted model is sought, whose calibration keeps one thread busy
     let (start, catalog) = par_join(p.threads, || trusted_start(&p), || catalog_angles(p.data))?;
     let init = start?.state;
-    let (trusted, trusted_rows) = evaluate_keeping(&p, Spec::trusted(), &init, Some(&folds))?;
+    let (trusted, rows) = evaluate_keeping(&p, Spec::trusted(), &init, &folds)?;
 
     // the gap
     let fit = &trusted.fit;
     let dof = fit.dof() as usize;
     let chi2_real = fit.sum_sq / (p.sigma0 * p.sigma0);
-    // the trusted model's rows at its fit (the gap's replicas start from them, and they give
-    // its residuals), and the real frames' interstar statistic beside the replicas
-    let rows =
-        trusted_rows.unwrap_or_else(|| engine::Rows::at(&p, &trusted.spec, &trusted.fit.state));
+    // the gap's replicas start from the trusted model's rows at its fit (which also give its
+    // residuals), and the real frames' interstar statistic runs beside them
     let (sims, interstar_real) = par_join(
         p.threads,
         || replicas(&p, &trusted, &rows, options, &catalog),
@@ -1473,10 +1461,7 @@ pub(crate) fn diagnose_screened(
     };
 
     // where
-    let trusted_residuals = match rows.residuals(&p) {
-        Some(res) => res,
-        None => engine::residuals(&p, &trusted.spec, &fit.state)?,
-    };
+    let trusted_residuals = engine::residuals_from(&p, &trusted.spec, &fit.state, Some(&rows))?;
     drop(rows);
     let mut breakdown = findings::breakdown(
         data,
