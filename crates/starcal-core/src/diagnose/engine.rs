@@ -1631,7 +1631,10 @@ fn lm_tol(
         }
         let cand = step.apply(p, &st, &sys.local);
         let mut buf = record.then(|| Rows::recording(p, spec, &cand, spare.take()));
-        let built = normal_equations(
+        // the build gives up once the step can only be refused (`bound`): its system is
+        // not used then, and a refused step is where Marquardt's damping is worked out
+        let bound = Bound { cost };
+        let built = normal_equations_within(
             p,
             spec,
             subset,
@@ -1639,11 +1642,11 @@ fn lm_tol(
             ng,
             local_on,
             reference,
-            None,
             buf.as_mut(),
+            Some(bound),
         );
         match built {
-            Ok(nsys) if nsys.cost <= cost => {
+            Ok(Some(nsys)) if nsys.cost <= cost => {
                 st = cand;
                 cost = nsys.cost;
                 sys = nsys;
@@ -1652,12 +1655,13 @@ fn lm_tol(
                     spare = kept.replace(b);
                 }
             }
-            Ok(nsys) if (nsys.cost - cost) <= 1e-12 * cost.max(1e-300) => {
+            Ok(Some(nsys)) if bound.rounding_only(nsys.cost) => {
                 // a step that changes the cost by rounding only: at the minimum
                 break;
             }
             _ => {
-                // the linear model is poor this far out: from Marquardt's usual start up
+                // the linear model is poor this far out (the cost rose beyond rounding, or the
+                // stars could not be predicted there): from Marquardt's usual start up
                 spare = buf;
                 undamped_failed |= undamped;
                 lambda = (lambda * 10.0).max(LM_LAMBDA_RETRY);
@@ -1839,6 +1843,26 @@ struct System {
     w_inliers: f64,
 }
 
+/// The cost `χ²` of a fit's state, against which [`lm_tol`] tests the cost of a step's build.
+#[derive(Debug, Clone, Copy)]
+struct Bound {
+    cost: f64,
+}
+
+impl Bound {
+    /// The step changes the cost by rounding only (or lowers it): the fit is at its minimum if
+    /// it does not take the step.
+    fn rounding_only(self, c: f64) -> bool {
+        (c - self.cost) <= 1e-12 * self.cost.max(1e-300)
+    }
+
+    /// The cost `c` is beyond rounding above the bound (`false` for a NaN, which the whole
+    /// build then gives).
+    fn exceeded(self, c: f64) -> bool {
+        (c - self.cost) > 1e-12 * self.cost.max(1e-300)
+    }
+}
+
 /// Weighted normal equations `JᵀWJ`, `-JᵀWr` of the residual (frame blocks and globals).
 fn normal_equations(
     p: &Problem,
@@ -1849,10 +1873,54 @@ fn normal_equations(
     local_on: bool,
     reference: Option<usize>,
     rows: Option<&Rows>,
-    mut rec: Option<&mut Rows>,
+    rec: Option<&mut Rows>,
 ) -> Result<System, Error> {
-    let nk = p.data.frames.len();
     let rows = rows.filter(|r| r.serves_in(p, spec, st));
+    // without a bound the build never gives up
+    normal_equations_from(
+        p, spec, subset, st, ng, local_on, reference, rows, rec, None,
+    )?
+    .ok_or(Error::Degenerate("a build without a bound gave up"))
+}
+
+/// [`normal_equations`] of a step's candidate state, or `None` as soon as its cost exceeds
+/// `bound` ([`Bound::exceeded`]): the cost is a sum of non-negative terms, so the partial sum
+/// of the stars built so far bounds the whole from below (a floating-point sum of non-negative
+/// terms never decreases), and the whole cost exceeds the bound too; the fit refuses such a
+/// step whatever its system, so the build stops there. A step the fit takes is built whole;
+/// a rejected step of a fit that wanders (a detector tilt against the attitude and the
+/// principal point) costs the stars up to where its cost passes the fit's.
+fn normal_equations_within(
+    p: &Problem,
+    spec: &Spec,
+    subset: Subset,
+    st: &State,
+    ng: usize,
+    local_on: bool,
+    reference: Option<usize>,
+    rec: Option<&mut Rows>,
+    bound: Option<Bound>,
+) -> Result<Option<System>, Error> {
+    normal_equations_from(
+        p, spec, subset, st, ng, local_on, reference, None, rec, bound,
+    )
+}
+
+/// The build of [`normal_equations`] and [`normal_equations_within`] (`rows`: those that serve
+/// `st`).
+fn normal_equations_from(
+    p: &Problem,
+    spec: &Spec,
+    subset: Subset,
+    st: &State,
+    ng: usize,
+    local_on: bool,
+    reference: Option<usize>,
+    rows: Option<&Rows>,
+    mut rec: Option<&mut Rows>,
+    bound: Option<Bound>,
+) -> Result<Option<System>, Error> {
+    let nk = p.data.frames.len();
     let mut sys = System {
         haa: vec![Matrix4::zeros(); nk],
         hag: (0..nk).map(|_| DMatrix::zeros(4, ng)).collect(),
@@ -1938,6 +2006,9 @@ fn normal_equations(
                 gy[c] = g.y * w.y;
             }
             sys.cost += row.r.dot(&row.r);
+            if bound.is_some_and(|b| b.exceeded(sys.cost)) {
+                return Ok(None);
+            }
             sys.haa[k] += row.ja.transpose() * row.ja;
             sys.ba[k] -= row.ja.transpose() * row.r;
             let sums = GlobalSums {
@@ -1965,7 +2036,7 @@ fn normal_equations(
             sys.hgg[(c, c2)] = if c2 >= c { hgg[c][c2] } else { hgg[c2][c] };
         }
     }
-    Ok(sys)
+    Ok(Some(sys))
 }
 
 /// The sums of the normal equations over the globals' columns, in the fixed-size arrays of
@@ -2364,6 +2435,51 @@ mod tests {
         );
         let damped = damped_step(&sys, 1e-1, ng).unwrap();
         assert!(damped.gain > 0.0 && damped.gain < step.gain);
+    }
+
+    /// A step's build gives up only where the fit refuses the step: with its cost beyond the
+    /// bound it is `None`; within the bound it is the whole build, bit for bit.
+    #[test]
+    fn a_build_gives_up_only_beyond_its_bound() {
+        let d = data(vec![(Effect::DetectorTilt, 2e-3)], 6, 5);
+        let p = problem(&d);
+        let spec = Spec::trusted().with(Effect::DetectorTilt);
+        let st = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+        let ng = n_globals(&p, &spec);
+        let whole =
+            normal_equations(&p, &spec, Subset::All, &st, ng, false, None, None, None).unwrap();
+        assert!(whole.cost > 0.0);
+        let within = |cost: f64| {
+            normal_equations_within(
+                &p,
+                &spec,
+                Subset::All,
+                &st,
+                ng,
+                false,
+                None,
+                None,
+                Some(Bound { cost }),
+            )
+            .unwrap()
+        };
+        // the fit would refuse the step: the build stops
+        assert!(within(0.5 * whole.cost).is_none());
+        assert!(Bound {
+            cost: 0.5 * whole.cost
+        }
+        .exceeded(whole.cost));
+        // the cost itself, or above: the whole system
+        for c in [whole.cost, 2.0 * whole.cost] {
+            let sys = within(c).unwrap();
+            assert_eq!(sys.cost.to_bits(), whole.cost.to_bits());
+            assert_eq!(sys.hgg, whole.hgg);
+            assert_eq!(sys.bg, whole.bg);
+            assert_eq!(sys.haa, whole.haa);
+            assert_eq!(sys.n_inliers, whole.n_inliers);
+        }
+        // a NaN cost is never beyond the bound (the whole build gives it)
+        assert!(!Bound { cost: 1.0 }.exceeded(f64::NAN));
     }
 
     /// A fit ends at the minimum, not where a damped step gains little: from its result the
