@@ -1425,12 +1425,29 @@ pub(crate) fn diagnose_screened(
     let dof = fit.dof() as usize;
     let chi2_real = fit.sum_sq / (p.sigma0 * p.sigma0);
     // the gap's replicas start from the trusted model's rows at its fit (which also give its
-    // residuals), and the real frames' interstar statistic runs beside them
-    let (sims, interstar_real) = par_join(
+    // residuals); the real frames' interstar statistic and the breakdown of where the residuals
+    // depart (one thread each) run beside them
+    let trusted_residuals = engine::residuals_from(&p, &trusted.spec, &fit.state, Some(&rows))?;
+    let plane = findings::Plane {
+        x0: fit.state.camera.get(Param::X0),
+        y0: fit.state.camera.get(Param::Y0),
+        width: nominal.width,
+        height: nominal.height,
+    };
+    let (sims, (interstar_real, mut breakdown)) = par_join(
         p.threads,
         || replicas(&p, &trusted, &rows, options, &catalog),
-        || interstar(&p, &fit.state, &catalog),
+        || {
+            let inter = interstar(&p, &fit.state, &catalog);
+            let residuals: Vec<Vec<Option<Vec2>>> = trusted_residuals
+                .iter()
+                .map(|f| f.iter().map(|r| Some(*r)).collect())
+                .collect();
+            let breakdown = findings::breakdown(data, &residuals, p.sigma0, &plane, options.alpha);
+            (inter, breakdown)
+        },
     )?;
+    drop(rows);
     let (sims, interstar_real) = (sims?, interstar_real?);
     let ns = sims.len().max(1) as f64;
     let mean = sims.iter().map(|s| s.0).sum::<f64>() / ns;
@@ -1459,25 +1476,6 @@ pub(crate) fn diagnose_screened(
         interstar_real_arcsec: interstar_real,
         interstar_sim_arcsec: sims.iter().map(|s| s.2).sum::<f64>() / ns,
     };
-
-    // where
-    let trusted_residuals = engine::residuals_from(&p, &trusted.spec, &fit.state, Some(&rows))?;
-    drop(rows);
-    let mut breakdown = findings::breakdown(
-        data,
-        &trusted_residuals
-            .iter()
-            .map(|f| f.iter().map(|r| Some(*r)).collect())
-            .collect::<Vec<_>>(),
-        p.sigma0,
-        &findings::Plane {
-            x0: fit.state.camera.get(Param::X0),
-            y0: fit.state.camera.get(Param::Y0),
-            width: nominal.width,
-            height: nominal.height,
-        },
-        options.alpha,
-    );
 
     // does the trusted model predict held-out stars at all?
     let overfit = if held_out_failure(&trusted, chi2_dof_real) {
