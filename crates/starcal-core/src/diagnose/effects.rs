@@ -280,6 +280,13 @@ impl Effect {
         !matches!(self.kind(), Kind::Noise)
     }
 
+    /// Whether the effect moves a star's predicted pixel or its Jacobians: every kind but the
+    /// noise (the dispersion) and the outlier mixture (the classification), which weight and
+    /// classify the stars of a build, not the prediction ([`super::engine::Spec::predicts_as`]).
+    pub const fn shapes_prediction(self) -> bool {
+        !matches!(self.kind(), Kind::Noise | Kind::Mixture)
+    }
+
     /// How the effect enters the model.
     pub const fn kind(self) -> Kind {
         match self {

@@ -67,6 +67,20 @@ impl Spec {
         s
     }
 
+    /// Whether `self` predicts every star as `other` does: the same effects that shape a
+    /// prediction ([`Effect::shapes_prediction`]), in the same order (so the same parameters in
+    /// the same places); the noise and the outlier mixture may differ.
+    pub fn predicts_as(&self, other: &Spec) -> bool {
+        let shaping = |s: &Spec| {
+            s.effects
+                .iter()
+                .copied()
+                .filter(|e| e.shapes_prediction())
+                .collect::<Vec<_>>()
+        };
+        shaping(self) == shaping(other)
+    }
+
     /// This spec without its noise effects.
     #[must_use]
     pub fn structured(&self) -> Self {
@@ -690,11 +704,15 @@ fn predict_into(
 /// (`the_prediction_does_not_depend_on_the_observation`), so the rows serve any problem with the
 /// same stars (the replicas move only the observed pixels), and a build from them gives the
 /// same sums as one that predicts: the residual is taken against the problem's own pixel, the
-/// whitening and the sums are the build's. They are used only at the state and model they were
-/// made for ([`Rows::serves`]); a star that could not be predicted there is predicted again
-/// (and gives its error in the build).
+/// whitening and the sums are the build's. They are used only at the state they were made for,
+/// under a model that predicts as theirs (the same but for the noise and the outlier mixture,
+/// [`Spec::predicts_as`]: a noise effect's first build starts from the rows of the model it
+/// joins) and the same free camera parameters ([`Rows::serves`]); a star that could not be
+/// predicted there is predicted again (and gives its error in the build).
+#[derive(Debug)]
 pub struct Rows {
     spec: Spec,
+    free: Vec<Param>,
     att: Vec<Quaternion>,
     camera: Camera,
     theta: Vec<f64>,
@@ -728,6 +746,7 @@ impl Rows {
         let nglob = n_globals(p, spec).min(MAX_GLOBALS);
         if let Some(mut r) = reuse {
             r.spec.clone_from(spec);
+            r.free.clone_from(&p.free);
             r.att.clone_from(&st.att);
             r.camera = st.camera;
             r.theta.clone_from(&st.theta);
@@ -741,6 +760,7 @@ impl Rows {
         let n = p.data.n_stars();
         Rows {
             spec: spec.clone(),
+            free: p.free.clone(),
             att: st.att.clone(),
             camera: st.camera,
             theta: st.theta.clone(),
@@ -793,15 +813,13 @@ impl Rows {
         }
     }
 
-    /// Whether the rows serve a build of `p`'s normal equations under `spec` at `st`: those of
-    /// `spec` at `st`, of as many frames.
-    fn serves_in(&self, p: &Problem, spec: &Spec, st: &State) -> bool {
-        self.serves(spec, st) && self.start.len() == p.data.frames.len()
-    }
-
-    /// Whether the rows are those of `spec` at `st` (for a problem with as many frames).
-    fn serves(&self, spec: &Spec, st: &State) -> bool {
-        self.spec == *spec
+    /// Whether the rows serve `p` under `spec` at `st` (a build of its normal equations, its
+    /// residuals): made at `st` under a model that predicts as `spec` ([`Spec::predicts_as`]),
+    /// with `p`'s free camera parameters, for as many frames.
+    pub(crate) fn serves(&self, p: &Problem, spec: &Spec, st: &State) -> bool {
+        self.start.len() == p.data.frames.len()
+            && self.free == p.free
+            && self.spec.predicts_as(spec)
             && self.att == st.att
             && self.camera == st.camera
             && self.theta == st.theta
@@ -1104,10 +1122,10 @@ pub(crate) fn fit_kept(
             }
         }
         for _ in 0..10 {
-            let from = start_rows(own.as_ref(), rows, spec, &st);
+            let from = start_rows(p, own.as_ref(), rows, spec, &st);
             let (f, o) = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, from, record)?;
             fit = f;
-            latest(&mut own, o, spec, &fit.state);
+            latest(p, &mut own, o, spec, &fit.state);
             st = fit.state.clone();
             let res = residuals_at(p, spec, &st, &mut own, rows)?;
             let mut n_out = 0.0;
@@ -1132,10 +1150,10 @@ pub(crate) fn fit_kept(
                 break;
             }
         }
-        let from = start_rows(own.as_ref(), rows, spec, &st);
+        let from = start_rows(p, own.as_ref(), rows, spec, &st);
         let (f, o) = lm_tol(p, spec, subset, &st, opts, LM_GAIN_TOL, from, record)?;
         fit = f;
-        latest(&mut own, o, spec, &fit.state);
+        latest(p, &mut own, o, spec, &fit.state);
     }
     if spec.has(Kind::Noise) && opts.globals {
         // iteratively reweighted least squares: the noise from the residuals, the fit with
@@ -1194,10 +1212,10 @@ pub(crate) fn fit_kept(
             // until then
             let last = change < IRLS_TOL || round + 1 == MAX_IRLS;
             let tol = if last { LM_GAIN_TOL } else { IRLS_LM_GAIN_TOL };
-            let from = start_rows(own.as_ref(), rows, spec, &s2);
+            let from = start_rows(p, own.as_ref(), rows, spec, &s2);
             let (f, o) = lm_tol(p, spec, subset, &s2, opts, tol, from, record)?;
             fit = f;
-            latest(&mut own, o, spec, &fit.state);
+            latest(p, &mut own, o, spec, &fit.state);
             if change < IRLS_TOL {
                 break;
             }
@@ -1206,7 +1224,7 @@ pub(crate) fn fit_kept(
     if !keep {
         return Ok((fit, None));
     }
-    let mut own = own.filter(|r| r.serves(spec, &fit.state));
+    let mut own = own.filter(|r| r.serves(p, spec, &fit.state));
     if let Some(r) = own.as_mut() {
         r.complete(p, spec, &fit.state);
     }
@@ -1215,8 +1233,8 @@ pub(crate) fn fit_kept(
 
 /// After a round of [`fit_kept`] that ended at `st`: its rows `new` where it recorded them, else
 /// the rows of the round before where they still serve (the round took no step from them).
-fn latest(own: &mut Option<Rows>, new: Option<Rows>, spec: &Spec, st: &State) {
-    if new.is_some() || !own.as_ref().is_some_and(|r| r.serves(spec, st)) {
+fn latest(p: &Problem, own: &mut Option<Rows>, new: Option<Rows>, spec: &Spec, st: &State) {
+    if new.is_some() || !own.as_ref().is_some_and(|r| r.serves(p, spec, st)) {
         *own = new;
     }
 }
@@ -1224,13 +1242,14 @@ fn latest(own: &mut Option<Rows>, new: Option<Rows>, spec: &Spec, st: &State) {
 /// The rows a round of [`fit_kept`] starts from at `st`: those of the round before (`own`) or
 /// the fit's own `rows`, whichever serve.
 fn start_rows<'a>(
+    p: &Problem,
     own: Option<&'a Rows>,
     rows: Option<&'a Rows>,
     spec: &Spec,
     st: &State,
 ) -> Option<&'a Rows> {
-    own.filter(|r| r.serves(spec, st))
-        .or_else(|| rows.filter(|r| r.serves(spec, st)))
+    own.filter(|r| r.serves(p, spec, st))
+        .or_else(|| rows.filter(|r| r.serves(p, spec, st)))
 }
 
 /// Every star's residual at `st` ([`residuals`]), from the rows that serve it (`own`, completed
@@ -1242,7 +1261,7 @@ fn residuals_at(
     own: &mut Option<Rows>,
     rows: Option<&Rows>,
 ) -> Result<Vec<Vec<Vec2>>, Error> {
-    match own.as_mut().filter(|r| r.serves(spec, st)) {
+    match own.as_mut().filter(|r| r.serves(p, spec, st)) {
         Some(r) => {
             r.complete(p, spec, st);
             residuals_from(p, spec, st, Some(r))
@@ -1260,7 +1279,7 @@ pub(crate) fn residuals_from(
     rows: Option<&Rows>,
 ) -> Result<Vec<Vec<Vec2>>, Error> {
     match rows
-        .filter(|r| r.serves(spec, st))
+        .filter(|r| r.serves(p, spec, st))
         .and_then(|r| r.residuals(p))
     {
         Some(res) => Ok(res),
@@ -1589,7 +1608,7 @@ fn lm_tol(
     let mut lambda = LM_LAMBDA_START;
     let mut iterations = 0;
     // the rows of `st` (recorded by its build) and a buffer for the next build's
-    let served = rows.is_some_and(|r| r.serves_in(p, spec, &st));
+    let served = rows.is_some_and(|r| r.serves(p, spec, &st));
     let mut kept = (record && !served).then(|| Rows::recording(p, spec, &st, None));
     let mut spare: Option<Rows> = None;
     let mut sys = normal_equations(
@@ -1875,7 +1894,7 @@ fn normal_equations(
     rows: Option<&Rows>,
     rec: Option<&mut Rows>,
 ) -> Result<System, Error> {
-    let rows = rows.filter(|r| r.serves_in(p, spec, st));
+    let rows = rows.filter(|r| r.serves(p, spec, st));
     // without a bound the build never gives up
     normal_equations_from(
         p, spec, subset, st, ng, local_on, reference, rows, rec, None,
@@ -2355,7 +2374,7 @@ mod tests {
                 assert_eq!(kept.sigma_globals, plain.sigma_globals, "{e:?}");
                 assert_eq!(kept.iterations, plain.iterations, "{e:?}");
                 let rows = rows.unwrap();
-                assert!(rows.serves(&spec, &kept.state));
+                assert!(rows.serves(&p, &spec, &kept.state));
                 assert_eq!(
                     bits(&rows),
                     bits(&Rows::at(&p, &spec, &kept.state)),
@@ -2550,7 +2569,7 @@ mod tests {
         {
             let p = problem(&d);
             let o = FitOptions::default();
-            assert!(rows.serves(&spec, &full) && !other.serves(&spec, &full));
+            assert!(rows.serves(&p, &spec, &full) && !other.serves(&p, &spec, &full));
             let plain = fit(&p, &spec, Subset::Stars(&train), &full, &o).unwrap();
             let from = fit_from(&p, &spec, Subset::Stars(&train), &full, &o, Some(&rows)).unwrap();
             same(&plain, &from);
@@ -2568,6 +2587,66 @@ mod tests {
         let plain = fit(&p, &spec, Subset::All, &full, &o).unwrap();
         let from = fit_from(&p, &spec, Subset::All, &full, &o, Some(&rows)).unwrap();
         same(&plain, &from);
+    }
+
+    /// The noise and the outlier mixture move no prediction: the rows of a model serve it with
+    /// a noise effect more or the mixture (the same bits as its own rows, and the same fit from
+    /// them), not with a structured effect more, nor for other free camera parameters.
+    #[test]
+    fn rows_serve_the_models_that_predict_alike() {
+        let d = data(vec![(Effect::ThinPrism, 2.5e-7)], 4, 7);
+        let p = problem(&d);
+        let spec = Spec::trusted().with(Effect::ThinPrism);
+        let init = State::extend(&initial_state(&p).unwrap(), &Spec::trusted(), &spec, &p);
+        let st = fit(&p, &spec, Subset::All, &init, &FitOptions::default())
+            .unwrap()
+            .state;
+        let rows = Rows::at(&p, &spec, &st);
+        let bits = |r: &Rows| -> Vec<u64> {
+            r.stars
+                .iter()
+                .flatten()
+                .flat_map(|(px, ja)| {
+                    px.iter()
+                        .chain(ja.iter())
+                        .map(|v| v.to_bits())
+                        .collect::<Vec<_>>()
+                })
+                .chain(r.jg.iter().flat_map(|g| [g.x.to_bits(), g.y.to_bits()]))
+                .collect()
+        };
+        for e in [
+            Effect::CentroidNoise,
+            Effect::AnisotropicNoise,
+            Effect::NoiseVsMagnitude,
+            Effect::MisidentifiedStars,
+        ] {
+            let noisy = spec.with(e);
+            assert!(
+                noisy.predicts_as(&spec) && spec.predicts_as(&noisy),
+                "{e:?}"
+            );
+            assert!(rows.serves(&p, &noisy, &st), "{e:?}");
+            assert_eq!(bits(&Rows::at(&p, &noisy, &st)), bits(&rows), "{e:?}");
+            let o = FitOptions::default();
+            let plain = fit(&p, &noisy, Subset::All, &st, &o).unwrap();
+            let from = fit_from(&p, &noisy, Subset::All, &st, &o, Some(&rows)).unwrap();
+            assert_eq!(plain.state, from.state, "{e:?}");
+            assert_eq!(plain.chi2.to_bits(), from.chi2.to_bits(), "{e:?}");
+            assert_eq!(plain.iterations, from.iterations, "{e:?}");
+        }
+        let more = spec.with(Effect::Decentering);
+        assert!(!more.predicts_as(&spec));
+        let st_more = State::extend(&st, &spec, &more, &p);
+        assert!(!rows.serves(&p, &more, &st_more));
+        let fewer = Problem::new(
+            &d,
+            p.nominal,
+            p.free[..p.free.len() - 1].to_vec(),
+            p.sigma0,
+            None,
+        );
+        assert!(!rows.serves(&fewer, &spec, &st));
     }
 
     #[test]

@@ -82,6 +82,7 @@ use crate::calib::{calibrate_robust, calibrate_robust_screened, CalibOptions, Ro
 use crate::sim::Rng;
 use crate::{math, Camera, Error, Param, Vec2};
 use alloc::string::String;
+use alloc::sync::Arc;
 use alloc::vec;
 use alloc::vec::Vec;
 
@@ -283,10 +284,22 @@ pub(crate) struct Evaluated {
     pub(crate) fit: Fit,
     pub(crate) nll: f64,
     pub(crate) held_out: HeldOut,
+    /// Every star's rows at the fit ([`engine::Rows::at`] there), made with the held-out
+    /// evaluation (`None` without it), for what starts from the fit: its held-out folds, the
+    /// gap's replicas, and the models with a noise effect more or the outlier mixture, which
+    /// predict as this one ([`Spec::predicts_as`]).
+    pub(crate) rows: Option<Arc<engine::Rows>>,
 }
 
-fn evaluate(p: &Problem, spec: Spec, init: &State, folds: &Folds) -> Result<Evaluated, Error> {
-    evaluate_keeping(p, spec, init, folds).map(|(ev, _)| ev)
+/// [`evaluate_with`] the held-out evaluation.
+fn evaluate(
+    p: &Problem,
+    spec: Spec,
+    init: &State,
+    folds: &Folds,
+    from: Option<&Arc<engine::Rows>>,
+) -> Result<Evaluated, Error> {
+    evaluate_with(p, spec, init, Some(folds), from)
 }
 
 /// A model fitted to all frames, without held-out evaluation ([`super::joint`]).
@@ -295,51 +308,50 @@ pub(crate) fn evaluate_in_sample(
     spec: Spec,
     init: &State,
 ) -> Result<Evaluated, Error> {
-    evaluate_with(p, spec, init, None)
+    evaluate_with(p, spec, init, None, None)
 }
 
-/// [`evaluate`], the held-out evaluation left out (all zero) without `folds`.
+/// `spec` fitted to all frames from `init` (its first build from `from`, the rows of the model
+/// it grows from, where they serve: [`engine::Rows::serves`]) and, with `folds`, its held-out
+/// evaluation (else all zero), which starts from the rows of the fit's end (kept in the
+/// result).
 fn evaluate_with(
     p: &Problem,
     spec: Spec,
     init: &State,
     folds: Option<&Folds>,
+    from: Option<&Arc<engine::Rows>>,
 ) -> Result<Evaluated, Error> {
-    if let Some(folds) = folds {
-        return evaluate(p, spec, init, folds);
-    }
-    let fit = engine::fit(p, &spec, Subset::All, init, &FitOptions::default())?;
-    let nll = nll_of(p, &spec, &fit.state, None)?;
+    let o = FitOptions::default();
+    let Some(folds) = folds else {
+        let fit = engine::fit_from(p, &spec, Subset::All, init, &o, from.map(|r| &**r))?;
+        let nll = nll_of(p, &spec, &fit.state, from.map(|r| &**r))?;
+        return Ok(Evaluated {
+            spec,
+            fit,
+            nll,
+            held_out: HeldOut::none(p.data.frames.len()),
+            rows: None,
+        });
+    };
+    let (fit, kept) = engine::fit_kept(p, &spec, Subset::All, init, &o, from.map(|r| &**r), true)?;
+    // the rows of the fit's last build, which predicted every star at the end state (else made
+    // there, or those it started from where they serve the end): their predicted pixels are
+    // those of the fit's residuals
+    let rows = match (kept, from) {
+        (Some(r), _) => Arc::new(r),
+        (None, Some(r)) if r.serves(p, &spec, &fit.state) => Arc::clone(r),
+        (None, _) => Arc::new(engine::Rows::at(p, &spec, &fit.state)),
+    };
+    let nll = nll_of(p, &spec, &fit.state, Some(&rows))?;
+    let held_out = held_out(p, &spec, &fit.state, folds, &rows)?;
     Ok(Evaluated {
         spec,
         fit,
         nll,
-        held_out: HeldOut::none(p.data.frames.len()),
-    })
-}
-
-/// [`evaluate`], which also gives every star's rows at the fit ([`engine::Rows::at`] there),
-/// which the held-out folds start from, for the gap's replicas to start from as well.
-fn evaluate_keeping(
-    p: &Problem,
-    spec: Spec,
-    init: &State,
-    folds: &Folds,
-) -> Result<(Evaluated, engine::Rows), Error> {
-    let o = FitOptions::default();
-    let (fit, kept) = engine::fit_kept(p, &spec, Subset::All, init, &o, None, true)?;
-    // the rows of the fit's last build, which predicted every star at the end state (else made
-    // there): their predicted pixels are those of the fit's residuals
-    let rows = kept.unwrap_or_else(|| engine::Rows::at(p, &spec, &fit.state));
-    let nll = nll_of(p, &spec, &fit.state, Some(&rows))?;
-    let held_out = held_out(p, &spec, &fit.state, folds, &rows)?;
-    let ev = Evaluated {
-        spec,
-        fit,
-        nll,
         held_out,
-    };
-    Ok((ev, rows))
+        rows: Some(rows),
+    })
 }
 
 /// The parameters of effect `e` in the evaluated model, their 1-sigma multiplied by `√ĉ` (the
@@ -587,7 +599,7 @@ fn score(
     let spec = base.spec.with(e);
     let init = State::extend(&base.fit.state, &base.spec, &spec, p);
     let with_folds = (mode == Mode::Full).then_some(folds);
-    let ev = match evaluate_with(p, spec, &init, with_folds) {
+    let ev = match evaluate_with(p, spec, &init, with_folds, base.rows.as_ref()) {
         Ok(ev) => ev,
         Err(Error::Degenerate(why)) => {
             sc.skipped = Some(String::from(why));
@@ -726,13 +738,13 @@ pub(crate) fn par_join<A: Send, B: Send>(
 fn replicas(
     p: &Problem,
     trusted: &Evaluated,
-    rows: &engine::Rows,
+    rows: Option<&engine::Rows>,
     options: &DiagnoseOptions,
     catalog: &[Vec<f64>],
 ) -> Result<Vec<(f64, f64, f64)>, Error> {
     // every replica's fit starts from the trusted state with the same stars: the same rows (the
     // trusted evaluation's), whose predicted pixels give the fitted pixels
-    let res = engine::residuals_from(p, &trusted.spec, &trusted.fit.state, Some(rows))?;
+    let res = engine::residuals_from(p, &trusted.spec, &trusted.fit.state, rows)?;
     let idx: Vec<usize> = (0..options.n_sim).collect();
     let out = par_map(
         &idx,
@@ -778,7 +790,7 @@ fn replicas(
                 Subset::All,
                 &trusted.fit.state,
                 &FitOptions::default(),
-                Some(rows),
+                rows,
             )?;
             let inter = interstar(&q, &fit.state, catalog)?;
             Ok((
@@ -1043,7 +1055,8 @@ fn select(
         } else {
             let spec = current.spec.with(e);
             let init = State::extend(&current.fit.state, &current.spec, &spec, p);
-            evaluate_with(p, spec, &init, (mode == Mode::Full).then_some(folds))?
+            let held = (mode == Mode::Full).then_some(folds);
+            evaluate_with(p, spec, &init, held, current.rows.as_ref())?
         };
         steps.push(Step {
             effect: e,
@@ -1109,7 +1122,8 @@ fn two_phase(
         let base = if shape.is_isotropic() {
             trusted.clone()
         } else {
-            evaluate_with(&p1, Spec::trusted(), &trusted.fit.state, held)?
+            let from = trusted.rows.as_ref();
+            evaluate_with(&p1, Spec::trusted(), &trusted.fit.state, held, from)?
         };
         let s1 = select(
             &p1,
@@ -1127,7 +1141,8 @@ fn two_phase(
         let start = if shape.is_isotropic() {
             s1.current.clone()
         } else {
-            evaluate_with(p, s1.current.spec.clone(), &s1.current.fit.state, held)?
+            let (spec, from) = (s1.current.spec.clone(), s1.current.rows.as_ref());
+            evaluate_with(p, spec, &s1.current.fit.state, held, from)?
         };
         let limit = s1.current.spec.effects.len() + noise.len();
         let s2 = select(
@@ -1205,7 +1220,8 @@ fn stability(
             weights: Some(resample_weights(p.data, folds, &mut rng)),
             ..p.clone()
         };
-        let tr = evaluate_with(&q, Spec::trusted(), &trusted.fit.state, None).ok()?;
+        let from = trusted.rows.as_ref();
+        let tr = evaluate_with(&q, Spec::trusted(), &trusted.fit.state, None, from).ok()?;
         let mut o = options.clone();
         o.candidates = near.to_vec();
         let sel = two_phase(&q, &tr, folds, &o, 1, Mode::InSample, shape, 1).ok()?;
@@ -1255,7 +1271,8 @@ fn suggest_free(p: &Problem, trusted: &Evaluated, folds: &Folds) -> (Vec<Param>,
                 init.camera.set(*g, p.nominal.get(*g));
             }
         }
-        let Ok(ev) = evaluate(&q, Spec::trusted(), &init, folds) else {
+        // (other free parameters: other rows)
+        let Ok(ev) = evaluate(&q, Spec::trusted(), &init, folds, None) else {
             continue;
         };
         last = (free.clone(), ev.held_out.gap_trusted_noise);
@@ -1418,7 +1435,8 @@ pub(crate) fn diagnose_screened(
     // trusted model is sought, whose calibration keeps one thread busy
     let (start, catalog) = par_join(p.threads, || trusted_start(&p), || catalog_angles(p.data))?;
     let init = start?.state;
-    let (trusted, rows) = evaluate_keeping(&p, Spec::trusted(), &init, &folds)?;
+    let trusted = evaluate(&p, Spec::trusted(), &init, &folds, None)?;
+    let rows = trusted.rows.as_deref();
 
     // the gap
     let fit = &trusted.fit;
@@ -1427,7 +1445,7 @@ pub(crate) fn diagnose_screened(
     // the gap's replicas start from the trusted model's rows at its fit (which also give its
     // residuals); the real frames' interstar statistic and the breakdown of where the residuals
     // depart (one thread each) run beside them
-    let trusted_residuals = engine::residuals_from(&p, &trusted.spec, &fit.state, Some(&rows))?;
+    let trusted_residuals = engine::residuals_from(&p, &trusted.spec, &fit.state, rows)?;
     let plane = findings::Plane {
         x0: fit.state.camera.get(Param::X0),
         y0: fit.state.camera.get(Param::Y0),
@@ -1436,7 +1454,7 @@ pub(crate) fn diagnose_screened(
     };
     let (sims, (interstar_real, mut breakdown)) = par_join(
         p.threads,
-        || replicas(&p, &trusted, &rows, options, &catalog),
+        || replicas(&p, &trusted, rows, options, &catalog),
         || {
             let inter = interstar(&p, &fit.state, &catalog);
             let residuals: Vec<Vec<Option<Vec2>>> = trusted_residuals
@@ -1447,7 +1465,6 @@ pub(crate) fn diagnose_screened(
             (inter, breakdown)
         },
     )?;
-    drop(rows);
     let (sims, interstar_real) = (sims?, interstar_real?);
     let ns = sims.len().max(1) as f64;
     let mean = sims.iter().map(|s| s.0).sum::<f64>() / ns;
