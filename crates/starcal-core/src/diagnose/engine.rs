@@ -1653,7 +1653,7 @@ fn lm_tol(
         // the build gives up once the step can only be refused (`bound`): its system is
         // not used then, and a refused step is where Marquardt's damping is worked out
         let bound = Bound { cost };
-        let built = normal_equations_within(
+        let built = normal_equations_from(
             p,
             spec,
             subset,
@@ -1661,6 +1661,7 @@ fn lm_tol(
             ng,
             local_on,
             reference,
+            None,
             buf.as_mut(),
             Some(bound),
         );
@@ -1902,31 +1903,14 @@ fn normal_equations(
     .ok_or(Error::Degenerate("a build without a bound gave up"))
 }
 
-/// [`normal_equations`] of a step's candidate state, or `None` as soon as its cost exceeds
-/// `bound` ([`Bound::exceeded`]): the cost is a sum of non-negative terms, so the partial sum
-/// of the stars built so far bounds the whole from below (a floating-point sum of non-negative
-/// terms never decreases), and the whole cost exceeds the bound too; the fit refuses such a
-/// step whatever its system, so the build stops there. A step the fit takes is built whole;
-/// a rejected step of a fit that wanders (a detector tilt against the attitude and the
-/// principal point) costs the stars up to where its cost passes the fit's.
-fn normal_equations_within(
-    p: &Problem,
-    spec: &Spec,
-    subset: Subset,
-    st: &State,
-    ng: usize,
-    local_on: bool,
-    reference: Option<usize>,
-    rec: Option<&mut Rows>,
-    bound: Option<Bound>,
-) -> Result<Option<System>, Error> {
-    normal_equations_from(
-        p, spec, subset, st, ng, local_on, reference, None, rec, bound,
-    )
-}
-
-/// The build of [`normal_equations`] and [`normal_equations_within`] (`rows`: those that serve
-/// `st`).
+/// The build of [`normal_equations`] (`rows`: those that serve `st`), or `None` as soon as its
+/// cost exceeds `bound` ([`Bound::exceeded`]), for a step's candidate state: the cost is a sum
+/// of non-negative terms, so the partial sum of the stars built so far bounds the whole from
+/// below (a floating-point sum of non-negative terms never decreases), and the whole cost
+/// exceeds the bound too; the fit refuses such a step whatever its system, so the build stops
+/// there. A step the fit takes is built whole; a rejected step of a fit that wanders (a detector
+/// tilt against the attitude and the principal point) costs the stars up to where its cost
+/// passes the fit's.
 fn normal_equations_from(
     p: &Problem,
     spec: &Spec,
@@ -2469,13 +2453,14 @@ mod tests {
             normal_equations(&p, &spec, Subset::All, &st, ng, false, None, None, None).unwrap();
         assert!(whole.cost > 0.0);
         let within = |cost: f64| {
-            normal_equations_within(
+            normal_equations_from(
                 &p,
                 &spec,
                 Subset::All,
                 &st,
                 ng,
                 false,
+                None,
                 None,
                 None,
                 Some(Bound { cost }),
