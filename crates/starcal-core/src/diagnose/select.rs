@@ -291,7 +291,7 @@ pub(crate) struct Evaluated {
     pub(crate) rows: Option<Arc<engine::Rows>>,
 }
 
-/// [`evaluate_with`] the held-out evaluation.
+/// [`evaluate_with`] with the held-out evaluation of `folds`.
 fn evaluate(
     p: &Problem,
     spec: Spec,
