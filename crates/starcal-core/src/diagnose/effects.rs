@@ -746,41 +746,15 @@ pub fn noise_dof(effects: &[Effect]) -> usize {
 }
 
 impl Effect {
-    /// Adds this effect's correction at pixel `x` with parameters `th`, `Σ B(x) θ`, to `c` and
-    /// its `∂/∂x` to `jc` (a linear effect but the sub-pixel phase: the `c(x)` of the module
-    /// docs); leaves the bases in `b` and returns their number. The engine's prediction and
+    /// Adds this effect's correction at pixel `x` with parameters `th`, `Σ B(x) θ`, to `c` and,
+    /// when `jc` is given, its `∂/∂x` to `jc` (a linear effect but the sub-pixel phase: the
+    /// `c(x)` of the module docs; the start of [`solve_observed`] takes no derivative); leaves
+    /// the bases in `b` and returns their number. The engine's prediction and
     /// [`carried`](super::carried) both sum `c(x)` with it.
     #[allow(
-        clippy::too_many_arguments,
         clippy::inline_always,
         reason = "the sums it adds to and the buffer it leaves the bases in; inlined into the \
                   prediction's Newton steps (a call costs a diagnosis 1.6 % of its instructions)"
-    )]
-    #[inline(always)]
-    pub fn add_correction(
-        self,
-        ctx: &Context,
-        x: &Vec2,
-        at: &At,
-        th: &[f64],
-        c: &mut Vec2,
-        jc: &mut nalgebra::Matrix2<f64>,
-        b: &mut [Vec2; 4],
-    ) -> usize {
-        let m = self.add_shift(ctx, x, at, th, c, b);
-        let mut j = [nalgebra::Matrix2::zeros(); 4];
-        self.basis_jacobian(ctx, x, at, &mut j);
-        for k in 0..m {
-            *jc += j[k] * th[k];
-        }
-        m
-    }
-
-    /// [`Effect::add_correction`] when `jc` is given, else [`Effect::add_shift`]: the sums of
-    /// a step of [`solve_observed`], whose start takes no derivative.
-    #[allow(
-        clippy::inline_always,
-        reason = "as add_correction, in the prediction's Newton steps"
     )]
     #[inline(always)]
     pub fn add_to(
@@ -793,14 +767,18 @@ impl Effect {
         jc: Option<&mut nalgebra::Matrix2<f64>>,
         b: &mut [Vec2; 4],
     ) -> usize {
-        match jc {
-            Some(jc) => self.add_correction(ctx, x, at, th, c, jc, b),
-            None => self.add_shift(ctx, x, at, th, c, b),
+        let m = self.add_shift(ctx, x, at, th, c, b);
+        if let Some(jc) = jc {
+            let mut j = [nalgebra::Matrix2::zeros(); 4];
+            self.basis_jacobian(ctx, x, at, &mut j);
+            for k in 0..m {
+                *jc += j[k] * th[k];
+            }
         }
+        m
     }
 
-    /// [`Effect::add_correction`] without `∂c/∂x`, for the start of [`solve_observed`], which
-    /// takes no derivative there.
+    /// [`Effect::add_to`] without `∂c/∂x`: the correction and the bases alone.
     pub fn add_shift(
         self,
         ctx: &Context,

@@ -71,14 +71,11 @@ impl Spec {
     /// prediction ([`Effect::shapes_prediction`]), in the same order (so the same parameters in
     /// the same places); the noise and the outlier mixture may differ.
     pub fn predicts_as(&self, other: &Spec) -> bool {
-        let shaping = |s: &Spec| {
-            s.effects
-                .iter()
-                .copied()
-                .filter(|e| e.shapes_prediction())
-                .collect::<Vec<_>>()
-        };
-        shaping(self) == shaping(other)
+        let shaping = |e: &&Effect| e.shapes_prediction();
+        self.effects
+            .iter()
+            .filter(shaping)
+            .eq(other.effects.iter().filter(shaping))
     }
 
     /// This spec without its noise effects.
@@ -875,8 +872,8 @@ impl Rows {
 const NEWTON_TOL_PX: f64 = 1e-10;
 
 /// The linear effects' correction `c(x) = Σ B(x) θ` at pixel `x` (all but the sub-pixel phase,
-/// which is taken at the camera pixel) with `∂c/∂x` ([`Effect::add_correction`]; zero without
-/// `dc_dx`, [`Effect::add_shift`]); with `jg`, also writes each parameter's column `-B(x)` of
+/// which is taken at the camera pixel) with `∂c/∂x` ([`Effect::add_to`]; zero without
+/// `dc_dx`); with `jg`, also writes each parameter's column `-B(x)` of
 /// the residual's Jacobian.
 fn correction(
     p: &Problem,
@@ -1608,7 +1605,8 @@ fn lm_tol(
     let mut lambda = LM_LAMBDA_START;
     let mut iterations = 0;
     // the rows of `st` (recorded by its build) and a buffer for the next build's
-    let served = rows.is_some_and(|r| r.serves(p, spec, &st));
+    let rows = rows.filter(|r| r.serves(p, spec, &st));
+    let served = rows.is_some();
     let mut kept = (record && !served).then(|| Rows::recording(p, spec, &st, None));
     let mut spare: Option<Rows> = None;
     let mut sys = normal_equations(
@@ -1883,7 +1881,8 @@ impl Bound {
     }
 }
 
-/// Weighted normal equations `JᵀWJ`, `-JᵀWr` of the residual (frame blocks and globals).
+/// Weighted normal equations `JᵀWJ`, `-JᵀWr` of the residual (frame blocks and globals), the
+/// stars' predictions from `rows` (which must serve `st`: [`Rows::serves`]) where they hold them.
 fn normal_equations(
     p: &Problem,
     spec: &Spec,
@@ -1895,7 +1894,6 @@ fn normal_equations(
     rows: Option<&Rows>,
     rec: Option<&mut Rows>,
 ) -> Result<System, Error> {
-    let rows = rows.filter(|r| r.serves(p, spec, st));
     // without a bound the build never gives up
     normal_equations_from(
         p, spec, subset, st, ng, local_on, reference, rows, rec, None,

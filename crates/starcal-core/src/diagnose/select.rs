@@ -323,9 +323,10 @@ fn evaluate_with(
     from: Option<&Arc<engine::Rows>>,
 ) -> Result<Evaluated, Error> {
     let o = FitOptions::default();
+    let start = from.map(Arc::as_ref);
     let Some(folds) = folds else {
-        let fit = engine::fit_from(p, &spec, Subset::All, init, &o, from.map(|r| &**r))?;
-        let nll = nll_of(p, &spec, &fit.state, from.map(|r| &**r))?;
+        let fit = engine::fit_from(p, &spec, Subset::All, init, &o, start)?;
+        let nll = nll_of(p, &spec, &fit.state, start)?;
         return Ok(Evaluated {
             spec,
             fit,
@@ -334,7 +335,7 @@ fn evaluate_with(
             rows: None,
         });
     };
-    let (fit, kept) = engine::fit_kept(p, &spec, Subset::All, init, &o, from.map(|r| &**r), true)?;
+    let (fit, kept) = engine::fit_kept(p, &spec, Subset::All, init, &o, start, true)?;
     // the rows of the fit's last build, which predicted every star at the end state (else made
     // there, or those it started from where they serve the end): their predicted pixels are
     // those of the fit's residuals
