@@ -133,6 +133,11 @@ fn spans_two_directions(vs: &[Vec3]) -> bool {
 ///
 /// Errors: length mismatch, fewer than 2 stars, non-finite vectors or weights, negative weights,
 /// zero-length vectors, all vectors parallel.
+#[allow(
+    clippy::inline_always,
+    reason = "QUEST's first half: inlined, the profile stays in registers for the solve (-28 instructions of 810 at 10 stars)"
+)]
+#[inline(always)]
 pub(crate) fn profile(
     body: &[Vec3],
     inertial: &[Vec3],
@@ -197,10 +202,29 @@ pub(crate) fn profile(
             reason: "sum must be positive",
         });
     }
-    if !spans_two_directions(body) || !spans_two_directions(inertial) {
+    let b = b * (1.0 / total);
+    if !minor_shows_two_directions(&b)
+        && (!spans_two_directions(body) || !spans_two_directions(inertial))
+    {
         return Err(Error::Degenerate("all star vectors are parallel"));
     }
-    Ok(b * (1.0 / total))
+    Ok(b)
+}
+
+/// Whether the leading 2x2 minor of the profile `B = Σ a_i W_i V_iᵀ` (unit vectors, weights
+/// summing to 1) proves that neither the body nor the inertial vectors are all parallel, as
+/// [`spans_two_directions`] decides it. Then that test (two passes over the vectors, a tenth of
+/// QUEST's instructions at 10 stars) is not needed; when the minor is small it decides.
+///
+/// If every `W_i` is within `sin θ <= 1e-10` of `±u` (what [`spans_two_directions`] calls
+/// parallel), `W_i = s_i u + δ_i` with `|s_i| <= 1`, `|δ_i| <= 1e-10`, so
+/// `B = u cᵀ + D` with `|c| <= 1` and `|D| <= Σ a_i |δ_i| <= 1e-10`; a 2x2 minor of a
+/// rank-one matrix vanishes, so a minor of `B` is at most `4 · 1e-10 + 1e-20` in size (each of its
+/// two products has one factor from `D` or both). The same holds with the roles of `W` and `V`
+/// exchanged. A minor beyond `1e-9` (rounding in `B` is of order `1e-16`) therefore rules both
+/// out; for a star field it is of the order of the field's angular spread squared.
+fn minor_shows_two_directions(b: &Mat3) -> bool {
+    crate::math::abs(b[(0, 0)] * b[(1, 1)] - b[(0, 1)] * b[(1, 0)]) > 1e-9
 }
 
 /// Adds `w vᵀ` to the nine sums `m` (row by row). Plain scalars: the compiler keeps them in
@@ -381,5 +405,68 @@ mod robust_tests {
                 assert!((0..n).all(|i| out[i] == (i % 5 == 2)), "n = {n}: {out:?}");
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod parallel_tests {
+    use super::*;
+    use crate::sim::Rng;
+
+    /// `n` unit vectors within about `eps` rad of `±u` (signs mixed).
+    fn near(rng: &mut Rng, u: &Vec3, eps: f64, n: usize) -> [Vec3; 6] {
+        let e1 = u.cross(&Vec3::new(0.3, -0.5, 0.8)).normalize();
+        let e2 = u.cross(&e1);
+        core::array::from_fn(|i| {
+            let s = if i < n && rng.uniform() < 0.3 {
+                -1.0
+            } else {
+                1.0
+            };
+            (u * s + (e1 * rng.normal() + e2 * rng.normal()) * eps).normalize()
+        })
+    }
+
+    #[test]
+    fn the_minor_decides_parallel_vectors_as_the_explicit_test() {
+        // Star sets from exactly parallel to spread, around the explicit test's threshold
+        // (sin θ = 1e-10), with equal and unequal weights: whenever the minor of the profile
+        // says "two directions", the explicit test agrees for both sets, so `profile` decides
+        // as it did with the explicit test alone.
+        let mut rng = Rng::new(11);
+        let (mut by_minor, mut degenerate) = (0, 0);
+        for case in 0..20_000 {
+            let n = 2 + case % 5;
+            let eps_w = 10f64.powf(rng.uniform_in(-13.0, -0.5));
+            let eps_v = 10f64.powf(rng.uniform_in(-13.0, -0.5));
+            let q = rng.attitude();
+            let u = q.rotate(&Vec3::new(0.1, 0.2, 1.0).normalize());
+            let w = near(&mut rng, &u, eps_w, n);
+            let v: [Vec3; 6] = if case % 3 == 0 {
+                // inertial = a rotation of body (a star field)
+                core::array::from_fn(|i| q.conjugate().rotate(&w[i]))
+            } else {
+                near(&mut rng, &Vec3::new(-0.4, 0.1, 0.6).normalize(), eps_v, n)
+            };
+            let a: [f64; 6] = core::array::from_fn(|_| rng.uniform_in(0.0, 2.0));
+            let weights = (case % 2 == 0).then_some(&a[..n]);
+            let explicit = spans_two_directions(&w[..n]) && spans_two_directions(&v[..n]);
+            match profile(&w[..n], &v[..n], weights) {
+                Ok(b) => {
+                    assert!(explicit, "case {case}: the explicit test says parallel");
+                    by_minor += usize::from(minor_shows_two_directions(&b));
+                }
+                Err(Error::Degenerate(_)) => {
+                    assert!(!explicit, "case {case}: the explicit test says spread");
+                    degenerate += 1;
+                }
+                Err(e) => panic!("case {case}: {e}"),
+            }
+        }
+        // both outcomes and both ways of deciding are exercised
+        assert!(
+            degenerate > 1000 && by_minor > 1000,
+            "{degenerate} {by_minor}"
+        );
     }
 }
