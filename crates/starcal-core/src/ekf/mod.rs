@@ -479,12 +479,7 @@ impl<const N: usize> Ekf<N> {
             return Err(Error::NonFinite("temperature"));
         }
         let lin = self.linearise(camera, stars, temp_c)?;
-        let mut prior = Prior {
-            p: self.p,
-            l: self.l_info,
-            y: self.y_info,
-        };
-        self.predict(&mut prior)?;
+        let mut prior = self.predict()?;
         let n = stars.len();
         let x_bar = self.x_scaled();
         let mut sig2 = self.config.centroid_sigma_rad * self.config.centroid_sigma_rad;
@@ -492,10 +487,14 @@ impl<const N: usize> Ekf<N> {
             sig2 *= (n * (n - 1) / 2) as f64 / (2 * n - 3) as f64;
         }
         let mut rep = UpdateReport::default();
-        let pm_bar: [[f64; NX]; NX] =
-            core::array::from_fn(|a| core::array::from_fn(|b| prior.p[(a, b)]));
-        let info_form = self.config.form == UpdateForm::Information;
-        let map = info_form.then(|| InfoMap::new(&prior.l, &self.scale, temp_c));
+        // the sequential form's pass restarts at `pm_bar` after a screen (the information
+        // form's pass does not read it)
+        let (pm_bar, map) = match &prior {
+            Prior::Covariance(p) => (*p, None),
+            Prior::Information { l, .. } => {
+                ([[0.0; NX]; NX], Some(InfoMap::new(l, &self.scale, temp_c)))
+            }
+        };
         // the information form's pass works on per-star arrays (see `info_pass`)
         let soa = map.as_ref().map(|m| StarSoa::new(&lin, n, &m.p4));
         let frame = Frame {
@@ -511,10 +510,12 @@ impl<const N: usize> Ekf<N> {
         rep.pairs_rejected = ps.pairs_rejected;
         rep.nis = ps.nis;
         rep.rms_before = math::sqrt(ps.sum_e2 / (n * (n - 1) / 2) as f64);
-        match &map {
-            None => prior.p = Mx::from_fn(|a, b| pm[a][b]),
-            Some(map) if rep.pairs_used > 0 => x = map.solve(&ps, &mut prior, &x_bar)?,
-            Some(_) => {}
+        match (&mut prior, &map) {
+            (Prior::Covariance(p), _) => *p = pm,
+            (Prior::Information { l, y }, Some(map)) if rep.pairs_used > 0 => {
+                x = map.solve(&ps, l, y, &x_bar)?;
+            }
+            (Prior::Information { .. }, _) => {}
         }
         self.commit(&x, &prior, rep)
     }
@@ -587,11 +588,11 @@ impl<const N: usize> Ekf<N> {
         }
         // every check passed: the frame is committed
         self.x = x_new;
-        match self.config.form {
-            UpdateForm::SequentialJoseph => self.p = prior.p,
-            UpdateForm::Information => {
-                self.l_info = prior.l;
-                self.y_info = prior.y;
+        match prior {
+            Prior::Covariance(p) => self.p = Mx::from_fn(|a, b| p[a][b]),
+            Prior::Information { l, y } => {
+                self.l_info = *l;
+                self.y_info = *y;
             }
         }
         self.frames += 1;
@@ -770,23 +771,29 @@ impl<const N: usize> Ekf<N> {
     }
 
     /// The time update (`F = I`): `P̄ = P + Q` of the filter's form, on copies of the filter's
-    /// matrices (the information form through its covariance: `Ȳ = (Y⁻¹ + Q)⁻¹` and its factor).
+    /// matrices of that form only (the information form through its covariance:
+    /// `Ȳ = (Y⁻¹ + Q)⁻¹` and its factor).
     #[allow(
         clippy::inline_always,
         reason = "a step of Ekf::update, kept in it (see its doc)"
     )]
     #[inline(always)]
-    fn predict(&self, prior: &mut Prior) -> Result<(), Error> {
+    fn predict(&self) -> Result<Prior, Error> {
         let has_q = self.config.q_sigma.iter().any(|q| *q > 0.0);
         match self.config.form {
-            UpdateForm::SequentialJoseph if has_q => {
-                for k in 0..NX {
-                    let q = self.config.q_sigma[k] / self.scale[k];
-                    prior.p[(k, k)] += q * q;
+            UpdateForm::SequentialJoseph => {
+                let mut p: [[f64; NX]; NX] =
+                    core::array::from_fn(|a| core::array::from_fn(|b| self.p[(a, b)]));
+                if has_q {
+                    for (k, row) in p.iter_mut().enumerate() {
+                        let q = self.config.q_sigma[k] / self.scale[k];
+                        row[k] += q * q;
+                    }
                 }
+                Ok(Prior::Covariance(p))
             }
             UpdateForm::Information if has_q => {
-                let mut p = info_to_cov(&prior.l);
+                let mut p = info_to_cov(&self.l_info);
                 for k in 0..NX {
                     let q = self.config.q_sigma[k] / self.scale[k];
                     p[(k, k)] += q * q;
@@ -795,16 +802,18 @@ impl<const N: usize> Ekf<N> {
                     .cholesky()
                     .ok_or(Error::NotPositiveDefinite("EKF covariance"))?
                     .inverse();
-                prior.l = y
+                let l = y
                     .cholesky()
                     .ok_or(Error::NotPositiveDefinite("EKF information matrix"))?
                     .l();
-                prior.y = y;
+                Ok(Prior::Information { l, y })
             }
             // no process noise: nothing to add
-            UpdateForm::SequentialJoseph | UpdateForm::Information => {}
+            UpdateForm::Information => Ok(Prior::Information {
+                l: self.l_info,
+                y: self.y_info,
+            }),
         }
-        Ok(())
     }
 
     /// [`Ekf::update`] with a frame of any number of stars, with no heap: up to `N` stars in one update of
@@ -973,13 +982,18 @@ pub fn spread_selection(px: &[Vec2], mag: Option<&[f64]>, k: usize) -> alloc::ve
     chosen
 }
 
-/// The prediction of one update ([`Ekf::update`]): the scaled covariance, the information
-/// factor and matrix after the time update, copies of the filter's own (which change only when
-/// the frame has passed every check), then after the measurement update.
-struct Prior {
-    p: Mx,
-    l: Mx,
-    y: Mx,
+/// The prediction of one update ([`Ekf::update`]), the matrices of the filter's form after the
+/// time update, copies of the filter's own (which change only when the frame has passed every
+/// check), then after the measurement update: the sequential form's scaled covariance as rows
+/// (as its pass works on it), or the information form's factor and matrix. (Only the form's
+/// own: copying the other form's matrices cost the 3-star update 5 % of its instructions.)
+#[allow(
+    clippy::large_enum_variant,
+    reason = "a value on the stack of one update (the EKF has no heap); the smaller variant's spare bytes are never written"
+)]
+enum Prior {
+    Covariance([[f64; NX]; NX]),
+    Information { l: Mx, y: Mx },
 }
 
 /// A frame at its linearisation point, for the passes over its pairs ([`Ekf::update`]): the
@@ -1048,15 +1062,15 @@ impl InfoMap {
     }
 
     /// The information form's measurement update from a pass's sums: `Y⁺ = Ȳ + Σ Hᵀ R⁻¹ H`
-    /// (one Cholesky, no inverse) into `prior`, and `x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν`.
+    /// (one Cholesky, no inverse) into the prediction's `l_bar`, `y_bar`, and `x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν`.
     #[allow(
         clippy::inline_always,
         reason = "a step of Ekf::update, kept in it (see its doc)"
     )]
     #[inline(always)]
-    fn solve(&self, ps: &Pass, prior: &mut Prior, x_bar: &Vx) -> Result<Vx, Error> {
+    fn solve(&self, ps: &Pass, l_bar: &mut Mx, y_bar: &mut Mx, x_bar: &Vx) -> Result<Vx, Error> {
         let (info, info_b) = self.expand(&ps.m4, &ps.b4);
-        let y_post = prior.y + info;
+        let y_post = *y_bar + info;
         let mut l = y_post;
         if !math::cholesky_leading(&mut l, NX) {
             return Err(Error::NotPositiveDefinite("EKF information matrix"));
@@ -1068,8 +1082,8 @@ impl InfoMap {
         }
         let mut dx = info_b;
         math::cholesky_solve_leading(&l, NX, &mut dx);
-        prior.l = l;
-        prior.y = y_post;
+        *l_bar = l;
+        *y_bar = y_post;
         Ok(x_bar + dx)
     }
 
