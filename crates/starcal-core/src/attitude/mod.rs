@@ -203,7 +203,7 @@ pub(crate) fn profile(
         });
     }
     let b = b * (1.0 / total);
-    if !minor_shows_two_directions(&b)
+    if !minor_shows_two_directions(&b, body.len())
         && (!spans_two_directions(body) || !spans_two_directions(inertial))
     {
         return Err(Error::Degenerate("all star vectors are parallel"));
@@ -221,10 +221,14 @@ pub(crate) fn profile(
 /// `B = u cᵀ + D` with `|c| <= 1` and `|D| <= Σ a_i |δ_i| <= 1e-10`; a 2x2 minor of a
 /// rank-one matrix vanishes, so a minor of `B` is at most `4 · 1e-10 + 1e-20` in size (each of its
 /// two products has one factor from `D` or both). The same holds with the roles of `W` and `V`
-/// exchanged. A minor beyond `1e-9` (rounding in `B` is of order `1e-16`) therefore rules both
-/// out; for a star field it is of the order of the field's angular spread squared.
-fn minor_shows_two_directions(b: &Mat3) -> bool {
-    crate::math::abs(b[(0, 0)] * b[(1, 1)] - b[(0, 1)] * b[(1, 0)]) > 1e-9
+/// exchanged. Rounding moves each entry of the computed `B`, a sum of `n` terms of size at most
+/// `a_i` normalised by their total, by at most about `n · 1.2e-16`, and so the minor by at most
+/// `4 n · 1.2e-16`; a computed minor beyond `1e-9 + n · 1e-15` therefore rules both out, for any
+/// number of stars `n`. For a star field the minor is of the order of the square of the
+/// field's angular spread (a median of 1e-4 for ten stars within 2° of the boresight, at random
+/// attitudes), so the explicit test is seldom run.
+fn minor_shows_two_directions(b: &Mat3, n: usize) -> bool {
+    crate::math::abs(b[(0, 0)] * b[(1, 1)] - b[(0, 1)] * b[(1, 0)]) > 1e-9 + n as f64 * 1e-15
 }
 
 /// Adds `w vᵀ` to the nine sums `m` (row by row). Plain scalars: the compiler keeps them in
@@ -454,7 +458,7 @@ mod parallel_tests {
             match profile(&w[..n], &v[..n], weights) {
                 Ok(b) => {
                     assert!(explicit, "case {case}: the explicit test says parallel");
-                    by_minor += usize::from(minor_shows_two_directions(&b));
+                    by_minor += usize::from(minor_shows_two_directions(&b, n));
                 }
                 Err(Error::Degenerate(_)) => {
                     assert!(!explicit, "case {case}: the explicit test says spread");
