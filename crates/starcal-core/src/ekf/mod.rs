@@ -786,8 +786,7 @@ impl<const N: usize> Ekf<N> {
                     core::array::from_fn(|a| core::array::from_fn(|b| self.p[(a, b)]));
                 if has_q {
                     for (k, row) in p.iter_mut().enumerate() {
-                        let q = self.config.q_sigma[k] / self.scale[k];
-                        row[k] += q * q;
+                        row[k] += self.q_var(k);
                     }
                 }
                 Ok(Prior::Covariance(p))
@@ -795,8 +794,7 @@ impl<const N: usize> Ekf<N> {
             UpdateForm::Information if has_q => {
                 let mut p = info_to_cov(&self.l_info);
                 for k in 0..NX {
-                    let q = self.config.q_sigma[k] / self.scale[k];
-                    p[(k, k)] += q * q;
+                    p[(k, k)] += self.q_var(k);
                 }
                 let y = p
                     .cholesky()
@@ -814,6 +812,13 @@ impl<const N: usize> Ekf<N> {
                 y: self.y_info,
             }),
         }
+    }
+
+    /// The process noise variance of coefficient `k` per frame, scaled.
+    #[inline]
+    fn q_var(&self, k: usize) -> f64 {
+        let q = self.config.q_sigma[k] / self.scale[k];
+        q * q
     }
 
     /// [`Ekf::update`] with a frame of any number of stars, with no heap: up to `N` stars in one update of
@@ -986,7 +991,7 @@ pub fn spread_selection(px: &[Vec2], mag: Option<&[f64]>, k: usize) -> alloc::ve
 /// time update, copies of the filter's own (which change only when the frame has passed every
 /// check), then after the measurement update: the sequential form's scaled covariance as rows
 /// (as its pass works on it), or the information form's factor and matrix. (Only the form's
-/// own: copying the other form's matrices cost the 3-star update 5 % of its instructions.)
+/// own: copying the other form's matrices cost the 3-star update 8 % of its instructions.)
 #[allow(
     clippy::large_enum_variant,
     reason = "a value on the stack of one update (the EKF has no heap); the smaller variant's spare bytes are never written"
@@ -1062,7 +1067,8 @@ impl InfoMap {
     }
 
     /// The information form's measurement update from a pass's sums: `Y⁺ = Ȳ + Σ Hᵀ R⁻¹ H`
-    /// (one Cholesky, no inverse) into the prediction's `l_bar`, `y_bar`, and `x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν`.
+    /// (one Cholesky, no inverse) into the prediction's `l_bar`, `y_bar`, and
+    /// `x⁺ = x̄ + Y⁺⁻¹ Σ Hᵀ R⁻¹ ν`.
     #[allow(
         clippy::inline_always,
         reason = "a step of Ekf::update, kept in it (see its doc)"
