@@ -805,7 +805,11 @@ const MAX_NEWTON: usize = 50;
 /// `shift(x, jac)` gives `c(x)` and, when `jac` is set, `C = ∂c/∂x` (zero otherwise: it is not
 /// wanted at the start `g`). Returns `x` and `(I - C(x))⁻¹`, with `shift` called last at that
 /// `x`. The engine's prediction and [`Carried::to_observed`](super::carried::Carried::to_observed)
-/// both solve it here; `what` names the solve in the error of no convergence.
+/// both solve it here; `what` names the solve in the error of no convergence. `shift` must be a
+/// function of `x` and `jac` alone (any output it writes besides its value, as the engine's
+/// columns of the Jacobian, the same for the same arguments): when the last step leaves `x`
+/// unchanged to the bit (six solves in ten of a noise-only diagnosis) the call already made at
+/// that `x` is the last one, and it is not repeated.
 pub fn solve_observed(
     g: Vec2,
     tol_px: f64,
@@ -819,9 +823,14 @@ pub fn solve_observed(
     for _ in 0..MAX_NEWTON {
         let (c, jc) = shift(&x, true);
         let a = nalgebra::Matrix2::identity() - jc;
-        let step = a.try_inverse().ok_or_else(singular)? * (x - c - g);
+        let inv = a.try_inverse().ok_or_else(singular)?;
+        let step = inv * (x - c - g);
+        let last = x;
         x -= step;
         if step.norm() <= tol_px {
+            if x.x.to_bits() == last.x.to_bits() && x.y.to_bits() == last.y.to_bits() {
+                return Ok((x, inv));
+            }
             let (_, jc) = shift(&x, true);
             let inv = (nalgebra::Matrix2::identity() - jc)
                 .try_inverse()
@@ -1019,5 +1028,89 @@ mod tests {
             epsilon = 1e-9
         );
         approx::assert_relative_eq!(ra_b - ra_a, EARTH_RATE * 3600.0, epsilon = 1e-7);
+    }
+
+    /// [`solve_observed`] as it was before it learned to stop at a zero step: the last call
+    /// of `shift` always made at the returned `x`.
+    fn solve_observed_always_calling(
+        g: Vec2,
+        tol_px: f64,
+        mut shift: impl FnMut(&Vec2, bool) -> (Vec2, nalgebra::Matrix2<f64>),
+    ) -> Option<(Vec2, nalgebra::Matrix2<f64>)> {
+        let mut x = g + shift(&g, false).0;
+        for _ in 0..MAX_NEWTON {
+            let (c, jc) = shift(&x, true);
+            let step = (nalgebra::Matrix2::identity() - jc).try_inverse()? * (x - c - g);
+            x -= step;
+            if step.norm() <= tol_px {
+                let (_, jc) = shift(&x, true);
+                return Some((x, (nalgebra::Matrix2::identity() - jc).try_inverse()?));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_solve_that_stops_at_a_zero_step_is_the_solve_that_calls_again() {
+        // every linear effect, at sizes from rounding to a tenth of a pixel, over the detector:
+        // the same pixel, inverse and last columns of the Jacobian to the bit, and both ends of
+        // the solve (a zero last step and not) taken
+        let c = ctx();
+        let mut rng = crate::sim::Rng::new(17);
+        let at = At {
+            temp_c: Some(31.0),
+            time_s: Some(4000.0),
+            mag: Some(4.2),
+        };
+        let (mut zero, mut moved) = (0, 0);
+        for e in Effect::ALL.into_iter().filter(|e| e.kind() == Kind::Linear) {
+            for _ in 0..400 {
+                // each column a correction of `size` pixels at the detector's corner
+                let size = 10f64.powf(rng.uniform() * 9.0 - 10.0);
+                let mut b = [Vec2::zeros(); 4];
+                e.basis(&c, &Vec2::new(1024.0, 1024.0), &at, &mut b);
+                let th: [f64; 4] = core::array::from_fn(|k| {
+                    size * (2.0 * rng.uniform() - 1.0) / b[k].norm().max(1e-300)
+                });
+                let g = Vec2::new(1024.0 * rng.uniform(), 1024.0 * rng.uniform());
+                let calls = core::cell::Cell::new(0);
+                let mut last = [Vec2::zeros(); 4];
+                let shift = |x: &Vec2, jac: bool, last: &mut [Vec2; 4]| {
+                    calls.set(calls.get() + 1);
+                    let (mut cx, mut jc) = (Vec2::zeros(), nalgebra::Matrix2::zeros());
+                    e.add_to(&c, x, &at, &th, &mut cx, jac.then_some(&mut jc), last);
+                    (cx, jc)
+                };
+                let got = solve_observed(g, 1e-10, "test", |x, j| shift(x, j, &mut last));
+                let (n_got, last_got) = (calls.replace(0), last);
+                let want = solve_observed_always_calling(g, 1e-10, |x, j| shift(x, j, &mut last));
+                let (Ok(got), Some(want)) = (got, want) else {
+                    panic!("{}: a solve failed", e.name());
+                };
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
+                assert_eq!(
+                    bits(got.0.as_slice()),
+                    bits(want.0.as_slice()),
+                    "{}",
+                    e.name()
+                );
+                assert_eq!(
+                    bits(got.1.as_slice()),
+                    bits(want.1.as_slice()),
+                    "{}",
+                    e.name()
+                );
+                assert_eq!(last_got, last, "{}: the bases of the last call", e.name());
+                if n_got < calls.get() {
+                    zero += 1;
+                } else {
+                    moved += 1;
+                }
+            }
+        }
+        assert!(
+            zero > 100 && moved > 100,
+            "zero last steps {zero}, others {moved}"
+        );
     }
 }
