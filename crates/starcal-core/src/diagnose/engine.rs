@@ -647,12 +647,9 @@ fn predict_into(
     let mut inv = nalgebra::Matrix2::identity();
     if implicit {
         let mut jg = if jac { Some(&mut row.jg) } else { None };
-        let (x, i) = effects::solve_observed(
-            px,
-            NEWTON_TOL_PX,
-            "the effects' correction, camera to observed pixel",
-            |x, d| correction(p, spec, st, &at, x, d, jg.as_deref_mut()),
-        )?;
+        let (x, i) = effects::solve_observed(px, NEWTON_TOL_PX, SOLVE_WHAT, |x, d| {
+            correction(p, spec, st, &at, x, d, jg.as_deref_mut())
+        })?;
         inv = i;
         px = x;
     }
@@ -823,6 +820,82 @@ impl Rows {
             && self.local == st.local
     }
 
+    /// The effect `e` when the rows serve the first build of a model that joins `e` to theirs at
+    /// `e`'s start (a candidate's fit from the model it is added to): `spec` predicts as the
+    /// rows' model followed by `e`, a linear effect taken at the observed pixel
+    /// ([`correction`]) that the rows' model has none of, and `st` is the rows' state with `e`'s
+    /// parameters after theirs, all zero. Each star's prediction is then the rows' but for the
+    /// effects' implicit solve, which [`Rows::fill_joined`] makes as [`predict_into`] does.
+    fn joins(&self, p: &Problem, spec: &Spec, st: &State) -> Option<Effect> {
+        let implicit = |e: &Effect| e.kind() == Kind::Linear && *e != Effect::PixelPhaseBias;
+        let shaping = |e: &&Effect| e.shapes_prediction();
+        let n = spec.effects.iter().filter(shaping).count();
+        let e = *spec.effects.iter().rfind(|e| e.shapes_prediction())?;
+        let pos = spec.effects.iter().position(|x| *x == e)?;
+        let nt = self.theta.len();
+        let same = spec.effects.iter().filter(shaping).take(n - 1).eq(self
+            .spec
+            .effects
+            .iter()
+            .filter(shaping));
+        (implicit(&e)
+            && !self.spec.effects.iter().any(implicit)
+            && same
+            && self.start.len() == p.data.frames.len()
+            && self.free == p.free
+            && self.att == st.att
+            && self.camera == st.camera
+            && self.local == st.local
+            && self.nglob == n_globals(p, &self.spec)
+            && n_globals(p, spec) <= MAX_GLOBALS
+            && State::theta_offset(spec, p, pos) == nt
+            && st.theta.len() == nt + e.n_ls_params(&p.ctx)
+            && st.theta[..nt] == self.theta[..]
+            && st.theta[nt..].iter().all(|&t| t == 0.0))
+        .then_some(e)
+    }
+
+    /// Star `i` of frame `k` into `row` under `spec` at `st`, which the rows serve joined by an
+    /// effect ([`Rows::joins`]): [`Rows::fill`], then the effects' implicit solve from the rows'
+    /// pixel and its `(I - ∂c/∂x)⁻¹` on every column, the operations of [`predict_into`] (whose
+    /// camera pixel, attitude, camera and other effects' columns are the rows', as the joined
+    /// effect's zero parameters leave them), so the same bits
+    /// (`joined_rows_fill_as_a_prediction`); `false` when the rows do not hold the star.
+    fn fill_joined(
+        &self,
+        p: &Problem,
+        spec: &Spec,
+        st: &State,
+        k: usize,
+        i: usize,
+        row: &mut Row,
+    ) -> Result<bool, Error> {
+        let star = &p.data.frames[k].stars[i];
+        if !self.fill(k, i, &star.px, row) {
+            return Ok(false);
+        }
+        let n = n_globals(p, spec).min(MAX_GLOBALS);
+        row.jg[self.nglob..n].fill(Vec2::zeros());
+        let fr = &p.data.frames[k];
+        let at = At {
+            temp_c: fr.temp_c,
+            time_s: fr.time_s,
+            mag: star.mag,
+        };
+        let jg = &mut row.jg;
+        let (x, inv) = effects::solve_observed(row.px, NEWTON_TOL_PX, SOLVE_WHAT, |x, d| {
+            correction(p, spec, st, &at, x, d, Some(&mut *jg))
+        })?;
+        let ja = row.ja;
+        row.ja = inv * ja;
+        for g in row.jg.iter_mut().take(n) {
+            *g = inv * *g;
+        }
+        row.px = x;
+        row.r = star.px - x;
+        Ok(true)
+    }
+
     /// Every star's residual (observed minus predicted pixel, [`residuals`]'s values) for the
     /// problem `p` they were made for, by frame; `None` when some star could not be predicted
     /// (for [`residuals`] to name the error).
@@ -870,6 +943,9 @@ impl Rows {
 
 /// Newton's tolerance on the predicted pixel, pixels ([`effects::solve_observed`]).
 const NEWTON_TOL_PX: f64 = 1e-10;
+
+/// What the effects' Newton solve is named in its error of no convergence.
+const SOLVE_WHAT: &str = "the effects' correction, camera to observed pixel";
 
 /// The linear effects' correction `c(x) = Σ B(x) θ` at pixel `x` (all but the sub-pixel phase,
 /// which is taken at the camera pixel) with `∂c/∂x` ([`Effect::add_to`]; zero without
@@ -1605,8 +1681,8 @@ fn lm_tol(
     let mut lambda = LM_LAMBDA_START;
     let mut iterations = 0;
     // the rows of `st` (recorded by its build) and a buffer for the next build's
-    let rows = rows.filter(|r| r.serves(p, spec, &st));
-    let served = rows.is_some();
+    let rows = rows.and_then(|r| Source::of(r, p, spec, &st));
+    let served = rows.is_some_and(|r| !r.joined);
     let mut kept = (record && !served).then(|| Rows::recording(p, spec, &st, None));
     let mut spare: Option<Rows> = None;
     let mut sys = normal_equations(
@@ -1881,8 +1957,48 @@ impl Bound {
     }
 }
 
+/// Rows a build takes its stars' predictions from: rows that serve its state
+/// ([`Rows::serves`]), or that serve it joined by one effect ([`Rows::joins`]).
+#[derive(Clone, Copy)]
+struct Source<'a> {
+    rows: &'a Rows,
+    joined: bool,
+}
+
+impl<'a> Source<'a> {
+    /// `rows` as the source of the first build of `spec` at `st`, if they serve it.
+    fn of(rows: &'a Rows, p: &Problem, spec: &Spec, st: &State) -> Option<Self> {
+        if rows.serves(p, spec, st) {
+            Some(Self {
+                rows,
+                joined: false,
+            })
+        } else {
+            rows.joins(p, spec, st).map(|_| Self { rows, joined: true })
+        }
+    }
+
+    /// Star `i` of frame `k` into `row` ([`Rows::fill`], [`Rows::fill_joined`]); `false` when
+    /// the rows do not hold it.
+    fn fill(
+        self,
+        p: &Problem,
+        spec: &Spec,
+        st: &State,
+        k: usize,
+        i: usize,
+        row: &mut Row,
+    ) -> Result<bool, Error> {
+        if self.joined {
+            self.rows.fill_joined(p, spec, st, k, i, row)
+        } else {
+            Ok(self.rows.fill(k, i, &p.data.frames[k].stars[i].px, row))
+        }
+    }
+}
+
 /// Weighted normal equations `JᵀWJ`, `-JᵀWr` of the residual (frame blocks and globals), the
-/// stars' predictions from `rows` (which must serve `st`: [`Rows::serves`]) where they hold them.
+/// stars' predictions from `rows` where they hold them.
 fn normal_equations(
     p: &Problem,
     spec: &Spec,
@@ -1891,7 +2007,7 @@ fn normal_equations(
     ng: usize,
     local_on: bool,
     reference: Option<usize>,
-    rows: Option<&Rows>,
+    rows: Option<Source<'_>>,
     rec: Option<&mut Rows>,
 ) -> Result<System, Error> {
     // without a bound the build never gives up
@@ -1901,7 +2017,7 @@ fn normal_equations(
     .ok_or(Error::Degenerate("a build without a bound gave up"))
 }
 
-/// The build of [`normal_equations`] (`rows`: those that serve `st`), or `None` as soon as its
+/// The build of [`normal_equations`] (`rows`: those that serve `st`, [`Source`]), or `None` as soon as its
 /// cost exceeds `bound` ([`Bound::exceeded`]), for a step's candidate state: the cost is a sum
 /// of non-negative terms, so the partial sum of the stars built so far bounds the whole from
 /// below (a floating-point sum of non-negative terms never decreases), and the whole cost
@@ -1917,7 +2033,7 @@ fn normal_equations_from(
     ng: usize,
     local_on: bool,
     reference: Option<usize>,
-    rows: Option<&Rows>,
+    rows: Option<Source<'_>>,
     mut rec: Option<&mut Rows>,
     bound: Option<Bound>,
 ) -> Result<Option<System>, Error> {
@@ -1977,7 +2093,11 @@ fn normal_equations_from(
             n_in += 1;
             let wt = p.weight(k, i);
             sys.w_inliers += wt;
-            if !rows.is_some_and(|r| r.fill(k, i, &fr.stars[i].px, &mut row)) {
+            let filled = match rows {
+                Some(r) => r.fill(p, spec, st, k, i, &mut row)?,
+                None => false,
+            };
+            if !filled {
                 row.ja = Matrix2x4::zeros();
                 row.jg[..nglob].fill(Vec2::zeros());
                 predict_into(p, spec, st, &view, k, i, true, &mut row)?;
@@ -2630,6 +2750,80 @@ mod tests {
             None,
         );
         assert!(!rows.serves(&fewer, &spec, &st));
+    }
+
+    /// The rows of a model serve the first build of the model that adds a linear effect at its
+    /// zero start ([`Rows::joins`]): each star's row is the one a prediction makes, to the bit,
+    /// on top of the trusted model, of a model with a sub-pixel phase and of one with frame
+    /// scales, and the fit from them is the fit. Not for the sub-pixel phase itself, nor on top
+    /// of a model with a linear effect already, nor from a start off zero.
+    #[test]
+    fn joined_rows_fill_as_a_prediction() {
+        let d = data(vec![(Effect::Decentering, 2e-7)], 4, 9);
+        let p = problem(&d);
+        let o = FitOptions::default();
+        let trusted = Spec::trusted();
+        let st0 = fit(&p, &trusted, Subset::All, &initial_state(&p).unwrap(), &o)
+            .unwrap()
+            .state;
+        let phase = trusted.with(Effect::PixelPhaseBias);
+        let mut st_phase = State::extend(&st0, &trusted, &phase, &p);
+        st_phase.theta.copy_from_slice(&[0.01, -0.02, 0.005, 0.003]);
+        let scales = trusted.with(Effect::FrameScaleVariation);
+        let mut st_scales = State::extend(&st0, &trusted, &scales, &p);
+        for (k, s) in st_scales.local.iter_mut().enumerate() {
+            *s = 1e-4 * (k as f64 - 1.5);
+        }
+        let bits = |r: &Row, n: usize| -> Vec<u64> {
+            r.px.iter()
+                .chain(r.r.iter())
+                .chain(r.ja.iter())
+                .chain(r.jg[..n].iter().flat_map(|g| g.iter()))
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        for (base, st) in [(&trusted, &st0), (&phase, &st_phase), (&scales, &st_scales)] {
+            let rows = Rows::at(&p, base, st);
+            for e in [
+                Effect::Decentering,
+                Effect::ThinPrism,
+                Effect::RadialHighOrder,
+                Effect::DetectorTilt,
+                Effect::PixelScaleAsymmetry,
+                Effect::CentroidMagnitudeBias,
+            ] {
+                let spec = base.with(e);
+                let st_e = State::extend(st, base, &spec, &p);
+                assert_eq!(rows.joins(&p, &spec, &st_e), Some(e), "{e:?}");
+                let n = n_globals(&p, &spec);
+                for (k, fr) in d.frames.iter().enumerate() {
+                    for i in 0..fr.stars.len() {
+                        let mut row = Row::ZERO;
+                        assert!(rows.fill_joined(&p, &spec, &st_e, k, i, &mut row).unwrap());
+                        let want = predict(&p, &spec, &st_e, k, i, true).unwrap();
+                        assert_eq!(bits(&row, n), bits(&want, n), "{e:?}, frame {k} star {i}");
+                    }
+                }
+                let plain = fit(&p, &spec, Subset::All, &st_e, &o).unwrap();
+                let from = fit_from(&p, &spec, Subset::All, &st_e, &o, Some(&rows)).unwrap();
+                assert_eq!(plain.state, from.state, "{e:?}");
+                assert_eq!(plain.chi2.to_bits(), from.chi2.to_bits(), "{e:?}");
+                assert_eq!(plain.iterations, from.iterations, "{e:?}");
+            }
+        }
+        let rows = Rows::at(&p, &trusted, &st0);
+        let ext = |base: &Spec, st: &State, spec: &Spec| State::extend(st, base, spec, &p);
+        assert_eq!(rows.joins(&p, &phase, &ext(&trusted, &st0, &phase)), None);
+        let lin = trusted.with(Effect::Decentering);
+        let st_lin = ext(&trusted, &st0, &lin);
+        let two = lin.with(Effect::ThinPrism);
+        let rows_lin = Rows::at(&p, &lin, &st_lin);
+        assert_eq!(rows_lin.joins(&p, &two, &ext(&lin, &st_lin, &two)), None);
+        assert_eq!(rows.joins(&p, &two, &ext(&trusted, &st0, &two)), None);
+        let mut off = st_lin.clone();
+        off.theta[0] = 1e-9;
+        assert_eq!(rows.joins(&p, &lin, &off), None);
+        assert_eq!(rows.joins(&p, &lin, &st_lin), Some(Effect::Decentering));
     }
 
     #[test]
