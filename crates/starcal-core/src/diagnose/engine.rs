@@ -1977,24 +1977,6 @@ impl<'a> Source<'a> {
             rows.joins(p, spec, st).map(|_| Self { rows, joined: true })
         }
     }
-
-    /// Star `i` of frame `k` into `row` ([`Rows::fill`], [`Rows::fill_joined`]); `false` when
-    /// the rows do not hold it.
-    fn fill(
-        self,
-        p: &Problem,
-        spec: &Spec,
-        st: &State,
-        k: usize,
-        i: usize,
-        row: &mut Row,
-    ) -> Result<bool, Error> {
-        if self.joined {
-            self.rows.fill_joined(p, spec, st, k, i, row)
-        } else {
-            Ok(self.rows.fill(k, i, &p.data.frames[k].stars[i].px, row))
-        }
-    }
 }
 
 /// Weighted normal equations `JᵀWJ`, `-JᵀWr` of the residual (frame blocks and globals), the
@@ -2094,7 +2076,13 @@ fn normal_equations_from(
             let wt = p.weight(k, i);
             sys.w_inliers += wt;
             let filled = match rows {
-                Some(r) => r.fill(p, spec, st, k, i, &mut row)?,
+                Some(Source { rows, joined: true }) => {
+                    rows.fill_joined(p, spec, st, k, i, &mut row)?
+                }
+                Some(Source {
+                    rows,
+                    joined: false,
+                }) => rows.fill(k, i, &fr.stars[i].px, &mut row),
                 None => false,
             };
             if !filled {
