@@ -287,6 +287,12 @@ impl Effect {
         !matches!(self.kind(), Kind::Noise | Kind::Mixture)
     }
 
+    /// Whether the effect is a correction taken at the observed pixel, which the prediction
+    /// solves for (a linear effect but the sub-pixel phase, taken at the camera pixel).
+    pub(crate) fn implicit(self) -> bool {
+        self.kind() == Kind::Linear && !matches!(self, Effect::PixelPhaseBias)
+    }
+
     /// How the effect enters the model.
     pub const fn kind(self) -> Kind {
         match self {

@@ -823,11 +823,11 @@ impl Rows {
     /// The effect `e` when the rows serve the first build of a model that joins `e` to theirs at
     /// `e`'s start (a candidate's fit from the model it is added to): `spec` predicts as the
     /// rows' model followed by `e`, a linear effect taken at the observed pixel
-    /// ([`correction`]) that the rows' model has none of, and `st` is the rows' state with `e`'s
-    /// parameters after theirs, all zero. Each star's prediction is then the rows' but for the
-    /// effects' implicit solve, which [`Rows::fill_joined`] makes as [`predict_into`] does.
+    /// ([`correction`]), and `st` is the rows' state with `e`'s parameters after theirs, all
+    /// zero. Each star's prediction is then the rows' but for `e`'s columns and, when the rows'
+    /// model has no such effect, the effects' implicit solve, which [`Rows::fill_joined`] makes
+    /// as [`predict_into`] does.
     fn joins(&self, p: &Problem, spec: &Spec, st: &State) -> Option<Effect> {
-        let implicit = |e: &Effect| e.kind() == Kind::Linear && *e != Effect::PixelPhaseBias;
         let shaping = |e: &&Effect| e.shapes_prediction();
         let n = spec.effects.iter().filter(shaping).count();
         let e = *spec.effects.iter().rfind(|e| e.shapes_prediction())?;
@@ -838,8 +838,7 @@ impl Rows {
             .effects
             .iter()
             .filter(shaping));
-        (implicit(&e)
-            && !self.spec.effects.iter().any(implicit)
+        (e.implicit()
             && same
             && self.start.len() == p.data.frames.len()
             && self.free == p.free
@@ -856,11 +855,19 @@ impl Rows {
     }
 
     /// Star `i` of frame `k` into `row` under `spec` at `st`, which the rows serve joined by an
-    /// effect ([`Rows::joins`]): [`Rows::fill`], then the effects' implicit solve from the rows'
-    /// pixel and its `(I - ∂c/∂x)⁻¹` on every column, the operations of [`predict_into`] (whose
-    /// camera pixel, attitude, camera and other effects' columns are the rows', as the joined
-    /// effect's zero parameters leave them), so the same bits
-    /// (`joined_rows_fill_as_a_prediction`); `false` when the rows do not hold the star.
+    /// effect ([`Rows::joins`]): [`Rows::fill`], then what the joined effect changes, by the
+    /// operations of [`predict_into`] (whose camera pixel, attitude, camera and other effects'
+    /// columns are the rows', as the joined effect's zero parameters leave them), so the same
+    /// bits (`joined_rows_fill_as_a_prediction`); `false` when the rows do not hold the star.
+    ///
+    /// When the rows' model has no linear effect at the observed pixel, `spec`'s prediction adds
+    /// the implicit solve from the rows' pixel and its `(I - ∂c/∂x)⁻¹` on every column: both made
+    /// here. When it has one, the solve is the rows' own: the joined effect adds `b θ = ±0` to
+    /// the correction and `(∂b/∂x) θ = ±0` to its derivative, sums that start at `+0` and so are
+    /// never `-0`, which leaves them unchanged to the bit, and with them every Newton step, the
+    /// observed pixel and `(I - ∂c/∂x)⁻¹` at it. Only the joined effect's columns are made then,
+    /// `(I - ∂c/∂x)⁻¹ (-b(x))`, `∂c/∂x` taken at the rows' pixel as the solve's last call takes
+    /// it (a non-finite basis, which would not leave the sums unchanged, is predicted).
     fn fill_joined(
         &self,
         p: &Problem,
@@ -882,6 +889,25 @@ impl Rows {
             time_s: fr.time_s,
             mag: star.mag,
         };
+        if self.spec.effects.iter().any(|e| e.implicit()) {
+            let mut b = [Vec2::zeros(); MAX_GLOBALS];
+            let (c, jc) = correction(p, spec, st, &at, &row.px, true, Some(&mut b));
+            let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+            let cols = &b[self.nglob..n];
+            if !(finite(c.as_slice())
+                && finite(jc.as_slice())
+                && cols.iter().all(|g| finite(g.as_slice())))
+            {
+                return Ok(false);
+            }
+            let Some(inv) = (nalgebra::Matrix2::identity() - jc).try_inverse() else {
+                return Ok(false);
+            };
+            for (g, new) in row.jg[self.nglob..n].iter_mut().zip(cols) {
+                *g = inv * *new;
+            }
+            return Ok(true);
+        }
         let jg = &mut row.jg;
         let (x, inv) = effects::solve_observed(row.px, NEWTON_TOL_PX, SOLVE_WHAT, |x, d| {
             correction(p, spec, st, &at, x, d, Some(&mut *jg))
@@ -967,7 +993,7 @@ fn correction(
     let mut b = [Vec2::zeros(); 4];
     for e in &spec.effects {
         let n = e.n_ls_params(&p.ctx);
-        if e.kind() == Kind::Linear && *e != Effect::PixelPhaseBias {
+        if e.implicit() {
             let th = &st.theta[off - nf..off - nf + n];
             let m = e.add_to(&p.ctx, x, at, th, &mut c, dc_dx.then_some(&mut jc), &mut b);
             if let Some(g) = jg.as_deref_mut() {
@@ -2742,9 +2768,10 @@ mod tests {
 
     /// The rows of a model serve the first build of the model that adds a linear effect at its
     /// zero start ([`Rows::joins`]): each star's row is the one a prediction makes, to the bit,
-    /// on top of the trusted model, of a model with a sub-pixel phase and of one with frame
-    /// scales, and the fit from them is the fit. Not for the sub-pixel phase itself, nor on top
-    /// of a model with a linear effect already, nor from a start off zero.
+    /// on top of the trusted model, of a model with a sub-pixel phase, of one with frame scales,
+    /// of one with a fitted linear effect and of one with both that and the phase, and the fit
+    /// from them is the fit. Not for the sub-pixel phase itself, nor for two effects more, nor
+    /// from a start off zero.
     #[test]
     fn joined_rows_fill_as_a_prediction() {
         let d = data(vec![(Effect::Decentering, 2e-7)], 4, 9);
@@ -2770,7 +2797,27 @@ mod tests {
                 .map(|v| v.to_bits())
                 .collect()
         };
-        for (base, st) in [(&trusted, &st0), (&phase, &st_phase), (&scales, &st_scales)] {
+        let dec = trusted.with(Effect::Decentering);
+        let st_dec = fit(
+            &p,
+            &dec,
+            Subset::All,
+            &State::extend(&st0, &trusted, &dec, &p),
+            &o,
+        )
+        .unwrap()
+        .state;
+        assert!(st_dec.theta.iter().all(|&t| t != 0.0));
+        let dec_phase = dec.with(Effect::PixelPhaseBias);
+        let mut st_dec_phase = State::extend(&st_dec, &dec, &dec_phase, &p);
+        st_dec_phase.theta[2..].copy_from_slice(&[0.01, -0.02, 0.005, 0.003]);
+        for (base, st) in [
+            (&trusted, &st0),
+            (&phase, &st_phase),
+            (&scales, &st_scales),
+            (&dec, &st_dec),
+            (&dec_phase, &st_dec_phase),
+        ] {
             let rows = Rows::at(&p, base, st);
             for e in [
                 Effect::Decentering,
@@ -2780,6 +2827,9 @@ mod tests {
                 Effect::PixelScaleAsymmetry,
                 Effect::CentroidMagnitudeBias,
             ] {
+                if base.effects.contains(&e) {
+                    continue;
+                }
                 let spec = base.with(e);
                 let st_e = State::extend(st, base, &spec, &p);
                 assert_eq!(rows.joins(&p, &spec, &st_e), Some(e), "{e:?}");
@@ -2805,8 +2855,6 @@ mod tests {
         let lin = trusted.with(Effect::Decentering);
         let st_lin = ext(&trusted, &st0, &lin);
         let two = lin.with(Effect::ThinPrism);
-        let rows_lin = Rows::at(&p, &lin, &st_lin);
-        assert_eq!(rows_lin.joins(&p, &two, &ext(&lin, &st_lin, &two)), None);
         assert_eq!(rows.joins(&p, &two, &ext(&trusted, &st0, &two)), None);
         let mut off = st_lin.clone();
         off.theta[0] = 1e-9;
