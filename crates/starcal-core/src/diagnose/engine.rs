@@ -1680,11 +1680,12 @@ fn reference_frame(p: &Problem, spec: &Spec, subset: Subset, opts: &FitOptions) 
 
 /// Levenberg-Marquardt with the current outlier classification and noise, ending when the next
 /// step would gain less than `tol` in `χ²` ([`LM_GAIN_TOL`] once the noise is settled); the
-/// first normal equations from `rows` where they serve. With `record`, the builds that predict
-/// keep their rows (before the whitening, as [`Rows::at`] makes them) and the fit returns those
-/// of its end state, when a build there predicted (not when the end is the start and `rows`
-/// served it): what [`fit_from`]'s next rounds and [`fit_kept`]'s caller start from, instead of
-/// predicting every star once more at the same state.
+/// first normal equations from `rows` where they serve, alone or joined by the effect the fit
+/// adds to their model ([`Source`]). With `record`, the builds that predict keep their rows
+/// (before the whitening, as [`Rows::at`] makes them) and the fit returns those of its end
+/// state, when a build there predicted or filled them from joined rows (not when the end is the
+/// start and `rows` served it alone): what [`fit_from`]'s next rounds and [`fit_kept`]'s caller
+/// start from, instead of predicting every star once more at the same state.
 #[allow(
     clippy::too_many_arguments,
     reason = "the fit's settings, passed down from fit_from"
@@ -2025,12 +2026,12 @@ fn normal_equations(
     .ok_or(Error::Degenerate("a build without a bound gave up"))
 }
 
-/// The build of [`normal_equations`] (`rows`: those that serve `st`, [`Source`]), or `None` as soon as its
-/// cost exceeds `bound` ([`Bound::exceeded`]), for a step's candidate state: the cost is a sum
-/// of non-negative terms, so the partial sum of the stars built so far bounds the whole from
-/// below (a floating-point sum of non-negative terms never decreases), and the whole cost
-/// exceeds the bound too; the fit refuses such a step whatever its system, so the build stops
-/// there. A step the fit takes is built whole; a rejected step of a fit that wanders (a detector
+/// The build of [`normal_equations`] (`rows`: those that serve `st`, [`Source`]), or `None` as
+/// soon as its cost exceeds `bound` ([`Bound::exceeded`]), for a step's candidate state: the
+/// cost is a sum of non-negative terms, so the partial sum of the stars built so far bounds the
+/// whole from below (a floating-point sum of non-negative terms never decreases), and the whole
+/// cost exceeds the bound too; the fit refuses such a step whatever its system, so the build
+/// stops there. A step the fit takes is built whole; a rejected step of a fit that wanders (a detector
 /// tilt against the attitude and the principal point) costs the stars up to where its cost
 /// passes the fit's.
 fn normal_equations_from(
