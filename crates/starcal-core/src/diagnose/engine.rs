@@ -825,19 +825,15 @@ impl Rows {
     /// rows' model followed by `e`, a linear effect taken at the observed pixel
     /// ([`correction`]), and `st` is the rows' state with `e`'s parameters after theirs, all
     /// zero. Each star's prediction is then the rows' but for `e`'s columns and, when the rows'
-    /// model has no such effect, the effects' implicit solve, which [`Rows::fill_joined`] makes
+    /// model has no such effect, the effects' implicit solve, which [`Source::fill`] makes
     /// as [`predict_into`] does.
     fn joins(&self, p: &Problem, spec: &Spec, st: &State) -> Option<Effect> {
         let shaping = |e: &&Effect| e.shapes_prediction();
-        let n = spec.effects.iter().filter(shaping).count();
-        let e = *spec.effects.iter().rfind(|e| e.shapes_prediction())?;
+        let mut before = spec.effects.iter().filter(shaping);
+        let e = *before.next_back()?;
+        let same = before.eq(self.spec.effects.iter().filter(shaping));
         let pos = spec.effects.iter().position(|x| *x == e)?;
         let nt = self.theta.len();
-        let same = spec.effects.iter().filter(shaping).take(n - 1).eq(self
-            .spec
-            .effects
-            .iter()
-            .filter(shaping));
         (e.implicit()
             && same
             && self.start.len() == p.data.frames.len()
@@ -852,74 +848,6 @@ impl Rows {
             && st.theta[..nt] == self.theta[..]
             && st.theta[nt..].iter().all(|&t| t == 0.0))
         .then_some(e)
-    }
-
-    /// Star `i` of frame `k` into `row` under `spec` at `st`, which the rows serve joined by an
-    /// effect ([`Rows::joins`]): [`Rows::fill`], then what the joined effect changes, by the
-    /// operations of [`predict_into`] (whose camera pixel, attitude, camera and other effects'
-    /// columns are the rows', as the joined effect's zero parameters leave them), so the same
-    /// bits (`joined_rows_fill_as_a_prediction`); `false` when the rows do not hold the star.
-    ///
-    /// When the rows' model has no linear effect at the observed pixel, `spec`'s prediction adds
-    /// the implicit solve from the rows' pixel and its `(I - ∂c/∂x)⁻¹` on every column: both made
-    /// here. When it has one, the solve is the rows' own: the joined effect adds `b θ = ±0` to
-    /// the correction and `(∂b/∂x) θ = ±0` to its derivative, sums that start at `+0` and so are
-    /// never `-0`, which leaves them unchanged to the bit, and with them every Newton step, the
-    /// observed pixel and `(I - ∂c/∂x)⁻¹` at it. Only the joined effect's columns are made then,
-    /// `(I - ∂c/∂x)⁻¹ (-b(x))`, `∂c/∂x` taken at the rows' pixel as the solve's last call takes
-    /// it (a non-finite basis, which would not leave the sums unchanged, is predicted).
-    fn fill_joined(
-        &self,
-        p: &Problem,
-        spec: &Spec,
-        st: &State,
-        k: usize,
-        i: usize,
-        row: &mut Row,
-    ) -> Result<bool, Error> {
-        let star = &p.data.frames[k].stars[i];
-        if !self.fill(k, i, &star.px, row) {
-            return Ok(false);
-        }
-        let n = n_globals(p, spec).min(MAX_GLOBALS);
-        row.jg[self.nglob..n].fill(Vec2::zeros());
-        let fr = &p.data.frames[k];
-        let at = At {
-            temp_c: fr.temp_c,
-            time_s: fr.time_s,
-            mag: star.mag,
-        };
-        if self.spec.effects.iter().any(|e| e.implicit()) {
-            let mut b = [Vec2::zeros(); MAX_GLOBALS];
-            let (c, jc) = correction(p, spec, st, &at, &row.px, true, Some(&mut b));
-            let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-            let cols = &b[self.nglob..n];
-            if !(finite(c.as_slice())
-                && finite(jc.as_slice())
-                && cols.iter().all(|g| finite(g.as_slice())))
-            {
-                return Ok(false);
-            }
-            let Some(inv) = (nalgebra::Matrix2::identity() - jc).try_inverse() else {
-                return Ok(false);
-            };
-            for (g, new) in row.jg[self.nglob..n].iter_mut().zip(cols) {
-                *g = inv * *new;
-            }
-            return Ok(true);
-        }
-        let jg = &mut row.jg;
-        let (x, inv) = effects::solve_observed(row.px, NEWTON_TOL_PX, SOLVE_WHAT, |x, d| {
-            correction(p, spec, st, &at, x, d, Some(&mut *jg))
-        })?;
-        let ja = row.ja;
-        row.ja = inv * ja;
-        for g in row.jg.iter_mut().take(n) {
-            *g = inv * *g;
-        }
-        row.px = x;
-        row.r = star.px - x;
-        Ok(true)
     }
 
     /// Every star's residual (observed minus predicted pixel, [`residuals`]'s values) for the
@@ -1709,7 +1637,7 @@ fn lm_tol(
     let mut iterations = 0;
     // the rows of `st` (recorded by its build) and a buffer for the next build's
     let rows = rows.and_then(|r| Source::of(r, p, spec, &st));
-    let served = rows.is_some_and(|r| !r.joined);
+    let served = rows.is_some_and(|r| r.joined.is_none());
     let mut kept = (record && !served).then(|| Rows::recording(p, spec, &st, None));
     let mut spare: Option<Rows> = None;
     let mut sys = normal_equations(
@@ -1989,20 +1917,105 @@ impl Bound {
 #[derive(Clone, Copy)]
 struct Source<'a> {
     rows: &'a Rows,
-    joined: bool,
+    joined: Option<Joined>,
+}
+
+/// What a build from joined rows completes of each star, the same for every star of the build.
+#[derive(Clone, Copy)]
+struct Joined {
+    /// The rows' model has no linear effect at the observed pixel: the effects' implicit solve
+    /// is made from the rows' pixel (else it is the rows' own).
+    solve: bool,
+    /// Columns of the globals of the joined model.
+    nglob: usize,
 }
 
 impl<'a> Source<'a> {
     /// `rows` as the source of the first build of `spec` at `st`, if they serve it.
     fn of(rows: &'a Rows, p: &Problem, spec: &Spec, st: &State) -> Option<Self> {
         if rows.serves(p, spec, st) {
-            Some(Self {
-                rows,
-                joined: false,
-            })
-        } else {
-            rows.joins(p, spec, st).map(|_| Self { rows, joined: true })
+            return Some(Self { rows, joined: None });
         }
+        rows.joins(p, spec, st).map(|_| Self {
+            rows,
+            joined: Some(Joined {
+                solve: !rows.spec.effects.iter().any(|e| e.implicit()),
+                nglob: n_globals(p, spec).min(MAX_GLOBALS),
+            }),
+        })
+    }
+
+    /// Star `i` of frame `k` into `row` under `spec` at `st` ([`Rows::fill`]); from rows that
+    /// serve it joined by an effect ([`Rows::joins`]), [`Rows::fill`] then what that effect
+    /// changes, by the operations of [`predict_into`] (whose camera pixel, attitude, camera and
+    /// other effects' columns are the rows', as the joined effect's zero parameters leave them),
+    /// so the same bits (`joined_rows_fill_as_a_prediction`); `false` when the rows do not hold
+    /// the star.
+    ///
+    /// When the rows' model has no linear effect at the observed pixel, `spec`'s prediction adds
+    /// the implicit solve from the rows' pixel and its `(I - ∂c/∂x)⁻¹` on every column: both made
+    /// here. When it has one, the solve is the rows' own: the joined effect adds `b θ = ±0` to
+    /// the correction and `(∂b/∂x) θ = ±0` to its derivative, sums that start at `+0` and so are
+    /// never `-0`, which leaves them unchanged to the bit, and with them every Newton step, the
+    /// observed pixel and `(I - ∂c/∂x)⁻¹` at it. Only the joined effect's columns are made then,
+    /// `(I - ∂c/∂x)⁻¹ (-b(x))`, `∂c/∂x` taken at the rows' pixel as the solve's last call takes
+    /// it (a non-finite basis, which would not leave the sums unchanged, is predicted).
+    fn fill(
+        self,
+        p: &Problem,
+        spec: &Spec,
+        st: &State,
+        k: usize,
+        i: usize,
+        row: &mut Row,
+    ) -> Result<bool, Error> {
+        let fr = &p.data.frames[k];
+        let star = &fr.stars[i];
+        let filled = self.rows.fill(k, i, &star.px, row);
+        let Some(Joined { solve, nglob: n }) = self.joined else {
+            return Ok(filled);
+        };
+        if !filled {
+            return Ok(false);
+        }
+        let n0 = self.rows.nglob;
+        row.jg[n0..n].fill(Vec2::zeros());
+        let at = At {
+            temp_c: fr.temp_c,
+            time_s: fr.time_s,
+            mag: star.mag,
+        };
+        if !solve {
+            let mut b = [Vec2::zeros(); MAX_GLOBALS];
+            let (c, jc) = correction(p, spec, st, &at, &row.px, true, Some(&mut b));
+            let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+            let cols = &b[n0..n];
+            if !(finite(c.as_slice())
+                && finite(jc.as_slice())
+                && cols.iter().all(|g| finite(g.as_slice())))
+            {
+                return Ok(false);
+            }
+            let Some(inv) = (nalgebra::Matrix2::identity() - jc).try_inverse() else {
+                return Ok(false);
+            };
+            for (g, new) in row.jg[n0..n].iter_mut().zip(cols) {
+                *g = inv * *new;
+            }
+            return Ok(true);
+        }
+        let jg = &mut row.jg;
+        let (x, inv) = effects::solve_observed(row.px, NEWTON_TOL_PX, SOLVE_WHAT, |x, d| {
+            correction(p, spec, st, &at, x, d, Some(&mut *jg))
+        })?;
+        let ja = row.ja;
+        row.ja = inv * ja;
+        for g in row.jg.iter_mut().take(n) {
+            *g = inv * *g;
+        }
+        row.px = x;
+        row.r = star.px - x;
+        Ok(true)
     }
 }
 
@@ -2031,9 +2044,9 @@ fn normal_equations(
 /// cost is a sum of non-negative terms, so the partial sum of the stars built so far bounds the
 /// whole from below (a floating-point sum of non-negative terms never decreases), and the whole
 /// cost exceeds the bound too; the fit refuses such a step whatever its system, so the build
-/// stops there. A step the fit takes is built whole; a rejected step of a fit that wanders (a detector
-/// tilt against the attitude and the principal point) costs the stars up to where its cost
-/// passes the fit's.
+/// stops there. A step the fit takes is built whole; a rejected step of a fit that wanders (a
+/// detector tilt against the attitude and the principal point) costs the stars up to where its
+/// cost passes the fit's.
 fn normal_equations_from(
     p: &Problem,
     spec: &Spec,
@@ -2103,13 +2116,7 @@ fn normal_equations_from(
             let wt = p.weight(k, i);
             sys.w_inliers += wt;
             let filled = match rows {
-                Some(Source { rows, joined: true }) => {
-                    rows.fill_joined(p, spec, st, k, i, &mut row)?
-                }
-                Some(Source {
-                    rows,
-                    joined: false,
-                }) => rows.fill(k, i, &fr.stars[i].px, &mut row),
+                Some(r) => r.fill(p, spec, st, k, i, &mut row)?,
                 None => false,
             };
             if !filled {
@@ -2835,10 +2842,12 @@ mod tests {
                 let st_e = State::extend(st, base, &spec, &p);
                 assert_eq!(rows.joins(&p, &spec, &st_e), Some(e), "{e:?}");
                 let n = n_globals(&p, &spec);
+                let src = Source::of(&rows, &p, &spec, &st_e).unwrap();
+                assert!(src.joined.is_some(), "{e:?}");
                 for (k, fr) in d.frames.iter().enumerate() {
                     for i in 0..fr.stars.len() {
                         let mut row = Row::ZERO;
-                        assert!(rows.fill_joined(&p, &spec, &st_e, k, i, &mut row).unwrap());
+                        assert!(src.fill(&p, &spec, &st_e, k, i, &mut row).unwrap());
                         let want = predict(&p, &spec, &st_e, k, i, true).unwrap();
                         assert_eq!(bits(&row, n), bits(&want, n), "{e:?}, frame {k} star {i}");
                     }
