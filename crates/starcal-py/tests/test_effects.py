@@ -110,7 +110,10 @@ def test_calibrate_fits_chosen_effects_with_the_camera(camera):
     sim = starcal.simulate(camera, n_frames=6, n_stars=30, noise_px=0.05, seed=9)
     args = (sim["frame"], sim["x_px"], sim["y_px"], sim["ra_deg"], sim["dec_deg"])
     plain = camera.without_effects()
-    res = starcal.calibrate(*args, plain, mag=sim["mag"], cross_validate="frames",
+    # with the principal point free a detector tilt is a rotation plus a principal-point shift
+    with pytest.raises(starcal.StarcalError, match="detector_tilt: with x0_px or y0_px free"):
+        starcal.calibrate(*args, plain, mag=sim["mag"], effects=["detector_tilt"])
+    res = starcal.calibrate(*args, plain, mag=sim["mag"], cross_validate="frames", fix=["x0_px", "y0_px"],
                             effects=["pixel_phase_bias", "centroid_magnitude_bias", "detector_tilt"])
     e = res.effects
     assert e["names"] == ["pixel_phase_bias", "centroid_magnitude_bias", "detector_tilt"]

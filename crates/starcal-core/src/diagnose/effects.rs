@@ -12,7 +12,7 @@
 //! | `decentering` | `p1, p2` (px⁻¹) | `(p1 (3dx² + dy²) + 2 p2 dx dy, p2 (dx² + 3dy²) + 2 p1 dx dy)`, seed 000 eq. 3 |
 //! | `thin_prism` | `s1, s2` (px⁻¹) | `(s1 r², s2 r²)`, seed 000 eq. 4 |
 //! | `radial_high_order` | `k` | `d r^(2m)`, `m` one above the highest radial term the trusted model frees (seed 001 eq. 4) |
-//! | `detector_tilt` | `tau_x, tau_y` (rad) | `d (tau_x dx + tau_y dy) / f`: first order of a tilted image plane |
+//! | `detector_tilt` | `tau_x, tau_y` (rad) | `d (tau_x dx + tau_y dy) / f`: first order of a tilted image plane; not a candidate with `x0` or `y0` free ([`Effect::not_applicable`]) |
 //! | `pixel_scale_asymmetry` | `e` | `(0, e dy)` on the observed offset: the observed y offset is the camera's over `1 - e`, so `fy/fx = 1/(1 - e)` (`≈ 1 + e`; reported as `fy_over_fx`) |
 //! | `thermal_focal` | `c` (1/°C) [, `s0`] | `c ΔT d` [+ `s0 d`]: focal length `f (1 + s0 + c ΔT)` |
 //! | `thermal_principal_point` | `ax, ay` (px/°C) [, `dx0, dy0` (px)] | `(ax, ay) ΔT` [+ `(dx0, dy0)`] |
@@ -405,6 +405,17 @@ impl Effect {
             Effect::ThinPrism if has(&[Param::S1, Param::S2]) => {
                 Some("the trusted model already calibrates s1, s2")
             }
+            // A rotation delta about x moves the pixel by delta (dx dy / f, f + dy² / f): the
+            // principal-point shift delta (0, f) plus delta times tau_y's column d dy / f (and
+            // the same about y for tau_x). With x0 or y0 free the tilt's columns are those of
+            // the attitude and the principal point to first order, and a fit reads it from
+            // the second order and the distortion's centre instead (on a narrow field, a tilt
+            // of degrees that moves the principal point by hundreds of pixels). With them held,
+            // a tilt is also what an error of the held point looks like (tau = dx0 / f), so
+            // they must come from elsewhere (the lab).
+            Effect::DetectorTilt if has(&[Param::X0, Param::Y0]) => Some(
+                "with x0_px or y0_px free a tilt is a rotation plus a principal-point shift: hold them at lab values to test it",
+            ),
             Effect::PixelScaleAsymmetry if has(&[Param::Fy]) => {
                 Some("the trusted model already calibrates fy_px")
             }
@@ -1001,6 +1012,44 @@ mod tests {
         Effect::ThinPrism.basis(&c, &px, &At::default(), &mut b);
         Effect::DetectorTilt.basis(&c, &px, &At::default(), &mut t);
         approx::assert_relative_eq!(a[0], b[0] + t[0] * (2.0 * c.f), max_relative = 1e-12);
+    }
+
+    #[test]
+    fn a_tilt_is_a_rotation_plus_a_principal_point_shift() {
+        // why the tilt is no candidate with x0 or y0 free: on the pinhole a small rotation about
+        // the camera's x (y) axis moves every pixel by what it moves the principal point plus
+        // tau_y's (tau_x's) column
+        let c = ctx();
+        let cam = crate::Camera::new(c.width, c.height, c.f, c.x0, c.y0, crate::Model::Pinhole);
+        let h = 1e-6;
+        let moved = |px: &Vec2, axis: nalgebra::Unit<Vec3>| {
+            let s = cam.pixel_to_vector(px).unwrap();
+            let turned = |a: f64| {
+                let r = nalgebra::Rotation3::from_axis_angle(&axis, a);
+                cam.vector_to_pixel(&(r * s)).unwrap()
+            };
+            (turned(h) - turned(-h)) / (2.0 * h)
+        };
+        let centre = Vec2::new(c.x0, c.y0);
+        for px in [
+            Vec2::new(900.0, 300.0),
+            Vec2::new(100.0, 850.0),
+            Vec2::new(512.0, 40.0),
+        ] {
+            let mut tilt = [Vec2::zeros(); 4];
+            Effect::DetectorTilt.basis(&c, &px, &At::default(), &mut tilt);
+            for (axis, column) in [(Vec3::x_axis(), tilt[1]), (Vec3::y_axis(), tilt[0])] {
+                let field = moved(&px, axis) - moved(&centre, axis);
+                let off = (field - column).norm().min((field + column).norm());
+                // px per radian; the columns are tens of them here, the rotation's f
+                assert!(off <= 1e-6 * c.f, "{px}: {field} vs {column}");
+                assert!(column.norm() > 1.0 || px.x == c.x0, "{px}: {column}");
+            }
+        }
+        let free = |ps: &[Param]| Effect::DetectorTilt.not_applicable(&c, 5, ps);
+        assert!(free(&[Param::F, Param::X0]).is_some());
+        assert!(free(&[Param::Y0, Param::K1]).is_some());
+        assert_eq!(free(&[Param::F, Param::K1, Param::K2]), None);
     }
 
     #[test]
