@@ -811,12 +811,17 @@ impl Rows {
     /// residuals): made at `st` under a model that predicts as `spec` ([`Spec::predicts_as`]),
     /// with `p`'s free camera parameters, for as many frames.
     pub(crate) fn serves(&self, p: &Problem, spec: &Spec, st: &State) -> bool {
+        self.made_for(p, st) && self.spec.predicts_as(spec) && self.theta == st.theta
+    }
+
+    /// Whether the rows were made for `p`'s frames and free camera parameters at `st`'s
+    /// attitudes, camera and frame-local parameters (what [`Rows::serves`] and [`Rows::joins`]
+    /// both ask; the effects' parameters each compare in its own way).
+    fn made_for(&self, p: &Problem, st: &State) -> bool {
         self.start.len() == p.data.frames.len()
             && self.free == p.free
-            && self.spec.predicts_as(spec)
             && self.att == st.att
             && self.camera == st.camera
-            && self.theta == st.theta
             && self.local == st.local
     }
 
@@ -836,11 +841,7 @@ impl Rows {
         let nt = self.theta.len();
         (e.implicit()
             && same
-            && self.start.len() == p.data.frames.len()
-            && self.free == p.free
-            && self.att == st.att
-            && self.camera == st.camera
-            && self.local == st.local
+            && self.made_for(p, st)
             && self.nglob == n_globals(p, &self.spec)
             && n_globals(p, spec) <= MAX_GLOBALS
             && State::theta_offset(spec, p, pos) == nt
