@@ -96,6 +96,8 @@ pub mod diagnose;
 #[cfg(feature = "alloc")]
 pub mod optics;
 #[cfg(feature = "alloc")]
+mod par;
+#[cfg(feature = "alloc")]
 pub mod sim;
 
 #[cfg(feature = "std")]

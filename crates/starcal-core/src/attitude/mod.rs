@@ -27,6 +27,18 @@ pub const SCREEN_FACTOR: f64 = 5.0;
 /// Returns the number flagged.
 #[cfg(feature = "alloc")]
 pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Result<usize, Error> {
+    screen_pairs_threads(body, inertial, out, 1)
+}
+
+/// [`screen_pairs`] with the scores of a large frame on up to `threads` threads (0: one a
+/// core; [`screen::screen_columns`]): the same flags.
+#[cfg(feature = "alloc")]
+pub(crate) fn screen_pairs_threads(
+    body: &[Vec3],
+    inertial: &[Vec3],
+    out: &mut [bool],
+    threads: usize,
+) -> Result<usize, Error> {
     if body.len() != inertial.len() || out.len() < body.len() {
         return Err(Error::LengthMismatch {
             expected: body.len(),
@@ -44,13 +56,14 @@ pub fn screen_pairs(body: &[Vec3], inertial: &[Vec3], out: &mut [bool]) -> Resul
     // a column's angles together (`Components`: the bits of `angle_between`), the screen's
     // millions of pairs in a frame of 10^5 stars
     let (w, v) = (crate::Components::of(&w), crate::Components::of(&v));
-    Ok(screen::screen_columns(
+    screen::screen_columns(
         n,
-        pair_errors(&w, &v),
+        || pair_errors(&w, &v),
         SCREEN_FLOOR_RAD,
         SCREEN_FACTOR,
         out,
-    ))
+        threads,
+    )
 }
 
 /// The pair errors of [`screen_pairs`], `|∠(w_i, w_j) - ∠(v_i, v_j)|`, a [`screen::Column`] at
@@ -81,6 +94,19 @@ pub fn quest_robust(
     weights: Option<&[f64]>,
     outliers: &mut [bool],
 ) -> Result<QuestSolution, Error> {
+    quest_robust_threads(body, inertial, weights, outliers, 1)
+}
+
+/// [`quest_robust`] with the screen of a large frame on up to `threads` threads
+/// ([`screen_pairs_threads`]): the same result.
+#[cfg(feature = "alloc")]
+pub(crate) fn quest_robust_threads(
+    body: &[Vec3],
+    inertial: &[Vec3],
+    weights: Option<&[f64]>,
+    outliers: &mut [bool],
+    threads: usize,
+) -> Result<QuestSolution, Error> {
     if let Some(w) = weights {
         if w.len() != body.len() {
             return Err(Error::LengthMismatch {
@@ -89,7 +115,7 @@ pub fn quest_robust(
             });
         }
     }
-    let k = screen_pairs(body, inertial, outliers)?;
+    let k = screen_pairs_threads(body, inertial, outliers, threads)?;
     if k == 0 {
         return quest(body, inertial, weights);
     }

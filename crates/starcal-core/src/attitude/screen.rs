@@ -99,29 +99,60 @@ pub(super) fn by_pair(err: &impl Fn(usize, usize) -> f64) -> impl FnMut(Column, 
 
 /// [`screen`] with buffers of its own, the partners of a large frame taken in blocks of stars
 /// (see [`partner_scores`]) and the errors asked for a [`Column`] of pairs at a time
-/// (`errs(col, out)` fills `out[a]` with the error of `col.pair(a)`, `out.len() <=
+/// (`errs()(col, out)` fills `out[a]` with the error of `col.pair(a)`, `out.len() <=
 /// PARTNER_BLOCK`): the same flags as [`screen`] with that error.
+///
+/// A frame of at least [`SPLIT_STARS`] stars is scored on up to `threads` threads (0: one a
+/// core), each taking a run of consecutive stars with an `errs()` of its own. A star's score is
+/// the median of its own pairs' errors, so the scores, and the flags, are those of one thread.
+/// Errors: [`Error::WorkerPanicked`] (a bug in `errs`).
 #[cfg(feature = "alloc")]
-pub(crate) fn screen_columns(
+pub(crate) fn screen_columns<E: FnMut(Column, &mut [f64])>(
     n: usize,
-    mut errs: impl FnMut(Column, &mut [f64]),
+    errs: impl Fn() -> E + Sync,
     floor: f64,
     factor: f64,
     out: &mut [bool],
-) -> usize {
+    threads: usize,
+) -> Result<usize, crate::Error> {
     for o in out.iter_mut().take(n) {
         *o = false;
     }
     if n < 4 || out.len() < n {
-        return 0;
+        return Ok(0);
     }
     let mut scratch = alloc::vec![0.0; n.min(MAX_PARTNERS + 1)];
-    let mut scores = alloc::vec![0.0; n];
     // room for the partners' errors of PARTNER_BLOCK stars (of all stars in a small frame)
-    let mut block = alloc::vec![0.0; n.min(PARTNER_BLOCK) * (n - 1).min(MAX_PARTNERS)];
-    partner_scores(n, &mut errs, &mut block, &mut scores);
-    flag(n, floor, factor, &mut scratch, &scores, out)
+    let block_len = n.min(PARTNER_BLOCK) * (n - 1).min(MAX_PARTNERS);
+    let pieces = if n >= SPLIT_STARS {
+        crate::par::thread_count(threads).min(n / PARTNER_BLOCK)
+    } else {
+        1
+    };
+    let scores = if pieces > 1 {
+        // runs of whole blocks, the last one shorter
+        let run = n.div_ceil(pieces).div_ceil(PARTNER_BLOCK) * PARTNER_BLOCK;
+        let starts: alloc::vec::Vec<usize> = (0..n).step_by(run).collect();
+        let parts = crate::par::map(&starts, pieces, "the interstar-angle screen", |&lo| {
+            let mut block = alloc::vec![0.0; block_len];
+            let mut scores = alloc::vec![0.0; run.min(n - lo)];
+            partner_scores_of(n, &mut errs(), &mut block, lo, &mut scores);
+            scores
+        })?;
+        parts.concat()
+    } else {
+        let mut block = alloc::vec![0.0; block_len];
+        let mut scores = alloc::vec![0.0; n];
+        partner_scores(n, &mut errs(), &mut block, &mut scores);
+        scores
+    };
+    Ok(flag(n, floor, factor, &mut scratch, &scores, out))
 }
+
+/// Stars of a frame from which [`screen_columns`] shares the scoring among threads: below
+/// it a thread costs more than it saves.
+#[cfg(feature = "alloc")]
+pub(crate) const SPLIT_STARS: usize = 4 * PARTNER_BLOCK;
 
 /// Each star's score `s_i`, the median of its errors to its partners `j = i + k (mod n)`,
 /// `k = 1, 1 + s, 1 + 2s, ...` (at most [`MAX_PARTNERS`] of them, `s` spreading them over the
@@ -144,6 +175,18 @@ pub(super) fn partner_scores(
     block: &mut [f64],
     scores: &mut [f64],
 ) {
+    partner_scores_of(n, errs, block, 0, &mut scores[..n]);
+}
+
+/// [`partner_scores`] of the stars `lo..lo + scores.len()` only, star `lo + a`'s into
+/// `scores[a]`.
+fn partner_scores_of(
+    n: usize,
+    errs: &mut impl FnMut(Column, &mut [f64]),
+    block: &mut [f64],
+    lo: usize,
+    scores: &mut [f64],
+) {
     let stride = if n - 1 > MAX_PARTNERS {
         (n - 1).div_ceil(MAX_PARTNERS)
     } else {
@@ -154,9 +197,10 @@ pub(super) fn partner_scores(
     let clean = |e: f64| if e.is_finite() { e.max(0.0) } else { f64::MAX };
     let rows = (block.len() / m).min(PARTNER_BLOCK);
     let mut row = [0.0; MAX_PARTNERS];
-    let mut i0 = 0;
-    while i0 < n {
-        let r = rows.min(n - i0);
+    let end = lo + scores.len();
+    let mut i0 = lo;
+    while i0 < end {
+        let r = rows.min(end - i0);
         // the block by columns, partner t of its r stars at t r..(t + 1) r
         for (t, col) in block[..r * m].chunks_exact_mut(r).enumerate() {
             errs(
@@ -175,7 +219,7 @@ pub(super) fn partner_scores(
             for (t, x) in row[..m].iter_mut().enumerate() {
                 *x = block[t * r + a];
             }
-            scores[i0 + a] = median(&mut row[..m]);
+            scores[i0 - lo + a] = median(&mut row[..m]);
         }
         i0 += r;
     }
@@ -289,19 +333,39 @@ mod tests {
                 base
             }
         };
-        for n in [40, 64, 65, 1000, 32 * 5 + 9] {
+        // and frames scored on several threads, in runs of whole blocks and a shorter last one
+        for n in [40, 64, 65, 1000, 32 * 5 + 9, SPLIT_STARS, 2000, 5001] {
             let mut s = [0.0; MAX_PARTNERS + 1];
             let mut sc = vec![0.0; n];
             let mut want = vec![false; n];
             let k = screen(n, err, 0.0, 5.0, &mut s, &mut sc, &mut want);
-            let mut got = vec![true; n];
-            assert_eq!(
-                screen_columns(n, by_pair(&err), 0.0, 5.0, &mut got),
-                k,
-                "n = {n}"
-            );
-            assert_eq!(got, want, "n = {n}");
+            for threads in [1, 2, 3, 0] {
+                let mut got = vec![true; n];
+                assert_eq!(
+                    screen_columns(n, || by_pair(&err), 0.0, 5.0, &mut got, threads),
+                    Ok(k),
+                    "n = {n}, {threads} threads"
+                );
+                assert_eq!(got, want, "n = {n}, {threads} threads");
+            }
             assert_eq!(k, (0..n).filter(|i| i % 7 == 3).count(), "n = {n}");
+        }
+    }
+
+    #[cfg(feature = "std")]
+    #[test]
+    fn a_run_of_stars_scores_as_the_whole_frame_does() {
+        // the runs the threads take: each star's score is its own, wherever its run starts
+        let err = |i: usize, j: usize| 1e-4 * (1.0 + ((i * 31 + j * 17) % 13) as f64 / 13.0);
+        let n = 3000;
+        let block = |n: usize| vec![0.0; n.min(PARTNER_BLOCK) * (n - 1).min(MAX_PARTNERS)];
+        let mut whole = vec![0.0; n];
+        partner_scores(n, &mut by_pair(&err), &mut block(n), &mut whole);
+        for (lo, len) in [(0, 256), (256, 1000), (1280, 1720), (2999, 1), (7, 300)] {
+            let mut run = vec![f64::NAN; len];
+            partner_scores_of(n, &mut by_pair(&err), &mut block(n), lo, &mut run);
+            let bits = |s: &[f64]| s.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&run), bits(&whole[lo..lo + len]), "{lo}..{}", lo + len);
         }
     }
 }

@@ -184,7 +184,7 @@ pub fn diagnose(
     options: &DiagnoseOptions,
 ) -> Result<Diagnosis, Error> {
     nominal.validate()?;
-    let (gross, screened) = select::gross_and_screened(nominal, data);
+    let (gross, screened) = select::gross_and_screened(nominal, data, options.threads)?;
     if !gross.iter().flatten().any(|&g| g) {
         // the frames as they are: their screen serves the trusted model's calibration
         return select::diagnose_screened(nominal, data, options, Vec::new(), screened.as_deref());

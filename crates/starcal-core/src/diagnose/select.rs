@@ -654,85 +654,22 @@ fn score(
     (sc, passing)
 }
 
-/// Runs `f` over `items` on up to `threads` threads (0: one a core), keeping the order. The
-/// threads take the next item as they finish one (items cost unequal times: an effect's fit
-/// with its folds against another that is skipped at once), and each result goes to its item's
-/// place, so the output does not depend on the thread count or the schedule. Every item gives
-/// its result or the call fails: a worker that panics (a bug) is [`Error::WorkerPanicked`],
-/// never a result without its share of the items.
+/// [`crate::par::map`] for the diagnosis (what a worker's panic names).
 pub(crate) fn par_map<T: Sync, R: Send>(
     items: &[T],
     threads: usize,
     f: impl Fn(&T) -> R + Sync,
 ) -> Result<Vec<R>, Error> {
-    #[cfg(feature = "std")]
-    {
-        let n = thread_count(threads).min(items.len());
-        if n > 1 {
-            let next = core::sync::atomic::AtomicUsize::new(0);
-            let (f, next) = (&f, &next);
-            let parts: Vec<std::thread::Result<Vec<(usize, R)>>> = std::thread::scope(|s| {
-                let hs: Vec<_> = (0..n)
-                    .map(|_| {
-                        s.spawn(move || {
-                            let mut done = Vec::new();
-                            loop {
-                                let i = next.fetch_add(1, core::sync::atomic::Ordering::Relaxed);
-                                let Some(item) = items.get(i) else { break };
-                                done.push((i, f(item)));
-                            }
-                            done
-                        })
-                    })
-                    .collect();
-                hs.into_iter()
-                    .map(std::thread::ScopedJoinHandle::join)
-                    .collect()
-            });
-            let mut slots: Vec<Option<R>> = (0..items.len()).map(|_| None).collect();
-            for part in parts {
-                for (i, r) in part.map_err(|_| Error::WorkerPanicked("the diagnosis"))? {
-                    slots[i] = Some(r);
-                }
-            }
-            return slots
-                .into_iter()
-                .collect::<Option<Vec<R>>>()
-                .ok_or(Error::WorkerPanicked("the diagnosis"));
-        }
-    }
-    let _ = threads;
-    Ok(items.iter().map(f).collect())
+    crate::par::map(items, threads, "the diagnosis", f)
 }
 
-/// The threads `threads` asks for (0: one a core).
-#[cfg(feature = "std")]
-fn thread_count(threads: usize) -> usize {
-    if threads == 0 {
-        std::thread::available_parallelism().map_or(1, core::num::NonZeroUsize::get)
-    } else {
-        threads
-    }
-}
-
-/// `(a(), b())`, side by side on two threads when `threads` allows more than one ([`par_map`]'s
-/// count), else one after the other. A worker that panics is [`Error::WorkerPanicked`].
+/// [`crate::par::join`] for the diagnosis (what a worker's panic names).
 pub(crate) fn par_join<A: Send, B: Send>(
     threads: usize,
     a: impl FnOnce() -> A + Send,
     b: impl FnOnce() -> B + Send,
 ) -> Result<(A, B), Error> {
-    #[cfg(feature = "std")]
-    if thread_count(threads) > 1 {
-        let (ra, rb) = std::thread::scope(|s| {
-            let (ha, hb) = (s.spawn(a), s.spawn(b));
-            (ha.join(), hb.join())
-        });
-        let panicked = |_| Error::WorkerPanicked("the diagnosis");
-        return Ok((ra.map_err(panicked)?, rb.map_err(panicked)?));
-    }
-    let _ = threads;
-    Ok((a(), b()))
+    crate::par::join(threads, "the diagnosis", a, b)
 }
 
 /// Replicas of the gap test: the same stars through the fitted model with noise `σ0`.
@@ -1294,58 +1231,88 @@ pub const GROSS_MARGIN: f64 = 0.1;
 /// (the mixture of `misidentified_stars` is for stars that still land on the image). A star is
 /// gross when its direction does not reach the detector or lands more than [`GROSS_MARGIN`] of
 /// the detector's size beyond an edge; a frame left with fewer than two stars goes whole.
-/// Returns `[frame][star]` flags.
-pub fn gross_misidentifications(nominal: &Camera, data: &Dataset) -> Vec<Vec<bool>> {
-    gross_and_screened(nominal, data).0
+/// Returns `[frame][star]` flags. The frames, or the screen of a single large one, run on up to
+/// `threads` threads (0: one a core), with the same flags on any number.
+///
+/// Errors: [`Error::WorkerPanicked`] (a bug).
+pub fn gross_misidentifications(
+    nominal: &Camera,
+    data: &Dataset,
+    threads: usize,
+) -> Result<Flags, Error> {
+    Ok(gross_and_screened(nominal, data, threads)?.0)
 }
+
+/// Per frame, per star: a flag.
+type Flags = Vec<Vec<bool>>;
 
 /// [`gross_misidentifications`], and the interstar-angle screen's flags of every frame through
 /// `nominal` (those [`calibrate_robust`] starts from) when the screen ran on every frame.
 pub(crate) fn gross_and_screened(
     nominal: &Camera,
     data: &Dataset,
-) -> (Vec<Vec<bool>>, Option<Vec<Vec<bool>>>) {
+    threads: usize,
+) -> Result<(Flags, Option<Flags>), Error> {
+    // several frames side by side, each on one thread; one frame's screen on them all
+    let inner = if data.frames.len() == 1 { threads } else { 1 };
+    let frames = par_map(&data.frames, threads, |fr| {
+        gross_of_frame(nominal, fr, inner)
+    })?;
+    let mut gross = Vec::with_capacity(frames.len());
+    let mut screens = Some(Vec::with_capacity(frames.len()));
+    for f in frames {
+        let (out, screened) = f?;
+        gross.push(out);
+        match (screened, screens.as_mut()) {
+            (Some(s), Some(all)) => all.push(s),
+            _ => screens = None,
+        }
+    }
+    Ok((gross, screens))
+}
+
+/// One frame's gross wrong identifications ([`gross_misidentifications`]) and its screen's
+/// flags (`None`: not screened, when a pixel has no direction or the robust QUEST fails; then
+/// no star is gross). The screen runs on up to `threads` threads.
+///
+/// Errors: [`Error::WorkerPanicked`] only; the frame's own failures are its `None`.
+fn gross_of_frame(
+    nominal: &Camera,
+    fr: &DataFrame,
+    threads: usize,
+) -> Result<(Vec<bool>, Option<Vec<bool>>), Error> {
     // a tenth of the detector beyond each edge: true stars through a nominal camera a few per
     // cent off land well inside
     let (mx, my) = (GROSS_MARGIN * nominal.width, GROSS_MARGIN * nominal.height);
-    let mut all_screened = true;
-    let (gross, screens) = data
-        .frames
+    let cam = fr.temp_c.map_or(*nominal, |t| nominal.at_temperature(t));
+    let body: Option<Vec<crate::Vec3>> = fr
+        .stars
         .iter()
-        .map(|fr| {
-            let cam = fr.temp_c.map_or(*nominal, |t| nominal.at_temperature(t));
-            let body: Option<Vec<crate::Vec3>> = fr
-                .stars
-                .iter()
-                .map(|s| cam.pixel_to_vector(&s.px).ok())
-                .collect();
-            let inertial: Vec<crate::Vec3> = fr.stars.iter().map(|s| s.inertial).collect();
-            let mut out = vec![false; fr.stars.len()];
-            let Some(body) = body else {
-                all_screened = false;
-                return (out, Vec::new());
-            };
-            let mut screened = vec![false; body.len()];
-            let Ok(q) = crate::attitude::quest_robust(&body, &inertial, None, &mut screened) else {
-                all_screened = false;
-                return (out, Vec::new());
-            };
-            let a = q.quaternion.to_dcm();
-            for (o, v) in out.iter_mut().zip(&inertial) {
-                *o = cam.vector_to_pixel(&(a * v)).map_or(true, |p| {
-                    !(p.x >= -mx
-                        && p.x <= nominal.width + mx
-                        && p.y >= -my
-                        && p.y <= nominal.height + my)
-                });
-            }
-            if out.iter().filter(|&&x| !x).count() < 2 {
-                out.fill(true);
-            }
-            (out, screened)
-        })
-        .unzip();
-    (gross, all_screened.then_some(screens))
+        .map(|s| cam.pixel_to_vector(&s.px).ok())
+        .collect();
+    let inertial: Vec<crate::Vec3> = fr.stars.iter().map(|s| s.inertial).collect();
+    let mut out = vec![false; fr.stars.len()];
+    let Some(body) = body else {
+        return Ok((out, None));
+    };
+    let mut screened = vec![false; body.len()];
+    let q =
+        match crate::attitude::quest_robust_threads(&body, &inertial, None, &mut screened, threads)
+        {
+            Ok(q) => q,
+            Err(e @ Error::WorkerPanicked(_)) => return Err(e),
+            Err(_) => return Ok((out, None)),
+        };
+    let a = q.quaternion.to_dcm();
+    for (o, v) in out.iter_mut().zip(&inertial) {
+        *o = cam.vector_to_pixel(&(a * v)).map_or(true, |p| {
+            !(p.x >= -mx && p.x <= nominal.width + mx && p.y >= -my && p.y <= nominal.height + my)
+        });
+    }
+    if out.iter().filter(|&&x| !x).count() < 2 {
+        out.fill(true);
+    }
+    Ok((out, Some(screened)))
 }
 
 /// [`diagnose`] of data without gross wrong identifications (`excluded`: those left out);
@@ -1666,27 +1633,6 @@ mod tests {
     use crate::catalog::Catalog;
     use crate::diagnose::diagnose;
     use crate::diagnose::inject::{self, Scenario};
-
-    #[test]
-    fn a_worker_that_panics_is_an_error_not_a_missing_share() {
-        let items: Vec<u32> = (0..64).collect();
-        let ok = par_map(&items, 4, |&i| i * 2).unwrap();
-        assert_eq!(ok, items.iter().map(|i| i * 2).collect::<Vec<_>>());
-        let r = par_map(&items, 4, |&i| {
-            assert!(i != 40, "a bug in one worker");
-            i
-        });
-        assert_eq!(r, Err(Error::WorkerPanicked("the diagnosis")));
-    }
-
-    #[test]
-    fn two_tasks_side_by_side_give_their_results_in_order_or_the_panic() {
-        for threads in [0, 1, 2] {
-            assert_eq!(par_join(threads, || 3, || "b"), Ok((3, "b")));
-        }
-        let r = par_join(2, || 1, || -> u32 { panic!("a bug in one worker") });
-        assert_eq!(r, Err(Error::WorkerPanicked("the diagnosis")));
-    }
 
     fn data(effects: Vec<(Effect, f64)>, n_frames: usize, noise: f64, seed: u64) -> Dataset {
         let cat = Catalog::bundled().unwrap();
