@@ -7,6 +7,9 @@
 )]
 
 use starcal_core::io::load_lens;
+#[path = "support/scratch.rs"]
+mod scratch;
+use scratch::Scratch;
 use std::path::Path;
 
 fn lens(name: &str) -> starcal_core::optics::Lens {
@@ -139,10 +142,11 @@ fn geo_scenario_ekf_converges() {
 
 #[test]
 fn geo_reproduction_is_consistent_on_model_data() {
+    let scr = Scratch::new("seed000-geo_reproduction_is_consistent_on_model_data");
     use starcal::scenario::GeoOptions;
     use starcal_repro::repro000::reproduce_geo;
     let l = lens("sxg_double_gauss_45.toml");
-    let dir = std::env::temp_dir().join(format!("starcal-geo-{}", std::process::id()));
+    let dir = scr.path().join("geo");
     let o = GeoOptions {
         stride: 8,
         ..GeoOptions::default()
@@ -168,10 +172,11 @@ fn geo_reproduction_is_consistent_on_model_data() {
 
 #[test]
 fn dense_frames_stay_consistent_with_inflated_r() {
+    let scr = Scratch::new("seed000-dense_frames_stay_consistent_with_inflated_r");
     use starcal::scenario::GeoOptions;
     use starcal_repro::repro000::reproduce_geo;
     let l = lens("sxg_double_gauss_45.toml");
-    let dir = std::env::temp_dir().join(format!("starcal-geo10-{}", std::process::id()));
+    let dir = scr.path().join("geo10");
     let o = GeoOptions {
         stride: 8,
         stars: 10,

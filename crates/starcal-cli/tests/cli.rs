@@ -12,16 +12,11 @@ const BIN: &str = env!("CARGO_BIN_EXE_starcal");
 
 #[path = "../../../tests/support/harness.rs"]
 mod harness;
+#[path = "../../../tests/support/scratch.rs"]
+mod scratch;
 use harness::{bin, expect_error, root, run};
+use scratch::Scratch;
 use std::path::{Path, PathBuf};
-
-fn tmp(name: &str, content: &[u8]) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(name);
-    std::fs::write(&p, content).unwrap();
-    p
-}
 
 const CAMERA: &str = "width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\n";
 
@@ -46,7 +41,8 @@ fn simulate(truth: &Path, out: &Path, frames: usize, stars: usize, seed: u64) {
 
 #[test]
 fn bad_observations() {
-    let cam = tmp("cam.toml", CAMERA.as_bytes());
+    let scr = Scratch::new("cli-bad_observations");
+    let cam = scr.file("cam.toml", CAMERA.as_bytes());
     let cam = cam.to_str().unwrap();
     let cases: [(&str, &[u8], &[&str]); 7] = [
         (
@@ -82,7 +78,7 @@ fn bad_observations() {
         ),
     ];
     for (name, content, needles) in cases {
-        let p = tmp(name, content);
+        let p = scr.file(name, content);
         expect_error(
             &["calibrate", p.to_str().unwrap(), "--camera", cam],
             needles,
@@ -92,8 +88,9 @@ fn bad_observations() {
 
 #[test]
 fn too_few_stars_and_bad_camera() {
-    let cam = tmp("cam2.toml", CAMERA.as_bytes());
-    let obs = tmp(
+    let scr = Scratch::new("cli-too_few_stars_and_bad_camera");
+    let cam = scr.file("cam2.toml", CAMERA.as_bytes());
+    let obs = scr.file(
         "few.csv",
         b"frame,x_px,y_px,ra_deg,dec_deg\n0,100,200,37.135975205,79.849185748\n0,300,400,27.847578260,85.251638210\n0,500,600,277.765166018,88.237628239\n0,700,100,114.527720480,81.083482294\n",
     );
@@ -106,7 +103,7 @@ fn too_few_stars_and_bad_camera() {
         ],
         &["few.csv", "too few stars"],
     );
-    let bad = tmp(
+    let bad = scr.file(
         "badmodel.toml",
         format!("{CAMERA}model = \"fisheye\"\n").as_bytes(),
     );
@@ -119,7 +116,7 @@ fn too_few_stars_and_bad_camera() {
         ],
         &["badmodel.toml:6", "model", "unknown model"],
     );
-    let nof = tmp(
+    let nof = scr.file(
         "nof.toml",
         b"width = 1024\nheight = 1024\nx0_px = 512\ny0_px = 512\n",
     );
@@ -216,12 +213,13 @@ fn calibrate_zy3_json_contract() {
 /// in any field), numbered 1..N, said in the header, and a calibration recovers the truth.
 #[test]
 fn synthetic_fields_are_dense_and_calibrate() {
-    let cam = tmp(
+    let scr = Scratch::new("cli-synthetic_fields_are_dense_and_calibrate");
+    let cam = scr.file(
         "syncam.toml",
         format!("{CAMERA}k1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
     );
-    let nominal = tmp("synnominal.toml", CAMERA.as_bytes());
-    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let nominal = scr.file("synnominal.toml", CAMERA.as_bytes());
+    let dir = scr.path().to_path_buf();
     let obs = dir.join("synthetic.csv");
     let (code, _, err) = run(&[
         "simulate",
@@ -260,12 +258,13 @@ fn synthetic_fields_are_dense_and_calibrate() {
 
 #[test]
 fn simulate_then_calibrate_and_attitude() {
-    let cam = tmp(
+    let scr = Scratch::new("cli-simulate_then_calibrate_and_attitude");
+    let cam = scr.file(
         "simcam.toml",
         format!("{CAMERA}k1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
     );
-    let nominal = tmp("nominal.toml", CAMERA.as_bytes());
-    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let nominal = scr.file("nominal.toml", CAMERA.as_bytes());
+    let dir = scr.path().to_path_buf();
     let obs = dir.join("sim.csv");
     simulate(&cam, &obs, 3, 20, 5);
     let first = std::fs::read(&obs).unwrap();
@@ -332,6 +331,7 @@ fn lens_trace_defaults_to_the_lens_reference_temperature() {
 
 #[test]
 fn lens_trace_fit_scenario_and_ekf() {
+    let scr = Scratch::new("cli-lens_trace_fit_scenario_and_ekf");
     let r = root();
     let lens = r.join("data/lens/sxg_double_gauss_45.toml");
     let (code, out, err) = run(&[
@@ -350,7 +350,7 @@ fn lens_trace_fit_scenario_and_ekf() {
     assert_eq!(code, 0);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!(v["coefficients"]["a3"].as_f64().unwrap() > 0.9);
-    let dir = std::env::temp_dir().join(format!("starcal-cli-geo-{}", std::process::id()));
+    let dir = scr.path().join("geo");
     let (code, _, err) = run(&[
         "scenario",
         "geo",
@@ -392,7 +392,7 @@ fn lens_trace_fit_scenario_and_ekf() {
     }
     // frames denser than the filter's 32 stars (a 25-degree tracker sees 77-90): every star in
     // interleaved groups, or --max-stars of them
-    let dense = std::env::temp_dir().join(format!("starcal-cli-geo40-{}", std::process::id()));
+    let dense = scr.path().join("geo40");
     let (code, _, err) = run(&[
         "scenario",
         "geo",
@@ -426,7 +426,7 @@ fn lens_trace_fit_scenario_and_ekf() {
         &["--max-stars"],
     );
     // the EKF needs the angle model
-    let cam = tmp("radial.toml", CAMERA.as_bytes());
+    let cam = scr.file("radial.toml", CAMERA.as_bytes());
     expect_error(
         &[
             "ekf",
@@ -440,6 +440,7 @@ fn lens_trace_fit_scenario_and_ekf() {
 
 #[test]
 fn diagnose_json_contract_report_and_errors() {
+    let scr = Scratch::new("cli-diagnose_json_contract_report_and_errors");
     let r = root();
     let obs = r.join("data/zy3/obs.csv");
     let cam = r.join("data/zy3/camera.toml");
@@ -466,7 +467,7 @@ fn diagnose_json_contract_report_and_errors() {
         &["diagnose", o, "--camera", c, "--noise-px=-1"],
         &["--noise-px"],
     );
-    let bad_cam = tmp(
+    let bad_cam = scr.file(
         "diag_cam.toml",
         format!("{CAMERA}noise_px = 0.05\nfree = [\"f_px\", \"zz\"]\n").as_bytes(),
     );
@@ -474,7 +475,7 @@ fn diagnose_json_contract_report_and_errors() {
         &["diagnose", o, "--camera", bad_cam.to_str().unwrap()],
         &["diag_cam.toml:7", "free", "zz"],
     );
-    let dir = std::env::temp_dir().join(format!("starcal-cli-diag-{}", std::process::id()));
+    let dir = scr.path().join("diag");
     let (code, out, err) = run(&[
         "diagnose",
         o,
@@ -608,17 +609,17 @@ fn diagnose_json_contract_report_and_errors() {
     }
     let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
     assert!(html.contains("centroid_noise") && html.contains("<img src=\"quiver.png\""));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn calibrate_leaves_out_wrong_identifications_by_line() {
-    let cam = tmp(
+    let scr = Scratch::new("cli-calibrate_leaves_out_wrong_identifications_by_line");
+    let cam = scr.file(
         "robcam.toml",
         format!("{CAMERA}k1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
     );
-    let nominal = tmp("robnominal.toml", CAMERA.as_bytes());
-    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let nominal = scr.file("robnominal.toml", CAMERA.as_bytes());
+    let dir = scr.path().to_path_buf();
     let obs = dir.join("rob.csv");
     let (code, _, err) = run(&[
         "simulate",
@@ -710,6 +711,7 @@ fn calibrate_leaves_out_wrong_identifications_by_line() {
 /// The README's table of hostile inputs: every row is checked here.
 #[test]
 fn hostile_inputs_table() {
+    let scr = Scratch::new("cli-hostile_inputs_table");
     let r = root();
     let cam = r.join("data/zy3/camera.toml");
     let c = cam.to_str().unwrap();
@@ -728,7 +730,7 @@ fn hostile_inputs_table() {
             t.push_str(&row.join(","));
         }
         t.push('\n');
-        tmp(name, t.as_bytes())
+        scr.file(name, t.as_bytes())
     };
     let col = |n: &str| cols.iter().position(|c| *c == n).unwrap();
     let set = |k: usize, c: usize, v: &str| {
@@ -747,13 +749,16 @@ fn hostile_inputs_table() {
         }
     }
     let cases: Vec<(PathBuf, Vec<&str>)> = vec![
-        (tmp("h_empty.csv", b""), vec!["h_empty.csv", "empty file"]),
         (
-            tmp("h_header.csv", lines[h].as_bytes()),
+            scr.file("h_empty.csv", b""),
+            vec!["h_empty.csv", "empty file"],
+        ),
+        (
+            scr.file("h_header.csv", lines[h].as_bytes()),
             vec!["no observation rows"],
         ),
         (
-            tmp(
+            scr.file(
                 "h_one.csv",
                 format!("{}\n{}\n", lines[h], lines[h + 1]).as_bytes(),
             ),
@@ -777,11 +782,11 @@ fn hostile_inputs_table() {
         ),
         (write("h_rad.csv", &rad), vec!["ra_deg", "radians"]),
         (
-            tmp("h_trunc.csv", &zy3.as_bytes()[..zy3.len() - 25]),
+            scr.file("h_trunc.csv", &zy3.as_bytes()[..zy3.len() - 25]),
             vec!["h_trunc.csv:", "fields"],
         ),
         (
-            tmp(
+            scr.file(
                 "h_utf8.csv",
                 &[
                     zy3.as_bytes()[..200].to_vec(),
@@ -821,7 +826,7 @@ fn hostile_inputs_table() {
         let dec = (v[2] / n).asin().to_degrees();
         t.push_str(&format!("0,{x},512,{ra},{dec}\n"));
     }
-    let line = tmp("h_line.csv", t.as_bytes());
+    let line = scr.file("h_line.csv", t.as_bytes());
     expect_error(
         &["calibrate", line.to_str().unwrap(), "--camera", c],
         &["stars on a line", "--fix"],
@@ -850,7 +855,7 @@ fn hostile_inputs_table() {
     for _ in 0..100_000 {
         t.push_str(&format!("0,{}\n", star()));
     }
-    let big = tmp("h_big.csv", t.as_bytes());
+    let big = scr.file("h_big.csv", t.as_bytes());
     let (code, out, err) = run(&["calibrate", big.to_str().unwrap(), "--camera", c, "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
@@ -866,7 +871,7 @@ fn hostile_inputs_table() {
             t.push_str(&format!("img{k},{}\n", star()));
         }
     }
-    let long = tmp("h_long.csv", t.as_bytes());
+    let long = scr.file("h_long.csv", t.as_bytes());
     let (code, out, err) = run(&["attitude", long.to_str().unwrap(), "--camera", c]);
     assert_eq!(code, 0, "{err}");
     assert!(
@@ -887,15 +892,16 @@ fn hostile_inputs_table() {
 /// parameters are recovered.
 #[test]
 fn diagnose_another_sensor() {
-    let truth = tmp(
+    let scr = Scratch::new("cli-diagnose_another_sensor");
+    let truth = scr.file(
         "wide_truth.toml",
         b"model = \"brown\"\nwidth = 2048\nheight = 1536\nf_px = 1800\nx0_px = 1030\ny0_px = 760\nk1 = -2e-8\ns1 = 8e-8\ns2 = -5e-8\nnoise_px = 0.08\n",
     );
-    let trusted = tmp(
+    let trusted = scr.file(
         "wide_trusted.toml",
         b"model = \"radial3\"\nwidth = 2048\nheight = 1536\nf_px = 1800\nx0_px = 1024\ny0_px = 768\nnoise_px = 0.08\n",
     );
-    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let dir = scr.path().to_path_buf();
     let obs = dir.join("wide.csv");
     simulate(&truth, &obs, 30, 40, 11);
     let (code, out, err) = run(&[
@@ -991,15 +997,16 @@ fn calibrate_cross_validates() {
 /// screens it; with `--no-robust` the error names a line.
 #[test]
 fn a_gross_misidentification_is_left_out_not_fatal() {
-    let truth = tmp(
+    let scr = Scratch::new("cli-a_gross_misidentification_is_left_out_not_fatal");
+    let truth = scr.file(
         "gross_truth.toml",
         format!("{CAMERA}k1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
     );
-    let nominal = tmp(
+    let nominal = scr.file(
         "gross_nominal.toml",
         format!("{CAMERA}noise_px = 0.05\n").as_bytes(),
     );
-    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let dir = scr.path().to_path_buf();
     let obs = dir.join("gross.csv");
     simulate(&truth, &obs, 5, 20, 3);
     let mut text = std::fs::read_to_string(&obs).unwrap();
@@ -1044,19 +1051,20 @@ fn a_gross_misidentification_is_left_out_not_fatal() {
 /// cross-validated RMS equals its fit RMS within the noise.
 #[test]
 fn a_fit_that_does_not_fit_warns() {
-    let truth = tmp(
+    let scr = Scratch::new("cli-a_fit_that_does_not_fit_warns");
+    let truth = scr.file(
         "ns_truth.toml",
         b"width = 1024\nheight = 1024\nf_px = 2886.5\nfy_px = 2700\nx0_px = 512\ny0_px = 512\nk1 = 3e-8\nnoise_px = 0.1\n",
     );
-    let square = tmp(
+    let square = scr.file(
         "ns_square.toml",
         b"width = 1024\nheight = 1024\nf_px = 2886.5\nx0_px = 512\ny0_px = 512\nnoise_px = 0.1\n",
     );
-    let nonsq = tmp(
+    let nonsq = scr.file(
         "ns_nonsquare.toml",
         b"width = 1024\nheight = 1024\nf_px = 2886.5\nfy_px = 2886.5\nx0_px = 512\ny0_px = 512\nnoise_px = 0.1\n",
     );
-    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let dir = scr.path().to_path_buf();
     let obs = dir.join("ns.csv");
     simulate(&truth, &obs, 10, 30, 4);
     let o = obs.to_str().unwrap();
@@ -1106,11 +1114,11 @@ fn a_fit_that_does_not_fit_warns() {
     assert!(cv >= fit && cv < 1.1 * fit, "{cv} vs {fit}");
     // an on-orbit head's fy/fx = 0.52 with radial distortion in field angle: recovered to the
     // noise from a nominal 3 % off, the held-out RMS the fit's within the noise
-    let truth = tmp(
+    let truth = scr.file(
         "ns52_truth.toml",
         b"width = 1024\nheight = 1024\nf_px = 2886.5\nfy_px = 1501.0\nx0_px = 512\ny0_px = 512\nk1 = 3e-8\nnoise_px = 0.1\n",
     );
-    let nominal = tmp(
+    let nominal = scr.file(
         "ns52_nominal.toml",
         b"width = 1024\nheight = 1024\nf_px = 2886.5\nfy_px = 1550.0\nx0_px = 512\ny0_px = 512\nnoise_px = 0.1\n",
     );
@@ -1170,15 +1178,16 @@ fn diagnose_is_the_same_on_any_thread_count() {
 /// the verdict says so and suggests a smaller free set, and never "no significant gap".
 #[test]
 fn an_overfit_trusted_model_is_reported_not_called_no_gap() {
-    let truth = tmp(
+    let scr = Scratch::new("cli-an_overfit_trusted_model_is_reported_not_called_no_gap");
+    let truth = scr.file(
         "overfit_truth.toml",
         format!("{CAMERA}model = \"radial3\"\nk1 = 3e-8\nnoise_px = 0.05\n").as_bytes(),
     );
-    let trusted = tmp(
+    let trusted = scr.file(
         "overfit_trusted.toml",
         format!("{CAMERA}model = \"radial3\"\nnoise_px = 0.05\n").as_bytes(),
     );
-    let dir = std::env::temp_dir().join(format!("starcal-cli-test-{}", std::process::id()));
+    let dir = scr.path().to_path_buf();
     let obs = dir.join("one_frame.csv");
     simulate(&truth, &obs, 1, 20, 1);
     let (o, c) = (obs.to_str().unwrap(), trusted.to_str().unwrap());
@@ -1212,11 +1221,12 @@ fn an_overfit_trusted_model_is_reported_not_called_no_gap() {
 /// an effect needs is an error naming the line; no command writes onto its input.
 #[test]
 fn effects_carried_by_a_camera_close_the_loop() {
+    let scr = Scratch::new("cli-effects_carried_by_a_camera_close_the_loop");
     let truth = format!(
         "{CAMERA}k1 = -3e-9\nnoise_px = 0.05\nfree = [\"f_px\", \"x0_px\", \"y0_px\", \"k1\"]\n\n[effects]\nx0_px = 512\ny0_px = 512\nf_px = 2886.5\nmag_ref = 5.0\n\n[effects.pixel_phase_bias]\nax = 0.04\nay = -0.03\nbx = 0.0\nby = 0.0\n\n[effects.centroid_magnitude_bias]\nbx = 0.05\nby = 0.0\nbr = 0.0\n"
     );
-    let truth = tmp("loop_truth.toml", truth.as_bytes());
-    let plain = tmp(
+    let truth = scr.file("loop_truth.toml", truth.as_bytes());
+    let plain = scr.file(
         "loop_plain.toml",
         format!("{CAMERA}k1 = -3e-9\nnoise_px = 0.05\nfree = [\"f_px\", \"x0_px\", \"y0_px\", \"k1\"]\n").as_bytes(),
     );
@@ -1342,7 +1352,7 @@ fn effects_carried_by_a_camera_close_the_loop() {
         &["is an input of this command"],
     );
     // an effect that needs a column the observations lack
-    let thermal = tmp(
+    let thermal = scr.file(
         "loop_thermal.toml",
         format!("{CAMERA}k1 = -3e-9\n\n[effects]\nx0_px = 512\ny0_px = 512\nf_px = 2886.5\ntemp_ref_c = 20\n\n[effects.thermal_focal]\nc = 1e-5\n").as_bytes(),
     );
@@ -1420,13 +1430,13 @@ fn a_closed_pipe_ends_quietly_and_a_full_disk_is_an_error() {
 /// an abort (134), a panic (101) or a hang.
 #[test]
 fn huge_counts_are_refused() {
+    let scr = Scratch::new("cli-huge_counts_are_refused");
     let r = root();
     let (zo, zc) = (r.join("data/zy3/obs.csv"), r.join("data/zy3/camera.toml"));
     let (zo, zc) = (zo.to_str().unwrap(), zc.to_str().unwrap());
     let lens = r.join("data/lens/sxg_double_gauss_45.toml");
     let lens = lens.to_str().unwrap();
-    let out =
-        std::env::temp_dir().join(format!("starcal-cli-test-{}-huge.csv", std::process::id()));
+    let out = scr.path().join("huge.csv");
     let out = out.to_str().unwrap();
     let cases: &[(&[&str], &str)] = &[
         (
@@ -1524,7 +1534,8 @@ fn huge_counts_are_refused() {
 /// calibrated one and read -> write -> read changes nothing else.
 #[test]
 fn write_camera_keeps_what_it_does_not_fit() {
-    let cam = tmp(
+    let scr = Scratch::new("cli-write_camera_keeps_what_it_does_not_fit");
+    let cam = scr.file(
         "keep_cam.toml",
         format!("# head 2, lab calibration of 2026-03\nname = \"head 2\"\n{CAMERA}k1 = 1e-9\npixel_pitch_um = 15  # datasheet\nt_ref_c = -40\nnoise_px = 0.05\nfree = [\"f_px\", \"k1\"]\n").as_bytes(),
     );
@@ -1566,6 +1577,7 @@ fn write_camera_keeps_what_it_does_not_fit() {
 /// Impossible physical inputs are errors naming their place, never a silently wrong answer.
 #[test]
 fn implausible_values_are_errors() {
+    let scr = Scratch::new("cli-implausible_values_are_errors");
     let r = root();
     let (zo, zc) = (r.join("data/zy3/obs.csv"), r.join("data/zy3/camera.toml"));
     let (zo, zc) = (zo.to_str().unwrap(), zc.to_str().unwrap());
@@ -1589,7 +1601,7 @@ fn implausible_values_are_errors() {
         }
         hot.push('\n');
     }
-    let hot = tmp("hot.csv", hot.as_bytes());
+    let hot = scr.file("hot.csv", hot.as_bytes());
     expect_error(
         &["calibrate", hot.to_str().unwrap(), "--camera", zc],
         &[
@@ -1603,7 +1615,7 @@ fn implausible_values_are_errors() {
         &["diagnose", zo, "--camera", zc, "--noise-px", "1e-160"],
         &["--noise-px", "1e-160", "plausible centroid noise"],
     );
-    let nan_out = std::env::temp_dir().join(format!("starcal-nan-{}.csv", std::process::id()));
+    let nan_out = scr.path().join("nan.csv");
     expect_error(
         &[
             "simulate",
@@ -1618,7 +1630,7 @@ fn implausible_values_are_errors() {
     );
     assert!(!nan_out.exists());
     let lens = r.join("data/lens/sxg_double_gauss_45.toml");
-    let geo = std::env::temp_dir().join(format!("starcal-geo-nan-{}", std::process::id()));
+    let geo = scr.path().join("geo-nan");
     expect_error(
         &[
             "scenario",
@@ -1632,7 +1644,7 @@ fn implausible_values_are_errors() {
         ],
         &["--noise-px", "NaN"],
     );
-    let samples = tmp(
+    let samples = scr.file(
         "samples.csv",
         b"alpha_deg,beta_deg,temp_c\n1,1,0\n1e300,2,0\n",
     );
@@ -1640,7 +1652,7 @@ fn implausible_values_are_errors() {
         &["fit-angle-model", samples.to_str().unwrap()],
         &["samples.csv:3", "alpha_deg", "1e300"],
     );
-    let cam = tmp(
+    let cam = scr.file(
         "neg_focal.toml",
         b"model = \"angle_thermal\"\nwidth = 1024\nheight = 1024\nfocal_mm = -45\npixel_pitch_um = 15\nx0_px = 512\ny0_px = 512\n",
     );
@@ -1651,7 +1663,7 @@ fn implausible_values_are_errors() {
     let text = std::fs::read_to_string(&lens)
         .unwrap()
         .replace("focal_mm = 45.0", "focal_mm = 0");
-    let zero = tmp("zero_focal.toml", text.as_bytes());
+    let zero = scr.file("zero_focal.toml", text.as_bytes());
     expect_error(
         &["lens", "trace", zero.to_str().unwrap()],
         &["zero_focal.toml", "focal_mm", "must be positive"],
@@ -1661,7 +1673,8 @@ fn implausible_values_are_errors() {
 /// Frame labels are text: `007`, `+7` and `7` stay three frames, in the JSON too.
 #[test]
 fn frame_labels_that_look_alike_stay_distinct() {
-    let cam = tmp(
+    let scr = Scratch::new("cli-frame_labels_that_look_alike_stay_distinct");
+    let cam = scr.file(
         "labels_cam.toml",
         format!("{CAMERA}noise_px = 0.05\n").as_bytes(),
     );
@@ -1684,7 +1697,7 @@ fn frame_labels_that_look_alike_stay_distinct() {
         relabelled.push_str(&l[l.find(',').unwrap()..]);
         relabelled.push('\n');
     }
-    let obs = tmp("labels_relabelled.csv", relabelled.as_bytes());
+    let obs = scr.file("labels_relabelled.csv", relabelled.as_bytes());
     let (code, out, err) = run(&[
         "attitude",
         obs.to_str().unwrap(),
@@ -1707,7 +1720,8 @@ fn frame_labels_that_look_alike_stay_distinct() {
 /// The default lens is built into the binary: the commands that use it work from any folder.
 #[test]
 fn the_default_lens_needs_no_repository() {
-    let dir = std::env::temp_dir().join(format!("starcal-elsewhere-{}", std::process::id()));
+    let scr = Scratch::new("cli-the_default_lens_needs_no_repository");
+    let dir = scr.path().join("elsewhere");
     std::fs::create_dir_all(&dir).unwrap();
     let out = bin()
         .current_dir(&dir)
@@ -1727,10 +1741,11 @@ fn the_default_lens_needs_no_repository() {
 /// error, a 10 MB field is not echoed whole, negative ranges parse as values.
 #[test]
 fn messages_name_the_right_place_and_stay_short() {
+    let scr = Scratch::new("cli-messages_name_the_right_place_and_stay_short");
     let r = root();
     let zo = r.join("data/zy3/obs.csv");
     let zo = zo.to_str().unwrap();
-    let big = tmp(
+    let big = scr.file(
         "big_f.toml",
         b"width = 1024\nheight = 1024\nf_px = 1e300\nx0_px = 512\ny0_px = 512\n",
     );
@@ -1742,8 +1757,8 @@ fn messages_name_the_right_place_and_stay_short() {
         "frame,x_px,y_px,ra_deg,dec_deg\n1,{},2,3,4\n",
         "9".repeat(10_000_000) + "x"
     );
-    let f = tmp("huge_field.csv", huge_field.as_bytes());
-    let cam = tmp("huge_cam.toml", CAMERA.as_bytes());
+    let f = scr.file("huge_field.csv", huge_field.as_bytes());
+    let cam = scr.file("huge_cam.toml", CAMERA.as_bytes());
     let (code, _, err) = run(&[
         "calibrate",
         f.to_str().unwrap(),
@@ -1764,10 +1779,11 @@ fn messages_name_the_right_place_and_stay_short() {
 /// 30 s, and no input file changed.
 #[test]
 fn every_command_ends_cleanly_and_leaves_its_inputs_alone() {
+    let scr = Scratch::new("cli-every_command_ends_cleanly_and_leaves_its_inputs_alone");
     use std::hash::{Hash, Hasher};
     use std::time::{Duration, Instant};
     let r = root();
-    let dir = std::env::temp_dir().join(format!("starcal-every-{}", std::process::id()));
+    let dir = scr.path().join("every");
     std::fs::create_dir_all(&dir).unwrap();
     let obs = dir.join("obs.csv");
     let cam = dir.join("camera.toml");
@@ -1913,8 +1929,8 @@ fn every_command_ends_cleanly_and_leaves_its_inputs_alone() {
 
 #[test]
 fn an_output_folder_is_claimed_before_anything_is_written() {
-    let base =
-        std::env::temp_dir().join(format!("starcal-cli-test-{}-folders", std::process::id()));
+    let scr = Scratch::new("cli-an_output_folder_is_claimed_before_anything_is_written");
+    let base = scr.path().join("folders");
     let _ = std::fs::remove_dir_all(&base);
     let user = base.join("mine");
     std::fs::create_dir_all(&user).unwrap();
@@ -1950,7 +1966,6 @@ fn an_output_folder_is_claimed_before_anything_is_written() {
     assert!(std::fs::read_to_string(user.join("obs.csv"))
         .unwrap()
         .starts_with("# seed 000 GEO"));
-    let _ = std::fs::remove_dir_all(&base);
 }
 
 #[test]

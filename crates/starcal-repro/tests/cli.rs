@@ -13,12 +13,16 @@ const BIN: &str = env!("CARGO_BIN_EXE_starcal-repro");
 
 #[path = "../../../tests/support/harness.rs"]
 mod harness;
+#[path = "../../../tests/support/scratch.rs"]
+mod scratch;
 use harness::{bin, expect_error, root, run};
+use scratch::Scratch;
 use std::path::Path;
 
 #[test]
 fn fig2_writes_csv_and_png() {
-    let dir = std::env::temp_dir().join(format!("starcal-cli-fig2-{}", std::process::id()));
+    let scr = Scratch::new("repro-fig2_writes_csv_and_png");
+    let dir = scr.path().join("fig2");
     let (code, _, err) = run(&[
         "fig2",
         "--out",
@@ -44,7 +48,8 @@ fn fig2_writes_csv_and_png() {
 /// Every count has a limit checked before anything is allocated.
 #[test]
 fn huge_counts_are_refused() {
-    let out = std::env::temp_dir().join(format!("starcal-repro-test-{}-huge", std::process::id()));
+    let scr = Scratch::new("repro-huge_counts_are_refused");
+    let out = scr.path().join("huge");
     let out = out.to_str().unwrap();
     for (args, needle) in [
         (
@@ -97,7 +102,8 @@ fn a_closed_pipe_ends_quietly() {
 /// The default lens and the ZY-3 frame are built into the binary.
 #[test]
 fn the_defaults_need_no_repository() {
-    let dir = std::env::temp_dir().join(format!("starcal-repro-elsewhere-{}", std::process::id()));
+    let scr = Scratch::new("repro-the_defaults_need_no_repository");
+    let dir = scr.path().join("repro-elsewhere");
     std::fs::create_dir_all(&dir).unwrap();
     for args in [&["angle-model", "--json"][..], &["zy3", "--json"]] {
         let out = bin().current_dir(&dir).args(args).output().unwrap();
@@ -108,14 +114,13 @@ fn the_defaults_need_no_repository() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Output folders: a folder of the user's needs --force, one that holds an input is refused.
 #[test]
 fn output_folders_are_claimed() {
-    let base =
-        std::env::temp_dir().join(format!("starcal-repro-test-{}-folders", std::process::id()));
+    let scr = Scratch::new("repro-output_folders_are_claimed");
+    let base = scr.path().join("folders");
     let _ = std::fs::remove_dir_all(&base);
     let user = base.join("mine");
     std::fs::create_dir_all(&user).unwrap();
@@ -145,5 +150,4 @@ fn output_folders_are_claimed() {
     ] {
         expect_error(args, &["holds an input of this command"]);
     }
-    let _ = std::fs::remove_dir_all(&base);
 }
