@@ -643,8 +643,13 @@ impl<const N: usize> Ekf<N> {
                 let mut pht = [0.0; NX];
                 for a in 0..NX {
                     nu -= hrow[a] * (x[a] - x_bar[a]);
+                    // row a of the symmetric P from its upper triangle (the pass updates only
+                    // that, and mirrors it once at its end), the terms in the order of the row
                     let mut acc = 0.0;
-                    for b in 0..NX {
+                    for b in 0..a {
+                        acc += pm[b][a] * hrow[b];
+                    }
+                    for b in a..NX {
                         acc += pm[a][b] * hrow[b];
                     }
                     pht[a] = acc;
@@ -665,20 +670,27 @@ impl<const N: usize> Ekf<N> {
                 for a in 0..NX {
                     x[a] += k[a] * nu;
                 }
-                // Joseph form expanded to O(n²), upper triangle then mirrored so that P
-                // stays exactly symmetric:
+                // Joseph form expanded to O(n²), on the upper triangle, mirrored at the pass's
+                // end so that P stays exactly symmetric (two entries at a time):
                 // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
                 for a in 0..NX {
                     let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
-                    for b in a..NX {
-                        pm[a][b] += -ka * pht[b] - pa * k[b] + ska * k[b];
+                    let row = &mut pm[a];
+                    let mut b = a;
+                    while b + 1 < NX {
+                        row[b] += -ka * pht[b] - pa * k[b] + ska * k[b];
+                        row[b + 1] += -ka * pht[b + 1] - pa * k[b + 1] + ska * k[b + 1];
+                        b += 2;
+                    }
+                    if b < NX {
+                        row[b] += -ka * pht[b] - pa * k[b] + ska * k[b];
                     }
                 }
-                for a in 1..NX {
-                    for b in 0..a {
-                        pm[a][b] = pm[b][a];
-                    }
-                }
+            }
+        }
+        for a in 1..NX {
+            for b in 0..a {
+                pm[a][b] = pm[b][a];
             }
         }
         ps
