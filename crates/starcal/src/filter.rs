@@ -178,7 +178,7 @@ pub fn attitude_errors(run: &EkfRun, truth: &[Quaternion]) -> Result<[f64; 4], E
     Ok(acc.map(|s| (s / n.max(1.0)).sqrt() * ARCSEC_PER_RAD))
 }
 
-/// Reads the quaternions of a truth.csv written by [`write_geo`].
+/// Reads the quaternions of a truth.csv written by [`crate::scenario::write_geo`].
 pub fn read_truth(path: &std::path::Path) -> Result<Vec<Quaternion>, Error> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path)

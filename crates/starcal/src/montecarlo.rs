@@ -598,7 +598,7 @@ fn parquet_row_group<W: std::io::Write + Send>(
 }
 
 /// A Monte Carlo file written in pieces (Parquet if the name ends in `.parquet`, CSV otherwise;
-/// the bytes of [`write`] when given all the trials in one piece): each [`TrialWriter::write`]
+/// the bytes of [`write()`] when given all the trials in one piece): each [`TrialWriter::write`]
 /// adds trials (a Parquet row group, or CSV rows), so a campaign streamed to disk holds one piece
 /// in memory. The file is written beside `path` and renamed onto it by
 /// [`TrialWriter::finish`]; a writer dropped before that leaves no file.

@@ -54,7 +54,7 @@ pub enum SolverArg {
 /// Arguments of `starcal calibrate`.
 #[derive(Debug, Args)]
 pub struct CalibrateArgs {
-    /// Observations (OBS.csv: frame,x_px,y_px,ra_deg,dec_deg[,star,mag,temp_c,time_s]).
+    /// Observations (OBS.csv: frame, x_px, y_px, ra_deg, dec_deg; optional star, mag, temp_c, time_s).
     pub obs: PathBuf,
     /// Camera file (CAMERA.toml): nominal parameters, starting point of the fit.
     #[arg(long)]

@@ -1,5 +1,5 @@
-//! Attitude determination from star vector pairs: QUEST ([`quest`]) and the Davenport
-//! q-method ([`qmethod`]), Wahba's problem
+//! Attitude determination from star vector pairs: QUEST ([`quest()`]) and the Davenport
+//! q-method ([`qmethod()`]), Wahba's problem
 //!
 //! ```text
 //! minimise L(A) = ½ Σ a_i |W_i - A V_i|²,     W_i body, V_i inertial unit vectors,

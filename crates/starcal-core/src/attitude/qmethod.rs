@@ -1,7 +1,7 @@
 //! Davenport's q-method: the optimal quaternion is the eigenvector of the largest eigenvalue of
 //! the 4x4 matrix `K` (seed 000 eq. 15-17, scalar part last in `K`).
 //!
-//! It solves the same problem as [`crate::attitude::quest`] by a symmetric eigendecomposition,
+//! It solves the same problem as [`crate::attitude::quest()`] by a symmetric eigendecomposition,
 //! without QUEST's characteristic-polynomial shortcut, and is the reference QUEST is tested
 //! against.
 

@@ -105,7 +105,7 @@ pub(super) fn by_pair(err: &impl Fn(usize, usize) -> f64) -> impl FnMut(Column, 
 /// A frame of at least [`SPLIT_STARS`] stars is scored on up to `threads` threads (0: one a
 /// core), each taking a run of consecutive stars with an `errs()` of its own. A star's score is
 /// the median of its own pairs' errors, so the scores, and the flags, are those of one thread.
-/// Errors: [`Error::WorkerPanicked`] (a bug in `errs`).
+/// Errors: [`crate::Error::WorkerPanicked`] (a bug in `errs`).
 #[cfg(feature = "alloc")]
 pub(crate) fn screen_columns<E: FnMut(Column, &mut [f64])>(
     n: usize,
@@ -352,7 +352,7 @@ mod tests {
         }
     }
 
-    #[cfg(feature = "std")]
+    #[cfg(feature = "alloc")]
     #[test]
     fn a_run_of_stars_scores_as_the_whole_frame_does() {
         // the runs the threads take: each star's score is its own, wherever its run starts

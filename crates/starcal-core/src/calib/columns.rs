@@ -180,7 +180,7 @@ impl Columns<'_> {
 impl Grouped {
     /// The units check of a calibration: in every frame of three or more stars the catalog's
     /// interstar angles and the image's through `camera` agree within a factor 1.5
-    /// ([`scale_ratio`]). Right ascension and declination in radians (a catalog 57 times too
+    /// ([`crate::calib::scale_ratio`]). Right ascension and declination in radians (a catalog 57 times too
     /// compact), a focal length in the wrong unit or pixels of another camera fail here instead
     /// of producing a silently wrong calibration.
     ///

@@ -94,13 +94,13 @@ const PAIR_BLOCK: usize = 32;
 /// The angles `∠(d_i, d_j)` of the pairs [`pairs`]`(d.len())` in that order, handed to
 /// `f(index, angles)` a run of consecutive pairs at a time (`index`: the first one's, counting
 /// the pairs from 0): the same values as `angle_between(&d[i], &d[j])` in a loop over [`pairs`]
-/// (computed by [`crate::Components`]).
+/// (computed by the crate's `Components`, the directions by component).
 ///
 /// Every pair `i < j` walks `d` in order. In a sampled frame the partners `j = i + k s (mod n)`
 /// of consecutive stars lie `s` apart for each `k`: taken star by star (`k` inner) each pair
 /// loads a direction from another part of the frame, which for 10⁵ stars (2.4 MB of
 /// directions) misses the cache at about every third pair, half of the time of the interstar
-/// statistics. Here a block of [`PAIR_BLOCK`] stars is taken partner by partner (`k` outer,
+/// statistics. Here a block of `PAIR_BLOCK` (32) stars is taken partner by partner (`k` outer,
 /// the stars inner, so each `k` reads a run of consecutive directions) into a buffer that is
 /// then handed out star by star: the order of the angles, and so any sum `f` forms over them,
 /// is that of [`pairs`].

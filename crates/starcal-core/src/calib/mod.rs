@@ -4,7 +4,7 @@
 //! # Model
 //!
 //! For star `i` of frame `f`, with observed pixel `p_i`, catalog direction `V_i` and the camera's
-//! body vector `S_i = S(p_i; θ)` (seed 001 eq. 6 for [`Model::Radial3`], and likewise for the other
+//! body vector `S_i = S(p_i; θ)` (seed 001 eq. 6 for [`crate::Model::Radial3`], and likewise for the other
 //! models), the attitude `C_f` should satisfy `S_i = C_f V_i` (eq. 7).
 //!
 //! **Rodrigues formulation** ([`Formulation::Rodrigues`], the paper's model). `C = (I + Q)(I - Q)⁻¹`
@@ -61,7 +61,7 @@ pub(crate) use metrics::scale_mismatch;
 pub(crate) use metrics::SCALE_BAND;
 pub use metrics::{
     imaged_residuals, interstar_errors, metrics, pair_angles, pairs, residuals, scale_ratio,
-    Metrics, Residual,
+    Metrics, Residual, ALL_PAIRS_MAX_STARS, SAMPLED_PARTNERS,
 };
 pub use robust::{calibrate_robust, calibrate_robust_screened, RobustOptions, RobustResult};
 

@@ -701,7 +701,7 @@ fn predict_into(
 /// whitening and the sums are the build's. They are used only at the state they were made for,
 /// under a model that predicts as theirs (the same but for the noise and the outlier mixture,
 /// [`Spec::predicts_as`]: a noise effect's first build starts from the rows of the model it
-/// joins) and the same free camera parameters ([`Rows::serves`]); a star that could not be
+/// joins) and the same free camera parameters (`Rows::serves`); a star that could not be
 /// predicted there is predicted again (and gives its error in the build).
 #[derive(Debug)]
 pub struct Rows {

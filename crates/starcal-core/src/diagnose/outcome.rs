@@ -332,7 +332,7 @@ pub struct Diagnosis {
     /// The final model's camera (fitted with the accepted effects, all frames).
     pub final_camera: Camera,
     /// The final model's least-squares effect parameters, concatenated in the order of
-    /// `verdict.effects` ([`engine::State::theta`]; see [`carried::Carried::from_fit`](super::carried::Carried::from_fit)).
+    /// `verdict.effects` ([`super::engine::State::theta`]; see [`carried::Carried::from_fit`](super::carried::Carried::from_fit)).
     pub final_theta: Vec<f64>,
     /// Per frame, per star: the trusted model's residual.
     pub trusted_residuals: Vec<Vec<Vec2>>,
