@@ -618,41 +618,35 @@ impl Camera {
 
     /// Pixel of a body direction (need not be unit length).
     pub fn vector_to_pixel(&self, s: &Vec3) -> Result<Vec2, Error> {
-        let mut out = PixelJacobian::ZERO;
-        self.vector_to_pixel_impl(s, false, &mut out)?;
-        Ok(out.px)
+        check_direction(s)?;
+        if self.model == Model::AngleThermal {
+            let mut out = PixelJacobian::ZERO;
+            self.angle_vector_to_pixel(s, false, &mut out)?;
+            return Ok(out.px);
+        }
+        // the pixel alone: no Jacobian buffer to clear (twice) for each star
+        self.pinhole_pixel(s)
     }
 
     /// Pixel of a body direction with its Jacobians.
     pub fn vector_to_pixel_jac(&self, s: &Vec3) -> Result<PixelJacobian, Error> {
         let mut out = PixelJacobian::ZERO;
-        self.vector_to_pixel_impl(s, true, &mut out)?;
+        self.vector_to_pixel_impl(s, &mut out)?;
         Ok(out)
     }
 
     /// [`Camera::vector_to_pixel_jac`] into `out` (all of it written on success): a loop over
     /// many stars keeps one `out` instead of moving the 44 numbers of each result.
     pub fn vector_to_pixel_jac_into(&self, s: &Vec3, out: &mut PixelJacobian) -> Result<(), Error> {
-        self.vector_to_pixel_impl(s, true, out)
+        self.vector_to_pixel_impl(s, out)
     }
 
-    fn vector_to_pixel_impl(
-        &self,
-        s: &Vec3,
-        jac: bool,
-        out: &mut PixelJacobian,
-    ) -> Result<(), Error> {
-        if !s.x.is_finite() || !s.y.is_finite() || !s.z.is_finite() {
-            return Err(Error::NonFinite("direction"));
-        }
-        // A direction must lie in front of the image plane; 1e-6 of its length keeps e finite.
-        if s.z <= 1e-6 * s.norm() {
-            return Err(Error::BehindCamera);
-        }
+    fn vector_to_pixel_impl(&self, s: &Vec3, out: &mut PixelJacobian) -> Result<(), Error> {
+        check_direction(s)?;
         if self.model == Model::AngleThermal {
-            return self.angle_vector_to_pixel(s, jac, out);
+            return self.angle_vector_to_pixel(s, true, out);
         }
-        self.pinhole_vector_to_pixel(s, jac, out)
+        self.pinhole_vector_to_pixel(s, out)
     }
 
     /// Half-angle of the field of view along the detector diagonal, radians (pinhole estimate).
@@ -661,6 +655,19 @@ impl Camera {
         let hy = 0.5 * self.height / self.fy();
         math::atan(math::sqrt(hx * hx + hy * hy))
     }
+}
+
+/// The checks of a body direction before its pixel: finite, and in front of the image plane
+/// (`1e-6` of its length keeps the ideal offset finite).
+#[inline]
+fn check_direction(s: &Vec3) -> Result<(), Error> {
+    if !s.x.is_finite() || !s.y.is_finite() || !s.z.is_finite() {
+        return Err(Error::NonFinite("direction"));
+    }
+    if s.z <= 1e-6 * s.norm() {
+        return Err(Error::BehindCamera);
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -56,13 +56,32 @@ impl Camera {
         })
     }
 
-    /// Pixel of a body direction in front of the camera (with its Jacobians if `jac`), for the
-    /// pinhole models.
+    /// Pixel of a body direction in front of the camera, for the pinhole models: the pixel
+    /// alone, with no Jacobian to fill (the same operations as the pixel of
+    /// [`Camera::pinhole_vector_to_pixel`]).
+    #[inline]
+    pub(super) fn pinhole_pixel(&self, s: &Vec3) -> Result<Vec2, Error> {
+        let (fx, fy) = (self.fx(), self.fy());
+        let iz = 1.0 / s.z;
+        let e = Vec2::new(-fx * s.x * iz, -fy * s.y * iz);
+        // angle-proportional offsets for non-square pixels (module docs)
+        let q = self.aspect();
+        let e = q.map_or(e, |q| Vec2::new(e.x, q * e.y));
+        let d = match self.model {
+            Model::Radial3 => radial3::distort(e, &self.radial_k())?,
+            Model::Brown => brown::distort(e, &self.brown_c()).0,
+            _ => e,
+        };
+        let d = q.map_or(d, |q| Vec2::new(d.x, d.y / q));
+        Ok(self.principal_point() + d)
+    }
+
+    /// Pixel of a body direction in front of the camera with its Jacobians (all of `out`
+    /// written on success), for the pinhole models.
     #[inline]
     pub(super) fn pinhole_vector_to_pixel(
         &self,
         s: &Vec3,
-        jac: bool,
         out: &mut PixelJacobian,
     ) -> Result<(), Error> {
         let (fx, fy) = (self.fx(), self.fy());
@@ -74,19 +93,6 @@ impl Camera {
             dpx_ds: Matrix2x3::zeros(),
             dpx_dp: SMatrix::zeros(),
         };
-        if !jac {
-            // angle-proportional offsets for non-square pixels (module docs)
-            let q = self.aspect();
-            let e = q.map_or(e, |q| Vec2::new(e.x, q * e.y));
-            let d = match self.model {
-                Model::Radial3 => radial3::distort(e, &self.radial_k())?,
-                Model::Brown => brown::distort(e, &self.brown_c()).0,
-                _ => e,
-            };
-            let d = q.map_or(d, |q| Vec2::new(d.x, d.y / q));
-            out.px = pp + d;
-            return Ok(());
-        }
         let (d, dd_de, dd_dc, dd_dq) = self.distort_offset_scaled(e)?;
         out.px = pp + d;
         let de_ds = Matrix2x3::new(
