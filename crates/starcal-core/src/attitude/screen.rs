@@ -129,30 +129,22 @@ pub(crate) fn screen_columns<E: FnMut(Column, &mut [f64])>(
     } else {
         1
     };
-    let scores = if pieces > 1 {
-        // runs of whole blocks, the last one shorter
-        let run = n.div_ceil(pieces).div_ceil(PARTNER_BLOCK) * PARTNER_BLOCK;
-        let starts: alloc::vec::Vec<usize> = (0..n).step_by(run).collect();
-        let parts = crate::par::map(&starts, pieces, "the interstar-angle screen", |&lo| {
-            let mut block = alloc::vec![0.0; block_len];
-            let mut scores = alloc::vec![0.0; run.min(n - lo)];
-            partner_scores_of(n, &mut errs(), &mut block, lo, &mut scores);
-            scores
-        })?;
-        parts.concat()
-    } else {
+    // runs of whole blocks, the last one shorter (one run of every star on one thread)
+    let run = n.div_ceil(pieces).div_ceil(PARTNER_BLOCK) * PARTNER_BLOCK;
+    let starts: alloc::vec::Vec<usize> = (0..n).step_by(run).collect();
+    let parts = crate::par::map(&starts, pieces, "the interstar-angle screen", |&lo| {
         let mut block = alloc::vec![0.0; block_len];
-        let mut scores = alloc::vec![0.0; n];
-        partner_scores(n, &mut errs(), &mut block, &mut scores);
+        let mut scores = alloc::vec![0.0; run.min(n - lo)];
+        partner_scores_of(n, &mut errs(), &mut block, lo, &mut scores);
         scores
-    };
-    Ok(flag(n, floor, factor, &mut scratch, &scores, out))
+    })?;
+    Ok(flag(n, floor, factor, &mut scratch, &parts.concat(), out))
 }
 
 /// Stars of a frame from which [`screen_columns`] shares the scoring among threads: below
 /// it a thread costs more than it saves.
 #[cfg(feature = "alloc")]
-pub(crate) const SPLIT_STARS: usize = 4 * PARTNER_BLOCK;
+const SPLIT_STARS: usize = 4 * PARTNER_BLOCK;
 
 /// Each star's score `s_i`, the median of its errors to its partners `j = i + k (mod n)`,
 /// `k = 1, 1 + s, 1 + 2s, ...` (at most [`MAX_PARTNERS`] of them, `s` spreading them over the

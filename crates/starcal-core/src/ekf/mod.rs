@@ -675,15 +675,16 @@ impl<const N: usize> Ekf<N> {
                 // (I - K H) P (I - K H)ᵀ + K R Kᵀ = P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + S K Kᵀ
                 for a in 0..NX {
                     let (ka, pa, ska) = (k[a], pht[a], s * k[a]);
+                    let term = |b: usize| -ka * pht[b] - pa * k[b] + ska * k[b];
                     let row = &mut pm[a];
                     let mut b = a;
                     while b + 1 < NX {
-                        row[b] += -ka * pht[b] - pa * k[b] + ska * k[b];
-                        row[b + 1] += -ka * pht[b + 1] - pa * k[b + 1] + ska * k[b + 1];
+                        row[b] += term(b);
+                        row[b + 1] += term(b + 1);
                         b += 2;
                     }
                     if b < NX {
-                        row[b] += -ka * pht[b] - pa * k[b] + ska * k[b];
+                        row[b] += term(b);
                     }
                 }
             }
