@@ -105,6 +105,8 @@ pub mod io;
 
 pub use camera::{Camera, Model, Param};
 pub use error::Error;
+#[cfg(feature = "alloc")]
+use math::{atan_poly, atan_poly_serves};
 pub use nalgebra;
 pub use quat::Quaternion;
 
@@ -153,46 +155,6 @@ pub fn angle_between(a: &Vec3, b: &Vec3) -> f64 {
     } else {
         math::atan2(y, x)
     }
-}
-
-/// fdlibm's coefficients of `atan t = t - t³ (a₁ + t² (a₂ + ... + t² a₁₁))` on `[0, 7/16]`, by
-/// their bits (FreeBSD `s_atan.c`, as the `libm` crate's `atan` has them; `a₁ ≈ 1/3`,
-/// `a₂ ≈ -1/5`, ...).
-#[cfg(feature = "alloc")]
-const ATAN_COEFFS: [f64; 11] = [
-    f64::from_bits(0x3FD5_5555_5555_550D),
-    f64::from_bits(0xBFC9_9999_9998_EBC4),
-    f64::from_bits(0x3FC2_4924_9200_83FF),
-    f64::from_bits(0xBFBC_71C6_FE23_1671),
-    f64::from_bits(0x3FB7_45CD_C54C_206E),
-    f64::from_bits(0xBFB3_B0F2_AF74_9A6D),
-    f64::from_bits(0x3FB1_0D66_A0D0_3D51),
-    f64::from_bits(0xBFAD_DE2D_52DE_FD9A),
-    f64::from_bits(0x3FA9_7B4B_2476_0DEB),
-    f64::from_bits(0xBFA2_B444_2C6A_6C2F),
-    f64::from_bits(0x3F90_AD3A_E322_DA11),
-];
-
-/// `libm::atan(t)` for `t` in `[2⁻²⁷, 7/16)` (the range [`atan_poly_serves`] tests): fdlibm's
-/// polynomial, the operations libm's `atan` performs there in the same order, so the same bits.
-#[cfg(feature = "alloc")]
-#[inline]
-fn atan_poly(t: f64) -> f64 {
-    let c = &ATAN_COEFFS;
-    let z = t * t;
-    let w = z * z;
-    let s1 = z * (c[0] + w * (c[2] + w * (c[4] + w * (c[6] + w * (c[8] + w * c[10])))));
-    let s2 = w * (c[1] + w * (c[3] + w * (c[5] + w * (c[7] + w * c[9]))));
-    t - t * (s1 + s2)
-}
-
-/// Whether `t` is in `[2⁻²⁷, 7/16)`, by the high word of its bits as libm's `atan` tests it
-/// (a negative or non-finite `t` is not).
-#[cfg(feature = "alloc")]
-#[inline]
-fn atan_poly_serves(t: f64) -> bool {
-    let hi = (t.to_bits() >> 32) as u32;
-    (0x3e40_0000..0x3fdc_0000).contains(&hi)
 }
 
 /// Unit directions by component (`x`, `y`, `z` each in one array), for the pair angles of runs
@@ -357,16 +319,6 @@ mod tests {
     }
 
     proptest! {
-        /// fdlibm's polynomial is libm's arc tangent wherever it is taken.
-        #[test]
-        fn atan_poly_is_atan(t in prop_oneof![
-            7.4e-9..7.5e-9f64, 0.0..1e-6f64, 0.0..0.4375f64, 0.4374..0.4376f64, -1.0..3.0f64,
-        ]) {
-            if atan_poly_serves(t) {
-                prop_assert_eq!(atan_poly(t).to_bits(), math::atan(t).to_bits());
-            }
-        }
-
         /// The batches by component give each pair's [`angle_between`], across the
         /// polynomial's range and outside it, in runs that wrap around the directions or not,
         /// from one direction or from a run.
@@ -405,24 +357,6 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn the_polynomial_range_is_libms() {
-        // libm's atan takes the polynomial from 2^-27 up to 7/16, exclusive
-        let lo = f64::from_bits(0x3e40_0000_0000_0000);
-        let hi = f64::from_bits(0x3fdc_0000_0000_0000);
-        assert_eq!((lo, hi), (2f64.powi(-27), 0.4375));
-        assert!(atan_poly_serves(lo) && !atan_poly_serves(hi) && atan_poly_serves(hi.next_down()));
-        assert!(!atan_poly_serves(lo.next_down()) && !atan_poly_serves(-0.1));
-        for t in [f64::NAN, f64::INFINITY, 0.0, -0.0] {
-            assert!(!atan_poly_serves(t));
-        }
-        assert_eq!(
-            atan_poly(hi.next_down()).to_bits(),
-            math::atan(hi.next_down()).to_bits()
-        );
-        assert_eq!(atan_poly(lo).to_bits(), math::atan(lo).to_bits());
     }
 
     #[test]
