@@ -227,8 +227,9 @@ pub struct EkfState {
 pub struct Ekf<const N: usize> {
     /// Current estimate `a1..a7`.
     pub x: [f64; NX],
-    /// Covariance (scaled): the state of the sequential form.
-    p: Mx,
+    /// Covariance (scaled): the state of the sequential form, by rows (`p[a][b] = P_ab`), as
+    /// its pass works on it, so that an update copies it in and out whole.
+    p: [[f64; NX]; NX],
     /// Lower Cholesky factor of the information matrix `P⁻¹` (scaled): the state of the
     /// information form, which so needs no inverse per frame.
     l_info: Mx,
@@ -252,6 +253,16 @@ pub fn angle_camera(camera: &Camera, a: &[f64; NX]) -> Camera {
         c.set(*p, a[k]);
     }
     c
+}
+
+/// The rows of `m` (`[i][j] = m_ij`).
+fn rows(m: &Mx) -> [[f64; NX]; NX] {
+    core::array::from_fn(|i| core::array::from_fn(|j| m[(i, j)]))
+}
+
+/// The matrix of rows `m` ([`rows`]' inverse).
+fn matrix(m: &[[f64; NX]; NX]) -> Mx {
+    Mx::from_fn(|i, j| m[i][j])
 }
 
 /// Most frames a restored filter may have counted (`2^53`: any real count; a wrapped or negative
@@ -303,7 +314,7 @@ impl<const N: usize> Ekf<N> {
         }
         Ok(Self {
             x: x0,
-            p: Mx::identity(),
+            p: rows(&Mx::identity()),
             l_info: Mx::identity(),
             y_info: Mx::identity(),
             inv_scale: scale.map(|s| 1.0 / s),
@@ -326,18 +337,18 @@ impl<const N: usize> Ekf<N> {
             self.config.reset_inflation.max(1.0),
             self.health.resets.min(64) as f64,
         );
-        self.p = Mx::identity() * (g * g);
+        self.p = rows(&(Mx::identity() * (g * g)));
         self.l_info = Mx::identity() * (1.0 / g);
         self.y_info = Mx::identity() * (1.0 / (g * g));
         self.health.nis_mean = 1.0;
         self.health.locked_frames = 0;
     }
 
-    /// Scaled covariance, whichever form holds the state.
-    fn p_scaled(&self) -> Mx {
+    /// Scaled covariance by rows, whichever form holds the state.
+    fn p_scaled(&self) -> [[f64; NX]; NX] {
         match self.config.form {
             UpdateForm::SequentialJoseph => self.p,
-            UpdateForm::Information => info_to_cov(&self.l_info),
+            UpdateForm::Information => rows(&info_to_cov(&self.l_info)),
         }
     }
 
@@ -352,19 +363,19 @@ impl<const N: usize> Ekf<N> {
     }
 
     /// The covariance of scaled covariance `p`, unscaled.
-    fn unscaled_covariance(&self, p: &Mx) -> [[f64; NX]; NX] {
+    fn unscaled_covariance(&self, p: &[[f64; NX]; NX]) -> [[f64; NX]; NX] {
         let mut c = [[0.0; NX]; NX];
         for i in 0..NX {
             for j in 0..NX {
-                c[i][j] = p[(i, j)] * self.scale[i] * self.scale[j];
+                c[i][j] = p[i][j] * self.scale[i] * self.scale[j];
             }
         }
         c
     }
 
     /// The 1-sigma of scaled covariance `p`, unscaled.
-    fn sigma_of(&self, p: &Mx) -> [f64; NX] {
-        core::array::from_fn(|i| math::sqrt(p[(i, i)].max(0.0)) * self.scale[i])
+    fn sigma_of(&self, p: &[[f64; NX]; NX]) -> [f64; NX] {
+        core::array::from_fn(|i| math::sqrt(p[i][i].max(0.0)) * self.scale[i])
     }
 
     /// The filter's settings.
@@ -376,10 +387,9 @@ impl<const N: usize> Ekf<N> {
     /// settings, the filter continues bit for bit as the original would (saving a filter,
     /// pickling it in Python).
     pub fn state(&self) -> EkfState {
-        let rows = |m: &Mx| core::array::from_fn(|i| core::array::from_fn(|j| m[(i, j)]));
         EkfState {
             x: self.x,
-            p: rows(&self.p),
+            p: self.p,
             l_info: rows(&self.l_info),
             y_info: rows(&self.y_info),
             frames: self.frames,
@@ -402,7 +412,6 @@ impl<const N: usize> Ekf<N> {
         {
             return Err(Error::NonFinite("EKF state"));
         }
-        let mat = |m: &[[f64; NX]; NX]| Mx::from_fn(|i, j| m[i][j]);
         // the form's state must be a covariance (information) matrix: symmetric, positive
         // definite; the information factor lower triangular with a positive diagonal
         let spd = |m: &Mx| {
@@ -415,10 +424,10 @@ impl<const N: usize> Ekf<N> {
             symmetric && m.cholesky().is_some()
         };
         let ok = match self.config.form {
-            UpdateForm::SequentialJoseph => spd(&mat(&state.p)),
+            UpdateForm::SequentialJoseph => spd(&matrix(&state.p)),
             UpdateForm::Information => {
-                let l = mat(&state.l_info);
-                spd(&mat(&state.y_info))
+                let l = matrix(&state.l_info);
+                spd(&matrix(&state.y_info))
                     && (0..NX).all(|i| l[(i, i)] > 0.0 && (i + 1..NX).all(|j| l[(i, j)] == 0.0))
             }
         };
@@ -432,9 +441,9 @@ impl<const N: usize> Ekf<N> {
             });
         }
         self.x = state.x;
-        self.p = mat(&state.p);
-        self.l_info = mat(&state.l_info);
-        self.y_info = mat(&state.y_info);
+        self.p = state.p;
+        self.l_info = matrix(&state.l_info);
+        self.y_info = matrix(&state.y_info);
         self.frames = state.frames;
         self.health = state.health;
         Ok(())
@@ -589,7 +598,7 @@ impl<const N: usize> Ekf<N> {
         // every check passed: the frame is committed
         self.x = x_new;
         match prior {
-            Prior::Covariance(p) => self.p = Mx::from_fn(|a, b| p[a][b]),
+            Prior::Covariance(p) => self.p = *p,
             Prior::Information { l, y } => {
                 self.l_info = *l;
                 self.y_info = *y;
@@ -795,8 +804,7 @@ impl<const N: usize> Ekf<N> {
         let has_q = self.config.q_sigma.iter().any(|q| *q > 0.0);
         match self.config.form {
             UpdateForm::SequentialJoseph => {
-                let mut p: [[f64; NX]; NX] =
-                    core::array::from_fn(|a| core::array::from_fn(|b| self.p[(a, b)]));
+                let mut p = self.p;
                 if has_q {
                     for (k, row) in p.iter_mut().enumerate() {
                         row[k] += self.q_var(k);
@@ -1760,7 +1768,7 @@ mod tests {
                     }
                     f.update(&camera(&x0), &fr[..n], t).unwrap();
                     // the filter's own (scaled) covariance
-                    let pm = f.p_scaled();
+                    let pm = matrix(&f.p_scaled());
                     for i in 0..NX {
                         for j in 0..NX {
                             proptest::prop_assert_eq!(pm[(i, j)].to_bits(), pm[(j, i)].to_bits());
