@@ -24,10 +24,11 @@ pub fn sin(x: f64) -> f64 {
 pub fn cos(x: f64) -> f64 {
     libm::cos(x)
 }
-/// Sine and cosine together: `libm::sincos`'s bits. On its primary range, `2⁻²⁷ √2 <= |x| <=
-/// π/4` (a field angle, a half rotation angle of up to 90°), the two fdlibm kernels it takes
-/// there are evaluated here, inline (`sin_kernel`, `cos_kernel`); elsewhere (argument
-/// reduction, tiny or non-finite `x`) `libm::sincos` itself.
+/// Sine and cosine together: `libm::sincos`'s bits. On its primary range, `|x|` from about
+/// `2⁻²⁷ √2` to about `π/4` as `libm` tells it by the high word of `x` (a field angle, a half
+/// rotation angle of up to 90°), the two fdlibm kernels it takes there are evaluated here,
+/// inline (`sin_kernel`, `cos_kernel`); elsewhere (argument reduction, tiny or non-finite `x`)
+/// `libm::sincos` itself.
 #[inline]
 pub fn sin_cos(x: f64) -> (f64, f64) {
     if (0x3e46_a09e..=0x3fe9_21fb).contains(&(high_word(x) & 0x7fff_ffff)) {
@@ -45,7 +46,7 @@ fn high_word(x: f64) -> u32 {
 }
 
 /// fdlibm's `__kernel_sin(x, 0, 0)` (FreeBSD `k_sin.c`, the `libm` crate's `k_sin`): `sin x` on
-/// `|x| <= π/4`, the same operations in the same order, so the same bits.
+/// `|x| ≲ π/4`, the same operations in the same order, so the same bits.
 #[inline]
 fn sin_kernel(x: f64) -> f64 {
     const S: [f64; 6] = [
@@ -64,7 +65,7 @@ fn sin_kernel(x: f64) -> f64 {
 }
 
 /// fdlibm's `__kernel_cos(x, 0)` (FreeBSD `k_cos.c`, the `libm` crate's `k_cos`): `cos x` on
-/// `|x| <= π/4`, the same operations in the same order, so the same bits. The kernel's last
+/// `|x| ≲ π/4`, the same operations in the same order, so the same bits. The kernel's last
 /// term is `z r - x y` with the tail `y = 0` here: `x · 0` is a zero and `z r` is positive on
 /// this range (`z = x² > 0`, `r ≈ z/24`), so the difference is `z r` exactly, which is taken.
 #[inline]
