@@ -247,6 +247,16 @@ mod tests {
     use nalgebra::{SMatrix, SVector};
     use proptest::prelude::*;
 
+    /// The next number above a positive finite `x` (`f64::next_up`, which needs Rust 1.86).
+    fn up(x: f64) -> f64 {
+        f64::from_bits(x.to_bits() + 1)
+    }
+
+    /// The next number below a positive finite `x` (`f64::next_down`).
+    fn down(x: f64) -> f64 {
+        f64::from_bits(x.to_bits() - 1)
+    }
+
     proptest! {
         /// The inline kernels give `libm::sincos`'s bits, on their range and off it (both
         /// signs, the edges of the range, argument reduction).
@@ -275,7 +285,7 @@ mod tests {
     }
 
     /// Every 2^-20 of the high word's range (the top of the mantissa) at a few low words, and
-    /// the range's edges with their neighbours, as `f64::next_up` and `next_down` give them.
+    /// the range's edges with their neighbours (`up`, `down`).
     #[test]
     fn sin_cos_is_libms_across_its_range_and_at_its_edges() {
         let mut xs = alloc::vec::Vec::new();
@@ -290,7 +300,7 @@ mod tests {
                 f64::from_bits(hi << 32),
                 f64::from_bits((hi << 32) | 0xffff_ffff),
             ] {
-                xs.extend([x, x.next_up(), x.next_down(), -x]);
+                xs.extend([x, up(x), down(x), -x]);
             }
         }
         xs.extend([
@@ -317,14 +327,14 @@ mod tests {
         let lo = f64::from_bits(0x3e40_0000_0000_0000);
         let hi = f64::from_bits(0x3fdc_0000_0000_0000);
         assert_eq!((lo, hi), (2f64.powi(-27), 0.4375));
-        assert!(atan_poly_serves(lo) && !atan_poly_serves(hi) && atan_poly_serves(hi.next_down()));
-        assert!(!atan_poly_serves(lo.next_down()) && !atan_poly_serves(-0.1));
+        assert!(atan_poly_serves(lo) && !atan_poly_serves(hi) && atan_poly_serves(down(hi)));
+        assert!(!atan_poly_serves(down(lo)) && !atan_poly_serves(-0.1));
         for t in [f64::NAN, f64::INFINITY, 0.0, -0.0] {
             assert!(!atan_poly_serves(t));
         }
         assert_eq!(
-            atan_poly(hi.next_down()).to_bits(),
-            libm::atan(hi.next_down()).to_bits()
+            atan_poly(down(hi)).to_bits(),
+            libm::atan(down(hi)).to_bits()
         );
         assert_eq!(atan_poly(lo).to_bits(), libm::atan(lo).to_bits());
     }
