@@ -284,8 +284,9 @@ mod tests {
         }
     }
 
-    /// Every 2^-20 of the high word's range (the top of the mantissa) at a few low words, and
-    /// the range's edges with their neighbours (`up`, `down`).
+    /// Every 97th high word (sign, exponent and the mantissa's top 20 bits) from 2^-27 to 2, at
+    /// four low words each and both signs (2.4e6 arguments), and the range's edges with their
+    /// neighbours (`up`, `down`).
     #[test]
     fn sin_cos_is_libms_across_its_range_and_at_its_edges() {
         let mut xs = alloc::vec::Vec::new();
