@@ -11,27 +11,24 @@
     reason = "a test fails by panicking"
 )]
 
+#[path = "support/scratch.rs"]
+mod scratch;
+use scratch::Scratch;
 use serde_json::Value;
 use starcal_repro::blind as diag;
-use std::path::PathBuf;
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("starcal-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
 
 #[test]
 fn blind_suite_names_the_right_effect_and_raises_no_false_alarm() {
-    let dir = tmp("blind");
-    diag::blind_generate(&dir).unwrap();
+    let scr = Scratch::new("blind");
+    let dir = scr.path();
+    diag::blind_generate(dir).unwrap();
     // hide the key while the diagnosis runs
-    let key_dir = tmp("blind-key");
-    std::fs::create_dir_all(&key_dir).unwrap();
+    let key_scr = Scratch::new("blind-key");
+    let key_dir = key_scr.path();
     std::fs::rename(dir.join("key.json"), key_dir.join("key.json")).unwrap();
-    diag::blind_run(&dir, 0, 20).unwrap();
+    diag::blind_run(dir, 0, 20).unwrap();
     std::fs::rename(key_dir.join("key.json"), dir.join("key.json")).unwrap();
-    let rows = diag::blind_table(&dir).unwrap();
+    let rows = diag::blind_table(dir).unwrap();
     let by = |o: &str| rows.iter().filter(|r| r["outcome"] == o).count();
     eprintln!(
         "confusion: right {} wrong {} missed {} false alarm {} quiet {} of {}",
@@ -144,8 +141,6 @@ fn blind_suite_names_the_right_effect_and_raises_no_false_alarm() {
         );
     }
     readme_has_the_suite_figures(&rows);
-    let _ = std::fs::remove_dir_all(&dir);
-    let _ = std::fs::remove_dir_all(&key_dir);
 }
 
 /// The README's figures of the blind suite are this run's: its outcome table, the noise
