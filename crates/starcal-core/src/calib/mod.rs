@@ -350,6 +350,40 @@ impl AttState {
     }
 }
 
+/// The attitude columns of a star's residual `S - A V` in Rodrigues parameters at
+/// `(a, b, c) = 0` (seed 001 eq. 12-13): `[0, s_z, -s_y]`, `[s_z, 0, -s_x]`, `[s_y, -s_x, 0]`
+/// with `s = S + A V`. Their dot products with a vector and with each other leave out the terms
+/// with a zero factor: the products `x * 0` are `±0` (finite `x`), and adding `±0` to a nonzero
+/// sum leaves it, so each dot differs from the full three-term `dot` (nalgebra's `(a + b) + c`)
+/// at most in the sign of an exact zero, which the normal equations' sums (started at `+0`, and
+/// a sum of two numbers is `-0` only when both are) never show: the same bits, at about half
+/// the operations.
+struct RodriguesColumns(Vec3);
+
+impl RodriguesColumns {
+    /// `x · column_c` for the three columns.
+    #[inline]
+    fn dots(&self, x: &Vec3) -> [f64; 3] {
+        let s = &self.0;
+        [
+            x.y * s.z - x.z * s.y,
+            x.x * s.z - x.z * s.x,
+            x.x * s.y - x.y * s.x,
+        ]
+    }
+
+    /// `column_c · column_k`, the lower triangle (`k <= c`) filled.
+    #[inline]
+    fn gram(&self) -> [[f64; 3]; 3] {
+        let s = &self.0;
+        [
+            [s.z * s.z + s.y * s.y, 0.0, 0.0],
+            [s.x * s.y, s.z * s.z + s.x * s.x, 0.0],
+            [-(s.x * s.z), s.y * s.z, s.y * s.y + s.x * s.x],
+        ]
+    }
+}
+
 /// Most parameters one model can free at once (brown: f x0 y0 fy k1 k2 k3 p1 p2 s1 s2; the
 /// angle model: f x0 y0 fy a1..a7). The normal equations are sized by it, not by [`N_PARAMS`].
 const NFREE_MAX: usize = 11;
@@ -457,34 +491,43 @@ impl Problem<'_> {
                 for (slot, p) in jt.iter_mut().zip(&free) {
                     *slot = jac.column(*p);
                 }
-                let ja = if let (Formulation::Euler, Some(d)) = (&self.formulation, partials) {
-                    [
+                // the attitude columns: Euler's partials, or Rodrigues' at (a, b, c) = 0, whose
+                // columns have a zero each ([`RodriguesColumns`])
+                let euler = match (&self.formulation, partials) {
+                    (Formulation::Euler, Some(d)) => Some([
                         -(d[0] * s.inertial),
                         -(d[1] * s.inertial),
                         -(d[2] * s.inertial),
-                    ]
-                } else {
-                    let sg = jac.s + u;
-                    [
-                        Vec3::new(0.0, sg.z, -sg.y),
-                        Vec3::new(sg.z, 0.0, -sg.x),
-                        Vec3::new(sg.y, -sg.x, 0.0),
-                    ]
+                    ]),
+                    _ => None,
+                };
+                let rod = RodriguesColumns(jac.s + u);
+                let dots = |x: &Vec3| match &euler {
+                    Some(ja) => [x.dot(&ja[0]), x.dot(&ja[1]), x.dot(&ja[2])],
+                    None => rod.dots(x),
                 };
                 for i in 0..NP {
                     for j in 0..=i {
                         hu[i][j] += jt[i].dot(&jt[j]);
                     }
+                    let w = dots(&jt[i]);
                     for c in 0..3 {
-                        hw[i][c] += jt[i].dot(&ja[c]);
+                        hw[i][c] += w[c];
                     }
                     gt[i] += jt[i].dot(&r);
                 }
+                let gram = match &euler {
+                    Some(ja) => {
+                        core::array::from_fn(|c| core::array::from_fn(|k| ja[c].dot(&ja[k])))
+                    }
+                    None => rod.gram(),
+                };
+                let g = dots(&r);
                 for c in 0..3 {
                     for k in 0..=c {
-                        hv[c][k] += ja[c].dot(&ja[k]);
+                        hv[c][k] += gram[c][k];
                     }
-                    ga[c] += ja[c].dot(&r);
+                    ga[c] += g[c];
                 }
             }
             let mut wf = MatP3::zeros();

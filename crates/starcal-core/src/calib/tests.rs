@@ -209,3 +209,36 @@ fn angle_thermal_model_plugs_into_calibration() {
     let m = ok(metrics(&r.camera, &frames, &r.attitudes, None));
     assert!(m.rms_px < 0.04, "{m:?}");
 }
+
+proptest::proptest! {
+    /// `RodriguesColumns` leaves out only the terms with a zero factor: its dots and Gram matrix
+    /// equal the full three-term dots with the columns (to the bit, but for the sign of a zero),
+    /// also where a product vanishes.
+    #[test]
+    fn rodrigues_columns_are_the_full_dots(
+        s in proptest::array::uniform3(-2.0f64..2.0),
+        x in proptest::array::uniform3(-1e3f64..1e3),
+        zero in 0usize..7,
+    ) {
+        let mut s = Vec3::from(s);
+        let mut x = Vec3::from(x);
+        if zero < 3 {
+            s[zero] = 0.0;
+        } else if zero < 6 {
+            x[zero - 3] = 0.0;
+        }
+        let cols = [
+            Vec3::new(0.0, s.z, -s.y),
+            Vec3::new(s.z, 0.0, -s.x),
+            Vec3::new(s.y, -s.x, 0.0),
+        ];
+        let rod = RodriguesColumns(s);
+        let (dots, gram) = (rod.dots(&x), rod.gram());
+        for c in 0..3 {
+            proptest::prop_assert_eq!(dots[c], x.dot(&cols[c]));
+            for k in 0..=c {
+                proptest::prop_assert_eq!(gram[c][k], cols[c].dot(&cols[k]));
+            }
+        }
+    }
+}
