@@ -517,9 +517,10 @@ impl Problem<'_> {
                     gt[i] += jt[i].dot(&r);
                 }
                 let gram = match &euler {
-                    Some(ja) => {
-                        core::array::from_fn(|c| core::array::from_fn(|k| ja[c].dot(&ja[k])))
-                    }
+                    // the lower triangle, as `RodriguesColumns::gram` fills it
+                    Some(ja) => core::array::from_fn(|c| {
+                        core::array::from_fn(|k| if k <= c { ja[c].dot(&ja[k]) } else { 0.0 })
+                    }),
                     None => rod.gram(),
                 };
                 let g = dots(&r);
